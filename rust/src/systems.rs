@@ -1,0 +1,296 @@
+//! Controlled ODEs ẋ = f(x, u) behind one trait.
+//!
+//! | system | state x | input u | f |
+//! |---|---|---|---|
+//! | [`Pendulum`] | [θ, θ̇] | angular acceleration | θ̈ = −(g/L)·sin θ − c·θ̇ + u |
+//! | [`VanDerPol`] | [x, ẋ] | force | ẍ = μ(1 − x²)ẋ − x + u |
+//! | [`Duffing`] | [x, ẋ] | force | ẍ = −δẋ − αx − βx³ + u |
+//! | [`CartPole`] | [p, ṗ, θ, θ̇], θ = 0 upright | force on the cart | see [`CartPole`] |
+//!
+//! The pendulum's sine is [`crate::fastmath::sin`] in both the scalar and the lane-wise form, so
+//! every code path produces the same bits.
+
+use crate::error::{Error, Result};
+use crate::fastmath::{self, Lanes, LANES};
+
+/// A controlled ODE with named real parameters.
+pub trait System: Sync + Send {
+    /// Short lowercase name, e.g. `"pendulum"`.
+    fn name(&self) -> &'static str;
+    /// Length of the state vector.
+    fn n_states(&self) -> usize;
+    /// Length of the input vector.
+    fn n_inputs(&self) -> usize;
+    /// The parameters as (name, value) pairs, in constructor order.
+    fn parameters(&self) -> Vec<(&'static str, f64)>;
+    /// Writes ẋ = f(x, u) into `dx` (all slices sized `n_states` / `n_inputs`).
+    fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]);
+    /// Lane-wise f: `x[s][l]` is state `s` of lane `l`. Overridden where a vector form pays off.
+    #[inline(always)]
+    fn deriv_lanes(&self, x: &[Lanes], u: &[Lanes], dx: &mut [Lanes]) {
+        let (n, m) = (self.n_states(), self.n_inputs());
+        let mut xs = [0.0; 16];
+        let mut us = [0.0; 16];
+        let mut ds = [0.0; 16];
+        for l in 0..LANES {
+            for s in 0..n {
+                xs[s] = x[s][l];
+            }
+            for j in 0..m {
+                us[j] = u[j][l];
+            }
+            self.deriv(&xs[..n], &us[..m], &mut ds[..n]);
+            for s in 0..n {
+                dx[s][l] = ds[s];
+            }
+        }
+    }
+}
+
+fn positive(what: &str, v: f64) -> Result<f64> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(Error::value(what, format!("must be finite and > 0, got {v}")))
+    }
+}
+
+fn finite(what: &str, v: f64) -> Result<f64> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(Error::value(what, format!("must be finite, got {v}")))
+    }
+}
+
+/// Planar pendulum with the input as an angular acceleration: θ̈ = −(g/L)·sin θ − c·θ̇ + u.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pendulum {
+    g_over_l: f64,
+    /// Gravitational acceleration g (m/s²).
+    pub g: f64,
+    /// Length L (m).
+    pub length: f64,
+    /// Viscous damping c (1/s).
+    pub damping: f64,
+}
+
+impl Pendulum {
+    /// The paper's pendulum: g = 9.81, L = 5, no damping.
+    pub const PAPER: (f64, f64, f64) = (9.81, 5.0, 0.0);
+
+    /// # Errors
+    /// `g` and `damping` must be finite, `length` finite and positive.
+    pub fn new(g: f64, length: f64, damping: f64) -> Result<Self> {
+        let g = finite("g", g)?;
+        let length = positive("length", length)?;
+        let damping = finite("damping", damping)?;
+        Ok(Self { g_over_l: g / length, g, length, damping })
+    }
+}
+
+impl Default for Pendulum {
+    fn default() -> Self {
+        let (g, l, c) = Self::PAPER;
+        Self { g_over_l: g / l, g, length: l, damping: c }
+    }
+}
+
+impl System for Pendulum {
+    fn name(&self) -> &'static str {
+        "pendulum"
+    }
+    fn n_states(&self) -> usize {
+        2
+    }
+    fn n_inputs(&self) -> usize {
+        1
+    }
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![("g", self.g), ("length", self.length), ("damping", self.damping)]
+    }
+    #[inline(always)]
+    fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        dx[0] = x[1];
+        dx[1] = -self.g_over_l * fastmath::sin(x[0]) - self.damping * x[1] + u[0];
+    }
+    #[inline(always)]
+    fn deriv_lanes(&self, x: &[Lanes], u: &[Lanes], dx: &mut [Lanes]) {
+        let s = fastmath::sin_lanes(&x[0]);
+        for l in 0..LANES {
+            dx[0][l] = x[1][l];
+            dx[1][l] = -self.g_over_l * s[l] - self.damping * x[1][l] + u[0][l];
+        }
+    }
+}
+
+/// Forced Van der Pol oscillator: ẍ = μ(1 − x²)ẋ − x + u.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VanDerPol {
+    /// Nonlinear damping μ.
+    pub mu: f64,
+}
+
+impl VanDerPol {
+    /// # Errors
+    /// `mu` must be finite.
+    pub fn new(mu: f64) -> Result<Self> {
+        Ok(Self { mu: finite("mu", mu)? })
+    }
+}
+
+impl System for VanDerPol {
+    fn name(&self) -> &'static str {
+        "van_der_pol"
+    }
+    fn n_states(&self) -> usize {
+        2
+    }
+    fn n_inputs(&self) -> usize {
+        1
+    }
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![("mu", self.mu)]
+    }
+    #[inline(always)]
+    fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        dx[0] = x[1];
+        dx[1] = self.mu * (1.0 - x[0] * x[0]) * x[1] - x[0] + u[0];
+    }
+}
+
+/// Forced Duffing oscillator: ẍ = −δẋ − αx − βx³ + u.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Duffing {
+    /// Linear stiffness α.
+    pub alpha: f64,
+    /// Cubic stiffness β.
+    pub beta: f64,
+    /// Damping δ.
+    pub delta: f64,
+}
+
+impl Duffing {
+    /// # Errors
+    /// All parameters must be finite.
+    pub fn new(alpha: f64, beta: f64, delta: f64) -> Result<Self> {
+        Ok(Self { alpha: finite("alpha", alpha)?, beta: finite("beta", beta)?, delta: finite("delta", delta)? })
+    }
+}
+
+impl System for Duffing {
+    fn name(&self) -> &'static str {
+        "duffing"
+    }
+    fn n_states(&self) -> usize {
+        2
+    }
+    fn n_inputs(&self) -> usize {
+        1
+    }
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![("alpha", self.alpha), ("beta", self.beta), ("delta", self.delta)]
+    }
+    #[inline(always)]
+    fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        dx[0] = x[1];
+        dx[1] = -self.delta * x[1] - self.alpha * x[0] - self.beta * x[0] * x[0] * x[0] + u[0];
+    }
+}
+
+/// Frictionless cart-pole (Barto, Sutton & Anderson 1983), θ measured from upright:
+///
+/// with M the cart mass, m the pole mass, l the distance from pivot to the pole's centre of mass and
+/// h = (u + m·l·θ̇²·sin θ)/(M + m):
+/// θ̈ = (g·sin θ − cos θ·h) / (l·(4/3 − m·cos²θ/(M + m))),  p̈ = h − m·l·θ̈·cos θ/(M + m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CartPole {
+    /// Gravitational acceleration g.
+    pub gravity: f64,
+    /// Cart mass M.
+    pub cart_mass: f64,
+    /// Pole mass m.
+    pub pole_mass: f64,
+    /// Distance from the pivot to the pole's centre of mass l.
+    pub pole_length: f64,
+}
+
+impl CartPole {
+    /// # Errors
+    /// `gravity` must be finite; masses and length finite and positive.
+    pub fn new(gravity: f64, cart_mass: f64, pole_mass: f64, pole_length: f64) -> Result<Self> {
+        Ok(Self {
+            gravity: finite("gravity", gravity)?,
+            cart_mass: positive("cart_mass", cart_mass)?,
+            pole_mass: positive("pole_mass", pole_mass)?,
+            pole_length: positive("pole_length", pole_length)?,
+        })
+    }
+}
+
+impl System for CartPole {
+    fn name(&self) -> &'static str {
+        "cart_pole"
+    }
+    fn n_states(&self) -> usize {
+        4
+    }
+    fn n_inputs(&self) -> usize {
+        1
+    }
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("gravity", self.gravity),
+            ("cart_mass", self.cart_mass),
+            ("pole_mass", self.pole_mass),
+            ("pole_length", self.pole_length),
+        ]
+    }
+    #[inline(always)]
+    fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        let total = self.cart_mass + self.pole_mass;
+        let (sin_t, cos_t) = x[2].sin_cos();
+        let ml = self.pole_mass * self.pole_length;
+        let h = (u[0] + ml * x[3] * x[3] * sin_t) / total;
+        let theta_acc = (self.gravity * sin_t - cos_t * h)
+            / (self.pole_length * (4.0 / 3.0 - self.pole_mass * cos_t * cos_t / total));
+        dx[0] = x[1];
+        dx[1] = h - ml * theta_acc * cos_t / total;
+        dx[2] = x[3];
+        dx[3] = theta_acc;
+    }
+}
+
+/// Any of the built-in systems, for callers that pick one at run time (the Python bindings).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AnySystem {
+    /// See [`Pendulum`].
+    Pendulum(Pendulum),
+    /// See [`VanDerPol`].
+    VanDerPol(VanDerPol),
+    /// See [`Duffing`].
+    Duffing(Duffing),
+    /// See [`CartPole`].
+    CartPole(CartPole),
+}
+
+/// Runs `$body` with `$s` bound to the concrete system inside an [`AnySystem`], so generic kernels
+/// are monomorphised per system instead of going through a vtable in the inner loop.
+#[macro_export]
+macro_rules! with_system {
+    ($any:expr, $s:ident => $body:expr) => {
+        match $any {
+            $crate::systems::AnySystem::Pendulum($s) => $body,
+            $crate::systems::AnySystem::VanDerPol($s) => $body,
+            $crate::systems::AnySystem::Duffing($s) => $body,
+            $crate::systems::AnySystem::CartPole($s) => $body,
+        }
+    };
+}
+
+impl AnySystem {
+    /// The wrapped system as a trait object.
+    pub fn as_dyn(&self) -> &dyn System {
+        with_system!(self, s => s)
+    }
+}
