@@ -1,0 +1,44 @@
+# Two entry points do all set-up on a fresh clone: `make test` and `make reproduce`.
+# Each creates .venv, installs the Python dependencies from PyPI (pip keeps its download cache),
+# builds the extension in release mode with maturin, and runs.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+OUT ?= runs/pendulum
+export VIRTUAL_ENV := $(abspath $(VENV))
+
+.PHONY: all venv build test test-rust test-python reproduce bench bench-rust clean
+
+all: test
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --upgrade pip
+	$(PY) -m pip install "maturin>=1.7,<2" "numpy>=1.24" "scipy>=1.10" "control>=0.10" \
+		"torch>=2.1" "tqdm>=4.60" "matplotlib>=3.7" "pytest>=8" "hypothesis>=6"
+	touch $@
+
+venv: $(VENV)/.installed
+
+build: venv
+	$(VENV)/bin/maturin develop --release
+
+test-rust:
+	cargo test --release
+
+test-python: build
+	$(PY) -m pytest -q
+
+test: test-rust test-python
+
+reproduce: build
+	$(VENV)/bin/koopfast generate --out $(OUT)/dataset.npz
+
+bench-rust:
+	cargo bench --bench simulate
+
+bench: build
+	$(PY) benches/bench_simulate.py
+
+clean:
+	rm -rf $(VENV) target

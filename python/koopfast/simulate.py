@@ -1,0 +1,106 @@
+"""Batched simulation of the built-in controlled systems (RK4, zero-order-hold input)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from . import _core
+from ._core import DivergenceError, InvalidInputError
+from ._validate import as_float_array, as_seed, as_threads, as_variances
+
+
+class NonFiniteWarning(RuntimeWarning):
+    """Some trajectories left the finite range; their rows are NaN from that step on."""
+
+
+_ON_DIVERGE = ("warn", "raise", "ignore")
+
+
+def simulate(
+    system,
+    x0,
+    u,
+    dt: float,
+    *,
+    process_noise_var=0.0,
+    measurement_noise_var=0.0,
+    seed: int = 0,
+    threads: int | None = None,
+    on_diverge: str = "warn",
+    return_diverged: bool = False,
+):
+    """Simulate a batch of trajectories with classical RK4, u held constant over each step.
+
+    Parameters
+    ----------
+    system : Pendulum, VanDerPol, Duffing or CartPole
+        The plant.
+    x0 : array_like, shape (batch, n_states)
+        Initial states.
+    u : array_like, shape (batch, n_steps, n_inputs)
+        Inputs; u[:, k] acts over [k·dt, (k+1)·dt).
+    dt : float
+        Step size, > 0.
+    process_noise_var : float or array_like of shape (n_states,)
+        Variance of N(0, ·) noise added to the state after every step and propagated (what the
+        paper's code does).
+    measurement_noise_var : float or array_like of shape (n_states,)
+        Variance of noise added to the returned states only.
+    seed : int
+        Seed of the noise. Draws are keyed by (seed, trajectory), so the output is bit-identical for
+        any number of threads.
+    threads : int, optional
+        Number of threads; all cores by default.
+    on_diverge : {"warn", "raise", "ignore"}
+        What to do when a trajectory becomes non-finite. Its rows are NaN from that step on and the
+        rest of the batch is unaffected; "warn" emits a `NonFiniteWarning`, "raise" a
+        `DivergenceError`.
+    return_diverged : bool
+        Also return, per trajectory, the first non-finite step (-1 if none).
+
+    Returns
+    -------
+    x : ndarray, shape (batch, n_steps + 1, n_states)
+        float64, C order; x[:, 0] = x0.
+    diverged_step : ndarray of int64, shape (batch,)
+        Only if `return_diverged`.
+
+    Raises
+    ------
+    InvalidInputError
+        Wrong shapes, non-finite x0/u, dt <= 0, negative variances, bad seed or threads.
+    DivergenceError
+        If `on_diverge="raise"` and a trajectory diverged.
+
+    Examples
+    --------
+    >>> import numpy as np, koopfast
+    >>> x = koopfast.simulate(koopfast.Pendulum(), np.array([[1.0, 0.0]]), np.zeros((1, 100, 1)), 0.01)
+    >>> x.shape
+    (1, 101, 2)
+    """
+    if on_diverge not in _ON_DIVERGE:
+        raise InvalidInputError(f"on_diverge: expected one of {_ON_DIVERGE}, got {on_diverge!r}")
+    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
+        raise InvalidInputError(f"dt: expected a number, got {type(dt).__name__}")
+    x, diverged = _core.simulate(
+        system,
+        as_float_array("x0", x0),
+        as_float_array("u", u),
+        float(dt),
+        as_variances("process_noise_var", process_noise_var),
+        as_variances("measurement_noise_var", measurement_noise_var),
+        as_seed("seed", seed),
+        as_threads(threads),
+    )
+    bad = np.flatnonzero(diverged >= 0)
+    if bad.size and on_diverge != "ignore":
+        shown = ", ".join(f"{i} (step {diverged[i]})" for i in bad[:5])
+        more = f" and {bad.size - 5} more" if bad.size > 5 else ""
+        message = f"{bad.size} of {len(diverged)} trajectories became non-finite: {shown}{more}"
+        if on_diverge == "raise":
+            raise DivergenceError(message)
+        warnings.warn(message, NonFiniteWarning, stacklevel=2)
+    return (x, diverged) if return_diverged else x

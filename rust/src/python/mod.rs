@@ -1,0 +1,164 @@
+//! The only code that touches pyo3 and numpy: the `koopfast._core` module, array conversion and
+//! the mapping of core errors to Python exceptions.
+//!
+//! Arrays arrive already coerced to C-contiguous float64 by the Python wrappers; shapes are
+//! checked by the core, which names the offending argument. Heavy work runs with the thread
+//! detached from the interpreter, so other Python threads keep running.
+
+use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyArithmeticError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::error::Error;
+use crate::integrate::{simulate as simulate_core, SimulateOptions};
+use crate::systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};
+use crate::with_system;
+
+create_exception!(_core, InvalidInputError, PyValueError, "An argument has the wrong shape, type or value.");
+create_exception!(_core, DivergenceError, PyArithmeticError, "A computation left the finite range.");
+
+fn to_py_err(err: Error) -> PyErr {
+    let message = err.to_string();
+    match err {
+        Error::Diverged { .. } => DivergenceError::new_err(message),
+        Error::ThreadPool { .. } => PyRuntimeError::new_err(message),
+        Error::Shape { .. } | Error::Value { .. } | Error::NonFinite { .. } => InvalidInputError::new_err(message),
+    }
+}
+
+/// A C-contiguous float64 array as (slice, shape); the wrapper in Python guarantees the layout.
+fn view<'a>(what: &str, array: &'a PyReadonlyArrayDyn<'_, f64>) -> PyResult<(&'a [f64], Vec<usize>)> {
+    let slice = array
+        .as_slice()
+        .map_err(|_| InvalidInputError::new_err(format!("{what}: expected a C-contiguous float64 array")))?;
+    Ok((slice, array.shape().to_vec()))
+}
+
+fn into_array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    data.into_pyarray(py).reshape(shape.to_vec())
+}
+
+macro_rules! py_system {
+    ($py_name:ident, $name:literal, $rust:ident, ($($param:ident = $default:expr),*), $doc:literal) => {
+        #[doc = $doc]
+        #[pyclass(name = $name, module = "koopfast", frozen, eq)]
+        #[derive(Clone, PartialEq)]
+        pub struct $py_name(pub $rust);
+
+        #[pymethods]
+        impl $py_name {
+            #[new]
+            #[pyo3(signature = ($($param = $default),*))]
+            fn new($($param: f64),*) -> PyResult<Self> {
+                $rust::new($($param),*).map(Self).map_err(to_py_err)
+            }
+            $(
+                #[getter]
+                fn $param(&self) -> f64 {
+                    self.0.$param
+                }
+            )*
+            /// Short lowercase name of the system.
+            #[getter]
+            fn name(&self) -> &'static str {
+                self.0.name()
+            }
+            /// Length of the state vector.
+            #[getter]
+            fn n_states(&self) -> usize {
+                self.0.n_states()
+            }
+            /// Length of the input vector.
+            #[getter]
+            fn n_inputs(&self) -> usize {
+                self.0.n_inputs()
+            }
+            /// The parameters as a dict, in constructor order.
+            fn parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                let d = PyDict::new(py);
+                for (k, v) in self.0.parameters() {
+                    d.set_item(k, v)?;
+                }
+                Ok(d)
+            }
+            fn __repr__(&self) -> String {
+                let params: Vec<String> = self.0.parameters().iter().map(|(k, v)| format!("{k}={v:?}")).collect();
+                format!("{}({})", $name, params.join(", "))
+            }
+            fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, pyo3::types::PyType>, Vec<f64>)> {
+                let params = slf.get().0.parameters().iter().map(|(_, v)| *v).collect();
+                Ok((slf.get_type(), params))
+            }
+        }
+    };
+}
+
+py_system!(PyPendulum, "Pendulum", Pendulum, (g = 9.81, length = 5.0, damping = 0.0),
+    "Planar pendulum, input as angular acceleration: θ̈ = −(g/L)·sin θ − c·θ̇ + u. State [θ, θ̇].");
+py_system!(PyVanDerPol, "VanDerPol", VanDerPol, (mu = 1.0),
+    "Forced Van der Pol oscillator: ẍ = μ(1 − x²)ẋ − x + u. State [x, ẋ].");
+py_system!(PyDuffing, "Duffing", Duffing, (alpha = -1.0, beta = 1.0, delta = 0.3),
+    "Forced Duffing oscillator: ẍ = −δẋ − αx − βx³ + u. State [x, ẋ].");
+py_system!(PyCartPole, "CartPole", CartPole, (gravity = 9.81, cart_mass = 1.0, pole_mass = 0.1, pole_length = 0.5),
+    "Frictionless cart-pole, θ = 0 upright, input a force on the cart. State [p, ṗ, θ, θ̇].");
+
+fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
+    if let Ok(s) = obj.cast::<PyPendulum>() {
+        return Ok(AnySystem::Pendulum(s.get().0));
+    }
+    if let Ok(s) = obj.cast::<PyVanDerPol>() {
+        return Ok(AnySystem::VanDerPol(s.get().0));
+    }
+    if let Ok(s) = obj.cast::<PyDuffing>() {
+        return Ok(AnySystem::Duffing(s.get().0));
+    }
+    if let Ok(s) = obj.cast::<PyCartPole>() {
+        return Ok(AnySystem::CartPole(s.get().0));
+    }
+    Err(PyTypeError::new_err(format!(
+        "system: expected a koopfast system (Pendulum, VanDerPol, Duffing, CartPole), got {}",
+        obj.get_type().name()?
+    )))
+}
+
+/// Batched RK4 simulation; see `koopfast.simulate` for the documented wrapper.
+#[pyfunction]
+#[pyo3(signature = (system, x0, u, dt, process_noise_var, measurement_noise_var, seed, threads))]
+#[allow(clippy::too_many_arguments)]
+fn simulate<'py>(
+    py: Python<'py>,
+    system: &Bound<'py, PyAny>,
+    x0: PyReadonlyArrayDyn<'py, f64>,
+    u: PyReadonlyArrayDyn<'py, f64>,
+    dt: f64,
+    process_noise_var: Vec<f64>,
+    measurement_noise_var: Vec<f64>,
+    seed: u64,
+    threads: Option<usize>,
+) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArray1<i64>>)> {
+    let sys = any_system(system)?;
+    let (x0, x0_shape) = view("x0", &x0)?;
+    let (u, u_shape) = view("u", &u)?;
+    let opts = SimulateOptions { dt, process_noise_var, measurement_noise_var, seed, threads };
+    let result = py
+        .detach(|| with_system!(&sys, s => simulate_core(s, x0, &x0_shape, u, &u_shape, &opts)))
+        .map_err(to_py_err)?;
+    let diverged: Vec<i64> = result.diverged_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+    let shape = [result.batch, result.n_steps + 1, result.n_states];
+    Ok((into_array(py, result.states, &shape)?, diverged.into_pyarray(py)))
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("InvalidInputError", m.py().get_type::<InvalidInputError>())?;
+    m.add("DivergenceError", m.py().get_type::<DivergenceError>())?;
+    m.add_class::<PyPendulum>()?;
+    m.add_class::<PyVanDerPol>()?;
+    m.add_class::<PyDuffing>()?;
+    m.add_class::<PyCartPole>()?;
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    Ok(())
+}
