@@ -9,7 +9,7 @@ use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDy
 use pyo3::create_exception;
 use pyo3::exceptions::{PyArithmeticError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyTuple};
 
 use crate::error::Error;
 use crate::integrate::{simulate as simulate_core, SimulateOptions};
@@ -87,9 +87,9 @@ macro_rules! py_system {
                 let params: Vec<String> = self.0.parameters().iter().map(|(k, v)| format!("{k}={v:?}")).collect();
                 format!("{}({})", $name, params.join(", "))
             }
-            fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, pyo3::types::PyType>, Vec<f64>)> {
-                let params = slf.get().0.parameters().iter().map(|(_, v)| *v).collect();
-                Ok((slf.get_type(), params))
+            fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, pyo3::types::PyType>, Bound<'py, PyTuple>)> {
+                let params: Vec<f64> = slf.get().0.parameters().iter().map(|(_, v)| *v).collect();
+                Ok((slf.get_type(), PyTuple::new(slf.py(), params)?))
             }
         }
     };
