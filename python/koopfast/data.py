@@ -135,7 +135,7 @@ class Dataset:
         if not path.is_file():
             raise FileNotFoundError(f"dataset file not found: {path}")
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
                 missing = {"x", "u", "indices", "meta"} - set(z.files)
                 if missing:
                     raise FileFormatError(f"{path}: not a koopfast dataset (missing {sorted(missing)})")
