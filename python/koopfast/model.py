@@ -1,0 +1,209 @@
+"""Trained Koopman models as plain numpy data, their file format, and `load`.
+
+No torch here: a model file can be used (lifted, rolled out, controlled) by a process that never
+imports torch. `koopfast.training` converts between these and the torch modules.
+
+A model is fully described by:
+- ``kind``: "rldk" (Φ(x) = [x; ψ(x̃) − ψ(x̃_eq)], project = first n_states entries),
+  "autoencoder" (Φ(x) = enc(x̃) − enc(x̃_eq), project(z) = dec(z)·σ + μ) or "linear" (Φ(x) = x: DMDc);
+- x̃ = (x − μ)/σ with μ = ``norm_mean``, σ = ``norm_std``;
+- dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
+  ``activation`` between layers and none after the last;
+- the discrete lifted dynamics z⁺ = K z + B u with time step ``dt``.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from ._core import InvalidInputError
+from ._io import atomic_write
+from ._validate import as_float_array
+from .data import FileFormatError
+
+FORMAT = "koopfast.model"
+FORMAT_VERSION = 1
+KINDS = ("rldk", "autoencoder", "linear")
+
+
+def _selu(x):
+    alpha, scale = 1.6732632423543772, 1.0507009873554805
+    return scale * np.where(x > 0, x, alpha * np.expm1(np.minimum(x, 0)))
+
+
+ACTIVATIONS = {
+    "tanh": np.tanh,
+    "relu": lambda x: np.maximum(x, 0.0),
+    "selu": _selu,
+    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0))),
+    "identity": lambda x: x,
+}
+
+
+def mlp_forward(layers, activation: str, x: np.ndarray) -> np.ndarray:
+    """Dense layers (W (out, in), b (out,)) with `activation` between them; x is (batch, in)."""
+    act = ACTIVATIONS[activation]
+    for i, (w, b) in enumerate(layers):
+        x = x @ w.T + b
+        if i < len(layers) - 1:
+            x = act(x)
+    return x
+
+
+@dataclass(eq=False)
+class KoopmanModel:
+    """A learned lifted linear model z⁺ = K z + B u with its lifting (see the module docstring)."""
+
+    kind: str
+    n_states: int
+    n_inputs: int
+    dt: float
+    K: np.ndarray
+    B: np.ndarray
+    x_eq: np.ndarray
+    norm_mean: np.ndarray
+    norm_std: np.ndarray
+    activation: str = "identity"
+    encoder: list = field(default_factory=list)
+    decoder: list = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_lifted(self) -> int:
+        return self.K.shape[0]
+
+    def _encode(self, x: np.ndarray) -> np.ndarray:
+        xt = (x - self.norm_mean) / self.norm_std
+        xt_eq = ((self.x_eq - self.norm_mean) / self.norm_std)[None, :]
+        return mlp_forward(self.encoder, self.activation, xt) - mlp_forward(self.encoder, self.activation, xt_eq)
+
+    def lift(self, x) -> np.ndarray:
+        """Φ(x) for x of shape (batch, n_states); returns (batch, n_lifted)."""
+        x = as_float_array("x", x, ndim=2)
+        if self.kind == "linear":
+            return x.copy()
+        if self.kind == "rldk":
+            return np.concatenate([x, self._encode(x)], axis=1)
+        return self._encode(x)
+
+    def project(self, z) -> np.ndarray:
+        """The state read from lifted states z (batch, n_lifted)."""
+        if self.kind == "autoencoder":
+            return mlp_forward(self.decoder, self.activation, z) * self.norm_std + self.norm_mean
+        return z[:, : self.n_states].copy()
+
+    def rollout(self, x0, u, correct: bool = True, return_lifted: bool = False):
+        """Predict (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u (batch, n_steps, n_inputs).
+
+        ``correct=True``: per-step correction, z ← K·Φ(x̂) + B·u, x̂ ← project(z) (re-lift every step);
+        ``correct=False``: pure lifted propagation z ← K z + B u from z₀ = Φ(x₀).
+        """
+        x0 = as_float_array("x0", x0, ndim=2)
+        u = as_float_array("u", u, ndim=3)
+        if x0.shape[1] != self.n_states or u.shape[0] != x0.shape[0] or u.shape[2] != self.n_inputs:
+            raise InvalidInputError(f"x0/u: expected (batch, {self.n_states}) and (batch, n_steps, {self.n_inputs}), got {x0.shape} and {u.shape}")
+        batch, n_steps, _ = u.shape
+        xs = np.empty((batch, n_steps + 1, self.n_states))
+        zs = np.empty((batch, n_steps + 1, self.n_lifted)) if return_lifted else None
+        xs[:, 0] = x0
+        z = self.lift(x0)
+        if zs is not None:
+            zs[:, 0] = z
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(n_steps):
+                z = z @ self.K.T + u[:, k] @ self.B.T
+                if zs is not None:
+                    zs[:, k + 1] = z
+                xs[:, k + 1] = self.project(z)
+                if correct:
+                    z = self.lift(xs[:, k + 1])
+        return (xs, zs) if return_lifted else xs
+
+    # --- files -------------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write the model (.npz + JSON metadata, no pickle) atomically; format in the README."""
+        arrays = {"K": self.K, "B": self.B, "x_eq": self.x_eq, "norm_mean": self.norm_mean, "norm_std": self.norm_std}
+        layers = {}
+        for part in ("encoder", "decoder"):
+            layers[part] = []
+            for i, (w, b) in enumerate(getattr(self, part)):
+                arrays[f"{part}.{i}.weight"], arrays[f"{part}.{i}.bias"] = w, b
+                layers[part].append({"weight": f"{part}.{i}.weight", "bias": f"{part}.{i}.bias", "shape": list(w.shape)})
+        meta = {
+            "format": FORMAT, "format_version": FORMAT_VERSION, "koopfast_version": __version__,
+            "kind": self.kind, "n_states": self.n_states, "n_inputs": self.n_inputs, "n_lifted": self.n_lifted,
+            "dt": self.dt, "activation": self.activation, "layers": layers, "info": self.info,
+        }
+        arrays["meta"] = np.array(json.dumps(meta))
+        return atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def load(path) -> KoopmanModel:
+    """Read a model file written by `KoopmanModel.save`.
+
+    Raises FileNotFoundError for a missing file and `FileFormatError` for a truncated, corrupt,
+    foreign or wrong-version one.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file not found: {path}")
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            if "meta" not in z.files:
+                raise FileFormatError(f"{path}: not a koopfast model (no 'meta' member)")
+            meta = json.loads(str(z["meta"][()]))
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+                raise FileFormatError(f"{path}: not a koopfast model file")
+            if meta.get("format_version") != FORMAT_VERSION:
+                raise FileFormatError(f"{path}: model format version {meta.get('format_version')!r}, this koopfast reads {FORMAT_VERSION}")
+            arrays = {k: z[k] for k in z.files if k != "meta"}
+    except FileFormatError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{path}: unreadable or corrupt model file ({exc})") from None
+    try:
+        kind, n, m, p = meta["kind"], int(meta["n_states"]), int(meta["n_inputs"]), int(meta["n_lifted"])
+        if kind not in KINDS or meta["activation"] not in ACTIVATIONS:
+            raise ValueError(f"unknown kind {kind!r} or activation {meta['activation']!r}")
+        parts = {part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])] for part in ("encoder", "decoder")}
+        model = KoopmanModel(
+            kind, n, m, float(meta["dt"]), arrays["K"], arrays["B"], arrays["x_eq"], arrays["norm_mean"], arrays["norm_std"],
+            meta["activation"], parts["encoder"], parts["decoder"], meta.get("info", {}),
+        )
+        _check_shapes(model, meta)
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise FileFormatError(f"{path}: inconsistent model file ({exc})") from None
+    return model
+
+
+def _check_shapes(model: KoopmanModel, meta: dict) -> None:
+    n, m, p = model.n_states, model.n_inputs, int(meta["n_lifted"])
+    expect = {"K": (p, p), "B": (p, m), "x_eq": (n,), "norm_mean": (n,), "norm_std": (n,)}
+    for name, shape in expect.items():
+        arr = getattr(model, name)
+        if arr.shape != shape or arr.dtype != np.float64 or not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} has shape {arr.shape} and dtype {arr.dtype}, expected finite float64 {shape}")
+    for part in ("encoder", "decoder"):
+        for i, ((w, b), spec) in enumerate(zip(getattr(model, part), meta["layers"].get(part, []))):
+            if list(w.shape) != spec["shape"] or b.shape != (w.shape[0],) or w.dtype != np.float64:
+                raise ValueError(f"{part}.{i}: weight {w.shape}, bias {b.shape}, expected {spec['shape']}")
+    widths_in = {"rldk": n, "autoencoder": n}
+    if model.kind in widths_in:
+        enc = model.encoder
+        if not enc or enc[0][0].shape[1] != n or any(enc[i + 1][0].shape[1] != enc[i][0].shape[0] for i in range(len(enc) - 1)):
+            raise ValueError("encoder layer sizes do not chain")
+        out = enc[-1][0].shape[0]
+        if (model.kind == "rldk" and n + out != p) or (model.kind == "autoencoder" and out != p):
+            raise ValueError(f"encoder output {out} does not match n_lifted {p}")
+    if model.kind == "autoencoder":
+        dec = model.decoder
+        if not dec or dec[0][0].shape[1] != p or dec[-1][0].shape[0] != n:
+            raise ValueError("decoder does not map n_lifted to n_states")
+    if model.kind == "linear" and p != n:
+        raise ValueError("a linear model has n_lifted = n_states")

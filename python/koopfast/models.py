@@ -1,0 +1,155 @@
+"""Torch models: RLDK (Φ(x) = [x; ψ(x) − ψ(x_eq)], no decoder) and the deep-Koopman autoencoder
+baseline. Both expose the same interface — `lift(x)`, `project(z)`, buffers `K`, `B` — so training,
+rollouts and evaluation treat them alike.
+
+Rollout with per-step correction:  z ← K·lift(x̂) + B·u,  x̂ ← project(z).
+Pure lifted rollout:               z ← K·z + B·u,         x̂ = project(z), z₀ = lift(x₀).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import nn
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "selu": nn.SELU, "elu": nn.ELU, "identity": nn.Identity}
+
+
+def mlp(sizes: list[int], activation: str) -> nn.Sequential:
+    """Linear layers with `activation` between them (none after the last), float64."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation: expected one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1], dtype=torch.float64))
+        if i < len(sizes) - 2:
+            layers.append(ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+@dataclass
+class ModelConfig:
+    """Architecture of a Koopman model.
+
+    kind: "rldk" or "autoencoder". hidden: widths of the hidden layers. n_observables: learned
+    observables (RLDK: Φ has n_states + n_observables entries; autoencoder: the latent size).
+    """
+
+    n_states: int = 2
+    n_inputs: int = 1
+    kind: str = "rldk"
+    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"
+    n_observables: int = 16
+    x_eq: list[float] | None = None
+
+    @classmethod
+    def paper(cls, **overrides) -> "ModelConfig":
+        """The authors' network: 2→6, eight SELU layers of width 6, 2 observables."""
+        return cls(**{"hidden": [6] * 8, "activation": "selu", "n_observables": 2, **overrides})
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class KoopmanNet(nn.Module):
+    """Common parts: input normalisation, K and B buffers, rollouts."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        n = config.n_states
+        x_eq = torch.zeros(n, dtype=torch.float64) if config.x_eq is None else torch.tensor(config.x_eq, dtype=torch.float64)
+        self.register_buffer("x_eq", x_eq)
+        self.register_buffer("norm_mean", torch.zeros(n, dtype=torch.float64))
+        self.register_buffer("norm_std", torch.ones(n, dtype=torch.float64))
+        p = self.n_lifted
+        self.register_buffer("K", torch.eye(p, dtype=torch.float64))
+        self.register_buffer("B", torch.zeros(p, config.n_inputs, dtype=torch.float64))
+
+    @property
+    def n_lifted(self) -> int:
+        raise NotImplementedError
+
+    def set_normalisation(self, mean, std) -> None:
+        self.norm_mean.copy_(torch.as_tensor(mean, dtype=torch.float64))
+        self.norm_std.copy_(torch.as_tensor(std, dtype=torch.float64).clamp_min(1e-12))
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.norm_mean) / self.norm_std
+
+    def lift(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def project(self, z: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def step(self, z: torch.Tensor, u: torch.Tensor, K=None, B=None) -> torch.Tensor:
+        K = self.K if K is None else K
+        B = self.B if B is None else B
+        return z @ K.T + u @ B.T
+
+    def rollout(self, x0: torch.Tensor, u: torch.Tensor, correct: bool = True, K=None, B=None) -> torch.Tensor:
+        """States (batch, n_steps + 1, n_states): per-step correction (re-lift) or pure lifted."""
+        xs = [x0]
+        z = self.lift(x0)
+        for k in range(u.shape[1]):
+            z = self.step(z, u[:, k], K, B)
+            x = self.project(z)
+            xs.append(x)
+            if correct:
+                z = self.lift(x)
+        return torch.stack(xs, dim=1)
+
+
+class RLDK(KoopmanNet):
+    """Φ(x) = [x; ψ(x̃) − ψ(x̃_eq)], x̃ the normalised state, ψ an MLP; project(z) = z[:, :n_states]."""
+
+    def __init__(self, config: ModelConfig):
+        self.n_observables = config.n_observables
+        super().__init__(config)
+        self.psi = mlp([config.n_states, *config.hidden, config.n_observables], config.activation)
+
+    @property
+    def n_lifted(self) -> int:
+        return self.config.n_states + self.n_observables
+
+    def lift(self, x: torch.Tensor) -> torch.Tensor:
+        psi = self.psi(self.normalise(x)) - self.psi(self.normalise(self.x_eq[None, :]))
+        return torch.cat([x, psi], dim=-1)
+
+    def project(self, z: torch.Tensor) -> torch.Tensor:
+        return z[..., : self.config.n_states]
+
+
+class DeepKoopmanAE(KoopmanNet):
+    """Autoencoder baseline (Lusch et al. style, with control): z = enc(x̃), x = dec(z) (de-normalised).
+
+    The encoder is shifted so that enc(x_eq) = 0, like RLDK, so LQR regulates z → 0 at x_eq.
+    """
+
+    def __init__(self, config: ModelConfig):
+        self.latent = config.n_observables
+        super().__init__(config)
+        self.encoder = mlp([config.n_states, *config.hidden, config.n_observables], config.activation)
+        self.decoder = mlp([config.n_observables, *reversed(config.hidden), config.n_states], config.activation)
+
+    @property
+    def n_lifted(self) -> int:
+        return self.latent
+
+    def lift(self, x: torch.Tensor) -> torch.Tensor:
+        return self.encoder(self.normalise(x)) - self.encoder(self.normalise(self.x_eq[None, :]))
+
+    def project(self, z: torch.Tensor) -> torch.Tensor:
+        return self.decoder(z) * self.norm_std + self.norm_mean
+
+
+def build_model(config: ModelConfig) -> KoopmanNet:
+    """An RLDK or autoencoder model from its config."""
+    if config.kind == "rldk":
+        return RLDK(config)
+    if config.kind == "autoencoder":
+        return DeepKoopmanAE(config)
+    raise ValueError(f"kind: expected 'rldk' or 'autoencoder', got {config.kind!r}")

@@ -1,0 +1,230 @@
+"""Training loop for RLDK and the autoencoder baseline.
+
+Each batch: sample `batch_size` windows (x_k … x_{k+H}, u_k … u_{k+H−1}) from the training
+trajectories; lift every state; fit [K B] on the window's one-step pairs by differentiable least
+squares (`fit_koopman`); roll the model out H steps from x_k with per-step correction using the true
+input at every step; the loss is the weighted mean squared state error against x_{k+1..k+H}
+(normalised per state), plus optional terms:
+
+- ``linearity_weight``: one-step lifted error ||K Φ(x_k) + B u_k − Φ(x_{k+1})||²;
+- ``reconstruction_weight`` (autoencoder): ||dec(enc(x)) − x||²;
+- ``stability_weight``: Σ relu(|λ_i(K)| − 1)², keeping pure lifted rollouts bounded.
+
+Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
+the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
+best model (a copy) is kept. After training, K and B are refitted once on all training pairs in
+float64. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
+`TrainingDivergedError` after restoring the best model.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from ._core import DivergenceError
+from .data import Dataset
+from .lstsq import fit_koopman
+from .models import KoopmanNet
+
+
+class TrainingDivergedError(DivergenceError):
+    """The training loss became non-finite; the model holds the best weights seen before."""
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
+
+    horizon: int = 30
+    batch_size: int = 256
+    batches_per_epoch: int = 25
+    max_epochs: int = 400
+    time_budget_s: float | None = 60.0
+    lr: float = 3e-3
+    lr_final_fraction: float = 0.05
+    weight_decay: float = 0.0
+    ridge: float = 1e-9
+    horizon_decay: float = 1.0
+    linearity_weight: float = 0.0
+    reconstruction_weight: float = 1.0
+    stability_weight: float = 1.0
+    validation_trajectories: int = 400
+    refit_trajectories: int = 800
+    patience: int = 60
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = None
+    progress: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    """What `train` did: per-epoch history, the best validation RMSE and why it stopped."""
+
+    history: list[dict] = field(default_factory=list)
+    best_epoch: int = -1
+    best_validation_rmse: float = math.inf
+    stop_reason: str = ""
+    wall_time_s: float = 0.0
+    condition_number: float = math.nan
+
+
+def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
+    """Lifted one-step pairs of whole trajectories x (b, T+1, n), u (b, T, m)."""
+    n, m = x.shape[-1], u.shape[-1]
+    z = model.lift(x.reshape(-1, n)).reshape(x.shape[0], x.shape[1], -1)
+    return z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1]), z
+
+
+def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int = 1000) -> float:
+    """Refit model.K, model.B on every one-step pair of `dataset` in float64; returns cond(G).
+
+    Works on accumulated normal equations, chunk by chunk, so memory stays bounded.
+    """
+    device = model.K.device
+    p, m = model.n_lifted, dataset.u.shape[-1]
+    gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
+    rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
+    count = 0
+    with torch.no_grad():
+        for i in range(0, len(dataset), chunk):
+            x = torch.as_tensor(dataset.x[i : i + chunk], device=device)
+            u = torch.as_tensor(dataset.u[i : i + chunk], device=device)
+            z, uu, z_next, _ = _pairs(model, x, u)
+            w = torch.cat([z, uu], dim=1)
+            gram += w.T @ w
+            rhs += w.T @ z_next
+            count += w.shape[0]
+        gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
+        theta = torch.linalg.solve(gram, rhs / count)
+        eig = torch.linalg.eigvalsh(gram)
+        model.K.copy_(theta.T[:, :p])
+        model.B.copy_(theta.T[:, p:])
+    return float(eig[-1] / eig[0])
+
+
+def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
+    with torch.no_grad():
+        pred = model.rollout(x[:, 0], u, correct=True, K=K, B=B)
+        err = ((pred - x) / model.norm_std) ** 2
+        return float(torch.sqrt(err.mean()))
+
+
+def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None, on_epoch=None) -> TrainResult:
+    """Train `model` in place on `train_set`, early-stopping on `validation_set`.
+
+    The model ends with the best weights and K, B refitted on all of `train_set`.
+    `on_epoch(model, result)` is called after each epoch (checkpointing hooks in here).
+    """
+    cfg = config or TrainConfig()
+    if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
+        raise ValueError(f"horizon: expected 1 <= horizon <= n_steps = {train_set.n_steps}, got {cfg.horizon}")
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("device: CUDA was asked for but is not available")
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    device = torch.device(cfg.device)
+    model.to(device)
+    flat = train_set.x.reshape(-1, train_set.x.shape[-1])
+    model.set_normalisation(flat.mean(axis=0), flat.std(axis=0))
+
+    x_train = torch.as_tensor(train_set.x, device=device)
+    u_train = torch.as_tensor(train_set.u, device=device)
+    n_val = min(cfg.validation_trajectories, len(validation_set))
+    x_val = torch.as_tensor(validation_set.x[:n_val], device=device)
+    u_val = torch.as_tensor(validation_set.u[:n_val], device=device)
+    refit_idx = torch.as_tensor(rng.choice(len(train_set), min(cfg.refit_trajectories, len(train_set)), replace=False), device=device)
+
+    H = cfg.horizon
+    weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=torch.float64, device=device)
+    weights = weights / weights.sum()
+    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    total_batches = cfg.max_epochs * cfg.batches_per_epoch
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        optimiser, lambda i: cfg.lr_final_fraction + (1 - cfg.lr_final_fraction) * 0.5 * (1 + math.cos(math.pi * min(i / total_batches, 1.0)))
+    )
+    is_autoencoder = hasattr(model, "decoder")
+
+    result = TrainResult()
+    best_state = copy.deepcopy(model.state_dict())
+    t_start = time.perf_counter()
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.max_epochs, desc=f"train {type(model).__name__}", unit="epoch", leave=False)
+    try:
+        for epoch in range(cfg.max_epochs):
+            model.train()
+            losses = []
+            for _ in range(cfg.batches_per_epoch):
+                traj = torch.as_tensor(rng.integers(0, len(train_set), cfg.batch_size), device=device)
+                start = torch.as_tensor(rng.integers(0, train_set.n_steps - H + 1, cfg.batch_size), device=device)
+                steps = start[:, None] + torch.arange(H + 1, device=device)[None, :]
+                xw = x_train[traj[:, None], steps]
+                uw = u_train[traj[:, None], steps[:, :H]]
+                z, uu, z_next, z_all = _pairs(model, xw, uw)
+                fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
+                pred = model.rollout(xw[:, 0], uw, correct=True, K=fit.K, B=fit.B)[:, 1:]
+                per_step = (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean(dim=(0, 2))
+                loss = (weights * per_step).sum()
+                if cfg.linearity_weight:
+                    loss = loss + cfg.linearity_weight * ((model.step(z, uu, fit.K, fit.B) - z_next) ** 2).mean()
+                if is_autoencoder and cfg.reconstruction_weight:
+                    recon = model.project(z_all.reshape(-1, z_all.shape[-1]))
+                    loss = loss + cfg.reconstruction_weight * (((recon - xw.reshape(-1, xw.shape[-1])) / model.norm_std) ** 2).mean()
+                if cfg.stability_weight:
+                    radius = torch.linalg.eigvals(fit.K).abs()
+                    loss = loss + cfg.stability_weight * (torch.relu(radius - 1.0) ** 2).sum()
+                if not torch.isfinite(loss):
+                    model.load_state_dict(best_state)
+                    raise TrainingDivergedError(f"training loss became non-finite at epoch {epoch}; the model holds the best weights (epoch {result.best_epoch})")
+                optimiser.zero_grad(set_to_none=True)
+                loss.backward()
+                optimiser.step()
+                schedule.step()
+                losses.append(float(loss))
+
+            model.eval()
+            with torch.no_grad():
+                z, uu, z_next, _ = _pairs(model, x_train[refit_idx], u_train[refit_idx])
+                fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
+            val = _validation_rmse(model, x_val, u_val, fit.K, fit.B)
+            elapsed = time.perf_counter() - t_start
+            result.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "validation_rmse": val, "time_s": elapsed})
+            if val < result.best_validation_rmse:
+                result.best_validation_rmse, result.best_epoch = val, epoch
+                best_state = copy.deepcopy(model.state_dict())
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{np.mean(losses):.3e}", val_rmse=f"{val:.3e}", best=f"{result.best_validation_rmse:.3e}")
+            if on_epoch is not None:
+                on_epoch(model, result)
+            if epoch - result.best_epoch >= cfg.patience:
+                result.stop_reason = f"early stop: no validation improvement for {cfg.patience} epochs"
+                break
+            if cfg.time_budget_s is not None and elapsed >= cfg.time_budget_s:
+                result.stop_reason = f"time budget of {cfg.time_budget_s} s reached"
+                break
+        else:
+            result.stop_reason = f"max_epochs = {cfg.max_epochs} reached"
+    except KeyboardInterrupt:
+        result.stop_reason = "interrupted (Ctrl-C); kept the best model"
+    finally:
+        if bar is not None:
+            bar.close()
+    model.load_state_dict(best_state)
+    result.condition_number = refit(model, train_set, ridge=cfg.ridge)
+    result.wall_time_s = time.perf_counter() - t_start
+    return result
