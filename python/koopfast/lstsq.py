@@ -51,6 +51,10 @@ def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: f
     n = w.shape[0]
     gram = w.T @ w / n + ridge * torch.eye(w.shape[1], dtype=torch.float64, device=w.device)
     rhs = w.T @ target / n
+    if not bool(torch.isfinite(gram).all() and torch.isfinite(rhs).all()):
+        # Non-finite data: propagate NaN so the caller's loss check sees it (LAPACK would abort).
+        nan = torch.full((p, p + u.shape[1]), float("nan"), dtype=torch.float64, device=w.device)
+        return KoopmanFit(nan[:, :p], nan[:, p:], float("nan"))
     chol, info = torch.linalg.cholesky_ex(gram)
     if int(info) != 0:
         # Rank-deficient without ridge: fall back to a minimum-norm solve.

@@ -4,7 +4,7 @@ No torch here: a model file can be used (lifted, rolled out, controlled) by a pr
 imports torch. `koopfast.training` converts between these and the torch modules.
 
 A model is fully described by:
-- ``kind``: "rldk" (Φ(x) = [x; ψ(x̃) − ψ(x̃_eq)], project = first n_states entries),
+- ``kind``: "rldk" (Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], project(z) = z[:n_states] + x_eq),
   "autoencoder" (Φ(x) = enc(x̃) − enc(x̃_eq), project(z) = dec(z)·σ + μ) or "linear" (Φ(x) = x: DMDc);
 - x̃ = (x − μ)/σ with μ = ``norm_mean``, σ = ``norm_std``;
 - dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
@@ -89,14 +89,14 @@ class KoopmanModel:
         if self.kind == "linear":
             return x.copy()
         if self.kind == "rldk":
-            return np.concatenate([x, self._encode(x)], axis=1)
+            return np.concatenate([x - self.x_eq, self._encode(x)], axis=1)
         return self._encode(x)
 
     def project(self, z) -> np.ndarray:
         """The state read from lifted states z (batch, n_lifted)."""
         if self.kind == "autoencoder":
             return mlp_forward(self.decoder, self.activation, z) * self.norm_std + self.norm_mean
-        return z[:, : self.n_states].copy()
+        return z[:, : self.n_states] + self.x_eq
 
     def rollout(self, x0, u, correct: bool = True, return_lifted: bool = False):
         """Predict (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u (batch, n_steps, n_inputs).

@@ -2,6 +2,8 @@
 baseline. Both expose the same interface — `lift(x)`, `project(z)`, buffers `K`, `B` — so training,
 rollouts and evaluation treat them alike.
 
+Both vanish at the equilibrium x_eq, so an LQR regulating z → 0 does not push there.
+
 Rollout with per-step correction:  z ← K·lift(x̂) + B·u,  x̂ ← project(z).
 Pure lifted rollout:               z ← K·z + B·u,         x̂ = project(z), z₀ = lift(x₀).
 """
@@ -104,7 +106,8 @@ class KoopmanNet(nn.Module):
 
 
 class RLDK(KoopmanNet):
-    """Φ(x) = [x; ψ(x̃) − ψ(x̃_eq)], x̃ the normalised state, ψ an MLP; project(z) = z[:, :n_states]."""
+    """Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], x̃ the normalised state, ψ an MLP (the paper's Φ for
+    x_eq = 0); project(z) = z[:, :n_states] + x_eq."""
 
     def __init__(self, config: ModelConfig):
         self.n_observables = config.n_observables
@@ -117,10 +120,10 @@ class RLDK(KoopmanNet):
 
     def lift(self, x: torch.Tensor) -> torch.Tensor:
         psi = self.psi(self.normalise(x)) - self.psi(self.normalise(self.x_eq[None, :]))
-        return torch.cat([x, psi], dim=-1)
+        return torch.cat([x - self.x_eq, psi], dim=-1)
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
-        return z[..., : self.config.n_states]
+        return z[..., : self.config.n_states] + self.x_eq
 
 
 class DeepKoopmanAE(KoopmanNet):
@@ -146,10 +149,61 @@ class DeepKoopmanAE(KoopmanNet):
         return self.decoder(z) * self.norm_std + self.norm_mean
 
 
-def build_model(config: ModelConfig) -> KoopmanNet:
-    """An RLDK or autoencoder model from its config."""
-    if config.kind == "rldk":
-        return RLDK(config)
-    if config.kind == "autoencoder":
-        return DeepKoopmanAE(config)
-    raise ValueError(f"kind: expected 'rldk' or 'autoencoder', got {config.kind!r}")
+def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
+    """An RLDK or autoencoder model from its config, its weights initialised from `seed`
+    (None: from torch's global generator)."""
+    kinds = {"rldk": RLDK, "autoencoder": DeepKoopmanAE}
+    if config.kind not in kinds:
+        raise ValueError(f"kind: expected 'rldk' or 'autoencoder', got {config.kind!r}")
+    if seed is None:
+        return kinds[config.kind](config)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return kinds[config.kind](config)
+
+
+def _layers(seq: nn.Sequential) -> list[tuple]:
+    return [(m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()) for m in seq if isinstance(m, nn.Linear)]
+
+
+def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None):
+    """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model."""
+    from .model import KoopmanModel
+
+    cfg = net.config
+    is_ae = isinstance(net, DeepKoopmanAE)
+    as_np = lambda t: t.detach().cpu().numpy().copy()  # noqa: E731
+    return KoopmanModel(
+        kind="autoencoder" if is_ae else "rldk",
+        n_states=cfg.n_states, n_inputs=cfg.n_inputs, dt=float(dt),
+        K=as_np(net.K), B=as_np(net.B), x_eq=as_np(net.x_eq), norm_mean=as_np(net.norm_mean), norm_std=as_np(net.norm_std),
+        activation=cfg.activation,
+        encoder=_layers(net.encoder if is_ae else net.psi),
+        decoder=_layers(net.decoder) if is_ae else [],
+        info={"model_config": cfg.to_dict(), **(info or {})},
+    )
+
+
+def from_koopman_model(model) -> KoopmanNet:
+    """A torch module with the weights of a numpy `KoopmanModel` (RLDK or autoencoder)."""
+    if model.kind not in ("rldk", "autoencoder"):
+        raise ValueError(f"kind: only 'rldk' and 'autoencoder' models have a torch form, got {model.kind!r}")
+    enc = model.encoder
+    cfg = ModelConfig(
+        n_states=model.n_states, n_inputs=model.n_inputs, kind=model.kind,
+        hidden=[w.shape[0] for w, _ in enc[:-1]], activation=model.activation,
+        n_observables=enc[-1][0].shape[0], x_eq=model.x_eq.tolist(),
+    )
+    net = build_model(cfg)
+    parts = [(net.encoder if model.kind == "autoencoder" else net.psi, enc)]
+    if model.kind == "autoencoder":
+        parts.append((net.decoder, model.decoder))
+    with torch.no_grad():
+        for seq, layers in parts:
+            linear = [m for m in seq if isinstance(m, nn.Linear)]
+            for lin, (w, b) in zip(linear, layers):
+                lin.weight.copy_(torch.from_numpy(w))
+                lin.bias.copy_(torch.from_numpy(b))
+        for name in ("K", "B", "norm_mean", "norm_std"):
+            getattr(net, name).copy_(torch.from_numpy(getattr(model, name)))
+    return net

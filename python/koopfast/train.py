@@ -30,7 +30,7 @@ import torch
 from ._core import DivergenceError
 from .data import Dataset
 from .lstsq import fit_koopman
-from .models import KoopmanNet
+from .models import KoopmanNet, to_koopman_model
 
 
 class TrainingDivergedError(DivergenceError):
@@ -61,6 +61,7 @@ class TrainConfig:
     device: str = "cpu"
     threads: int | None = None
     progress: bool = True
+    checkpoint: str | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -110,6 +111,19 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
         model.K.copy_(theta.T[:, :p])
         model.B.copy_(theta.T[:, p:])
     return float(eig[-1] / eig[0])
+
+
+def _write_checkpoint(model: KoopmanNet, fit, dt: float, cfg: TrainConfig, result: TrainResult) -> None:
+    """The best model so far (with K, B of the validation refit) as a model file, written atomically."""
+    K, B = model.K.clone(), model.B.clone()
+    with torch.no_grad():
+        model.K.copy_(fit.K)
+        model.B.copy_(fit.B)
+    info = {"train_config": cfg.to_dict(), "checkpoint": {"epoch": result.best_epoch, "validation_rmse": result.best_validation_rmse}}
+    to_koopman_model(model, dt, info).save(cfg.checkpoint)
+    with torch.no_grad():
+        model.K.copy_(K)
+        model.B.copy_(B)
 
 
 def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
@@ -194,7 +208,7 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
                 loss.backward()
                 optimiser.step()
                 schedule.step()
-                losses.append(float(loss))
+                losses.append(float(loss.detach()))
 
             model.eval()
             with torch.no_grad():
@@ -206,6 +220,8 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
             if val < result.best_validation_rmse:
                 result.best_validation_rmse, result.best_epoch = val, epoch
                 best_state = copy.deepcopy(model.state_dict())
+                if cfg.checkpoint:
+                    _write_checkpoint(model, fit, train_set.dt, cfg, result)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{np.mean(losses):.3e}", val_rmse=f"{val:.3e}", best=f"{result.best_validation_rmse:.3e}")

@@ -1,0 +1,74 @@
+"""Prediction accuracy on fresh, noise-free test trajectories.
+
+For each model: draw `n_starts` fresh x0 ~ U(x0_low, x0_high), simulate the noise-free truth for
+`n_steps` steps (10 s for the pendulum) with u = 0 and with u ~ U(−1, 1), and predict with the
+corrected and the pure lifted rollout. ``rmse[h]`` is the RMSE over all predicted steps in (0, h]
+(so "10 s" is the trajectory RMSE over the whole 10 s), pooled over states and per state.
+Trajectories whose truth ever has |θ| > π (over the top) are reported apart from the bounded ones.
+One-step RMSE: each true state of the u-random trajectories mapped one step ahead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import KoopmanModel
+from .simulate import simulate
+
+STATE_NAMES = {"pendulum": ["theta", "theta_dot"]}
+
+
+def _rmse(err: np.ndarray, names: list[str]) -> dict:
+    out = {"pooled": float(np.sqrt(np.mean(err**2))) if err.size else float("nan")}
+    for s, name in enumerate(names):
+        out[name] = float(np.sqrt(np.mean(err[..., s] ** 2))) if err.size else float("nan")
+    return out
+
+
+def fresh_trajectories(system, n_starts=100, n_steps=1000, dt=0.01, seed=2024, x0_low=-2.0, x0_high=2.0) -> dict:
+    """Fresh starts and noise-free truths: {"x0", "u": {name: u}, "truth": {name: x}}."""
+    rng = np.random.default_rng(seed)
+    x0 = rng.uniform(x0_low, x0_high, (n_starts, system.n_states))
+    inputs = {"u=0": np.zeros((n_starts, n_steps, system.n_inputs)), "u~U(-1,1)": rng.uniform(-1, 1, (n_starts, n_steps, system.n_inputs))}
+    return {"x0": x0, "u": inputs, "truth": {k: simulate(system, x0, u, dt) for k, u in inputs.items()}}
+
+
+def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)) -> dict:
+    """Accuracy of `model` on `trajectories` (default: `fresh_trajectories(system)` at the model's dt)."""
+    tr = trajectories or fresh_trajectories(system, dt=model.dt)
+    names = STATE_NAMES.get(system.name, [f"x{s}" for s in range(system.n_states)])
+    result: dict = {"inputs": {}}
+    for label, u in tr["u"].items():
+        truth = tr["truth"][label]
+        over = np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.zeros(len(truth), bool)
+        entry = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
+        for mode, correct in (("corrected", True), ("lifted", False)):
+            pred = model.rollout(tr["x0"], u, correct=correct)
+            err = pred - truth
+            entry[mode] = {}
+            for subset, mask in (("bounded", ~over), ("over_the_top", over), ("all", np.ones_like(over))):
+                rows = {}
+                for h in horizons_s:
+                    k = int(round(h / model.dt))
+                    e = err[mask, 1 : k + 1]
+                    rows[f"{h:g}s"] = _rmse(np.where(np.isfinite(e), e, 1e6), names)
+                entry[mode][subset] = rows
+        result["inputs"][label] = entry
+    truth, u = tr["truth"]["u~U(-1,1)"], tr["u"]["u~U(-1,1)"]
+    bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.ones(len(truth), bool)
+    xk = truth[bounded, :-1].reshape(-1, system.n_states)
+    uk = u[bounded].reshape(-1, 1, system.n_inputs)
+    one = model.rollout(xk, uk, correct=True)[:, 1] - truth[bounded, 1:].reshape(-1, system.n_states)
+    result["one_step"] = _rmse(one, names)
+    return result
+
+
+def summary_rows(results: dict[str, dict], horizon: str = "10s", subset: str = "bounded") -> list[str]:
+    """Markdown table rows: model, input, corrected and lifted RMSE at `horizon`, one-step RMSE."""
+    rows = ["| model | input | corrected RMSE @ " + horizon + " | lifted RMSE @ " + horizon + " | one-step RMSE (per state) |", "|---|---|---|---|---|"]
+    for name, res in results.items():
+        one = ", ".join(f"{v:.2e}" for k, v in res["one_step"].items() if k != "pooled")
+        for label, entry in res["inputs"].items():
+            c, l = entry["corrected"][subset][horizon]["pooled"], entry["lifted"][subset][horizon]["pooled"]
+            rows.append(f"| {name} | {label} | {c:.4f} | {l:.4f} | {one} |")
+    return rows
