@@ -8,6 +8,8 @@ input at every step; the loss is the weighted mean squared state error against x
 
 - ``linearity_weight``: one-step lifted error ||K Φ(x_k) + B u_k − Φ(x_{k+1})||²;
 - ``reconstruction_weight`` (autoencoder): ||dec(enc(x)) − x||²;
+- ``lifted_weight``: the same H-step state error for the pure lifted rollout (no re-lifting), which
+  makes the lifted dynamics themselves consistent;
 - ``stability_weight``: Σ relu(|λ_i(K)| − 1)², keeping pure lifted rollouts bounded.
 
 Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
@@ -52,6 +54,7 @@ class TrainConfig:
     ridge: float = 1e-9
     horizon_decay: float = 1.0
     linearity_weight: float = 0.0
+    lifted_weight: float = 0.0
     reconstruction_weight: float = 1.0
     stability_weight: float = 1.0
     validation_trajectories: int = 400
@@ -193,6 +196,9 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
                 pred = model.rollout(xw[:, 0], uw, correct=True, K=fit.K, B=fit.B)[:, 1:]
                 per_step = (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean(dim=(0, 2))
                 loss = (weights * per_step).sum()
+                if cfg.lifted_weight:
+                    lifted = model.rollout(xw[:, 0], uw, correct=False, K=fit.K, B=fit.B)[:, 1:]
+                    loss = loss + cfg.lifted_weight * (weights * (((lifted - xw[:, 1:]) / model.norm_std) ** 2).mean(dim=(0, 2))).sum()
                 if cfg.linearity_weight:
                     loss = loss + cfg.linearity_weight * ((model.step(z, uu, fit.K, fit.B) - z_next) ** 2).mean()
                 if is_autoencoder and cfg.reconstruction_weight:

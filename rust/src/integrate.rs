@@ -234,29 +234,24 @@ fn run_block_dispatch<S: System, const N: usize, const M: usize>(
     run_block_impl::<S, N, M>(sys, job, first, out, div)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn run_block_avx512<S: System, const N: usize, const M: usize>(
-    sys: &S,
-    job: &Block,
-    first: usize,
-    out: &mut [MaybeUninit<f64>],
-    div: &mut [Option<usize>],
-) {
-    run_block_impl::<S, N, M>(sys, job, first, out, div)
+/// The same kernel compiled for a wider instruction set; called only after a CPU-feature check.
+macro_rules! kernel_with_feature {
+    ($name:ident, $feature:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        fn $name<S: System, const N: usize, const M: usize>(
+            sys: &S,
+            job: &Block,
+            first: usize,
+            out: &mut [MaybeUninit<f64>],
+            div: &mut [Option<usize>],
+        ) {
+            run_block_impl::<S, N, M>(sys, job, first, out, div)
+        }
+    };
 }
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn run_block_avx2<S: System, const N: usize, const M: usize>(
-    sys: &S,
-    job: &Block,
-    first: usize,
-    out: &mut [MaybeUninit<f64>],
-    div: &mut [Option<usize>],
-) {
-    run_block_impl::<S, N, M>(sys, job, first, out, div)
-}
+kernel_with_feature!(run_block_avx512, "avx512f");
+kernel_with_feature!(run_block_avx2, "avx2");
 
 #[inline(always)]
 fn axpy_lanes<const N: usize>(x: &[Lanes; N], a: f64, y: &[Lanes; N]) -> [Lanes; N] {
@@ -353,6 +348,58 @@ fn run_block_impl<S: System, const N: usize, const M: usize>(
 mod tests {
     use super::*;
     use crate::systems::Pendulum;
+
+    fn inputs(batch: usize, steps: usize) -> (Vec<f64>, Vec<f64>) {
+        let x0 = (0..batch * 2).map(|i| ((i as f64) * 0.37).sin() * 2.0).collect();
+        let u = (0..batch * steps).map(|i| ((i as f64) * 0.11).cos()).collect();
+        (x0, u)
+    }
+
+    #[test]
+    fn results_do_not_depend_on_thread_count() {
+        let (x0, u) = inputs(101, 30);
+        let run = |threads| {
+            let opts = SimulateOptions { process_noise_var: vec![1e-3], measurement_noise_var: vec![1e-4, 2e-4], seed: 3, threads, ..SimulateOptions::new(0.01) };
+            simulate(&Pendulum::default(), &x0, &[101, 2], &u, &[101, 30, 1], &opts).unwrap().states
+        };
+        let one = run(Some(1));
+        assert_eq!(one, run(Some(2)));
+        assert_eq!(one, run(Some(3)));
+        assert_eq!(one, run(None));
+    }
+
+    #[test]
+    fn bad_arguments_are_named() {
+        let p = Pendulum::default();
+        let (x0, u) = inputs(3, 4);
+        let opts = SimulateOptions::new(0.01);
+        let err = simulate(&p, &x0, &[2, 3], &u, &[3, 4, 1], &opts).unwrap_err();
+        assert!(matches!(err, Error::Shape { what: "x0", .. }), "{err}");
+        let err = simulate(&p, &x0, &[3, 2], &u, &[3, 2, 2], &opts).unwrap_err();
+        assert!(matches!(err, Error::Shape { what: "u", .. }), "{err}");
+        let err = simulate(&p, &x0, &[3, 2], &u, &[3, 4, 1], &SimulateOptions::new(-1.0)).unwrap_err();
+        assert!(err.to_string().starts_with("dt:"), "{err}");
+        let mut bad = x0.clone();
+        bad[3] = f64::NAN;
+        let err = simulate(&p, &bad, &[3, 2], &u, &[3, 4, 1], &opts).unwrap_err();
+        assert!(matches!(err, Error::NonFinite { what: "x0", ref index, .. } if index == &vec![1, 1]), "{err}");
+        let err = simulate(&p, &x0, &[3, 2], &u, &[3, 4, 1], &SimulateOptions { threads: Some(0), ..opts.clone() }).unwrap_err();
+        assert!(err.to_string().starts_with("threads:"), "{err}");
+    }
+
+    #[test]
+    fn a_diverging_trajectory_is_isolated() {
+        use crate::systems::Duffing;
+        let d = Duffing::new(1.0, -1.0, 0.0).unwrap();
+        let x0 = [0.1, 0.0, 50.0, 0.0, -0.2, 0.1];
+        let u = vec![0.0; 3 * 400];
+        let out = simulate(&d, &x0, &[3, 2], &u, &[3, 400, 1], &SimulateOptions::new(0.05)).unwrap();
+        assert_eq!(out.diverged_step[0], None);
+        assert_eq!(out.diverged_step[2], None);
+        let step = out.diverged_step[1].unwrap();
+        assert!(out.states[401 * 2 + step * 2..802 * 2].iter().all(|v| v.is_nan()));
+        assert!(out.states[..401 * 2].iter().all(|v| v.is_finite()));
+    }
 
     #[test]
     fn rk4_step_matches_the_batch_kernel() {

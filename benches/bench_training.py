@@ -1,0 +1,78 @@
+"""Train RLDK and the autoencoder baseline on the paper's noisy pendulum dataset with equal time
+budgets, fit DMDc, and report the accuracy targets of the training issue on 100 fresh noise-free
+test starts. Prints a markdown table; writes the model files into --out.
+
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import koopfast
+from koopfast.baselines import fit_dmdc
+from koopfast.evaluate import evaluate, fresh_trajectories
+from koopfast.models import ModelConfig, build_model, to_koopman_model
+from koopfast.train import TrainConfig, train
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--budget", type=float, default=60.0, help="training seconds per model")
+    parser.add_argument("--out", default="runs/training")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+
+    system = koopfast.Pendulum()
+    data = koopfast.generate_dataset(system)
+    split = data.split(seed=0)
+    print(f"dataset: {data.n_trajectories} trajectories, train/validation/test {len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mb():.0f} MB")
+    test = fresh_trajectories(system, n_starts=100, n_steps=1000, seed=2024)
+
+    models, rows = {}, {}
+    t0 = time.perf_counter()
+    models["DMDc"] = fit_dmdc(split.train)
+    rows["DMDc"] = {"train_s": time.perf_counter() - t0}
+    for name, cfg in {"RLDK": ModelConfig(), "autoencoder": ModelConfig(kind="autoencoder")}.items():
+        net = build_model(cfg, seed=0)
+        result = train(net, split.train, split.validation, TrainConfig(time_budget_s=args.budget))
+        model = to_koopman_model(net, data.dt, {"train_config": TrainConfig(time_budget_s=args.budget).to_dict()})
+        model.save(out / f"{name.lower()}.npz")
+        models[name] = model
+        rows[name] = {"train_s": result.wall_time_s, "epochs": len(result.history), "stop": result.stop_reason, "cond": result.condition_number, "peak_rss_mb": peak_rss_mb()}
+        print(f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mb():.0f} MB")
+
+    results = {name: evaluate(m, system, test) for name, m in models.items()}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "evaluation.json").write_text(json.dumps({"results": results, "training": rows}, indent=1))
+    first = next(iter(results.values()))["inputs"]
+    counts = {k: (v["n_bounded"], v["n_over_the_top"]) for k, v in first.items()}
+    print(f"\n100 fresh starts x0 ~ U(-2, 2)^2, noise-free truth, 10 s; RMSE over the bounded trajectories (bounded/over-the-top: {counts})\n")
+    print("| model | train time | 10 s corrected, u = 0 | 10 s corrected, u random | 10 s lifted, u = 0 | 10 s lifted, u random | 2 s corrected, u = 0 | one-step θ / θ̇ RMSE | max abs eig K |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, res in results.items():
+        get = lambda mode, inp, h="10s": res["inputs"][inp][mode]["bounded"][h]["pooled"]  # noqa: E731
+        eig = np.abs(np.linalg.eigvals(models[name].K)).max()
+        one = res["one_step"]
+        print(
+            f"| {name} | {rows[name]['train_s']:.1f} s | {get('corrected', 'u=0'):.4f} | {get('corrected', 'u~U(-1,1)'):.4f} | "
+            f"{get('lifted', 'u=0'):.4g} | {get('lifted', 'u~U(-1,1)'):.4g} | {get('corrected', 'u=0', '2s'):.4f} | "
+            f"{one['theta']:.2e} / {one['theta_dot']:.2e} | {eig:.4f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
