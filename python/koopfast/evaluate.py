@@ -61,14 +61,3 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
     one = model.rollout(xk, uk, correct=True)[:, 1] - truth[bounded, 1:].reshape(-1, system.n_states)
     result["one_step"] = _rmse(one, names)
     return result
-
-
-def summary_rows(results: dict[str, dict], horizon: str = "10s", subset: str = "bounded") -> list[str]:
-    """Markdown table rows: model, input, corrected and lifted RMSE at `horizon`, one-step RMSE."""
-    rows = ["| model | input | corrected RMSE @ " + horizon + " | lifted RMSE @ " + horizon + " | one-step RMSE (per state) |", "|---|---|---|---|---|"]
-    for name, res in results.items():
-        one = ", ".join(f"{v:.2e}" for k, v in res["one_step"].items() if k != "pooled")
-        for label, entry in res["inputs"].items():
-            c, l = entry["corrected"][subset][horizon]["pooled"], entry["lifted"][subset][horizon]["pooled"]
-            rows.append(f"| {name} | {label} | {c:.4f} | {l:.4f} | {one} |")
-    return rows

@@ -193,8 +193,7 @@ def _check_shapes(model: KoopmanModel, meta: dict) -> None:
         for i, ((w, b), spec) in enumerate(zip(getattr(model, part), meta["layers"].get(part, []))):
             if list(w.shape) != spec["shape"] or b.shape != (w.shape[0],) or w.dtype != np.float64:
                 raise ValueError(f"{part}.{i}: weight {w.shape}, bias {b.shape}, expected {spec['shape']}")
-    widths_in = {"rldk": n, "autoencoder": n}
-    if model.kind in widths_in:
+    if model.kind in ("rldk", "autoencoder"):
         enc = model.encoder
         if not enc or enc[0][0].shape[1] != n or any(enc[i + 1][0].shape[1] != enc[i][0].shape[0] for i in range(len(enc) - 1)):
             raise ValueError("encoder layer sizes do not chain")
