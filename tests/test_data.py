@@ -1,16 +1,14 @@
 """Datasets: the paper's protocol, splits, regeneration, and the file format."""
 
 import json
-import os
 import subprocess
 import sys
-import zipfile
 
 import numpy as np
 import pytest
 
 import koopfast
-from koopfast import Dataset, FileFormatError, InvalidInputError, Pendulum, VanDerPol, generate_dataset, load_dataset
+from koopfast import FileFormatError, InvalidInputError, Pendulum, VanDerPol, generate_dataset, load_dataset
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from koopfast import FileFormatError, generate_dataset
 from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.lstsq import fit_koopman
-from koopfast.model import KoopmanModel, load
+from koopfast.model import load
 from koopfast.models import ModelConfig, build_model, from_koopman_model, to_koopman_model
 from koopfast.train import TrainConfig, TrainingDivergedError, refit, train
 

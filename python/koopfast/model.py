@@ -168,7 +168,7 @@ def load(path) -> KoopmanModel:
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, json.JSONDecodeError) as exc:
         raise FileFormatError(f"{path}: unreadable or corrupt model file ({exc})") from None
     try:
-        kind, n, m, p = meta["kind"], int(meta["n_states"]), int(meta["n_inputs"]), int(meta["n_lifted"])
+        kind, n, m = meta["kind"], int(meta["n_states"]), int(meta["n_inputs"])
         if kind not in KINDS or meta["activation"] not in ACTIVATIONS:
             raise ValueError(f"unknown kind {kind!r} or activation {meta['activation']!r}")
         parts = {part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])] for part in ("encoder", "decoder")}

@@ -90,6 +90,7 @@ pub fn check_shape(what: &'static str, shape: &[usize], expected: &[Option<usize
 }
 
 /// Returns an error naming the first non-finite element of a C-ordered array of `shape`.
+#[allow(clippy::eq_op)] // `v - v` is the finiteness test, on purpose
 pub fn check_finite(what: &'static str, data: &[f64], shape: &[usize]) -> Result<()> {
     // v - v is 0 for finite v and NaN otherwise: a branch-free, vectorisable scan for the common case.
     if data.iter().fold(0.0, |acc, v| acc + (v - v)) == 0.0 {
