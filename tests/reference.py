@@ -40,3 +40,76 @@ def rk4(f, x0, u, dt):
         k4 = f(xk + dt * k3, uk)
         x[:, k + 1] = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
+
+
+# --- Koopman models, written from the model-file format in the README -------------------------
+def _act(name, x):
+    if name == "tanh":
+        return np.tanh(x)
+    if name == "relu":
+        return np.maximum(x, 0.0)
+    if name == "elu":
+        return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
+    if name == "selu":
+        return 1.0507009873554805 * np.where(x > 0, x, 1.6732632423543772 * np.expm1(np.minimum(x, 0.0)))
+    return x
+
+
+def _mlp(layers, activation, x):
+    for i, (w, b) in enumerate(layers):
+        x = x @ w.T + b
+        if i < len(layers) - 1:
+            x = _act(activation, x)
+    return x
+
+
+def lift(model, x):
+    if model.kind == "linear":
+        return x.copy()
+    enc = lambda v: _mlp(model.encoder, model.activation, (v - model.norm_mean) / model.norm_std)  # noqa: E731
+    psi = enc(x) - enc(model.x_eq[None, :])
+    return np.concatenate([x - model.x_eq, psi], axis=1) if model.kind == "rldk" else psi
+
+
+def project(model, z):
+    if model.kind == "autoencoder":
+        return _mlp(model.decoder, model.activation, z) * model.norm_std + model.norm_mean
+    return z[:, : model.n_states] + model.x_eq
+
+
+def koopman_rollout(model, x0, u, correct=True):
+    """Plain numpy loop: states (batch, n_steps + 1, n) and propagated lifted states."""
+    xs, zs = [x0], []
+    z = lift(model, x0)
+    zs.append(z)
+    for k in range(u.shape[1]):
+        z = z @ model.K.T + u[:, k] @ model.B.T
+        zs.append(z)
+        xs.append(project(model, z))
+        if correct:
+            z = lift(model, xs[-1])
+    return np.stack(xs, 1), np.stack(zs, 1)
+
+
+def closed_loop(model, gain, x0, n_steps, f=None, dt=None, x_ref=None, u_ref=None, u_max=np.inf, correct=False):
+    """u = clip(u_ref − G (Φ(x) − Φ(x_ref))): on the true plant `f` (numpy RK4) or, if f is None, on
+    the model (pure lifted unless `correct`). Returns states and inputs."""
+    n, m = model.n_states, model.n_inputs
+    x_ref = np.zeros(n) if x_ref is None else np.asarray(x_ref, float)
+    u_ref = np.zeros(m) if u_ref is None else np.asarray(u_ref, float)
+    z_ref = lift(model, x_ref[None, :])[0]
+    x, z = x0.copy(), lift(model, x0)
+    xs, us = [x0], []
+    for _ in range(n_steps):
+        zf = lift(model, x) if f is not None else z
+        u = np.clip(u_ref - (zf - z_ref) @ gain.T, -u_max, u_max)
+        us.append(u)
+        if f is not None:
+            x = rk4(f, x, u[:, None, :], dt)[:, 1]
+        else:
+            z = z @ model.K.T + u @ model.B.T
+            x = project(model, z)
+            if correct:
+                z = lift(model, x)
+        xs.append(x)
+    return np.stack(xs, 1), np.stack(us, 1)

@@ -19,9 +19,18 @@ from ._core import (
 from .simulate import NonFiniteWarning, simulate
 from .systems import make_system
 from .data import Dataset, DatasetSplit, FileFormatError, generate_dataset, load_dataset
+from .model import KoopmanModel, load
+from .control import ClosedLoopResult, ControlDesignError, LQRController, closed_loop, design_lqr
 
 __all__ = [
     "CartPole",
+    "ClosedLoopResult",
+    "ControlDesignError",
+    "KoopmanModel",
+    "LQRController",
+    "closed_loop",
+    "design_lqr",
+    "load",
     "Dataset",
     "DatasetSplit",
     "DivergenceError",

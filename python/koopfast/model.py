@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from ._core import InvalidInputError
+from . import __version__, _core
 from ._io import atomic_write
-from ._validate import as_float_array
+from ._validate import as_float_array, as_threads
+from .simulate import check_on_diverge, report_divergence
 from .data import FileFormatError
 
 FORMAT = "koopfast.model"
@@ -98,32 +98,34 @@ class KoopmanModel:
             return mlp_forward(self.decoder, self.activation, z) * self.norm_std + self.norm_mean
         return z[:, : self.n_states] + self.x_eq
 
-    def rollout(self, x0, u, correct: bool = True, return_lifted: bool = False):
+    def native(self) -> _core.NativeModel:
+        """This model in the Rust engine (weights copied; cheap next to any rollout)."""
+        c = np.ascontiguousarray
+        layers = lambda part: [(c(w, dtype=np.float64), c(b, dtype=np.float64)) for w, b in part]  # noqa: E731
+        return _core.NativeModel(
+            self.kind, c(self.K, dtype=np.float64), c(self.B, dtype=np.float64), np.ravel(self.x_eq).tolist(),
+            np.ravel(self.norm_mean).tolist(), np.ravel(self.norm_std).tolist(), self.activation,
+            layers(self.encoder), layers(self.decoder),
+        )
+
+    def rollout(self, x0, u, correct: bool = True, return_lifted: bool = False, *, threads: int | None = None,
+                on_diverge: str = "warn", return_diverged: bool = False):
         """Predict (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u (batch, n_steps, n_inputs).
 
         ``correct=True``: per-step correction, z ← K·Φ(x̂) + B·u, x̂ ← project(z) (re-lift every step);
         ``correct=False``: pure lifted propagation z ← K z + B u from z₀ = Φ(x₀).
+        Runs in the Rust core (GIL released, `threads` cores). ``return_lifted`` also returns the
+        propagated lifted states (batch, n_steps + 1, n_lifted); ``on_diverge`` and
+        ``return_diverged`` as in `koopfast.simulate` (a diverged trajectory is NaN from that step on).
         """
-        x0 = as_float_array("x0", x0, ndim=2)
-        u = as_float_array("u", u, ndim=3)
-        if x0.shape[1] != self.n_states or u.shape[0] != x0.shape[0] or u.shape[2] != self.n_inputs:
-            raise InvalidInputError(f"x0/u: expected (batch, {self.n_states}) and (batch, n_steps, {self.n_inputs}), got {x0.shape} and {u.shape}")
-        batch, n_steps, _ = u.shape
-        xs = np.empty((batch, n_steps + 1, self.n_states))
-        zs = np.empty((batch, n_steps + 1, self.n_lifted)) if return_lifted else None
-        xs[:, 0] = x0
-        z = self.lift(x0)
-        if zs is not None:
-            zs[:, 0] = z
-        with np.errstate(over="ignore", invalid="ignore"):
-            for k in range(n_steps):
-                z = z @ self.K.T + u[:, k] @ self.B.T
-                if zs is not None:
-                    zs[:, k + 1] = z
-                xs[:, k + 1] = self.project(z)
-                if correct:
-                    z = self.lift(xs[:, k + 1])
-        return (xs, zs) if return_lifted else xs
+        check_on_diverge(on_diverge)
+        x, z, diverged = self.native().rollout(
+            as_float_array("x0", x0), as_float_array("u", u), bool(correct), bool(return_lifted), as_threads(threads)
+        )
+        report_divergence(diverged, on_diverge)
+        out = (x, z) if return_lifted else (x,)
+        out = out + (diverged,) if return_diverged else out
+        return out if len(out) > 1 else x
 
     # --- files -------------------------------------------------------------------------------
     def save(self, path) -> Path:

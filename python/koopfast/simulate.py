@@ -18,6 +18,23 @@ class NonFiniteWarning(RuntimeWarning):
 _ON_DIVERGE = ("warn", "raise", "ignore")
 
 
+def check_on_diverge(on_diverge: str) -> None:
+    if on_diverge not in _ON_DIVERGE:
+        raise InvalidInputError(f"on_diverge: expected one of {_ON_DIVERGE}, got {on_diverge!r}")
+
+
+def report_divergence(diverged: np.ndarray, on_diverge: str, stacklevel: int = 3) -> None:
+    """Warn or raise, per `on_diverge`, about trajectories with a divergence step (>= 0)."""
+    bad = np.flatnonzero(diverged >= 0)
+    if bad.size and on_diverge != "ignore":
+        shown = ", ".join(f"{i} (step {diverged[i]})" for i in bad[:5])
+        more = f" and {bad.size - 5} more" if bad.size > 5 else ""
+        message = f"{bad.size} of {len(diverged)} trajectories became non-finite: {shown}{more}"
+        if on_diverge == "raise":
+            raise DivergenceError(message)
+        warnings.warn(message, NonFiniteWarning, stacklevel=stacklevel)
+
+
 def simulate(
     system,
     x0,
@@ -81,8 +98,7 @@ def simulate(
     >>> x.shape
     (1, 101, 2)
     """
-    if on_diverge not in _ON_DIVERGE:
-        raise InvalidInputError(f"on_diverge: expected one of {_ON_DIVERGE}, got {on_diverge!r}")
+    check_on_diverge(on_diverge)
     if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
         raise InvalidInputError(f"dt: expected a number, got {type(dt).__name__}")
     x, diverged = _core.simulate(
@@ -95,12 +111,5 @@ def simulate(
         as_seed("seed", seed),
         as_threads(threads),
     )
-    bad = np.flatnonzero(diverged >= 0)
-    if bad.size and on_diverge != "ignore":
-        shown = ", ".join(f"{i} (step {diverged[i]})" for i in bad[:5])
-        more = f" and {bad.size - 5} more" if bad.size > 5 else ""
-        message = f"{bad.size} of {len(diverged)} trajectories became non-finite: {shown}{more}"
-        if on_diverge == "raise":
-            raise DivergenceError(message)
-        warnings.warn(message, NonFiniteWarning, stacklevel=2)
+    report_divergence(diverged, on_diverge, stacklevel=3)
     return (x, diverged) if return_diverged else x

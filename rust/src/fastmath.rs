@@ -4,7 +4,10 @@
 //! Cody–Waite constant and evaluates an odd Taylor polynomial to degree 23 on [−π/2, π/2]
 //! (truncation < 2e-18), so it agrees with libm to a few ulp. Arguments beyond ±1e6 (where the
 //! reduction would lose digits) and non-finite ones fall back to libm, lane by lane, so a value never
-//! depends on which other values share its vector.
+//! depends on which other values share its vector. [`tanh`] and [`expm1_nonpositive`] (the MLP
+//! activations) share one exp kernel; torch's tanh is ~1.3 ns, libm's ~9 ns, this one vectorises.
+// Constants carry their full decimal expansions.
+#![allow(clippy::excessive_precision)]
 
 /// Width of the lock-step blocks used by the simulation kernels: 32 trajectories are four AVX-512
 /// (eight AVX2) vectors per state, enough independent work to hide the sine's latency chain.
@@ -100,9 +103,97 @@ pub fn sin_lanes(x: &Lanes) -> Lanes {
     out
 }
 
+const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1; // ln 2's first 32 bits: k·LN2_HI is exact for |k| < 2^20
+const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+/// Beyond this |x| tanh(x) rounds to ±1 and expm1 to −1 (for x < 0).
+const SATURATION: f64 = 40.0;
+
+const E2: f64 = inv_factorial(2);
+const E3: f64 = inv_factorial(3);
+const E4: f64 = inv_factorial(4);
+const E5: f64 = inv_factorial(5);
+const E6: f64 = inv_factorial(6);
+const E7: f64 = inv_factorial(7);
+const E8: f64 = inv_factorial(8);
+const E9: f64 = inv_factorial(9);
+const E10: f64 = inv_factorial(10);
+const E11: f64 = inv_factorial(11);
+const E12: f64 = inv_factorial(12);
+const E13: f64 = inv_factorial(13);
+
+/// eˣ − 1 for |x| ≤ 40 (NaN stays NaN), a few ulp from libm; branch-free.
+///
+/// x = k·ln2 + r with |r| ≤ ln2/2, eʳ − 1 by its Taylor series to degree 13 (truncation < 5e-18),
+/// then eˣ − 1 = 2ᵏ(eʳ − 1) + (2ᵏ − 1), exact in the last step for k = 0 so small x keep full
+/// relative precision.
+#[inline(always)]
+fn expm1_bounded(x: f64) -> f64 {
+    let t = x * std::f64::consts::LOG2_E + MAGIC_ROUND;
+    let k = t - MAGIC_ROUND;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let p = E12 + r * E13;
+    let p = E11 + r * p;
+    let p = E10 + r * p;
+    let p = E9 + r * p;
+    let p = E8 + r * p;
+    let p = E7 + r * p;
+    let p = E6 + r * p;
+    let p = E5 + r * p;
+    let p = E4 + r * p;
+    let p = E3 + r * p;
+    let p = E2 + r * p;
+    let em1 = r + r * r * p;
+    // t's low mantissa bits hold k; 2^k is built from the exponent field.
+    let ki = t.to_bits().wrapping_sub(MAGIC_ROUND.to_bits()) as i64;
+    let scale = f64::from_bits((ki.wrapping_add(1023) as u64) << 52);
+    scale * em1 + (scale - 1.0)
+}
+
+/// tanh(x), within a few ulp of libm for every finite x, NaN for NaN; vectorisable.
+#[inline(always)]
+pub fn tanh(x: f64) -> f64 {
+    let a2 = 2.0 * x.abs();
+    // Written so that NaN passes through (a comparison with NaN is false).
+    let a2 = if a2 > SATURATION { SATURATION } else { a2 };
+    let e = expm1_bounded(a2);
+    (e / (e + 2.0)).copysign(x)
+}
+
+/// eˣ − 1 for x ≤ 0 (the negative branch of ELU/SELU); x < −40 gives −1 to double precision.
+#[inline(always)]
+pub fn expm1_nonpositive(x: f64) -> f64 {
+    let x = x.clamp(-SATURATION, 0.0); // NaN stays NaN
+    expm1_bounded(x)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tanh_and_expm1_match_libm() {
+        let (mut worst_tanh, mut worst_expm1): (f64, f64) = (0.0, 0.0);
+        let n = 400_000;
+        for i in 0..=n {
+            let x = -25.0 + 50.0 * (i as f64) / (n as f64);
+            let want = x.tanh();
+            worst_tanh = worst_tanh.max((tanh(x) - want).abs() / want.abs().max(f64::MIN_POSITIVE));
+            if x <= 0.0 {
+                let want = x.exp_m1();
+                worst_expm1 = worst_expm1.max((expm1_nonpositive(x) - want).abs() / want.abs().max(f64::MIN_POSITIVE));
+            }
+        }
+        assert!(worst_tanh < 1e-15, "tanh worst relative error {worst_tanh}");
+        assert!(worst_expm1 < 1e-15, "expm1 worst relative error {worst_expm1}");
+        for x in [1e-300, -1e-310, 1e-8, 0.3, 19.0, 30.0, 1e300, f64::INFINITY, f64::NEG_INFINITY] {
+            let rel = (tanh(x) - x.tanh()).abs() / x.tanh().abs();
+            assert!(rel < 1e-15, "tanh({x}) = {} vs {}", tanh(x), x.tanh());
+        }
+        assert!(tanh(f64::NAN).is_nan() && expm1_nonpositive(f64::NAN).is_nan());
+        assert_eq!(tanh(-0.0).to_bits(), (-0.0f64).to_bits());
+        assert_eq!(expm1_nonpositive(-1e3), -1.0);
+        assert_eq!(expm1_nonpositive(f64::NEG_INFINITY), -1.0);
+    }
 
     #[test]
     fn sin_matches_libm_to_a_few_ulp() {

@@ -87,7 +87,7 @@ pub struct Trajectories {
     pub n_states: usize,
 }
 
-fn noise_std(what: &str, var: &[f64], n_states: usize) -> Result<Vec<f64>> {
+pub(crate) fn noise_std(what: &str, var: &[f64], n_states: usize) -> Result<Vec<f64>> {
     let std: Vec<f64> = match var.len() {
         0 => return Ok(vec![]),
         1 => vec![var[0]; n_states],

@@ -1,7 +1,9 @@
 //! # koopfast core
 //!
 //! The fast half of koopfast: batched simulation of controlled nonlinear systems (classical RK4
-//! with a zero-order-hold input, process and measurement noise). The Python package
+//! with a zero-order-hold input, process and measurement noise), learned lifted linear models with
+//! their MLP liftings, rollouts with and without per-step correction, and closed loops under
+//! lifted-state feedback on the model or on the true plant. The Python package
 //! (`koopfast`, built by maturin with the `python` feature) wraps it; without that feature this is a
 //! pure Rust crate, so `cargo test` and `cargo bench` need no Python.
 //!
@@ -14,11 +16,16 @@
 //! Each trajectory is computed by one task with its own random streams keyed by
 //! (seed, trajectory), so results are bit-identical for any thread count.
 #![deny(missing_docs)]
+// Lane-wise kernels index several arrays by the same lane/state counter, and `!(a < b)` is used on
+// purpose so that NaN takes the failing branch.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod error;
 pub mod fastmath;
 pub mod integrate;
+pub mod koopman;
 pub mod parallel;
+pub mod rollout;
 pub mod systems;
 
 #[cfg(feature = "python")]
@@ -26,4 +33,6 @@ mod python;
 
 pub use error::{Error, Result};
 pub use integrate::{rk4_step, simulate, SimulateOptions, Trajectories};
+pub use koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
+pub use rollout::{closed_loop_model, closed_loop_plant, rollout, Feedback, PlantOptions, Rollout, RolloutOptions};
 pub use systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};

@@ -13,6 +13,8 @@ use pyo3::types::{PyDict, PyTuple};
 
 use crate::error::Error;
 use crate::integrate::{simulate as simulate_core, SimulateOptions};
+use crate::koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
+use crate::rollout::{self, Feedback, PlantOptions, Rollout, RolloutOptions, Scoring};
 use crate::systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};
 use crate::with_system;
 
@@ -126,7 +128,7 @@ fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
 /// Batched RK4 simulation; see `koopfast.simulate` for the documented wrapper.
 #[pyfunction]
 #[pyo3(signature = (system, x0, u, dt, process_noise_var, measurement_noise_var, seed, threads))]
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn simulate<'py>(
     py: Python<'py>,
     system: &Bound<'py, PyAny>,
@@ -150,6 +152,210 @@ fn simulate<'py>(
     Ok((into_array(py, result.states, &shape)?, diverged.into_pyarray(py)))
 }
 
+
+fn dense_layers(what: &'static str, layers: Vec<(PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>) -> PyResult<Vec<Dense>> {
+    layers
+        .iter()
+        .map(|(w, b)| {
+            let (w, w_shape) = view(what, w)?;
+            let (b, b_shape) = view(what, b)?;
+            if b_shape.len() != 1 {
+                return Err(InvalidInputError::new_err(format!("{what}: a bias must be 1-D, got shape {b_shape:?}")));
+            }
+            Dense::new(what, w, &w_shape, b).map_err(to_py_err)
+        })
+        .collect()
+}
+
+type Layers<'py> = Vec<(PyReadonlyArrayDyn<'py, f64>, PyReadonlyArrayDyn<'py, f64>)>;
+
+/// A learned Koopman model in the native engine; built by `koopfast.KoopmanModel`.
+#[pyclass(name = "NativeModel", module = "koopfast._core", frozen)]
+pub struct PyNativeModel(KoopmanModel);
+
+fn optional_array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
+    if data.is_empty() && shape.iter().product::<usize>() != 0 {
+        Ok(None)
+    } else {
+        into_array(py, data, shape).map(Some)
+    }
+}
+
+fn diverged_array<'py>(py: Python<'py>, result: &Rollout) -> Bound<'py, PyArray1<i64>> {
+    let d: Vec<i64> = result.diverged_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+    d.into_pyarray(py)
+}
+
+/// (states, lifted or None, inputs, diverged, cost, settled step or −1).
+type ClosedLoopOut<'py> = (
+    Bound<'py, PyArrayDyn<f64>>,
+    Option<Bound<'py, PyArrayDyn<f64>>>,
+    Bound<'py, PyArrayDyn<f64>>,
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<i64>>,
+);
+
+/// The arguments shared by both closed loops: the feedback law and how the result is scored.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+struct LoopSpec<'py> {
+    gain: PyReadonlyArrayDyn<'py, f64>,
+    x_ref: Vec<f64>,
+    u_ref: Vec<f64>,
+    u_min: Option<Vec<f64>>,
+    u_max: Option<Vec<f64>>,
+    state_weight: Vec<f64>,
+    input_weight: Vec<f64>,
+    settle_tol: f64,
+}
+
+impl PyNativeModel {
+    fn feedback(&self, spec: &LoopSpec<'_>) -> PyResult<(Feedback, Scoring)> {
+        let (gain, gain_shape) = view("gain", &spec.gain)?;
+        let feedback = Feedback::new(&self.0, gain, &gain_shape, &spec.x_ref, &spec.u_ref, spec.u_min.as_deref(), spec.u_max.as_deref())
+            .map_err(to_py_err)?;
+        let scoring = Scoring {
+            state_weight: spec.state_weight.clone(),
+            input_weight: spec.input_weight.clone(),
+            x_ref: spec.x_ref.clone(),
+            u_ref: spec.u_ref.clone(),
+            settle_tol: spec.settle_tol,
+        };
+        Ok((feedback, scoring))
+    }
+
+    fn closed_loop_out<'py>(&self, py: Python<'py>, result: Rollout, scores: rollout::Scores, return_lifted: bool) -> PyResult<ClosedLoopOut<'py>> {
+        let (b, k, m) = (result.batch, result.n_steps, self.0.n_inputs());
+        let diverged = diverged_array(py, &result);
+        let states = into_array(py, result.states, &[b, k + 1, self.0.n_states()])?;
+        let lifted = optional_array(py, result.lifted, &[b, k + 1, self.0.n_lifted()])?.filter(|_| return_lifted);
+        let inputs = into_array(py, result.inputs, &[b, k, m])?;
+        let settled: Vec<i64> = scores.settled_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+        Ok((states, lifted, inputs, diverged, scores.cost.into_pyarray(py), settled.into_pyarray(py)))
+    }
+}
+
+#[pymethods]
+impl PyNativeModel {
+    #[new]
+    #[pyo3(signature = (kind, k, b, x_eq, norm_mean, norm_std, activation, encoder, decoder))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        kind: &str,
+        k: PyReadonlyArrayDyn<'_, f64>,
+        b: PyReadonlyArrayDyn<'_, f64>,
+        x_eq: Vec<f64>,
+        norm_mean: Vec<f64>,
+        norm_std: Vec<f64>,
+        activation: &str,
+        encoder: Layers<'_>,
+        decoder: Layers<'_>,
+    ) -> PyResult<Self> {
+        let activation = Activation::parse(activation).map_err(to_py_err)?;
+        let lifting = match kind {
+            "linear" => Lifting::Linear,
+            "rldk" => Lifting::Rldk { psi: Mlp::new("encoder", dense_layers("encoder", encoder)?, activation).map_err(to_py_err)? },
+            "autoencoder" => Lifting::Autoencoder {
+                encoder: Mlp::new("encoder", dense_layers("encoder", encoder)?, activation).map_err(to_py_err)?,
+                decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation).map_err(to_py_err)?,
+            },
+            other => return Err(InvalidInputError::new_err(format!("kind: expected 'rldk', 'autoencoder' or 'linear', got {other:?}"))),
+        };
+        let (k, k_shape) = view("K", &k)?;
+        let (b, b_shape) = view("B", &b)?;
+        KoopmanModel::new(lifting, k, &k_shape, b, &b_shape, &x_eq, &norm_mean, &norm_std).map(Self).map_err(to_py_err)
+    }
+
+    /// Open-loop rollout; returns (states, lifted or None, diverged step or −1).
+    #[pyo3(signature = (x0, u, correct, return_lifted, threads))]
+    #[allow(clippy::type_complexity)]
+    fn rollout<'py>(
+        &self,
+        py: Python<'py>,
+        x0: PyReadonlyArrayDyn<'py, f64>,
+        u: PyReadonlyArrayDyn<'py, f64>,
+        correct: bool,
+        return_lifted: bool,
+        threads: Option<usize>,
+    ) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Option<Bound<'py, PyArrayDyn<f64>>>, Bound<'py, PyArray1<i64>>)> {
+        let (x0, x0_shape) = view("x0", &x0)?;
+        let (u, u_shape) = view("u", &u)?;
+        let opts = RolloutOptions { correct, return_lifted, threads };
+        let result = py.detach(|| rollout::rollout(&self.0, x0, &x0_shape, u, &u_shape, &opts)).map_err(to_py_err)?;
+        let (b, k) = (result.batch, result.n_steps);
+        let diverged = diverged_array(py, &result);
+        let states = into_array(py, result.states, &[b, k + 1, self.0.n_states()])?;
+        let lifted = optional_array(py, result.lifted, &[b, k + 1, self.0.n_lifted()])?;
+        Ok((states, lifted.filter(|_| return_lifted), diverged))
+    }
+
+    /// Feedback loop on the model; `spec` is a dict with gain, x_ref, u_ref, u_min, u_max,
+    /// state_weight, input_weight, settle_tol.
+    #[pyo3(signature = (spec, x0, n_steps, correct, return_lifted, threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn closed_loop_model<'py>(
+        &self,
+        py: Python<'py>,
+        spec: LoopSpec<'py>,
+        x0: PyReadonlyArrayDyn<'py, f64>,
+        n_steps: usize,
+        correct: bool,
+        return_lifted: bool,
+        threads: Option<usize>,
+    ) -> PyResult<ClosedLoopOut<'py>> {
+        let (feedback, scoring) = self.feedback(&spec)?;
+        let (x0, x0_shape) = view("x0", &x0)?;
+        let opts = RolloutOptions { correct, return_lifted, threads };
+        let (n, m) = (self.0.n_states(), self.0.n_inputs());
+        let (result, scores) = py
+            .detach(|| {
+                let result = rollout::closed_loop_model(&self.0, &feedback, x0, &x0_shape, n_steps, &opts)?;
+                let scores = rollout::score(&result, n, m, &scoring, threads)?;
+                Ok((result, scores))
+            })
+            .map_err(to_py_err)?;
+        self.closed_loop_out(py, result, scores, return_lifted)
+    }
+
+    /// Feedback loop on the true system; `spec` as for `closed_loop_model`.
+    #[pyo3(signature = (system, spec, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn closed_loop_plant<'py>(
+        &self,
+        py: Python<'py>,
+        system: &Bound<'py, PyAny>,
+        spec: LoopSpec<'py>,
+        x0: PyReadonlyArrayDyn<'py, f64>,
+        n_steps: usize,
+        dt: f64,
+        process_noise_var: Vec<f64>,
+        measurement_noise_var: Vec<f64>,
+        seed: u64,
+        threads: Option<usize>,
+    ) -> PyResult<ClosedLoopOut<'py>> {
+        let sys = any_system(system)?;
+        let (feedback, scoring) = self.feedback(&spec)?;
+        let (x0, x0_shape) = view("x0", &x0)?;
+        let opts = PlantOptions { dt, process_noise_var, measurement_noise_var, seed, threads };
+        let (n, m) = (self.0.n_states(), self.0.n_inputs());
+        let (result, scores) = py
+            .detach(|| {
+                let result = with_system!(&sys, s => rollout::closed_loop_plant(&self.0, &feedback, s, x0, &x0_shape, n_steps, &opts))?;
+                let scores = rollout::score(&result, n, m, &scoring, threads)?;
+                Ok((result, scores))
+            })
+            .map_err(to_py_err)?;
+        self.closed_loop_out(py, result, scores, false)
+    }
+
+    /// Lifted dimension.
+    #[getter]
+    fn n_lifted(&self) -> usize {
+        self.0.n_lifted()
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -160,5 +366,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDuffing>()?;
     m.add_class::<PyCartPole>()?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_class::<PyNativeModel>()?;
     Ok(())
 }

@@ -1,0 +1,224 @@
+"""LQR on a learned lifted model, and closed loops on the true plant or on the model itself.
+
+Design (python-control): on z⁺ = K z + B u either
+
+- ``method="continuous"`` (the paper): A = (K − I)/Δt, B_c = B/Δt, ``control.lqr(A, B_c, Q, R)``;
+- ``method="discrete"``: ``control.dlqr(K, B, Q, R)``.
+
+Either way the controller is u = u_ref − G (Φ(x) − Φ(x_ref)), sampled every Δt with a zero-order
+hold. Q defaults to the state block only, diag(I_n, 0) (the paper's Q for RLDK, where the state is
+part of z), and R to I. Before the Riccati solve the pair is checked (PBH test): a mode that is
+not controllable and not stable is refused with `ControlDesignError` naming it, rather than
+surfacing as a Riccati failure.
+
+Simulation runs in the Rust core: `closed_loop` with ``system=`` controls the true nonlinear plant
+(RK4, optional input saturation, measurement and process noise); without it, the model itself
+(what the paper plotted).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._core import InvalidInputError
+from ._validate import as_count, as_float_array, as_positive, as_seed, as_threads, as_variances
+from .model import KoopmanModel
+from .simulate import check_on_diverge, report_divergence
+
+METHODS = ("continuous", "discrete")
+
+
+class ControlDesignError(InvalidInputError):
+    """The lifted pair cannot be stabilised as asked (uncontrollable unstable or marginal modes)."""
+
+
+@dataclass
+class LQRController:
+    """u = u_ref − gain · (Φ(x) − Φ(x_ref)), clipped to ±u_max.
+
+    ``closed_loop_eigenvalues``: of K − B·gain (discrete time, what the sampled loop sees).
+    """
+
+    gain: np.ndarray
+    method: str
+    Q: np.ndarray
+    R: np.ndarray
+    dt: float
+    riccati: np.ndarray
+    closed_loop_eigenvalues: np.ndarray
+    x_ref: np.ndarray | None = None
+    u_ref: np.ndarray | None = None
+    u_max: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+
+def _weight(name: str, value, size: int, default: np.ndarray) -> np.ndarray:
+    if value is None:
+        return default
+    w = as_float_array(name, value)
+    if w.ndim == 0:
+        w = np.full(size, float(w))
+    if w.ndim == 1:
+        w = np.diag(w)
+    if w.shape != (size, size):
+        raise InvalidInputError(f"{name}: expected a scalar, {size} diagonal entries or a ({size}, {size}) matrix, got shape {w.shape}")
+    if not np.all(np.isfinite(w)) or not np.allclose(w, w.T, rtol=1e-12, atol=1e-12):
+        raise InvalidInputError(f"{name}: must be finite and symmetric")
+    return w
+
+
+def uncontrollable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-7) -> list[tuple[complex, float]]:
+    """Eigenvalues λ of A with rank [λI − A, B] < n (PBH), with the relative smallest singular value."""
+    n = A.shape[0]
+    scale = max(np.linalg.norm(A, 2), np.linalg.norm(B, 2), 1.0)
+    modes = []
+    for lam in np.linalg.eigvals(A):
+        s = np.linalg.svd(np.hstack([lam * np.eye(n) - A, B]), compute_uv=False)
+        if s[-1] / scale < tol:
+            modes.append((complex(lam), float(s[-1] / scale)))
+    return modes
+
+
+def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", *, x_ref=None, u_ref=None, u_max=None) -> LQRController:
+    """LQR gain for `model` (see the module docstring).
+
+    Parameters
+    ----------
+    Q : scalar, (n_lifted,) diagonal or (n_lifted, n_lifted), optional
+        Lifted-state weight; default diag(I_n, 0).
+    R : scalar, (n_inputs,) or (n_inputs, n_inputs), optional
+        Input weight; default I.
+    method : {"continuous", "discrete"}
+    x_ref, u_ref : reference state and input the controller regulates to (default x_eq and 0).
+    u_max : per-input saturation used when the controller is simulated (default none).
+
+    Raises
+    ------
+    ControlDesignError
+        An uncontrollable mode is unstable or marginal, Q/R are not semidefinite/definite, the
+        Riccati solve fails, or the sampled closed loop is not stable.
+    """
+    import control
+
+    if method not in METHODS:
+        raise InvalidInputError(f"method: expected one of {METHODS}, got {method!r}")
+    n, m, p = model.n_states, model.n_inputs, model.n_lifted
+    Q = _weight("Q", Q, p, np.diag(np.r_[np.ones(n), np.zeros(p - n)]))
+    R = _weight("R", R, m, np.eye(m))
+    if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
+        raise ControlDesignError("Q: must be positive semidefinite")
+    if np.linalg.eigvalsh(R).min() <= 0:
+        raise ControlDesignError("R: must be positive definite")
+    K, B, dt = model.K, model.B, model.dt
+    A, Bd = ((K - np.eye(p)) / dt, B / dt) if method == "continuous" else (K, B)
+    unstable = (lambda lam: lam.real >= -1e-9) if method == "continuous" else (lambda lam: abs(lam) >= 1 - 1e-9)
+    bad = [(lam, s) for lam, s in uncontrollable_modes(A, Bd) if unstable(lam)]
+    if bad:
+        shown = ", ".join(f"{lam:.6g} (PBH margin {s:.1e})" for lam, s in bad[:5])
+        kind = "Re λ >= 0" if method == "continuous" else "|λ| >= 1"
+        raise ControlDesignError(f"(K, B) is not stabilisable: {len(bad)} uncontrollable mode(s) with {kind}: {shown}")
+    try:
+        gain, S, _ = control.lqr(A, Bd, Q, R) if method == "continuous" else control.dlqr(A, Bd, Q, R)
+    except Exception as exc:  # python-control raises several types for a failed Riccati solve
+        raise ControlDesignError(f"Riccati solve failed ({type(exc).__name__}: {exc}); check for unobservable marginal modes in Q") from None
+    gain = np.ascontiguousarray(gain, dtype=np.float64)
+    eig = np.linalg.eigvals(K - B @ gain)
+    if not np.all(np.abs(eig) < 1):
+        raise ControlDesignError(f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(eig).max():.6g}); try method='discrete' or a smaller dt")
+    as_vec = lambda name, v, size: None if v is None else _vector(name, v, size)  # noqa: E731
+    return LQRController(
+        gain, method, Q, R, dt, np.asarray(S, dtype=np.float64), eig,
+        as_vec("x_ref", x_ref, n), as_vec("u_ref", u_ref, m), as_vec("u_max", u_max, m),
+    )
+
+
+def _vector(name: str, value, size: int) -> np.ndarray:
+    v = as_float_array(name, value)
+    v = np.full(size, float(v)) if v.ndim == 0 else v
+    if v.shape != (size,) or not np.all(np.isfinite(v) | (name == "u_max")):
+        raise InvalidInputError(f"{name}: expected a scalar or {size} finite values, got shape {v.shape}")
+    return v
+
+
+@dataclass
+class ClosedLoopResult:
+    """A closed-loop run: states (batch, n_steps + 1, n), inputs (batch, n_steps, m), per trajectory the
+    quadratic cost Σ [(x − x_ref)ᵀ W (x − x_ref) + (u − u_ref)ᵀ R (u − u_ref)]·Δt (+inf if diverged), the
+    settling time (s; NaN if the state does not stay within ``settle_tol`` of x_ref until the end)
+    and the divergence step (−1: none)."""
+
+    states: np.ndarray
+    inputs: np.ndarray
+    cost: np.ndarray
+    settling_time: np.ndarray
+    diverged: np.ndarray
+    dt: float
+    on: str
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.arange(self.states.shape[1]) * self.dt
+
+
+def closed_loop(
+    model: KoopmanModel,
+    controller: LQRController,
+    x0,
+    n_steps: int,
+    *,
+    system=None,
+    x_ref=None,
+    u_ref=None,
+    u_max=None,
+    measurement_noise_var=0.0,
+    process_noise_var=0.0,
+    seed: int = 0,
+    correct: bool = False,
+    settle_tol: float = 0.05,
+    state_weight=None,
+    threads: int | None = None,
+    on_diverge: str = "warn",
+) -> ClosedLoopResult:
+    """Run u = u_ref − G (Φ(x) − Φ(x_ref)) from x0 (batch, n_states) for `n_steps` steps of Δt.
+
+    With ``system`` (e.g. ``Pendulum()``) the loop closes on the true nonlinear plant: the
+    controller sees the state plus optional measurement noise, the plant is integrated with RK4
+    and optional process noise. Without it the loop closes on the model: pure lifted propagation
+    (the paper's plot) or, with ``correct=True``, re-lifted every step.
+    x_ref / u_ref / u_max default to the controller's (then x_eq, 0, unbounded).
+    ``state_weight`` (n × n, default I) weighs the state error in the reported cost.
+    """
+    check_on_diverge(on_diverge)
+    n, m = model.n_states, model.n_inputs
+    n_steps = as_count("n_steps", n_steps)
+    pick = lambda given, own, default: default if given is None and own is None else (own if given is None else given)  # noqa: E731
+    x_ref = _vector("x_ref", pick(x_ref, controller.x_ref, model.x_eq), n)
+    u_ref = _vector("u_ref", pick(u_ref, controller.u_ref, np.zeros(m)), m)
+    u_max_v = pick(u_max, controller.u_max, None)
+    u_max_v = None if u_max_v is None else _vector("u_max", u_max_v, m)
+    if u_max_v is not None and np.any(~(u_max_v >= 0)):
+        raise InvalidInputError(f"u_max: expected values >= 0, got {u_max_v}")
+    W = np.eye(n) if state_weight is None else _weight("state_weight", state_weight, n, np.eye(n))
+    spec = {
+        "gain": as_float_array("gain", controller.gain), "x_ref": x_ref.tolist(), "u_ref": u_ref.tolist(),
+        "u_min": None if u_max_v is None else (-u_max_v).tolist(), "u_max": None if u_max_v is None else u_max_v.tolist(),
+        "state_weight": W.ravel().tolist(), "input_weight": np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
+        "settle_tol": as_positive("settle_tol", settle_tol),
+    }
+    x0 = as_float_array("x0", x0)
+    native = model.native()
+    if system is None:
+        states, _, inputs, diverged, cost, settled = native.closed_loop_model(spec, x0, n_steps, bool(correct), False, as_threads(threads))
+        on = "model"
+    else:
+        states, _, inputs, diverged, cost, settled = native.closed_loop_plant(
+            system, spec, x0, n_steps, model.dt,
+            as_variances("process_noise_var", process_noise_var), as_variances("measurement_noise_var", measurement_noise_var),
+            as_seed("seed", seed), as_threads(threads),
+        )
+        on = system.name
+    report_divergence(diverged, on_diverge)
+    settle = np.where(settled >= 0, settled * model.dt, np.nan)
+    return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on)
