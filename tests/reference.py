@@ -77,6 +77,24 @@ def project(model, z):
     return z[:, : model.n_states] + model.x_eq
 
 
+def random_model(kind="rldk", activation="tanh", hidden=(16, 16), n_observables=5, seed=0, n=2, m=1):
+    """A model with fixed random weights, a nonzero equilibrium and a non-trivial normalisation."""
+    from koopfast import KoopmanModel
+
+    rng = np.random.default_rng(seed)
+
+    def layers(sizes):
+        return [(rng.normal(size=(b, a)) / np.sqrt(a), 0.1 * rng.normal(size=b)) for a, b in zip(sizes[:-1], sizes[1:])]
+
+    p = {"rldk": n + n_observables, "autoencoder": n_observables, "linear": n}[kind]
+    encoder = [] if kind == "linear" else layers([n, *hidden, n_observables])
+    decoder = layers([n_observables, *reversed(hidden), n]) if kind == "autoencoder" else []
+    K = 0.97 * np.eye(p) + 0.01 * rng.normal(size=(p, p))
+    B = 0.05 * rng.normal(size=(p, m))
+    x_eq = np.linspace(-0.2, 0.1, n)
+    return KoopmanModel(kind, n, m, 0.01, K, B, x_eq, np.linspace(0, 0.1, n), np.linspace(1.5, 2.0, n), activation, encoder, decoder)
+
+
 def koopman_rollout(model, x0, u, correct=True):
     """Plain numpy loop: states (batch, n_steps + 1, n) and propagated lifted states."""
     xs, zs = [x0], []

@@ -5,27 +5,11 @@ import numpy as np
 import pytest
 
 import koopfast
-from koopfast import DivergenceError, InvalidInputError, KoopmanModel, NonFiniteWarning
+from koopfast import DivergenceError, InvalidInputError, NonFiniteWarning
 from koopfast._core import NativeModel
-from reference import koopman_rollout
+from reference import koopman_rollout, random_model
 
 ACTIVATIONS = ["tanh", "selu", "relu", "elu", "identity"]
-
-
-def random_model(kind="rldk", activation="tanh", hidden=(16, 16), n_observables=5, seed=0, n=2, m=1) -> KoopmanModel:
-    """A model with fixed random weights, a nonzero equilibrium and a non-trivial normalisation."""
-    rng = np.random.default_rng(seed)
-
-    def layers(sizes):
-        return [(rng.normal(size=(b, a)) / np.sqrt(a), 0.1 * rng.normal(size=b)) for a, b in zip(sizes[:-1], sizes[1:])]
-
-    p = {"rldk": n + n_observables, "autoencoder": n_observables, "linear": n}[kind]
-    encoder = [] if kind == "linear" else layers([n, *hidden, n_observables])
-    decoder = layers([n_observables, *reversed(hidden), n]) if kind == "autoencoder" else []
-    K = 0.97 * np.eye(p) + 0.01 * rng.normal(size=(p, p))
-    B = 0.05 * rng.normal(size=(p, m))
-    x_eq = np.linspace(-0.2, 0.1, n)
-    return KoopmanModel(kind, n, m, 0.01, K, B, x_eq, np.linspace(0, 0.1, n), np.linspace(1.5, 2.0, n), activation, encoder, decoder)
 
 
 def inputs(batch, n_steps, seed=1, n=2, m=1):

@@ -1,0 +1,177 @@
+"""LQR design against scipy's Riccati solvers, stabilisability checks, and the Rust closed loops
+(true plant and model) against plain numpy loops."""
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are, solve_discrete_are
+
+import koopfast
+from koopfast import ControlDesignError, InvalidInputError, KoopmanModel, Pendulum
+from reference import closed_loop as numpy_closed_loop
+from reference import pendulum_f, random_model
+
+STARTS = np.array([[1.4021, -1.013], [1, 0], [-1.5, 1], [0.5, 1.5], [2, 2], [-2, -0.5]])
+
+
+def pendulum_linearisation(dt=0.01, g_over_l=9.81 / 5) -> KoopmanModel:
+    """Exact discretisation of the pendulum linearised at the origin (a 'linear' model)."""
+    from scipy.linalg import expm
+
+    A = np.array([[0.0, 1.0], [-g_over_l, 0.0]])
+    M = expm(np.block([[A, np.array([[0.0], [1.0]])], [np.zeros((1, 3))]]) * dt)
+    return KoopmanModel("linear", 2, 1, dt, M[:2, :2].copy(), M[:2, 2:].copy(), np.zeros(2), np.zeros(2), np.ones(2))
+
+
+def controllable_model(kind="rldk", activation="tanh"):
+    model = random_model(kind, activation, n_observables=3)
+    model.K = model.K + 0.02 * np.eye(model.n_lifted)  # some unstable modes to stabilise
+    return model
+
+
+@pytest.mark.parametrize("kind", ["rldk", "autoencoder", "linear"])
+def test_gains_match_scipy_riccati(kind):
+    model = controllable_model(kind)
+    p, dt = model.n_lifted, model.dt
+    Q = np.diag(np.r_[np.ones(model.n_states), np.zeros(p - model.n_states)]) if kind != "autoencoder" else np.eye(p)
+    R = np.array([[0.5]])
+    cont = koopfast.design_lqr(model, Q=Q, R=R)
+    A, Bc = (model.K - np.eye(p)) / dt, model.B / dt
+    P = solve_continuous_are(A, Bc, Q, R)
+    np.testing.assert_allclose(cont.gain, np.linalg.solve(R, Bc.T @ P), rtol=1e-6, atol=1e-8)
+    disc = koopfast.design_lqr(model, Q=Q, R=R, method="discrete")
+    P = solve_discrete_are(model.K, model.B, Q, R)
+    G = np.linalg.solve(R + model.B.T @ P @ model.B, model.B.T @ P @ model.K)
+    np.testing.assert_allclose(disc.gain, G, rtol=1e-6, atol=1e-8)
+    for c in (cont, disc):
+        assert np.all(np.abs(np.linalg.eigvals(model.K - model.B @ c.gain)) < 1)
+        np.testing.assert_allclose(np.sort_complex(c.closed_loop_eigenvalues), np.sort_complex(np.linalg.eigvals(model.K - model.B @ c.gain)))
+
+
+def test_default_weights_are_the_state_block():
+    model = controllable_model()
+    c = koopfast.design_lqr(model)
+    np.testing.assert_array_equal(np.diag(c.Q), np.r_[1.0, 1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(c.R, np.eye(1))
+
+
+def test_unstabilisable_pairs_are_refused_with_the_mode():
+    unstable_uncontrollable = KoopmanModel("linear", 2, 1, 0.01, np.diag([1.05, 0.5]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2))
+    for method in ("continuous", "discrete"):
+        with pytest.raises(ControlDesignError, match=r"not stabilisable: 1 uncontrollable mode.*1\.05|not stabilisable: 1 uncontrollable mode.*5"):
+            koopfast.design_lqr(unstable_uncontrollable, method=method)
+    # An uncontrollable but stable mode is fine.
+    stable = KoopmanModel("linear", 2, 1, 0.01, np.diag([0.9, 1.01]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2))
+    koopfast.design_lqr(stable, Q=np.eye(2))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"method": "hinf"}, "method: expected one of"),
+        ({"Q": np.eye(3)}, "Q: expected a scalar, 5 diagonal entries"),
+        ({"Q": -np.eye(5)}, "Q: must be positive semidefinite"),
+        ({"R": 0.0}, "R: must be positive definite"),
+        ({"Q": np.triu(np.ones((5, 5)))}, "Q: must be finite and symmetric"),
+    ],
+)
+def test_bad_weights_are_named(kwargs, match):
+    with pytest.raises(InvalidInputError, match=match):
+        koopfast.design_lqr(controllable_model(), **kwargs)
+
+
+@pytest.mark.parametrize("kind, activation", [("rldk", "tanh"), ("autoencoder", "selu"), ("linear", "identity")])
+def test_plant_loop_matches_numpy(kind, activation):
+    model = controllable_model(kind, activation)
+    c = koopfast.design_lqr(model, Q=np.eye(model.n_lifted))
+    x_ref = np.array([0.3, 0.0])
+    for batch in (6, 40):
+        x0 = np.resize(STARTS, (batch, 2)) * 0.5
+        got = koopfast.closed_loop(model, c, x0, 300, system=Pendulum(), u_max=2.0, x_ref=x_ref, on_diverge="ignore")
+        xs, us = numpy_closed_loop(model, c.gain, x0, 300, f=pendulum_f, dt=model.dt, x_ref=x_ref, u_max=2.0)
+        np.testing.assert_allclose(got.states, xs, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(got.inputs, us, rtol=0, atol=1e-10)
+        assert np.abs(got.inputs).max() <= 2.0
+
+
+@pytest.mark.parametrize("correct", [False, True])
+def test_model_loop_matches_numpy(correct):
+    model = controllable_model()
+    c = koopfast.design_lqr(model)
+    got = koopfast.closed_loop(model, c, STARTS, 400, correct=correct)
+    xs, us = numpy_closed_loop(model, c.gain, STARTS, 400, x_ref=model.x_eq, correct=correct)  # x_ref defaults to x_eq
+    np.testing.assert_allclose(got.states, xs, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(got.inputs, us, rtol=0, atol=1e-10)
+    assert got.on == "model"
+
+
+def test_lqr_on_the_linearised_pendulum_settles_on_the_true_plant():
+    model = pendulum_linearisation()
+    c = koopfast.design_lqr(model, Q=[10.0, 1.0])
+    r = koopfast.closed_loop(model, c, STARTS * 0.5, 1500, system=Pendulum())
+    assert np.all(r.settling_time < 5.0)
+    assert np.abs(r.states[:, -1]).max() < 1e-3
+    # Settling time and cost agree with a direct computation from the returned arrays.
+    inside = np.all(np.abs(r.states) < 0.05, axis=-1)
+    first = np.array([len(row) - np.argmax(~row[::-1]) for row in inside])
+    np.testing.assert_allclose(r.settling_time, first * model.dt)
+    cost = (np.sum(r.states[:, :-1] ** 2, axis=(1, 2)) + np.sum(r.inputs**2, axis=(1, 2))) * model.dt
+    np.testing.assert_allclose(r.cost, cost, rtol=1e-12)
+    np.testing.assert_allclose(r.t[-1], 15.0)
+
+
+def test_noise_is_reproducible_and_thread_invariant():
+    model = pendulum_linearisation()
+    c = koopfast.design_lqr(model, Q=[10.0, 1.0])
+    x0 = np.resize(STARTS, (70, 2)) * 0.3
+    run = lambda **kw: koopfast.closed_loop(model, c, x0, 200, system=Pendulum(), measurement_noise_var=1e-4, process_noise_var=1e-6, **kw)  # noqa: E731
+    a, b = run(threads=1, seed=5), run(threads=2, seed=5)
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_array_equal(a.inputs, b.inputs)
+    assert not np.array_equal(a.states, run(seed=6).states)
+    clean = koopfast.closed_loop(model, c, x0, 200, system=Pendulum())
+    assert 1e-4 < np.abs(a.states - clean.states).max() < 0.5
+
+
+def test_a_diverging_closed_loop_is_reported():
+    model = pendulum_linearisation()
+    c = koopfast.design_lqr(model)
+    c.gain = -1e6 * c.gain  # positive feedback: blows up
+    with pytest.warns(koopfast.NonFiniteWarning):
+        r = koopfast.closed_loop(model, c, STARTS, 400, system=Pendulum())
+    assert np.all(r.diverged > 0) and np.all(np.isinf(r.cost)) and np.all(np.isnan(r.settling_time))
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"gain": np.zeros((1, 3))}, r"gain: expected shape \(n_inputs=1, n_lifted=5\)"),
+        ({"gain": np.full((1, 5), np.nan)}, "gain holds a non-finite value"),
+    ],
+)
+def test_bad_controllers_are_named(change, match):
+    model = controllable_model()
+    c = koopfast.design_lqr(model)
+    for k, v in change.items():
+        setattr(c, k, v)
+    with pytest.raises(InvalidInputError, match=match):
+        koopfast.closed_loop(model, c, STARTS, 10, system=Pendulum())
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"x_ref": [0.0, 0.0, 1.0]}, "x_ref: expected a scalar or 2 finite values"),
+        ({"u_max": -1.0}, "u_max: expected values >= 0"),
+        ({"n_steps": -1}, "n_steps: expected an integer >= 0"),
+        ({"settle_tol": 0.0}, "settle_tol: expected a finite number > 0"),
+        ({"system": koopfast.CartPole()}, "system: cart_pole has 4 states"),
+        ({"measurement_noise_var": -1.0}, "measurement_noise_var: variances must be finite and >= 0"),
+        ({"x0": np.zeros((2, 3))}, "x0: expected shape"),
+    ],
+)
+def test_bad_closed_loop_arguments_are_named(kwargs, match):
+    model = controllable_model()
+    c = koopfast.design_lqr(model)
+    args = {"x0": STARTS, "n_steps": 10, "system": Pendulum(), **kwargs}
+    with pytest.raises(InvalidInputError, match=match):
+        koopfast.closed_loop(model, c, args.pop("x0"), args.pop("n_steps"), **args)
