@@ -1,7 +1,9 @@
 """Linear baselines fitted by least squares (numpy): DMDc on the state, the floor the authors'
-code sits on."""
+code sits on, and EDMDc on a polynomial dictionary."""
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 
@@ -21,3 +23,67 @@ def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
         "linear", n, m, dataset.dt, theta.T[:, :n].copy(), theta.T[:, n:].copy(),
         np.zeros(n), np.zeros(n), np.ones(n), info={"fit": "dmdc", "ridge": ridge},
     )
+
+
+class EDMDcModel:
+    """EDMD with control on a fixed polynomial dictionary: Φ(x) = [x − x_eq; monomials of x̃ of
+    degree 2..`degree`, minus their value at x_eq], x̃ = (x − x_eq)/scale; K, B by ridge least squares.
+
+    A numpy model (the dictionary is not an MLP, so it has no model file and no Rust path); it
+    offers the same `rollout(x0, u, correct=...)` as `KoopmanModel`, with re-lifting as an option.
+    """
+
+    kind = "edmdc"
+
+    def __init__(self, degree: int, x_eq: np.ndarray, scale: np.ndarray, dt: float, K=None, B=None):
+        self.degree, self.x_eq, self.scale, self.dt = degree, np.asarray(x_eq, float), np.asarray(scale, float), dt
+        self.n_states = len(self.x_eq)
+        self.powers = [p for p in itertools.product(range(degree + 1), repeat=self.n_states) if 2 <= sum(p) <= degree]
+        self.K, self.B = K, B
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def n_lifted(self) -> int:
+        return self.n_states + len(self.powers)
+
+    def lift(self, x: np.ndarray) -> np.ndarray:
+        e = x - self.x_eq
+        xt = e / self.scale
+        monomials = [np.prod(xt**np.array(p), axis=-1) for p in self.powers]  # zero at x_eq (degree >= 2)
+        return np.concatenate([e, np.stack(monomials, axis=-1)], axis=-1) if monomials else e
+
+    def project(self, z: np.ndarray) -> np.ndarray:
+        return z[..., : self.n_states] + self.x_eq
+
+    def rollout(self, x0, u, correct: bool = True, **_ignored) -> np.ndarray:
+        x0, u = np.asarray(x0, float), np.asarray(u, float)
+        xs = np.empty((len(x0), u.shape[1] + 1, self.n_states))
+        xs[:, 0] = x0
+        z = self.lift(x0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for k in range(u.shape[1]):
+                z = z @ self.K.T + u[:, k] @ self.B.T
+                xs[:, k + 1] = self.project(z)
+                if correct:
+                    z = self.lift(xs[:, k + 1])
+        return xs
+
+
+def fit_edmdc(dataset: Dataset, degree: int = 3, ridge: float = 1e-8, x_eq=None) -> EDMDcModel:
+    """EDMDc with monomials up to `degree` over every one-step pair of `dataset` (float64)."""
+    n, m = dataset.x.shape[-1], dataset.u.shape[-1]
+    x_eq = np.zeros(n) if x_eq is None else np.asarray(x_eq, float)
+    scale = dataset.x.reshape(-1, n).std(axis=0)
+    model = EDMDcModel(degree, x_eq, np.where(scale > 0, scale, 1.0), dataset.dt)
+    z = model.lift(dataset.x[:, :-1].reshape(-1, n))
+    z_next = model.lift(dataset.x[:, 1:].reshape(-1, n))
+    w = np.concatenate([z, dataset.u.reshape(-1, m)], axis=1)
+    gram = w.T @ w / len(w)
+    gram += ridge * np.trace(gram) / len(gram) * np.eye(len(gram))
+    theta = np.linalg.solve(gram, w.T @ z_next / len(w))
+    p = model.n_lifted
+    model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
+    return model

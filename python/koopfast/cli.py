@@ -1,4 +1,8 @@
-"""The `koopfast` command line."""
+"""The `koopfast` command line: generate a dataset, train, evaluate, control, reproduce the paper.
+
+Every subcommand has --help; outputs are written atomically; bad arguments or files exit with
+status 2 and a one-line message.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,11 @@ import argparse
 import sys
 import time
 
+import json
+from pathlib import Path
+
 from . import InvalidInputError, generate_dataset
+from ._io import atomic_write
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -29,6 +37,106 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_json(path: Path, payload: dict) -> None:
+    from .reproduce import _jsonable
+
+    text = json.dumps(_jsonable(payload), indent=1, allow_nan=False)
+    atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def _train(args: argparse.Namespace) -> int:
+    import torch
+
+    from .data import load_dataset
+    from .models import ModelConfig, build_model, to_koopman_model
+    from .train import TrainConfig, train
+
+    data = load_dataset(args.data)
+    split = data.split(seed=args.seed)
+    mcfg = ModelConfig.paper(n_states=data.x.shape[-1], n_inputs=data.u.shape[-1]) if args.preset == "paper" else ModelConfig(
+        n_states=data.x.shape[-1], n_inputs=data.u.shape[-1], kind=args.kind, hidden=args.hidden, activation=args.activation,
+        n_observables=args.n_observables)
+    if args.preset == "paper":
+        mcfg.kind = args.kind
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    cfg = TrainConfig(time_budget_s=args.budget, max_epochs=args.max_epochs, horizon=args.horizon, lr=args.lr, seed=args.seed,
+                      device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
+    net = build_model(mcfg, seed=args.seed)
+    result = train(net, split.train, split.validation, cfg)
+    path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}).save(out)
+    _write_json(out.with_suffix(".history.json"), {"history": result.history, "stop_reason": result.stop_reason,
+                                                  "wall_time_s": result.wall_time_s, "best_epoch": result.best_epoch})
+    print(f"trained {mcfg.kind} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
+          f"best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate, fresh_trajectories
+    from .model import load
+    from .reproduce import _accuracy_summary
+    from .systems import make_system
+
+    system = make_system("pendulum", {})
+    rows = {}
+    for path in args.models:
+        model = load(path)
+        test = fresh_trajectories(system, n_starts=args.n_starts, n_steps=int(round(args.seconds / model.dt)), dt=model.dt, seed=args.seed)
+        ev = evaluate(model, system, test, horizons_s=tuple(h for h in (1.0, 2.0, 5.0, 10.0) if h <= args.seconds))
+        rows[path] = ev
+        summary = _accuracy_summary(ev) if args.seconds >= 10 else {}
+        print(f"{path}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()) if summary else f"{path}: {json.dumps(ev['one_step'])}")
+    if args.out:
+        _write_json(Path(args.out), rows)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _control(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .model import load
+    from .reproduce import LQR_STARTS, _lqr_study
+    from .systems import make_system
+
+    model = load(args.model)
+    starts = np.array(args.start, dtype=float) if args.start else np.array(LQR_STARTS)
+    if starts.ndim != 2 or starts.shape[1] != model.n_states:
+        raise InvalidInputError(f"--start: expected {model.n_states} numbers per start")
+    study = _lqr_study(model, make_system("pendulum", {}), args.seconds, Q=args.q, u_max=args.u_max, design_radius=args.design_radius,
+                       starts=starts, on_model=False)
+    if "error" in study:
+        raise InvalidInputError(study["error"])
+    for x0, t, e, umax in zip(starts.tolist(), study["settling_time_s"], study["final_abs_error"], study["max_abs_u"]):
+        print(f"start {x0}: " + (f"settled in {t:.2f} s" if t is not None else "not settled") + f", final |error| {e:.2e}, max |u| {umax:.3g}")
+    if args.out:
+        _write_json(Path(args.out), {k: v for k, v in study.items() if not k.startswith("_")})
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import ReproduceConfig, run
+
+    if args.system != "pendulum":
+        raise InvalidInputError(f"system: only 'pendulum' has a reproduction, got {args.system!r}")
+    overrides = {k: v for k, v in {"budget_s": args.budget, "threads": args.threads, "seed": args.seed}.items() if v is not None}
+    if args.skip:
+        overrides["stages"] = [s for s in ("paper", "sweep", "upright") if s not in args.skip]
+    cfg = ReproduceConfig.quick_run(**overrides) if args.quick else ReproduceConfig(**overrides)
+    run(args.out, cfg)
+    return 0
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="koopfast", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -42,6 +150,51 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--measurement-noise-var", type=float, default=0.0)
     gen.add_argument("--seed", type=int, default=0)
     gen.set_defaults(run=_generate)
+
+    tr = sub.add_parser("train", help="train RLDK (default) or the autoencoder baseline on a dataset file")
+    tr.add_argument("--data", required=True, help="dataset .npz from `koopfast generate`")
+    tr.add_argument("--out", required=True, help="output model .npz (a .checkpoint.npz and .history.json go beside it)")
+    tr.add_argument("--kind", choices=["rldk", "autoencoder"], default="rldk")
+    tr.add_argument("--preset", choices=["default", "paper"], default="default", help="'paper': the authors' 2->6x8 SELU network")
+    tr.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
+    tr.add_argument("--activation", choices=["tanh", "selu", "relu", "elu", "identity"], default="tanh")
+    tr.add_argument("--n-observables", type=int, default=16)
+    tr.add_argument("--budget", type=_positive_float, default=60.0, help="training seconds")
+    tr.add_argument("--max-epochs", type=int, default=400)
+    tr.add_argument("--horizon", type=int, default=30)
+    tr.add_argument("--lr", type=_positive_float, default=3e-3)
+    tr.add_argument("--device", default="cpu", help="cpu or cuda")
+    tr.add_argument("--threads", type=int, default=None)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.set_defaults(run=_train)
+
+    ev = sub.add_parser("evaluate", help="prediction accuracy of model files on fresh pendulum test starts")
+    ev.add_argument("models", nargs="+", help="model .npz files")
+    ev.add_argument("--n-starts", type=int, default=100)
+    ev.add_argument("--seconds", type=_positive_float, default=10.0)
+    ev.add_argument("--seed", type=int, default=2024)
+    ev.add_argument("--out", help="write all numbers to this JSON file")
+    ev.set_defaults(run=_evaluate)
+
+    ct = sub.add_parser("control", help="design LQR on a model file and run it on the true pendulum")
+    ct.add_argument("model", help="model .npz file")
+    ct.add_argument("--q", type=float, nargs="+", default=[20.0, 2.0], help="weights of the state block of Q (rest 0)")
+    ct.add_argument("--u-max", type=_positive_float, default=5.0, help="input saturation")
+    ct.add_argument("--design-radius", type=_positive_float, default=0.995, help="cap on |eig K| for the design copy")
+    ct.add_argument("--seconds", type=_positive_float, default=20.0)
+    ct.add_argument("--start", type=float, nargs="+", action="append", help="a start state (repeatable); default: the paper's six")
+    ct.add_argument("--out", help="write the results to this JSON file")
+    ct.set_defaults(run=_control)
+
+    rp = sub.add_parser("reproduce", help="the paper's study end to end: models, baselines, figures, report")
+    rp.add_argument("system", choices=["pendulum"], help="which study (only the pendulum)")
+    rp.add_argument("--out", required=True, help="output folder")
+    rp.add_argument("--quick", action="store_true", help="small sizes and budgets: a smoke run of every stage in under 2 minutes")
+    rp.add_argument("--budget", type=_positive_float, default=None, help="training seconds per network (default 60; quick 6)")
+    rp.add_argument("--skip", nargs="+", choices=["sweep", "upright"], help="stages to leave out")
+    rp.add_argument("--threads", type=int, default=None)
+    rp.add_argument("--seed", type=int, default=None)
+    rp.set_defaults(run=_reproduce)
     return parser
 
 
@@ -50,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.run(args)
-    except (InvalidInputError, FileNotFoundError) as exc:
+    except (InvalidInputError, FileNotFoundError, ValueError) as exc:
         print(f"koopfast {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -81,7 +81,15 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-7) -> lis
     return modes
 
 
-def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", *, x_ref=None, u_ref=None, u_max=None) -> LQRController:
+def cap_spectral_radius(K: np.ndarray, radius: float) -> np.ndarray:
+    """K with every eigenvalue of modulus > `radius` pulled onto that circle (same eigenvectors)."""
+    lam, V = np.linalg.eig(K)
+    capped = np.where(np.abs(lam) > radius, lam / np.abs(lam) * radius, lam)
+    return np.real(V @ np.diag(capped) @ np.linalg.inv(V))
+
+
+def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", *, x_ref=None, u_ref=None, u_max=None,
+               design_radius: float | None = None) -> LQRController:
     """LQR gain for `model` (see the module docstring).
 
     Parameters
@@ -93,6 +101,12 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     method : {"continuous", "discrete"}
     x_ref, u_ref : reference state and input the controller regulates to (default x_eq and 0).
     u_max : per-input saturation used when the controller is simulated (default none).
+    design_radius : float, optional
+        If given, the Riccati equation is solved for a copy of K whose eigenvalues outside this
+        radius are pulled onto it. A learned K of a conservative system scatters eigenvalues just
+        outside the unit circle (spurious growth of learned observables); without the cap the
+        gain spends its effort "stabilising" those artefacts. Stability is then checked on the
+        capped model; ``closed_loop_eigenvalues`` are still those of the real K − B·G.
 
     Raises
     ------
@@ -112,7 +126,8 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     if np.linalg.eigvalsh(R).min() <= 0:
         raise ControlDesignError("R: must be positive definite")
     K, B, dt = model.K, model.B, model.dt
-    A, Bd = ((K - np.eye(p)) / dt, B / dt) if method == "continuous" else (K, B)
+    K_design = K if design_radius is None else cap_spectral_radius(K, as_positive("design_radius", design_radius))
+    A, Bd = ((K_design - np.eye(p)) / dt, B / dt) if method == "continuous" else (K_design, B)
     unstable = (lambda lam: lam.real >= -1e-9) if method == "continuous" else (lambda lam: abs(lam) >= 1 - 1e-9)
     bad = [(lam, s) for lam, s in uncontrollable_modes(A, Bd) if unstable(lam)]
     if bad:
@@ -125,12 +140,14 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
         raise ControlDesignError(f"Riccati solve failed ({type(exc).__name__}: {exc}); check for unobservable marginal modes in Q") from None
     gain = np.ascontiguousarray(gain, dtype=np.float64)
     eig = np.linalg.eigvals(K - B @ gain)
-    if not np.all(np.abs(eig) < 1):
-        raise ControlDesignError(f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(eig).max():.6g}); try method='discrete' or a smaller dt")
+    design_eig = eig if design_radius is None else np.linalg.eigvals(K_design - B @ gain)
+    if not np.all(np.abs(design_eig) < 1):
+        raise ControlDesignError(f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt")
     as_vec = lambda name, v, size: None if v is None else _vector(name, v, size)  # noqa: E731
     return LQRController(
         gain, method, Q, R, dt, np.asarray(S, dtype=np.float64), eig,
         as_vec("x_ref", x_ref, n), as_vec("u_ref", u_ref, m), as_vec("u_max", u_max, m),
+        info={"design_radius": design_radius},
     )
 
 

@@ -18,6 +18,11 @@ from .simulate import simulate
 STATE_NAMES = {"pendulum": ["theta", "theta_dot"]}
 
 
+def _capped(err: np.ndarray, cap: float = 1e6) -> np.ndarray:
+    """Errors with NaN/inf (a diverged rollout) and anything beyond ±cap counted as ±cap."""
+    return np.clip(np.nan_to_num(err, nan=cap, posinf=cap, neginf=-cap), -cap, cap)
+
+
 def _rmse(err: np.ndarray, names: list[str]) -> dict:
     out = {"pooled": float(np.sqrt(np.mean(err**2))) if err.size else float("nan")}
     for s, name in enumerate(names):
@@ -43,7 +48,7 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
         over = np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.zeros(len(truth), bool)
         entry = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
         for mode, correct in (("corrected", True), ("lifted", False)):
-            pred = model.rollout(tr["x0"], u, correct=correct)
+            pred = model.rollout(tr["x0"], u, correct=correct, on_diverge="ignore")
             err = pred - truth
             entry[mode] = {}
             for subset, mask in (("bounded", ~over), ("over_the_top", over), ("all", np.ones_like(over))):
@@ -51,13 +56,13 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
                 for h in horizons_s:
                     k = int(round(h / model.dt))
                     e = err[mask, 1 : k + 1]
-                    rows[f"{h:g}s"] = _rmse(np.where(np.isfinite(e), e, 1e6), names)
+                    rows[f"{h:g}s"] = _rmse(_capped(e), names)
                 entry[mode][subset] = rows
         result["inputs"][label] = entry
     truth, u = tr["truth"]["u~U(-1,1)"], tr["u"]["u~U(-1,1)"]
     bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.ones(len(truth), bool)
     xk = truth[bounded, :-1].reshape(-1, system.n_states)
     uk = u[bounded].reshape(-1, 1, system.n_inputs)
-    one = model.rollout(xk, uk, correct=True)[:, 1] - truth[bounded, 1:].reshape(-1, system.n_states)
-    result["one_step"] = _rmse(one, names)
+    one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(-1, system.n_states)
+    result["one_step"] = _rmse(_capped(one), names)
     return result

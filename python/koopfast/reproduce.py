@@ -1,0 +1,353 @@
+"""`koopfast reproduce pendulum`: the paper's experiment end to end, plus what the paper left out.
+
+Stages (each timed, written into ``results.json``):
+
+1. the paper's dataset (8000 noisy pendulum trajectories; `--quick`: fewer);
+2. RLDK (our default), the paper-size RLDK and the deep-Koopman autoencoder, each trained for the
+   same wall-clock budget; DMDc and EDMDc (polynomial dictionary) fitted by least squares;
+3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
+   u, one-step error, RMSE against horizon;
+4. LQR (the paper's Q = diag(I, 0), R = 1, continuous time) on the true pendulum from the six starts;
+5. a process-noise sweep, and upright stabilisation (a model trained around θ = π, LQR with
+   saturation on the true plant).
+
+Outputs in the folder: ``results.json``, ``report.md``, the model files, the dataset and PNG figures.
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from ._io import atomic_write
+from .baselines import fit_dmdc, fit_edmdc
+from .control import ControlDesignError, closed_loop, design_lqr
+from .data import generate_dataset
+from .evaluate import evaluate, fresh_trajectories
+from .systems import make_system
+
+LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]]
+# The paper's design, and one tuned here for settling within 4 s under |u| <= 5 (same for every model).
+LQR_DESIGNS = {
+    "paper": {"Q": [1.0, 1.0], "u_max": None, "design_radius": None},
+    "tuned": {"Q": [20.0, 2.0], "u_max": 5.0, "design_radius": 0.995},
+}
+
+
+@dataclass
+class ReproduceConfig:
+    """Sizes and budgets of the reproduction (defaults: the full run; `quick()` for a smoke run)."""
+
+    n_trajectories: int = 8000
+    budget_s: float = 60.0
+    test_starts: int = 100
+    edmd_degree: int = 5
+    lqr_seconds: float = 20.0
+    sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
+    sweep_trajectories: int = 2000
+    sweep_budget_s: float = 15.0
+    upright_trajectories: int = 4000
+    upright_budget_s: float = 30.0
+    upright_u_max: float = 3.0
+    seed: int = 0
+    threads: int | None = None
+    quick: bool = False
+    stages: list = field(default_factory=lambda: ["paper", "sweep", "upright"])
+
+    @classmethod
+    def quick_run(cls, **overrides) -> "ReproduceConfig":
+        base = dict(n_trajectories=1000, budget_s=6.0, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
+                    sweep_trajectories=300, sweep_budget_s=2.0, upright_trajectories=600, upright_budget_s=4.0, quick=True)
+        return cls(**{**base, **overrides})
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"koopfast": __version__, "python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor()}
+    for pkg in ("numpy", "scipy", "control", "torch", "matplotlib"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _log(message: str) -> None:
+    print(f"[koopfast reproduce] {message}", flush=True)
+
+
+def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int):
+    from .models import build_model, to_koopman_model
+    from .train import TrainConfig, train
+
+    net = build_model(kind_config, seed=seed)
+    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed)
+    result = train(net, train_set, val_set, cfg)
+    model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "wall_time_s": result.wall_time_s})
+    return model, result
+
+
+def _pointwise_rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    from .evaluate import _capped
+
+    with np.errstate(invalid="ignore", over="ignore"):
+        err = _capped(pred - truth)[mask]
+    return np.sqrt(np.mean(err**2, axis=(0, 2)))
+
+
+def _lqr_study(model, system, seconds: float, Q=None, x_ref=None, u_max=None, design_radius=None, starts=LQR_STARTS, on_model=True) -> dict:
+    """LQR on `model` (Q on the state block, zero on the rest), run on the true plant (and on the
+    model) from `starts`."""
+    n_steps = int(round(seconds / model.dt))
+    if Q is not None and model.kind in ("rldk", "linear"):
+        Q = np.r_[Q, np.zeros(model.n_lifted - model.n_states)]
+    try:
+        ctrl = design_lqr(model, Q=Q, x_ref=x_ref, u_max=u_max, design_radius=design_radius)
+    except ControlDesignError as exc:
+        return {"error": str(exc)}
+    x0 = np.asarray(starts, dtype=float)
+    plant = closed_loop(model, ctrl, x0, n_steps, system=system, on_diverge="ignore")
+    ref = np.zeros(model.n_states) if x_ref is None else np.asarray(x_ref, float)
+    out = {
+        "settling_time_s": [None if not np.isfinite(t) else float(t) for t in plant.settling_time],
+        "final_abs_error": [float(v) for v in np.nanmax(np.abs(plant.states[:, -1] - ref), axis=1)],
+        "max_abs_u": [float(v) for v in np.nanmax(np.abs(plant.inputs), axis=(1, 2))],
+        "diverged": [bool(d >= 0) for d in plant.diverged],
+        "cost": [float(c) for c in plant.cost],
+        "closed_loop_max_abs_eig": float(np.abs(ctrl.closed_loop_eigenvalues).max()),
+        "_plant": plant,
+    }
+    if on_model:
+        out["_model"] = closed_loop(model, ctrl, x0, n_steps, x_ref=x_ref, u_max=u_max, on_diverge="ignore")
+        out["on_model_settling_time_s"] = [None if not np.isfinite(t) else float(t) for t in out["_model"].settling_time]
+    return out
+
+
+def _accuracy_summary(ev: dict) -> dict:
+    """The headline numbers of `evaluate` (bounded trajectories, pooled RMSE)."""
+    get = lambda inp, mode, h: ev["inputs"][inp][mode]["bounded"][h]["pooled"]  # noqa: E731
+    return {
+        "corrected_10s_u0": get("u=0", "corrected", "10s"),
+        "corrected_10s_urand": get("u~U(-1,1)", "corrected", "10s"),
+        "lifted_10s_u0": get("u=0", "lifted", "10s"),
+        "lifted_10s_urand": get("u~U(-1,1)", "lifted", "10s"),
+        "corrected_2s_u0": get("u=0", "corrected", "2s"),
+        "one_step_theta": ev["one_step"]["theta"],
+        "one_step_theta_dot": ev["one_step"]["theta_dot"],
+    }
+
+
+def run(out_dir, config: ReproduceConfig | None = None) -> dict:
+    """Run the reproduction into `out_dir`; returns the results dict also written to results.json."""
+    import torch
+
+    from .figures import write_figures
+    from .models import ModelConfig
+
+    cfg = config or ReproduceConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    system = make_system("pendulum", {})
+    t_all = time.perf_counter()
+    results: dict = {"config": asdict(cfg), "versions": _versions(), "timings_s": {}, "command": "koopfast reproduce pendulum" + (" --quick" if cfg.quick else "")}
+    artefacts: dict = {}
+
+    def timed(stage):
+        results["timings_s"][stage] = time.perf_counter() - timed.t0
+        timed.t0 = time.perf_counter()
+
+    timed.t0 = time.perf_counter()
+    _log(f"dataset: {cfg.n_trajectories} trajectories x 200 steps, process-noise variance 1e-3")
+    data = generate_dataset(system, n_trajectories=cfg.n_trajectories, seed=cfg.seed, threads=cfg.threads)
+    data.save(out / "dataset.npz")
+    split = data.split(seed=cfg.seed)
+    artefacts["train_set"] = split.train
+    results["dataset"] = {"n_trajectories": data.n_trajectories, "n_steps": data.n_steps, "dt": data.dt, "split": [len(split.train), len(split.validation), len(split.test)], "config": data.config}
+    timed("dataset")
+
+    models, training = {}, {}
+    contenders = {"RLDK": ModelConfig(), "RLDK (paper size)": ModelConfig.paper(), "autoencoder": ModelConfig(kind="autoencoder")}
+    for name, mcfg in contenders.items():
+        _log(f"training {name} for {cfg.budget_s:g} s")
+        model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed)
+        models[name] = model
+        training[name] = {"wall_time_s": res.wall_time_s, "epochs": len(res.history), "stop_reason": res.stop_reason,
+                          "best_epoch": res.best_epoch, "best_validation_rmse": res.best_validation_rmse,
+                          "condition_number": res.condition_number, "history": res.history}
+        model.save(out / f"model_{name.lower().replace(' ', '_').replace('(', '').replace(')', '')}.npz")
+    for name, fit in (("DMDc", lambda: fit_dmdc(split.train)), (f"EDMDc (degree {cfg.edmd_degree})", lambda: fit_edmdc(split.train, degree=cfg.edmd_degree))):
+        t0 = time.perf_counter()
+        models[name] = fit()
+        training[name] = {"wall_time_s": time.perf_counter() - t0, "epochs": 0, "stop_reason": "least squares"}
+    results["training"] = training
+    timed("training")
+
+    _log(f"evaluating on {cfg.test_starts} fresh test starts (10 s, noise-free truth)")
+    test = fresh_trajectories(system, n_starts=cfg.test_starts, n_steps=1000, seed=2024, dt=data.dt)
+    bounded = ~np.any(np.abs(test["truth"]["u=0"][..., 0]) > np.pi, axis=1)
+    accuracy, curves, predictions = {}, {}, {}
+    for name, model in models.items():
+        ev = evaluate(model, system, test)
+        accuracy[name] = {"summary": _accuracy_summary(ev), "full": ev, "max_abs_eig_K": float(np.abs(np.linalg.eigvals(model.K)).max())}
+        curves[name] = {}
+        for mode, correct in (("corrected", True), ("lifted", False)):
+            with np.errstate(all="ignore"):
+                pred = model.rollout(test["x0"], test["u"]["u=0"], correct=correct, on_diverge="ignore")
+            predictions[(name, mode)] = pred
+            curves[name][mode] = _pointwise_rmse(pred, test["truth"]["u=0"], bounded).tolist()
+    results["accuracy"] = accuracy
+    results["error_vs_horizon_u0"] = {"t_s": (np.arange(1001) * data.dt).tolist(), "rmse": curves}
+    artefacts.update(test=test, bounded=bounded, predictions=predictions, models=models)
+    timed("evaluation")
+
+    _log("LQR on the true pendulum from the six starts")
+    lqr = {design: {name: _lqr_study(models[name], system, cfg.lqr_seconds, **spec) for name in ("RLDK", "RLDK (paper size)", "DMDc")}
+           for design, spec in LQR_DESIGNS.items()}
+    artefacts["lqr"] = lqr["tuned"]
+    results["lqr"] = {"starts": LQR_STARTS, "R": 1, "method": "continuous", "seconds": cfg.lqr_seconds, "settle_band": 0.05,
+                      "designs": {d: {"spec": LQR_DESIGNS[d], "models": {k: {kk: vv for kk, vv in v.items() if not kk.startswith("_")} for k, v in lqr[d].items()}}
+                                  for d in lqr}}
+    timed("lqr")
+
+    if "sweep" in cfg.stages:
+        results["noise_sweep"] = _noise_sweep(cfg, system)
+        timed("noise_sweep")
+    if "upright" in cfg.stages:
+        results["upright"], artefacts["upright"] = _upright(cfg, system)
+        timed("upright")
+
+    _log("figures and report")
+    results["figures"] = write_figures(out, results, artefacts)
+    results["timings_s"]["total"] = time.perf_counter() - t_all
+    payload = json.dumps(_jsonable(results), indent=1, allow_nan=False)
+    atomic_write(out / "results.json", lambda f: f.write(payload.encode()))
+    report = render_report(results)
+    atomic_write(out / "report.md", lambda f: f.write(report.encode()))
+    _log(f"done in {results['timings_s']['total']:.0f} s; wrote {out / 'report.md'}")
+    return results
+
+
+def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
+    from .models import ModelConfig
+
+    test = fresh_trajectories(system, n_starts=cfg.test_starts, n_steps=1000, seed=2025)
+    rows = {}
+    for var in cfg.sweep_noise:
+        _log(f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} trajectories, {cfg.sweep_budget_s:g} s per network)")
+        data = generate_dataset(system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads)
+        split = data.split(seed=cfg.seed)
+        fitted = {
+            "RLDK": _train(ModelConfig(), split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed)[0],
+            "autoencoder": _train(ModelConfig(kind="autoencoder"), split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed)[0],
+            "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
+            "DMDc": fit_dmdc(split.train),
+        }
+        rows[f"{var:g}"] = {name: _accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()}
+    return {"variances": list(cfg.sweep_noise), "metric": "10 s corrected-rollout RMSE, u = 0, bounded fresh starts", "rmse": rows,
+            "budget_s": cfg.sweep_budget_s, "n_trajectories": cfg.sweep_trajectories}
+
+
+def _upright(cfg: ReproduceConfig, system):
+    from .models import ModelConfig
+
+    _log(f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, {cfg.upright_budget_s:g} s), LQR with |u| <= {cfg.upright_u_max:g}")
+    x_up = [np.pi, 0.0]
+    data = generate_dataset(system, n_trajectories=cfg.upright_trajectories, n_steps=100, x0_low=[np.pi - 1.3, -1.5],
+                            x0_high=[np.pi + 1.3, 1.5], seed=cfg.seed + 2, threads=cfg.threads)
+    split = data.split(seed=cfg.seed)
+    model, res = _train(ModelConfig(x_eq=x_up), split.train, split.validation, cfg.upright_budget_s, cfg.threads, cfg.seed)
+    offsets = [-1.0, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1.0]
+    starts = [[np.pi + d, 0.0] for d in offsets]
+    spec = {**LQR_DESIGNS["tuned"], "u_max": cfg.upright_u_max}
+    study = _lqr_study(model, system, cfg.lqr_seconds, x_ref=x_up, starts=starts, on_model=False, **spec)
+    summary = {k: v for k, v in study.items() if not k.startswith("_")}
+    summary.update(offsets_rad=offsets, u_max=cfg.upright_u_max, training_wall_time_s=res.wall_time_s,
+                   held=[t is not None for t in study.get("settling_time_s", [None] * len(offsets))])
+    return summary, study
+
+
+def _jsonable(obj):
+    """Plain JSON types; non-finite floats become null (JSON has no NaN or infinity)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    return obj
+
+
+def _fmt(v, spec=".3g") -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float) and not np.isfinite(v):
+        return "diverged" if np.isinf(v) or np.isnan(v) else str(v)
+    return format(v, spec)
+
+
+def render_report(results: dict) -> str:
+    """The tables of ``results.json`` as Markdown."""
+    lines = [f"# koopfast reproduction of the pendulum study\n", f"Command: `{results['command']}`; koopfast {results['versions']['koopfast']}, "
+             f"torch {results['versions']['torch']}; total {results['timings_s'].get('total', 0):.0f} s.\n"]
+    ds = results["dataset"]
+    lines.append(f"Dataset: {ds['n_trajectories']} trajectories x {ds['n_steps']} steps (dt {ds['dt']}), split {ds['split']}.\n")
+    lines.append("## Accuracy on fresh test starts (10 s, noise-free truth, bounded trajectories)\n")
+    lines.append("| model | training time | epochs | 10 s corrected, u = 0 | 10 s corrected, random u | 10 s pure lifted, u = 0 | 2 s corrected, u = 0 | one-step θ̇ RMSE | max abs eig K |")
+    lines.append("|---|---|---|---|---|---|---|---|---|")
+    for name, acc in results["accuracy"].items():
+        s, tr = acc["summary"], results["training"][name]
+        lines.append(f"| {name} | {tr['wall_time_s']:.1f} s | {tr['epochs']} | {_fmt(s['corrected_10s_u0'])} | {_fmt(s['corrected_10s_urand'])} | "
+                     f"{_fmt(s['lifted_10s_u0'])} | {_fmt(s['corrected_2s_u0'])} | {_fmt(s['one_step_theta_dot'])} | {acc['max_abs_eig_K']:.4f} |")
+    lqr = results["lqr"]
+    for design, block in lqr["designs"].items():
+        spec = block["spec"]
+        lines.append(f"\n## LQR on the true pendulum, {design} design (Q = diag({spec['Q'][0]:g}, {spec['Q'][1]:g}, 0, …), R = {lqr['R']}, "
+                     f"|u| <= {spec['u_max'] or '∞'}, design radius {spec['design_radius'] or 'none'}; {lqr['method']} time, "
+                     f"{lqr['seconds']:g} s; settled = |θ|, |θ̇| < {lqr['settle_band']} to the end)\n")
+        lines.append("| model | settling time per start | worst final abs error | max abs u |")
+        lines.append("|---|---|---|---|")
+        for name, st in block["models"].items():
+            if "error" in st:
+                lines.append(f"| {name} | design refused: {st['error']} | | |")
+                continue
+            times = ", ".join(_fmt(t, ".2f") if t is not None else "not settled" for t in st["settling_time_s"])
+            lines.append(f"| {name} | {times} | {_fmt(max(st['final_abs_error']))} | {_fmt(max(st['max_abs_u']))} |")
+    if "noise_sweep" in results:
+        sw = results["noise_sweep"]
+        names = list(next(iter(sw["rmse"].values())))
+        lines.append(f"\n## Noise sweep ({sw['metric']}; {sw['n_trajectories']} trajectories, {sw['budget_s']:g} s per network)\n")
+        lines.append("| process-noise variance | " + " | ".join(names) + " |")
+        lines.append("|---|" + "---|" * len(names))
+        for var, row in sw["rmse"].items():
+            lines.append(f"| {var} | " + " | ".join(_fmt(row[n]) for n in names) + " |")
+    if "upright" in results:
+        up = results["upright"]
+        lines.append(f"\n## Upright stabilisation (RLDK trained around θ = π, LQR, |u| <= {up['u_max']:g}, true plant)\n")
+        if "error" in up:
+            lines.append(f"Design refused: {up['error']}")
+        else:
+            lines.append("| offset from vertical (rad) | held | settling time | max abs u |")
+            lines.append("|---|---|---|---|")
+            for d, held, t, umax in zip(up["offsets_rad"], up["held"], up["settling_time_s"], up["max_abs_u"]):
+                lines.append(f"| {d:+.2f} | {'yes' if held else 'no'} | {_fmt(t, '.2f') + ' s' if t is not None else '—'} | {_fmt(umax)} |")
+    lines.append("\n## Timings\n")
+    lines.append("| stage | seconds |")
+    lines.append("|---|---|")
+    for k, v in results["timings_s"].items():
+        lines.append(f"| {k} | {v:.1f} |")
+    lines.append("\nFigures: " + ", ".join(f"`{f}`" for f in results.get("figures", [])))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,112 @@
+"""The command line: the quick reproduction end to end (files, JSON keys, figures, sane numbers),
+each stage's subcommand on a small problem, and clear errors for bad arguments and files."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from koopfast.cli import main
+
+pytest.importorskip("torch")
+pytest.importorskip("matplotlib")
+
+FIGURES = [
+    "one_step_prediction.png", "prediction_10s.png", "lqr_response.png", "lqr_inputs.png", "training_trajectories.png",
+    "training_loss.png", "ours_vs_autoencoder.png", "absolute_error.png", "error_vs_horizon.png", "noise_sweep.png",
+    "upright_stabilisation.png",
+]
+MODELS = ["RLDK", "RLDK (paper size)", "autoencoder", "DMDc", "EDMDc (degree 3)"]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "pendulum", "--quick", "--out", str(out), "--threads", "2"]) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_quick_reproduction_writes_every_file(quick_run):
+    out, results = quick_run
+    for name in ["results.json", "report.md", "dataset.npz", "model_rldk.npz", "model_rldk_paper_size.npz", "model_autoencoder.npz", *FIGURES]:
+        assert (out / name).stat().st_size > 1000, name
+    for name in FIGURES:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(results["figures"]) == sorted(FIGURES)
+    assert not list(out.glob(".*.tmp")), "no temporary files left behind"
+    report = (out / "report.md").read_text()
+    for heading in ("## Accuracy", "## LQR on the true pendulum, paper design", "## LQR on the true pendulum, tuned design", "## Noise sweep", "## Upright", "## Timings"):
+        assert heading in report
+
+
+def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
+    _, results = quick_run
+    for key in ("config", "versions", "timings_s", "command", "dataset", "training", "accuracy", "error_vs_horizon_u0", "lqr", "noise_sweep", "upright", "figures"):
+        assert key in results, key
+    assert results["versions"]["koopfast"] and results["versions"]["torch"]
+    assert results["config"]["quick"] is True and results["timings_s"]["total"] < 180
+    assert set(results["accuracy"]) == set(MODELS)
+    for name, acc in results["accuracy"].items():
+        s = acc["summary"]
+        assert 0 < s["corrected_10s_u0"] < 10 and 0 < s["corrected_2s_u0"] < 10, name
+        assert 0 < s["one_step_theta_dot"] < 1, name
+        assert math.isfinite(acc["max_abs_eig_K"])
+    for name in ("RLDK", "RLDK (paper size)", "autoencoder"):
+        tr = results["training"][name]
+        assert tr["epochs"] >= 1 and 0 < tr["wall_time_s"] < 60 and tr["history"]
+    # The learned models beat DMDc at 10 s even in the quick run.
+    assert results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"] < results["accuracy"]["DMDc"]["summary"]["corrected_10s_u0"]
+    tuned = results["lqr"]["designs"]["tuned"]["models"]
+    for name, st in tuned.items():
+        assert len(st["settling_time_s"]) == 6 and max(st["max_abs_u"]) <= 5.0 + 1e-12, name
+    assert set(results["noise_sweep"]["rmse"]) == {"0", "0.0001", "0.001", "0.01"}
+    for row in results["noise_sweep"]["rmse"].values():
+        assert all(v is not None and 0 < v < 100 for v in row.values())
+    up = results["upright"]
+    assert len(up["held"]) == 8 and max(up["max_abs_u"]) <= up["u_max"] + 1e-12
+    curve = np.array(results["error_vs_horizon_u0"]["rmse"]["RLDK"]["corrected"])
+    assert curve.shape == (1001,) and curve[0] == 0 and np.all(np.isfinite(curve))
+
+
+def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
+    data, model = tmp_path / "d.npz", tmp_path / "m.npz"
+    assert main(["generate", "--out", str(data), "--n-trajectories", "60", "--n-steps", "100"]) == 0
+    assert main(["train", "--data", str(data), "--out", str(model), "--budget", "2", "--hidden", "16", "--n-observables", "4", "--horizon", "10"]) == 0
+    assert model.exists() and model.with_suffix(".history.json").exists()
+    assert main(["evaluate", str(model), "--n-starts", "5", "--seconds", "2", "--out", str(tmp_path / "ev.json")]) == 0
+    assert "one_step" in json.loads((tmp_path / "ev.json").read_text())[str(model)]
+    assert main(["control", str(model), "--seconds", "3", "--start", "0.5", "0", "--out", str(tmp_path / "lqr.json")]) == 0
+    assert "start [0.5, 0.0]" in capsys.readouterr().out
+    assert len(json.loads((tmp_path / "lqr.json").read_text())["settling_time_s"]) == 1
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--data", "missing.npz", "--out", "m.npz"], "not found"),
+        (["evaluate", "missing.npz"], "model file not found"),
+        (["control", "DATASET", "--seconds", "1"], "not a koopfast model"),
+        (["control", "MODEL", "--start", "1", "2", "3"], "--start: expected 2 numbers per start"),
+    ],
+)
+def test_bad_files_and_arguments_exit_2_with_a_message(tmp_path, capsys, argv, message):
+    data, model = tmp_path / "d.npz", tmp_path / "m.npz"
+    main(["generate", "--out", str(data), "--n-trajectories", "20", "--n-steps", "20"])
+    from reference import random_model
+
+    random_model(n_observables=2, hidden=(4,)).save(model)
+    argv = [str(data) if a == "DATASET" else str(model) if a == "MODEL" else a for a in argv]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["reproduce", "pendulum"], ["reproduce", "cartpole", "--out", "x"], ["train", "--data", "d", "--out", "m", "--budget", "-1"], ["frobnicate"]],
+)
+def test_argument_errors_are_reported_by_argparse(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert "error:" in capsys.readouterr().err
