@@ -5,6 +5,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= runs/pendulum
+REPRODUCE_FLAGS ?=
 export VIRTUAL_ENV := $(abspath $(VENV))
 
 .PHONY: all venv build test test-rust test-python reproduce bench bench-rust clean
@@ -32,13 +33,14 @@ test-python: build
 test: test-rust test-python
 
 reproduce: build
-	$(VENV)/bin/koopfast generate --out $(OUT)/dataset.npz
+	$(VENV)/bin/koopfast reproduce pendulum --out $(OUT) $(REPRODUCE_FLAGS)
 
 bench-rust:
-	cargo bench --bench simulate
+	cargo bench --bench simulate --bench rollout
 
 bench: build
 	$(PY) benches/bench_simulate.py
+	$(PY) benches/bench_rollout.py
 
 clean:
 	rm -rf $(VENV) target

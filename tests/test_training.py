@@ -125,7 +125,56 @@ def test_interrupt_keeps_the_best_model_and_checkpoint(small_data, tmp_path):
     assert result.stop_reason.startswith("interrupted") and len(result.history) == 3
     saved = load(ckpt)
     assert saved.info["checkpoint"]["epoch"] == result.best_epoch
-    assert [p.name for p in tmp_path.iterdir()] == ["best.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best.npz", "best.npz.state"]
+
+
+def _resume_config(ckpt, **overrides):
+    return TrainConfig(**{"horizon": 5, "batch_size": 32, "batches_per_epoch": 3, "max_epochs": 5, "time_budget_s": None,
+                          "progress": False, "seed": 5, "threads": 1, "checkpoint": str(ckpt), **overrides})
+
+
+def test_resuming_after_an_interrupt_gives_the_uninterrupted_result(small_data, tmp_path):
+    mcfg = ModelConfig(hidden=[16], n_observables=4)
+    whole = build_model(mcfg)
+    full = train(whole, small_data.train, small_data.validation, _resume_config(tmp_path / "a.npz"))
+
+    def interrupt(model, result):
+        if len(result.history) == 2:
+            raise KeyboardInterrupt
+
+    part = build_model(mcfg)
+    stopped = train(part, small_data.train, small_data.validation, _resume_config(tmp_path / "b.npz"), on_epoch=interrupt)
+    assert stopped.stop_reason.startswith("interrupted") and len(stopped.history) == 2
+    resumed_net = build_model(mcfg, seed=123)  # different initial weights: all must come from the state file
+    resumed = train(resumed_net, small_data.train, small_data.validation, _resume_config(tmp_path / "b.npz"), resume=str(tmp_path / "b.npz.state"))
+    a, b = whole.state_dict(), resumed_net.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert [h["loss"] for h in resumed.history] == [h["loss"] for h in full.history]
+    assert resumed.best_epoch == full.best_epoch and resumed.stop_reason == full.stop_reason
+
+
+def test_bad_or_incompatible_training_states_are_refused(small_data, tmp_path):
+    from koopfast.train import CheckpointError
+
+    mcfg = ModelConfig(hidden=[16], n_observables=4)
+    cfg = _resume_config(tmp_path / "c.npz", max_epochs=1)
+    train(build_model(mcfg), small_data.train, small_data.validation, cfg)
+    state = tmp_path / "c.npz.state"
+    raw = state.read_bytes()
+    cases = {
+        "missing": (tmp_path / "none.state", cfg, mcfg, "not found"),
+        "truncated": (raw[: len(raw) // 2], cfg, mcfg, "unreadable or corrupt"),
+        "garbage": (b"not a checkpoint at all", cfg, mcfg, "unreadable or corrupt"),
+        "model file": ((tmp_path / "c.npz").read_bytes(), cfg, mcfg, "unreadable or corrupt|not a koopfast training-state"),
+        "other settings": (raw, _resume_config(tmp_path / "c.npz", max_epochs=1, horizon=7), mcfg, "horizon"),
+        "other model": (raw, cfg, ModelConfig(hidden=[8], n_observables=4), "saved for model"),
+    }
+    for name, (content, c, m, match) in cases.items():
+        path = content if isinstance(content, type(tmp_path)) else tmp_path / f"{name}.state"
+        if not isinstance(content, type(tmp_path)):
+            path.write_bytes(content)
+        with pytest.raises(CheckpointError, match=match):
+            train(build_model(m), small_data.train, small_data.validation, c, resume=str(path))
 
 
 def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):

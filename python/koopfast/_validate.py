@@ -20,7 +20,12 @@ def as_float_array(name: str, value, ndim: int | None = None) -> np.ndarray:
         raise InvalidInputError(f"{name}: expected real numbers, got dtype {arr.dtype}")
     if ndim is not None and arr.ndim != ndim:
         raise InvalidInputError(f"{name}: expected a {ndim}-d array, got {arr.ndim}-d with shape {arr.shape}")
-    return np.ascontiguousarray(arr, dtype=np.float64)
+    if not (arr.flags.c_contiguous and arr.dtype == np.float64):
+        try:
+            return np.ascontiguousarray(arr, dtype=np.float64)
+        except MemoryError:
+            raise InvalidInputError(f"{name}: too large to convert to a contiguous float64 array ({arr.size * 8 / 2**30:.1f} GiB)") from None
+    return arr
 
 
 def as_variances(name: str, value) -> list[float]:

@@ -19,7 +19,6 @@ the same arrays bit for bit.
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -143,7 +142,9 @@ class Dataset:
                 x, u, indices = z["x"], z["u"], z["indices"]
         except FileFormatError:
             raise
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, json.JSONDecodeError) as exc:
+        except Exception as exc:  # noqa: BLE001
+            # A damaged archive surfaces as many exception types (zipfile, zlib, numpy's header parser,
+            # NotImplementedError for a mangled zip version, MemoryError for a mangled size): all mean corrupt.
             raise FileFormatError(f"{path}: unreadable or corrupt dataset file ({exc})") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise FileFormatError(f"{path}: not a koopfast dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})")

@@ -15,7 +15,6 @@ A model is fully described by:
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from .data import FileFormatError
 FORMAT = "koopfast.model"
 FORMAT_VERSION = 1
 KINDS = ("rldk", "autoencoder", "linear")
+MAX_META_BYTES = 1 << 20  # a real model's metadata is a few kB; refuse to parse megabytes of JSON
 
 
 def _selu(x):
@@ -159,20 +159,30 @@ def load(path) -> KoopmanModel:
         with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             if "meta" not in z.files:
                 raise FileFormatError(f"{path}: not a koopfast model (no 'meta' member)")
+            meta_size = z.zip.getinfo("meta.npy").file_size
+            if meta_size > MAX_META_BYTES:
+                raise FileFormatError(f"{path}: metadata of {meta_size} bytes exceeds the {MAX_META_BYTES}-byte limit")
             meta = json.loads(str(z["meta"][()]))
             if not isinstance(meta, dict) or meta.get("format") != FORMAT:
                 raise FileFormatError(f"{path}: not a koopfast model file")
             if meta.get("format_version") != FORMAT_VERSION:
                 raise FileFormatError(f"{path}: model format version {meta.get('format_version')!r}, this koopfast reads {FORMAT_VERSION}")
             arrays = {k: z[k] for k in z.files if k != "meta"}
+        foreign = sorted(k for k, v in arrays.items() if not (isinstance(v, np.ndarray) and v.dtype == np.float64 and np.all(np.isfinite(v))))
+        if foreign:
+            raise FileFormatError(f"{path}: members {foreign} are not finite float64 arrays")
     except FileFormatError:
         raise
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, json.JSONDecodeError) as exc:
+    except Exception as exc:  # noqa: BLE001
+        # A damaged archive surfaces as many exception types (zipfile, zlib, numpy's header parser,
+        # NotImplementedError for a mangled zip version, MemoryError for a mangled size): all mean corrupt.
         raise FileFormatError(f"{path}: unreadable or corrupt model file ({exc})") from None
     try:
         kind, n, m = meta["kind"], int(meta["n_states"]), int(meta["n_inputs"])
-        if kind not in KINDS or meta["activation"] not in ACTIVATIONS:
-            raise ValueError(f"unknown kind {kind!r} or activation {meta['activation']!r}")
+        if kind not in KINDS:
+            raise ValueError(f"unknown kind {kind!r}")
+        if meta["activation"] not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {meta['activation']!r}")
         parts = {part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])] for part in ("encoder", "decoder")}
         model = KoopmanModel(
             kind, n, m, float(meta["dt"]), arrays["K"], arrays["B"], arrays["x_eq"], arrays["norm_mean"], arrays["norm_std"],

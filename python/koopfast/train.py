@@ -17,6 +17,11 @@ the corrected rollout over whole validation trajectories; its RMSE drives early 
 best model (a copy) is kept. After training, K and B are refitted once on all training pairs in
 float64. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
+
+With ``checkpoint=PATH`` the best model so far is kept at PATH (a model file) and the full training
+state after every epoch at PATH + ".state" (weights, best weights, Adam and schedule state, the
+batch sampler's random state, history); ``train(..., resume=PATH + ".state")`` continues from it
+and, with the same seed and an epoch budget, ends with the same weights as an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -30,13 +35,24 @@ import numpy as np
 import torch
 
 from ._core import DivergenceError
-from .data import Dataset
+from .data import Dataset, FileFormatError
 from .lstsq import fit_koopman
 from .models import KoopmanNet, to_koopman_model
 
 
 class TrainingDivergedError(DivergenceError):
     """The training loss became non-finite; the model holds the best weights seen before."""
+
+
+class CheckpointError(FileFormatError):
+    """A training-state file is missing, corrupt, or does not match this model and configuration."""
+
+
+STATE_FORMAT, STATE_VERSION = "koopfast.train_state", 1
+# Settings that must match for a resumed run to continue the same optimisation.
+_RESUME_KEYS = ("horizon", "batch_size", "batches_per_epoch", "max_epochs", "lr", "lr_final_fraction", "weight_decay", "ridge",
+                "horizon_decay", "linearity_weight", "lifted_weight", "reconstruction_weight", "stability_weight",
+                "validation_trajectories", "refit_trajectories", "seed")
 
 
 @dataclass
@@ -129,6 +145,49 @@ def _write_checkpoint(model: KoopmanNet, fit, dt: float, cfg: TrainConfig, resul
         model.B.copy_(B)
 
 
+def _save_state(path: str, model, best_state, optimiser, schedule, rng, epoch: int, result: TrainResult, cfg: TrainConfig) -> None:
+    """Everything needed to continue after `epoch`, written atomically (torch format, tensors and
+    plain values only, so it loads with ``weights_only=True``)."""
+    import io
+    import json
+
+    from ._io import atomic_write
+
+    state = {
+        "format": STATE_FORMAT, "format_version": STATE_VERSION, "epoch": epoch, "model": model.state_dict(), "best": best_state,
+        "optimiser": optimiser.state_dict(), "schedule": schedule.state_dict(), "rng": json.dumps(rng.bit_generator.state),
+        "result": json.dumps({k: v for k, v in asdict(result).items()}), "config": json.dumps(cfg.to_dict()),
+        "model_config": json.dumps(model.config.to_dict()),
+    }
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write(path, lambda f: f.write(buf.getvalue()))
+
+
+def _load_state(path: str, model, cfg: TrainConfig) -> dict:
+    import json
+    import pickle
+    import zipfile
+
+    try:
+        state = torch.load(path, map_location=model.K.device, weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: training-state file not found") from None
+    except (RuntimeError, pickle.UnpicklingError, zipfile.BadZipFile, EOFError, ValueError, OSError) as exc:
+        raise CheckpointError(f"{path}: unreadable or corrupt training state ({type(exc).__name__}: {str(exc)[:200]})") from None
+    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+        raise CheckpointError(f"{path}: not a koopfast training-state file")
+    if state.get("format_version") != STATE_VERSION:
+        raise CheckpointError(f"{path}: training-state version {state.get('format_version')!r}, this koopfast reads {STATE_VERSION}")
+    saved_cfg, saved_model = json.loads(state["config"]), json.loads(state["model_config"])
+    if saved_model != model.config.to_dict():
+        raise CheckpointError(f"{path}: saved for model {saved_model}, not {model.config.to_dict()}")
+    changed = [k for k in _RESUME_KEYS if saved_cfg.get(k) != getattr(cfg, k)]
+    if changed:
+        raise CheckpointError(f"{path}: training settings differ from the checkpoint's: {', '.join(f'{k} ({saved_cfg.get(k)!r} -> {getattr(cfg, k)!r})' for k in changed)}")
+    return state
+
+
 def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
     with torch.no_grad():
         pred = model.rollout(x[:, 0], u, correct=True, K=K, B=B)
@@ -136,11 +195,14 @@ def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) 
         return float(torch.sqrt(err.mean()))
 
 
-def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None, on_epoch=None) -> TrainResult:
+def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None, on_epoch=None,
+          resume: str | None = None) -> TrainResult:
     """Train `model` in place on `train_set`, early-stopping on `validation_set`.
 
     The model ends with the best weights and K, B refitted on all of `train_set`.
-    `on_epoch(model, result)` is called after each epoch (checkpointing hooks in here).
+    `on_epoch(model, result)` is called after each epoch. `resume`: a training-state file written
+    with ``checkpoint=`` (see the module docstring); `CheckpointError` if it is corrupt or was
+    written for another model or other settings.
     """
     cfg = config or TrainConfig()
     if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
@@ -175,14 +237,29 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
 
     result = TrainResult()
     best_state = copy.deepcopy(model.state_dict())
-    t_start = time.perf_counter()
+    first_epoch, elapsed_before = 0, 0.0
+    if resume is not None:
+        import json
+
+        state = _load_state(resume, model, cfg)
+        model.load_state_dict(state["model"])
+        best_state = state["best"]
+        optimiser.load_state_dict(state["optimiser"])
+        schedule.load_state_dict(state["schedule"])
+        rng.bit_generator.state = json.loads(state["rng"])
+        result = TrainResult(**json.loads(state["result"]))
+        first_epoch = state["epoch"] + 1
+        elapsed_before = result.history[-1]["time_s"] if result.history else 0.0
+    t_start = time.perf_counter() - elapsed_before
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=cfg.max_epochs, desc=f"train {type(model).__name__}", unit="epoch", leave=False)
     try:
-        for epoch in range(cfg.max_epochs):
+        if bar is not None:
+            bar.update(first_epoch)
+        for epoch in range(first_epoch, cfg.max_epochs):
             model.train()
             losses = []
             for _ in range(cfg.batches_per_epoch):
@@ -231,6 +308,8 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(loss=f"{np.mean(losses):.3e}", val_rmse=f"{val:.3e}", best=f"{result.best_validation_rmse:.3e}")
+            if cfg.checkpoint:
+                _save_state(cfg.checkpoint + ".state", model, best_state, optimiser, schedule, rng, epoch, result, cfg)
             if on_epoch is not None:
                 on_epoch(model, result)
             if epoch - result.best_epoch >= cfg.patience:

@@ -127,6 +127,30 @@ pub(crate) fn check_len(what: &'static str, data: &[f64], shape: &[usize]) -> Re
     }
 }
 
+/// Bytes of memory the OS reports as available (Linux `MemAvailable`), if known.
+fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
+}
+
+/// Refuses, before allocating, outputs of `values` f64s that exceed the available memory.
+pub(crate) fn check_memory(values: u128) -> Result<()> {
+    let bytes = values.saturating_mul(8);
+    match available_memory() {
+        Some(available) if bytes > available as u128 => Err(Error::value(
+            "batch",
+            format!(
+                "the result needs {:.1} GiB but only {:.1} GiB of memory is available; split the batch or shorten the horizon",
+                bytes as f64 / 2f64.powi(30),
+                available as f64 / 2f64.powi(30)
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Element count of an output, or an error if it cannot be addressed.
 pub(crate) fn output_len(dims: &[usize]) -> Result<usize> {
     dims.iter()
@@ -168,6 +192,7 @@ pub fn simulate<S: System>(
     check_finite("u", u, u_shape)?;
 
     let per_traj = (n_steps + 1) * n;
+    check_memory(batch as u128 * (n_steps as u128 + 1) * n as u128)?;
     let len = output_len(&[batch, n_steps + 1, n])?;
     let mut states: Vec<f64> = Vec::with_capacity(len);
     let mut diverged_step = vec![None; batch];

@@ -17,7 +17,7 @@ use rayon::prelude::*;
 
 use crate::error::{check_finite, check_shape, Error, Result};
 use crate::fastmath::LANES;
-use crate::integrate::{check_len, check_x0_u, noise_std, output_len, rk4_step};
+use crate::integrate::{check_len, check_memory, check_x0_u, noise_std, output_len, rk4_step};
 use crate::koopman::{dense, Activation, Dense, KoopmanModel, Workspace};
 use crate::parallel::{self, stream_rng, Stream};
 use crate::systems::System;
@@ -403,6 +403,9 @@ fn run_batch<J: BlockKernel>(
     threads: Option<usize>,
 ) -> Result<Rollout> {
     let Layout { n, m, p, n_steps } = layout;
+    let steps = n_steps as u128;
+    let per_traj = (steps + 1) * n as u128 + if lifted { (steps + 1) * p as u128 } else { 0 } + if inputs { steps * m as u128 } else { 0 };
+    check_memory(batch as u128 * per_traj)?;
     let alloc = |wanted: bool, dims: &[usize]| -> Result<Vec<f64>> {
         Ok(if wanted { vec![f64::NAN; output_len(dims)?] } else { vec![] })
     };
