@@ -41,6 +41,7 @@ bench-rust:
 bench: build
 	$(PY) benches/bench_simulate.py
 	$(PY) benches/bench_rollout.py
+	$(PY) benches/bench_threads.py
 
 clean:
 	rm -rf $(VENV) target

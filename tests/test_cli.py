@@ -36,13 +36,13 @@ def test_quick_reproduction_writes_every_file(quick_run):
     assert sorted(results["figures"]) == sorted(FIGURES)
     assert not list(out.glob(".*.tmp")), "no temporary files left behind"
     report = (out / "report.md").read_text()
-    for heading in ("## Accuracy", "## LQR on the true pendulum, paper design", "## LQR on the true pendulum, tuned design", "## Noise sweep", "## Upright", "## Timings"):
+    for heading in ("## Training speed", "## Accuracy", "## LQR on the true pendulum, paper design", "## LQR on the true pendulum, tuned design", "## Noise sweep", "## Upright", "## Timings"):
         assert heading in report
 
 
 def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
     _, results = quick_run
-    for key in ("config", "versions", "timings_s", "command", "dataset", "training", "accuracy", "error_vs_horizon_u0", "lqr", "noise_sweep", "upright", "figures"):
+    for key in ("config", "versions", "timings_s", "command", "dataset", "training", "training_speed", "accuracy", "error_vs_horizon_u0", "lqr", "noise_sweep", "upright", "figures"):
         assert key in results, key
     assert results["versions"]["koopfast"] and results["versions"]["torch"]
     assert results["config"]["quick"] is True and results["timings_s"]["total"] < 180

@@ -38,17 +38,26 @@ def poison(draw, a):
     return a, False
 
 
-@SETTINGS
-@given(st.data(), st.integers(0, 40), st.integers(0, 25))
-def test_simulate_matches_numpy_or_names_the_argument(data, batch, n_steps):
+def draw_inputs(data, batch, n_steps, call):
+    """Random x0/u; if a NaN/inf was planted, check `call` names it and return None."""
     x0 = data.draw(arrays((batch, 2)))
     u = data.draw(arrays((batch, n_steps, 1)))
     x0_f, bad_x0 = poison(data.draw, x0)
     u_f, bad_u = poison(data.draw, u)
     if bad_x0 or bad_u:
         with pytest.raises(InvalidInputError, match="x0 holds|u holds"):
-            koopfast.simulate(koopfast.Pendulum(), x0_f, u_f, 0.01)
+            call(x0_f, u_f)
+        return None
+    return x0, u, x0_f, u_f
+
+
+@SETTINGS
+@given(st.data(), st.integers(0, 40), st.integers(0, 25))
+def test_simulate_matches_numpy_or_names_the_argument(data, batch, n_steps):
+    drawn = draw_inputs(data, batch, n_steps, lambda x0, u: koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01))
+    if drawn is None:
         return
+    x0, u, x0_f, u_f = drawn
     got = koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01, threads=data.draw(st.sampled_from([None, 1, 2])))
     np.testing.assert_allclose(got, rk4(pendulum_f, x0_f, u_f, 0.01), rtol=0, atol=1e-11)
 
@@ -87,14 +96,10 @@ def test_huge_dt_and_extreme_states_never_crash(dt, scale, n_steps):
 @given(st.data(), st.sampled_from(sorted(MODELS)), st.integers(0, 40), st.integers(0, 20), st.booleans())
 def test_rollout_matches_numpy_or_names_the_argument(data, key, batch, n_steps, correct):
     model = MODELS[key]
-    x0 = data.draw(arrays((batch, 2)))
-    u = data.draw(arrays((batch, n_steps, 1)))
-    x0_f, bad_x0 = poison(data.draw, x0)
-    u_f, bad_u = poison(data.draw, u)
-    if bad_x0 or bad_u:
-        with pytest.raises(InvalidInputError, match="x0 holds|u holds"):
-            model.rollout(x0_f, u_f, correct=correct)
+    drawn = draw_inputs(data, batch, n_steps, lambda x0, u: model.rollout(x0, u, correct=correct))
+    if drawn is None:
         return
+    x0, u, x0_f, u_f = drawn
     got = model.rollout(x0, u, correct=correct, threads=data.draw(st.sampled_from([None, 1, 2])))
     np.testing.assert_allclose(got, koopman_rollout(model, x0_f, u_f, correct)[0], rtol=1e-12, atol=1e-12)
 

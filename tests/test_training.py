@@ -293,3 +293,43 @@ def test_evaluation_report_has_every_number(small_data):
     e = res["inputs"]["u=0"]
     assert e["corrected"]["all"]["3s"] == e["lifted"]["all"]["3s"]
     assert 1e-6 < res["one_step"]["theta_dot"] < 0.05
+
+
+SIGINT_CHILD = """
+import sys
+from koopfast import generate_dataset
+from koopfast.models import ModelConfig, build_model
+from koopfast.train import TrainConfig, train
+split = generate_dataset(n_trajectories=200, n_steps=60, seed=4).split(seed=0)
+cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=100000, time_budget_s=None, progress=False,
+                  seed=5, threads=1, checkpoint=sys.argv[1])
+result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg,
+               on_epoch=lambda m, r: print("epoch", len(r.history), flush=True))
+print("stopped:", result.stop_reason, flush=True)
+"""
+
+
+def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from koopfast.train import CheckpointError  # noqa: F401  (a bad state would raise it below)
+
+    ckpt = tmp_path / "best.npz"
+    proc = subprocess.Popen([sys.executable, "-c", SIGINT_CHILD, str(ckpt)], stdout=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stdout:
+            if line.strip() == "epoch 3":
+                proc.send_signal(signal.SIGINT)
+                break
+        out = proc.stdout.read()
+        assert proc.wait(timeout=60) == 0
+    finally:
+        proc.kill()
+        proc.stdout.close()
+    assert "stopped: interrupted (Ctrl-C)" in out
+    saved = load(ckpt)
+    assert saved.kind == "rldk" and saved.info["checkpoint"]["epoch"] >= 0
+    state = torch.load(str(ckpt) + ".state", weights_only=True)
+    assert state["epoch"] >= 2

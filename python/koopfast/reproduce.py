@@ -131,6 +131,22 @@ def _lqr_study(model, system, seconds: float, Q=None, x_ref=None, u_max=None, de
     return out
 
 
+def _training_speed(training: dict) -> dict:
+    """Per network: wall time to its own best validation error, and to the autoencoder's best (the
+    bar both must clear), from the per-epoch histories. Validation errors are comparable: both are the
+    corrected-rollout RMSE over whole validation trajectories, normalised per state."""
+    bar = training["autoencoder"]["best_validation_rmse"]
+    out = {"autoencoder_best_validation_rmse": bar, "models": {}}
+    for name, tr in training.items():
+        hist = tr.get("history")
+        if not hist:
+            continue
+        best_t = next(h["time_s"] for h in hist if h["validation_rmse"] <= tr["best_validation_rmse"])
+        reach = next((h["time_s"] for h in hist if h["validation_rmse"] <= bar), None)
+        out["models"][name] = {"time_to_own_best_s": best_t, "time_to_autoencoder_best_s": reach, "best_validation_rmse": tr["best_validation_rmse"]}
+    return out
+
+
 def _accuracy_summary(ev: dict) -> dict:
     """The headline numbers of `evaluate` (bounded trajectories, pooled RMSE)."""
     get = lambda inp, mode, h: ev["inputs"][inp][mode]["bounded"][h]["pooled"]  # noqa: E731
@@ -190,6 +206,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
         models[name] = fit()
         training[name] = {"wall_time_s": time.perf_counter() - t0, "epochs": 0, "stop_reason": "least squares"}
     results["training"] = training
+    results["training_speed"] = _training_speed(training)
     timed("training")
 
     _log(f"evaluating on {cfg.test_starts} fresh test starts (10 s, noise-free truth)")
@@ -312,6 +329,14 @@ def render_report(results: dict) -> str:
         s, tr = acc["summary"], results["training"][name]
         lines.append(f"| {name} | {tr['wall_time_s']:.1f} s | {tr['epochs']} | {_fmt(s['corrected_10s_u0'])} | {_fmt(s['corrected_10s_urand'])} | "
                      f"{_fmt(s['lifted_10s_u0'])} | {_fmt(s['corrected_2s_u0'])} | {_fmt(s['one_step_theta_dot'])} | {acc['max_abs_eig_K']:.4f} |")
+    speed = results.get("training_speed")
+    if speed:
+        lines.append(f"\n## Training speed (equal budgets; the bar is the autoencoder's best validation RMSE, {speed['autoencoder_best_validation_rmse']:.3g})\n")
+        lines.append("| network | best validation RMSE | time to its best | time to reach the bar |")
+        lines.append("|---|---|---|---|")
+        for name, row in speed["models"].items():
+            reach = row["time_to_autoencoder_best_s"]
+            lines.append(f"| {name} | {row['best_validation_rmse']:.3g} | {row['time_to_own_best_s']:.1f} s | {'%.1f s' % reach if reach is not None else 'never'} |")
     lqr = results["lqr"]
     for design, block in lqr["designs"].items():
         spec = block["spec"]
