@@ -50,3 +50,24 @@ def simulate(
     seed: int,
     threads: int | None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]: ...
+
+_F64 = npt.NDArray[np.float64]
+_I64 = npt.NDArray[np.int64]
+_Layers = list[tuple[_F64, _F64]]
+
+class NativeModel:
+    """A model in the Rust engine; built by `koopfast.KoopmanModel.native()`."""
+
+    n_lifted: int
+    def __init__(
+        self, kind: str, k: _F64, b: _F64, x_eq: list[float], norm_mean: list[float], norm_std: list[float],
+        activation: str, encoder: _Layers, decoder: _Layers,
+    ) -> None: ...
+    def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> tuple[_F64, _F64 | None, _I64]: ...
+    def closed_loop_model(
+        self, spec: dict, x0: _F64, n_steps: int, correct: bool, return_lifted: bool, threads: int | None
+    ) -> tuple[_F64, _F64 | None, _F64, _I64, _F64, _I64]: ...
+    def closed_loop_plant(
+        self, system: _System, spec: dict, x0: _F64, n_steps: int, dt: float, process_noise_var: list[float],
+        measurement_noise_var: list[float], seed: int, threads: int | None,
+    ) -> tuple[_F64, _F64 | None, _F64, _I64, _F64, _I64]: ...
