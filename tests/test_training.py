@@ -1,5 +1,6 @@
 """Training side (torch): the least-squares layer, models, the training loop, model files."""
 
+import copy
 import json
 
 import numpy as np
@@ -210,6 +211,16 @@ def test_bad_training_arguments(small_data):
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA"):
             train(net, small_data.train, small_data.validation, TrainConfig(device="cuda", progress=False))
+    with pytest.raises(ValueError, match="keep: expected 'best' or 'last'"):
+        train(net, small_data.train, small_data.validation, TrainConfig(keep="worst", progress=False))
+
+
+def test_keep_last_ends_with_the_last_weights(small_data):
+    seen = []
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=4, time_budget_s=None, progress=False, keep="last")
+    train(net, small_data.train, small_data.validation, cfg, on_epoch=lambda m, r: seen.append(copy.deepcopy(m.psi.state_dict())))
+    assert all(torch.equal(v, seen[-1][k]) for k, v in net.psi.state_dict().items())
 
 
 @pytest.mark.parametrize("kind", ["rldk", "autoencoder"])

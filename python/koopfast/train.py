@@ -14,7 +14,8 @@ input at every step; the loss is the weighted mean squared state error against x
 
 Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
 the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
-best model (a copy) is kept. After training, K and B are refitted once on all training pairs in
+best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
+training was interrupted). After training, K and B are refitted once on all training pairs in
 float64. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
 
@@ -81,6 +82,7 @@ class TrainConfig:
     threads: int | None = None
     progress: bool = True
     checkpoint: str | None = None
+    keep: str = "best"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -205,6 +207,8 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     written for another model or other settings.
     """
     cfg = config or TrainConfig()
+    if cfg.keep not in ("best", "last"):
+        raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
     if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
         raise ValueError(f"horizon: expected 1 <= horizon <= n_steps = {train_set.n_steps}, got {cfg.horizon}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -325,7 +329,8 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     finally:
         if bar is not None:
             bar.close()
-    model.load_state_dict(best_state)
+    if cfg.keep == "best" or result.stop_reason.startswith("interrupted"):
+        model.load_state_dict(best_state)
     result.condition_number = refit(model, train_set, ridge=cfg.ridge)
     result.wall_time_s = time.perf_counter() - t_start
     return result
