@@ -213,6 +213,29 @@ def test_bad_training_arguments(small_data):
             train(net, small_data.train, small_data.validation, TrainConfig(device="cuda", progress=False))
     with pytest.raises(ValueError, match="keep: expected 'best' or 'last'"):
         train(net, small_data.train, small_data.validation, TrainConfig(keep="worst", progress=False))
+    with pytest.raises(ValueError, match="dtype: expected 'float64' or 'float32'"):
+        train(net, small_data.train, small_data.validation, TrainConfig(dtype="float16", progress=False))
+
+
+def test_float32_training_returns_a_float64_model(small_data):
+    dtypes = []
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False, dtype="float32")
+    result = train(net, small_data.train, small_data.validation, cfg, on_epoch=lambda m, r: dtypes.append(m.psi[0].weight.dtype))
+    assert dtypes == [torch.float32] * 3 and np.isfinite(result.condition_number)
+    assert all(t.dtype == torch.float64 for t in [*net.parameters(), *net.buffers()])
+    K = net.K.clone()
+    refit(net, small_data.train, ridge=cfg.ridge)
+    assert torch.equal(K, net.K)  # the final refit already ran in float64 on these weights
+
+
+def test_a_time_budget_anneals_the_learning_rate(small_data):
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=10**6, time_budget_s=1.0, progress=False, lr_final_fraction=0.01)
+    result = train(net, small_data.train, small_data.validation, cfg)
+    lrs = [h["lr"] for h in result.history]
+    assert result.stop_reason.startswith("time budget") and lrs == sorted(lrs, reverse=True)
+    assert lrs[-1] < 0.05 * cfg.lr  # the epoch budget alone would have left it at ~cfg.lr
 
 
 def test_keep_last_ends_with_the_last_weights(small_data):

@@ -61,8 +61,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     out = Path(args.out)
-    cfg = TrainConfig(time_budget_s=args.budget, max_epochs=args.max_epochs, horizon=args.horizon, lr=args.lr, seed=args.seed,
-                      device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
+    given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
+    cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
     net = build_model(mcfg, seed=args.seed)
     result = train(net, split.train, split.validation, cfg)
     path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}).save(out)
@@ -137,6 +137,11 @@ def _positive_float(text: str) -> float:
     return value
 
 
+# `koopfast train` flags -> TrainConfig fields.
+_TRAIN_FLAGS = {"time_budget_s": "budget", "max_epochs": "max_epochs", "horizon": "horizon", "batch_size": "batch_size", "lr": "lr",
+                "keep": "keep", "dtype": "dtype"}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="koopfast", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -151,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--seed", type=int, default=0)
     gen.set_defaults(run=_generate)
 
-    tr = sub.add_parser("train", help="train RLDK (default) or the autoencoder baseline on a dataset file")
+    tr = sub.add_parser("train", help="train RLDK (default) or the autoencoder baseline on a dataset file",
+                        description="Train a model. Flags left out take the defaults of koopfast.train.TrainConfig.")
     tr.add_argument("--data", required=True, help="dataset .npz from `koopfast generate`")
     tr.add_argument("--out", required=True, help="output model .npz (a .checkpoint.npz and .history.json go beside it)")
     tr.add_argument("--kind", choices=["rldk", "autoencoder"], default="rldk")
@@ -159,10 +165,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
     tr.add_argument("--activation", choices=["tanh", "selu", "relu", "elu", "identity"], default="tanh")
     tr.add_argument("--n-observables", type=int, default=16)
-    tr.add_argument("--budget", type=_positive_float, default=60.0, help="training seconds")
-    tr.add_argument("--max-epochs", type=int, default=400)
-    tr.add_argument("--horizon", type=int, default=30)
-    tr.add_argument("--lr", type=_positive_float, default=3e-3)
+    # Defaults (None) come from TrainConfig, so they are defined once.
+    tr.add_argument("--budget", type=_positive_float, help="training seconds, the final refit included")
+    tr.add_argument("--max-epochs", type=int, help="epoch budget")
+    tr.add_argument("--horizon", type=int, help="steps of the multi-step loss")
+    tr.add_argument("--batch-size", type=int, help="trajectory windows per batch")
+    tr.add_argument("--lr", type=_positive_float, help="Adam learning rate")
+    tr.add_argument("--keep", choices=["last", "best"], help="final weights, or the best on validation")
+    tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training")
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument("--threads", type=int, default=None)
     tr.add_argument("--seed", type=int, default=0)
@@ -178,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ct = sub.add_parser("control", help="design LQR on a model file and run it on the true pendulum")
     ct.add_argument("model", help="model .npz file")
-    ct.add_argument("--q", type=float, nargs="+", default=[20.0, 2.0], help="weights of the state block of Q (rest 0)")
+    ct.add_argument("--q", type=float, nargs="+", default=[40.0, 4.0], help="weights of the state block of Q (rest 0)")
     ct.add_argument("--u-max", type=_positive_float, default=5.0, help="input saturation")
     ct.add_argument("--design-radius", type=_positive_float, default=0.995, help="cap on |eig K| for the design copy")
     ct.add_argument("--seconds", type=_positive_float, default=20.0)

@@ -37,7 +37,7 @@ LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0],
 # The paper's design, and one tuned here for settling within 4 s under |u| <= 5 (same for every model).
 LQR_DESIGNS = {
     "paper": {"Q": [1.0, 1.0], "u_max": None, "design_radius": None},
-    "tuned": {"Q": [20.0, 2.0], "u_max": 5.0, "design_radius": 0.995},
+    "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design_radius": 0.995},
 }
 
 
