@@ -2,7 +2,9 @@
 budgets, fit DMDc, and report the accuracy targets of the training issue on 100 fresh noise-free
 test starts. Prints a markdown table; writes the model files into --out.
 
-Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training]
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder]
+
+With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=60.0, help="training seconds per model")
     parser.add_argument("--out", default="runs/training")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="RLDK seeds (the autoencoder uses the first)")
+    parser.add_argument("--no-autoencoder", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     out = Path(args.out)
@@ -46,11 +50,15 @@ def main() -> None:
     t0 = time.perf_counter()
     models["DMDc"] = fit_dmdc(split.train)
     rows["DMDc"] = {"train_s": time.perf_counter() - t0}
-    for name, cfg in {"RLDK": ModelConfig(), "autoencoder": ModelConfig(kind="autoencoder")}.items():
-        net = build_model(cfg, seed=0)
-        result = train(net, split.train, split.validation, TrainConfig(time_budget_s=args.budget))
-        model = to_koopman_model(net, data.dt, {"train_config": TrainConfig(time_budget_s=args.budget).to_dict()})
-        model.save(out / f"{name.lower()}.npz")
+    runs = {(f"RLDK, seed {s}" if len(args.seeds) > 1 else "RLDK"): (ModelConfig(), s) for s in args.seeds}
+    if not args.no_autoencoder:
+        runs["autoencoder"] = (ModelConfig(kind="autoencoder"), args.seeds[0])
+    for name, (cfg, seed) in runs.items():
+        net = build_model(cfg, seed=seed)
+        train_cfg = TrainConfig(time_budget_s=args.budget, seed=seed)
+        result = train(net, split.train, split.validation, train_cfg)
+        model = to_koopman_model(net, data.dt, {"train_config": train_cfg.to_dict()})
+        model.save(out / f"{name.lower().replace(', ', '_').replace(' ', '')}.npz")
         models[name] = model
         rows[name] = {"train_s": result.wall_time_s, "epochs": len(result.history), "stop": result.stop_reason, "cond": result.condition_number, "peak_rss_mb": peak_rss_mb()}
         print(f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mb():.0f} MB")

@@ -91,14 +91,17 @@ def test_training_beats_dmdc_on_held_out_data(small_data, trained):
 
 
 def test_training_is_reproducible(small_data):
-    def run():
+    def run(budget):
         net = build_model(ModelConfig(hidden=[16], n_observables=4))
-        cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False, seed=11, threads=1)
+        cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=2, time_budget_s=budget, progress=False, seed=11, threads=1)
         train(net, small_data.train, small_data.validation, cfg)
         return net.state_dict()
 
-    a, b = run(), run()
+    a, b = run(None), run(None)
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # A time budget that max_epochs ends first leaves the schedule, and so the weights, untouched.
+    c = run(1000.0)
+    assert all(torch.equal(a[k], c[k]) for k in a)
 
 
 def test_refit_equals_one_big_least_squares(small_data, trained):

@@ -53,6 +53,10 @@ class ReproduceConfig:
     sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
     sweep_trajectories: int = 2000
     sweep_budget_s: float = 15.0
+    # TrainConfig overrides for the paper and upright stages (none: the defaults, made for 60 s budgets).
+    train: dict = field(default_factory=dict)
+    # 15 s is too short for the default 4096-window batches (a dozen steps): smaller batches, more steps.
+    sweep_train: dict = field(default_factory=lambda: {"batch_size": 512, "batches_per_epoch": 20})
     upright_trajectories: int = 4000
     upright_budget_s: float = 30.0
     upright_u_max: float = 3.0
@@ -63,8 +67,11 @@ class ReproduceConfig:
 
     @classmethod
     def quick_run(cls, **overrides) -> "ReproduceConfig":
-        base = dict(n_trajectories=1000, budget_s=6.0, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
-                    sweep_trajectories=300, sweep_budget_s=2.0, upright_trajectories=600, upright_budget_s=4.0, quick=True)
+        # Epoch caps rather than time budgets bind here, so a quick run trains the same on any machine.
+        base = dict(n_trajectories=1000, budget_s=30.0, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
+                    sweep_trajectories=300, sweep_budget_s=30.0, upright_trajectories=600, upright_budget_s=30.0, quick=True,
+                    train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
+                    sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2})
         return cls(**{**base, **overrides})
 
 
@@ -84,12 +91,12 @@ def _log(message: str) -> None:
     print(f"[koopfast reproduce] {message}", flush=True)
 
 
-def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int):
+def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict | None = None):
     from .models import build_model, to_koopman_model
     from .train import TrainConfig, train
 
     net = build_model(kind_config, seed=seed)
-    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed)
+    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **(overrides or {}))
     result = train(net, train_set, val_set, cfg)
     model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "wall_time_s": result.wall_time_s})
     return model, result
@@ -195,7 +202,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     contenders = {"RLDK": ModelConfig(), "RLDK (paper size)": ModelConfig.paper(), "autoencoder": ModelConfig(kind="autoencoder")}
     for name, mcfg in contenders.items():
         _log(f"training {name} for {cfg.budget_s:g} s")
-        model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed)
+        model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train)
         models[name] = model
         training[name] = {"wall_time_s": res.wall_time_s, "epochs": len(res.history), "stop_reason": res.stop_reason,
                           "best_epoch": res.best_epoch, "best_validation_rmse": res.best_validation_rmse,
@@ -264,14 +271,15 @@ def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
         data = generate_dataset(system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads)
         split = data.split(seed=cfg.seed)
         fitted = {
-            "RLDK": _train(ModelConfig(), split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed)[0],
-            "autoencoder": _train(ModelConfig(kind="autoencoder"), split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed)[0],
+            name: _train(mcfg, split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed, cfg.sweep_train)[0]
+            for name, mcfg in (("RLDK", ModelConfig()), ("autoencoder", ModelConfig(kind="autoencoder")))
+        } | {
             "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
             "DMDc": fit_dmdc(split.train),
         }
         rows[f"{var:g}"] = {name: _accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()}
     return {"variances": list(cfg.sweep_noise), "metric": "10 s corrected-rollout RMSE, u = 0, bounded fresh starts", "rmse": rows,
-            "budget_s": cfg.sweep_budget_s, "n_trajectories": cfg.sweep_trajectories}
+            "budget_s": cfg.sweep_budget_s, "n_trajectories": cfg.sweep_trajectories, "train_overrides": cfg.sweep_train}
 
 
 def _upright(cfg: ReproduceConfig, system):
@@ -282,7 +290,7 @@ def _upright(cfg: ReproduceConfig, system):
     data = generate_dataset(system, n_trajectories=cfg.upright_trajectories, n_steps=100, x0_low=[np.pi - 1.3, -1.5],
                             x0_high=[np.pi + 1.3, 1.5], seed=cfg.seed + 2, threads=cfg.threads)
     split = data.split(seed=cfg.seed)
-    model, res = _train(ModelConfig(x_eq=x_up), split.train, split.validation, cfg.upright_budget_s, cfg.threads, cfg.seed)
+    model, res = _train(ModelConfig(x_eq=x_up), split.train, split.validation, cfg.upright_budget_s, cfg.threads, cfg.seed, cfg.train)
     offsets = [-1.0, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1.0]
     starts = [[np.pi + d, 0.0] for d in offsets]
     spec = {**LQR_DESIGNS["tuned"], "u_max": cfg.upright_u_max}

@@ -247,11 +247,14 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     # Time kept back from a time budget for one more epoch and the final refit (measured each epoch),
     # so that training plus refit ends within the budget.
     reserve = 0.0
+    # Set once the time budget is projected to end training before max_epochs; until then the schedule
+    # follows the batch count alone, so a run that the budget does not cut is independent of timing.
+    time_binds = False
 
     def progress(i: int) -> float:
         # Whichever budget runs out first sets the schedule, so a time-limited run still anneals.
         done = i / total_batches
-        if cfg.time_budget_s is not None:
+        if time_binds:
             done = max(done, (time.perf_counter() - t_start) / max(cfg.time_budget_s - reserve, 1e-9))
         return min(done, 1.0)
 
@@ -329,7 +332,11 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
             t_fit = time.perf_counter() - t_fit
             val = _validation_rmse(model, x_val, u_val, fit.K.to(dtype), fit.B.to(dtype))
             elapsed = time.perf_counter() - t_start
-            reserve = (time.perf_counter() - t_epoch) + t_fit * len(train_set) / len(refit_idx)
+            refit_estimate = t_fit * len(train_set) / len(refit_idx)
+            reserve = (time.perf_counter() - t_epoch) + refit_estimate
+            if cfg.time_budget_s is not None and not time_binds:
+                epochs_left = cfg.max_epochs - epoch - 1
+                time_binds = elapsed * (1 + epochs_left / (epoch + 1)) + refit_estimate > cfg.time_budget_s
             result.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "validation_rmse": val, "time_s": elapsed,
                                    "lr": optimiser.param_groups[0]["lr"]})
             if val < result.best_validation_rmse:
