@@ -2,7 +2,7 @@
 budgets, fit DMDc, and report the accuracy targets of the training issue on 100 fresh noise-free
 test starts. Prints a markdown table; writes the model files into --out.
 
-Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder]
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--set horizon=60]
 
 With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread.
 """
@@ -36,7 +36,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="RLDK seeds (the autoencoder uses the first)")
     parser.add_argument("--no-autoencoder", action="store_true")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=JSON", help="a TrainConfig override, e.g. --set horizon=60 (repeatable)")
     args = parser.parse_args()
+    overrides = {}
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set expects FIELD=JSON, got {item!r}")
+        overrides[field] = json.loads(value)
     torch.set_num_threads(args.threads)
     out = Path(args.out)
 
@@ -55,7 +62,7 @@ def main() -> None:
         runs["autoencoder"] = (ModelConfig(kind="autoencoder"), args.seeds[0])
     for name, (cfg, seed) in runs.items():
         net = build_model(cfg, seed=seed)
-        train_cfg = TrainConfig(time_budget_s=args.budget, seed=seed)
+        train_cfg = TrainConfig(time_budget_s=args.budget, seed=seed, **overrides)
         result = train(net, split.train, split.validation, train_cfg)
         model = to_koopman_model(net, data.dt, {"train_config": train_cfg.to_dict()})
         model.save(out / f"{name.lower().replace(', ', '_').replace(' ', '')}.npz")

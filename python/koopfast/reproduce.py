@@ -55,7 +55,7 @@ class ReproduceConfig:
     sweep_budget_s: float = 15.0
     # TrainConfig overrides for the paper and upright stages (none: the defaults, made for 60 s budgets).
     train: dict = field(default_factory=dict)
-    # 15 s is too short for the default 4096-window batches (a dozen steps): smaller batches, more steps.
+    # 15 s is too short for the default 2048-window batches (a dozen steps): smaller batches, more steps.
     sweep_train: dict = field(default_factory=lambda: {"batch_size": 512, "batches_per_epoch": 20})
     upright_trajectories: int = 4000
     upright_budget_s: float = 30.0

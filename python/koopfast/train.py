@@ -64,12 +64,13 @@ class TrainConfig:
     """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
 
     # Why these defaults, on the noisy pendulum: the multi-step loss is floored by process noise, so
-    # big batches (4096 windows) and an annealed rate matter most; validation RMSE over noisy
+    # big batches and an annealed rate matter most; over five seeds H = 60 with 2048 windows beat
+    # H = 30 with 4096 (same cost per batch) and H = 100 with 1536 at 10 s; validation RMSE over noisy
     # trajectories is nearly flat (~0.284–0.286) and picks early epochs, so the final annealed
     # weights are kept (keep="last"), not the validation-best.
 
-    horizon: int = 30
-    batch_size: int = 4096
+    horizon: int = 60
+    batch_size: int = 2048
     batches_per_epoch: int = 3
     max_epochs: int = 400
     time_budget_s: float | None = 60.0
