@@ -25,7 +25,7 @@ from koopfast.models import ModelConfig, build_model, to_koopman_model
 from koopfast.train import TrainConfig, train
 
 
-def peak_rss_mb() -> float:
+def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
@@ -50,7 +50,7 @@ def main() -> None:
     system = koopfast.Pendulum()
     data = koopfast.generate_dataset(system)
     split = data.split(seed=0)
-    print(f"dataset: {data.n_trajectories} trajectories, train/validation/test {len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mb():.0f} MB")
+    print(f"dataset: {data.n_trajectories} trajectories, train/validation/test {len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mib():.0f} MiB")
     test = fresh_trajectories(system, n_starts=100, n_steps=1000, seed=2024)
 
     models, rows = {}, {}
@@ -67,8 +67,8 @@ def main() -> None:
         model = to_koopman_model(net, data.dt, {"train_config": train_cfg.to_dict()})
         model.save(out / f"{name.lower().replace(', ', '_').replace(' ', '')}.npz")
         models[name] = model
-        rows[name] = {"train_s": result.wall_time_s, "epochs": len(result.history), "stop": result.stop_reason, "cond": result.condition_number, "peak_rss_mb": peak_rss_mb()}
-        print(f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mb():.0f} MB")
+        rows[name] = {"train_s": result.wall_time_s, "epochs": len(result.history), "stop": result.stop_reason, "cond": result.condition_number, "peak_rss_mib": peak_rss_mib()}
+        print(f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mib():.0f} MiB")
 
     results = {name: evaluate(m, system, test) for name, m in models.items()}
     out.mkdir(parents=True, exist_ok=True)
