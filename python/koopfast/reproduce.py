@@ -91,12 +91,12 @@ def _log(message: str) -> None:
     print(f"[koopfast reproduce] {message}", flush=True)
 
 
-def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict | None = None):
+def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict):
     from .models import build_model, to_koopman_model
     from .train import TrainConfig, train
 
     net = build_model(kind_config, seed=seed)
-    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **(overrides or {}))
+    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
     result = train(net, train_set, val_set, cfg)
     model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "wall_time_s": result.wall_time_s})
     return model, result
