@@ -2,9 +2,10 @@
 budgets, fit DMDc, and report the accuracy targets of the training issue on 100 fresh noise-free
 test starts. Prints a markdown table; writes the model files into --out.
 
-Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--set horizon=60]
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 2] [--set horizon=60]
 
-With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread.
+With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread;
+its seed-s ensemble uses seeds s, s + 1, … for its members.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import koopfast
 from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.models import ModelConfig, build_model, to_koopman_model
-from koopfast.train import TrainConfig, train
+from koopfast.train import TrainConfig, train, train_ensemble
 
 
 def peak_rss_mib() -> float:
@@ -36,6 +37,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="RLDK seeds (the autoencoder uses the first)")
     parser.add_argument("--no-autoencoder", action="store_true")
+    parser.add_argument("--members", type=int, help="RLDK networks trained by train_ensemble, sharing the budget (default 2; 1: a single network)", default=2)
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=JSON", help="a TrainConfig override, e.g. --set horizon=60 (repeatable)")
     args = parser.parse_args()
     overrides = {}
@@ -61,9 +63,12 @@ def main() -> None:
     if not args.no_autoencoder:
         runs["autoencoder"] = (ModelConfig(kind="autoencoder"), args.seeds[0])
     for name, (cfg, seed) in runs.items():
-        net = build_model(cfg, seed=seed)
         train_cfg = TrainConfig(time_budget_s=args.budget, seed=seed, **overrides)
-        result = train(net, split.train, split.validation, train_cfg)
+        if cfg.kind == "rldk" and args.members > 1:
+            net, result = train_ensemble(cfg, split.train, split.validation, train_cfg, members=args.members)
+        else:
+            net = build_model(cfg, seed=seed)
+            result = train(net, split.train, split.validation, train_cfg)
         model = to_koopman_model(net, data.dt, {"train_config": train_cfg.to_dict()})
         model.save(out / f"{name.lower().replace(', ', '_').replace(' ', '')}.npz")
         models[name] = model

@@ -11,10 +11,10 @@ import koopfast
 from koopfast import FileFormatError, generate_dataset
 from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
-from koopfast.lstsq import fit_koopman
+from koopfast.lstsq import fit_koopman, fit_stable_rows
 from koopfast.model import load
 from koopfast.models import ModelConfig, build_model, from_koopman_model, to_koopman_model
-from koopfast.train import TrainConfig, TrainingDivergedError, refit, train
+from koopfast.train import TrainConfig, TrainingDivergedError, refit, train, train_ensemble
 
 
 def test_lstsq_layer_passes_gradcheck():
@@ -112,6 +112,132 @@ def test_refit_equals_one_big_least_squares(small_data, trained):
         z = net.lift(x.reshape(-1, 2)).reshape(x.shape[0], x.shape[1], -1)
         fit = fit_koopman(z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, 1), z[:, 1:].reshape(-1, z.shape[-1]), ridge=0.0)
     np.testing.assert_allclose(net.K.numpy(), fit.K.numpy(), atol=1e-8)
+
+
+def _excess(theta, theta_ls, gram):
+    d = theta - theta_ls
+    return float(np.trace(d.T @ gram @ d))
+
+
+def test_stable_rows_clip_a_diagonal_system_to_the_circle():
+    # gram = I: the excess loss is the Frobenius distance, whose nearest ρ ≤ 1 matrix to
+    # diag(1.1, 0.5, −0.2) is diag(1, 0.5, −0.2) (off-diagonal moves cost at least twice as much).
+    K, B = np.diag([1.1, 0.5, -0.2]), np.array([[1.0], [0.3], [0.0]])
+    theta = fit_stable_rows(torch.eye(4, dtype=torch.float64), torch.tensor(np.hstack([K, B]).T), n_fixed=0, radius=1.0).numpy()
+    np.testing.assert_allclose(theta.T[:, :3], np.diag([1.0, 0.5, -0.2]), atol=1e-4)
+    np.testing.assert_allclose(theta.T[:, 3:], B, atol=1e-6)
+    assert np.abs(np.linalg.eigvals(theta.T[:, :3])).max() <= 1.0
+
+
+def _unstable_problem(seed: int, p=4, m=1):
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(300, p + m))
+    theta_ls = rng.normal(size=(p + m, p)) * 0.5
+    theta_ls[:p] += np.eye(p)
+    return W.T @ W / 300, theta_ls
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_stable_rows_always_meet_the_bound(seed):
+    # Random fits with ρ(K) of 1.3–2.6; on most, eigenvalues meet on the bound and the Lyapunov route finishes.
+    p, n_fixed, radius = 4, 2, 0.95
+    gram, theta_ls = _unstable_problem(seed)
+    assert np.abs(np.linalg.eigvals(theta_ls.T[:, :p])).max() > 1.2
+    theta = fit_stable_rows(torch.tensor(gram), torch.tensor(gram @ theta_ls), n_fixed=n_fixed, radius=radius).numpy()
+    unconstrained = torch.linalg.solve(torch.tensor(gram), torch.tensor(gram @ theta_ls)).numpy()
+    np.testing.assert_array_equal(theta[:, :n_fixed], unconstrained[:, :n_fixed])
+    assert np.abs(np.linalg.eigvals(theta.T[:, :p])).max() <= radius
+
+
+def test_stable_rows_match_a_constrained_scipy_solve():
+    from scipy.optimize import minimize
+
+    p, m, n_fixed, radius = 4, 1, 2, 0.95
+    gram, theta_ls = _unstable_problem(6)
+    theta = fit_stable_rows(torch.tensor(gram), torch.tensor(gram @ theta_ls), n_fixed=n_fixed, radius=radius).numpy()
+
+    def full(v):
+        t = theta_ls.copy()
+        t[:, n_fixed:] = v.reshape(p + m, p - n_fixed)
+        return t
+
+    best = np.inf
+    for start in (theta_ls[:, n_fixed:], theta[:, n_fixed:], np.zeros((p + m, p - n_fixed))):
+        res = minimize(lambda v: _excess(full(v), theta_ls, gram), start.ravel(), method="SLSQP",
+                       constraints=[{"type": "ineq", "fun": lambda v: radius - np.abs(np.linalg.eigvals(full(v).T[:, :p])).max()}],
+                       options={"maxiter": 500, "ftol": 1e-12})
+        if np.abs(np.linalg.eigvals(full(res.x).T[:, :p])).max() <= radius + 1e-9:
+            best = min(best, res.fun)
+    assert np.isfinite(best)
+    # Ours is within 1% (plus the 1e-5 aim inside the bound) of the best feasible scipy optimum.
+    assert _excess(theta, theta_ls, gram) <= 1.01 * best + 1e-6
+
+
+def test_stable_rows_leave_an_already_stable_fit_alone():
+    gram, rhs = torch.eye(3, dtype=torch.float64), torch.tensor([[0.5, 0.1], [0.0, 0.9], [1.0, 0.0]], dtype=torch.float64)
+    assert torch.equal(fit_stable_rows(gram, rhs, n_fixed=0, radius=1.0), torch.linalg.solve(gram, rhs))
+    with pytest.raises(ValueError, match="n_fixed"):
+        fit_stable_rows(gram, rhs, n_fixed=2, radius=1.0)
+    with pytest.raises(ValueError, match="radius"):
+        fit_stable_rows(gram, rhs, n_fixed=0, radius=0.0)
+
+
+def test_stable_refit_keeps_corrected_rollouts_and_bounds_lifted_ones(small_data, trained):
+    net = copy.deepcopy(trained[0])
+    refit(net, small_data.train)
+    K0, B0 = net.K.clone(), net.B.clone()
+    rho = float(torch.linalg.eigvals(K0).abs().max())
+    radius = min(0.999, 0.99 * rho)
+    refit(net, small_data.train, radius=radius)
+    assert float(torch.linalg.eigvals(net.K).abs().max()) <= radius
+    assert torch.equal(net.K[:2], K0[:2]) and torch.equal(net.B[:2], B0[:2])
+    test = fresh_trajectories(koopfast.Pendulum(), n_starts=20, n_steps=1000, seed=3)
+    x0, u = test["x0"], test["u"]["u=0"]
+    before = to_koopman_model(trained[0], small_data.train.dt)
+    before.K, before.B = K0.numpy(), B0.numpy()
+    after = to_koopman_model(net, small_data.train.dt)
+    np.testing.assert_array_equal(after.rollout(x0, u), before.rollout(x0, u))
+    lifted = after.rollout(x0, u, correct=False)
+    assert np.all(np.isfinite(lifted)) and np.abs(lifted).max() < 10 * np.abs(x0).max()
+
+
+def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
+    mcfg = ModelConfig(hidden=[16, 16], n_observables=4)
+    cfg = TrainConfig(horizon=5, batch_size=64, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False, seed=7, threads=1)
+    merged, result = train_ensemble(mcfg, small_data.train, small_data.validation, cfg, members=2)
+    assert merged.config.members == 2 and merged.n_lifted == 2 + 8
+    assert [h["member"] for h in result.history] == [0, 0, 1, 1, "merged"]
+    assert result.best_validation_rmse == result.history[-1]["validation_rmse"] and np.isfinite(result.best_validation_rmse)
+    assert result.spectral_radius <= cfg.spectral_radius
+    # The same members trained alone (same seeds), each refitted on all training pairs.
+    members = []
+    for i in range(2):
+        net = build_model(mcfg, seed=cfg.seed + i)
+        train(net, small_data.train, small_data.validation, TrainConfig(**{**cfg.to_dict(), "seed": cfg.seed + i}))
+        members.append(net)
+    x = torch.tensor(small_data.test.x[:, 0])
+    u = torch.tensor(small_data.test.u[:, :1])
+    mean_map = sum(net.rollout(x, u)[:, 1] for net in members) / 2
+    torch.testing.assert_close(merged.rollout(x, u)[:, 1], mean_map, rtol=0, atol=1e-12)
+    # The file holds one block-diagonal MLP; the Rust rollout and a dense torch copy agree with it.
+    path = to_koopman_model(merged, small_data.train.dt).save(tmp_path / "ensemble.npz")
+    model = load(path)
+    assert [w.shape for w, _ in model.encoder] == [(32, 2), (32, 32), (8, 32)]
+    long_u = small_data.test.u[:5]
+    torch_pred = merged.rollout(torch.tensor(small_data.test.x[:5, 0]), torch.tensor(long_u)).detach().numpy()
+    np.testing.assert_allclose(model.rollout(small_data.test.x[:5, 0], long_u), torch_pred, rtol=0, atol=1e-10)
+    dense = from_koopman_model(model)
+    assert dense.config.members == 1
+    torch.testing.assert_close(dense.lift(x), merged.lift(x), rtol=0, atol=1e-13)  # dense sums add zeros in another order
+
+
+def test_members_are_trained_by_train_ensemble_only(small_data):
+    with pytest.raises(ValueError, match="members"):
+        train(build_model(ModelConfig(hidden=[8], n_observables=2, members=2)), small_data.train, small_data.validation, TrainConfig(progress=False))
+    with pytest.raises(ValueError, match="model_config"):
+        train_ensemble(ModelConfig(kind="autoencoder"), small_data.train, small_data.validation, TrainConfig(progress=False))
+    with pytest.raises(ValueError, match="members"):
+        build_model(ModelConfig(kind="autoencoder", members=2))
 
 
 def test_interrupt_keeps_the_best_model_and_checkpoint(small_data, tmp_path):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 
@@ -68,3 +69,90 @@ def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: f
             condition = float(eig[-1] / eig[0].clamp_min(torch.finfo(torch.float64).tiny))
     kb = theta.T
     return KoopmanFit(kb[:, :p], kb[:, p:], condition)
+
+
+def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius: float, fixed: torch.Tensor | None = None) -> torch.Tensor:
+    """[K B] of least squares under a spectral-radius bound, only rows n_fixed… of K, B free.
+
+    Minimises the least-squares loss of the normal equations ``gram`` Θ = ``rhs`` (Θ = [K B]ᵀ,
+    shapes (p+m, p+m) and (p+m, p), ``gram`` already regularised) subject to ρ(K) ≤ ``radius``,
+    with the first ``n_fixed`` rows of K and B held at their unconstrained solution (or at
+    ``fixed``, shape (p+m, n_fixed), as Θ columns). For RLDK those are the state rows, which are all
+    a corrected rollout reads, so corrected predictions are unchanged while pure lifted rollouts
+    stop growing.
+
+    The excess loss is ||V||² in whitened coordinates Θ_free = Θ*_free + L⁻ᵀV (gram = LLᵀ).
+    First a penalty on the eigenvalue moduli, μ Σ relu(|λ_i(K)| − radius)², minimised by L-BFGS
+    for growing μ: tight, but it can stall where eigenvalues meet on the bound (their gradients
+    are undefined there). If it does, a Lyapunov route that always ends inside the bound: with P
+    from the discrete Lyapunov equation of the current K, penalise the singular values of
+    P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), updating P a few times. The
+    feasible result with the smaller excess is returned (float64, off the gradient path).
+    """
+    p = rhs.shape[1]
+    if not 0 <= n_fixed < p:
+        raise ValueError(f"n_fixed: expected 0 <= n_fixed < {p}, got {n_fixed}")
+    if not radius > 0:
+        raise ValueError(f"radius: expected > 0, got {radius}")
+    gram, rhs = gram.detach().to(torch.float64), rhs.detach().to(torch.float64)
+    theta = torch.linalg.solve(gram, rhs)
+    if fixed is not None:
+        # Least squares is separable by output row, so the free rows' optimum does not depend on these.
+        theta[:, :n_fixed] = fixed.detach().to(torch.float64)
+
+    def spectral_radius(t: torch.Tensor) -> float:
+        return float(torch.linalg.eigvals(t.T[:, :p]).abs().max())
+
+    if spectral_radius(theta) <= radius:
+        return theta
+    chol = torch.linalg.cholesky(gram)
+    free = torch.zeros(rhs.shape[0], p - n_fixed, dtype=torch.float64, requires_grad=True)
+
+    def constrained() -> torch.Tensor:
+        shift = torch.linalg.solve_triangular(chol.T, free, upper=True)
+        return torch.cat([theta[:, :n_fixed], theta[:, n_fixed:] + shift], dim=1)
+
+    def minimise(penalty_of_k) -> torch.Tensor | None:
+        """L-BFGS on ||V||² + penalty_of_k(K); None if it went non-finite."""
+        optimiser = torch.optim.LBFGS([free], lr=1, max_iter=300, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16)
+
+        def objective():
+            optimiser.zero_grad()
+            loss = (free**2).sum() + penalty_of_k(constrained().T[:, :p])
+            loss.backward()
+            return loss
+
+        optimiser.step(objective)
+        result = constrained().detach()
+        return result if bool(torch.isfinite(result).all()) else None
+
+    # Both penalties aim a little inside the bound: their minimisers sit O(1/μ) outside the target.
+    target = radius * (1 - 1e-5)
+    candidates = []
+    with torch.enable_grad():
+        for mu in (1e2, 1e4, 1e6):
+            result = minimise(lambda k: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum())
+            if result is None:
+                break
+            if spectral_radius(result) <= radius:
+                candidates.append(result)
+                break
+        if not candidates:
+            from scipy.linalg import solve_discrete_lyapunov
+
+            with torch.no_grad():
+                free.zero_()
+            for _ in range(6):
+                k = constrained().detach().T[:, :p].cpu().numpy()
+                scale = max(spectral_radius(constrained().detach()), radius) * 1.001
+                w, U = np.linalg.eigh(solve_discrete_lyapunov((k / scale).T, np.eye(p)))
+                root = torch.as_tensor(U @ np.diag(np.sqrt(w)) @ U.T, device=gram.device)
+                root_inv = torch.as_tensor(U @ np.diag(1 / np.sqrt(w)) @ U.T, device=gram.device)
+                for mu in (1e2, 1e4, 1e6):
+                    result = minimise(lambda k: mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum())
+                if result is not None and spectral_radius(result) <= radius:
+                    candidates.append(result)
+    if not candidates:
+        raise RuntimeError(f"fit_stable_rows: found no fit with spectral radius <= {radius}")
+    excess = [float(torch.trace((c - theta)[:, n_fixed:].T @ gram @ (c - theta)[:, n_fixed:])) for c in candidates]
+    return candidates[int(np.argmin(excess))]

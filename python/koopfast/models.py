@@ -12,7 +12,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
 import torch
+from scipy.linalg import block_diag
 from torch import nn
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "selu": nn.SELU, "elu": nn.ELU, "identity": nn.Identity}
@@ -36,6 +38,8 @@ class ModelConfig:
 
     kind: "rldk" or "autoencoder". hidden: widths of the hidden layers. n_observables: learned
     observables (RLDK: Φ has n_states + n_observables entries; autoencoder: the latent size).
+    members (RLDK): ψ is that many such MLPs side by side, ψ = [ψ_1; …; ψ_M], each trained on its
+    own by `train_ensemble`; hidden and n_observables are per member.
     """
 
     n_states: int = 2
@@ -45,6 +49,7 @@ class ModelConfig:
     activation: str = "tanh"
     n_observables: int = 16
     x_eq: list[float] | None = None
+    members: int = 1
 
     @classmethod
     def paper(cls, **overrides) -> "ModelConfig":
@@ -72,6 +77,11 @@ class KoopmanNet(nn.Module):
 
     @property
     def n_lifted(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def n_read_by_correction(self) -> int:
+        """Leading rows of z⁺ = K z + B u that a corrected rollout reads (it re-lifts the rest away)."""
         raise NotImplementedError
 
     def set_normalisation(self, mean, std) -> None:
@@ -105,18 +115,36 @@ class KoopmanNet(nn.Module):
         return torch.stack(xs, dim=1)
 
 
+class MemberStack(nn.Module):
+    """Several MLPs on the same input, outputs concatenated (one block-diagonal MLP)."""
+
+    def __init__(self, members: list[nn.Sequential]):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([m(x) for m in self.members], dim=-1)
+
+
 class RLDK(KoopmanNet):
     """Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], x̃ the normalised state, ψ an MLP (the paper's Φ for
     x_eq = 0); project(z) = z[:, :n_states] + x_eq."""
 
     def __init__(self, config: ModelConfig):
-        self.n_observables = config.n_observables
+        if config.members < 1:
+            raise ValueError(f"members: expected >= 1, got {config.members}")
+        self.n_observables = config.n_observables * config.members
         super().__init__(config)
-        self.psi = mlp([config.n_states, *config.hidden, config.n_observables], config.activation)
+        sizes = [config.n_states, *config.hidden, config.n_observables]
+        self.psi = mlp(sizes, config.activation) if config.members == 1 else MemberStack([mlp(sizes, config.activation) for _ in range(config.members)])
 
     @property
     def n_lifted(self) -> int:
         return self.config.n_states + self.n_observables
+
+    @property
+    def n_read_by_correction(self) -> int:
+        return self.config.n_states
 
     def lift(self, x: torch.Tensor) -> torch.Tensor:
         psi = self.psi(self.normalise(x)) - self.psi(self.normalise(self.x_eq[None, :]))
@@ -133,6 +161,8 @@ class DeepKoopmanAE(KoopmanNet):
     """
 
     def __init__(self, config: ModelConfig):
+        if config.members != 1:
+            raise ValueError(f"members: the autoencoder has one network, got members={config.members}")
         self.latent = config.n_observables
         super().__init__(config)
         self.encoder = mlp([config.n_states, *config.hidden, config.n_observables], config.activation)
@@ -142,11 +172,32 @@ class DeepKoopmanAE(KoopmanNet):
     def n_lifted(self) -> int:
         return self.latent
 
+    @property
+    def n_read_by_correction(self) -> int:
+        return 0
+
     def lift(self, x: torch.Tensor) -> torch.Tensor:
         return self.encoder(self.normalise(x)) - self.encoder(self.normalise(self.x_eq[None, :]))
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
         return self.decoder(z) * self.norm_std + self.norm_mean
+
+
+def stack_members(nets: list["RLDK"]) -> "RLDK":
+    """One RLDK of ``len(nets)`` members whose ψ is the given networks' ψ side by side (copies of
+    their weights; same normalisation and x_eq). K and B are the identity and zero: `refit` them."""
+    if not nets or not all(isinstance(n, RLDK) and n.config.members == 1 for n in nets):
+        raise ValueError("nets: expected one or more single-member RLDK networks")
+    first = nets[0]
+    if any(n.config != first.config or not torch.equal(n.norm_std, first.norm_std) or not torch.equal(n.norm_mean, first.norm_mean) for n in nets):
+        raise ValueError("nets: members must share their architecture and normalisation")
+    merged = RLDK(ModelConfig(**{**first.config.to_dict(), "members": len(nets)})).to(first.K.device)
+    with torch.no_grad():
+        for target, source in zip(merged.psi.members if len(nets) > 1 else [merged.psi], nets):
+            target.load_state_dict(source.psi.state_dict())
+        merged.norm_mean.copy_(first.norm_mean)
+        merged.norm_std.copy_(first.norm_std)
+    return merged
 
 
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
@@ -162,7 +213,12 @@ def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
         return kinds[config.kind](config)
 
 
-def _layers(seq: nn.Sequential) -> list[tuple]:
+def _layers(seq: nn.Module) -> list[tuple]:
+    """(weight, bias) per linear layer; a `MemberStack` as one MLP with block-diagonal weights."""
+    if isinstance(seq, MemberStack):
+        parts = [_layers(m) for m in seq.members]
+        return [(np.vstack([p[j][0] for p in parts]) if j == 0 else block_diag(*[p[j][0] for p in parts]), np.concatenate([p[j][1] for p in parts]))
+                for j in range(len(parts[0]))]
     return [(m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()) for m in seq if isinstance(m, nn.Linear)]
 
 
@@ -185,7 +241,9 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None):
 
 
 def from_koopman_model(model) -> KoopmanNet:
-    """A torch module with the weights of a numpy `KoopmanModel` (RLDK or autoencoder)."""
+    """A torch module with the weights of a numpy `KoopmanModel` (RLDK or autoencoder).
+
+    A several-member RLDK comes back as one dense MLP with the same weights (the same function)."""
     if model.kind not in ("rldk", "autoencoder"):
         raise ValueError(f"kind: only 'rldk' and 'autoencoder' models have a torch form, got {model.kind!r}")
     enc = model.encoder

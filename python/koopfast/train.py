@@ -16,7 +16,9 @@ Validation after every epoch: K, B refitted (no gradient) on a fixed sample of t
 the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
 best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
 training was interrupted). After training, K and B are refitted once on all training pairs in
-float64. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
+float64; with ``spectral_radius`` (default 0.999) that refit keeps ρ(K) within it by moving only the
+rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts stay bounded while
+corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
 
 ``dtype="float32"`` runs the network (lifting, rollouts, gradients) in float32, about 1.7× faster
@@ -33,15 +35,16 @@ from __future__ import annotations
 import copy
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from ._core import DivergenceError
 from .data import Dataset, FileFormatError
-from .lstsq import fit_koopman
-from .models import KoopmanNet, to_koopman_model
+from .lstsq import fit_koopman, fit_stable_rows
+from .models import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
 
 
 class TrainingDivergedError(DivergenceError):
@@ -83,6 +86,7 @@ class TrainConfig:
     lifted_weight: float = 0.0
     reconstruction_weight: float = 1.0
     stability_weight: float = 1.0
+    spectral_radius: float | None = 0.999
     validation_trajectories: int = 400
     refit_trajectories: int = 800
     patience: int = 60
@@ -108,6 +112,8 @@ class TrainResult:
     stop_reason: str = ""
     wall_time_s: float = 0.0
     condition_number: float = math.nan
+    spectral_radius: float = math.nan
+    refit_s: float = math.nan
 
 
 def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
@@ -117,10 +123,15 @@ def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
     return z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1]), z
 
 
-def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int = 1000) -> float:
+def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int = 1000, radius: float | None = None) -> float:
     """Refit model.K, model.B on every one-step pair of `dataset` in float64; returns cond(G).
 
-    Works on accumulated normal equations, chunk by chunk, so memory stays bounded.
+    Works on accumulated normal equations, chunk by chunk, so memory stays bounded. With `radius`,
+    ρ(K) ≤ radius is enforced by `fit_stable_rows`, moving only the rows a corrected rollout does
+    not read (RLDK: the observable rows; the autoencoder decodes all of z, so all its rows move).
+    An RLDK of several members (`train_ensemble`) gets as state rows the average of the members'
+    own least-squares fits, each on its block of observables; its observable rows are fitted on all
+    of z.
     """
     device = model.K.device
     p, m = model.n_lifted, dataset.u.shape[-1]
@@ -137,11 +148,32 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
             rhs += w.T @ z_next
             count += w.shape[0]
         gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
-        theta = torch.linalg.solve(gram, rhs / count)
+        n_fixed = model.n_read_by_correction
+        fixed = _members_state_rows(model, gram, rhs / count)
+        if radius is None:
+            theta = torch.linalg.solve(gram, rhs / count)
+            if fixed is not None:
+                theta[:, :n_fixed] = fixed
+        else:
+            theta = fit_stable_rows(gram, rhs / count, n_fixed=n_fixed, radius=radius, fixed=fixed)
         eig = torch.linalg.eigvalsh(gram)
         model.K.copy_(theta.T[:, :p])
         model.B.copy_(theta.T[:, p:])
     return float(eig[-1] / eig[0])
+
+
+def _members_state_rows(model: KoopmanNet, gram: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor | None:
+    """Θ columns of the state rows of a several-member RLDK: the mean of each member's least-squares
+    fit on [x; ψ_i; u] (sub-blocks of the full normal equations); None for a single network."""
+    members = getattr(model.config, "members", 1)
+    if model.config.kind != "rldk" or members == 1:
+        return None
+    n, k, p = model.config.n_states, model.config.n_observables, model.n_lifted
+    fixed = torch.zeros(gram.shape[0], n, dtype=torch.float64, device=gram.device)
+    for i in range(members):
+        idx = torch.cat([torch.arange(n), n + i * k + torch.arange(k), torch.arange(p, gram.shape[0])]).to(gram.device)
+        fixed[idx] += torch.linalg.solve(gram[idx][:, idx], rhs[idx, :n]) / members
+    return fixed
 
 
 def _write_checkpoint(model: KoopmanNet, fit, dt: float, cfg: TrainConfig, result: TrainResult) -> None:
@@ -205,16 +237,19 @@ def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) 
 
 
 def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None, on_epoch=None,
-          resume: str | None = None) -> TrainResult:
+          resume: str | None = None, final_refit: bool = True) -> TrainResult:
     """Train `model` in place on `train_set`, early-stopping on `validation_set`.
 
     The model ends with the last weights (`keep="last"`) or the best (`keep="best"`, and always after
     Ctrl-C), and K, B refitted on all of `train_set`.
     `on_epoch(model, result)` is called after each epoch. `resume`: a training-state file written
     with ``checkpoint=`` (see the module docstring); `CheckpointError` if it is corrupt or was
-    written for another model or other settings.
+    written for another model or other settings. ``final_refit=False`` leaves K, B as the last
+    validation fit (for `train_ensemble`, which refits the merged model).
     """
     cfg = config or TrainConfig()
+    if model.config.members != 1:
+        raise ValueError(f"members: a model of {model.config.members} members is trained by train_ensemble, one member at a time")
     if cfg.keep not in ("best", "last"):
         raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
     if cfg.dtype not in ("float64", "float32"):
@@ -368,6 +403,75 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     model.to(torch.float64)
     if cfg.keep == "best" or result.stop_reason.startswith("interrupted"):
         model.load_state_dict(best_state)
-    result.condition_number = refit(model, train_set, ridge=cfg.ridge)
+    if final_refit:
+        t_refit = time.perf_counter()
+        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius)
+        result.refit_s = time.perf_counter() - t_refit
+        result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
     result.wall_time_s = time.perf_counter() - t_start
     return result
+
+
+def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None,
+                   members: int = 2, on_epoch=None) -> tuple[RLDK, TrainResult]:
+    """Train `members` RLDK networks independently and merge them into one RLDK.
+
+    Member i is `train` with seed ``config.seed + i`` and an equal share of the time budget (less a
+    reserve for the merge); the merged model's ψ is the members' ψ side by side and its state rows
+    are the average of the members' least-squares fits, so its corrected one-step map is the mean
+    of theirs. Averaging cuts the part of the error that differs from run to run, which on noisy
+    data is most of it (README, "Training"). `refit` then fits the observable rows on all
+    observables, within ``config.spectral_radius``.
+
+    Returns the merged model and a `TrainResult` whose history runs through the members in turn
+    (entries carry ``"member"``), ending with the merged model's validation RMSE. With
+    ``config.checkpoint``, member i writes its own (``name.member{i}.npz``); resuming is per member
+    with `train`. Ctrl-C ends training at the current member, which keeps its best weights, and
+    merges the members trained so far.
+    """
+    cfg = config or TrainConfig()
+    if members < 1:
+        raise ValueError(f"members: expected >= 1, got {members}")
+    if model_config.kind != "rldk" or model_config.members != 1:
+        raise ValueError("model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here")
+    t_start = time.perf_counter()
+    # Kept back for the merge: the refit of M times the observables and its stable-rows solve.
+    reserve = 0.1 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
+    nets, results = [], []
+    for i in range(members):
+        budget = None
+        if cfg.time_budget_s is not None:
+            budget = (cfg.time_budget_s - (time.perf_counter() - t_start) - reserve) / (members - i)
+            if budget <= 0:
+                break
+        checkpoint = None
+        if cfg.checkpoint:
+            path = Path(cfg.checkpoint)
+            checkpoint = str(path.with_name(f"{path.stem}.member{i}{path.suffix}"))
+        member_cfg = replace(cfg, seed=cfg.seed + i, time_budget_s=budget, checkpoint=checkpoint)
+        net = build_model(model_config, seed=cfg.seed + i)
+        res = train(net, train_set, validation_set, member_cfg, on_epoch=on_epoch, final_refit=False)
+        nets.append(net)
+        results.append(res)
+        if res.stop_reason.startswith("interrupted"):
+            break
+
+    model = stack_members(nets)
+    t_refit = time.perf_counter()
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius)
+    refit_s = time.perf_counter() - t_refit
+    n_val = min(cfg.validation_trajectories, len(validation_set))
+    x_val, u_val = torch.as_tensor(validation_set.x[:n_val]), torch.as_tensor(validation_set.u[:n_val])
+    val = _validation_rmse(model, x_val, u_val, model.K, model.B)
+
+    history, offset = [], 0.0
+    for i, res in enumerate(results):
+        history += [{**h, "member": i, "time_s": h["time_s"] + offset} for h in res.history]
+        offset += res.wall_time_s
+    wall = time.perf_counter() - t_start
+    history.append({"epoch": len(history), "member": "merged", "loss": None, "validation_rmse": val, "time_s": wall, "lr": None})
+    reasons = "; ".join(f"member {i}: {r.stop_reason}" for i, r in enumerate(results))
+    result = TrainResult(history=history, best_epoch=len(history) - 1, best_validation_rmse=val, wall_time_s=wall,
+                         stop_reason=f"{len(results)} members merged ({reasons})", condition_number=condition,
+                         spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()), refit_s=refit_s)
+    return model, result
