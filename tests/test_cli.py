@@ -17,7 +17,7 @@ FIGURES = [
     "training_loss.png", "ours_vs_autoencoder.png", "absolute_error.png", "error_vs_horizon.png", "noise_sweep.png",
     "upright_stabilisation.png",
 ]
-MODELS = ["RLDK", "RLDK (paper size)", "autoencoder", "DMDc", "EDMDc (degree 3)"]
+MODELS = ["RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder", "DMDc", "EDMDc (degree 3)"]
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,8 @@ def quick_run(tmp_path_factory):
 
 def test_quick_reproduction_writes_every_file(quick_run):
     out, results = quick_run
-    for name in ["results.json", "report.md", "dataset.npz", "model_rldk.npz", "model_rldk_paper_size.npz", "model_autoencoder.npz", *FIGURES]:
+    for name in ["results.json", "report.md", "dataset.npz", "model_rldk.npz", "model_rldk_one_network.npz", "model_rldk_paper_size.npz",
+                 "model_autoencoder.npz", *FIGURES]:
         assert (out / name).stat().st_size > 1000, name
     for name in FIGURES:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -52,9 +53,12 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         assert 0 < s["corrected_10s_u0"] < 10 and 0 < s["corrected_2s_u0"] < 10, name
         assert 0 < s["one_step_theta_dot"] < 1, name
         assert math.isfinite(acc["max_abs_eig_K"])
-    for name in ("RLDK", "RLDK (paper size)", "autoencoder"):
+    for name in ("RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder"):
         tr = results["training"][name]
         assert tr["epochs"] >= 1 and 0 < tr["wall_time_s"] < 60 and tr["history"]
+    assert {h["member"] for h in results["training"]["RLDK"]["history"]} == {0, 1, "merged"}
+    # Stable observable rows: the pure lifted rollouts of both RLDK models stay within the unit circle.
+    assert results["accuracy"]["RLDK"]["max_abs_eig_K"] <= 0.999 and results["accuracy"]["RLDK (one network)"]["max_abs_eig_K"] <= 0.999
     # The learned models beat DMDc at 10 s even in the quick run.
     assert results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"] < results["accuracy"]["DMDc"]["summary"]["corrected_10s_u0"]
     tuned = results["lqr"]["designs"]["tuned"]["models"]

@@ -49,8 +49,10 @@ def _train(args: argparse.Namespace) -> int:
 
     from .data import load_dataset
     from .models import ModelConfig, build_model, to_koopman_model
-    from .train import TrainConfig, train
+    from .train import TrainConfig, train, train_ensemble
 
+    if args.members is not None and args.members < 1:
+        raise InvalidInputError(f"--members: expected >= 1, got {args.members}")
     data = load_dataset(args.data)
     split = data.split(seed=args.seed)
     mcfg = ModelConfig.paper(n_states=data.x.shape[-1], n_inputs=data.u.shape[-1]) if args.preset == "paper" else ModelConfig(
@@ -63,12 +65,16 @@ def _train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
     cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
-    net = build_model(mcfg, seed=args.seed)
-    result = train(net, split.train, split.validation, cfg)
+    members = args.members if args.members is not None else (2 if mcfg.kind == "rldk" else 1)
+    if members > 1:
+        net, result = train_ensemble(mcfg, split.train, split.validation, cfg, members=members)
+    else:
+        net = build_model(mcfg, seed=args.seed)
+        result = train(net, split.train, split.validation, cfg)
     path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}).save(out)
     _write_json(out.with_suffix(".history.json"), {"history": result.history, "stop_reason": result.stop_reason,
                                                   "wall_time_s": result.wall_time_s, "best_epoch": result.best_epoch})
-    print(f"trained {mcfg.kind} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
+    print(f"trained {mcfg.kind}{f' ({members} networks merged)' if members > 1 else ''} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
           f"best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}")
     return 0
 
@@ -122,7 +128,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     if args.system != "pendulum":
         raise InvalidInputError(f"system: only 'pendulum' has a reproduction, got {args.system!r}")
-    overrides = {k: v for k, v in {"budget_s": args.budget, "threads": args.threads, "seed": args.seed}.items() if v is not None}
+    overrides = {k: v for k, v in {"budget_s": args.budget, "threads": args.threads, "seed": args.seed, "members": args.members}.items() if v is not None}
     if args.skip:
         overrides["stages"] = [s for s in ("paper", "sweep", "upright") if s not in args.skip]
     cfg = ReproduceConfig.quick_run(**overrides) if args.quick else ReproduceConfig(**overrides)
@@ -173,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--lr", type=_positive_float, help="Adam learning rate")
     tr.add_argument("--keep", choices=["last", "best"], help="final weights, or the best on validation")
     tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training")
+    tr.add_argument("--members", type=int, help="RLDK networks trained in turn on shares of the budget and merged (default 2; autoencoder 1)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument("--threads", type=int, default=None)
     tr.add_argument("--seed", type=int, default=0)
@@ -202,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="small sizes and budgets: a smoke run of every stage in under 2 minutes")
     rp.add_argument("--budget", type=_positive_float, default=None, help="training seconds per network (default 60; quick 6)")
     rp.add_argument("--skip", nargs="+", choices=["sweep", "upright"], help="stages to leave out")
+    rp.add_argument("--members", type=int, default=None, help="networks merged into the main RLDK (default 2)")
     rp.add_argument("--threads", type=int, default=None)
     rp.add_argument("--seed", type=int, default=None)
     rp.set_defaults(run=_reproduce)

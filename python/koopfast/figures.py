@@ -108,11 +108,12 @@ def write_figures(out: Path, results: dict, art: dict) -> list[str]:
 
     # 6. training loss of both models
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for name in (OURS, "RLDK (paper size)", AE):
+    for name in [n for n in (OURS, "RLDK (one network)", "RLDK (paper size)", AE) if n in results["training"]]:
         hist = results["training"][name]["history"]
-        ts = [h["time_s"] for h in hist]
-        axes[0].semilogy(ts, [h["loss"] for h in hist], label=name)
-        axes[1].semilogy(ts, [h["validation_rmse"] for h in hist], label=name)
+        # An ensemble's history runs through its members, then the merged model (no loss of its own).
+        epochs = [h for h in hist if h["loss"] is not None]
+        axes[0].semilogy([h["time_s"] for h in epochs], [h["loss"] for h in epochs], label=name)
+        axes[1].semilogy([h["time_s"] for h in hist], [h["validation_rmse"] for h in hist], label=name)
     axes[0].set_ylabel("training loss")
     axes[1].set_ylabel("validation RMSE (normalised)")
     for ax in axes:

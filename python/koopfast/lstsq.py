@@ -87,7 +87,8 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     are undefined there). If it does, a Lyapunov route that always ends inside the bound: with P
     from the discrete Lyapunov equation of the current K, penalise the singular values of
     P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), updating P a few times. The
-    feasible result with the smaller excess is returned (float64, off the gradient path).
+    feasible result with the smallest excess is returned (float64, off the gradient path); should
+    neither route get inside the bound, the closest result, with a `RuntimeWarning`.
     """
     p = rhs.shape[1]
     if not 0 <= n_fixed < p:
@@ -114,7 +115,7 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
 
     def minimise(penalty_of_k) -> torch.Tensor | None:
         """L-BFGS on ||V||² + penalty_of_k(K); None if it went non-finite."""
-        optimiser = torch.optim.LBFGS([free], lr=1, max_iter=300, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16)
+        optimiser = torch.optim.LBFGS([free], lr=1, max_iter=100, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16)
 
         def objective():
             optimiser.zero_grad()
@@ -126,22 +127,30 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
         result = constrained().detach()
         return result if bool(torch.isfinite(result).all()) else None
 
-    # Both penalties aim a little inside the bound: their minimisers sit O(1/μ) outside the target.
-    target = radius * (1 - 1e-5)
-    candidates = []
+    # The penalties aim inside the bound (their minimisers sit O(1/μ) outside their target), further
+    # inside when an eigenvalue the free rows barely move stalls just outside.
+    candidates, tried = [], []
     with torch.enable_grad():
-        for mu in (1e2, 1e4, 1e6):
-            result = minimise(lambda k: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum())
-            if result is None:
-                break
-            if spectral_radius(result) <= radius:
-                candidates.append(result)
+        for margin in (1e-5, 1e-3, 1e-2):
+            target = radius * (1 - margin)
+            with torch.no_grad():
+                free.zero_()  # from Θ* again: a stalled start stays stalled
+            for mu in (1e2, 1e4, 1e6):
+                result = minimise(lambda k: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum())
+                if result is None:
+                    break
+                tried.append(result)
+                if spectral_radius(result) <= radius:
+                    candidates.append(result)
+                    break
+            if candidates or result is None:
                 break
         if not candidates:
             from scipy.linalg import solve_discrete_lyapunov
 
             with torch.no_grad():
                 free.zero_()
+            target = radius * (1 - 1e-5)
             for _ in range(6):
                 k = constrained().detach().T[:, :p].cpu().numpy()
                 scale = max(spectral_radius(constrained().detach()), radius) * 1.001
@@ -150,9 +159,17 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
                 root_inv = torch.as_tensor(U @ np.diag(1 / np.sqrt(w)) @ U.T, device=gram.device)
                 for mu in (1e2, 1e4, 1e6):
                     result = minimise(lambda k: mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum())
-                if result is not None and spectral_radius(result) <= radius:
+                if result is None:
+                    break
+                tried.append(result)
+                if spectral_radius(result) <= radius:
                     candidates.append(result)
     if not candidates:
-        raise RuntimeError(f"fit_stable_rows: found no fit with spectral radius <= {radius}")
+        import warnings
+
+        closest = min(tried, key=spectral_radius, default=theta)
+        warnings.warn(f"fit_stable_rows: no fit within spectral radius {radius} found; returned the closest ({spectral_radius(closest):.6f})",
+                      RuntimeWarning, stacklevel=2)
+        return closest
     excess = [float(torch.trace((c - theta)[:, n_fixed:].T @ gram @ (c - theta)[:, n_fixed:])) for c in candidates]
     return candidates[int(np.argmin(excess))]

@@ -3,8 +3,8 @@
 Stages (each timed, written into ``results.json``):
 
 1. the paper's dataset (8000 noisy pendulum trajectories; `--quick`: fewer);
-2. RLDK (our default), the paper-size RLDK and the deep-Koopman autoencoder, each trained for the
-   same wall-clock budget; DMDc and EDMDc (polynomial dictionary) fitted by least squares;
+2. RLDK (our default: two networks trained in turn and merged), RLDK as one network, the
+   paper-size RLDK and the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc and EDMDc (polynomial dictionary) fitted by least squares;
 3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
    u, one-step error, RMSE against horizon;
 4. LQR (the paper's Q = diag(I, 0), R = 1, continuous time) on the true pendulum from the six starts;
@@ -60,6 +60,9 @@ class ReproduceConfig:
     upright_trajectories: int = 4000
     upright_budget_s: float = 30.0
     upright_u_max: float = 3.0
+    # RLDK networks trained and merged by `train_ensemble` for the main model (the 15 s sweep and
+    # the upright stage train one); "RLDK (one network)" is trained beside it on the same budget.
+    members: int = 2
     seed: int = 0
     threads: int | None = None
     quick: bool = False
@@ -91,14 +94,17 @@ def _log(message: str) -> None:
     print(f"[koopfast reproduce] {message}", flush=True)
 
 
-def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict):
+def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict, members: int = 1):
     from .models import build_model, to_koopman_model
-    from .train import TrainConfig, train
+    from .train import TrainConfig, train, train_ensemble
 
-    net = build_model(kind_config, seed=seed)
     cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
-    result = train(net, train_set, val_set, cfg)
-    model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "wall_time_s": result.wall_time_s})
+    if members > 1:
+        net, result = train_ensemble(kind_config, train_set, val_set, cfg, members=members)
+    else:
+        net = build_model(kind_config, seed=seed)
+        result = train(net, train_set, val_set, cfg)
+    model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s})
     return model, result
 
 
@@ -199,12 +205,15 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     timed("dataset")
 
     models, training = {}, {}
-    contenders = {"RLDK": ModelConfig(), "RLDK (paper size)": ModelConfig.paper(), "autoencoder": ModelConfig(kind="autoencoder")}
-    for name, mcfg in contenders.items():
-        _log(f"training {name} for {cfg.budget_s:g} s")
-        model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train)
+    contenders = {"RLDK": (ModelConfig(), cfg.members), "RLDK (one network)": (ModelConfig(), 1),
+                  "RLDK (paper size)": (ModelConfig.paper(), 1), "autoencoder": (ModelConfig(kind="autoencoder"), 1)}
+    if cfg.members == 1:
+        del contenders["RLDK (one network)"]
+    for name, (mcfg, members) in contenders.items():
+        _log(f"training {name} for {cfg.budget_s:g} s" + (f" ({members} networks)" if members > 1 else ""))
+        model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train, members)
         models[name] = model
-        training[name] = {"wall_time_s": res.wall_time_s, "epochs": len(res.history), "stop_reason": res.stop_reason,
+        training[name] = {"wall_time_s": res.wall_time_s, "epochs": sum(h["loss"] is not None for h in res.history), "stop_reason": res.stop_reason,
                           "best_epoch": res.best_epoch, "best_validation_rmse": res.best_validation_rmse,
                           "condition_number": res.condition_number, "history": res.history}
         model.save(out / f"model_{name.lower().replace(' ', '_').replace('(', '').replace(')', '')}.npz")

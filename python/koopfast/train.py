@@ -436,7 +436,7 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
         raise ValueError("model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here")
     t_start = time.perf_counter()
     # Kept back for the merge: the refit of M times the observables and its stable-rows solve.
-    reserve = 0.1 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
+    reserve = 0.12 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
     nets, results = [], []
     for i in range(members):
         budget = None
