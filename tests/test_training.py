@@ -354,7 +354,7 @@ def test_float32_training_returns_a_float64_model(small_data):
     assert dtypes == [torch.float32] * 3 and np.isfinite(result.condition_number)
     assert all(t.dtype == torch.float64 for t in [*net.parameters(), *net.buffers()])
     K = net.K.clone()
-    refit(net, small_data.train, ridge=cfg.ridge)
+    refit(net, small_data.train, ridge=cfg.ridge, radius=cfg.spectral_radius)
     assert torch.equal(K, net.K)  # the final refit already ran in float64 on these weights
 
 
