@@ -209,6 +209,8 @@ def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
     assert [h["member"] for h in result.history] == [0, 0, 1, 1, "merged"]
     assert result.best_validation_rmse == result.history[-1]["validation_rmse"] and np.isfinite(result.best_validation_rmse)
     assert result.spectral_radius <= cfg.spectral_radius
+    # Each member's observable rows read only x, its own observables and u.
+    assert torch.all(merged.K[2:6, 6:] == 0) and torch.all(merged.K[6:, 2:6] == 0)
     # The same members trained alone (same seeds), each refitted on all training pairs.
     members = []
     for i in range(2):

@@ -71,7 +71,8 @@ def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: f
     return KoopmanFit(kb[:, :p], kb[:, p:], condition)
 
 
-def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius: float, fixed: torch.Tensor | None = None) -> torch.Tensor:
+def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius: float, fixed: torch.Tensor | None = None,
+                    groups: list[tuple[torch.Tensor, torch.Tensor]] | None = None) -> torch.Tensor:
     """[K B] of least squares under a spectral-radius bound, only rows n_fixed… of K, B free.
 
     Minimises the least-squares loss of the normal equations ``gram`` Θ = ``rhs`` (Θ = [K B]ᵀ,
@@ -79,9 +80,11 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     with the first ``n_fixed`` rows of K and B held at their unconstrained solution (or at
     ``fixed``, shape (p+m, n_fixed), as Θ columns). For RLDK those are the state rows, which are all
     a corrected rollout reads, so corrected predictions are unchanged while pure lifted rollouts
-    stop growing.
+    stop growing. ``groups``: (rows, inputs) index pairs splitting the free rows, each row fitted on
+    its group's inputs only (zero elsewhere; an RLDK of several members: each member's observables
+    on its own block); default one group, every free row on every input.
 
-    The excess loss is ||V||² in whitened coordinates Θ_free = Θ*_free + L⁻ᵀV (gram = LLᵀ).
+    The excess loss is ||V||² in whitened coordinates Θ_free = Θ*_free + L⁻ᵀV (gram = LLᵀ, per group).
     First a penalty on the eigenvalue moduli, μ Σ relu(|λ_i(K)| − radius)², minimised by L-BFGS
     for growing μ: tight, but it can stall where eigenvalues meet on the bound (their gradients
     are undefined there). If it does, a Lyapunov route that always ends inside the bound: with P
@@ -104,22 +107,45 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     def spectral_radius(t: torch.Tensor) -> float:
         return float(torch.linalg.eigvals(t.T[:, :p]).abs().max())
 
+    q = rhs.shape[0]
+    if groups is None:
+        groups = [(torch.arange(n_fixed, p), torch.arange(q))]
+    groups = [(torch.as_tensor(rows, device=gram.device), torch.as_tensor(inputs, device=gram.device)) for rows, inputs in groups]
+    if sorted(torch.cat([r for r, _ in groups]).tolist()) != list(range(n_fixed, p)):
+        raise ValueError(f"groups: their rows must be the free rows {n_fixed}..{p - 1}, each once")
+    chols = []
+    for rows, inputs in groups:
+        sub_gram = gram[inputs][:, inputs]
+        theta[:, rows] = 0.0
+        theta[inputs[:, None], rows[None, :]] = torch.linalg.solve(sub_gram, rhs[inputs][:, rows])
+        chols.append(torch.linalg.cholesky(sub_gram))
+
     if spectral_radius(theta) <= radius:
         return theta
-    chol = torch.linalg.cholesky(gram)
-    free = torch.zeros(rhs.shape[0], p - n_fixed, dtype=torch.float64, requires_grad=True)
+    free = [torch.zeros(len(inputs), len(rows), dtype=torch.float64, device=gram.device, requires_grad=True) for rows, inputs in groups]
 
     def constrained() -> torch.Tensor:
-        shift = torch.linalg.solve_triangular(chol.T, free, upper=True)
-        return torch.cat([theta[:, :n_fixed], theta[:, n_fixed:] + shift], dim=1)
+        t = theta.clone()
+        for (rows, inputs), chol, v in zip(groups, chols, free):
+            t[inputs[:, None], rows[None, :]] = t[inputs[:, None], rows[None, :]] + torch.linalg.solve_triangular(chol.T, v, upper=True)
+        return t
+
+    def excess(t: torch.Tensor) -> float:
+        return sum(float(torch.trace(d.T @ gram[inputs][:, inputs] @ d)) for rows, inputs in groups
+                   for d in [(t - theta)[inputs[:, None], rows[None, :]]])
+
+    def restart() -> None:
+        with torch.no_grad():
+            for v in free:
+                v.zero_()
 
     def minimise(penalty_of_k) -> torch.Tensor | None:
         """L-BFGS on ||V||² + penalty_of_k(K); None if it went non-finite."""
-        optimiser = torch.optim.LBFGS([free], lr=1, max_iter=100, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16)
+        optimiser = torch.optim.LBFGS(free, lr=1, max_iter=100, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16)
 
         def objective():
             optimiser.zero_grad()
-            loss = (free**2).sum() + penalty_of_k(constrained().T[:, :p])
+            loss = sum((v**2).sum() for v in free) + penalty_of_k(constrained().T[:, :p])
             loss.backward()
             return loss
 
@@ -131,10 +157,9 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     # inside when an eigenvalue the free rows barely move stalls just outside.
     candidates, tried = [], []
     with torch.enable_grad():
-        for margin in (1e-5, 1e-3, 1e-2):
+        for margin in (1e-3, 1e-2):
             target = radius * (1 - margin)
-            with torch.no_grad():
-                free.zero_()  # from Θ* again: a stalled start stays stalled
+            restart()  # from Θ* again: a stalled start stays stalled
             for mu in (1e2, 1e4, 1e6):
                 result = minimise(lambda k: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum())
                 if result is None:
@@ -148,8 +173,7 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
         if not candidates:
             from scipy.linalg import solve_discrete_lyapunov
 
-            with torch.no_grad():
-                free.zero_()
+            restart()
             target = radius * (1 - 1e-5)
             for _ in range(6):
                 k = constrained().detach().T[:, :p].cpu().numpy()
@@ -171,5 +195,4 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
         warnings.warn(f"fit_stable_rows: no fit within spectral radius {radius} found; returned the closest ({spectral_radius(closest):.6f})",
                       RuntimeWarning, stacklevel=2)
         return closest
-    excess = [float(torch.trace((c - theta)[:, n_fixed:].T @ gram @ (c - theta)[:, n_fixed:])) for c in candidates]
-    return candidates[int(np.argmin(excess))]
+    return min(candidates, key=excess)

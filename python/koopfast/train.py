@@ -130,50 +130,57 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
     ρ(K) ≤ radius is enforced by `fit_stable_rows`, moving only the rows a corrected rollout does
     not read (RLDK: the observable rows; the autoencoder decodes all of z, so all its rows move).
     An RLDK of several members (`train_ensemble`) gets as state rows the average of the members'
-    own least-squares fits, each on its block of observables; its observable rows are fitted on all
-    of z.
+    own least-squares fits, each on its block of observables, and each member's observable rows
+    fitted on that member's block alone (zero elsewhere), as it would fit them alone.
     """
     device = model.K.device
     p, m = model.n_lifted, dataset.u.shape[-1]
     gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
     rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
     count = 0
+    # The lifting of every state runs in the Rust engine (a zero-step rollout returns Φ(x₀)): it is
+    # most of the refit's time, and several times faster there than in torch.
+    native = to_koopman_model(model, dataset.dt).native()
     with torch.no_grad():
         for i in range(0, len(dataset), chunk):
-            x = torch.as_tensor(dataset.x[i : i + chunk], device=device)
-            u = torch.as_tensor(dataset.u[i : i + chunk], device=device)
-            z, uu, z_next, _ = _pairs(model, x, u)
-            w = torch.cat([z, uu], dim=1)
+            x = dataset.x[i : i + chunk]
+            flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]), dtype=np.float64)
+            z = native.rollout(flat, np.zeros((len(flat), 0, m)), True, True, None)[1][:, 0]
+            z = torch.from_numpy(z.reshape(x.shape[0], x.shape[1], p)).to(device)
+            w = torch.cat([z[:, :-1].reshape(-1, p), torch.as_tensor(dataset.u[i : i + chunk], device=device).reshape(-1, m)], dim=1)
             gram += w.T @ w
-            rhs += w.T @ z_next
+            rhs += w.T @ z[:, 1:].reshape(-1, p)
             count += w.shape[0]
         gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
-        n_fixed = model.n_read_by_correction
-        fixed = _members_state_rows(model, gram, rhs / count)
-        if radius is None:
-            theta = torch.linalg.solve(gram, rhs / count)
-            if fixed is not None:
-                theta[:, :n_fixed] = fixed
+        n_fixed, rhs = model.n_read_by_correction, rhs / count
+        blocks = _member_blocks(model, gram.shape[0])
+        if blocks is None and radius is None:
+            theta = torch.linalg.solve(gram, rhs)
+        elif blocks is None:
+            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius)
         else:
-            theta = fit_stable_rows(gram, rhs / count, n_fixed=n_fixed, radius=radius, fixed=fixed)
+            # Each member's rows as it would fit them alone; the state rows averaged over members.
+            blocks = [b.to(device) for b in blocks]
+            full = torch.zeros(gram.shape[0], n_fixed, dtype=torch.float64, device=device)
+            for b in blocks:
+                full[b] += torch.linalg.solve(gram[b][:, b], rhs[b, :n_fixed]) / len(blocks)
+            k = model.config.n_observables
+            groups = [(n_fixed + i * k + torch.arange(k, device=device), b) for i, b in enumerate(blocks)]
+            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=math.inf if radius is None else radius, fixed=full, groups=groups)
         eig = torch.linalg.eigvalsh(gram)
         model.K.copy_(theta.T[:, :p])
         model.B.copy_(theta.T[:, p:])
     return float(eig[-1] / eig[0])
 
 
-def _members_state_rows(model: KoopmanNet, gram: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor | None:
-    """Θ columns of the state rows of a several-member RLDK: the mean of each member's least-squares
-    fit on [x; ψ_i; u] (sub-blocks of the full normal equations); None for a single network."""
+def _member_blocks(model: KoopmanNet, size: int) -> list[torch.Tensor] | None:
+    """Per member of a several-member RLDK, the indices of [x; ψ_i; u] in [z; u] (length `size`);
+    None for a single network."""
     members = getattr(model.config, "members", 1)
     if model.config.kind != "rldk" or members == 1:
         return None
     n, k, p = model.config.n_states, model.config.n_observables, model.n_lifted
-    fixed = torch.zeros(gram.shape[0], n, dtype=torch.float64, device=gram.device)
-    for i in range(members):
-        idx = torch.cat([torch.arange(n), n + i * k + torch.arange(k), torch.arange(p, gram.shape[0])]).to(gram.device)
-        fixed[idx] += torch.linalg.solve(gram[idx][:, idx], rhs[idx, :n]) / members
-    return fixed
+    return [torch.cat([torch.arange(n), n + i * k + torch.arange(k), torch.arange(p, size)]) for i in range(members)]
 
 
 def _write_checkpoint(model: KoopmanNet, fit, dt: float, cfg: TrainConfig, result: TrainResult) -> None:
@@ -436,7 +443,7 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
         raise ValueError("model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here")
     t_start = time.perf_counter()
     # Kept back for the merge: the refit of M times the observables and its stable-rows solve.
-    reserve = 0.12 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
+    reserve = 0.08 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
     nets, results = [], []
     for i in range(members):
         budget = None
