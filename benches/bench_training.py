@@ -2,7 +2,7 @@
 budgets, fit DMDc, and report the accuracy targets of the training issue on 100 fresh noise-free
 test starts. Prints a markdown table; writes the model files into --out.
 
-Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 1] [--set horizon=60]
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 2] [--set horizon=60]
 
 With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread;
 its seed-s ensemble uses seeds s, s + 1, … for its members.
@@ -37,7 +37,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="RLDK seeds (the autoencoder uses the first)")
     parser.add_argument("--no-autoencoder", action="store_true")
-    parser.add_argument("--members", type=int, help="RLDK networks trained by train_ensemble, sharing the budget (default 1: a single network)", default=1)
+    parser.add_argument("--members", type=int, help="RLDK networks trained by train_ensemble, sharing the budget (default 2; 1: a single network)", default=2)
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=JSON", help="a TrainConfig override, e.g. --set horizon=60 (repeatable)")
     args = parser.parse_args()
     overrides = {}

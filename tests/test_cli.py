@@ -23,7 +23,7 @@ MODELS = ["RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder", "DMD
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "pendulum", "--quick", "--members", "2", "--out", str(out), "--threads", "2"]) == 0
+    assert main(["reproduce", "pendulum", "--quick", "--out", str(out), "--threads", "2"]) == 0
     return out, json.loads((out / "results.json").read_text())
 
 

@@ -51,7 +51,7 @@ def _train(args: argparse.Namespace) -> int:
     from .models import ModelConfig, build_model, to_koopman_model
     from .train import TrainConfig, train, train_ensemble
 
-    if args.members < 1:
+    if args.members is not None and args.members < 1:
         raise InvalidInputError(f"--members: expected >= 1, got {args.members}")
     data = load_dataset(args.data)
     split = data.split(seed=args.seed)
@@ -65,7 +65,7 @@ def _train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
     cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
-    members = args.members
+    members = args.members if args.members is not None else (2 if mcfg.kind == "rldk" else 1)
     if members > 1:
         net, result = train_ensemble(mcfg, split.train, split.validation, cfg, members=members)
     else:
@@ -179,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--lr", type=_positive_float, help="Adam learning rate")
     tr.add_argument("--keep", choices=["last", "best"], help="final weights, or the best on validation")
     tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training")
-    tr.add_argument("--members", type=int, default=1, help="RLDK networks trained in turn on shares of the budget and merged into one (default 1)")
+    tr.add_argument("--members", type=int, help="RLDK networks trained in turn on shares of the budget and merged into one (default: 2 for RLDK, 1 for the autoencoder)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument("--threads", type=int, default=None)
     tr.add_argument("--seed", type=int, default=0)
@@ -209,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="small sizes and budgets: a smoke run of every stage in under 2 minutes")
     rp.add_argument("--budget", type=_positive_float, default=None, help="training seconds per network (default 60; quick 6)")
     rp.add_argument("--skip", nargs="+", choices=["sweep", "upright"], help="stages to leave out")
-    rp.add_argument("--members", type=int, default=None, help="networks merged into the main RLDK (default 1; 2 also trains one network beside it)")
+    rp.add_argument("--members", type=int, default=None, help="networks merged into the main RLDK (default 2; above 1, one network is also trained beside it)")
     rp.add_argument("--threads", type=int, default=None)
     rp.add_argument("--seed", type=int, default=None)
     rp.set_defaults(run=_reproduce)

@@ -85,9 +85,10 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     on its own block); default one group, every free row on every input.
 
     The excess loss is ||V||² in whitened coordinates Θ_free = Θ*_free + L⁻ᵀV (gram = LLᵀ, per group).
-    First a penalty on the eigenvalue moduli, μ Σ relu(|λ_i(K)| − radius)², minimised by L-BFGS
-    for growing μ: tight, but it can stall where eigenvalues meet on the bound (their gradients
-    are undefined there). If it does, a Lyapunov route that always ends inside the bound: with P
+    First a penalty on the eigenvalue moduli, μ Σ relu(|λ_i(K)| − r')², r' = 0.999·radius (0.99·radius
+    on a retry), minimised by L-BFGS for growing μ: tight, but it can stall where eigenvalues meet
+    (their gradients are undefined there). If it does, a Lyapunov route, which ended inside the
+    bound on every case tested, where the first did not: with P
     from the discrete Lyapunov equation of the current K, penalise the singular values of
     P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), updating P a few times. The
     feasible result with the smallest excess is returned (float64, off the gradient path); should

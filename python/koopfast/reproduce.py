@@ -3,7 +3,7 @@
 Stages (each timed, written into ``results.json``):
 
 1. the paper's dataset (8000 noisy pendulum trajectories; `--quick`: fewer);
-2. RLDK (one network; ``members=2``: two merged networks, beside one network), the paper-size RLDK and the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc and EDMDc (polynomial dictionary) fitted by least squares;
+2. RLDK (two networks trained in turn and merged), RLDK as one network, the paper-size RLDK and the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc and EDMDc (polynomial dictionary) fitted by least squares;
 3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
    u, one-step error, RMSE against horizon;
 4. LQR (the paper's Q = diag(I, 0), R = 1, continuous time) on the true pendulum from the six starts;
@@ -60,9 +60,8 @@ class ReproduceConfig:
     upright_budget_s: float = 30.0
     upright_u_max: float = 3.0
     # RLDK networks merged by `train_ensemble` into the main model (the sweep and upright stages
-    # train one). With 2, "RLDK (one network)" is trained beside it on the same budget. One by
-    # default: a merged model's observable rows broke the tuned LQR design (README, Results).
-    members: int = 1
+    # train one); with more than one, "RLDK (one network)" is trained beside it on the same budget.
+    members: int = 2
     seed: int = 0
     threads: int | None = None
     quick: bool = False

@@ -375,7 +375,7 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
             t_fit = time.perf_counter() - t_fit
             val = _validation_rmse(model, x_val, u_val, fit.K.to(dtype), fit.B.to(dtype))
             elapsed = time.perf_counter() - t_start
-            refit_estimate = t_fit * len(train_set) / len(refit_idx)
+            refit_estimate = t_fit * len(train_set) / len(refit_idx) if final_refit else 0.0
             reserve = (time.perf_counter() - t_epoch) + refit_estimate
             if cfg.time_budget_s is not None and not time_binds:
                 epochs_left = cfg.max_epochs - epoch - 1
@@ -443,7 +443,7 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
         raise ValueError("model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here")
     t_start = time.perf_counter()
     # Kept back for the merge: the refit of M times the observables and its stable-rows solve.
-    reserve = 0.08 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
+    reserve = 0.12 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
     nets, results = [], []
     for i in range(members):
         budget = None
