@@ -92,7 +92,8 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     from the discrete Lyapunov equation of the current K, penalise the singular values of
     P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), updating P a few times. The
     feasible result with the smallest excess is returned (float64, off the gradient path); should
-    neither route get inside the bound, the closest result, with a `RuntimeWarning`.
+    neither route get inside the bound, the closest result found (check ρ of what comes back;
+    `train` reports it as ``TrainResult.spectral_radius``).
     """
     p = rhs.shape[1]
     if not 0 <= n_fixed < p:
@@ -190,10 +191,6 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
                 if spectral_radius(result) <= radius:
                     candidates.append(result)
     if not candidates:
-        import warnings
-
-        closest = min(tried, key=spectral_radius, default=theta)
-        warnings.warn(f"fit_stable_rows: no fit within spectral radius {radius} found; returned the closest ({spectral_radius(closest):.6f})",
-                      RuntimeWarning, stacklevel=2)
-        return closest
+        # Rare (eigenvalues stalled on the bound in both routes): the caller sees ρ in the result.
+        return min(tried, key=spectral_radius, default=theta)
     return min(candidates, key=excess)
