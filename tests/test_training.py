@@ -149,6 +149,16 @@ def test_stable_rows_always_meet_the_bound(seed):
     assert np.abs(np.linalg.eigvals(theta.T[:, :p])).max() <= radius
 
 
+def test_stable_rows_stop_at_their_time_limit():
+    # Seed 0 needs the Lyapunov route; with no time left only the first eigenvalue-penalty run happens.
+    gram, theta_ls = _unstable_problem(0)
+    args = (torch.tensor(gram), torch.tensor(gram @ theta_ls))
+    rho = lambda t: np.abs(np.linalg.eigvals(t.numpy().T[:, :4])).max()  # noqa: E731
+    assert rho(fit_stable_rows(*args, n_fixed=2, radius=0.95)) <= 0.95
+    cut = fit_stable_rows(*args, n_fixed=2, radius=0.95, time_limit_s=0.0)
+    assert 0.95 < rho(cut) < rho(torch.tensor(theta_ls))
+
+
 def test_stable_rows_match_a_constrained_scipy_solve():
     from scipy.optimize import minimize
 

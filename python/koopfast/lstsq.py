@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import time
+
 import numpy as np
 import torch
 
@@ -72,7 +74,7 @@ def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: f
 
 
 def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius: float, fixed: torch.Tensor | None = None,
-                    groups: list[tuple[torch.Tensor, torch.Tensor]] | None = None) -> torch.Tensor:
+                    groups: list[tuple[torch.Tensor, torch.Tensor]] | None = None, time_limit_s: float | None = None) -> torch.Tensor:
     """[K B] of least squares under a spectral-radius bound, only rows n_fixed… of K, B free.
 
     Minimises the least-squares loss of the normal equations ``gram`` Θ = ``rhs`` (Θ = [K B]ᵀ,
@@ -93,7 +95,8 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), updating P a few times. The
     feasible result with the smallest excess is returned (float64, off the gradient path); should
     neither route get inside the bound, the closest result found (check ρ of what comes back;
-    `train` reports it as ``TrainResult.spectral_radius``).
+    `train` reports it as ``TrainResult.spectral_radius``). ``time_limit_s``: no new L-BFGS run is
+    started after that many seconds (the first always runs), so a time budget holds.
     """
     p = rhs.shape[1]
     if not 0 <= n_fixed < p:
@@ -155,14 +158,22 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
         result = constrained().detach()
         return result if bool(torch.isfinite(result).all()) else None
 
+    deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
+    tried: list[torch.Tensor] = []
+
+    def out_of_time() -> bool:
+        return bool(tried) and deadline is not None and time.perf_counter() > deadline
+
     # The penalties aim inside the bound (their minimisers sit O(1/μ) outside their target), further
     # inside when an eigenvalue the free rows barely move stalls just outside.
-    candidates, tried = [], []
+    candidates = []
     with torch.enable_grad():
         for margin in (1e-3, 1e-2):
             target = radius * (1 - margin)
             restart()  # from Θ* again: a stalled start stays stalled
             for mu in (1e2, 1e4, 1e6):
+                if out_of_time():
+                    break
                 result = minimise(lambda k: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum())
                 if result is None:
                     break
@@ -172,12 +183,14 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
                     break
             if candidates or result is None:
                 break
-        if not candidates:
+        if not candidates and not out_of_time():
             from scipy.linalg import solve_discrete_lyapunov
 
             restart()
             target = radius * (1 - 1e-5)
             for _ in range(6):
+                if out_of_time():
+                    break
                 k = constrained().detach().T[:, :p].cpu().numpy()
                 scale = max(spectral_radius(constrained().detach()), radius) * 1.001
                 w, U = np.linalg.eigh(solve_discrete_lyapunov((k / scale).T, np.eye(p)))

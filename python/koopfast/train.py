@@ -123,7 +123,8 @@ def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
     return z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1]), z
 
 
-def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int = 1000, radius: float | None = None) -> float:
+def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int = 1000, radius: float | None = None,
+          time_limit_s: float | None = None) -> float:
     """Refit model.K, model.B on every one-step pair of `dataset` in float64; returns cond(G).
 
     Works on accumulated normal equations, chunk by chunk, so memory stays bounded. With `radius`,
@@ -132,7 +133,9 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
     An RLDK of several members (`train_ensemble`) gets as state rows the average of the members'
     own least-squares fits, each on its block of observables, and each member's observable rows
     fitted on that member's block alone (zero elsewhere), as it would fit them alone.
+    `time_limit_s` bounds the whole refit's stable-rows solve (see `fit_stable_rows`).
     """
+    t_start = time.perf_counter()
     device = model.K.device
     p, m = model.n_lifted, dataset.u.shape[-1]
     gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
@@ -154,10 +157,11 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
         gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
         n_fixed, rhs = model.n_read_by_correction, rhs / count
         blocks = _member_blocks(model, gram.shape[0])
+        limit = None if time_limit_s is None else time_limit_s - (time.perf_counter() - t_start)
         if blocks is None and radius is None:
             theta = torch.linalg.solve(gram, rhs)
         elif blocks is None:
-            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius)
+            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, time_limit_s=limit)
         else:
             # Each member's rows as it would fit them alone; the state rows averaged over members.
             blocks = [b.to(device) for b in blocks]
@@ -166,7 +170,8 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
                 full[b] += torch.linalg.solve(gram[b][:, b], rhs[b, :n_fixed]) / len(blocks)
             k = model.config.n_observables
             groups = [(n_fixed + i * k + torch.arange(k, device=device), b) for i, b in enumerate(blocks)]
-            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=math.inf if radius is None else radius, fixed=full, groups=groups)
+            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=math.inf if radius is None else radius, fixed=full, groups=groups,
+                                    time_limit_s=limit)
         eig = torch.linalg.eigvalsh(gram)
         model.K.copy_(theta.T[:, :p])
         model.B.copy_(theta.T[:, p:])
@@ -412,7 +417,8 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
         model.load_state_dict(best_state)
     if final_refit:
         t_refit = time.perf_counter()
-        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius)
+        left = None if cfg.time_budget_s is None else cfg.time_budget_s - (time.perf_counter() - t_start)
+        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left)
         result.refit_s = time.perf_counter() - t_refit
         result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
     result.wall_time_s = time.perf_counter() - t_start
@@ -465,7 +471,9 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
 
     model = stack_members(nets)
     t_refit = time.perf_counter()
-    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius)
+    # What is left of the budget, less about a second for the merged model's validation rollout.
+    left = None if cfg.time_budget_s is None else cfg.time_budget_s - (time.perf_counter() - t_start) - 1.0
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left)
     refit_s = time.perf_counter() - t_refit
     n_val = min(cfg.validation_trajectories, len(validation_set))
     x_val, u_val = torch.as_tensor(validation_set.x[:n_val]), torch.as_tensor(validation_set.u[:n_val])
