@@ -92,6 +92,8 @@ def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
         (["evaluate", "missing.npz"], "model file not found"),
         (["control", "DATASET", "--seconds", "1"], "not a koopfast model"),
         (["control", "MODEL", "--start", "1", "2", "3"], "--start: expected 2 numbers per start"),
+        (["train", "--data", "DATASET", "--out", "m.npz", "--members", "0"], "--members: expected >= 1"),
+        (["train", "--data", "DATASET", "--out", "m.npz", "--kind", "autoencoder", "--members", "2"], "single-member RLDK"),
     ],
 )
 def test_bad_files_and_arguments_exit_2_with_a_message(tmp_path, capsys, argv, message):

@@ -13,7 +13,7 @@ from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.lstsq import fit_koopman, fit_stable_rows
 from koopfast.model import load
-from koopfast.models import ModelConfig, build_model, from_koopman_model, to_koopman_model
+from koopfast.models import ModelConfig, build_model, from_koopman_model, stack_members, to_koopman_model
 from koopfast.train import TrainConfig, TrainingDivergedError, refit, train, train_ensemble
 
 
@@ -250,6 +250,15 @@ def test_members_are_trained_by_train_ensemble_only(small_data):
         train_ensemble(ModelConfig(kind="autoencoder"), small_data.train, small_data.validation, TrainConfig(progress=False))
     with pytest.raises(ValueError, match="members"):
         build_model(ModelConfig(kind="autoencoder", members=2))
+    with pytest.raises(ValueError, match="members: expected >= 1"):
+        train_ensemble(ModelConfig(), small_data.train, small_data.validation, TrainConfig(progress=False), members=0)
+    with pytest.raises(ValueError, match="members: expected >= 1"):
+        build_model(ModelConfig(members=0))
+    with pytest.raises(ValueError, match="share their architecture"):
+        stack_members([build_model(ModelConfig(hidden=[8], n_observables=2)), build_model(ModelConfig(hidden=[4], n_observables=2))])
+    gram, rhs = torch.eye(4, dtype=torch.float64), torch.eye(4, 3, dtype=torch.float64) * 2
+    with pytest.raises(ValueError, match="groups"):
+        fit_stable_rows(gram, rhs, n_fixed=1, radius=1.0, groups=[(torch.tensor([1]), torch.arange(4))])
 
 
 def test_interrupt_keeps_the_best_model_and_checkpoint(small_data, tmp_path):
