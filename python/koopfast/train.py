@@ -181,7 +181,7 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
 def _member_blocks(model: KoopmanNet, size: int) -> list[torch.Tensor] | None:
     """Per member of a several-member RLDK, the indices of [x; ψ_i; u] in [z; u] (length `size`);
     None for a single network."""
-    members = getattr(model.config, "members", 1)
+    members = model.config.members
     if model.config.kind != "rldk" or members == 1:
         return None
     n, k, p = model.config.n_states, model.config.n_observables, model.n_lifted
