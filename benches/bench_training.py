@@ -22,8 +22,8 @@ import torch
 import koopfast
 from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
-from koopfast.models import ModelConfig, build_model, to_koopman_model
-from koopfast.train import TrainConfig, train, train_ensemble
+from koopfast.models import ModelConfig, to_koopman_model
+from koopfast.train import TrainConfig, train_model
 
 
 def peak_rss_mib() -> float:
@@ -64,11 +64,7 @@ def main() -> None:
         runs["autoencoder"] = (ModelConfig(kind="autoencoder"), args.seeds[0])
     for name, (cfg, seed) in runs.items():
         train_cfg = TrainConfig(time_budget_s=args.budget, seed=seed, **overrides)
-        if cfg.kind == "rldk" and args.members > 1:
-            net, result = train_ensemble(cfg, split.train, split.validation, train_cfg, members=args.members)
-        else:
-            net = build_model(cfg, seed=seed)
-            result = train(net, split.train, split.validation, train_cfg)
+        net, result = train_model(cfg, split.train, split.validation, train_cfg, members=args.members if cfg.kind == "rldk" else 1)
         model = to_koopman_model(net, data.dt, {"train_config": train_cfg.to_dict()})
         model.save(out / f"{name.lower().replace(', ', '_').replace(' ', '')}.npz")
         models[name] = model

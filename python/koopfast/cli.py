@@ -48,8 +48,8 @@ def _train(args: argparse.Namespace) -> int:
     import torch
 
     from .data import load_dataset
-    from .models import ModelConfig, build_model, to_koopman_model
-    from .train import TrainConfig, train, train_ensemble
+    from .models import ModelConfig, to_koopman_model
+    from .train import TrainConfig, train_model
 
     if args.members is not None and args.members < 1:
         raise InvalidInputError(f"--members: expected >= 1, got {args.members}")
@@ -66,11 +66,7 @@ def _train(args: argparse.Namespace) -> int:
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
     cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
     members = args.members if args.members is not None else (2 if mcfg.kind == "rldk" else 1)
-    if members > 1:
-        net, result = train_ensemble(mcfg, split.train, split.validation, cfg, members=members)
-    else:
-        net = build_model(mcfg, seed=args.seed)
-        result = train(net, split.train, split.validation, cfg)
+    net, result = train_model(mcfg, split.train, split.validation, cfg, members=members)
     path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}).save(out)
     _write_json(out.with_suffix(".history.json"), {"history": result.history, "stop_reason": result.stop_reason,
                                                   "wall_time_s": result.wall_time_s, "best_epoch": result.best_epoch})

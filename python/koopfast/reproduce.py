@@ -3,7 +3,9 @@
 Stages (each timed, written into ``results.json``):
 
 1. the paper's dataset (8000 noisy pendulum trajectories; `--quick`: fewer);
-2. RLDK (two networks trained in turn and merged), RLDK as one network, the paper-size RLDK and the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc and EDMDc (polynomial dictionary) fitted by least squares;
+2. RLDK (two networks trained in turn and merged), RLDK as one network, the paper-size RLDK and
+   the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc and EDMDc
+   (polynomial dictionary) fitted by least squares;
 3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
    u, one-step error, RMSE against horizon;
 4. LQR (the paper's Q = diag(I, 0), R = 1, continuous time) on the true pendulum from the six starts;
@@ -94,15 +96,11 @@ def _log(message: str) -> None:
 
 
 def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict, members: int = 1):
-    from .models import build_model, to_koopman_model
-    from .train import TrainConfig, train, train_ensemble
+    from .models import to_koopman_model
+    from .train import TrainConfig, train_model
 
     cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
-    if members > 1:
-        net, result = train_ensemble(kind_config, train_set, val_set, cfg, members=members)
-    else:
-        net = build_model(kind_config, seed=seed)
-        result = train(net, train_set, val_set, cfg)
+    net, result = train_model(kind_config, train_set, val_set, cfg, members=members)
     model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s})
     return model, result
 

@@ -425,6 +425,17 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     return result
 
 
+def train_model(model_config: ModelConfig, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None,
+                members: int = 1) -> tuple[KoopmanNet, TrainResult]:
+    """Build and train a model from its config: one network by `train` (weights seeded with
+    ``config.seed``), or with ``members > 1`` an RLDK of that many by `train_ensemble`."""
+    cfg = config or TrainConfig()
+    if members > 1:
+        return train_ensemble(model_config, train_set, validation_set, cfg, members=members)
+    net = build_model(model_config, seed=cfg.seed)
+    return net, train(net, train_set, validation_set, cfg)
+
+
 def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None,
                    members: int = 2, on_epoch=None) -> tuple[RLDK, TrainResult]:
     """Train `members` RLDK networks independently and merge them into one RLDK.
