@@ -2,6 +2,9 @@
 budgets, fit DMDc, and report the accuracy targets of the training issue on 100 fresh noise-free
 test starts. Prints a markdown table; writes the model files into --out.
 
+"exact dictionary" is least squares on the pendulum's exact model structure (the noise floor of
+the data, see bench_noise_floor.py).
+
 Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 2] [--set horizon=60]
 
 With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread;
@@ -20,7 +23,7 @@ import numpy as np
 import torch
 
 import koopfast
-from koopfast.baselines import fit_dmdc
+from koopfast.baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.models import ModelConfig, to_koopman_model
 from koopfast.train import TrainConfig, train_model
@@ -59,6 +62,10 @@ def main() -> None:
     t0 = time.perf_counter()
     models["DMDc"] = fit_dmdc(split.train)
     rows["DMDc"] = {"train_s": time.perf_counter() - t0}
+    # The noise floor of this dataset: least squares on the pendulum's exact model structure.
+    t0 = time.perf_counter()
+    models["exact dictionary"] = fit_edmdc(split.train, dictionary=pendulum_dictionary)
+    rows["exact dictionary"] = {"train_s": time.perf_counter() - t0}
     runs = {(f"RLDK, seed {s}" if len(args.seeds) > 1 else "RLDK"): (ModelConfig(), s) for s in args.seeds}
     if not args.no_autoencoder:
         runs["autoencoder"] = (ModelConfig(kind="autoencoder"), args.seeds[0])

@@ -17,7 +17,7 @@ FIGURES = [
     "training_loss.png", "ours_vs_autoencoder.png", "absolute_error.png", "error_vs_horizon.png", "noise_sweep.png",
     "upright_stabilisation.png",
 ]
-MODELS = ["RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder", "DMDc", "EDMDc (degree 3)"]
+MODELS = ["RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder", "DMDc", "EDMDc (degree 3)", "exact dictionary (noise floor)"]
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """Linear baselines fitted by least squares (numpy): DMDc on the state, the floor the authors'
-code sits on, and EDMDc on a polynomial dictionary."""
+code sits on, EDMDc on a polynomial dictionary, and EDMDc on a given dictionary — with
+`pendulum_dictionary`, the pendulum's exact model structure, the noise floor of a dataset."""
 
 from __future__ import annotations
 
@@ -26,8 +27,10 @@ def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
 
 
 class EDMDcModel:
-    """EDMD with control on a fixed polynomial dictionary: Φ(x) = [x − x_eq; monomials of x̃ of
-    degree 2..`degree`, minus their value at x_eq], x̃ = (x − x_eq)/scale; K, B by ridge least squares.
+    """EDMD with control on a fixed dictionary: Φ(x) = [x − x_eq; monomials of x̃ of degree
+    2..`degree`, minus their value at x_eq], x̃ = (x − x_eq)/scale; or, with `dictionary` (a
+    function of x of shape (..., n) to (..., k)), Φ(x) = [x − x_eq; dictionary(x) − dictionary(x_eq)].
+    K, B by ridge least squares.
 
     A numpy model (the dictionary is not an MLP, so it has no model file and no Rust path); it
     offers the same `rollout(x0, u, correct=...)` as `KoopmanModel`, with re-lifting as an option.
@@ -35,10 +38,11 @@ class EDMDcModel:
 
     kind = "edmdc"
 
-    def __init__(self, degree: int, x_eq: np.ndarray, scale: np.ndarray, dt: float, K=None, B=None):
+    def __init__(self, degree: int, x_eq: np.ndarray, scale: np.ndarray, dt: float, K=None, B=None, dictionary=None):
         self.degree, self.x_eq, self.scale, self.dt = degree, np.asarray(x_eq, float), np.asarray(scale, float), dt
         self.n_states = len(self.x_eq)
-        self.powers = [p for p in itertools.product(range(degree + 1), repeat=self.n_states) if 2 <= sum(p) <= degree]
+        self.dictionary = dictionary
+        self.powers = [] if dictionary else [p for p in itertools.product(range(degree + 1), repeat=self.n_states) if 2 <= sum(p) <= degree]
         self.K, self.B = K, B
 
     @property
@@ -47,10 +51,12 @@ class EDMDcModel:
 
     @property
     def n_lifted(self) -> int:
-        return self.n_states + len(self.powers)
+        return self.K.shape[0]
 
     def lift(self, x: np.ndarray) -> np.ndarray:
         e = x - self.x_eq
+        if self.dictionary:
+            return np.concatenate([e, self.dictionary(x) - self.dictionary(self.x_eq)], axis=-1)
         xt = e / self.scale
         monomials = [np.prod(xt**np.array(p), axis=-1) for p in self.powers]  # zero at x_eq (degree >= 2)
         return np.concatenate([e, np.stack(monomials, axis=-1)], axis=-1) if monomials else e
@@ -72,18 +78,28 @@ class EDMDcModel:
         return xs
 
 
-def fit_edmdc(dataset: Dataset, degree: int = 3, ridge: float = 1e-8, x_eq=None) -> EDMDcModel:
-    """EDMDc with monomials up to `degree` over every one-step pair of `dataset` (float64)."""
+def pendulum_dictionary(x: np.ndarray) -> np.ndarray:
+    """[sin θ, cos θ − 1, θ̇ sin θ, θ̇ cos θ]: with θ, θ̇ and u, the pendulum's RK4 step at dt = 0.01
+    is linear in these to within ~4e-7 per step (rms over the paper's data), so a least-squares fit on them has
+    next to no approximation error: what it misses at 10 s is the noise of the data it was fitted on."""
+    theta, omega = x[..., 0], x[..., 1]
+    s, c = np.sin(theta), np.cos(theta)
+    return np.stack([s, c - 1.0, omega * s, omega * c], axis=-1)
+
+
+def fit_edmdc(dataset: Dataset, degree: int = 3, ridge: float = 1e-8, x_eq=None, dictionary=None) -> EDMDcModel:
+    """EDMDc over every one-step pair of `dataset` (float64), with monomials up to `degree`, or with
+    the observables `dictionary(x)` (e.g. `pendulum_dictionary`) in their place."""
     n, m = dataset.x.shape[-1], dataset.u.shape[-1]
     x_eq = np.zeros(n) if x_eq is None else np.asarray(x_eq, float)
     scale = dataset.x.reshape(-1, n).std(axis=0)
-    model = EDMDcModel(degree, x_eq, np.where(scale > 0, scale, 1.0), dataset.dt)
+    model = EDMDcModel(degree, x_eq, np.where(scale > 0, scale, 1.0), dataset.dt, dictionary=dictionary)
     z = model.lift(dataset.x[:, :-1].reshape(-1, n))
     z_next = model.lift(dataset.x[:, 1:].reshape(-1, n))
     w = np.concatenate([z, dataset.u.reshape(-1, m)], axis=1)
     gram = w.T @ w / len(w)
     gram += ridge * np.trace(gram) / len(gram) * np.eye(len(gram))
     theta = np.linalg.solve(gram, w.T @ z_next / len(w))
-    p = model.n_lifted
+    p = z.shape[1]
     model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
     return model

@@ -4,8 +4,9 @@ Stages (each timed, written into ``results.json``):
 
 1. the paper's dataset (8000 noisy pendulum trajectories; `--quick`: fewer);
 2. RLDK (two networks trained in turn and merged), RLDK as one network, the paper-size RLDK and
-   the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc and EDMDc
-   (polynomial dictionary) fitted by least squares;
+   the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc, EDMDc
+   (polynomial dictionary) and EDMDc on the pendulum's exact model structure (`pendulum_dictionary`:
+   the noise floor of the data) fitted by least squares;
 3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
    u, one-step error, RMSE against horizon;
 4. LQR (the paper's Q = diag(I, 0), R = 1, continuous time) on the true pendulum from the six starts;
@@ -28,7 +29,7 @@ import numpy as np
 
 from . import __version__
 from ._io import atomic_write
-from .baselines import fit_dmdc, fit_edmdc
+from .baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
 from .control import ControlDesignError, closed_loop, design_lqr
 from .data import generate_dataset
 from .evaluate import evaluate, fresh_trajectories
@@ -214,7 +215,10 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
                           "best_epoch": res.best_epoch, "best_validation_rmse": res.best_validation_rmse,
                           "condition_number": res.condition_number, "history": res.history}
         model.save(out / f"model_{name.lower().replace(' ', '_').replace('(', '').replace(')', '')}.npz")
-    for name, fit in (("DMDc", lambda: fit_dmdc(split.train)), (f"EDMDc (degree {cfg.edmd_degree})", lambda: fit_edmdc(split.train, degree=cfg.edmd_degree))):
+    least_squares = {"DMDc": lambda: fit_dmdc(split.train), f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_edmdc(split.train, degree=cfg.edmd_degree),
+                     # The noise floor of this dataset: least squares on the pendulum's exact model structure.
+                     "exact dictionary (noise floor)": lambda: fit_edmdc(split.train, dictionary=pendulum_dictionary)}
+    for name, fit in least_squares.items():
         t0 = time.perf_counter()
         models[name] = fit()
         training[name] = {"wall_time_s": time.perf_counter() - t0, "epochs": 0, "stop_reason": "least squares"}
@@ -282,6 +286,7 @@ def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
         } | {
             "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
             "DMDc": fit_dmdc(split.train),
+            "exact dictionary": fit_edmdc(split.train, dictionary=pendulum_dictionary),
         }
         rows[f"{var:g}"] = {name: _accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()}
     return {"variances": list(cfg.sweep_noise), "metric": "10 s corrected-rollout RMSE, u = 0, bounded fresh starts", "rmse": rows,
