@@ -2,7 +2,9 @@
 structure (`pendulum_dictionary`: no approximation error) predicts 10 s ahead when fitted on noisy
 data, over several noise realisations of the dataset. No learned model, fitted by least squares on
 such data, can expect to beat this by much: with Gaussian process noise and exact states, least
-squares is the maximum-likelihood fit of that structure. Prints a markdown table.
+squares is the maximum-likelihood fit of that structure. The same structure padded with 12 random
+features (as many coefficients per state row as RLDK's default) shows what extra coefficients cost
+on the same noise. Prints a markdown table.
 
 Run:  .venv/bin/python benches/bench_noise_floor.py [--seeds 0 1 … 9] [--trajectories 8000 32000]
 """
@@ -18,9 +20,19 @@ import koopfast
 from koopfast.baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
 from koopfast.evaluate import evaluate, fresh_trajectories
 
+def padded_dictionary(n_random: int, seed: int):
+    """The exact dictionary plus `n_random` fixed random tanh features of x: observables that carry
+    nothing the map needs, so all they add is coefficients fitted on the noise."""
+    rng = np.random.default_rng(seed)
+    weights, bias = rng.normal(0.0, 0.8, (2, n_random)), rng.normal(0.0, 0.5, n_random)
+    return lambda x: np.concatenate([pendulum_dictionary(x), np.tanh(x @ weights + bias)], axis=-1)
+
+
 FITS = {
-    "exact dictionary": lambda train: fit_edmdc(train, dictionary=pendulum_dictionary),
-    "DMDc": fit_dmdc,
+    "exact dictionary": lambda train, seed: fit_edmdc(train, dictionary=pendulum_dictionary),
+    # As many coefficients per state row as RLDK's default (2 states + 16 observables + 1 input).
+    "exact + 12 random tanh": lambda train, seed: fit_edmdc(train, dictionary=padded_dictionary(12, seed)),
+    "DMDc": lambda train, seed: fit_dmdc(train),
 }
 
 
@@ -42,7 +54,7 @@ def main() -> None:
         for seed in args.seeds:
             train = koopfast.generate_dataset(system, n_trajectories=n, process_noise_var=args.noise, seed=seed).split(seed=0).train
             for name, fit in FITS.items():
-                inputs = evaluate(fit(train), system, test)["inputs"]
+                inputs = evaluate(fit(train, seed), system, test)["inputs"]
                 rows[name].append([inputs[k]["corrected"]["bounded"]["10s"]["pooled"] for k in ("u=0", "u~U(-1,1)")])
         for name, values in rows.items():
             values = np.array(values)
