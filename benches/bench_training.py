@@ -5,7 +5,7 @@ test starts. Prints a markdown table; writes the model files into --out.
 "exact dictionary" is least squares on the pendulum's exact model structure (the noise floor of
 the data, see bench_noise_floor.py).
 
-Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 2] [--set horizon=60]
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 4] [--set horizon=60]
 
 With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread;
 its seed-s ensemble uses seeds s, s + 1, … for its members.
@@ -26,7 +26,7 @@ import koopfast
 from koopfast.baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.models import ModelConfig, to_koopman_model
-from koopfast.train import TrainConfig, train_model
+from koopfast.train import DEFAULT_MEMBERS, TrainConfig, train_model
 
 
 def peak_rss_mib() -> float:
@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="RLDK seeds (the autoencoder uses the first)")
     parser.add_argument("--no-autoencoder", action="store_true")
-    parser.add_argument("--members", type=int, help="RLDK networks trained by train_ensemble, sharing the budget (default 2; 1: a single network)", default=2)
+    parser.add_argument("--members", type=int, help=f"RLDK networks trained by train_ensemble, sharing the budget (default {DEFAULT_MEMBERS}; 1: a single network)", default=DEFAULT_MEMBERS)
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=JSON", help="a TrainConfig override, e.g. --set horizon=60 (repeatable)")
     args = parser.parse_args()
     overrides = {}

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from koopfast._defaults import DEFAULT_MEMBERS
 from koopfast.cli import main
 
 pytest.importorskip("torch")
@@ -56,7 +57,7 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
     for name in ("RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder"):
         tr = results["training"][name]
         assert tr["epochs"] >= 1 and 0 < tr["wall_time_s"] < 60 and tr["history"]
-    assert {h["member"] for h in results["training"]["RLDK"]["history"]} == {0, 1, "merged"}
+    assert {h["member"] for h in results["training"]["RLDK"]["history"]} == {*range(DEFAULT_MEMBERS), "merged"}
     # Stable observable rows: the pure lifted rollouts of both RLDK models stay within the unit circle.
     assert results["accuracy"]["RLDK"]["max_abs_eig_K"] <= 0.999 and results["accuracy"]["RLDK (one network)"]["max_abs_eig_K"] <= 0.999
     # The learned models beat DMDc at 10 s even in the quick run.

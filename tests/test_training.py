@@ -13,7 +13,7 @@ from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.lstsq import fit_koopman, fit_stable_rows
 from koopfast.model import load
-from koopfast.models import ModelConfig, build_model, from_koopman_model, stack_members, to_koopman_model
+from koopfast.models import ModelConfig, build_model, from_koopman_model, split_members, stack_members, to_koopman_model
 from koopfast.train import TrainConfig, TrainingDivergedError, refit, train, train_ensemble
 
 
@@ -241,6 +241,18 @@ def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
     dense = from_koopman_model(model)
     assert dense.config.members == 1
     torch.testing.assert_close(dense.lift(x), merged.lift(x), rtol=0, atol=1e-13)  # dense sums add zeros in another order
+
+
+def test_split_members_inverts_stack_members():
+    nets = [build_model(ModelConfig(hidden=[8], n_observables=3), seed=s) for s in (1, 2, 3)]
+    for net in nets:
+        net.set_normalisation([0.1, -0.2], [1.3, 0.7])
+    parts = split_members(stack_members(nets))
+    x = torch.randn(10, 2, dtype=torch.float64)
+    assert len(parts) == 3 and all(p.config.members == 1 for p in parts)
+    for part, net in zip(parts, nets):
+        assert torch.equal(part.lift(x), net.lift(x))
+    assert split_members(nets[0]) == [nets[0]]
 
 
 def test_members_are_trained_by_train_ensemble_only(small_data):

@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 from . import InvalidInputError, generate_dataset
+from ._defaults import DEFAULT_MEMBERS
 from ._io import atomic_write
 
 
@@ -65,12 +66,13 @@ def _train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
     cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
-    members = args.members if args.members is not None else (2 if mcfg.kind == "rldk" else 1)
+    members = args.members if args.members is not None else (DEFAULT_MEMBERS if mcfg.kind == "rldk" else 1)
     net, result = train_model(mcfg, split.train, split.validation, cfg, members=members)
     path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}).save(out)
     _write_json(out.with_suffix(".history.json"), {"history": result.history, "stop_reason": result.stop_reason,
                                                   "wall_time_s": result.wall_time_s, "best_epoch": result.best_epoch})
-    print(f"trained {mcfg.kind}{f' ({members} networks merged)' if members > 1 else ''} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
+    merged = net.config.members  # fewer than asked when the budget ran out first
+    print(f"trained {mcfg.kind}{f' ({merged} of {members} networks merged)' if members > 1 else ''} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
           f"best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}")
     return 0
 
@@ -174,8 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--batch-size", type=int, help="trajectory windows per batch")
     tr.add_argument("--lr", type=_positive_float, help="Adam learning rate")
     tr.add_argument("--keep", choices=["last", "best"], help="final weights, or the best on validation")
-    tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training")
-    tr.add_argument("--members", type=int, help="RLDK networks trained in turn on shares of the budget and merged into one (default: 2 for RLDK, 1 for the autoencoder)")
+    tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training (default float32; the least squares are float64 either way)")
+    tr.add_argument("--members", type=int, help=f"RLDK networks trained in turn on shares of the budget and merged into one (default: {DEFAULT_MEMBERS} for RLDK, 1 for the autoencoder)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument("--threads", type=int, default=None)
     tr.add_argument("--seed", type=int, default=0)
@@ -205,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quick", action="store_true", help="small sizes and budgets: a smoke run of every stage in under 2 minutes")
     rp.add_argument("--budget", type=_positive_float, default=None, help="training seconds per network (default 60; quick 6)")
     rp.add_argument("--skip", nargs="+", choices=["sweep", "upright"], help="stages to leave out")
-    rp.add_argument("--members", type=int, default=None, help="networks merged into the main RLDK (default 2; above 1, one network is also trained beside it)")
+    rp.add_argument("--members", type=int, default=None, help=f"networks merged into the main RLDK (default {DEFAULT_MEMBERS}; above 1, one network is also trained beside it)")
     rp.add_argument("--threads", type=int, default=None)
     rp.add_argument("--seed", type=int, default=None)
     rp.set_defaults(run=_reproduce)

@@ -200,6 +200,23 @@ def stack_members(nets: list["RLDK"]) -> "RLDK":
     return merged
 
 
+def split_members(model: "RLDK") -> list["RLDK"]:
+    """The inverse of `stack_members`: each member of an RLDK as a single-network RLDK (copies of
+    its ψ, normalisation and x_eq; K and B the identity and zero). A single network gives itself."""
+    if model.config.members == 1:
+        return [model]
+    single = ModelConfig(**{**model.config.to_dict(), "members": 1})
+    nets = []
+    for member in model.psi.members:
+        net = RLDK(single).to(device=model.K.device, dtype=model.K.dtype)
+        with torch.no_grad():
+            net.psi.load_state_dict(member.state_dict())
+            for name in ("norm_mean", "norm_std", "x_eq"):
+                getattr(net, name).copy_(getattr(model, name))
+        nets.append(net)
+    return nets
+
+
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
     """An RLDK or autoencoder model from its config, its weights initialised from `seed`
     (None: from torch's global generator)."""

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from ._defaults import DEFAULT_MEMBERS
 from ._io import atomic_write
 from .baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
 from .control import ControlDesignError, closed_loop, design_lqr
@@ -64,7 +65,7 @@ class ReproduceConfig:
     upright_u_max: float = 3.0
     # RLDK networks merged by `train_ensemble` into the main model (the sweep and upright stages
     # train one); with more than one, "RLDK (one network)" is trained beside it on the same budget.
-    members: int = 2
+    members: int = DEFAULT_MEMBERS
     seed: int = 0
     threads: int | None = None
     quick: bool = False

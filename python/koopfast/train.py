@@ -21,8 +21,9 @@ rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts
 corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
 
-``dtype="float32"`` runs the network (lifting, rollouts, gradients) in float32, about 1.7× faster
-per step on CPU; the least-squares fits, the final refit and the returned model stay float64.
+``dtype="float32"`` (the default) runs the network (lifting, rollouts, gradients) in float32, about
+1.7× faster per step on CPU than ``"float64"``; the least-squares fits, the final refit and the
+returned model are float64 either way.
 
 With ``checkpoint=PATH`` the best model so far is kept at PATH (a model file) and the full training
 state after every epoch at PATH + ".state" (weights, best weights, Adam and schedule state, the
@@ -42,9 +43,10 @@ import numpy as np
 import torch
 
 from ._core import DivergenceError
+from ._defaults import DEFAULT_MEMBERS
 from .data import Dataset, FileFormatError
 from .lstsq import fit_koopman, fit_stable_rows
-from .models import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
+from .models import RLDK, KoopmanNet, ModelConfig, build_model, split_members, stack_members, to_koopman_model
 
 
 class TrainingDivergedError(DivergenceError):
@@ -96,7 +98,7 @@ class TrainConfig:
     progress: bool = True
     checkpoint: str | None = None
     keep: str = "last"
-    dtype: str = "float64"
+    dtype: str = "float32"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -142,13 +144,16 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
     rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
     count = 0
     # The lifting of every state runs in the Rust engine (a zero-step rollout returns Φ(x₀)): it is
-    # most of the refit's time, and several times faster there than in torch.
-    native = to_koopman_model(model, dataset.dt).native()
+    # most of the refit's time, and several times faster there than in torch. Members are lifted one
+    # by one: as one dense block-diagonal MLP their cost would grow with the square of their number.
+    n = model.config.n_states
+    natives = [to_koopman_model(net, dataset.dt).native() for net in (split_members(model) if isinstance(model, RLDK) else [model])]
     with torch.no_grad():
         for i in range(0, len(dataset), chunk):
             x = dataset.x[i : i + chunk]
             flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]), dtype=np.float64)
-            z = native.rollout(flat, np.zeros((len(flat), 0, m)), True, True, None)[1][:, 0]
+            parts = [native.rollout(flat, np.zeros((len(flat), 0, m)), True, True, None)[1][:, 0] for native in natives]
+            z = np.concatenate([parts[0]] + [part[:, n:] for part in parts[1:]], axis=1)
             z = torch.from_numpy(z.reshape(x.shape[0], x.shape[1], p)).to(device)
             w = torch.cat([z[:, :-1].reshape(-1, p), torch.as_tensor(dataset.u[i : i + chunk], device=device).reshape(-1, m)], dim=1)
             gram += w.T @ w
@@ -436,12 +441,27 @@ def train_model(model_config: ModelConfig, train_set: Dataset, validation_set: D
     return net, train(net, train_set, validation_set, cfg)
 
 
+def _merge_seconds(model_config: ModelConfig, train_set: Dataset, members: int) -> float:
+    """Time to keep back for `train_ensemble`'s merge, measured on this machine: the refit lifts
+    every training state through each member in the Rust engine (timed here on 100 trajectories
+    with an untrained member, which costs the same), then solves for the stable rows (the first
+    L-BFGS run, about a second) and rolls the merged model over the validation trajectories; with
+    a 25 % margin."""
+    probe = to_koopman_model(build_model(model_config), train_set.dt).native()
+    sample = train_set.x[:100]
+    flat = np.ascontiguousarray(sample.reshape(-1, sample.shape[-1]), dtype=np.float64)
+    t = time.perf_counter()
+    probe.rollout(flat, np.zeros((len(flat), 0, train_set.u.shape[-1])), True, True, None)
+    lift_all = (time.perf_counter() - t) * len(train_set) / len(sample)
+    return 1.25 * (members * lift_all + 1.0 + 0.15 * members)
+
+
 def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None,
-                   members: int = 2, on_epoch=None) -> tuple[RLDK, TrainResult]:
+                   members: int = DEFAULT_MEMBERS, on_epoch=None) -> tuple[RLDK, TrainResult]:
     """Train `members` RLDK networks independently and merge them into one RLDK.
 
     Member i is `train` with seed ``config.seed + i`` and an equal share of the time budget (less a
-    reserve for the merge); the merged model's ψ is the members' ψ side by side and its state rows
+    reserve for the merge, measured on this machine before training); the merged model's ψ is the members' ψ side by side and its state rows
     are the average of the members' least-squares fits, so its corrected one-step map is the mean
     of theirs. Averaging cuts the part of the error that differs from run to run, which on noisy
     data is most of it (README, "Training"). `refit` then fits the observable rows on all
@@ -459,8 +479,8 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
     if model_config.kind != "rldk" or model_config.members != 1:
         raise ValueError("model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here")
     t_start = time.perf_counter()
-    # Kept back for the merge: the refit of M times the observables and its stable-rows solve.
-    reserve = 0.12 * cfg.time_budget_s if cfg.time_budget_s is not None else 0.0
+    # At most half the budget is kept back, so that a short budget still trains members.
+    reserve = min(_merge_seconds(model_config, train_set, members), 0.5 * cfg.time_budget_s) if cfg.time_budget_s is not None else 0.0
     nets, results = [], []
     for i in range(members):
         budget = None
