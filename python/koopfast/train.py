@@ -442,18 +442,16 @@ def train_model(model_config: ModelConfig, train_set: Dataset, validation_set: D
 
 
 def _merge_seconds(model_config: ModelConfig, train_set: Dataset, members: int) -> float:
-    """Time to keep back for `train_ensemble`'s merge, measured on this machine: the refit lifts
-    every training state through each member in the Rust engine (timed here on 100 trajectories
-    with an untrained member, which costs the same), then solves for the stable rows (the first
-    L-BFGS run, about a second) and rolls the merged model over the validation trajectories; with
-    a 25 % margin."""
-    probe = to_koopman_model(build_model(model_config), train_set.dt).native()
-    sample = train_set.x[:100]
-    flat = np.ascontiguousarray(sample.reshape(-1, sample.shape[-1]), dtype=np.float64)
+    """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
+    `members` untrained members (which cost what trained ones do) on 100 trajectories, scaled to
+    the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second) and
+    the merged model's validation rollout; with a 50 % margin."""
+    sample = train_set.subset(np.arange(min(100, len(train_set))))
+    probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
     t = time.perf_counter()
-    probe.rollout(flat, np.zeros((len(flat), 0, train_set.u.shape[-1])), True, True, None)
-    lift_all = (time.perf_counter() - t) * len(train_set) / len(sample)
-    return 1.25 * (members * lift_all + 1.0 + 0.15 * members)
+    refit(probe, sample)
+    refit_all = (time.perf_counter() - t) * len(train_set) / len(sample)
+    return 1.5 * (refit_all + 1.0 + 0.15 * members)
 
 
 def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None,
