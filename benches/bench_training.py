@@ -5,7 +5,7 @@ test starts. Prints a markdown table; writes the model files into --out.
 "exact dictionary" is least squares on the pendulum's exact model structure (the noise floor of
 the data, see bench_noise_floor.py).
 
-Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 4] [--set horizon=60]
+Run:  .venv/bin/python benches/bench_training.py [--budget 60] [--out runs/training] [--seeds 0 1 2] [--no-autoencoder] [--members 2] [--set horizon=60]
 
 With several seeds, RLDK is trained once per seed (weights and batch order), showing the spread;
 its seed-s ensemble uses seeds s, s + 1, … for its members.

@@ -1,5 +1,6 @@
 """Defaults shared by the torch-free entry points (the CLI) and the training modules."""
 
 # Networks merged into an RLDK by default (`koopfast train`, `koopfast reproduce`, the training bench):
-# on the noisy pendulum, four float32 networks of about 13 s each beat two float64 ones of 26 s (README).
-DEFAULT_MEMBERS = 4
+# on the noisy pendulum two beat one network of the same budget; four float32 ones were no clearer
+# gain, at four times the merged model's cost per step (README, "Ensembles").
+DEFAULT_MEMBERS = 2

@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--batch-size", type=int, help="trajectory windows per batch")
     tr.add_argument("--lr", type=_positive_float, help="Adam learning rate")
     tr.add_argument("--keep", choices=["last", "best"], help="final weights, or the best on validation")
-    tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training (default float32; the least squares are float64 either way)")
+    tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training (default float64; the least squares are float64 either way)")
     tr.add_argument("--members", type=int, help=f"RLDK networks trained in turn on shares of the budget and merged into one (default: {DEFAULT_MEMBERS} for RLDK, 1 for the autoencoder)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument("--threads", type=int, default=None)

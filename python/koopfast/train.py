@@ -21,9 +21,8 @@ rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts
 corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
 
-``dtype="float32"`` (the default) runs the network (lifting, rollouts, gradients) in float32, about
-1.7× faster per step on CPU than ``"float64"``; the least-squares fits, the final refit and the
-returned model are float64 either way.
+``dtype="float32"`` runs the network (lifting, rollouts, gradients) in float32, about 1.7× faster
+per step on CPU; the least-squares fits, the final refit and the returned model stay float64.
 
 With ``checkpoint=PATH`` the best model so far is kept at PATH (a model file) and the full training
 state after every epoch at PATH + ".state" (weights, best weights, Adam and schedule state, the
@@ -98,7 +97,7 @@ class TrainConfig:
     progress: bool = True
     checkpoint: str | None = None
     keep: str = "last"
-    dtype: str = "float32"
+    dtype: str = "float64"
 
     def to_dict(self) -> dict:
         return asdict(self)
