@@ -20,6 +20,7 @@ import koopfast
 from koopfast.baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
 from koopfast.evaluate import evaluate, fresh_trajectories
 
+
 def padded_dictionary(n_random: int, seed: int):
     """The exact dictionary plus `n_random` fixed random tanh features of x: observables that carry
     nothing the map needs, so all they add is coefficients fitted on the noise."""
