@@ -19,21 +19,26 @@ impl Xorshift {
     }
 }
 
-fn model(hidden: &[usize], n_observables: usize, activation: Activation) -> KoopmanModel {
+/// An RLDK of `members` random networks 2 → hidden → n_observables (each), with a pendulum-like K.
+fn model(hidden: &[usize], n_observables: usize, activation: Activation, members: usize) -> KoopmanModel {
     let mut rng = Xorshift(0x9E37_79B9_7F4A_7C15);
     let mut sizes = vec![2];
     sizes.extend_from_slice(hidden);
     sizes.push(n_observables);
-    let layers = sizes
-        .windows(2)
-        .map(|w| {
-            let weight: Vec<f64> = (0..w[0] * w[1]).map(|_| rng.next() / (w[0] as f64).sqrt()).collect();
-            let bias: Vec<f64> = (0..w[1]).map(|_| 0.1 * rng.next()).collect();
-            Dense::new("layer", &weight, &[w[1], w[0]], &bias).unwrap()
+    let psi: Vec<Mlp> = (0..members)
+        .map(|_| {
+            let layers = sizes
+                .windows(2)
+                .map(|w| {
+                    let weight: Vec<f64> = (0..w[0] * w[1]).map(|_| rng.next() / (w[0] as f64).sqrt()).collect();
+                    let bias: Vec<f64> = (0..w[1]).map(|_| 0.1 * rng.next()).collect();
+                    Dense::new("layer", &weight, &[w[1], w[0]], &bias).unwrap()
+                })
+                .collect();
+            Mlp::new("encoder", layers, activation).unwrap()
         })
         .collect();
-    let psi = Mlp::new("encoder", layers, activation).unwrap();
-    let p = 2 + n_observables;
+    let p = 2 + n_observables * members;
     let mut k = vec![0.0; p * p];
     for i in 0..p {
         for j in 0..p {
@@ -50,7 +55,12 @@ fn model(hidden: &[usize], n_observables: usize, activation: Activation) -> Koop
 
 fn bench_rollouts(c: &mut Criterion) {
     let n_steps = 1000;
-    let models = [("paper_size", model(&[6; 8], 2, Activation::Selu)), ("wide_64", model(&[64, 64], 30, Activation::Tanh))];
+    let models = [
+        ("paper_size", model(&[6; 8], 2, Activation::Selu, 1)),
+        ("wide_64", model(&[64, 64], 30, Activation::Tanh, 1)),
+        ("default_one_network", model(&[64, 64], 16, Activation::Tanh, 1)),
+        ("default_two_members", model(&[64, 64], 16, Activation::Tanh, 2)),
+    ];
     for (name, model) in &models {
         let p = model.n_lifted();
         let mut gain = vec![0.0; p];

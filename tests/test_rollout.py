@@ -103,7 +103,7 @@ def test_bad_rollout_inputs_are_named(x0, u, match):
 def test_bad_models_are_refused_by_the_engine():
     good = random_model()
     args = dict(kind="rldk", k=good.K, b=good.B, x_eq=[0.0, 0.0], norm_mean=[0.0, 0.0], norm_std=[1.0, 1.0],
-                activation="tanh", encoder=good.encoder, decoder=[])
+                activation="tanh", encoder=[good.encoder], decoder=[])
     NativeModel(**args)
     cases = [
         ({"kind": "mlp"}, "kind: expected"),
@@ -112,10 +112,13 @@ def test_bad_models_are_refused_by_the_engine():
         ({"b": np.zeros((7, 2, 1))}, "B: expected shape"),
         ({"norm_std": [1.0, 0.0]}, "norm_std: must be > 0"),
         ({"x_eq": [0.0, np.nan]}, "x_eq holds a non-finite value"),
-        ({"encoder": good.encoder[:1]}, "encoder output"),
-        ({"encoder": [good.encoder[0], good.encoder[0]]}, "encoder: layer 0 has 16 outputs but layer 1 has 2 inputs"),
-        ({"encoder": [(np.full((16, 2), np.nan), np.zeros(16))] + good.encoder[1:]}, "encoder holds a non-finite value"),
+        ({"encoder": [good.encoder[:1]]}, "encoder output"),
+        ({"encoder": [good.encoder, good.encoder]}, "encoder output"),  # two members: twice the observables
+        ({"encoder": []}, "encoder: needs at least one member"),
+        ({"encoder": [[good.encoder[0], good.encoder[0]]]}, "encoder: layer 0 has 16 outputs but layer 1 has 2 inputs"),
+        ({"encoder": [[(np.full((16, 2), np.nan), np.zeros(16))] + good.encoder[1:]]}, "encoder holds a non-finite value"),
         ({"kind": "autoencoder"}, "decoder: needs at least one layer"),
+        ({"kind": "autoencoder", "encoder": [good.encoder, good.encoder]}, "an autoencoder has one encoder network"),
     ]
     for change, match in cases:
         with pytest.raises(InvalidInputError, match=match):

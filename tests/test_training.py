@@ -13,8 +13,8 @@ from koopfast.baselines import fit_dmdc
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.lstsq import fit_koopman, fit_stable_rows
 from koopfast.model import load
-from koopfast.models import ModelConfig, build_model, from_koopman_model, split_members, stack_members, to_koopman_model
-from koopfast.train import TrainConfig, TrainingDivergedError, refit, train, train_ensemble
+from koopfast.models import ModelConfig, build_model, from_koopman_model, stack_members, to_koopman_model
+from koopfast.train import TrainConfig, TrainingDivergedError, refit, stable_radius, train, train_ensemble
 
 
 def test_lstsq_layer_passes_gradcheck():
@@ -218,7 +218,7 @@ def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
     assert merged.config.members == 2 and merged.n_lifted == 2 + 8
     assert [h["member"] for h in result.history] == [0, 0, 1, 1, "merged"]
     assert result.best_validation_rmse == result.history[-1]["validation_rmse"] and np.isfinite(result.best_validation_rmse)
-    assert result.spectral_radius <= cfg.spectral_radius
+    assert result.spectral_radius <= 0.999  # cfg.spectral_radius = 'auto' on a conservative plant
     # Each member's observable rows read only x, its own observables and u.
     assert torch.all(merged.K[2:6, 6:] == 0) and torch.all(merged.K[6:, 2:6] == 0)
     # The same members trained alone (same seeds), each refitted on all training pairs.
@@ -238,21 +238,32 @@ def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
     long_u = small_data.test.u[:5]
     torch_pred = merged.rollout(torch.tensor(small_data.test.x[:5, 0]), torch.tensor(long_u)).detach().numpy()
     np.testing.assert_allclose(model.rollout(small_data.test.x[:5, 0], long_u), torch_pred, rtol=0, atol=1e-10)
-    dense = from_koopman_model(model)
-    assert dense.config.members == 1
-    torch.testing.assert_close(dense.lift(x), merged.lift(x), rtol=0, atol=1e-13)  # dense sums add zeros in another order
+    # Any reader can evaluate the file's dense block-diagonal layers (numpy here); the Rust engine
+    # and the torch form evaluate the members one by one.
+    assert model.members == 2
+    np.testing.assert_allclose(model.lift(x.numpy()), merged.lift(x).detach().numpy(), rtol=0, atol=1e-13)
+    again = from_koopman_model(model)
+    assert again.config.members == 2
+    assert torch.equal(again.lift(x), merged.lift(x))
 
 
-def test_split_members_inverts_stack_members():
+def test_member_blocks_are_checked_when_a_file_is_read(tmp_path):
+    from koopfast.model import split_blocks
+
     nets = [build_model(ModelConfig(hidden=[8], n_observables=3), seed=s) for s in (1, 2, 3)]
-    for net in nets:
-        net.set_normalisation([0.1, -0.2], [1.3, 0.7])
-    parts = split_members(stack_members(nets))
-    x = torch.randn(10, 2, dtype=torch.float64)
-    assert len(parts) == 3 and all(p.config.members == 1 for p in parts)
+    model = to_koopman_model(stack_members(nets), dt=0.01)
+    parts = split_blocks(model.encoder, 3)
+    assert [[w.shape for w, _ in p] for p in parts] == [[(8, 2), (3, 8)]] * 3
     for part, net in zip(parts, nets):
-        assert torch.equal(part.lift(x), net.lift(x))
-    assert split_members(nets[0]) == [nets[0]]
+        np.testing.assert_array_equal(part[1][0], net.psi[2].weight.detach().numpy())
+    w, b = model.encoder[1]
+    w[0, -1] = 0.5  # a weight between member 0 and member 2
+    with pytest.raises(ValueError, match="between"):
+        split_blocks(model.encoder, 3)
+    with pytest.raises(FileFormatError, match="between"):
+        load(model.save(tmp_path / "bad.npz"))
+    with pytest.raises(ValueError, match="does not split"):
+        split_blocks(model.encoder, 5)
 
 
 def test_members_are_trained_by_train_ensemble_only(small_data):
@@ -387,17 +398,100 @@ def test_float32_training_returns_a_float64_model(small_data):
     assert dtypes == [torch.float32] * 3 and np.isfinite(result.condition_number)
     assert all(t.dtype == torch.float64 for t in [*net.parameters(), *net.buffers()])
     K = net.K.clone()
-    refit(net, small_data.train, ridge=cfg.ridge, radius=cfg.spectral_radius)
+    refit(net, small_data.train, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius, small_data.train))
     assert torch.equal(K, net.K)  # the final refit already ran in float64 on these weights
 
 
-def test_a_time_budget_anneals_the_learning_rate(small_data):
+class SimulatedClock:
+    """A clock that advances `step` seconds each time it is read: training's time budget then sees
+    a deterministic (and as slow as wanted) machine, whatever else this one is doing."""
+
+    def __init__(self, step: float):
+        self.now, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.now += self.step
+        return self.now
+
+
+def test_a_time_budget_anneals_the_learning_rate(small_data, monkeypatch):
+    monkeypatch.setattr("koopfast.train._clock", SimulatedClock(0.01))
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
     cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=10**6, time_budget_s=1.0, progress=False, lr_final_fraction=0.01)
     result = train(net, small_data.train, small_data.validation, cfg)
     lrs = [h["lr"] for h in result.history]
-    assert result.stop_reason.startswith("time budget") and lrs == sorted(lrs, reverse=True)
+    assert result.stop_reason.startswith("time budget") and lrs == sorted(lrs, reverse=True) and len(lrs) >= 4
     assert lrs[-1] < 0.05 * cfg.lr  # the epoch budget alone would have left it at ~cfg.lr
+    assert result.wall_time_s <= 1.05 * cfg.time_budget_s
+
+
+def test_a_time_budget_cuts_the_first_epoch(small_data, monkeypatch):
+    # Each batch reads the clock a fixed number of times, so on this clock a 1 s budget fits some
+    # tens of batches of an epoch of 200, the epoch's validation and the refit.
+    monkeypatch.setattr("koopfast.train._clock", SimulatedClock(0.005))
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=200, max_epochs=10, time_budget_s=1.0, progress=False)
+    result = train(net, small_data.train, small_data.validation, cfg)
+    assert result.stop_reason.startswith("time budget")
+    assert len(result.history) == 1 and 10 <= result.history[0]["batches"] < 200
+    assert result.wall_time_s <= 1.05 * cfg.time_budget_s
+    assert np.isfinite(result.spectral_radius)  # the refit ran
+
+
+def test_a_budget_too_small_for_the_ensemble_says_so(small_data, monkeypatch):
+    from koopfast.train import BudgetWarning
+
+    monkeypatch.setattr("koopfast.train._clock", SimulatedClock(0.5))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=3, time_budget_s=2.0, progress=False)
+    with pytest.warns(BudgetWarning, match="trained only 1 of 3 ensemble members"):
+        model, result = train_ensemble(ModelConfig(hidden=[8], n_observables=2), small_data.train, small_data.validation, cfg, members=3)
+    assert model.config.members == 1 and result.stop_reason.startswith("1 members merged")
+
+
+def test_an_unreachable_spectral_radius_is_reported(small_data):
+    from koopfast.train import SpectralRadiusWarning
+
+    net = build_model(ModelConfig(hidden=[8], n_observables=2))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=2, max_epochs=1, time_budget_s=None, progress=False, spectral_radius=0.5)
+    # The state rows stay at their least-squares values, so the pendulum's modes near 1 stay near 1.
+    with pytest.warns(SpectralRadiusWarning, match=r"rho\(K\) = .* > 0.5"):
+        result = train(net, small_data.train, small_data.validation, cfg)
+    assert result.spectral_radius > 0.5
+
+
+def test_the_default_bound_keeps_an_unstable_plants_modes(small_data):
+    from koopfast.baselines import growth_rate
+
+    up = generate_dataset(n_trajectories=150, n_steps=60, x0_low=[np.pi - 0.5, -0.5], x0_high=[np.pi + 0.5, 0.5], seed=2).split()
+    x_up = [np.pi, 0.0]
+    # Linearised upright pendulum: eigenvalues ±sqrt(g/L) = ±1.40/s.
+    assert 0.8 < growth_rate(up.train, x_up) < 1.6
+    assert abs(growth_rate(small_data.train)) < 0.1
+    assert stable_radius("auto", up.train, x_up) is None and stable_radius("auto", small_data.train) == 0.999
+    assert stable_radius(0.9, up.train, x_up) == 0.9 and stable_radius(None, small_data.train) is None
+    net = build_model(ModelConfig(hidden=[16], n_observables=4, x_eq=x_up))
+    cfg = TrainConfig(horizon=5, batch_size=64, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False)
+    result = train(net, up.train, up.validation, cfg)
+    assert result.spectral_radius > np.exp(0.8 * up.train.dt)  # the unstable mode survives the refit
+
+
+@pytest.mark.parametrize("keep", ["last", "best"])
+def test_interrupt_keeps_the_weights_keep_asks_for(small_data, keep):
+    seen = []
+
+    def interrupt(model, result):
+        seen.append((copy.deepcopy(model.psi.state_dict()), result.history[-1]["validation_rmse"]))
+        if len(seen) == 4:
+            raise KeyboardInterrupt
+
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=50, time_budget_s=None, progress=False, keep=keep, lr=3e-2)
+    result = train(net, small_data.train, small_data.validation, cfg, on_epoch=interrupt)
+    assert result.stop_reason == f"interrupted (Ctrl-C); kept the {keep} weights"
+    want = seen[-1][0] if keep == "last" else seen[result.best_epoch][0]
+    assert all(torch.equal(v, want[k]) for k, v in net.psi.state_dict().items())
+    if keep == "best":
+        assert result.best_epoch == int(np.argmin([v for _, v in seen]))
 
 
 def test_keep_last_ends_with_the_last_weights(small_data):

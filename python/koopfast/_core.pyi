@@ -61,7 +61,7 @@ class NativeModel:
     n_lifted: int
     def __init__(
         self, kind: str, k: _F64, b: _F64, x_eq: list[float], norm_mean: list[float], norm_std: list[float],
-        activation: str, encoder: _Layers, decoder: _Layers,
+        activation: str, encoder: list[_Layers], decoder: _Layers,
     ) -> None: ...
     def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> tuple[_F64, _F64 | None, _I64]: ...
     def closed_loop_model(

@@ -61,8 +61,6 @@ def _train(args: argparse.Namespace) -> int:
         n_observables=args.n_observables)
     if args.preset == "paper":
         mcfg.kind = args.kind
-    if args.threads:
-        torch.set_num_threads(args.threads)
     out = Path(args.out)
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
     cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
@@ -179,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--dtype", choices=["float64", "float32"], help="network precision while training (default float64; the least squares are float64 either way)")
     tr.add_argument("--members", type=int, help=f"RLDK networks trained in turn on shares of the budget and merged into one (default: {DEFAULT_MEMBERS} for RLDK, 1 for the autoencoder)")
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
-    tr.add_argument("--threads", type=int, default=None)
+    tr.add_argument("--threads", type=int, default=None, help="torch threads (default: re-chosen every epoch from the cores other programs leave free)")
     tr.add_argument("--seed", type=int, default=0)
     tr.set_defaults(run=_train)
 
@@ -205,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("system", choices=["pendulum"], help="which study (only the pendulum)")
     rp.add_argument("--out", required=True, help="output folder")
     rp.add_argument("--quick", action="store_true", help="small sizes and budgets: a smoke run of every stage in under 2 minutes")
-    rp.add_argument("--budget", type=_positive_float, default=None, help="training seconds per network (default 60; quick 6)")
+    rp.add_argument("--budget", type=_positive_float, default=None, help="training seconds per network (default 60; --quick trains to epoch caps instead)")
     rp.add_argument("--skip", nargs="+", choices=["sweep", "upright"], help="stages to leave out")
     rp.add_argument("--members", type=int, default=None, help=f"networks merged into the main RLDK (default {DEFAULT_MEMBERS}; above 1, one network is also trained beside it)")
     rp.add_argument("--threads", type=int, default=None)

@@ -9,7 +9,10 @@ A model is fully described by:
 - x̃ = (x − μ)/σ with μ = ``norm_mean``, σ = ``norm_std``;
 - dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
   ``activation`` between layers and none after the last;
-- the discrete lifted dynamics z⁺ = K z + B u with time step ``dt``.
+- the discrete lifted dynamics z⁺ = K z + B u with time step ``dt``;
+- ``members`` (RLDK): ψ is that many networks side by side. The file stores their layers as one
+  dense MLP (the first layers stacked, later ones block-diagonal), so any reader can evaluate it;
+  the Rust engine evaluates each member on its own, at M times one network's cost rather than M².
 """
 
 from __future__ import annotations
@@ -73,10 +76,15 @@ class KoopmanModel:
     encoder: list = field(default_factory=list)
     decoder: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    members: int = 1
 
     @property
     def n_lifted(self) -> int:
         return self.K.shape[0]
+
+    def member_layers(self) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+        """The encoder as a list of member networks (one unless an RLDK has several members)."""
+        return split_blocks(self.encoder, self.members)
 
     def _encode(self, x: np.ndarray) -> np.ndarray:
         xt = (x - self.norm_mean) / self.norm_std
@@ -105,7 +113,7 @@ class KoopmanModel:
         return _core.NativeModel(
             self.kind, c(self.K, dtype=np.float64), c(self.B, dtype=np.float64), np.ravel(self.x_eq).tolist(),
             np.ravel(self.norm_mean).tolist(), np.ravel(self.norm_std).tolist(), self.activation,
-            layers(self.encoder), layers(self.decoder),
+            [layers(member) for member in self.member_layers()] if self.encoder else [], layers(self.decoder),
         )
 
     def rollout(self, x0, u, correct: bool = True, return_lifted: bool = False, *, threads: int | None = None,
@@ -140,7 +148,7 @@ class KoopmanModel:
         meta = {
             "format": FORMAT, "format_version": FORMAT_VERSION, "koopfast_version": __version__,
             "kind": self.kind, "n_states": self.n_states, "n_inputs": self.n_inputs, "n_lifted": self.n_lifted,
-            "dt": self.dt, "activation": self.activation, "layers": layers, "info": self.info,
+            "dt": self.dt, "activation": self.activation, "layers": layers, "members": self.members, "info": self.info,
         }
         arrays["meta"] = np.array(json.dumps(meta))
         return atomic_write(path, lambda f: np.savez(f, **arrays))
@@ -186,12 +194,37 @@ def load(path) -> KoopmanModel:
         parts = {part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])] for part in ("encoder", "decoder")}
         model = KoopmanModel(
             kind, n, m, float(meta["dt"]), arrays["K"], arrays["B"], arrays["x_eq"], arrays["norm_mean"], arrays["norm_std"],
-            meta["activation"], parts["encoder"], parts["decoder"], meta.get("info", {}),
+            meta["activation"], parts["encoder"], parts["decoder"], meta.get("info", {}), int(meta.get("members", 1)),
         )
         _check_shapes(model, meta)
+        split_blocks(model.encoder, model.members)
     except (KeyError, ValueError, TypeError, IndexError) as exc:
         raise FileFormatError(f"{path}: inconsistent model file ({exc})") from None
     return model
+
+
+def split_blocks(layers: list, members: int) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Split one dense MLP whose first layer stacks `members` networks' first layers and whose later
+    layers are block-diagonal into those networks' layers (copies). ValueError if the layers do not
+    have that structure (widths not divisible, or non-zero weights between blocks)."""
+    if isinstance(members, bool) or not isinstance(members, int) or members < 1:
+        raise ValueError(f"members: expected an integer >= 1, got {members!r}")
+    if members == 1:
+        return [list(layers)]
+    nets: list[list] = [[] for _ in range(members)]
+    for j, (w, b) in enumerate(layers):
+        n_out, n_in = w.shape
+        if n_out % members or (j > 0 and n_in % members):
+            raise ValueError(f"members: layer {j} of shape {w.shape} does not split into {members} members")
+        ro, ri = n_out // members, (n_in if j == 0 else n_in // members)
+        off_block = w.copy()
+        for i in range(members):
+            cols = slice(0, n_in) if j == 0 else slice(i * ri, (i + 1) * ri)
+            nets[i].append((w[i * ro : (i + 1) * ro, cols].copy(), b[i * ro : (i + 1) * ro].copy()))
+            off_block[i * ro : (i + 1) * ro, cols] = 0.0
+        if np.any(off_block):
+            raise ValueError(f"members: layer {j} has weights between the {members} members' blocks")
+    return nets
 
 
 def _check_shapes(model: KoopmanModel, meta: dict) -> None:

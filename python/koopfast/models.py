@@ -200,23 +200,6 @@ def stack_members(nets: list["RLDK"]) -> "RLDK":
     return merged
 
 
-def split_members(model: "RLDK") -> list["RLDK"]:
-    """The inverse of `stack_members`: each member of an RLDK as a single-network RLDK (copies of
-    its ψ, normalisation and x_eq; K and B the identity and zero). A single network gives itself."""
-    if model.config.members == 1:
-        return [model]
-    single = ModelConfig(**{**model.config.to_dict(), "members": 1})
-    nets = []
-    for member in model.psi.members:
-        net = RLDK(single).to(device=model.K.device, dtype=model.K.dtype)
-        with torch.no_grad():
-            net.psi.load_state_dict(member.state_dict())
-            for name in ("norm_mean", "norm_std", "x_eq"):
-                getattr(net, name).copy_(getattr(model, name))
-        nets.append(net)
-    return nets
-
-
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
     """An RLDK or autoencoder model from its config, its weights initialised from `seed`
     (None: from torch's global generator)."""
@@ -254,25 +237,25 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None):
         encoder=_layers(net.encoder if is_ae else net.psi),
         decoder=_layers(net.decoder) if is_ae else [],
         info={"model_config": cfg.to_dict(), **(info or {})},
+        members=cfg.members,
     )
 
 
 def from_koopman_model(model) -> KoopmanNet:
-    """A torch module with the weights of a numpy `KoopmanModel` (RLDK or autoencoder).
-
-    A several-member RLDK comes back as one dense MLP with the same weights (the same function)."""
+    """A torch module with the weights of a numpy `KoopmanModel` (RLDK, with its members, or autoencoder)."""
     if model.kind not in ("rldk", "autoencoder"):
         raise ValueError(f"kind: only 'rldk' and 'autoencoder' models have a torch form, got {model.kind!r}")
-    enc = model.encoder
+    nets = model.member_layers()
     cfg = ModelConfig(
         n_states=model.n_states, n_inputs=model.n_inputs, kind=model.kind,
-        hidden=[w.shape[0] for w, _ in enc[:-1]], activation=model.activation,
-        n_observables=enc[-1][0].shape[0], x_eq=model.x_eq.tolist(),
+        hidden=[w.shape[0] for w, _ in nets[0][:-1]], activation=model.activation,
+        n_observables=nets[0][-1][0].shape[0], x_eq=model.x_eq.tolist(), members=model.members,
     )
     net = build_model(cfg)
-    parts = [(net.encoder if model.kind == "autoencoder" else net.psi, enc)]
     if model.kind == "autoencoder":
-        parts.append((net.decoder, model.decoder))
+        parts = [(net.encoder, nets[0]), (net.decoder, model.decoder)]
+    else:
+        parts = list(zip(net.psi.members if model.members > 1 else [net.psi], nets))
     with torch.no_grad():
         for seq, layers in parts:
             linear = [m for m in seq if isinstance(m, nn.Linear)]

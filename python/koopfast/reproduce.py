@@ -49,19 +49,20 @@ class ReproduceConfig:
     """Sizes and budgets of the reproduction (defaults: the full run; `quick()` for a smoke run)."""
 
     n_trajectories: int = 8000
-    budget_s: float = 60.0
+    # Training seconds per network; None trains to the epoch caps in `train` / `sweep_train` alone.
+    budget_s: float | None = 60.0
     test_starts: int = 100
     edmd_degree: int = 5
     lqr_seconds: float = 20.0
     sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
     sweep_trajectories: int = 2000
-    sweep_budget_s: float = 15.0
+    sweep_budget_s: float | None = 15.0
     # TrainConfig overrides for the paper and upright stages (none: the defaults, made for 60 s budgets).
     train: dict = field(default_factory=dict)
     # 15 s is too short for the default 2048-window batches (a dozen steps): smaller batches, more steps.
     sweep_train: dict = field(default_factory=lambda: {"batch_size": 512, "batches_per_epoch": 20})
     upright_trajectories: int = 4000
-    upright_budget_s: float = 30.0
+    upright_budget_s: float | None = 30.0
     upright_u_max: float = 3.0
     # RLDK networks merged by `train_ensemble` into the main model (the sweep and upright stages
     # train one); with more than one, "RLDK (one network)" is trained beside it on the same budget.
@@ -73,9 +74,9 @@ class ReproduceConfig:
 
     @classmethod
     def quick_run(cls, **overrides) -> "ReproduceConfig":
-        # Epoch caps rather than time budgets bind here, so a quick run trains the same on any machine.
-        base = dict(n_trajectories=1000, budget_s=30.0, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
-                    sweep_trajectories=300, sweep_budget_s=30.0, upright_trajectories=600, upright_budget_s=30.0, quick=True,
+        # Epoch caps and no time budgets, so a quick run trains the same on any machine, loaded or not.
+        base = dict(n_trajectories=1000, budget_s=None, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
+                    sweep_trajectories=300, sweep_budget_s=None, upright_trajectories=600, upright_budget_s=None, quick=True,
                     train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
                     sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2})
         return cls(**{**base, **overrides})
@@ -97,7 +98,12 @@ def _log(message: str) -> None:
     print(f"[koopfast reproduce] {message}", flush=True)
 
 
-def _train(kind_config, train_set, val_set, budget_s: float, threads, seed: int, overrides: dict, members: int = 1):
+def _limit(budget_s: float | None, overrides: dict) -> str:
+    """How long a network trains, in words."""
+    return f"{budget_s:g} s" if budget_s is not None else f"{overrides.get('max_epochs', 'max_epochs')} epochs"
+
+
+def _train(kind_config, train_set, val_set, budget_s: float | None, threads, seed: int, overrides: dict, members: int = 1):
     from .models import to_koopman_model
     from .train import TrainConfig, train_model
 
@@ -183,8 +189,6 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     cfg = config or ReproduceConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
     system = make_system("pendulum", {})
     t_all = time.perf_counter()
     results: dict = {"config": asdict(cfg), "versions": _versions(), "timings_s": {}, "command": "koopfast reproduce pendulum" + (" --quick" if cfg.quick else "")}
@@ -209,7 +213,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     if cfg.members == 1:
         del contenders["RLDK (one network)"]
     for name, (mcfg, members) in contenders.items():
-        _log(f"training {name} for {cfg.budget_s:g} s" + (f" ({members} networks)" if members > 1 else ""))
+        _log(f"training {name} for {_limit(cfg.budget_s, cfg.train)}" + (f" ({members} networks)" if members > 1 else ""))
         model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train, members)
         models[name] = model
         training[name] = {"wall_time_s": res.wall_time_s, "epochs": sum(h["loss"] is not None for h in res.history), "stop_reason": res.stop_reason,
@@ -278,7 +282,7 @@ def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
     test = fresh_trajectories(system, n_starts=cfg.test_starts, n_steps=1000, seed=2025)
     rows = {}
     for var in cfg.sweep_noise:
-        _log(f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} trajectories, {cfg.sweep_budget_s:g} s per network)")
+        _log(f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} trajectories, {_limit(cfg.sweep_budget_s, cfg.sweep_train)} per network)")
         data = generate_dataset(system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads)
         split = data.split(seed=cfg.seed)
         fitted = {
@@ -291,13 +295,13 @@ def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
         }
         rows[f"{var:g}"] = {name: _accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()}
     return {"variances": list(cfg.sweep_noise), "metric": "10 s corrected-rollout RMSE, u = 0, bounded fresh starts", "rmse": rows,
-            "budget_s": cfg.sweep_budget_s, "n_trajectories": cfg.sweep_trajectories, "train_overrides": cfg.sweep_train}
+            "budget_s": cfg.sweep_budget_s, "limit": _limit(cfg.sweep_budget_s, cfg.sweep_train), "n_trajectories": cfg.sweep_trajectories, "train_overrides": cfg.sweep_train}
 
 
 def _upright(cfg: ReproduceConfig, system):
     from .models import ModelConfig
 
-    _log(f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, {cfg.upright_budget_s:g} s), LQR with |u| <= {cfg.upright_u_max:g}")
+    _log(f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, {_limit(cfg.upright_budget_s, cfg.train)}), LQR with |u| <= {cfg.upright_u_max:g}")
     x_up = [np.pi, 0.0]
     data = generate_dataset(system, n_trajectories=cfg.upright_trajectories, n_steps=100, x0_low=[np.pi - 1.3, -1.5],
                             x0_high=[np.pi + 1.3, 1.5], seed=cfg.seed + 2, threads=cfg.threads)
@@ -374,7 +378,7 @@ def render_report(results: dict) -> str:
     if "noise_sweep" in results:
         sw = results["noise_sweep"]
         names = list(next(iter(sw["rmse"].values())))
-        lines.append(f"\n## Noise sweep ({sw['metric']}; {sw['n_trajectories']} trajectories, {sw['budget_s']:g} s per network)\n")
+        lines.append(f"\n## Noise sweep ({sw['metric']}; {sw['n_trajectories']} trajectories, {sw['limit']} per network)\n")
         lines.append("| process-noise variance | " + " | ".join(names) + " |")
         lines.append("|---|" + "---|" * len(names))
         for var, row in sw["rmse"].items():

@@ -16,7 +16,8 @@ Validation after every epoch: K, B refitted (no gradient) on a fixed sample of t
 the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
 best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
 training was interrupted). After training, K and B are refitted once on all training pairs in
-float64; with ``spectral_radius`` (default 0.999) that refit keeps ρ(K) within it by moving only the
+float64; with ``spectral_radius`` (default "auto": 0.999 unless the data come from an unstable plant,
+see `stable_radius`) that refit keeps ρ(K) within it by moving only the
 rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts stay bounded while
 corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
@@ -35,6 +36,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -45,7 +47,7 @@ from ._core import DivergenceError
 from ._defaults import DEFAULT_MEMBERS
 from .data import Dataset, FileFormatError
 from .lstsq import fit_koopman, fit_stable_rows
-from .models import RLDK, KoopmanNet, ModelConfig, build_model, split_members, stack_members, to_koopman_model
+from .models import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
 
 
 class TrainingDivergedError(DivergenceError):
@@ -57,6 +59,8 @@ class CheckpointError(FileFormatError):
 
 
 STATE_FORMAT, STATE_VERSION = "koopfast.train_state", 1
+# The clock that time budgets read (one name, so tests can run training on a simulated clock).
+_clock = time.perf_counter
 # Settings that must match for a resumed run to continue the same optimisation.
 _RESUME_KEYS = ("horizon", "batch_size", "batches_per_epoch", "max_epochs", "lr", "lr_final_fraction", "weight_decay", "ridge",
                 "horizon_decay", "linearity_weight", "lifted_weight", "reconstruction_weight", "stability_weight",
@@ -87,7 +91,9 @@ class TrainConfig:
     lifted_weight: float = 0.0
     reconstruction_weight: float = 1.0
     stability_weight: float = 1.0
-    spectral_radius: float | None = 0.999
+    # A bound on ρ(K) for the final refit (see `stable_radius`); "auto": 0.999, or none for data
+    # that show a growing mode (an unstable plant), whose growth is physics, not artefact.
+    spectral_radius: float | str | None = "auto"
     validation_trajectories: int = 400
     refit_trajectories: int = 800
     patience: int = 60
@@ -136,23 +142,20 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
     fitted on that member's block alone (zero elsewhere), as it would fit them alone.
     `time_limit_s` bounds the whole refit's stable-rows solve (see `fit_stable_rows`).
     """
-    t_start = time.perf_counter()
+    t_start = _clock()
     device = model.K.device
     p, m = model.n_lifted, dataset.u.shape[-1]
     gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
     rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
     count = 0
-    # The lifting of every state runs in the Rust engine (a zero-step rollout returns Φ(x₀)): it is
-    # most of the refit's time, and several times faster there than in torch. Members are lifted one
-    # by one: as one dense block-diagonal MLP their cost would grow with the square of their number.
-    n = model.config.n_states
-    natives = [to_koopman_model(net, dataset.dt).native() for net in (split_members(model) if isinstance(model, RLDK) else [model])]
+    # The lifting of every state runs in the Rust engine (a zero-step rollout returns Φ(x₀)), members
+    # one after another: it is most of the refit's time, and several times faster there than in torch.
+    native = to_koopman_model(model, dataset.dt).native()
     with torch.no_grad():
         for i in range(0, len(dataset), chunk):
             x = dataset.x[i : i + chunk]
             flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]), dtype=np.float64)
-            parts = [native.rollout(flat, np.zeros((len(flat), 0, m)), True, True, None)[1][:, 0] for native in natives]
-            z = np.concatenate([parts[0]] + [part[:, n:] for part in parts[1:]], axis=1)
+            z = native.rollout(flat, np.zeros((len(flat), 0, m)), True, True, None)[1][:, 0]
             z = torch.from_numpy(z.reshape(x.shape[0], x.shape[1], p)).to(device)
             w = torch.cat([z[:, :-1].reshape(-1, p), torch.as_tensor(dataset.u[i : i + chunk], device=device).reshape(-1, m)], dim=1)
             gram += w.T @ w
@@ -161,7 +164,7 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
         gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
         n_fixed, rhs = model.n_read_by_correction, rhs / count
         blocks = _member_blocks(model, gram.shape[0])
-        limit = None if time_limit_s is None else time_limit_s - (time.perf_counter() - t_start)
+        limit = None if time_limit_s is None else time_limit_s - (_clock() - t_start)
         if blocks is None and radius is None:
             theta = torch.linalg.solve(gram, rhs)
         elif blocks is None:
@@ -252,12 +255,76 @@ def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) 
         return float(torch.sqrt(err.mean()))
 
 
+class BudgetWarning(UserWarning):
+    """A time budget was too small for what was asked (e.g. fewer ensemble members were trained)."""
+
+
+class SpectralRadiusWarning(UserWarning):
+    """The final refit did not reach its spectral-radius bound; the message says by how much."""
+
+
+# Data whose linear fit grows faster than this (1/s) come from an unstable plant (`stable_radius`).
+UNSTABLE_GROWTH_PER_S = 0.1
+AUTO_RADIUS = 0.999
+
+
+def stable_radius(setting: float | str | None, dataset: Dataset, x_eq=None) -> float | None:
+    """The spectral-radius bound of the final refit for `setting` (`TrainConfig.spectral_radius`).
+
+    ``"auto"`` gives 0.999 — a learned K of a conservative or damped plant scatters eigenvalues
+    just outside the unit circle, and pure lifted rollouts would grow from them — unless a linear
+    least-squares fit of the data around `x_eq` (`koopfast.baselines.growth_rate`) grows faster
+    than 0.1/s: then the plant itself is unstable there (the cart-pole or the pendulum near
+    upright), capping its modes would destroy the model, and the refit is plain least squares.
+    """
+    if setting != "auto":
+        return setting
+    from .baselines import growth_rate
+
+    return None if growth_rate(dataset, x_eq) > UNSTABLE_GROWTH_PER_S else AUTO_RADIUS
+
+
+def _check_radius(result: TrainResult, bound: float | None) -> None:
+    if bound is not None and result.spectral_radius > bound:
+        warnings.warn(f"the refit missed its spectral-radius bound: rho(K) = {result.spectral_radius:.6g} > {bound:g} "
+                      f"(by {result.spectral_radius - bound:.2g}); pure lifted rollouts may grow", SpectralRadiusWarning, stacklevel=3)
+
+
+class _Threads:
+    """torch's intra-op threads for one run: fixed (`threads=N`), or re-chosen after every epoch from
+    the cores other processes left free (`koopfast._threads`); the caller's setting is restored."""
+
+    def __init__(self, threads: int | None):
+        from ._threads import LoadMonitor, probe_other_load, threads_for, usable_cores
+
+        self._before = torch.get_num_threads()
+        self._fixed = threads
+        self._cores = usable_cores()
+        self._most = min(self._before, self._cores)
+        if threads is None:
+            self._choose = lambda: threads_for(self._monitor.sample(), self._cores, self._most)
+            torch.set_num_threads(threads_for(probe_other_load(), self._cores, self._most))
+            self._monitor = LoadMonitor()
+        else:
+            torch.set_num_threads(threads)
+
+    def update(self) -> None:
+        if self._fixed is None:
+            torch.set_num_threads(self._choose())
+
+    def restore(self) -> None:
+        torch.set_num_threads(self._before)
+
+
 def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config: TrainConfig | None = None, on_epoch=None,
           resume: str | None = None, final_refit: bool = True) -> TrainResult:
     """Train `model` in place on `train_set`, early-stopping on `validation_set`.
 
-    The model ends with the last weights (`keep="last"`) or the best (`keep="best"`, and always after
-    Ctrl-C), and K, B refitted on all of `train_set`.
+    The model ends with the weights `keep` asks for — the last completed epoch's (`keep="last"`,
+    also after Ctrl-C) or the best on validation (`keep="best"`) — and K, B refitted on all of
+    `train_set`. With ``time_budget_s`` the run, the final refit included, ends within the budget:
+    the time left is checked before every batch against the measured cost of a batch, of the
+    epoch's validation and of the refit.
     `on_epoch(model, result)` is called after each epoch. `resume`: a training-state file written
     with ``checkpoint=`` (see the module docstring); `CheckpointError` if it is corrupt or was
     written for another model or other settings. ``final_refit=False`` leaves K, B as the last
@@ -274,8 +341,17 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
         raise ValueError(f"horizon: expected 1 <= horizon <= n_steps = {train_set.n_steps}, got {cfg.horizon}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
+    if cfg.threads is not None and (isinstance(cfg.threads, bool) or not isinstance(cfg.threads, int) or cfg.threads < 1):
+        raise ValueError(f"threads: expected None (chosen from the machine's load) or an integer >= 1, got {cfg.threads!r}")
+    t_start = _clock()
+    threads = _Threads(cfg.threads)
+    try:
+        return _train(model, train_set, validation_set, cfg, on_epoch, resume, final_refit, t_start, threads)
+    finally:
+        threads.restore()
+
+
+def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume, final_refit, t_start, threads) -> TrainResult:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     device, dtype = torch.device(cfg.device), getattr(torch, cfg.dtype)
@@ -290,24 +366,41 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     u_val = torch.as_tensor(validation_set.u[:n_val], device=device, dtype=dtype)
     refit_idx = torch.as_tensor(rng.choice(len(train_set), min(cfg.refit_trajectories, len(train_set)), replace=False), device=device)
 
+    def validate():
+        """K, B fitted on the refit sample, the validation RMSE with them, and the fit's seconds."""
+        t = _clock()
+        with torch.no_grad():
+            z, uu, z_next, _ = _pairs(model, x_train[refit_idx], u_train[refit_idx])
+            fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
+        t_fit = _clock() - t
+        return fit, _validation_rmse(model, x_val, u_val, fit.K.to(dtype), fit.B.to(dtype)), t_fit
+
     H = cfg.horizon
     weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=dtype, device=device)
     weights = weights / weights.sum()
     optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     total_batches = cfg.max_epochs * cfg.batches_per_epoch
-    t_start = time.perf_counter()
-    # Time kept back from a time budget for one more epoch and the final refit (measured each epoch),
-    # so that training plus refit ends within the budget.
-    reserve = 0.0
+    budget = cfg.time_budget_s
+    # Measured costs that a time budget must leave room for: one batch, the end of an epoch
+    # (validation), and the final refit (the validation fit's time scaled to the whole training set).
+    t_batch = t_epoch_end = refit_estimate = 0.0
+    if budget is not None:
+        t = _clock()
+        _, _, t_fit = validate()
+        t_epoch_end = _clock() - t
+        refit_estimate = t_fit * len(train_set) / len(refit_idx) if final_refit else 0.0
     # Set once the time budget is projected to end training before max_epochs; until then the schedule
     # follows the batch count alone, so a run that the budget does not cut is independent of timing.
     time_binds = False
+
+    def seconds_left() -> float:
+        return budget - (_clock() - t_start) - t_epoch_end - refit_estimate
 
     def progress(i: int) -> float:
         # Whichever budget runs out first sets the schedule, so a time-limited run still anneals.
         done = i / total_batches
         if time_binds:
-            done = max(done, (time.perf_counter() - t_start) / max(cfg.time_budget_s - reserve, 1e-9))
+            done = max(done, (_clock() - t_start) / max(budget - t_epoch_end - refit_estimate, 1e-9))
         return min(done, 1.0)
 
     schedule = torch.optim.lr_scheduler.LambdaLR(
@@ -317,6 +410,7 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
 
     result = TrainResult()
     best_state = copy.deepcopy(model.state_dict())
+    last_state = best_state
     first_epoch, elapsed_before = 0, 0.0
     if resume is not None:
         import json
@@ -324,13 +418,14 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
         state = _load_state(resume, model, cfg)
         model.load_state_dict(state["model"])
         best_state = state["best"]
+        last_state = copy.deepcopy(model.state_dict())
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
         rng.bit_generator.state = json.loads(state["rng"])
         result = TrainResult(**json.loads(state["result"]))
         first_epoch = state["epoch"] + 1
         elapsed_before = result.history[-1]["time_s"] if result.history else 0.0
-    t_start = time.perf_counter() - elapsed_before
+        t_start -= elapsed_before
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
@@ -339,11 +434,18 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
     try:
         if bar is not None:
             bar.update(first_epoch)
+        out_of_time = False
         for epoch in range(first_epoch, cfg.max_epochs):
-            t_epoch = time.perf_counter()
+            t_epoch = _clock()
             model.train()
             losses = []
-            for _ in range(cfg.batches_per_epoch):
+            for b in range(cfg.batches_per_epoch):
+                # A batch starts only if it, the epoch's validation and the refit fit in the budget
+                # (the very first batch always runs: a model needs one step to be a model at all).
+                if budget is not None and (epoch > first_epoch or b > 0) and seconds_left() < t_batch:
+                    out_of_time = True
+                    break
+                t = _clock()
                 traj = torch.as_tensor(rng.integers(0, len(train_set), cfg.batch_size), device=device)
                 start = torch.as_tensor(rng.integers(0, train_set.n_steps - H + 1, cfg.batch_size), device=device)
                 steps = start[:, None] + torch.arange(H + 1, device=device)[None, :]
@@ -375,28 +477,34 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
                 optimiser.step()
                 schedule.step()
                 losses.append(float(loss.detach()))
+                t_batch = max(t_batch, _clock() - t) if b == 0 and epoch == first_epoch else 0.8 * t_batch + 0.2 * (_clock() - t)
+                if budget is not None and not time_binds:
+                    done = (epoch - first_epoch) * cfg.batches_per_epoch + b + 1
+                    left = total_batches - first_epoch * cfg.batches_per_epoch - done
+                    time_binds = left * (t_batch + t_epoch_end / cfg.batches_per_epoch) > seconds_left()
+            if not losses:
+                result.stop_reason = f"time budget of {budget} s reached (another batch and the refit would not fit)"
+                break
 
             model.eval()
-            t_fit = time.perf_counter()
-            with torch.no_grad():
-                z, uu, z_next, _ = _pairs(model, x_train[refit_idx], u_train[refit_idx])
-                fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
-            t_fit = time.perf_counter() - t_fit
-            val = _validation_rmse(model, x_val, u_val, fit.K.to(dtype), fit.B.to(dtype))
-            elapsed = time.perf_counter() - t_start
-            refit_estimate = t_fit * len(train_set) / len(refit_idx) if final_refit else 0.0
-            reserve = (time.perf_counter() - t_epoch) + refit_estimate
-            if cfg.time_budget_s is not None and not time_binds:
-                epochs_left = cfg.max_epochs - epoch - 1
-                time_binds = elapsed * (1 + epochs_left / (epoch + 1)) + refit_estimate > cfg.time_budget_s
+            t = _clock()
+            fit, val, t_fit = validate()
+            t_epoch_end = _clock() - t
+            elapsed = _clock() - t_start
+            if final_refit:
+                refit_estimate = t_fit * len(train_set) / len(refit_idx)
             result.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "validation_rmse": val, "time_s": elapsed,
-                                   "lr": optimiser.param_groups[0]["lr"]})
+                                   "lr": optimiser.param_groups[0]["lr"], "batches": len(losses), "threads": torch.get_num_threads()})
+            last_state = copy.deepcopy(model.state_dict())
             if val < result.best_validation_rmse:
                 result.best_validation_rmse, result.best_epoch = val, epoch
-                best_state = copy.deepcopy(model.state_dict())
+                best_state = last_state
                 if cfg.checkpoint:
                     _write_checkpoint(model, fit, train_set.dt, cfg, result)
             if bar is not None:
+                if time_binds:  # the bar counts to the epoch the budget is projected to end at
+                    epoch_s = (_clock() - t_epoch)
+                    bar.total = min(cfg.max_epochs, epoch + 1 + max(int(seconds_left() / max(epoch_s, 1e-9)), 0))
                 bar.update(1)
                 bar.set_postfix(loss=f"{np.mean(losses):.3e}", val_rmse=f"{val:.3e}", best=f"{result.best_validation_rmse:.3e}")
             if cfg.checkpoint:
@@ -406,26 +514,28 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
             if epoch - result.best_epoch >= cfg.patience:
                 result.stop_reason = f"early stop: no validation improvement for {cfg.patience} epochs"
                 break
-            if cfg.time_budget_s is not None and elapsed + reserve >= cfg.time_budget_s:
-                result.stop_reason = f"time budget of {cfg.time_budget_s} s reached (another epoch and the refit would not fit)"
+            if out_of_time or (budget is not None and seconds_left() < t_batch):
+                result.stop_reason = f"time budget of {budget} s reached (another batch and the refit would not fit)"
                 break
+            threads.update()
         else:
             result.stop_reason = f"max_epochs = {cfg.max_epochs} reached"
     except KeyboardInterrupt:
-        result.stop_reason = "interrupted (Ctrl-C); kept the best model"
+        result.stop_reason = f"interrupted (Ctrl-C); kept the {cfg.keep} weights"
     finally:
         if bar is not None:
             bar.close()
     model.to(torch.float64)
-    if cfg.keep == "best" or result.stop_reason.startswith("interrupted"):
-        model.load_state_dict(best_state)
+    model.load_state_dict(best_state if cfg.keep == "best" else last_state)
     if final_refit:
-        t_refit = time.perf_counter()
-        left = None if cfg.time_budget_s is None else cfg.time_budget_s - (time.perf_counter() - t_start)
-        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left)
-        result.refit_s = time.perf_counter() - t_refit
+        t_refit = _clock()
+        left = None if budget is None else budget - (_clock() - t_start)
+        bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.numpy())
+        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=bound, time_limit_s=left)
+        result.refit_s = _clock() - t_refit
         result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
-    result.wall_time_s = time.perf_counter() - t_start
+        _check_radius(result, bound)
+    result.wall_time_s = _clock() - t_start
     return result
 
 
@@ -447,9 +557,9 @@ def _merge_seconds(model_config: ModelConfig, train_set: Dataset, members: int) 
     the merged model's validation rollout; with a 50 % margin."""
     sample = train_set.subset(np.arange(min(100, len(train_set))))
     probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
-    t = time.perf_counter()
+    t = _clock()
     refit(probe, sample)
-    refit_all = (time.perf_counter() - t) * len(train_set) / len(sample)
+    refit_all = (_clock() - t) * len(train_set) / len(sample)
     return 1.5 * (refit_all + 1.0 + 0.15 * members)
 
 
@@ -475,16 +585,17 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
         raise ValueError(f"members: expected >= 1, got {members}")
     if model_config.kind != "rldk" or model_config.members != 1:
         raise ValueError("model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here")
-    t_start = time.perf_counter()
+    t_start = _clock()
     # At most half the budget is kept back, so that a short budget still trains members.
     reserve = min(_merge_seconds(model_config, train_set, members), 0.5 * cfg.time_budget_s) if cfg.time_budget_s is not None else 0.0
     nets, results = [], []
     for i in range(members):
         budget = None
         if cfg.time_budget_s is not None:
-            budget = (cfg.time_budget_s - (time.perf_counter() - t_start) - reserve) / (members - i)
-            if budget <= 0:
+            budget = (cfg.time_budget_s - (_clock() - t_start) - reserve) / (members - i)
+            if budget <= 0 and nets:
                 break
+            budget = max(budget, 1e-9)  # the first member trains at least one batch
         checkpoint = None
         if cfg.checkpoint:
             path = Path(cfg.checkpoint)
@@ -497,12 +608,16 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
         if res.stop_reason.startswith("interrupted"):
             break
 
+    if len(nets) < members and not (results and results[-1].stop_reason.startswith("interrupted")):
+        warnings.warn(f"time budget of {cfg.time_budget_s} s trained only {len(nets)} of {members} ensemble members "
+                      f"(the merge keeps {reserve:.1f} s); give a larger budget or fewer members", BudgetWarning, stacklevel=2)
     model = stack_members(nets)
-    t_refit = time.perf_counter()
+    t_refit = _clock()
     # What is left of the budget, less about a second for the merged model's validation rollout.
-    left = None if cfg.time_budget_s is None else cfg.time_budget_s - (time.perf_counter() - t_start) - 1.0
-    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left)
-    refit_s = time.perf_counter() - t_refit
+    left = None if cfg.time_budget_s is None else cfg.time_budget_s - (_clock() - t_start) - 1.0
+    bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.numpy())
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=bound, time_limit_s=left)
+    refit_s = _clock() - t_refit
     n_val = min(cfg.validation_trajectories, len(validation_set))
     x_val, u_val = torch.as_tensor(validation_set.x[:n_val]), torch.as_tensor(validation_set.u[:n_val])
     val = _validation_rmse(model, x_val, u_val, model.K, model.B)
@@ -511,10 +626,11 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
     for i, res in enumerate(results):
         history += [{**h, "member": i, "time_s": h["time_s"] + offset} for h in res.history]
         offset += res.wall_time_s
-    wall = time.perf_counter() - t_start
+    wall = _clock() - t_start
     history.append({"epoch": len(history), "member": "merged", "loss": None, "validation_rmse": val, "time_s": wall, "lr": None})
     reasons = "; ".join(f"member {i}: {r.stop_reason}" for i, r in enumerate(results))
     result = TrainResult(history=history, best_epoch=len(history) - 1, best_validation_rmse=val, wall_time_s=wall,
                          stop_reason=f"{len(results)} members merged ({reasons})", condition_number=condition,
                          spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()), refit_s=refit_s)
+    _check_radius(result, bound)
     return model, result

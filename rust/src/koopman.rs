@@ -278,8 +278,10 @@ pub enum Lifting {
     Linear,
     /// Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], no decoder.
     Rldk {
-        /// ψ: n_states → n_lifted − n_states.
-        psi: Mlp,
+        /// ψ = [ψ_1; …; ψ_M]: members evaluated one after another on the same input, their outputs
+        /// side by side (n_states → n_lifted − n_states in all). An ensemble of M networks costs M
+        /// times one network, where one dense block-diagonal MLP would cost M² times.
+        psi: Vec<Mlp>,
     },
     /// Φ(x) = enc(x̃) − enc(x̃_eq), x = dec(z)·σ + μ.
     Autoencoder {
@@ -356,8 +358,13 @@ impl KoopmanModel {
         match &lifting {
             Lifting::Linear => expect("K", p, n)?,
             Lifting::Rldk { psi } => {
-                expect("encoder input", psi.n_in(), n)?;
-                expect("encoder output (n_lifted - n_states)", psi.n_out() + n, p)?;
+                if psi.is_empty() {
+                    return Err(Error::value("encoder", "needs at least one member network"));
+                }
+                for net in psi {
+                    expect("encoder input", net.n_in(), n)?;
+                }
+                expect("encoder output (n_lifted - n_states)", psi.iter().map(Mlp::n_out).sum::<usize>() + n, p)?;
             }
             Lifting::Autoencoder { encoder, decoder } => {
                 expect("encoder input", encoder.n_in(), n)?;
@@ -377,7 +384,7 @@ impl KoopmanModel {
         })?;
         let width = match &lifting {
             Lifting::Linear => 0,
-            Lifting::Rldk { psi } => psi.max_width(),
+            Lifting::Rldk { psi } => psi.iter().map(Mlp::max_width).max().unwrap_or(0),
             Lifting::Autoencoder { encoder, decoder } => encoder.max_width().max(decoder.max_width()),
         }
         .max(p + m)
@@ -425,19 +432,23 @@ impl KoopmanModel {
     /// The raw encoder output at x (no equilibrium shift), into `out[..]`.
     #[inline(always)]
     fn encode<const L: usize, const FMA: bool>(&self, x: &[[f64; L]], out: &mut [[f64; L]], ws: &mut Workspace<L>) {
-        let net = match &self.lifting {
+        let nets = match &self.lifting {
             Lifting::Linear => return,
-            Lifting::Rldk { psi } => psi,
-            Lifting::Autoencoder { encoder, .. } => encoder,
+            Lifting::Rldk { psi } => psi.as_slice(),
+            Lifting::Autoencoder { encoder, .. } => std::slice::from_ref(encoder),
         };
-        for s in 0..self.n_states {
-            for l in 0..L {
-                ws.a[s][l] = (x[s][l] - self.norm_mean[s]) / self.norm_std[s];
+        let mut offset = 0;
+        for net in nets {
+            for s in 0..self.n_states {
+                for l in 0..L {
+                    ws.a[s][l] = (x[s][l] - self.norm_mean[s]) / self.norm_std[s];
+                }
             }
+            net.forward::<L, FMA>(ws);
+            let k = net.n_out();
+            out[offset..offset + k].copy_from_slice(&ws.a[..k]);
+            offset += k;
         }
-        net.forward::<L, FMA>(ws);
-        let k = net.n_out();
-        out[..k].copy_from_slice(&ws.a[..k]);
     }
 
     /// z[..p] = Φ(x).
@@ -580,15 +591,51 @@ mod tests {
         }
     }
 
+    /// Two members evaluated one after another lift exactly as one dense MLP whose layers are the
+    /// members' stacked (first layer) and block-diagonal (later layers).
+    #[test]
+    fn members_lift_as_their_block_diagonal_network() {
+        let (a, b) = ([layer(5, 2, 0.9), layer(3, 5, 0.6)], [layer(5, 2, -0.4), layer(3, 5, 1.1)]);
+        let mut w0 = a[0].weight.clone();
+        w0.extend_from_slice(&b[0].weight);
+        let mut w1 = vec![0.0; 6 * 10];
+        for r in 0..3 {
+            for c in 0..5 {
+                w1[r * 10 + c] = a[1].weight[r * 5 + c];
+                w1[(r + 3) * 10 + 5 + c] = b[1].weight[r * 5 + c];
+            }
+        }
+        let bias = |l0: &Dense, l1: &Dense| [l0.bias.clone(), l1.bias.clone()].concat();
+        let dense = Mlp::new(
+            "encoder",
+            vec![Dense::new("l0", &w0, &[10, 2], &bias(&a[0], &b[0])).unwrap(), Dense::new("l1", &w1, &[6, 10], &bias(&a[1], &b[1])).unwrap()],
+            Activation::Tanh,
+        )
+        .unwrap();
+        let members = vec![Mlp::new("a", a.to_vec(), Activation::Tanh).unwrap(), Mlp::new("b", b.to_vec(), Activation::Tanh).unwrap()];
+        let p = 8;
+        let k: Vec<f64> = (0..p * p).map(|i| (i as f64 * 0.1).sin()).collect();
+        let build = |psi| KoopmanModel::new(Lifting::Rldk { psi }, &k, &[p, p], &[0.5; 8], &[p, 1], &[0.1, 0.2], &[0.3, -0.1], &[1.5, 0.7]).unwrap();
+        let (stacked, blocks) = (build(vec![dense]), build(members));
+        for x in [[0.4, -1.2], [2.0, 0.3], [-0.7, 0.0]] {
+            let (want, got) = (stacked.lift_one(&x).unwrap(), blocks.lift_one(&x).unwrap());
+            for (w, g) in want.iter().zip(&got) {
+                assert!((w - g).abs() <= 1e-15 * w.abs().max(1.0), "{want:?} vs {got:?}");
+            }
+        }
+        let err = KoopmanModel::new(Lifting::Rldk { psi: vec![] }, &k, &[p, p], &[0.5; 8], &[p, 1], &[0.0; 2], &[0.0; 2], &[1.0; 2]).unwrap_err();
+        assert!(err.to_string().contains("member"), "{err}");
+    }
+
     #[test]
     fn equilibrium_lifts_to_zero_and_sizes_are_checked() {
         let psi = Mlp::new("encoder", vec![layer(6, 2, 1.0), layer(3, 6, 1.0)], Activation::Tanh).unwrap();
         let k = vec![0.0; 25];
         let b = vec![1.0; 5];
         let x_eq = [0.3, -0.2];
-        let model = KoopmanModel::new(Lifting::Rldk { psi: psi.clone() }, &k, &[5, 5], &b, &[5, 1], &x_eq, &[0.0, 0.0], &[1.0, 2.0]).unwrap();
+        let model = KoopmanModel::new(Lifting::Rldk { psi: vec![psi.clone()] }, &k, &[5, 5], &b, &[5, 1], &x_eq, &[0.0, 0.0], &[1.0, 2.0]).unwrap();
         assert!(model.lift_one(&x_eq).unwrap().iter().all(|v| *v == 0.0));
-        let err = KoopmanModel::new(Lifting::Rldk { psi }, &k[..16], &[4, 4], &b[..4], &[4, 1], &x_eq, &[0.0; 2], &[1.0; 2]).unwrap_err();
+        let err = KoopmanModel::new(Lifting::Rldk { psi: vec![psi] }, &k[..16], &[4, 4], &b[..4], &[4, 1], &x_eq, &[0.0; 2], &[1.0; 2]).unwrap_err();
         assert!(err.to_string().contains("encoder output"), "{err}");
         assert!(Activation::parse("gelu").unwrap_err().to_string().contains("activation"));
         let err = Mlp::new("decoder", vec![layer(6, 2, 1.0), layer(3, 5, 1.0)], Activation::Tanh).unwrap_err();

@@ -630,7 +630,7 @@ mod tests {
         let p = 5;
         let k: Vec<f64> = (0..p * p).map(|i| if i % (p + 1) == 0 { 0.98 } else { 0.01 * ((i as f64).sin()) }).collect();
         let b: Vec<f64> = (0..p).map(|i| 0.01 * (i as f64 + 1.0)).collect();
-        KoopmanModel::new(Lifting::Rldk { psi }, &k, &[p, p], &b, &[p, 1], &[0.0; 2], &[0.0; 2], &[1.0; 2]).unwrap()
+        KoopmanModel::new(Lifting::Rldk { psi: vec![psi] }, &k, &[p, p], &b, &[p, 1], &[0.0; 2], &[0.0; 2], &[1.0; 2]).unwrap()
     }
 
     fn inputs(batch: usize, steps: usize) -> (Vec<f64>, Vec<f64>) {

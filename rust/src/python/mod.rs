@@ -249,17 +249,24 @@ impl PyNativeModel {
         norm_mean: Vec<f64>,
         norm_std: Vec<f64>,
         activation: &str,
-        encoder: Layers<'_>,
+        encoder: Vec<Layers<'_>>,
         decoder: Layers<'_>,
     ) -> PyResult<Self> {
         let activation = Activation::parse(activation).map_err(to_py_err)?;
+        let mut nets = encoder
+            .into_iter()
+            .map(|layers| Mlp::new("encoder", dense_layers("encoder", layers)?, activation).map_err(to_py_err))
+            .collect::<PyResult<Vec<_>>>()?;
         let lifting = match kind {
             "linear" => Lifting::Linear,
-            "rldk" => Lifting::Rldk { psi: Mlp::new("encoder", dense_layers("encoder", encoder)?, activation).map_err(to_py_err)? },
-            "autoencoder" => Lifting::Autoencoder {
-                encoder: Mlp::new("encoder", dense_layers("encoder", encoder)?, activation).map_err(to_py_err)?,
+            "rldk" => Lifting::Rldk { psi: nets },
+            "autoencoder" if nets.len() == 1 => Lifting::Autoencoder {
+                encoder: nets.remove(0),
                 decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation).map_err(to_py_err)?,
             },
+            "autoencoder" => {
+                return Err(InvalidInputError::new_err(format!("encoder: an autoencoder has one encoder network, got {}", nets.len())))
+            }
             other => return Err(InvalidInputError::new_err(format!("kind: expected 'rldk', 'autoencoder' or 'linear', got {other:?}"))),
         };
         let (k, k_shape) = view("K", &k)?;
