@@ -83,10 +83,20 @@ def test_save_load_round_trip_is_exact(small, tmp_path):
     assert loaded.system == part.system and loaded.dt == part.dt and loaded.config == part.config
     assert [p.name for p in path.parent.iterdir()] == ["train.npz"]  # no temporary left behind
     with np.load(path, allow_pickle=False) as z:  # documented members, readable without koopfast
-        assert set(z.files) == {"x", "u", "indices", "meta"}
+        assert set(z.files) == {"x", "u", "lengths", "indices", "meta"}
+        assert z["x"].shape == (part.n_trajectories * 51, 2) and z["lengths"].tolist() == [50] * part.n_trajectories
         meta = json.loads(str(z["meta"][()]))
-    assert meta["format"] == "koopfast.dataset" and meta["format_version"] == 1
+    assert meta["format"] == "koopfast.dataset" and meta["format_version"] == 2
+    assert meta["state_names"] == ["theta", "theta_dot"] and meta["input_names"] == ["torque"]
     assert meta["system"] == {"name": "pendulum", "parameters": {"g": 9.81, "length": 5.0, "damping": 0.0}}
+
+
+def test_version_1_files_are_read(small, tmp_path):
+    meta = {"format": "koopfast.dataset", "format_version": 1, "koopfast_version": "0.1.0", "dt": small.dt, "config": small.config,
+            "system": {"name": "pendulum", "parameters": {"g": 9.81, "length": 5.0, "damping": 0.0}}}
+    np.savez(tmp_path / "v1.npz", x=small.x, u=small.u, indices=small.indices, meta=np.array(json.dumps(meta)))
+    old = load_dataset(tmp_path / "v1.npz")
+    assert np.array_equal(old.x, small.x) and np.array_equal(old.u, small.u) and old.system == small.system
 
 
 def test_failed_save_keeps_the_old_file(small, tmp_path, monkeypatch):
@@ -129,8 +139,10 @@ def test_bad_files_are_refused_clearly(small, tmp_path):
         "no_meta.npz": (dict(meta=None), "missing \\['meta'\\]"),
         "version.npz": (dict(meta=np.array(json.dumps({**meta, "format_version": 99}))), "format version 99"),
         "format.npz": (dict(meta=np.array(json.dumps({**meta, "format": "other"}))), "not a koopfast dataset"),
-        "shape.npz": (dict(u=np.zeros((3, 50, 1))), "inconsistent arrays"),
-        "dtype.npz": (dict(x=small.x.astype(np.float32)), "inconsistent arrays"),
+        "shape.npz": (dict(u=np.zeros((3, 1))), "inconsistent dataset file"),
+        "lengths.npz": (dict(lengths=np.full(300, 49)), "inconsistent dataset file"),
+        "nan.npz": (dict(x=np.where(np.arange(300 * 51)[:, None] == 700, np.nan, small.x_flat)), "trajectory 13 has a non-finite value"),
+        "dtype.npz": (dict(x=small.x_flat.astype(np.float32)), "inconsistent dataset file"),
         "pickled.npz": (dict(x=np.array([object()], dtype=object)), "unreadable or corrupt"),
     }
     for name, (change, message) in cases.items():

@@ -14,10 +14,9 @@ from .model import KoopmanModel
 
 def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
     """DMD with control: x_{k+1} ≈ A x_k + B u_k over every one-step pair of `dataset`."""
-    n, m = dataset.x.shape[-1], dataset.u.shape[-1]
-    x = dataset.x[:, :-1].reshape(-1, n)
-    w = np.concatenate([x, dataset.u.reshape(-1, m)], axis=1)
-    target = dataset.x[:, 1:].reshape(-1, n)
+    n, m = dataset.n_states, dataset.n_inputs
+    x, u, target = dataset.pairs()
+    w = np.concatenate([x, u], axis=1)
     gram = w.T @ w / len(w) + ridge * np.eye(n + m)
     theta = np.linalg.solve(gram, w.T @ target / len(w))
     return KoopmanModel(
@@ -31,11 +30,11 @@ def growth_rate(dataset: Dataset, x_eq=None) -> float:
     (default 0): x_{k+1} − x_eq ≈ A (x_k − x_eq) + B u_k + c; ln max|λ(A)| / dt. Clearly
     positive for data of an unstable plant (the upright pendulum: 0.8/s; the cart-pole near
     upright: several per second), near zero for a conservative one."""
-    n, m = dataset.x.shape[-1], dataset.u.shape[-1]
+    n = dataset.n_states
     x_eq = np.zeros(n) if x_eq is None else np.asarray(x_eq, dtype=np.float64)
-    e = dataset.x - x_eq
-    w = np.concatenate([e[:, :-1].reshape(-1, n), dataset.u.reshape(-1, m), np.ones((e[:, :-1].size // n, 1))], axis=1)
-    theta = np.linalg.lstsq(w, e[:, 1:].reshape(-1, n), rcond=None)[0]
+    x, u, x_next = dataset.pairs()
+    w = np.concatenate([x - x_eq, u, np.ones((len(x), 1))], axis=1)
+    theta = np.linalg.lstsq(w, x_next - x_eq, rcond=None)[0]
     return float(np.log(np.abs(np.linalg.eigvals(theta[:n].T)).max()) / dataset.dt)
 
 
@@ -103,13 +102,13 @@ def pendulum_dictionary(x: np.ndarray) -> np.ndarray:
 def fit_edmdc(dataset: Dataset, degree: int = 3, ridge: float = 1e-8, x_eq=None, dictionary=None) -> EDMDcModel:
     """EDMDc over every one-step pair of `dataset` (float64), with monomials up to `degree`, or with
     the observables `dictionary(x)` (e.g. `pendulum_dictionary`) in their place."""
-    n, m = dataset.x.shape[-1], dataset.u.shape[-1]
+    n = dataset.n_states
     x_eq = np.zeros(n) if x_eq is None else np.asarray(x_eq, float)
-    scale = dataset.x.reshape(-1, n).std(axis=0)
+    scale = dataset.x_flat.std(axis=0)
     model = EDMDcModel(degree, x_eq, np.where(scale > 0, scale, 1.0), dataset.dt, dictionary=dictionary)
-    z = model.lift(dataset.x[:, :-1].reshape(-1, n))
-    z_next = model.lift(dataset.x[:, 1:].reshape(-1, n))
-    w = np.concatenate([z, dataset.u.reshape(-1, m)], axis=1)
+    x, u, x_next = dataset.pairs()
+    z, z_next = model.lift(x), model.lift(x_next)
+    w = np.concatenate([z, u], axis=1)
     gram = w.T @ w / len(w)
     gram += ridge * np.trace(gram) / len(gram) * np.eye(len(gram))
     theta = np.linalg.solve(gram, w.T @ z_next / len(w))

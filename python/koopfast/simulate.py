@@ -52,8 +52,10 @@ def simulate(
 
     Parameters
     ----------
-    system : Pendulum, VanDerPol, Duffing or CartPole
-        The plant.
+    system : Pendulum, VanDerPol, Duffing, CartPole or a `PythonSystem`
+        The plant. A `PythonSystem` is stepped in numpy with the same RK4 (its right-hand side is
+        called four times per step for the whole batch); its noise is drawn from one numpy
+        generator seeded with `seed`, so it is reproducible but not the built-ins' streams.
     x0 : array_like, shape (batch, n_states)
         Initial states.
     u : array_like, shape (batch, n_steps, n_inputs)
@@ -101,6 +103,18 @@ def simulate(
     check_on_diverge(on_diverge)
     if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
         raise InvalidInputError(f"dt: expected a number, got {type(dt).__name__}")
+    from .systems import PythonSystem, RecordedSystem
+
+    if isinstance(system, RecordedSystem):
+        raise InvalidInputError(f"system: {system.name!r} is a custom system known by name only; pass its PythonSystem to simulate it")
+    if isinstance(system, PythonSystem):
+        x, diverged = simulate_python(
+            system, as_float_array("x0", x0), as_float_array("u", u), float(dt),
+            as_variances("process_noise_var", process_noise_var), as_variances("measurement_noise_var", measurement_noise_var),
+            as_seed("seed", seed),
+        )
+        report_divergence(diverged, on_diverge, stacklevel=3)
+        return (x, diverged) if return_diverged else x
     x, diverged = _core.simulate(
         system,
         as_float_array("x0", x0),
@@ -113,3 +127,46 @@ def simulate(
     )
     report_divergence(diverged, on_diverge, stacklevel=3)
     return (x, diverged) if return_diverged else x
+
+
+def _noise_std(name: str, var: list[float], n: int) -> np.ndarray:
+    v = np.asarray(var, dtype=np.float64)
+    if v.size not in (1, n) or not np.all(np.isfinite(v)) or np.any(v < 0):
+        raise InvalidInputError(f"{name}: expected a variance >= 0 or {n} of them, got {var}")
+    return np.sqrt(np.broadcast_to(v, (n,)))
+
+
+def simulate_python(system, x0: np.ndarray, u: np.ndarray, dt: float, process_noise_var, measurement_noise_var, seed: int):
+    """`simulate` for a `PythonSystem`: (states, divergence step or −1 per trajectory)."""
+    n, m = system.n_states, system.n_inputs
+    if x0.ndim != 2 or x0.shape[1] != n:
+        raise InvalidInputError(f"x0: expected shape (batch, n_states={n}), got {x0.shape}")
+    if u.ndim != 3 or u.shape[0] != x0.shape[0] or u.shape[2] != m:
+        raise InvalidInputError(f"u: expected shape (batch={x0.shape[0]}, n_steps, n_inputs={m}), got {u.shape}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise InvalidInputError(f"dt: must be finite and > 0, got {dt}")
+    for name, arr in (("x0", x0), ("u", u)):
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInputError(f"{name} holds a non-finite value")
+    process, measurement = _noise_std("process_noise_var", process_noise_var, n), _noise_std("measurement_noise_var", measurement_noise_var, n)
+    rng = np.random.default_rng(seed)
+    batch, n_steps = u.shape[:2]
+    x = np.full((batch, n_steps + 1, n), np.nan)
+    x[:, 0] = x0
+    diverged = np.full(batch, -1, dtype=np.int64)
+    alive = np.ones(batch, dtype=bool)
+    for k in range(n_steps):
+        idx = np.flatnonzero(alive)
+        if not idx.size:
+            break
+        with np.errstate(all="ignore"):
+            nxt = system.advance(x[idx, k], u[idx, k], dt)
+            if process.any():
+                nxt = nxt + rng.normal(size=nxt.shape) * process
+        bad = ~np.all(np.isfinite(nxt), axis=1)
+        diverged[idx[bad]] = k + 1
+        alive[idx[bad]] = False
+        x[idx[~bad], k + 1] = nxt[~bad]
+    if measurement.any():
+        x = x + rng.normal(size=x.shape) * measurement
+    return x, diverged

@@ -45,6 +45,7 @@ import torch
 
 from ._core import DivergenceError
 from ._defaults import DEFAULT_MEMBERS
+from ._core import InvalidInputError
 from .data import Dataset, FileFormatError
 from .lstsq import fit_koopman, fit_stable_rows
 from .models import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
@@ -124,7 +125,7 @@ class TrainResult:
 
 
 def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
-    """Lifted one-step pairs of whole trajectories x (b, T+1, n), u (b, T, m)."""
+    """Lifted one-step pairs of windows x (b, T+1, n), u (b, T, m)."""
     n, m = x.shape[-1], u.shape[-1]
     z = model.lift(x.reshape(-1, n)).reshape(x.shape[0], x.shape[1], -1)
     return z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1]), z
@@ -144,7 +145,7 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
     """
     t_start = _clock()
     device = model.K.device
-    p, m = model.n_lifted, dataset.u.shape[-1]
+    p, m = model.n_lifted, dataset.n_inputs
     gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
     rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
     count = 0
@@ -153,13 +154,13 @@ def refit(model: KoopmanNet, dataset: Dataset, ridge: float = 1e-9, chunk: int =
     native = to_koopman_model(model, dataset.dt).native()
     with torch.no_grad():
         for i in range(0, len(dataset), chunk):
-            x = dataset.x[i : i + chunk]
-            flat = np.ascontiguousarray(x.reshape(-1, x.shape[-1]), dtype=np.float64)
-            z = native.rollout(flat, np.zeros((len(flat), 0, m)), True, True, None)[1][:, 0]
-            z = torch.from_numpy(z.reshape(x.shape[0], x.shape[1], p)).to(device)
-            w = torch.cat([z[:, :-1].reshape(-1, p), torch.as_tensor(dataset.u[i : i + chunk], device=device).reshape(-1, m)], dim=1)
+            part = dataset.subset(np.arange(i, min(i + chunk, len(dataset))))
+            z = native.rollout(part.x_flat, np.zeros((len(part.x_flat), 0, m)), True, True, None)[1][:, 0]
+            z = torch.from_numpy(z).to(device)
+            s_idx, k_idx = (torch.from_numpy(v).to(device) for v in part.pair_indices())
+            w = torch.cat([z[s_idx], torch.as_tensor(part.u_flat, device=device)[k_idx]], dim=1)
             gram += w.T @ w
-            rhs += w.T @ z[:, 1:].reshape(-1, p)
+            rhs += w.T @ z[s_idx + 1]
             count += w.shape[0]
         gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
         n_fixed, rhs = model.n_read_by_correction, rhs / count
@@ -255,6 +256,30 @@ def _validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) 
         return float(torch.sqrt(err.mean()))
 
 
+class ShortTrajectoryWarning(UserWarning):
+    """Some training trajectories are shorter than the horizon; training windows skip them."""
+
+
+def _check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
+    if not isinstance(dataset, Dataset):
+        raise InvalidInputError(f"{what}: expected a koopfast Dataset, got {type(dataset).__name__}")
+    if len(dataset) == 0:
+        raise InvalidInputError(f"{what}: has no trajectories")
+    if (config.n_states, config.n_inputs) != (dataset.n_states, dataset.n_inputs):
+        raise InvalidInputError(f"model_config: built for {config.n_states} states and {config.n_inputs} inputs, {what} has "
+                                f"{dataset.n_states} and {dataset.n_inputs}; use ModelConfig(n_states={dataset.n_states}, n_inputs={dataset.n_inputs}, ...)")
+
+
+def _validation_windows(dataset: Dataset, count: int, device, dtype):
+    """The first `count` validation trajectories as (b, T+1, n) and (b, T, m) tensors, each cut to
+    the shortest of them (whole trajectories when all have the same length)."""
+    part = dataset.subset(np.arange(min(count, len(dataset))))
+    steps = int(part.lengths.min())
+    xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
+    us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
+    return torch.as_tensor(xs, device=device, dtype=dtype), torch.as_tensor(us, device=device, dtype=dtype)
+
+
 class BudgetWarning(UserWarning):
     """A time budget was too small for what was asked (e.g. fewer ensemble members were trained)."""
 
@@ -337,8 +362,14 @@ def train(model: KoopmanNet, train_set: Dataset, validation_set: Dataset, config
         raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
     if cfg.dtype not in ("float64", "float32"):
         raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
+    _check_data(model.config, train_set, "train_set")
+    _check_data(model.config, validation_set, "validation_set")
     if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
-        raise ValueError(f"horizon: expected 1 <= horizon <= n_steps = {train_set.n_steps}, got {cfg.horizon}")
+        raise ValueError(f"horizon: expected 1 <= horizon <= the longest trajectory's {train_set.n_steps} steps, got {cfg.horizon}")
+    short = int(np.sum(train_set.lengths < cfg.horizon))
+    if short:
+        warnings.warn(f"{short} of {len(train_set)} training trajectories are shorter than the horizon of {cfg.horizon} steps: "
+                      "no windows are drawn from them (their pairs still enter the final refit)", ShortTrajectoryWarning, stacklevel=2)
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
     if cfg.threads is not None and (isinstance(cfg.threads, bool) or not isinstance(cfg.threads, int) or cfg.threads < 1):
@@ -356,26 +387,31 @@ def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume,
     rng = np.random.default_rng(cfg.seed)
     device, dtype = torch.device(cfg.device), getattr(torch, cfg.dtype)
     model.to(device=device, dtype=dtype)
-    flat = train_set.x.reshape(-1, train_set.x.shape[-1])
-    model.set_normalisation(flat.mean(axis=0), flat.std(axis=0))
+    model.set_normalisation(train_set.x_flat.mean(axis=0), train_set.x_flat.std(axis=0))
 
-    x_train = torch.as_tensor(train_set.x, device=device, dtype=dtype)
-    u_train = torch.as_tensor(train_set.u, device=device, dtype=dtype)
-    n_val = min(cfg.validation_trajectories, len(validation_set))
-    x_val = torch.as_tensor(validation_set.x[:n_val], device=device, dtype=dtype)
-    u_val = torch.as_tensor(validation_set.u[:n_val], device=device, dtype=dtype)
-    refit_idx = torch.as_tensor(rng.choice(len(train_set), min(cfg.refit_trajectories, len(train_set)), replace=False), device=device)
+    H = cfg.horizon
+    # Windows of H steps come from every trajectory that has them, all windows equally likely.
+    windows = np.maximum(train_set.lengths - H + 1, 0)
+    x_start, u_start = (torch.as_tensor(v, device=device) for v in train_set.window_starts(np.arange(len(train_set))))
+    equal = train_set.equal_lengths
+    cumulative = np.cumsum(windows)
+    x_train = torch.as_tensor(train_set.x_flat, device=device, dtype=dtype)
+    u_train = torch.as_tensor(train_set.u_flat, device=device, dtype=dtype)
+    x_val, u_val = _validation_windows(validation_set, cfg.validation_trajectories, device, dtype)
+    refit_part = train_set.subset(np.sort(rng.choice(len(train_set), min(cfg.refit_trajectories, len(train_set)), replace=False)))
+    s_idx, k_idx = (torch.as_tensor(v, device=device) for v in refit_part.pair_indices())
+    x_refit = torch.as_tensor(refit_part.x_flat, device=device, dtype=dtype)
+    u_refit = torch.as_tensor(refit_part.u_flat, device=device, dtype=dtype)
 
     def validate():
         """K, B fitted on the refit sample, the validation RMSE with them, and the fit's seconds."""
         t = _clock()
         with torch.no_grad():
-            z, uu, z_next, _ = _pairs(model, x_train[refit_idx], u_train[refit_idx])
-            fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
+            z_all = model.lift(x_refit)
+            fit = fit_koopman(z_all[s_idx], u_refit[k_idx], z_all[s_idx + 1], ridge=cfg.ridge)
         t_fit = _clock() - t
         return fit, _validation_rmse(model, x_val, u_val, fit.K.to(dtype), fit.B.to(dtype)), t_fit
 
-    H = cfg.horizon
     weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=dtype, device=device)
     weights = weights / weights.sum()
     optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -388,7 +424,7 @@ def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume,
         t = _clock()
         _, _, t_fit = validate()
         t_epoch_end = _clock() - t
-        refit_estimate = t_fit * len(train_set) / len(refit_idx) if final_refit else 0.0
+        refit_estimate = t_fit * len(train_set) / len(refit_part) if final_refit else 0.0
     # Set once the time budget is projected to end training before max_epochs; until then the schedule
     # follows the batch count alone, so a run that the budget does not cut is independent of timing.
     time_binds = False
@@ -446,11 +482,17 @@ def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume,
                     out_of_time = True
                     break
                 t = _clock()
-                traj = torch.as_tensor(rng.integers(0, len(train_set), cfg.batch_size), device=device)
-                start = torch.as_tensor(rng.integers(0, train_set.n_steps - H + 1, cfg.batch_size), device=device)
+                if equal:
+                    traj = rng.integers(0, len(train_set), cfg.batch_size)
+                    start = rng.integers(0, train_set.n_steps - H + 1, cfg.batch_size)
+                else:
+                    window = rng.integers(0, cumulative[-1], cfg.batch_size)
+                    traj = np.searchsorted(cumulative, window, side="right")
+                    start = window - (cumulative[traj] - windows[traj])
+                traj, start = torch.as_tensor(traj, device=device), torch.as_tensor(start, device=device)
                 steps = start[:, None] + torch.arange(H + 1, device=device)[None, :]
-                xw = x_train[traj[:, None], steps]
-                uw = u_train[traj[:, None], steps[:, :H]]
+                xw = x_train[x_start[traj][:, None] + steps]
+                uw = u_train[u_start[traj][:, None] + steps[:, :H]]
                 z, uu, z_next, z_all = _pairs(model, xw, uw)
                 fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
                 K, B = fit.K.to(dtype), fit.B.to(dtype)
@@ -492,7 +534,7 @@ def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume,
             t_epoch_end = _clock() - t
             elapsed = _clock() - t_start
             if final_refit:
-                refit_estimate = t_fit * len(train_set) / len(refit_idx)
+                refit_estimate = t_fit * len(train_set) / len(refit_part)
             result.history.append({"epoch": epoch, "loss": float(np.mean(losses)), "validation_rmse": val, "time_s": elapsed,
                                    "lr": optimiser.param_groups[0]["lr"], "batches": len(losses), "threads": torch.get_num_threads()})
             last_state = copy.deepcopy(model.state_dict())
@@ -530,7 +572,7 @@ def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume,
     if final_refit:
         t_refit = _clock()
         left = None if budget is None else budget - (_clock() - t_start)
-        bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.numpy())
+        bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.cpu().numpy())
         result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=bound, time_limit_s=left)
         result.refit_s = _clock() - t_refit
         result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
@@ -615,11 +657,10 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
     t_refit = _clock()
     # What is left of the budget, less about a second for the merged model's validation rollout.
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (_clock() - t_start) - 1.0
-    bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.numpy())
+    bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.cpu().numpy())
     condition = refit(model, train_set, ridge=cfg.ridge, radius=bound, time_limit_s=left)
     refit_s = _clock() - t_refit
-    n_val = min(cfg.validation_trajectories, len(validation_set))
-    x_val, u_val = torch.as_tensor(validation_set.x[:n_val]), torch.as_tensor(validation_set.u[:n_val])
+    x_val, u_val = _validation_windows(validation_set, cfg.validation_trajectories, "cpu", torch.float64)
     val = _validation_rmse(model, x_val, u_val, model.K, model.B)
 
     history, offset = [], 0.0

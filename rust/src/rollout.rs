@@ -96,6 +96,40 @@ impl Feedback {
     }
 }
 
+impl Feedback {
+    /// The inputs u `(batch, n_inputs)` at states x `(batch, n_states)` through `model`: what the
+    /// controller applies at one measured state, or at each state of a batch. Each state is lifted
+    /// on its own, so a result does not depend on the batch or the thread count.
+    ///
+    /// # Errors
+    /// [`Error::Shape`] / [`Error::NonFinite`] naming `x`, [`Error::Value`] if `self` was built for
+    /// another model or for `threads == Some(0)`.
+    pub fn inputs(&self, model: &KoopmanModel, x: &[f64], x_shape: &[usize], threads: Option<usize>) -> Result<Vec<f64>> {
+        use rayon::prelude::*;
+
+        let batch = check_states("x", model, x, x_shape)?;
+        check_feedback(model, self)?;
+        let (n, m) = (model.n_states(), model.n_inputs());
+        let mut u = vec![0.0; batch * m];
+        parallel::run(threads, || {
+            u.par_chunks_mut(m * 64).zip(x.par_chunks(n * 64)).for_each(|(u_chunk, x_chunk)| {
+                let mut ws = Workspace::<1>::new(model);
+                let mut z = vec![[0.0; 1]; model.buffer_width()];
+                let mut uu = vec![[0.0; 1]; model.buffer_width()];
+                for (u_row, x_row) in u_chunk.chunks_mut(m).zip(x_chunk.chunks(n)) {
+                    let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
+                    model.lift::<1, false>(&xl, &mut z, &mut ws);
+                    self.apply::<1, false>(&z, &mut uu);
+                    for (o, v) in u_row.iter_mut().zip(&uu) {
+                        *o = v[0];
+                    }
+                }
+            })
+        })?;
+        Ok(u)
+    }
+}
+
 /// Options of [`rollout`] and [`closed_loop_model`].
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RolloutOptions {
@@ -435,11 +469,12 @@ fn run_batch<J: BlockKernel>(
     Ok(Rollout { states, lifted: lifted_out, inputs: inputs_out, diverged_step, batch, n_steps })
 }
 
-fn check_x0(model: &KoopmanModel, x0: &[f64], x0_shape: &[usize]) -> Result<usize> {
-    check_shape("x0", x0_shape, &[None, Some(model.n_states())], &["batch", "n_states"])?;
-    check_len("x0", x0, x0_shape)?;
-    check_finite("x0", x0, x0_shape)?;
-    Ok(x0_shape[0])
+/// Checks a batch of states `(batch, n_states)` named `what`; returns the batch size.
+fn check_states(what: &'static str, model: &KoopmanModel, x: &[f64], x_shape: &[usize]) -> Result<usize> {
+    check_shape(what, x_shape, &[None, Some(model.n_states())], &["batch", "n_states"])?;
+    check_len(what, x, x_shape)?;
+    check_finite(what, x, x_shape)?;
+    Ok(x_shape[0])
 }
 
 /// Propagates `model` from `x0` `(batch, n_states)` under `u` `(batch, n_steps, n_inputs)`.
@@ -477,7 +512,7 @@ pub fn closed_loop_model(
     n_steps: usize,
     opts: &RolloutOptions,
 ) -> Result<Rollout> {
-    let batch = check_x0(model, x0, x0_shape)?;
+    let batch = check_states("x0", model, x0, x0_shape)?;
     check_feedback(model, feedback)?;
     let layout = Layout { n: model.n_states(), m: model.n_inputs(), p: model.n_lifted(), n_steps };
     let job = ModelJob { model, inputs: InputSource::Feedback(feedback), x0, layout, correct: opts.correct };
@@ -518,7 +553,7 @@ pub fn closed_loop_plant<S: System>(
     if sys.n_states() > 16 || sys.n_inputs() > 16 {
         return Err(Error::value("system", "the closed loop supports up to 16 states and 16 inputs"));
     }
-    let batch = check_x0(model, x0, x0_shape)?;
+    let batch = check_states("x0", model, x0, x0_shape)?;
     check_feedback(model, feedback)?;
     if !(opts.dt.is_finite() && opts.dt > 0.0) {
         return Err(Error::value("dt", format!("must be finite and > 0, got {}", opts.dt)));

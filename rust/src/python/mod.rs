@@ -325,6 +325,65 @@ impl PyNativeModel {
         self.closed_loop_out(py, result, scores, return_lifted)
     }
 
+    /// u `(batch, n_inputs)`: the feedback law of `spec` at states x `(batch, n_states)`.
+    #[pyo3(signature = (spec, x, threads))]
+    fn feedback_inputs<'py>(
+        &self,
+        py: Python<'py>,
+        spec: LoopSpec<'py>,
+        x: PyReadonlyArrayDyn<'py, f64>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let (feedback, _) = self.feedback(&spec)?;
+        let (x, shape) = view("x", &x)?;
+        let x = x.to_vec();
+        let u = py.detach(|| feedback.inputs(&self.0, &x, &shape, threads)).map_err(to_py_err)?;
+        into_array(py, u, &[shape.first().copied().unwrap_or(0), self.0.n_inputs()])
+    }
+
+    /// (cost, settled step or −1) of a closed loop run elsewhere (a plant defined in Python):
+    /// states `(batch, n_steps + 1, n_states)`, inputs `(batch, n_steps, n_inputs)`, and per
+    /// trajectory its divergence step or −1; `spec` as for `closed_loop_model`.
+    #[pyo3(signature = (spec, states, inputs, diverged, threads))]
+    fn score<'py>(
+        &self,
+        py: Python<'py>,
+        spec: LoopSpec<'py>,
+        states: PyReadonlyArrayDyn<'py, f64>,
+        inputs: PyReadonlyArrayDyn<'py, f64>,
+        diverged: Vec<i64>,
+        threads: Option<usize>,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<i64>>)> {
+        let (_, scoring) = self.feedback(&spec)?;
+        let (n, m) = (self.0.n_states(), self.0.n_inputs());
+        let (xs, xs_shape) = view("states", &states)?;
+        let (us, us_shape) = view("inputs", &inputs)?;
+        let consistent = xs_shape.len() == 3
+            && us_shape.len() == 3
+            && xs_shape[2] == n
+            && us_shape[2] == m
+            && us_shape[0] == xs_shape[0]
+            && us_shape[1] + 1 == xs_shape[1]
+            && diverged.len() == xs_shape[0];
+        if !consistent {
+            return Err(InvalidInputError::new_err(format!(
+                "states/inputs: expected (batch, n_steps + 1, {n}) and (batch, n_steps, {m}) with one divergence step per trajectory, got {xs_shape:?}, {us_shape:?} and {}",
+                diverged.len()
+            )));
+        }
+        let result = Rollout {
+            states: xs.to_vec(),
+            lifted: vec![],
+            inputs: us.to_vec(),
+            diverged_step: diverged.iter().map(|d| usize::try_from(*d).ok()).collect(),
+            batch: xs_shape[0],
+            n_steps: us_shape[1],
+        };
+        let scores = py.detach(|| rollout::score(&result, n, m, &scoring, threads)).map_err(to_py_err)?;
+        let settled: Vec<i64> = scores.settled_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+        Ok((scores.cost.into_pyarray(py), settled.into_pyarray(py)))
+    }
+
     /// Feedback loop on the true system; `spec` as for `closed_loop_model`.
     #[pyo3(signature = (system, spec, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads))]
     #[allow(clippy::too_many_arguments)]
