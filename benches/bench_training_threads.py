@@ -35,10 +35,9 @@ config = ModelConfig.paper() if settings["model"] == "paper" else ModelConfig()
 cfg = TrainConfig(max_epochs=settings["epochs"] + 1, time_budget_s=None, threads=settings["threads"], progress=False,
                   spectral_radius=None, validation_trajectories=100, refit_trajectories=200)
 times = []
-train(build_model(config), split.train, split.validation, cfg, on_epoch=lambda m, r: times.append(time.perf_counter()),
-      final_refit=False)
-import torch
-print(json.dumps({"s_per_epoch": (times[-1] - times[0]) / (len(times) - 1), "threads": torch.get_num_threads()}))
+result = train(build_model(config), split.train, split.validation, cfg, on_epoch=lambda m, r: times.append(time.perf_counter()),
+               final_refit=False)
+print(json.dumps({"s_per_epoch": (times[-1] - times[0]) / (len(times) - 1), "threads": [h["threads"] for h in result.history[1:]]}))
 """
 
 BUSY = {
@@ -65,7 +64,8 @@ def measure(model: str, setting: dict, busy: str | None, epochs: int, n_trajecto
             time.sleep(0.5)
         args = json.dumps({"model": model, "threads": setting["threads"], "epochs": epochs, "n_trajectories": n_trajectories})
         out = subprocess.run([sys.executable, "-c", CHILD, args], env=env, check=True, capture_output=True, text=True).stdout
-        return json.loads(out.strip().splitlines()[-1])["s_per_epoch"]
+        result = json.loads(out.strip().splitlines()[-1])
+        return result["s_per_epoch"], result["threads"]
     finally:
         if load:
             load.kill()
@@ -83,20 +83,24 @@ def main() -> None:
     args = parser.parse_args()
     cases = [(model, name, busy) for model in args.models for busy in (None, args.load) for name in args.settings]
     times: dict = {case: [] for case in cases}
+    chosen: dict = {case: [] for case in cases}
     for r in range(args.repeats):
         for case in cases:
             model, name, busy = case
-            times[case].append(measure(model, SETTINGS[name], busy, args.epochs, args.n_trajectories))
-            print(f"repeat {r}: {model}, {name}, {'busy' if busy else 'quiet'}: {times[case][-1]:.2f} s/epoch", file=sys.stderr, flush=True)
+            seconds, threads = measure(model, SETTINGS[name], busy, args.epochs, args.n_trajectories)
+            times[case].append(seconds)
+            chosen[case] += threads
+            print(f"repeat {r}: {model}, {name}, {'busy' if busy else 'quiet'}: {seconds:.2f} s/epoch, threads {threads}", file=sys.stderr, flush=True)
     print(f"\nseconds per epoch, medians of {args.repeats} ({args.n_trajectories} trajectories, {args.epochs} epochs a run, load: {args.load})\n")
-    print("| model | setting | quiet | one core busy | busy vs best busy |")
-    print("|---|---|---|---|---|")
+    print("| model | setting | quiet | one core busy | busy vs best busy | threads used (quiet / busy) |")
+    print("|---|---|---|---|---|---|")
     for model in args.models:
         med = {(name, busy): statistics.median(times[(model, name, busy)]) for name in args.settings for busy in (None, args.load)}
         best_busy = min(med[(name, args.load)] for name in args.settings)
         for name in args.settings:
             q, b = med[(name, None)], med[(name, args.load)]
-            print(f"| {model} | {name} | {q:.2f} | {b:.2f} | {best_busy / b:.2f}x |")
+            used = " / ".join(",".join(str(t) for t in sorted(set(chosen[(model, name, busy)]))) for busy in (None, args.load))
+            print(f"| {model} | {name} | {q:.2f} | {b:.2f} | {best_busy / b:.2f}x | {used} |")
 
 
 if __name__ == "__main__":

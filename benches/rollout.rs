@@ -5,7 +5,10 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use koopfast::{closed_loop_plant, rollout, Activation, Dense, Feedback, KoopmanModel, Lifting, Mlp, Pendulum, PlantOptions, RolloutOptions};
+use koopfast::{
+    closed_loop_plant, rollout, Activation, Dense, Feedback, KoopmanModel, Lifting, Mlp, Pendulum,
+    PlantOptions, RolloutOptions,
+};
 
 struct Xorshift(u64);
 
@@ -20,7 +23,12 @@ impl Xorshift {
 }
 
 /// An RLDK of `members` random networks 2 → hidden → n_observables (each), with a pendulum-like K.
-fn model(hidden: &[usize], n_observables: usize, activation: Activation, members: usize) -> KoopmanModel {
+fn model(
+    hidden: &[usize],
+    n_observables: usize,
+    activation: Activation,
+    members: usize,
+) -> KoopmanModel {
     let mut rng = Xorshift(0x9E37_79B9_7F4A_7C15);
     let mut sizes = vec![2];
     sizes.extend_from_slice(hidden);
@@ -30,7 +38,9 @@ fn model(hidden: &[usize], n_observables: usize, activation: Activation, members
             let layers = sizes
                 .windows(2)
                 .map(|w| {
-                    let weight: Vec<f64> = (0..w[0] * w[1]).map(|_| rng.next() / (w[0] as f64).sqrt()).collect();
+                    let weight: Vec<f64> = (0..w[0] * w[1])
+                        .map(|_| rng.next() / (w[0] as f64).sqrt())
+                        .collect();
                     let bias: Vec<f64> = (0..w[1]).map(|_| 0.1 * rng.next()).collect();
                     Dense::new("layer", &weight, &[w[1], w[0]], &bias).unwrap()
                 })
@@ -50,7 +60,17 @@ fn model(hidden: &[usize], n_observables: usize, activation: Activation, members
     k[p..p + 2].copy_from_slice(&[-g_over_l * dt, 1.0]);
     let mut b = vec![0.0; p];
     b[1] = dt;
-    KoopmanModel::new(Lifting::Rldk { psi }, &k, &[p, p], &b, &[p, 1], &[0.0, 0.0], &[0.0, 0.0], &[1.0, 1.0]).unwrap()
+    KoopmanModel::new(
+        Lifting::Rldk { psi },
+        &k,
+        &[p, p],
+        &b,
+        &[p, 1],
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+        &[1.0, 1.0],
+    )
+    .unwrap()
 }
 
 fn bench_rollouts(c: &mut Criterion) {
@@ -58,14 +78,29 @@ fn bench_rollouts(c: &mut Criterion) {
     let models = [
         ("paper_size", model(&[6; 8], 2, Activation::Selu, 1)),
         ("wide_64", model(&[64, 64], 30, Activation::Tanh, 1)),
-        ("default_one_network", model(&[64, 64], 16, Activation::Tanh, 1)),
-        ("default_two_members", model(&[64, 64], 16, Activation::Tanh, 2)),
+        (
+            "default_one_network",
+            model(&[64, 64], 16, Activation::Tanh, 1),
+        ),
+        (
+            "default_two_members",
+            model(&[64, 64], 16, Activation::Tanh, 2),
+        ),
     ];
     for (name, model) in &models {
         let p = model.n_lifted();
         let mut gain = vec![0.0; p];
         gain[..2].copy_from_slice(&[3.0, 2.5]);
-        let feedback = Feedback::new(model, &gain, &[1, p], &[0.0, 0.0], &[0.0], Some(&[-5.0]), Some(&[5.0])).unwrap();
+        let feedback = Feedback::new(
+            model,
+            &gain,
+            &[1, p],
+            &[0.0, 0.0],
+            &[0.0],
+            Some(&[-5.0]),
+            Some(&[5.0]),
+        )
+        .unwrap();
         let mut group = c.benchmark_group(format!("{name}_1000_steps"));
         group.sample_size(10);
         for batch in [1usize, 10_000] {
@@ -74,14 +109,53 @@ fn bench_rollouts(c: &mut Criterion) {
             let u: Vec<f64> = (0..batch * n_steps).map(|_| rng.next()).collect();
             let threads = if batch == 1 { Some(1) } else { None };
             group.throughput(Throughput::Elements((batch * n_steps) as u64));
-            let opts = RolloutOptions { correct: true, return_lifted: false, threads };
-            group.bench_with_input(BenchmarkId::new("rollout_corrected", batch), &batch, |bench, &batch| {
-                bench.iter(|| rollout(model, black_box(&x0), &[batch, 2], black_box(&u), &[batch, n_steps, 1], &opts).unwrap())
-            });
-            let plant = PlantOptions { dt: 0.01, process_noise_var: vec![], measurement_noise_var: vec![], seed: 0, threads };
-            group.bench_with_input(BenchmarkId::new("closed_loop_plant", batch), &batch, |bench, &batch| {
-                bench.iter(|| closed_loop_plant(model, &feedback, &Pendulum::default(), black_box(&x0), &[batch, 2], n_steps, &plant).unwrap())
-            });
+            let opts = RolloutOptions {
+                correct: true,
+                return_lifted: false,
+                threads,
+            };
+            group.bench_with_input(
+                BenchmarkId::new("rollout_corrected", batch),
+                &batch,
+                |bench, &batch| {
+                    bench.iter(|| {
+                        rollout(
+                            model,
+                            black_box(&x0),
+                            &[batch, 2],
+                            black_box(&u),
+                            &[batch, n_steps, 1],
+                            &opts,
+                        )
+                        .unwrap()
+                    })
+                },
+            );
+            let plant = PlantOptions {
+                dt: 0.01,
+                process_noise_var: vec![],
+                measurement_noise_var: vec![],
+                seed: 0,
+                threads,
+            };
+            group.bench_with_input(
+                BenchmarkId::new("closed_loop_plant", batch),
+                &batch,
+                |bench, &batch| {
+                    bench.iter(|| {
+                        closed_loop_plant(
+                            model,
+                            &feedback,
+                            &Pendulum::default(),
+                            black_box(&x0),
+                            &[batch, 2],
+                            n_steps,
+                            &plant,
+                        )
+                        .unwrap()
+                    })
+                },
+            );
         }
         group.finish();
     }

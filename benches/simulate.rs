@@ -24,12 +24,25 @@ fn bench_simulate(c: &mut Criterion) {
     let mut group = c.benchmark_group("simulate_pendulum_noisy");
     group.sample_size(20);
     let pendulum = Pendulum::default();
-    let opts = SimulateOptions { process_noise_var: vec![1e-3], seed: 7, ..SimulateOptions::new(0.01) };
+    let opts = SimulateOptions {
+        process_noise_var: vec![1e-3],
+        seed: 7,
+        ..SimulateOptions::new(0.01)
+    };
     for batch in [1usize, 64, 4096, 8000] {
         let (x0, u) = inputs(batch, n_steps);
         group.throughput(Throughput::Elements((batch * n_steps) as u64));
         group.bench_with_input(BenchmarkId::from_parameter(batch), &batch, |b, &batch| {
-            b.iter(|| simulate(&pendulum, black_box(&x0), &[batch, 2], black_box(&u), &[batch, n_steps, 1], &opts))
+            b.iter(|| {
+                simulate(
+                    &pendulum,
+                    black_box(&x0),
+                    &[batch, 2],
+                    black_box(&u),
+                    &[batch, n_steps, 1],
+                    &opts,
+                )
+            })
         });
     }
     group.finish();
@@ -40,11 +53,29 @@ fn bench_simulate(c: &mut Criterion) {
     let clean = SimulateOptions::new(0.01);
     group.throughput(Throughput::Elements((8000 * n_steps) as u64));
     group.bench_function("pendulum/8000", |b| {
-        b.iter(|| simulate(&pendulum, black_box(&x0), &[8000, 2], black_box(&u), &[8000, n_steps, 1], &clean))
+        b.iter(|| {
+            simulate(
+                &pendulum,
+                black_box(&x0),
+                &[8000, 2],
+                black_box(&u),
+                &[8000, n_steps, 1],
+                &clean,
+            )
+        })
     });
     let vdp = VanDerPol::new(1.0).unwrap();
     group.bench_function("van_der_pol/8000", |b| {
-        b.iter(|| simulate(&vdp, black_box(&x0), &[8000, 2], black_box(&u), &[8000, n_steps, 1], &clean))
+        b.iter(|| {
+            simulate(
+                &vdp,
+                black_box(&x0),
+                &[8000, 2],
+                black_box(&u),
+                &[8000, n_steps, 1],
+                &clean,
+            )
+        })
     });
     group.finish();
 }

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+import koopfast
+
 from koopfast._defaults import DEFAULT_MEMBERS
 from koopfast.cli import main
 
@@ -77,13 +79,15 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
 def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
     data, model = tmp_path / "d.npz", tmp_path / "m.npz"
     assert main(["generate", "--out", str(data), "--n-trajectories", "60", "--n-steps", "100"]) == 0
-    assert main(["train", "--data", str(data), "--out", str(model), "--budget", "2", "--hidden", "16", "--n-observables", "4", "--horizon", "10"]) == 0
+    assert main(["train", "--data", str(data), "--out", str(model), "--max-epochs", "2", "--hidden", "16", "--n-observables", "4", "--horizon", "10"]) == 0
     assert model.exists() and model.with_suffix(".history.json").exists()
     assert main(["evaluate", str(model), "--n-starts", "5", "--seconds", "2", "--out", str(tmp_path / "ev.json")]) == 0
     assert "one_step" in json.loads((tmp_path / "ev.json").read_text())[str(model)]
     assert main(["control", str(model), "--seconds", "3", "--start", "0.5", "0", "--out", str(tmp_path / "lqr.json")]) == 0
-    assert "start [0.5, 0.0]" in capsys.readouterr().out
-    assert len(json.loads((tmp_path / "lqr.json").read_text())["settling_time_s"]) == 1
+    out = capsys.readouterr().out
+    assert "| [0.5, 0.0] |" in out and "on the model" in out and "on the pendulum" in out
+    result = json.loads((tmp_path / "lqr.json").read_text())
+    assert len(result["model"]["settling_time_s"]) == len(result["pendulum"]["settling_time_s"]) == 1
 
 
 @pytest.mark.parametrize(
@@ -92,7 +96,9 @@ def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
         (["train", "--data", "missing.npz", "--out", "m.npz"], "not found"),
         (["evaluate", "missing.npz"], "model file not found"),
         (["control", "DATASET", "--seconds", "1"], "not a koopfast model"),
-        (["control", "MODEL", "--start", "1", "2", "3"], "--start: expected 2 numbers per start"),
+        (["control", "MODEL", "--system", "pendulum", "--start", "1", "2", "3"], "--start: expected 2 numbers per start"),
+        (["control", "MODEL"], "the file records no system; name it with --system"),
+        (["evaluate", "TRAINED", "--system", "duffing"], "trained on 'pendulum', not 'duffing'"),
         (["train", "--data", "DATASET", "--out", "m.npz", "--members", "0"], "--members: expected >= 1"),
         (["train", "--data", "DATASET", "--out", "m.npz", "--kind", "autoencoder", "--members", "2"], "single-member RLDK"),
     ],
@@ -103,7 +109,10 @@ def test_bad_files_and_arguments_exit_2_with_a_message(tmp_path, capsys, argv, m
     from reference import random_model
 
     random_model(n_observables=2, hidden=(4,)).save(model)
-    argv = [str(data) if a == "DATASET" else str(model) if a == "MODEL" else a for a in argv]
+    from koopfast.baselines import fit_dmdc
+
+    trained = fit_dmdc(koopfast.load_dataset(data)).save(tmp_path / "dmdc.npz")
+    argv = [str(data) if a == "DATASET" else str(model) if a == "MODEL" else str(trained) if a == "TRAINED" else a for a in argv]
     assert main(argv) == 2
     assert message in capsys.readouterr().err
 

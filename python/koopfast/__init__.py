@@ -17,7 +17,7 @@ from ._core import (
     __version__,
 )
 from .simulate import NonFiniteWarning, simulate
-from .systems import make_system
+from .systems import PythonSystem, make_system
 from .data import Dataset, DatasetSplit, FileFormatError, generate_dataset, load_dataset
 from .model import KoopmanModel, load
 from .control import ClosedLoopResult, ControlDesignError, LQRController, closed_loop, design_lqr
@@ -39,6 +39,7 @@ __all__ = [
     "InvalidInputError",
     "NonFiniteWarning",
     "Pendulum",
+    "PythonSystem",
     "VanDerPol",
     "__version__",
     "generate_dataset",

@@ -9,7 +9,7 @@ import itertools
 import numpy as np
 
 from .data import Dataset
-from .model import KoopmanModel
+from .model import KoopmanModel, describe_data
 
 
 def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
@@ -21,7 +21,7 @@ def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
     theta = np.linalg.solve(gram, w.T @ target / len(w))
     return KoopmanModel(
         "linear", n, m, dataset.dt, theta.T[:, :n].copy(), theta.T[:, n:].copy(),
-        np.zeros(n), np.zeros(n), np.ones(n), info={"fit": "dmdc", "ridge": ridge},
+        np.zeros(n), np.zeros(n), np.ones(n), info={"fit": "dmdc", "ridge": ridge}, **describe_data(dataset),
     )
 
 

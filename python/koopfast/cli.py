@@ -14,16 +14,38 @@ import json
 from pathlib import Path
 
 from . import InvalidInputError, generate_dataset
+from .systems import SYSTEMS
 from ._defaults import DEFAULT_MEMBERS
 from ._io import atomic_write
 
 
+def _params(items: list[str] | None) -> dict:
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise InvalidInputError(f"--param: expected NAME=NUMBER, got {item!r}")
+    return out
+
+
 def _generate(args: argparse.Namespace) -> int:
+    from .systems import make_system
+
+    system = make_system(args.system, _params(args.param))
     t0 = time.perf_counter()
     ds = generate_dataset(
+        system,
         n_trajectories=args.n_trajectories,
         n_steps=args.n_steps,
         dt=args.dt,
+        x0_low=args.x0_low,
+        x0_high=args.x0_high,
+        u_low=args.u_low,
+        u_high=args.u_high,
         input_kind=args.input_kind,
         process_noise_var=args.process_noise_var,
         measurement_noise_var=args.measurement_noise_var,
@@ -38,6 +60,23 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plant_of(model, args: argparse.Namespace):
+    """The built-in system to run a model on: `--system` (with `--param`), which must match the one
+    the file records, else the recorded one. The CLI simulates no custom system."""
+    from .systems import make_system
+
+    record = model.system
+    if record is not None and record.get("custom"):
+        raise InvalidInputError(f"model: trained on the custom system {record['name']!r}; evaluate it from Python with its PythonSystem")
+    if args.system is not None:
+        system = make_system(args.system, _params(args.param))
+        model.check_plant(system)
+        return system
+    if record is None:
+        raise InvalidInputError("model: the file records no system; name it with --system (e.g. --system pendulum)")
+    return make_system(record)
+
+
 def _write_json(path: Path, payload: dict) -> None:
     from .reproduce import _jsonable
 
@@ -46,18 +85,24 @@ def _write_json(path: Path, payload: dict) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    import torch
-
     from .data import load_dataset
-    from .models import ModelConfig, to_koopman_model
-    from .train import TrainConfig, train_model
 
     if args.members is not None and args.members < 1:
         raise InvalidInputError(f"--members: expected >= 1, got {args.members}")
     data = load_dataset(args.data)
     split = data.split(seed=args.seed)
-    mcfg = ModelConfig.paper(n_states=data.x.shape[-1], n_inputs=data.u.shape[-1]) if args.preset == "paper" else ModelConfig(
-        n_states=data.x.shape[-1], n_inputs=data.u.shape[-1], kind=args.kind, hidden=args.hidden, activation=args.activation,
+    if args.kind == "dmdc":
+        from .baselines import fit_dmdc
+
+        t0 = time.perf_counter()
+        path = fit_dmdc(split.train).save(args.out)
+        print(f"fitted dmdc by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
+        return 0
+    from .models import ModelConfig, to_koopman_model
+    from .train import TrainConfig, train_model
+
+    mcfg = ModelConfig.paper(n_states=data.n_states, n_inputs=data.n_inputs) if args.preset == "paper" else ModelConfig(
+        n_states=data.n_states, n_inputs=data.n_inputs, kind=args.kind, hidden=args.hidden, activation=args.activation,
         n_observables=args.n_observables)
     if args.preset == "paper":
         mcfg.kind = args.kind
@@ -66,7 +111,7 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(**given, seed=args.seed, device=args.device, threads=args.threads, checkpoint=str(out.with_suffix(".checkpoint.npz")))
     members = args.members if args.members is not None else (DEFAULT_MEMBERS if mcfg.kind == "rldk" else 1)
     net, result = train_model(mcfg, split.train, split.validation, cfg, members=members)
-    path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}).save(out)
+    path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}, data=data).save(out)
     _write_json(out.with_suffix(".history.json"), {"history": result.history, "stop_reason": result.stop_reason,
                                                   "wall_time_s": result.wall_time_s, "best_epoch": result.best_epoch})
     merged = net.config.members  # fewer than asked when the budget ran out first
@@ -78,18 +123,23 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from .evaluate import evaluate, fresh_trajectories
     from .model import load
-    from .reproduce import _accuracy_summary
-    from .systems import make_system
 
-    system = make_system("pendulum", {})
     rows = {}
     for path in args.models:
         model = load(path)
+        system = _plant_of(model, args)
         test = fresh_trajectories(system, n_starts=args.n_starts, n_steps=int(round(args.seconds / model.dt)), dt=model.dt, seed=args.seed)
-        ev = evaluate(model, system, test, horizons_s=tuple(h for h in (1.0, 2.0, 5.0, 10.0) if h <= args.seconds))
+        horizons = tuple(h for h in (1.0, 2.0, 5.0, 10.0) if h <= args.seconds) or (args.seconds,)
+        ev = evaluate(model, system, test, horizons_s=horizons)
         rows[path] = ev
-        summary = _accuracy_summary(ev) if args.seconds >= 10 else {}
-        print(f"{path}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()) if summary else f"{path}: {json.dumps(ev['one_step'])}")
+        print(f"{path} ({system.name}, {args.n_starts} fresh starts, corrected rollout RMSE):")
+        for label, entry in ev["inputs"].items():
+            cells = []
+            for h, err in entry["corrected"]["all"].items():
+                per_state = ", ".join(f"{name} {err[name]:.4g}" for name in model.state_names)
+                cells.append(f"{h} {err['pooled']:.4g} ({per_state})")
+            print(f"  {label}: " + "; ".join(cells))
+        print("  one step: " + ", ".join(f"{k} {v:.3g}" for k, v in ev["one_step"].items()))
     if args.out:
         _write_json(Path(args.out), rows)
         print(f"wrote {args.out}")
@@ -99,22 +149,50 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _control(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from .control import ControlDesignError, closed_loop, design_lqr
     from .model import load
-    from .reproduce import LQR_STARTS, _lqr_study
-    from .systems import make_system
+    from .reproduce import LQR_DESIGNS, LQR_STARTS
+    from .systems import protocol
 
     model = load(args.model)
-    starts = np.array(args.start, dtype=float) if args.start else np.array(LQR_STARTS)
-    if starts.ndim != 2 or starts.shape[1] != model.n_states:
-        raise InvalidInputError(f"--start: expected {model.n_states} numbers per start")
-    study = _lqr_study(model, make_system("pendulum", {}), args.seconds, Q=args.q, u_max=args.u_max, design_radius=args.design_radius,
-                       starts=starts, on_model=False)
-    if "error" in study:
-        raise InvalidInputError(study["error"])
-    for x0, t, e, umax in zip(starts.tolist(), study["settling_time_s"], study["final_abs_error"], study["max_abs_u"]):
-        print(f"start {x0}: " + (f"settled in {t:.2f} s" if t is not None else "not settled") + f", final |error| {e:.2e}, max |u| {umax:.3g}")
+    system = _plant_of(model, args)
+    n = model.n_states
+    pendulum = system.name == "pendulum"
+    if args.start:
+        starts = np.array(args.start, dtype=float)
+    elif pendulum:
+        starts = np.array(LQR_STARTS)
+    else:  # six starts in the inner half of the system's start box
+        box = protocol(system)
+        starts = 0.5 * np.random.default_rng(0).uniform(box["x0_low"], box["x0_high"], (6, n))
+    if starts.ndim != 2 or starts.shape[1] != n:
+        raise InvalidInputError(f"--start: expected {n} numbers per start")
+    tuned = LQR_DESIGNS["tuned"] if pendulum else {"Q": [1.0] * n, "u_max": None}
+    q = args.q if args.q is not None else tuned["Q"]
+    u_max = args.u_max if args.u_max is not None else tuned["u_max"]
+    if len(q) != n:
+        raise InvalidInputError(f"--q: expected {n} state weights, got {len(q)}")
+    try:
+        ctrl = design_lqr(model, Q=q, u_max=u_max, design_radius=args.design_radius, method=args.method)
+    except ControlDesignError as exc:
+        raise InvalidInputError(str(exc)) from None
+    n_steps = int(round(args.seconds / model.dt))
+    runs = {"model": closed_loop(model, ctrl, starts, n_steps, on_diverge="ignore"),
+            system.name: closed_loop(model, ctrl, starts, n_steps, system=system, on_diverge="ignore")}
+    settle = lambda t: f"{t:.2f} s" if np.isfinite(t) else "not settled"  # noqa: E731
+    print(f"LQR ({args.method}, Q = {q} on the state, |u| <= {u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:")
+    print(f"| start | settled on the model | settled on the {system.name} | max |u| on the {system.name} |")
+    print("|---|---|---|---|")
+    plant = runs[system.name]
+    for i, x0 in enumerate(starts.tolist()):
+        print(f"| {x0} | {settle(runs['model'].settling_time[i])} | {settle(plant.settling_time[i])} | {np.nanmax(np.abs(plant.inputs[i])):.3g} |")
+    counts = {k: int(np.isfinite(r.settling_time).sum()) for k, r in runs.items()}
+    print(f"settled: {counts['model']}/{len(starts)} on the model, {counts[system.name]}/{len(starts)} on the {system.name}")
     if args.out:
-        _write_json(Path(args.out), {k: v for k, v in study.items() if not k.startswith("_")})
+        _write_json(Path(args.out), {
+            "starts": starts, "Q": q, "u_max": u_max, "design_radius": args.design_radius, "method": args.method,
+            **{on: {"settling_time_s": r.settling_time, "cost": r.cost, "max_abs_u": np.nanmax(np.abs(r.inputs), axis=(1, 2))} for on, r in runs.items()},
+        })
         print(f"wrote {args.out}")
     return 0
 
@@ -147,11 +225,17 @@ _TRAIN_FLAGS = {"time_budget_s": "budget", "max_epochs": "max_epochs", "horizon"
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="koopfast", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    gen = sub.add_parser("generate", help="generate the paper's pendulum dataset (defaults: the paper's protocol)")
+    gen = sub.add_parser("generate", help="generate a dataset of a built-in system (defaults: its protocol; the pendulum's is the paper's)")
     gen.add_argument("--out", required=True, help="output .npz file")
+    gen.add_argument("--system", choices=sorted(SYSTEMS), default="pendulum")
+    gen.add_argument("--param", action="append", metavar="NAME=VALUE", help="a system parameter, e.g. --param mu=2 (repeatable)")
     gen.add_argument("--n-trajectories", type=int, default=8000)
-    gen.add_argument("--n-steps", type=int, default=200)
-    gen.add_argument("--dt", type=float, default=0.01)
+    gen.add_argument("--n-steps", type=int, default=None, help="steps per trajectory (default: the system's protocol)")
+    gen.add_argument("--dt", type=float, default=None, help="step (default: the system's protocol)")
+    gen.add_argument("--x0-low", type=float, nargs="+", default=None, help="lower corner of the start box (one number or one per state)")
+    gen.add_argument("--x0-high", type=float, nargs="+", default=None, help="upper corner of the start box")
+    gen.add_argument("--u-low", type=float, nargs="+", default=None, help="lower input bound (one number or one per input)")
+    gen.add_argument("--u-high", type=float, nargs="+", default=None, help="upper input bound")
     gen.add_argument("--input-kind", choices=["uniform", "bang"], default="uniform")
     gen.add_argument("--process-noise-var", type=float, default=1e-3)
     gen.add_argument("--measurement-noise-var", type=float, default=0.0)
@@ -162,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Train a model. Flags left out take the defaults of koopfast.train.TrainConfig.")
     tr.add_argument("--data", required=True, help="dataset .npz from `koopfast generate`")
     tr.add_argument("--out", required=True, help="output model .npz (a .checkpoint.npz and .history.json go beside it)")
-    tr.add_argument("--kind", choices=["rldk", "autoencoder"], default="rldk")
+    tr.add_argument("--kind", choices=["rldk", "autoencoder", "dmdc"], default="rldk", help="dmdc: the linear least-squares baseline (no training)")
     tr.add_argument("--preset", choices=["default", "paper"], default="default", help="'paper': the authors' 2->6x8 SELU network")
     tr.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
     tr.add_argument("--activation", choices=["tanh", "selu", "relu", "elu", "identity"], default="tanh")
@@ -181,21 +265,26 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.set_defaults(run=_train)
 
-    ev = sub.add_parser("evaluate", help="prediction accuracy of model files on fresh pendulum test starts")
+    ev = sub.add_parser("evaluate", help="prediction accuracy of model files on fresh test starts of the system each was trained on")
     ev.add_argument("models", nargs="+", help="model .npz files")
     ev.add_argument("--n-starts", type=int, default=100)
     ev.add_argument("--seconds", type=_positive_float, default=10.0)
     ev.add_argument("--seed", type=int, default=2024)
+    ev.add_argument("--system", choices=sorted(SYSTEMS), help="the plant, for a file that records none (else it must match the file's)")
+    ev.add_argument("--param", action="append", metavar="NAME=VALUE", help="a parameter of --system (repeatable)")
     ev.add_argument("--out", help="write all numbers to this JSON file")
     ev.set_defaults(run=_evaluate)
 
-    ct = sub.add_parser("control", help="design LQR on a model file and run it on the true pendulum")
+    ct = sub.add_parser("control", help="design LQR on a model file and run it on the model and on the true system it was trained on")
     ct.add_argument("model", help="model .npz file")
-    ct.add_argument("--q", type=float, nargs="+", default=[40.0, 4.0], help="weights of the state block of Q (rest 0)")
-    ct.add_argument("--u-max", type=_positive_float, default=5.0, help="input saturation")
-    ct.add_argument("--design-radius", type=_positive_float, default=0.995, help="cap on |eig K| for the design copy")
+    ct.add_argument("--q", type=float, nargs="+", default=None, help="weights of the state block of Q, rest 0 (default: pendulum 40 4, else 1 each)")
+    ct.add_argument("--u-max", type=_positive_float, default=None, help="input saturation (default: pendulum 5, else none)")
+    ct.add_argument("--design-radius", type=_positive_float, default=None, help="cap on |eig K| for the design copy (default: none)")
+    ct.add_argument("--method", choices=["continuous", "discrete"], default="continuous")
     ct.add_argument("--seconds", type=_positive_float, default=20.0)
-    ct.add_argument("--start", type=float, nargs="+", action="append", help="a start state (repeatable); default: the paper's six")
+    ct.add_argument("--start", type=float, nargs="+", action="append", help="a start state (repeatable); default: the paper's six for the pendulum, else six in the start box")
+    ct.add_argument("--system", choices=sorted(SYSTEMS), help="the plant, for a file that records none (else it must match the file's)")
+    ct.add_argument("--param", action="append", metavar="NAME=VALUE", help="a parameter of --system (repeatable)")
     ct.add_argument("--out", help="write the results to this JSON file")
     ct.set_defaults(run=_control)
 

@@ -39,6 +39,8 @@ class LQRController:
     """u = u_ref − gain · (Φ(x) − Φ(x_ref)), clipped to ±u_max.
 
     ``closed_loop_eigenvalues``: of K − B·gain (discrete time, what the sampled loop sees).
+    ``controller(x)`` gives the input at one measured state x (n_states,) → (n_inputs,), or at a
+    batch (batch, n_states) → (batch, n_inputs); the lifting and the law run in the Rust core.
     """
 
     gain: np.ndarray
@@ -52,6 +54,17 @@ class LQRController:
     u_ref: np.ndarray | None = None
     u_max: np.ndarray | None = None
     info: dict = field(default_factory=dict)
+    model: KoopmanModel | None = field(default=None, repr=False, compare=False)
+
+    def __call__(self, x, *, threads: int | None = None) -> np.ndarray:
+        if self.model is None:
+            raise InvalidInputError("controller: not attached to a model (design it with design_lqr or load it with its model)")
+        x = as_float_array("x", x)
+        if x.ndim not in (1, 2):
+            raise InvalidInputError(f"x: expected one state ({self.model.n_states},) or a batch (batch, {self.model.n_states}), got shape {x.shape}")
+        spec = _loop_spec(self.model, self, None, None, None, None, 0.05)
+        u = self.model.native().feedback_inputs(spec, np.atleast_2d(x), as_threads(threads))
+        return u[0] if x.ndim == 1 else u
 
 
 def _weight(name: str, value, size: int, default: np.ndarray) -> np.ndarray:
@@ -94,8 +107,9 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
 
     Parameters
     ----------
-    Q : scalar, (n_lifted,) diagonal or (n_lifted, n_lifted), optional
-        Lifted-state weight; default diag(I_n, 0).
+    Q : scalar, (n_states,) or (n_lifted,) diagonal, or (n_lifted, n_lifted), optional
+        Lifted-state weight; n_states entries weigh the state alone, diag(Q, 0, …) (the paper's
+        design); default diag(I_n, 0).
     R : scalar, (n_inputs,) or (n_inputs, n_inputs), optional
         Input weight; default I.
     method : {"continuous", "discrete"}
@@ -119,6 +133,8 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     if method not in METHODS:
         raise InvalidInputError(f"method: expected one of {METHODS}, got {method!r}")
     n, m, p = model.n_states, model.n_inputs, model.n_lifted
+    if Q is not None and np.ndim(Q) == 1 and len(Q) == n != p and model.kind != "autoencoder":
+        Q = np.r_[as_float_array("Q", Q), np.zeros(p - n)]  # a weight on the state alone: diag(Q, 0, …)
     Q = _weight("Q", Q, p, np.diag(np.r_[np.ones(n), np.zeros(p - n)]))
     R = _weight("R", R, m, np.eye(m))
     if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
@@ -147,8 +163,31 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     return LQRController(
         gain, method, Q, R, dt, np.asarray(S, dtype=np.float64), eig,
         as_vec("x_ref", x_ref, n), as_vec("u_ref", u_ref, m), as_vec("u_max", u_max, m),
-        info={"design_radius": design_radius},
+        info={"design_radius": design_radius}, model=model,
     )
+
+
+def controller_arrays(controller: LQRController, model: KoopmanModel) -> tuple[dict, dict]:
+    """The arrays and metadata under which a model file stores `controller`."""
+    if controller.gain.shape != (model.n_inputs, model.n_lifted):
+        raise InvalidInputError(f"controller: its gain has shape {controller.gain.shape}, this model needs ({model.n_inputs}, {model.n_lifted})")
+    arrays = {"controller.gain": controller.gain, "controller.Q": controller.Q, "controller.R": controller.R,
+              "controller.riccati": controller.riccati}
+    for name in ("x_ref", "u_ref", "u_max"):
+        if getattr(controller, name) is not None:
+            arrays[f"controller.{name}"] = np.asarray(getattr(controller, name), dtype=np.float64)
+    return arrays, {"method": controller.method, "dt": controller.dt, "info": controller.info}
+
+
+def controller_from_arrays(model: KoopmanModel, arrays: dict, meta: dict) -> LQRController:
+    """The controller a model file stores (see `controller_arrays`)."""
+    gain = arrays["controller.gain"]
+    if gain.shape != (model.n_inputs, model.n_lifted):
+        raise ValueError(f"controller.gain has shape {gain.shape}, expected ({model.n_inputs}, {model.n_lifted})")
+    eig = np.linalg.eigvals(model.K - model.B @ gain)
+    return LQRController(gain, meta["method"], arrays["controller.Q"], arrays["controller.R"], float(meta["dt"]), arrays["controller.riccati"], eig,
+                         arrays.get("controller.x_ref"), arrays.get("controller.u_ref"), arrays.get("controller.u_max"),
+                         info=dict(meta.get("info") or {}), model=model)
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:
@@ -197,36 +236,35 @@ def closed_loop(
     state_weight=None,
     threads: int | None = None,
     on_diverge: str = "warn",
+    check_system: bool = True,
 ) -> ClosedLoopResult:
     """Run u = u_ref − G (Φ(x) − Φ(x_ref)) from x0 (batch, n_states) for `n_steps` steps of Δt.
 
-    With ``system`` (e.g. ``Pendulum()``) the loop closes on the true nonlinear plant: the
-    controller sees the state plus optional measurement noise, the plant is integrated with RK4
-    and optional process noise. Without it the loop closes on the model: pure lifted propagation
+    With ``system`` (e.g. ``Pendulum()``, or your own `PythonSystem`) the loop closes on the true
+    nonlinear plant: the controller sees the state plus optional measurement noise, the plant is
+    integrated with RK4 and optional process noise. A built-in plant runs wholly in Rust; for a
+    `PythonSystem`, each step lifts and applies the law in Rust and advances the plant in numpy.
+    A plant other than the one the model records (name or parameters) is refused unless
+    ``check_system=False``. Without it the loop closes on the model: pure lifted propagation
     (the paper's plot) or, with ``correct=True``, re-lifted every step.
     x_ref / u_ref / u_max default to the controller's (then x_eq, 0, unbounded).
     ``state_weight`` (n × n, default I) weighs the state error in the reported cost.
     """
     check_on_diverge(on_diverge)
-    n, m = model.n_states, model.n_inputs
     n_steps = as_count("n_steps", n_steps)
-    pick = lambda given, own, default: default if given is None and own is None else (own if given is None else given)  # noqa: E731
-    x_ref = _vector("x_ref", pick(x_ref, controller.x_ref, model.x_eq), n)
-    u_ref = _vector("u_ref", pick(u_ref, controller.u_ref, np.zeros(m)), m)
-    u_max_v = pick(u_max, controller.u_max, None)
-    u_max_v = None if u_max_v is None else _vector("u_max", u_max_v, m)
-    if u_max_v is not None and np.any(~(u_max_v >= 0)):
-        raise InvalidInputError(f"u_max: expected values >= 0, got {u_max_v}")
-    W = np.eye(n) if state_weight is None else _weight("state_weight", state_weight, n, np.eye(n))
-    spec = {
-        "gain": as_float_array("gain", controller.gain), "x_ref": x_ref.tolist(), "u_ref": u_ref.tolist(),
-        "u_min": None if u_max_v is None else (-u_max_v).tolist(), "u_max": None if u_max_v is None else u_max_v.tolist(),
-        "state_weight": W.ravel().tolist(), "input_weight": np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
-        "settle_tol": as_positive("settle_tol", settle_tol),
-    }
+    spec = _loop_spec(model, controller, x_ref, u_ref, u_max, state_weight, settle_tol)
     x0 = as_float_array("x0", x0)
     native = model.native()
-    if system is None:
+    from .systems import PythonSystem
+
+    if system is not None and check_system:
+        model.check_plant(system)
+    if isinstance(system, PythonSystem):
+        states, inputs, diverged = _python_plant_loop(native, spec, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var,
+                                                      seed, threads)
+        cost, settled = native.score(spec, states, inputs, diverged.tolist(), as_threads(threads))
+        on = system.name
+    elif system is None:
         states, _, inputs, diverged, cost, settled = native.closed_loop_model(spec, x0, n_steps, bool(correct), False, as_threads(threads))
         on = "model"
     else:
@@ -239,3 +277,59 @@ def closed_loop(
     report_divergence(diverged, on_diverge)
     settle = np.where(settled >= 0, settled * model.dt, np.nan)
     return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on)
+
+
+def _loop_spec(model: KoopmanModel, controller: LQRController, x_ref, u_ref, u_max, state_weight, settle_tol) -> dict:
+    """The feedback law and scoring the Rust loops take: references and bounds as given, else the
+    controller's, else x_eq, 0 and none."""
+    n, m = model.n_states, model.n_inputs
+    pick = lambda given, own, default: default if given is None and own is None else (own if given is None else given)  # noqa: E731
+    x_ref = _vector("x_ref", pick(x_ref, controller.x_ref, model.x_eq), n)
+    u_ref = _vector("u_ref", pick(u_ref, controller.u_ref, np.zeros(m)), m)
+    u_max_v = pick(u_max, controller.u_max, None)
+    u_max_v = None if u_max_v is None else _vector("u_max", u_max_v, m)
+    if u_max_v is not None and np.any(~(u_max_v >= 0)):
+        raise InvalidInputError(f"u_max: expected values >= 0, got {u_max_v}")
+    W = np.eye(n) if state_weight is None else _weight("state_weight", state_weight, n, np.eye(n))
+    return {
+        "gain": as_float_array("gain", controller.gain), "x_ref": x_ref.tolist(), "u_ref": u_ref.tolist(),
+        "u_min": None if u_max_v is None else (-u_max_v).tolist(), "u_max": None if u_max_v is None else u_max_v.tolist(),
+        "state_weight": W.ravel().tolist(), "input_weight": np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
+        "settle_tol": as_positive("settle_tol", settle_tol),
+    }
+
+
+def _python_plant_loop(native, spec, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads):
+    """The closed loop on a `PythonSystem`: u from the Rust law at the measured state, the plant
+    stepped in numpy. Returns states, inputs and the divergence step (−1: none) per trajectory."""
+    from .simulate import _noise_std
+
+    n, m = system.n_states, system.n_inputs
+    if x0.ndim != 2 or x0.shape[1] != n or not np.all(np.isfinite(x0)):
+        raise InvalidInputError(f"x0: expected finite states of shape (batch, {n}), got {x0.shape}")
+    process = _noise_std("process_noise_var", as_variances("process_noise_var", process_noise_var), n)
+    measurement = _noise_std("measurement_noise_var", as_variances("measurement_noise_var", measurement_noise_var), n)
+    rng = np.random.default_rng(as_seed("seed", seed))
+    batch = len(x0)
+    states = np.full((batch, n_steps + 1, n), np.nan)
+    inputs = np.full((batch, n_steps, m), np.nan)
+    states[:, 0] = x0
+    diverged = np.full(batch, -1, dtype=np.int64)
+    alive = np.arange(batch)
+    threads = as_threads(threads)
+    for k in range(n_steps):
+        if not alive.size:
+            break
+        x = states[alive, k]
+        seen = x + rng.normal(size=x.shape) * measurement if measurement.any() else x
+        u = native.feedback_inputs(spec, np.ascontiguousarray(seen), threads)
+        with np.errstate(all="ignore"):
+            nxt = system.advance(x, u, dt)
+            if process.any():
+                nxt = nxt + rng.normal(size=nxt.shape) * process
+        inputs[alive, k] = u
+        ok = np.all(np.isfinite(nxt), axis=1)
+        states[alive[ok], k + 1] = nxt[ok]
+        diverged[alive[~ok]] = k + 1
+        alive = alive[ok]
+    return states, inputs, diverged

@@ -1,9 +1,10 @@
 """Prediction accuracy on fresh, noise-free test trajectories.
 
-For each model: draw `n_starts` fresh x0 ~ U(x0_low, x0_high), simulate the noise-free truth for
-`n_steps` steps (10 s for the pendulum) with u = 0 and with u ~ U(−1, 1), and predict with the
+For each model: draw `n_starts` fresh x0 ~ U(x0_low, x0_high) (the system's protocol box), simulate
+the noise-free truth for `n_steps` steps (10 s for the pendulum) with u = 0 and with u uniform in
+the protocol's input range (U(−1, 1) for the pendulum), and predict with the
 corrected and the pure lifted rollout. ``rmse[h]`` is the RMSE over all predicted steps in (0, h]
-(so "10 s" is the trajectory RMSE over the whole 10 s), pooled over states and per state.
+(so "10 s" is the trajectory RMSE over the whole 10 s), pooled over states and per named state.
 Trajectories whose truth ever has |θ| > π (over the top) are reported apart from the bounded ones.
 One-step RMSE: each true state of the u-random trajectories mapped one step ahead.
 """
@@ -14,8 +15,7 @@ import numpy as np
 
 from .model import KoopmanModel
 from .simulate import simulate
-
-STATE_NAMES = {"pendulum": ["theta", "theta_dot"]}
+from .systems import default_names, protocol
 
 
 def _capped(err: np.ndarray, cap: float = 1e6) -> np.ndarray:
@@ -30,18 +30,26 @@ def _rmse(err: np.ndarray, names: list[str]) -> dict:
     return out
 
 
-def fresh_trajectories(system, n_starts=100, n_steps=1000, dt=0.01, seed=2024, x0_low=-2.0, x0_high=2.0) -> dict:
-    """Fresh starts and noise-free truths: {"x0", "u": {name: u}, "truth": {name: x}}."""
+def fresh_trajectories(system, n_starts=100, n_steps=1000, dt=0.01, seed=2024, x0_low=None, x0_high=None) -> dict:
+    """Fresh starts and noise-free truths: {"x0", "u": {name: u}, "truth": {name: x}}. Starts are
+    uniform in the system's protocol box (unless given), inputs zero and uniform in its input range."""
     rng = np.random.default_rng(seed)
-    x0 = rng.uniform(x0_low, x0_high, (n_starts, system.n_states))
-    inputs = {"u=0": np.zeros((n_starts, n_steps, system.n_inputs)), "u~U(-1,1)": rng.uniform(-1, 1, (n_starts, n_steps, system.n_inputs))}
+    box = protocol(system)
+    lo, hi = box["x0_low"] if x0_low is None else x0_low, box["x0_high"] if x0_high is None else x0_high
+    x0 = rng.uniform(lo, hi, (n_starts, system.n_states))
+    u_lo, u_hi = box["u_low"], box["u_high"]
+    inputs = {"u=0": np.zeros((n_starts, n_steps, system.n_inputs)),
+              f"u~U({u_lo:g},{u_hi:g})": rng.uniform(u_lo, u_hi, (n_starts, n_steps, system.n_inputs))}
     return {"x0": x0, "u": inputs, "truth": {k: simulate(system, x0, u, dt) for k, u in inputs.items()}}
 
 
 def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)) -> dict:
     """Accuracy of `model` on `trajectories` (default: `fresh_trajectories(system)` at the model's dt)."""
+    if hasattr(model, "check_plant"):  # a KoopmanModel knows its plant; a numpy EDMDc model does not
+        model.check_plant(system)
     tr = trajectories or fresh_trajectories(system, dt=model.dt)
-    names = STATE_NAMES.get(system.name, [f"x{s}" for s in range(system.n_states)])
+    # The names the model records with its system, else the system's own.
+    names = model.state_names if getattr(model, "system", None) is not None else default_names(system, system.n_states, system.n_inputs)[0]
     result: dict = {"inputs": {}}
     for label, u in tr["u"].items():
         truth = tr["truth"][label]
@@ -59,7 +67,8 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
                     rows[f"{h:g}s"] = _rmse(_capped(e), names)
                 entry[mode][subset] = rows
         result["inputs"][label] = entry
-    truth, u = tr["truth"]["u~U(-1,1)"], tr["u"]["u~U(-1,1)"]
+    random_u = next(k for k in tr["u"] if k != "u=0")
+    truth, u = tr["truth"][random_u], tr["u"][random_u]
     bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.ones(len(truth), bool)
     xk = truth[bounded, :-1].reshape(-1, system.n_states)
     uk = u[bounded].reshape(-1, 1, system.n_inputs)

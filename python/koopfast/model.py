@@ -77,6 +77,39 @@ class KoopmanModel:
     decoder: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
     members: int = 1
+    # What the model was trained on: the system's record (`koopfast.systems.system_to_dict`, None if
+    # unknown) and the names of the states and inputs.
+    system: dict | None = None
+    state_names: list | None = None
+    input_names: list | None = None
+    # An LQR controller saved with the model (`save(path, controller=...)`), or None.
+    controller: object = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self.state_names = list(self.state_names) if self.state_names is not None else [f"x{i}" for i in range(self.n_states)]
+        self.input_names = list(self.input_names) if self.input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
+
+    def check_plant(self, system) -> None:
+        """Raise `InvalidInputError` if `system` is not the plant this model was trained on (its
+        name or parameters differ) or does not have its state and input sizes."""
+        from .systems import same_system
+
+        if (system.n_states, system.n_inputs) != (self.n_states, self.n_inputs):
+            raise _core.InvalidInputError(f"system: {system.name} has {system.n_states} states and {system.n_inputs} inputs, "
+                                          f"the model {self.n_states} and {self.n_inputs}")
+        why = same_system(self.system, system)
+        if why:
+            raise _core.InvalidInputError(f"system: {why}")
+
+    def to_statespace(self):
+        """The lifted model as a discrete python-control `StateSpace` (dt = the model's step):
+        z⁺ = K z + B u with output y = x − x_eq = C z (RLDK and DMDc: the leading states of z). An
+        autoencoder's decoder is not linear, so its output is all of z (C = I)."""
+        import control
+
+        p = self.n_lifted
+        C = np.eye(p) if self.kind == "autoencoder" else np.eye(self.n_states, p)
+        return control.ss(self.K, self.B, C, np.zeros((C.shape[0], self.n_inputs)), self.dt)
 
     @property
     def n_lifted(self) -> int:
@@ -136,9 +169,18 @@ class KoopmanModel:
         return out if len(out) > 1 else x
 
     # --- files -------------------------------------------------------------------------------
-    def save(self, path) -> Path:
-        """Write the model (.npz + JSON metadata, no pickle) atomically; format in the README."""
+    def save(self, path, controller=None) -> Path:
+        """Write the model (.npz + JSON metadata, no pickle) atomically; format in the README.
+        With `controller` (an `LQRController` designed for this model, default the one loaded
+        with it), its gain and design are saved too and `load` returns them as ``model.controller``."""
         arrays = {"K": self.K, "B": self.B, "x_eq": self.x_eq, "norm_mean": self.norm_mean, "norm_std": self.norm_std}
+        controller = self.controller if controller is None else controller
+        controller_meta = None
+        if controller is not None:
+            from .control import controller_arrays
+
+            controller_arrays_, controller_meta = controller_arrays(controller, self)
+            arrays.update(controller_arrays_)
         layers = {}
         for part in ("encoder", "decoder"):
             layers[part] = []
@@ -149,6 +191,7 @@ class KoopmanModel:
             "format": FORMAT, "format_version": FORMAT_VERSION, "koopfast_version": __version__,
             "kind": self.kind, "n_states": self.n_states, "n_inputs": self.n_inputs, "n_lifted": self.n_lifted,
             "dt": self.dt, "activation": self.activation, "layers": layers, "members": self.members, "info": self.info,
+            "system": self.system, "state_names": self.state_names, "input_names": self.input_names, "controller": controller_meta,
         }
         arrays["meta"] = np.array(json.dumps(meta))
         return atomic_write(path, lambda f: np.savez(f, **arrays))
@@ -176,7 +219,9 @@ def load(path) -> KoopmanModel:
             if meta.get("format_version") != FORMAT_VERSION:
                 raise FileFormatError(f"{path}: model format version {meta.get('format_version')!r}, this koopfast reads {FORMAT_VERSION}")
             arrays = {k: z[k] for k in z.files if k != "meta"}
-        foreign = sorted(k for k, v in arrays.items() if not (isinstance(v, np.ndarray) and v.dtype == np.float64 and np.all(np.isfinite(v))))
+        # Finite float64 only; a saved controller's input bounds may be infinite (unbounded).
+        foreign = sorted(k for k, v in arrays.items() if not (isinstance(v, np.ndarray) and v.dtype == np.float64
+                                                              and np.all(np.isfinite(v) | (k == "controller.u_max"))))
         if foreign:
             raise FileFormatError(f"{path}: members {foreign} are not finite float64 arrays")
     except FileFormatError:
@@ -195,12 +240,26 @@ def load(path) -> KoopmanModel:
         model = KoopmanModel(
             kind, n, m, float(meta["dt"]), arrays["K"], arrays["B"], arrays["x_eq"], arrays["norm_mean"], arrays["norm_std"],
             meta["activation"], parts["encoder"], parts["decoder"], meta.get("info", {}), int(meta.get("members", 1)),
+            meta.get("system"), meta.get("state_names"), meta.get("input_names"),
         )
         _check_shapes(model, meta)
         split_blocks(model.encoder, model.members)
-    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        if len(model.state_names) != n or len(model.input_names) != m:
+            raise ValueError(f"state_names/input_names: expected {n} and {m} names")
+        if meta.get("controller") is not None:
+            from .control import controller_from_arrays
+
+            model.controller = controller_from_arrays(model, arrays, meta["controller"])
+    except (KeyError, ValueError, TypeError, IndexError, _core.InvalidInputError) as exc:
         raise FileFormatError(f"{path}: inconsistent model file ({exc})") from None
     return model
+
+
+def describe_data(dataset) -> dict:
+    """What a model records of the data it was fitted on: the system's record and the names."""
+    from .systems import system_to_dict
+
+    return {"system": system_to_dict(dataset.system), "state_names": list(dataset.state_names), "input_names": list(dataset.input_names)}
 
 
 def split_blocks(layers: list, members: int) -> list[list[tuple[np.ndarray, np.ndarray]]]:

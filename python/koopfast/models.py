@@ -222,9 +222,10 @@ def _layers(seq: nn.Module) -> list[tuple]:
     return [(m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()) for m in seq if isinstance(m, nn.Linear)]
 
 
-def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None):
-    """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model."""
-    from .model import KoopmanModel
+def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data=None):
+    """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model; with
+    `data` (the training `Dataset`) it records that data's system and state and input names."""
+    from .model import KoopmanModel, describe_data
 
     cfg = net.config
     is_ae = isinstance(net, DeepKoopmanAE)
@@ -238,6 +239,7 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None):
         decoder=_layers(net.decoder) if is_ae else [],
         info={"model_config": cfg.to_dict(), **(info or {})},
         members=cfg.members,
+        **(describe_data(data) if data is not None else {}),
     )
 
 

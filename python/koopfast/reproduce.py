@@ -109,7 +109,7 @@ def _train(kind_config, train_set, val_set, budget_s: float | None, threads, see
 
     cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
     net, result = train_model(kind_config, train_set, val_set, cfg, members=members)
-    model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s})
+    model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s}, data=train_set)
     return model, result
 
 

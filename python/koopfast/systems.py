@@ -15,9 +15,9 @@ SYSTEMS = {cls().name: cls for cls in (Pendulum, VanDerPol, Duffing, CartPole)}
 # State and input names of the built-in systems (files, evaluation reports, the CLI).
 NAMES = {
     "pendulum": (["theta", "theta_dot"], ["torque"]),
-    "vanderpol": (["x", "x_dot"], ["force"]),
+    "van_der_pol": (["x", "x_dot"], ["force"]),
     "duffing": (["x", "x_dot"], ["force"]),
-    "cartpole": (["p", "p_dot", "theta", "theta_dot"], ["force"]),
+    "cart_pole": (["p", "p_dot", "theta", "theta_dot"], ["force"]),
 }
 
 # Data protocols: where `generate_dataset` draws starts and inputs, and for how long. The pendulum's
@@ -26,9 +26,9 @@ NAMES = {
 # the 20 N a stabilising controller may use) keep mostly within reach of that region.
 PROTOCOLS = {
     "pendulum": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
-    "vanderpol": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
+    "van_der_pol": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
     "duffing": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
-    "cartpole": {"x0_low": [-0.5, -0.5, -0.3, -0.5], "x0_high": [0.5, 0.5, 0.3, 0.5], "u_low": -10.0, "u_high": 10.0, "n_steps": 50, "dt": 0.01},
+    "cart_pole": {"x0_low": [-0.5, -0.5, -0.3, -0.5], "x0_high": [0.5, 0.5, 0.3, 0.5], "u_low": -10.0, "u_high": 10.0, "n_steps": 50, "dt": 0.01},
 }
 GENERIC_PROTOCOL = {"x0_low": -1.0, "x0_high": 1.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01}
 

@@ -57,7 +57,10 @@ pub enum Error {
 impl Error {
     /// Shorthand for [`Error::Value`].
     pub fn value(what: impl Into<String>, reason: impl Into<String>) -> Self {
-        Error::Value { what: what.into(), reason: reason.into() }
+        Error::Value {
+            what: what.into(),
+            reason: reason.into(),
+        }
     }
 }
 
@@ -72,9 +75,17 @@ pub fn shape_str(shape: &[usize]) -> String {
 }
 
 /// Checks that `data` has `shape` (given as named dimensions for the message).
-pub fn check_shape(what: &'static str, shape: &[usize], expected: &[Option<usize>], names: &[&str]) -> Result<()> {
+pub fn check_shape(
+    what: &'static str,
+    shape: &[usize],
+    expected: &[Option<usize>],
+    names: &[&str],
+) -> Result<()> {
     let matches = shape.len() == expected.len()
-        && shape.iter().zip(expected).all(|(s, e)| e.map_or(true, |e| *s == e));
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.map_or(true, |e| *s == e));
     if matches {
         return Ok(());
     }
@@ -86,7 +97,11 @@ pub fn check_shape(what: &'static str, shape: &[usize], expected: &[Option<usize
             None => n.to_string(),
         })
         .collect();
-    Err(Error::Shape { what, expected: format!("({})", expected_str.join(", ")), found: shape_str(shape) })
+    Err(Error::Shape {
+        what,
+        expected: format!("({})", expected_str.join(", ")),
+        found: shape_str(shape),
+    })
 }
 
 /// Returns an error naming the first non-finite element of a C-ordered array of `shape`.
@@ -105,7 +120,11 @@ pub fn check_finite(what: &'static str, data: &[f64], shape: &[usize]) -> Result
                 index[axis] = rest % extent.max(&1);
                 rest /= extent.max(&1);
             }
-            Err(Error::NonFinite { what, index, value: data[flat] })
+            Err(Error::NonFinite {
+                what,
+                index,
+                value: data[flat],
+            })
         }
     }
 }

@@ -180,12 +180,26 @@ mod tests {
             worst_tanh = worst_tanh.max((tanh(x) - want).abs() / want.abs().max(f64::MIN_POSITIVE));
             if x <= 0.0 {
                 let want = x.exp_m1();
-                worst_expm1 = worst_expm1.max((expm1_nonpositive(x) - want).abs() / want.abs().max(f64::MIN_POSITIVE));
+                worst_expm1 = worst_expm1
+                    .max((expm1_nonpositive(x) - want).abs() / want.abs().max(f64::MIN_POSITIVE));
             }
         }
         assert!(worst_tanh < 1e-15, "tanh worst relative error {worst_tanh}");
-        assert!(worst_expm1 < 1e-15, "expm1 worst relative error {worst_expm1}");
-        for x in [1e-300, -1e-310, 1e-8, 0.3, 19.0, 30.0, 1e300, f64::INFINITY, f64::NEG_INFINITY] {
+        assert!(
+            worst_expm1 < 1e-15,
+            "expm1 worst relative error {worst_expm1}"
+        );
+        for x in [
+            1e-300,
+            -1e-310,
+            1e-8,
+            0.3,
+            19.0,
+            30.0,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ] {
             let rel = (tanh(x) - x.tanh()).abs() / x.tanh().abs();
             assert!(rel < 1e-15, "tanh({x}) = {} vs {}", tanh(x), x.tanh());
         }

@@ -68,7 +68,13 @@ pub struct SimulateOptions {
 impl SimulateOptions {
     /// Noise-free options with step `dt`.
     pub fn new(dt: f64) -> Self {
-        Self { dt, process_noise_var: vec![], measurement_noise_var: vec![], seed: 0, threads: None }
+        Self {
+            dt,
+            process_noise_var: vec![],
+            measurement_noise_var: vec![],
+            seed: 0,
+            threads: None,
+        }
     }
 }
 
@@ -93,11 +99,17 @@ pub(crate) fn noise_std(what: &str, var: &[f64], n_states: usize) -> Result<Vec<
         1 => vec![var[0]; n_states],
         len if len == n_states => var.to_vec(),
         len => {
-            return Err(Error::value(what, format!("expected a scalar or {n_states} variances (one per state), got {len}")))
+            return Err(Error::value(
+                what,
+                format!("expected a scalar or {n_states} variances (one per state), got {len}"),
+            ))
         }
     };
     if let Some(bad) = std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
-        return Err(Error::value(what, format!("variances must be finite and >= 0, got {bad}")));
+        return Err(Error::value(
+            what,
+            format!("variances must be finite and >= 0, got {bad}"),
+        ));
     }
     if std.iter().all(|v| *v == 0.0) {
         return Ok(vec![]);
@@ -112,9 +124,19 @@ pub(crate) fn check_x0_u(
     n_states: usize,
     n_inputs: usize,
 ) -> Result<(usize, usize)> {
-    check_shape("x0", x0_shape, &[None, Some(n_states)], &["batch", "n_states"])?;
+    check_shape(
+        "x0",
+        x0_shape,
+        &[None, Some(n_states)],
+        &["batch", "n_states"],
+    )?;
     let batch = x0_shape[0];
-    check_shape("u", u_shape, &[Some(batch), None, Some(n_inputs)], &["batch", "n_steps", "n_inputs"])?;
+    check_shape(
+        "u",
+        u_shape,
+        &[Some(batch), None, Some(n_inputs)],
+        &["batch", "n_steps", "n_inputs"],
+    )?;
     Ok((batch, u_shape[1]))
 }
 
@@ -123,7 +145,14 @@ pub(crate) fn check_len(what: &'static str, data: &[f64], shape: &[usize]) -> Re
     let expected = shape.iter().try_fold(1usize, |a, d| a.checked_mul(*d));
     match expected {
         Some(len) if len == data.len() => Ok(()),
-        _ => Err(Error::value(what, format!("buffer of {} values does not match shape {:?}", data.len(), shape))),
+        _ => Err(Error::value(
+            what,
+            format!(
+                "buffer of {} values does not match shape {:?}",
+                data.len(),
+                shape
+            ),
+        )),
     }
 }
 
@@ -156,7 +185,12 @@ pub(crate) fn output_len(dims: &[usize]) -> Result<usize> {
     dims.iter()
         .try_fold(1usize, |a, d| a.checked_mul(*d))
         .filter(|n| n.checked_mul(8).is_some())
-        .ok_or_else(|| Error::value("batch", format!("output of shape {dims:?} is too large to allocate")))
+        .ok_or_else(|| {
+            Error::value(
+                "batch",
+                format!("output of shape {dims:?} is too large to allocate"),
+            )
+        })
 }
 
 /// Simulates a batch of trajectories of `sys` with RK4 and a zero-order-hold input.
@@ -178,13 +212,22 @@ pub fn simulate<S: System>(
 ) -> Result<Trajectories> {
     let (n, m) = (sys.n_states(), sys.n_inputs());
     if !(SUPPORTED_DIMS.0.contains(&n) && SUPPORTED_DIMS.1.contains(&m)) {
-        return Err(Error::value("system", format!("{} states and {} inputs: the simulation kernel supports 1-4 states and 1-2 inputs", n, m)));
+        return Err(Error::value(
+            "system",
+            format!(
+                "{} states and {} inputs: the simulation kernel supports 1-4 states and 1-2 inputs",
+                n, m
+            ),
+        ));
     }
     let (batch, n_steps) = check_x0_u(x0_shape, u_shape, n, m)?;
     check_len("x0", x0, x0_shape)?;
     check_len("u", u, u_shape)?;
     if !(opts.dt.is_finite() && opts.dt > 0.0) {
-        return Err(Error::value("dt", format!("must be finite and > 0, got {}", opts.dt)));
+        return Err(Error::value(
+            "dt",
+            format!("must be finite and > 0, got {}", opts.dt),
+        ));
     }
     let process_std = noise_std("process_noise_var", &opts.process_noise_var, n)?;
     let measurement_std = noise_std("measurement_noise_var", &opts.measurement_noise_var, n)?;
@@ -196,7 +239,17 @@ pub fn simulate<S: System>(
     let len = output_len(&[batch, n_steps + 1, n])?;
     let mut states: Vec<f64> = Vec::with_capacity(len);
     let mut diverged_step = vec![None; batch];
-    let job = Block { x0, u, n, m, n_steps, dt: opts.dt, process_std: &process_std, measurement_std: &measurement_std, seed: opts.seed };
+    let job = Block {
+        x0,
+        u,
+        n,
+        m,
+        n_steps,
+        dt: opts.dt,
+        process_std: &process_std,
+        measurement_std: &measurement_std,
+        seed: opts.seed,
+    };
     parallel::run(opts.threads, || {
         states.spare_capacity_mut()[..len]
             .par_chunks_mut(LANES * per_traj)
@@ -206,7 +259,13 @@ pub fn simulate<S: System>(
     })?;
     // SAFETY: every block wrote every element of its chunk (values, or NaN after divergence).
     unsafe { states.set_len(len) };
-    Ok(Trajectories { states, diverged_step, batch, n_steps, n_states: n })
+    Ok(Trajectories {
+        states,
+        diverged_step,
+        batch,
+        n_steps,
+        n_states: n,
+    })
 }
 
 struct Block<'a> {
@@ -221,7 +280,13 @@ struct Block<'a> {
     seed: u64,
 }
 
-fn run_block<S: System>(sys: &S, job: &Block, first: usize, out: &mut [MaybeUninit<f64>], div: &mut [Option<usize>]) {
+fn run_block<S: System>(
+    sys: &S,
+    job: &Block,
+    first: usize,
+    out: &mut [MaybeUninit<f64>],
+    div: &mut [Option<usize>],
+) {
     // Fixed state and input sizes keep the lane arrays in registers; the built-in systems have
     // 2 or 4 states and one input, the rest of the table costs only code size.
     macro_rules! dims {
@@ -232,11 +297,23 @@ fn run_block<S: System>(sys: &S, job: &Block, first: usize, out: &mut [MaybeUnin
             }
         };
     }
-    dims!((1, 1), (2, 1), (3, 1), (4, 1), (1, 2), (2, 2), (3, 2), (4, 2))
+    dims!(
+        (1, 1),
+        (2, 1),
+        (3, 1),
+        (4, 1),
+        (1, 2),
+        (2, 2),
+        (3, 2),
+        (4, 2)
+    )
 }
 
 /// State and input sizes the lock-step kernel is compiled for.
-pub const SUPPORTED_DIMS: (std::ops::RangeInclusive<usize>, std::ops::RangeInclusive<usize>) = (1..=4, 1..=2);
+pub const SUPPORTED_DIMS: (
+    std::ops::RangeInclusive<usize>,
+    std::ops::RangeInclusive<usize>,
+) = (1..=4, 1..=2);
 
 fn run_block_dispatch<S: System, const N: usize, const M: usize>(
     sys: &S,
@@ -309,7 +386,9 @@ fn run_block_impl<S: System, const N: usize, const M: usize>(
             u_soa[i][l] = *v;
         }
     }
-    let mut process_rng: Vec<_> = (0..lanes).map(|l| stream_rng(job.seed, first + l, Stream::ProcessNoise)).collect();
+    let mut process_rng: Vec<_> = (0..lanes)
+        .map(|l| stream_rng(job.seed, first + l, Stream::ProcessNoise))
+        .collect();
 
     // The block's states in (step, state, lane) order; written out per trajectory at the end so
     // the step loop is pure vector arithmetic.
@@ -322,7 +401,12 @@ fn run_block_impl<S: System, const N: usize, const M: usize>(
         }
     }
     hist[..N].copy_from_slice(&x);
-    let (mut k1, mut k2, mut k3, mut k4) = ([[0.0; LANES]; N], [[0.0; LANES]; N], [[0.0; LANES]; N], [[0.0; LANES]; N]);
+    let (mut k1, mut k2, mut k3, mut k4) = (
+        [[0.0; LANES]; N],
+        [[0.0; LANES]; N],
+        [[0.0; LANES]; N],
+        [[0.0; LANES]; N],
+    );
     for k in 0..steps {
         let ub = &u_soa[k * M..(k + 1) * M];
         sys.deriv_lanes(&x, ub, &mut k1);
@@ -375,8 +459,12 @@ mod tests {
     use crate::systems::Pendulum;
 
     fn inputs(batch: usize, steps: usize) -> (Vec<f64>, Vec<f64>) {
-        let x0 = (0..batch * 2).map(|i| ((i as f64) * 0.37).sin() * 2.0).collect();
-        let u = (0..batch * steps).map(|i| ((i as f64) * 0.11).cos()).collect();
+        let x0 = (0..batch * 2)
+            .map(|i| ((i as f64) * 0.37).sin() * 2.0)
+            .collect();
+        let u = (0..batch * steps)
+            .map(|i| ((i as f64) * 0.11).cos())
+            .collect();
         (x0, u)
     }
 
@@ -384,8 +472,23 @@ mod tests {
     fn results_do_not_depend_on_thread_count() {
         let (x0, u) = inputs(101, 30);
         let run = |threads| {
-            let opts = SimulateOptions { process_noise_var: vec![1e-3], measurement_noise_var: vec![1e-4, 2e-4], seed: 3, threads, ..SimulateOptions::new(0.01) };
-            simulate(&Pendulum::default(), &x0, &[101, 2], &u, &[101, 30, 1], &opts).unwrap().states
+            let opts = SimulateOptions {
+                process_noise_var: vec![1e-3],
+                measurement_noise_var: vec![1e-4, 2e-4],
+                seed: 3,
+                threads,
+                ..SimulateOptions::new(0.01)
+            };
+            simulate(
+                &Pendulum::default(),
+                &x0,
+                &[101, 2],
+                &u,
+                &[101, 30, 1],
+                &opts,
+            )
+            .unwrap()
+            .states
         };
         let one = run(Some(1));
         assert_eq!(one, run(Some(2)));
@@ -402,13 +505,35 @@ mod tests {
         assert!(matches!(err, Error::Shape { what: "x0", .. }), "{err}");
         let err = simulate(&p, &x0, &[3, 2], &u, &[3, 2, 2], &opts).unwrap_err();
         assert!(matches!(err, Error::Shape { what: "u", .. }), "{err}");
-        let err = simulate(&p, &x0, &[3, 2], &u, &[3, 4, 1], &SimulateOptions::new(-1.0)).unwrap_err();
+        let err = simulate(
+            &p,
+            &x0,
+            &[3, 2],
+            &u,
+            &[3, 4, 1],
+            &SimulateOptions::new(-1.0),
+        )
+        .unwrap_err();
         assert!(err.to_string().starts_with("dt:"), "{err}");
         let mut bad = x0.clone();
         bad[3] = f64::NAN;
         let err = simulate(&p, &bad, &[3, 2], &u, &[3, 4, 1], &opts).unwrap_err();
-        assert!(matches!(err, Error::NonFinite { what: "x0", ref index, .. } if index == &vec![1, 1]), "{err}");
-        let err = simulate(&p, &x0, &[3, 2], &u, &[3, 4, 1], &SimulateOptions { threads: Some(0), ..opts.clone() }).unwrap_err();
+        assert!(
+            matches!(err, Error::NonFinite { what: "x0", ref index, .. } if index == &vec![1, 1]),
+            "{err}"
+        );
+        let err = simulate(
+            &p,
+            &x0,
+            &[3, 2],
+            &u,
+            &[3, 4, 1],
+            &SimulateOptions {
+                threads: Some(0),
+                ..opts.clone()
+            },
+        )
+        .unwrap_err();
         assert!(err.to_string().starts_with("threads:"), "{err}");
     }
 
@@ -418,11 +543,21 @@ mod tests {
         let d = Duffing::new(1.0, -1.0, 0.0).unwrap();
         let x0 = [0.1, 0.0, 50.0, 0.0, -0.2, 0.1];
         let u = vec![0.0; 3 * 400];
-        let out = simulate(&d, &x0, &[3, 2], &u, &[3, 400, 1], &SimulateOptions::new(0.05)).unwrap();
+        let out = simulate(
+            &d,
+            &x0,
+            &[3, 2],
+            &u,
+            &[3, 400, 1],
+            &SimulateOptions::new(0.05),
+        )
+        .unwrap();
         assert_eq!(out.diverged_step[0], None);
         assert_eq!(out.diverged_step[2], None);
         let step = out.diverged_step[1].unwrap();
-        assert!(out.states[401 * 2 + step * 2..802 * 2].iter().all(|v| v.is_nan()));
+        assert!(out.states[401 * 2 + step * 2..802 * 2]
+            .iter()
+            .all(|v| v.is_nan()));
         assert!(out.states[..401 * 2].iter().all(|v| v.is_finite()));
     }
 
@@ -431,7 +566,15 @@ mod tests {
         let p = Pendulum::default();
         let x0 = [1.0, -0.5, 0.3, 2.0, -1.9, 0.1];
         let u = [0.5, -1.0, 0.25];
-        let traj = simulate(&p, &x0, &[3, 2], &u, &[3, 1, 1], &SimulateOptions::new(0.01)).unwrap();
+        let traj = simulate(
+            &p,
+            &x0,
+            &[3, 2],
+            &u,
+            &[3, 1, 1],
+            &SimulateOptions::new(0.01),
+        )
+        .unwrap();
         for b in 0..3 {
             let mut out = [0.0; 2];
             rk4_step(&p, &x0[2 * b..2 * b + 2], &u[b..b + 1], 0.01, &mut out);

@@ -124,11 +124,22 @@ impl Dense {
     ///
     /// # Errors
     /// [`Error::Shape`] if the buffers do not match, [`Error::NonFinite`] for NaN/inf entries.
-    pub fn new(what: &'static str, weight: &[f64], weight_shape: &[usize], bias: &[f64]) -> Result<Self> {
+    pub fn new(
+        what: &'static str,
+        weight: &[f64],
+        weight_shape: &[usize],
+        bias: &[f64],
+    ) -> Result<Self> {
         check_shape(what, weight_shape, &[None, None], &["n_out", "n_in"])?;
         let (n_out, n_in) = (weight_shape[0], weight_shape[1]);
         if weight.len() != n_out * n_in || n_out == 0 || n_in == 0 {
-            return Err(Error::value(what, format!("weight of shape {weight_shape:?} with {} values", weight.len())));
+            return Err(Error::value(
+                what,
+                format!(
+                    "weight of shape {weight_shape:?} with {} values",
+                    weight.len()
+                ),
+            ));
         }
         check_shape(what, &[bias.len()], &[Some(n_out)], &["n_out (bias)"])?;
         crate::error::check_finite(what, weight, weight_shape)?;
@@ -139,7 +150,13 @@ impl Dense {
                 weight_t[i * n_out + o] = weight[o * n_in + i];
             }
         }
-        Ok(Self { weight: weight.to_vec(), weight_t, bias: bias.to_vec(), n_in, n_out })
+        Ok(Self {
+            weight: weight.to_vec(),
+            weight_t,
+            bias: bias.to_vec(),
+            n_in,
+            n_out,
+        })
     }
 
     /// Input width.
@@ -238,7 +255,12 @@ impl Mlp {
             if pair[0].n_out != pair[1].n_in {
                 return Err(Error::value(
                     what,
-                    format!("layer {i} has {} outputs but layer {} has {} inputs", pair[0].n_out, i + 1, pair[1].n_in),
+                    format!(
+                        "layer {i} has {} outputs but layer {} has {} inputs",
+                        pair[0].n_out,
+                        i + 1,
+                        pair[1].n_in
+                    ),
                 ));
             }
         }
@@ -256,7 +278,11 @@ impl Mlp {
     }
 
     fn max_width(&self) -> usize {
-        self.layers.iter().map(|l| l.n_out.max(l.n_in)).max().unwrap_or(0)
+        self.layers
+            .iter()
+            .map(|l| l.n_out.max(l.n_in))
+            .max()
+            .unwrap_or(0)
     }
 
     /// Forward pass from `ws.a[..n_in]`; the result is left in `ws.a[..n_out]`.
@@ -264,7 +290,11 @@ impl Mlp {
     fn forward<const L: usize, const FMA: bool>(&self, ws: &mut Workspace<L>) {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
-            let act = if i < last { self.activation } else { Activation::Identity };
+            let act = if i < last {
+                self.activation
+            } else {
+                Activation::Identity
+            };
             dense::<L, FMA>(layer, act, &ws.a, &mut ws.b);
             std::mem::swap(&mut ws.a, &mut ws.b);
         }
@@ -339,20 +369,30 @@ impl KoopmanModel {
         let m = b_shape[1];
         crate::integrate::check_len("K", k, k_shape)?;
         crate::integrate::check_len("B", b, b_shape)?;
-        for (what, v) in [("x_eq", x_eq), ("norm_mean", norm_mean), ("norm_std", norm_std)] {
+        for (what, v) in [
+            ("x_eq", x_eq),
+            ("norm_mean", norm_mean),
+            ("norm_std", norm_std),
+        ] {
             crate::error::check_finite(what, v, &[n])?;
         }
         if let Some(s) = norm_std.iter().find(|s| **s <= 0.0) {
             return Err(Error::value("norm_std", format!("must be > 0, got {s}")));
         }
         if m == 0 || p == 0 {
-            return Err(Error::value("B", format!("needs n_lifted >= 1 and n_inputs >= 1, got shape {b_shape:?}")));
+            return Err(Error::value(
+                "B",
+                format!("needs n_lifted >= 1 and n_inputs >= 1, got shape {b_shape:?}"),
+            ));
         }
         let expect = |what: &'static str, got: usize, want: usize| {
             if got == want {
                 Ok(())
             } else {
-                Err(Error::value(what, format!("has width {got}, expected {want}")))
+                Err(Error::value(
+                    what,
+                    format!("has width {got}, expected {want}"),
+                ))
             }
         };
         match &lifting {
@@ -364,7 +404,11 @@ impl KoopmanModel {
                 for net in psi {
                     expect("encoder input", net.n_in(), n)?;
                 }
-                expect("encoder output (n_lifted - n_states)", psi.iter().map(Mlp::n_out).sum::<usize>() + n, p)?;
+                expect(
+                    "encoder output (n_lifted - n_states)",
+                    psi.iter().map(Mlp::n_out).sum::<usize>() + n,
+                    p,
+                )?;
             }
             Lifting::Autoencoder { encoder, decoder } => {
                 expect("encoder input", encoder.n_in(), n)?;
@@ -385,7 +429,9 @@ impl KoopmanModel {
         let width = match &lifting {
             Lifting::Linear => 0,
             Lifting::Rldk { psi } => psi.iter().map(Mlp::max_width).max().unwrap_or(0),
-            Lifting::Autoencoder { encoder, decoder } => encoder.max_width().max(decoder.max_width()),
+            Lifting::Autoencoder { encoder, decoder } => {
+                encoder.max_width().max(decoder.max_width())
+            }
         }
         .max(p + m)
         .max(n);
@@ -431,7 +477,12 @@ impl KoopmanModel {
 
     /// The raw encoder output at x (no equilibrium shift), into `out[..]`.
     #[inline(always)]
-    fn encode<const L: usize, const FMA: bool>(&self, x: &[[f64; L]], out: &mut [[f64; L]], ws: &mut Workspace<L>) {
+    fn encode<const L: usize, const FMA: bool>(
+        &self,
+        x: &[[f64; L]],
+        out: &mut [[f64; L]],
+        ws: &mut Workspace<L>,
+    ) {
         let nets = match &self.lifting {
             Lifting::Linear => return,
             Lifting::Rldk { psi } => psi.as_slice(),
@@ -453,7 +504,12 @@ impl KoopmanModel {
 
     /// z[..p] = Φ(x).
     #[inline(always)]
-    pub(crate) fn lift<const L: usize, const FMA: bool>(&self, x: &[[f64; L]], z: &mut [[f64; L]], ws: &mut Workspace<L>) {
+    pub(crate) fn lift<const L: usize, const FMA: bool>(
+        &self,
+        x: &[[f64; L]],
+        z: &mut [[f64; L]],
+        ws: &mut Workspace<L>,
+    ) {
         let n = self.n_states;
         match &self.lifting {
             Lifting::Linear => z[..n].copy_from_slice(&x[..n]),
@@ -483,7 +539,12 @@ impl KoopmanModel {
 
     /// x[..n] = the state read from z[..p].
     #[inline(always)]
-    pub(crate) fn project<const L: usize, const FMA: bool>(&self, z: &[[f64; L]], x: &mut [[f64; L]], ws: &mut Workspace<L>) {
+    pub(crate) fn project<const L: usize, const FMA: bool>(
+        &self,
+        z: &[[f64; L]],
+        x: &mut [[f64; L]],
+        ws: &mut Workspace<L>,
+    ) {
         let n = self.n_states;
         match &self.lifting {
             Lifting::Linear | Lifting::Rldk { .. } => {
@@ -507,7 +568,11 @@ impl KoopmanModel {
 
     /// z_next[..p] = K zu[..p] + B zu[p..p + m].
     #[inline(always)]
-    pub(crate) fn advance<const L: usize, const FMA: bool>(&self, zu: &[[f64; L]], z_next: &mut [[f64; L]]) {
+    pub(crate) fn advance<const L: usize, const FMA: bool>(
+        &self,
+        zu: &[[f64; L]],
+        z_next: &mut [[f64; L]],
+    ) {
         dense::<L, FMA>(&self.step, Activation::Identity, zu, z_next);
     }
 
@@ -533,17 +598,21 @@ pub(crate) struct Workspace<const L: usize> {
 
 impl<const L: usize> Workspace<L> {
     pub(crate) fn new(model: &KoopmanModel) -> Self {
-        Self { a: vec![[0.0; L]; model.width], b: vec![[0.0; L]; model.width] }
+        Self {
+            a: vec![[0.0; L]; model.width],
+            b: vec![[0.0; L]; model.width],
+        }
     }
 }
-
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn layer(n_out: usize, n_in: usize, scale: f64) -> Dense {
-        let w: Vec<f64> = (0..n_out * n_in).map(|i| scale * ((i as f64 * 0.37).sin())).collect();
+        let w: Vec<f64> = (0..n_out * n_in)
+            .map(|i| scale * ((i as f64 * 0.37).sin()))
+            .collect();
         let b: Vec<f64> = (0..n_out).map(|i| 0.1 * (i as f64).cos()).collect();
         Dense::new("layer", &w, &[n_out, n_in], &b).unwrap()
     }
@@ -567,11 +636,23 @@ mod tests {
 
     #[test]
     fn one_lane_and_many_lanes_agree_bit_for_bit() {
-        for act in [Activation::Tanh, Activation::Selu, Activation::Relu, Activation::Elu, Activation::Identity] {
+        for act in [
+            Activation::Tanh,
+            Activation::Selu,
+            Activation::Relu,
+            Activation::Elu,
+            Activation::Identity,
+        ] {
             let layers = vec![layer(7, 2, 0.9), layer(5, 7, 0.7), layer(3, 5, 0.5)];
             let mlp = Mlp::new("mlp", layers.clone(), act).unwrap();
-            let mut ws1 = Workspace::<1> { a: vec![[0.0; 1]; 8], b: vec![[0.0; 1]; 8] };
-            let mut ws8 = Workspace::<8> { a: vec![[0.0; 8]; 8], b: vec![[0.0; 8]; 8] };
+            let mut ws1 = Workspace::<1> {
+                a: vec![[0.0; 1]; 8],
+                b: vec![[0.0; 1]; 8],
+            };
+            let mut ws8 = Workspace::<8> {
+                a: vec![[0.0; 8]; 8],
+                b: vec![[0.0; 8]; 8],
+            };
             for l in 0..8 {
                 ws8.a[0][l] = l as f64 * 0.3 - 1.0;
                 ws8.a[1][l] = 0.5 - l as f64 * 0.2;
@@ -585,7 +666,12 @@ mod tests {
                 let want = mlp_reference(&layers, act, &x);
                 for o in 0..3 {
                     assert_eq!(ws1.a[o][0].to_bits(), ws8.a[o][l].to_bits(), "{act:?}");
-                    assert!((ws1.a[o][0] - want[o]).abs() < 1e-14, "{act:?}: {} vs {}", ws1.a[o][0], want[o]);
+                    assert!(
+                        (ws1.a[o][0] - want[o]).abs() < 1e-14,
+                        "{act:?}: {} vs {}",
+                        ws1.a[o][0],
+                        want[o]
+                    );
                 }
             }
         }
@@ -595,7 +681,10 @@ mod tests {
     /// members' stacked (first layer) and block-diagonal (later layers).
     #[test]
     fn members_lift_as_their_block_diagonal_network() {
-        let (a, b) = ([layer(5, 2, 0.9), layer(3, 5, 0.6)], [layer(5, 2, -0.4), layer(3, 5, 1.1)]);
+        let (a, b) = (
+            [layer(5, 2, 0.9), layer(3, 5, 0.6)],
+            [layer(5, 2, -0.4), layer(3, 5, 1.1)],
+        );
         let mut w0 = a[0].weight.clone();
         w0.extend_from_slice(&b[0].weight);
         let mut w1 = vec![0.0; 6 * 10];
@@ -608,37 +697,103 @@ mod tests {
         let bias = |l0: &Dense, l1: &Dense| [l0.bias.clone(), l1.bias.clone()].concat();
         let dense = Mlp::new(
             "encoder",
-            vec![Dense::new("l0", &w0, &[10, 2], &bias(&a[0], &b[0])).unwrap(), Dense::new("l1", &w1, &[6, 10], &bias(&a[1], &b[1])).unwrap()],
+            vec![
+                Dense::new("l0", &w0, &[10, 2], &bias(&a[0], &b[0])).unwrap(),
+                Dense::new("l1", &w1, &[6, 10], &bias(&a[1], &b[1])).unwrap(),
+            ],
             Activation::Tanh,
         )
         .unwrap();
-        let members = vec![Mlp::new("a", a.to_vec(), Activation::Tanh).unwrap(), Mlp::new("b", b.to_vec(), Activation::Tanh).unwrap()];
+        let members = vec![
+            Mlp::new("a", a.to_vec(), Activation::Tanh).unwrap(),
+            Mlp::new("b", b.to_vec(), Activation::Tanh).unwrap(),
+        ];
         let p = 8;
         let k: Vec<f64> = (0..p * p).map(|i| (i as f64 * 0.1).sin()).collect();
-        let build = |psi| KoopmanModel::new(Lifting::Rldk { psi }, &k, &[p, p], &[0.5; 8], &[p, 1], &[0.1, 0.2], &[0.3, -0.1], &[1.5, 0.7]).unwrap();
+        let build = |psi| {
+            KoopmanModel::new(
+                Lifting::Rldk { psi },
+                &k,
+                &[p, p],
+                &[0.5; 8],
+                &[p, 1],
+                &[0.1, 0.2],
+                &[0.3, -0.1],
+                &[1.5, 0.7],
+            )
+            .unwrap()
+        };
         let (stacked, blocks) = (build(vec![dense]), build(members));
         for x in [[0.4, -1.2], [2.0, 0.3], [-0.7, 0.0]] {
             let (want, got) = (stacked.lift_one(&x).unwrap(), blocks.lift_one(&x).unwrap());
             for (w, g) in want.iter().zip(&got) {
-                assert!((w - g).abs() <= 1e-15 * w.abs().max(1.0), "{want:?} vs {got:?}");
+                assert!(
+                    (w - g).abs() <= 1e-15 * w.abs().max(1.0),
+                    "{want:?} vs {got:?}"
+                );
             }
         }
-        let err = KoopmanModel::new(Lifting::Rldk { psi: vec![] }, &k, &[p, p], &[0.5; 8], &[p, 1], &[0.0; 2], &[0.0; 2], &[1.0; 2]).unwrap_err();
+        let err = KoopmanModel::new(
+            Lifting::Rldk { psi: vec![] },
+            &k,
+            &[p, p],
+            &[0.5; 8],
+            &[p, 1],
+            &[0.0; 2],
+            &[0.0; 2],
+            &[1.0; 2],
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("member"), "{err}");
     }
 
     #[test]
     fn equilibrium_lifts_to_zero_and_sizes_are_checked() {
-        let psi = Mlp::new("encoder", vec![layer(6, 2, 1.0), layer(3, 6, 1.0)], Activation::Tanh).unwrap();
+        let psi = Mlp::new(
+            "encoder",
+            vec![layer(6, 2, 1.0), layer(3, 6, 1.0)],
+            Activation::Tanh,
+        )
+        .unwrap();
         let k = vec![0.0; 25];
         let b = vec![1.0; 5];
         let x_eq = [0.3, -0.2];
-        let model = KoopmanModel::new(Lifting::Rldk { psi: vec![psi.clone()] }, &k, &[5, 5], &b, &[5, 1], &x_eq, &[0.0, 0.0], &[1.0, 2.0]).unwrap();
+        let model = KoopmanModel::new(
+            Lifting::Rldk {
+                psi: vec![psi.clone()],
+            },
+            &k,
+            &[5, 5],
+            &b,
+            &[5, 1],
+            &x_eq,
+            &[0.0, 0.0],
+            &[1.0, 2.0],
+        )
+        .unwrap();
         assert!(model.lift_one(&x_eq).unwrap().iter().all(|v| *v == 0.0));
-        let err = KoopmanModel::new(Lifting::Rldk { psi: vec![psi] }, &k[..16], &[4, 4], &b[..4], &[4, 1], &x_eq, &[0.0; 2], &[1.0; 2]).unwrap_err();
+        let err = KoopmanModel::new(
+            Lifting::Rldk { psi: vec![psi] },
+            &k[..16],
+            &[4, 4],
+            &b[..4],
+            &[4, 1],
+            &x_eq,
+            &[0.0; 2],
+            &[1.0; 2],
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("encoder output"), "{err}");
-        assert!(Activation::parse("gelu").unwrap_err().to_string().contains("activation"));
-        let err = Mlp::new("decoder", vec![layer(6, 2, 1.0), layer(3, 5, 1.0)], Activation::Tanh).unwrap_err();
+        assert!(Activation::parse("gelu")
+            .unwrap_err()
+            .to_string()
+            .contains("activation"));
+        let err = Mlp::new(
+            "decoder",
+            vec![layer(6, 2, 1.0), layer(3, 5, 1.0)],
+            Activation::Tanh,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("decoder"), "{err}");
     }
 }

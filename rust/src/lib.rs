@@ -34,5 +34,7 @@ mod python;
 pub use error::{Error, Result};
 pub use integrate::{rk4_step, simulate, SimulateOptions, Trajectories};
 pub use koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
-pub use rollout::{closed_loop_model, closed_loop_plant, rollout, Feedback, PlantOptions, Rollout, RolloutOptions};
+pub use rollout::{
+    closed_loop_model, closed_loop_plant, rollout, Feedback, PlantOptions, Rollout, RolloutOptions,
+};
 pub use systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};

@@ -39,7 +39,10 @@ fn register_fork_hook() {
 pub fn run<T: Send>(threads: Option<usize>, work: impl FnOnce() -> T + Send) -> Result<T> {
     register_fork_hook();
     if threads == Some(0) {
-        return Err(Error::value("threads", "must be >= 1 (or None for all cores)"));
+        return Err(Error::value(
+            "threads",
+            "must be >= 1 (or None for all cores)",
+        ));
     }
     if threads.is_none() && !FORKED.load(Ordering::SeqCst) {
         return Ok(work());
@@ -48,7 +51,10 @@ pub fn run<T: Send>(threads: Option<usize>, work: impl FnOnce() -> T + Send) -> 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(n)
         .build()
-        .map_err(|e| Error::ThreadPool { threads: n, reason: e.to_string() })?;
+        .map_err(|e| Error::ThreadPool {
+            threads: n,
+            reason: e.to_string(),
+        })?;
     Ok(pool.install(work))
 }
 

@@ -47,10 +47,20 @@ impl Feedback {
         u_max: Option<&[f64]>,
     ) -> Result<Self> {
         let (m, p) = (model.n_inputs(), model.n_lifted());
-        check_shape("gain", gain_shape, &[Some(m), Some(p)], &["n_inputs", "n_lifted"])?;
+        check_shape(
+            "gain",
+            gain_shape,
+            &[Some(m), Some(p)],
+            &["n_inputs", "n_lifted"],
+        )?;
         check_len("gain", gain, gain_shape)?;
         check_finite("gain", gain, gain_shape)?;
-        check_shape("x_ref", &[x_ref.len()], &[Some(model.n_states())], &["n_states"])?;
+        check_shape(
+            "x_ref",
+            &[x_ref.len()],
+            &[Some(model.n_states())],
+            &["n_states"],
+        )?;
         check_finite("x_ref", x_ref, &[x_ref.len()])?;
         check_shape("u_ref", &[u_ref.len()], &[Some(m)], &["n_inputs"])?;
         check_finite("u_ref", u_ref, &[m])?;
@@ -69,7 +79,13 @@ impl Feedback {
         let u_min = bound("u_min", u_min, f64::NEG_INFINITY)?;
         let u_max = bound("u_max", u_max, f64::INFINITY)?;
         if let Some(j) = (0..m).find(|j| u_min[*j] > u_max[*j]) {
-            return Err(Error::value("u_min", format!("u_min[{j}] = {} exceeds u_max[{j}] = {}", u_min[j], u_max[j])));
+            return Err(Error::value(
+                "u_min",
+                format!(
+                    "u_min[{j}] = {} exceeds u_max[{j}] = {}",
+                    u_min[j], u_max[j]
+                ),
+            ));
         }
         let z_ref = model.lift_one(x_ref)?;
         let neg_gain: Vec<f64> = gain.iter().map(|g| -g).collect();
@@ -77,9 +93,16 @@ impl Feedback {
             .map(|j| u_ref[j] + (0..p).map(|i| gain[j * p + i] * z_ref[i]).sum::<f64>())
             .collect();
         if !bias.iter().all(|b| b.is_finite()) {
-            return Err(Error::value("x_ref", "Φ(x_ref) is not finite for this model"));
+            return Err(Error::value(
+                "x_ref",
+                "Φ(x_ref) is not finite for this model",
+            ));
         }
-        Ok(Self { law: Dense::new("gain", &neg_gain, gain_shape, &bias)?, u_min, u_max })
+        Ok(Self {
+            law: Dense::new("gain", &neg_gain, gain_shape, &bias)?,
+            u_min,
+            u_max,
+        })
     }
 
     /// u[..m] from z[..p].
@@ -90,7 +113,13 @@ impl Feedback {
             let (lo, hi) = (self.u_min[j], self.u_max[j]);
             for v in uj.iter_mut() {
                 // NaN passes through: both comparisons are false.
-                *v = if *v < lo { lo } else if *v > hi { hi } else { *v };
+                *v = if *v < lo {
+                    lo
+                } else if *v > hi {
+                    hi
+                } else {
+                    *v
+                };
             }
         }
     }
@@ -104,7 +133,13 @@ impl Feedback {
     /// # Errors
     /// [`Error::Shape`] / [`Error::NonFinite`] naming `x`, [`Error::Value`] if `self` was built for
     /// another model or for `threads == Some(0)`.
-    pub fn inputs(&self, model: &KoopmanModel, x: &[f64], x_shape: &[usize], threads: Option<usize>) -> Result<Vec<f64>> {
+    pub fn inputs(
+        &self,
+        model: &KoopmanModel,
+        x: &[f64],
+        x_shape: &[usize],
+        threads: Option<usize>,
+    ) -> Result<Vec<f64>> {
         use rayon::prelude::*;
 
         let batch = check_states("x", model, x, x_shape)?;
@@ -112,19 +147,21 @@ impl Feedback {
         let (n, m) = (model.n_states(), model.n_inputs());
         let mut u = vec![0.0; batch * m];
         parallel::run(threads, || {
-            u.par_chunks_mut(m * 64).zip(x.par_chunks(n * 64)).for_each(|(u_chunk, x_chunk)| {
-                let mut ws = Workspace::<1>::new(model);
-                let mut z = vec![[0.0; 1]; model.buffer_width()];
-                let mut uu = vec![[0.0; 1]; model.buffer_width()];
-                for (u_row, x_row) in u_chunk.chunks_mut(m).zip(x_chunk.chunks(n)) {
-                    let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
-                    model.lift::<1, false>(&xl, &mut z, &mut ws);
-                    self.apply::<1, false>(&z, &mut uu);
-                    for (o, v) in u_row.iter_mut().zip(&uu) {
-                        *o = v[0];
+            u.par_chunks_mut(m * 64)
+                .zip(x.par_chunks(n * 64))
+                .for_each(|(u_chunk, x_chunk)| {
+                    let mut ws = Workspace::<1>::new(model);
+                    let mut z = vec![[0.0; 1]; model.buffer_width()];
+                    let mut uu = vec![[0.0; 1]; model.buffer_width()];
+                    for (u_row, x_row) in u_chunk.chunks_mut(m).zip(x_chunk.chunks(n)) {
+                        let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
+                        model.lift::<1, false>(&xl, &mut z, &mut ws);
+                        self.apply::<1, false>(&z, &mut uu);
+                        for (o, v) in u_row.iter_mut().zip(&uu) {
+                            *o = v[0];
+                        }
                     }
-                }
-            })
+                })
         })?;
         Ok(u)
     }
@@ -199,7 +236,13 @@ impl Layout {
     /// Records state `k` of lane `l` unless the lane has diverged; marks it diverged (its rows stay
     /// NaN) when the state is non-finite. Returns whether the lane is still live.
     #[inline(always)]
-    fn record_state<const L: usize>(&self, out: &mut BlockOut, l: usize, k: usize, x: &[[f64; L]]) -> bool {
+    fn record_state<const L: usize>(
+        &self,
+        out: &mut BlockOut,
+        l: usize,
+        k: usize,
+        x: &[[f64; L]],
+    ) -> bool {
         if out.diverged[l].is_some() {
             return false;
         }
@@ -215,7 +258,13 @@ impl Layout {
     }
 
     #[inline(always)]
-    fn record_lifted<const L: usize>(&self, out: &mut BlockOut, lanes: usize, k: usize, z: &[[f64; L]]) {
+    fn record_lifted<const L: usize>(
+        &self,
+        out: &mut BlockOut,
+        lanes: usize,
+        k: usize,
+        z: &[[f64; L]],
+    ) {
         if out.lifted.is_empty() {
             return;
         }
@@ -228,7 +277,13 @@ impl Layout {
     }
 
     #[inline(always)]
-    fn record_inputs<const L: usize>(&self, out: &mut BlockOut, lanes: usize, k: usize, u: &[[f64; L]]) {
+    fn record_inputs<const L: usize>(
+        &self,
+        out: &mut BlockOut,
+        lanes: usize,
+        k: usize,
+        u: &[[f64; L]],
+    ) {
         if out.inputs.is_empty() {
             return;
         }
@@ -338,8 +393,12 @@ impl<S: System> BlockKernel for PlantJob<'_, S> {
         let mut x = vec![[0.0; L]; width];
         let mut measured = vec![[0.0; L]; width];
         let mut zu = vec![[0.0; L]; width];
-        let mut process_rng: Vec<_> = (0..lanes).map(|l| stream_rng(self.seed, first + l, Stream::ProcessNoise)).collect();
-        let mut measure_rng: Vec<_> = (0..lanes).map(|l| stream_rng(self.seed, first + l, Stream::MeasurementNoise)).collect();
+        let mut process_rng: Vec<_> = (0..lanes)
+            .map(|l| stream_rng(self.seed, first + l, Stream::ProcessNoise))
+            .collect();
+        let mut measure_rng: Vec<_> = (0..lanes)
+            .map(|l| stream_rng(self.seed, first + l, Stream::MeasurementNoise))
+            .collect();
         let (mut xs, mut us, mut next) = ([0.0; 16], [0.0; 16], [0.0; 16]);
         self.layout.load_x0(self.x0, first, lanes, &mut x);
         let mut live = 0;
@@ -392,11 +451,14 @@ impl<S: System> BlockKernel for PlantJob<'_, S> {
 fn run_block<J: BlockKernel, const L: usize>(job: &J, first: usize, out: &mut BlockOut) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports AVX-512F and FMA, checked just above.
             return unsafe { run_block_avx512::<J, L>(job, first, out) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports AVX2 and FMA, checked just above.
             return unsafe { run_block_avx2::<J, L>(job, first, out) };
         }
@@ -438,10 +500,16 @@ fn run_batch<J: BlockKernel>(
 ) -> Result<Rollout> {
     let Layout { n, m, p, n_steps } = layout;
     let steps = n_steps as u128;
-    let per_traj = (steps + 1) * n as u128 + if lifted { (steps + 1) * p as u128 } else { 0 } + if inputs { steps * m as u128 } else { 0 };
+    let per_traj = (steps + 1) * n as u128
+        + if lifted { (steps + 1) * p as u128 } else { 0 }
+        + if inputs { steps * m as u128 } else { 0 };
     check_memory(batch as u128 * per_traj)?;
     let alloc = |wanted: bool, dims: &[usize]| -> Result<Vec<f64>> {
-        Ok(if wanted { vec![f64::NAN; output_len(dims)?] } else { vec![] })
+        Ok(if wanted {
+            vec![f64::NAN; output_len(dims)?]
+        } else {
+            vec![]
+        })
     };
     let mut states = alloc(true, &[batch, n_steps + 1, n])?;
     let mut lifted_out = alloc(lifted, &[batch, n_steps + 1, p])?;
@@ -455,7 +523,12 @@ fn run_batch<J: BlockKernel>(
         .zip(chunks(&mut lifted_out, per((n_steps + 1) * p), n_blocks))
         .zip(chunks(&mut inputs_out, per(n_steps * m), n_blocks))
         .zip(diverged_step.chunks_mut(lanes))
-        .map(|(((states, lifted), inputs), diverged)| BlockOut { states, lifted, inputs, diverged })
+        .map(|(((states, lifted), inputs), diverged)| BlockOut {
+            states,
+            lifted,
+            inputs,
+            diverged,
+        })
         .collect();
     parallel::run(threads, || {
         blocks.into_par_iter().enumerate().for_each(|(b, mut out)| {
@@ -466,12 +539,29 @@ fn run_batch<J: BlockKernel>(
             }
         })
     })?;
-    Ok(Rollout { states, lifted: lifted_out, inputs: inputs_out, diverged_step, batch, n_steps })
+    Ok(Rollout {
+        states,
+        lifted: lifted_out,
+        inputs: inputs_out,
+        diverged_step,
+        batch,
+        n_steps,
+    })
 }
 
 /// Checks a batch of states `(batch, n_states)` named `what`; returns the batch size.
-fn check_states(what: &'static str, model: &KoopmanModel, x: &[f64], x_shape: &[usize]) -> Result<usize> {
-    check_shape(what, x_shape, &[None, Some(model.n_states())], &["batch", "n_states"])?;
+fn check_states(
+    what: &'static str,
+    model: &KoopmanModel,
+    x: &[f64],
+    x_shape: &[usize],
+) -> Result<usize> {
+    check_shape(
+        what,
+        x_shape,
+        &[None, Some(model.n_states())],
+        &["batch", "n_states"],
+    )?;
     check_len(what, x, x_shape)?;
     check_finite(what, x, x_shape)?;
     Ok(x_shape[0])
@@ -495,8 +585,19 @@ pub fn rollout(
     check_len("u", u, u_shape)?;
     check_finite("x0", x0, x0_shape)?;
     check_finite("u", u, u_shape)?;
-    let layout = Layout { n: model.n_states(), m: model.n_inputs(), p: model.n_lifted(), n_steps };
-    let job = ModelJob { model, inputs: InputSource::OpenLoop(u), x0, layout, correct: opts.correct };
+    let layout = Layout {
+        n: model.n_states(),
+        m: model.n_inputs(),
+        p: model.n_lifted(),
+        n_steps,
+    };
+    let job = ModelJob {
+        model,
+        inputs: InputSource::OpenLoop(u),
+        x0,
+        layout,
+        correct: opts.correct,
+    };
     run_batch(&job, batch, layout, opts.return_lifted, false, opts.threads)
 }
 
@@ -514,8 +615,19 @@ pub fn closed_loop_model(
 ) -> Result<Rollout> {
     let batch = check_states("x0", model, x0, x0_shape)?;
     check_feedback(model, feedback)?;
-    let layout = Layout { n: model.n_states(), m: model.n_inputs(), p: model.n_lifted(), n_steps };
-    let job = ModelJob { model, inputs: InputSource::Feedback(feedback), x0, layout, correct: opts.correct };
+    let layout = Layout {
+        n: model.n_states(),
+        m: model.n_inputs(),
+        p: model.n_lifted(),
+        n_steps,
+    };
+    let job = ModelJob {
+        model,
+        inputs: InputSource::Feedback(feedback),
+        x0,
+        layout,
+        correct: opts.correct,
+    };
     run_batch(&job, batch, layout, opts.return_lifted, true, opts.threads)
 }
 
@@ -523,7 +635,13 @@ fn check_feedback(model: &KoopmanModel, feedback: &Feedback) -> Result<()> {
     if feedback.law.n_in() != model.n_lifted() || feedback.law.n_out() != model.n_inputs() {
         return Err(Error::value(
             "feedback",
-            format!("built for {} lifted states and {} inputs, the model has {} and {}", feedback.law.n_in(), feedback.law.n_out(), model.n_lifted(), model.n_inputs()),
+            format!(
+                "built for {} lifted states and {} inputs, the model has {} and {}",
+                feedback.law.n_in(),
+                feedback.law.n_out(),
+                model.n_lifted(),
+                model.n_inputs()
+            ),
         ));
     }
     Ok(())
@@ -547,22 +665,50 @@ pub fn closed_loop_plant<S: System>(
     if sys.n_states() != model.n_states() || sys.n_inputs() != model.n_inputs() {
         return Err(Error::value(
             "system",
-            format!("{} has {} states and {} inputs, the model {} and {}", sys.name(), sys.n_states(), sys.n_inputs(), model.n_states(), model.n_inputs()),
+            format!(
+                "{} has {} states and {} inputs, the model {} and {}",
+                sys.name(),
+                sys.n_states(),
+                sys.n_inputs(),
+                model.n_states(),
+                model.n_inputs()
+            ),
         ));
     }
     if sys.n_states() > 16 || sys.n_inputs() > 16 {
-        return Err(Error::value("system", "the closed loop supports up to 16 states and 16 inputs"));
+        return Err(Error::value(
+            "system",
+            "the closed loop supports up to 16 states and 16 inputs",
+        ));
     }
     let batch = check_states("x0", model, x0, x0_shape)?;
     check_feedback(model, feedback)?;
     if !(opts.dt.is_finite() && opts.dt > 0.0) {
-        return Err(Error::value("dt", format!("must be finite and > 0, got {}", opts.dt)));
+        return Err(Error::value(
+            "dt",
+            format!("must be finite and > 0, got {}", opts.dt),
+        ));
     }
     let n = model.n_states();
     let process_std = noise_std("process_noise_var", &opts.process_noise_var, n)?;
     let measurement_std = noise_std("measurement_noise_var", &opts.measurement_noise_var, n)?;
-    let layout = Layout { n, m: model.n_inputs(), p: model.n_lifted(), n_steps };
-    let job = PlantJob { model, feedback, sys, x0, layout, dt: opts.dt, process_std, measurement_std, seed: opts.seed };
+    let layout = Layout {
+        n,
+        m: model.n_inputs(),
+        p: model.n_lifted(),
+        n_steps,
+    };
+    let job = PlantJob {
+        model,
+        feedback,
+        sys,
+        x0,
+        layout,
+        dt: opts.dt,
+        process_std,
+        measurement_std,
+        seed: opts.seed,
+    };
     run_batch(&job, batch, layout, false, true, opts.threads)
 }
 
@@ -596,21 +742,47 @@ pub struct Scores {
 ///
 /// # Errors
 /// [`Error::Value`] / [`Error::Shape`] naming the scoring field whose size or value is wrong.
-pub fn score(result: &Rollout, n: usize, m: usize, scoring: &Scoring, threads: Option<usize>) -> Result<Scores> {
-    check_shape("state_weight", &[scoring.state_weight.len()], &[Some(n * n)], &["n_states * n_states"])?;
-    check_shape("input_weight", &[scoring.input_weight.len()], &[Some(m * m)], &["n_inputs * n_inputs"])?;
+pub fn score(
+    result: &Rollout,
+    n: usize,
+    m: usize,
+    scoring: &Scoring,
+    threads: Option<usize>,
+) -> Result<Scores> {
+    check_shape(
+        "state_weight",
+        &[scoring.state_weight.len()],
+        &[Some(n * n)],
+        &["n_states * n_states"],
+    )?;
+    check_shape(
+        "input_weight",
+        &[scoring.input_weight.len()],
+        &[Some(m * m)],
+        &["n_inputs * n_inputs"],
+    )?;
     check_shape("x_ref", &[scoring.x_ref.len()], &[Some(n)], &["n_states"])?;
     check_shape("u_ref", &[scoring.u_ref.len()], &[Some(m)], &["n_inputs"])?;
     if !(scoring.settle_tol > 0.0) {
-        return Err(Error::value("settle_tol", format!("must be > 0, got {}", scoring.settle_tol)));
+        return Err(Error::value(
+            "settle_tol",
+            format!("must be > 0, got {}", scoring.settle_tol),
+        ));
     }
     let steps = result.n_steps;
-    if result.inputs.len() != result.batch * steps * m || result.states.len() != result.batch * (steps + 1) * n {
-        return Err(Error::value("result", "is not a closed-loop result of this size"));
+    if result.inputs.len() != result.batch * steps * m
+        || result.states.len() != result.batch * (steps + 1) * n
+    {
+        return Err(Error::value(
+            "result",
+            "is not a closed-loop result of this size",
+        ));
     }
     let quadratic = |w: &[f64], e: &[f64]| -> f64 {
         let k = e.len();
-        (0..k).map(|i| e[i] * (0..k).map(|j| w[i * k + j] * e[j]).sum::<f64>()).sum()
+        (0..k)
+            .map(|i| e[i] * (0..k).map(|j| w[i * k + j] * e[j]).sum::<f64>())
+            .sum()
     };
     let one = |b: usize| -> (f64, Option<usize>) {
         if result.diverged_step[b].is_some() {
@@ -632,12 +804,15 @@ pub fn score(result: &Rollout, n: usize, m: usize, scoring: &Scoring, threads: O
                 for j in 0..m {
                     eu[j] = us[k * m + j] - scoring.u_ref[j];
                 }
-                cost += quadratic(&scoring.state_weight, &ex) + quadratic(&scoring.input_weight, &eu);
+                cost +=
+                    quadratic(&scoring.state_weight, &ex) + quadratic(&scoring.input_weight, &eu);
             }
         }
         (cost, settled)
     };
-    let scored: Vec<(f64, Option<usize>)> = parallel::run(threads, || (0..result.batch).into_par_iter().map(one).collect())?;
+    let scored: Vec<(f64, Option<usize>)> = parallel::run(threads, || {
+        (0..result.batch).into_par_iter().map(one).collect()
+    })?;
     let (cost, settled_step) = scored.into_iter().unzip();
     Ok(Scores { cost, settled_step })
 }
@@ -650,7 +825,17 @@ mod tests {
     use crate::systems::Pendulum;
 
     fn linear(k: &[f64], b: &[f64]) -> KoopmanModel {
-        KoopmanModel::new(Lifting::Linear, k, &[2, 2], b, &[2, 1], &[0.0; 2], &[0.0; 2], &[1.0; 2]).unwrap()
+        KoopmanModel::new(
+            Lifting::Linear,
+            k,
+            &[2, 2],
+            b,
+            &[2, 1],
+            &[0.0; 2],
+            &[0.0; 2],
+            &[1.0; 2],
+        )
+        .unwrap()
     }
 
     fn rldk() -> KoopmanModel {
@@ -658,19 +843,42 @@ mod tests {
         let w2: Vec<f64> = (0..24).map(|i| ((i as f64) * 0.3).cos() * 0.3).collect();
         let psi = Mlp::new(
             "encoder",
-            vec![Dense::new("l0", &w1, &[8, 2], &[0.1; 8]).unwrap(), Dense::new("l1", &w2, &[3, 8], &[0.0; 3]).unwrap()],
+            vec![
+                Dense::new("l0", &w1, &[8, 2], &[0.1; 8]).unwrap(),
+                Dense::new("l1", &w2, &[3, 8], &[0.0; 3]).unwrap(),
+            ],
             Activation::Tanh,
         )
         .unwrap();
         let p = 5;
-        let k: Vec<f64> = (0..p * p).map(|i| if i % (p + 1) == 0 { 0.98 } else { 0.01 * ((i as f64).sin()) }).collect();
+        let k: Vec<f64> = (0..p * p)
+            .map(|i| {
+                if i % (p + 1) == 0 {
+                    0.98
+                } else {
+                    0.01 * ((i as f64).sin())
+                }
+            })
+            .collect();
         let b: Vec<f64> = (0..p).map(|i| 0.01 * (i as f64 + 1.0)).collect();
-        KoopmanModel::new(Lifting::Rldk { psi: vec![psi] }, &k, &[p, p], &b, &[p, 1], &[0.0; 2], &[0.0; 2], &[1.0; 2]).unwrap()
+        KoopmanModel::new(
+            Lifting::Rldk { psi: vec![psi] },
+            &k,
+            &[p, p],
+            &b,
+            &[p, 1],
+            &[0.0; 2],
+            &[0.0; 2],
+            &[1.0; 2],
+        )
+        .unwrap()
     }
 
     fn inputs(batch: usize, steps: usize) -> (Vec<f64>, Vec<f64>) {
         let x0 = (0..batch * 2).map(|i| ((i as f64) * 0.37).sin()).collect();
-        let u = (0..batch * steps).map(|i| ((i as f64) * 0.11).cos()).collect();
+        let u = (0..batch * steps)
+            .map(|i| ((i as f64) * 0.11).cos())
+            .collect();
         (x0, u)
     }
 
@@ -679,12 +887,26 @@ mod tests {
         let model = linear(&[0.9, 0.1, -0.2, 0.95], &[0.0, 0.5]);
         let (x0, u) = inputs(3, 20);
         for correct in [false, true] {
-            let out = rollout(&model, &x0, &[3, 2], &u, &[3, 20, 1], &RolloutOptions { correct, ..Default::default() }).unwrap();
+            let out = rollout(
+                &model,
+                &x0,
+                &[3, 2],
+                &u,
+                &[3, 20, 1],
+                &RolloutOptions {
+                    correct,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
             for t in 0..3 {
                 let mut x = [x0[2 * t], x0[2 * t + 1]];
                 for k in 0..20 {
                     let uk = u[t * 20 + k];
-                    x = [0.9 * x[0] + 0.1 * x[1], -0.2 * x[0] + 0.95 * x[1] + 0.5 * uk];
+                    x = [
+                        0.9 * x[0] + 0.1 * x[1],
+                        -0.2 * x[0] + 0.95 * x[1] + 0.5 * uk,
+                    ];
                     let got = &out.states[(t * 21 + k + 1) * 2..][..2];
                     assert!((got[0] - x[0]).abs() < 1e-14 && (got[1] - x[1]).abs() < 1e-14);
                 }
@@ -697,8 +919,19 @@ mod tests {
         let model = rldk();
         let (x0, u) = inputs(70, 50);
         let run = |batch: usize, threads| {
-            rollout(&model, &x0[..batch * 2], &[batch, 2], &u[..batch * 50], &[batch, 50, 1], &RolloutOptions { correct: true, return_lifted: true, threads })
-                .unwrap()
+            rollout(
+                &model,
+                &x0[..batch * 2],
+                &[batch, 2],
+                &u[..batch * 50],
+                &[batch, 50, 1],
+                &RolloutOptions {
+                    correct: true,
+                    return_lifted: true,
+                    threads,
+                },
+            )
+            .unwrap()
         };
         let (one, two, small) = (run(70, Some(1)), run(70, Some(2)), run(5, None));
         assert_eq!(one, two);
@@ -712,9 +945,21 @@ mod tests {
         let mut x0 = vec![0.0; 80];
         x0[10] = 1.0; // trajectory 5 overflows at step 2
         let u = vec![0.0; 40 * 5];
-        let out = rollout(&model, &x0, &[40, 2], &u, &[40, 5, 1], &RolloutOptions::default()).unwrap();
+        let out = rollout(
+            &model,
+            &x0,
+            &[40, 2],
+            &u,
+            &[40, 5, 1],
+            &RolloutOptions::default(),
+        )
+        .unwrap();
         assert_eq!(out.diverged_step[5], Some(2));
-        assert!(out.diverged_step.iter().enumerate().all(|(i, d)| i == 5 || d.is_none()));
+        assert!(out
+            .diverged_step
+            .iter()
+            .enumerate()
+            .all(|(i, d)| i == 5 || d.is_none()));
         assert!(out.states[5 * 12 + 4..6 * 12].iter().all(|v| v.is_nan()));
         assert!(out.states[..5 * 12].iter().all(|v| v.is_finite()));
     }
@@ -723,12 +968,31 @@ mod tests {
     fn zero_feedback_on_the_plant_is_the_plain_simulation() {
         let model = rldk();
         let sys = Pendulum::default();
-        let feedback = Feedback::new(&model, &[0.0; 5], &[1, 5], &[0.0; 2], &[0.0], None, None).unwrap();
+        let feedback =
+            Feedback::new(&model, &[0.0; 5], &[1, 5], &[0.0; 2], &[0.0], None, None).unwrap();
         let (x0, _) = inputs(40, 0);
-        let opts = PlantOptions { dt: 0.01, process_noise_var: vec![1e-4], measurement_noise_var: vec![], seed: 3, threads: None };
+        let opts = PlantOptions {
+            dt: 0.01,
+            process_noise_var: vec![1e-4],
+            measurement_noise_var: vec![],
+            seed: 3,
+            threads: None,
+        };
         let looped = closed_loop_plant(&model, &feedback, &sys, &x0, &[40, 2], 100, &opts).unwrap();
-        let sim_opts = SimulateOptions { process_noise_var: vec![1e-4], seed: 3, ..SimulateOptions::new(0.01) };
-        let plain = simulate(&sys, &x0, &[40, 2], &vec![0.0; 4000], &[40, 100, 1], &sim_opts).unwrap();
+        let sim_opts = SimulateOptions {
+            process_noise_var: vec![1e-4],
+            seed: 3,
+            ..SimulateOptions::new(0.01)
+        };
+        let plain = simulate(
+            &sys,
+            &x0,
+            &[40, 2],
+            &vec![0.0; 4000],
+            &[40, 100, 1],
+            &sim_opts,
+        )
+        .unwrap();
         assert_eq!(looped.states, plain.states);
         assert!(looped.inputs.iter().all(|u| *u == 0.0));
     }
@@ -743,22 +1007,53 @@ mod tests {
             batch: 1,
             n_steps: 3,
         };
-        let scoring = Scoring { state_weight: vec![1.0, 0.0, 0.0, 1.0], input_weight: vec![1.0], x_ref: vec![0.0; 2], u_ref: vec![0.0], settle_tol: 0.05 };
+        let scoring = Scoring {
+            state_weight: vec![1.0, 0.0, 0.0, 1.0],
+            input_weight: vec![1.0],
+            x_ref: vec![0.0; 2],
+            u_ref: vec![0.0],
+            settle_tol: 0.05,
+        };
         let s = score(&result, 2, 1, &scoring, None).unwrap();
         assert_eq!(s.settled_step, vec![Some(2)]);
         assert!((s.cost[0] - (1.0 + 0.25 + 0.0001 + 4.0 + 1.0)).abs() < 1e-15);
-        let bad = Scoring { settle_tol: 0.0, ..scoring };
-        assert!(score(&result, 2, 1, &bad, None).unwrap_err().to_string().contains("settle_tol"));
+        let bad = Scoring {
+            settle_tol: 0.0,
+            ..scoring
+        };
+        assert!(score(&result, 2, 1, &bad, None)
+            .unwrap_err()
+            .to_string()
+            .contains("settle_tol"));
     }
 
     #[test]
     fn bad_feedback_is_named() {
         let model = rldk();
-        let err = Feedback::new(&model, &[0.0; 4], &[1, 4], &[0.0; 2], &[0.0], None, None).unwrap_err();
+        let err =
+            Feedback::new(&model, &[0.0; 4], &[1, 4], &[0.0; 2], &[0.0], None, None).unwrap_err();
         assert!(err.to_string().starts_with("gain: expected shape"), "{err}");
-        let err = Feedback::new(&model, &[0.0; 5], &[1, 5], &[0.0; 2], &[0.0], Some(&[1.0]), Some(&[-1.0])).unwrap_err();
+        let err = Feedback::new(
+            &model,
+            &[0.0; 5],
+            &[1, 5],
+            &[0.0; 2],
+            &[0.0],
+            Some(&[1.0]),
+            Some(&[-1.0]),
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("exceeds u_max"), "{err}");
-        let err = Feedback::new(&model, &[0.0; 5], &[1, 5], &[f64::NAN, 0.0], &[0.0], None, None).unwrap_err();
+        let err = Feedback::new(
+            &model,
+            &[0.0; 5],
+            &[1, 5],
+            &[f64::NAN, 0.0],
+            &[0.0],
+            None,
+            None,
+        )
+        .unwrap_err();
         assert!(err.to_string().starts_with("x_ref"), "{err}");
     }
 }

@@ -51,7 +51,10 @@ fn positive(what: &str, v: f64) -> Result<f64> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(Error::value(what, format!("must be finite and > 0, got {v}")))
+        Err(Error::value(
+            what,
+            format!("must be finite and > 0, got {v}"),
+        ))
     }
 }
 
@@ -85,14 +88,24 @@ impl Pendulum {
         let g = finite("g", g)?;
         let length = positive("length", length)?;
         let damping = finite("damping", damping)?;
-        Ok(Self { g_over_l: g / length, g, length, damping })
+        Ok(Self {
+            g_over_l: g / length,
+            g,
+            length,
+            damping,
+        })
     }
 }
 
 impl Default for Pendulum {
     fn default() -> Self {
         let (g, l, c) = Self::PAPER;
-        Self { g_over_l: g / l, g, length: l, damping: c }
+        Self {
+            g_over_l: g / l,
+            g,
+            length: l,
+            damping: c,
+        }
     }
 }
 
@@ -107,7 +120,11 @@ impl System for Pendulum {
         1
     }
     fn parameters(&self) -> Vec<(&'static str, f64)> {
-        vec![("g", self.g), ("length", self.length), ("damping", self.damping)]
+        vec![
+            ("g", self.g),
+            ("length", self.length),
+            ("damping", self.damping),
+        ]
     }
     #[inline(always)]
     fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
@@ -135,7 +152,9 @@ impl VanDerPol {
     /// # Errors
     /// `mu` must be finite.
     pub fn new(mu: f64) -> Result<Self> {
-        Ok(Self { mu: finite("mu", mu)? })
+        Ok(Self {
+            mu: finite("mu", mu)?,
+        })
     }
 }
 
@@ -174,7 +193,11 @@ impl Duffing {
     /// # Errors
     /// All parameters must be finite.
     pub fn new(alpha: f64, beta: f64, delta: f64) -> Result<Self> {
-        Ok(Self { alpha: finite("alpha", alpha)?, beta: finite("beta", beta)?, delta: finite("delta", delta)? })
+        Ok(Self {
+            alpha: finite("alpha", alpha)?,
+            beta: finite("beta", beta)?,
+            delta: finite("delta", delta)?,
+        })
     }
 }
 
@@ -189,7 +212,11 @@ impl System for Duffing {
         1
     }
     fn parameters(&self) -> Vec<(&'static str, f64)> {
-        vec![("alpha", self.alpha), ("beta", self.beta), ("delta", self.delta)]
+        vec![
+            ("alpha", self.alpha),
+            ("beta", self.beta),
+            ("delta", self.delta),
+        ]
     }
     #[inline(always)]
     fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {

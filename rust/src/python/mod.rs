@@ -5,7 +5,9 @@
 //! checked by the core, which names the offending argument. Heavy work runs with the thread
 //! detached from the interpreter, so other Python threads keep running.
 
-use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyArithmeticError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -18,27 +20,46 @@ use crate::rollout::{self, Feedback, PlantOptions, Rollout, RolloutOptions, Scor
 use crate::systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};
 use crate::with_system;
 
-create_exception!(_core, InvalidInputError, PyValueError, "An argument has the wrong shape, type or value.");
-create_exception!(_core, DivergenceError, PyArithmeticError, "A computation left the finite range.");
+create_exception!(
+    _core,
+    InvalidInputError,
+    PyValueError,
+    "An argument has the wrong shape, type or value."
+);
+create_exception!(
+    _core,
+    DivergenceError,
+    PyArithmeticError,
+    "A computation left the finite range."
+);
 
 fn to_py_err(err: Error) -> PyErr {
     let message = err.to_string();
     match err {
         Error::Diverged { .. } => DivergenceError::new_err(message),
         Error::ThreadPool { .. } => PyRuntimeError::new_err(message),
-        Error::Shape { .. } | Error::Value { .. } | Error::NonFinite { .. } => InvalidInputError::new_err(message),
+        Error::Shape { .. } | Error::Value { .. } | Error::NonFinite { .. } => {
+            InvalidInputError::new_err(message)
+        }
     }
 }
 
 /// A C-contiguous float64 array as (slice, shape); the wrapper in Python guarantees the layout.
-fn view<'a>(what: &str, array: &'a PyReadonlyArrayDyn<'_, f64>) -> PyResult<(&'a [f64], Vec<usize>)> {
-    let slice = array
-        .as_slice()
-        .map_err(|_| InvalidInputError::new_err(format!("{what}: expected a C-contiguous float64 array")))?;
+fn view<'a>(
+    what: &str,
+    array: &'a PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<(&'a [f64], Vec<usize>)> {
+    let slice = array.as_slice().map_err(|_| {
+        InvalidInputError::new_err(format!("{what}: expected a C-contiguous float64 array"))
+    })?;
     Ok((slice, array.shape().to_vec()))
 }
 
-fn into_array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+fn into_array<'py>(
+    py: Python<'py>,
+    data: Vec<f64>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     data.into_pyarray(py).reshape(shape.to_vec())
 }
 
@@ -97,14 +118,39 @@ macro_rules! py_system {
     };
 }
 
-py_system!(PyPendulum, "Pendulum", Pendulum, (g = 9.81, length = 5.0, damping = 0.0),
-    "Planar pendulum, input as angular acceleration: θ̈ = −(g/L)·sin θ − c·θ̇ + u. State [θ, θ̇].");
-py_system!(PyVanDerPol, "VanDerPol", VanDerPol, (mu = 1.0),
-    "Forced Van der Pol oscillator: ẍ = μ(1 − x²)ẋ − x + u. State [x, ẋ].");
-py_system!(PyDuffing, "Duffing", Duffing, (alpha = -1.0, beta = 1.0, delta = 0.3),
-    "Forced Duffing oscillator: ẍ = −δẋ − αx − βx³ + u. State [x, ẋ].");
-py_system!(PyCartPole, "CartPole", CartPole, (gravity = 9.81, cart_mass = 1.0, pole_mass = 0.1, pole_length = 0.5),
-    "Frictionless cart-pole, θ = 0 upright, input a force on the cart. State [p, ṗ, θ, θ̇].");
+py_system!(
+    PyPendulum,
+    "Pendulum",
+    Pendulum,
+    (g = 9.81, length = 5.0, damping = 0.0),
+    "Planar pendulum, input as angular acceleration: θ̈ = −(g/L)·sin θ − c·θ̇ + u. State [θ, θ̇]."
+);
+py_system!(
+    PyVanDerPol,
+    "VanDerPol",
+    VanDerPol,
+    (mu = 1.0),
+    "Forced Van der Pol oscillator: ẍ = μ(1 − x²)ẋ − x + u. State [x, ẋ]."
+);
+py_system!(
+    PyDuffing,
+    "Duffing",
+    Duffing,
+    (alpha = -1.0, beta = 1.0, delta = 0.3),
+    "Forced Duffing oscillator: ẍ = −δẋ − αx − βx³ + u. State [x, ẋ]."
+);
+py_system!(
+    PyCartPole,
+    "CartPole",
+    CartPole,
+    (
+        gravity = 9.81,
+        cart_mass = 1.0,
+        pole_mass = 0.1,
+        pole_length = 0.5
+    ),
+    "Frictionless cart-pole, θ = 0 upright, input a force on the cart. State [p, ṗ, θ, θ̇]."
+);
 
 fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
     if let Ok(s) = obj.cast::<PyPendulum>() {
@@ -143,24 +189,41 @@ fn simulate<'py>(
     let sys = any_system(system)?;
     let (x0, x0_shape) = view("x0", &x0)?;
     let (u, u_shape) = view("u", &u)?;
-    let opts = SimulateOptions { dt, process_noise_var, measurement_noise_var, seed, threads };
+    let opts = SimulateOptions {
+        dt,
+        process_noise_var,
+        measurement_noise_var,
+        seed,
+        threads,
+    };
     let result = py
         .detach(|| with_system!(&sys, s => simulate_core(s, x0, &x0_shape, u, &u_shape, &opts)))
         .map_err(to_py_err)?;
-    let diverged: Vec<i64> = result.diverged_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+    let diverged: Vec<i64> = result
+        .diverged_step
+        .iter()
+        .map(|d| d.map_or(-1, |k| k as i64))
+        .collect();
     let shape = [result.batch, result.n_steps + 1, result.n_states];
-    Ok((into_array(py, result.states, &shape)?, diverged.into_pyarray(py)))
+    Ok((
+        into_array(py, result.states, &shape)?,
+        diverged.into_pyarray(py),
+    ))
 }
 
-
-fn dense_layers(what: &'static str, layers: Vec<(PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>) -> PyResult<Vec<Dense>> {
+fn dense_layers(
+    what: &'static str,
+    layers: Vec<(PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>,
+) -> PyResult<Vec<Dense>> {
     layers
         .iter()
         .map(|(w, b)| {
             let (w, w_shape) = view(what, w)?;
             let (b, b_shape) = view(what, b)?;
             if b_shape.len() != 1 {
-                return Err(InvalidInputError::new_err(format!("{what}: a bias must be 1-D, got shape {b_shape:?}")));
+                return Err(InvalidInputError::new_err(format!(
+                    "{what}: a bias must be 1-D, got shape {b_shape:?}"
+                )));
             }
             Dense::new(what, w, &w_shape, b).map_err(to_py_err)
         })
@@ -173,7 +236,11 @@ type Layers<'py> = Vec<(PyReadonlyArrayDyn<'py, f64>, PyReadonlyArrayDyn<'py, f6
 #[pyclass(name = "NativeModel", module = "koopfast._core", frozen)]
 pub struct PyNativeModel(KoopmanModel);
 
-fn optional_array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
+fn optional_array<'py>(
+    py: Python<'py>,
+    data: Vec<f64>,
+    shape: &[usize],
+) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
     if data.is_empty() && shape.iter().product::<usize>() != 0 {
         Ok(None)
     } else {
@@ -182,7 +249,11 @@ fn optional_array<'py>(py: Python<'py>, data: Vec<f64>, shape: &[usize]) -> PyRe
 }
 
 fn diverged_array<'py>(py: Python<'py>, result: &Rollout) -> Bound<'py, PyArray1<i64>> {
-    let d: Vec<i64> = result.diverged_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+    let d: Vec<i64> = result
+        .diverged_step
+        .iter()
+        .map(|d| d.map_or(-1, |k| k as i64))
+        .collect();
     d.into_pyarray(py)
 }
 
@@ -213,8 +284,16 @@ struct LoopSpec<'py> {
 impl PyNativeModel {
     fn feedback(&self, spec: &LoopSpec<'_>) -> PyResult<(Feedback, Scoring)> {
         let (gain, gain_shape) = view("gain", &spec.gain)?;
-        let feedback = Feedback::new(&self.0, gain, &gain_shape, &spec.x_ref, &spec.u_ref, spec.u_min.as_deref(), spec.u_max.as_deref())
-            .map_err(to_py_err)?;
+        let feedback = Feedback::new(
+            &self.0,
+            gain,
+            &gain_shape,
+            &spec.x_ref,
+            &spec.u_ref,
+            spec.u_min.as_deref(),
+            spec.u_max.as_deref(),
+        )
+        .map_err(to_py_err)?;
         let scoring = Scoring {
             state_weight: spec.state_weight.clone(),
             input_weight: spec.input_weight.clone(),
@@ -225,14 +304,32 @@ impl PyNativeModel {
         Ok((feedback, scoring))
     }
 
-    fn closed_loop_out<'py>(&self, py: Python<'py>, result: Rollout, scores: rollout::Scores, return_lifted: bool) -> PyResult<ClosedLoopOut<'py>> {
+    fn closed_loop_out<'py>(
+        &self,
+        py: Python<'py>,
+        result: Rollout,
+        scores: rollout::Scores,
+        return_lifted: bool,
+    ) -> PyResult<ClosedLoopOut<'py>> {
         let (b, k, m) = (result.batch, result.n_steps, self.0.n_inputs());
         let diverged = diverged_array(py, &result);
         let states = into_array(py, result.states, &[b, k + 1, self.0.n_states()])?;
-        let lifted = optional_array(py, result.lifted, &[b, k + 1, self.0.n_lifted()])?.filter(|_| return_lifted);
+        let lifted = optional_array(py, result.lifted, &[b, k + 1, self.0.n_lifted()])?
+            .filter(|_| return_lifted);
         let inputs = into_array(py, result.inputs, &[b, k, m])?;
-        let settled: Vec<i64> = scores.settled_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
-        Ok((states, lifted, inputs, diverged, scores.cost.into_pyarray(py), settled.into_pyarray(py)))
+        let settled: Vec<i64> = scores
+            .settled_step
+            .iter()
+            .map(|d| d.map_or(-1, |k| k as i64))
+            .collect();
+        Ok((
+            states,
+            lifted,
+            inputs,
+            diverged,
+            scores.cost.into_pyarray(py),
+            settled.into_pyarray(py),
+        ))
     }
 }
 
@@ -255,23 +352,37 @@ impl PyNativeModel {
         let activation = Activation::parse(activation).map_err(to_py_err)?;
         let mut nets = encoder
             .into_iter()
-            .map(|layers| Mlp::new("encoder", dense_layers("encoder", layers)?, activation).map_err(to_py_err))
+            .map(|layers| {
+                Mlp::new("encoder", dense_layers("encoder", layers)?, activation).map_err(to_py_err)
+            })
             .collect::<PyResult<Vec<_>>>()?;
         let lifting = match kind {
             "linear" => Lifting::Linear,
             "rldk" => Lifting::Rldk { psi: nets },
             "autoencoder" if nets.len() == 1 => Lifting::Autoencoder {
                 encoder: nets.remove(0),
-                decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation).map_err(to_py_err)?,
+                decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation)
+                    .map_err(to_py_err)?,
             },
             "autoencoder" => {
-                return Err(InvalidInputError::new_err(format!("encoder: an autoencoder has one encoder network, got {}", nets.len())))
+                return Err(InvalidInputError::new_err(format!(
+                    "encoder: an autoencoder has one encoder network, got {}",
+                    nets.len()
+                )))
             }
-            other => return Err(InvalidInputError::new_err(format!("kind: expected 'rldk', 'autoencoder' or 'linear', got {other:?}"))),
+            other => {
+                return Err(InvalidInputError::new_err(format!(
+                    "kind: expected 'rldk', 'autoencoder' or 'linear', got {other:?}"
+                )))
+            }
         };
         let (k, k_shape) = view("K", &k)?;
         let (b, b_shape) = view("B", &b)?;
-        KoopmanModel::new(lifting, k, &k_shape, b, &b_shape, &x_eq, &norm_mean, &norm_std).map(Self).map_err(to_py_err)
+        KoopmanModel::new(
+            lifting, k, &k_shape, b, &b_shape, &x_eq, &norm_mean, &norm_std,
+        )
+        .map(Self)
+        .map_err(to_py_err)
     }
 
     /// Open-loop rollout; returns (states, lifted or None, diverged step or −1).
@@ -285,11 +396,21 @@ impl PyNativeModel {
         correct: bool,
         return_lifted: bool,
         threads: Option<usize>,
-    ) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Option<Bound<'py, PyArrayDyn<f64>>>, Bound<'py, PyArray1<i64>>)> {
+    ) -> PyResult<(
+        Bound<'py, PyArrayDyn<f64>>,
+        Option<Bound<'py, PyArrayDyn<f64>>>,
+        Bound<'py, PyArray1<i64>>,
+    )> {
         let (x0, x0_shape) = view("x0", &x0)?;
         let (u, u_shape) = view("u", &u)?;
-        let opts = RolloutOptions { correct, return_lifted, threads };
-        let result = py.detach(|| rollout::rollout(&self.0, x0, &x0_shape, u, &u_shape, &opts)).map_err(to_py_err)?;
+        let opts = RolloutOptions {
+            correct,
+            return_lifted,
+            threads,
+        };
+        let result = py
+            .detach(|| rollout::rollout(&self.0, x0, &x0_shape, u, &u_shape, &opts))
+            .map_err(to_py_err)?;
         let (b, k) = (result.batch, result.n_steps);
         let diverged = diverged_array(py, &result);
         let states = into_array(py, result.states, &[b, k + 1, self.0.n_states()])?;
@@ -313,11 +434,16 @@ impl PyNativeModel {
     ) -> PyResult<ClosedLoopOut<'py>> {
         let (feedback, scoring) = self.feedback(&spec)?;
         let (x0, x0_shape) = view("x0", &x0)?;
-        let opts = RolloutOptions { correct, return_lifted, threads };
+        let opts = RolloutOptions {
+            correct,
+            return_lifted,
+            threads,
+        };
         let (n, m) = (self.0.n_states(), self.0.n_inputs());
         let (result, scores) = py
             .detach(|| {
-                let result = rollout::closed_loop_model(&self.0, &feedback, x0, &x0_shape, n_steps, &opts)?;
+                let result =
+                    rollout::closed_loop_model(&self.0, &feedback, x0, &x0_shape, n_steps, &opts)?;
                 let scores = rollout::score(&result, n, m, &scoring, threads)?;
                 Ok((result, scores))
             })
@@ -337,8 +463,14 @@ impl PyNativeModel {
         let (feedback, _) = self.feedback(&spec)?;
         let (x, shape) = view("x", &x)?;
         let x = x.to_vec();
-        let u = py.detach(|| feedback.inputs(&self.0, &x, &shape, threads)).map_err(to_py_err)?;
-        into_array(py, u, &[shape.first().copied().unwrap_or(0), self.0.n_inputs()])
+        let u = py
+            .detach(|| feedback.inputs(&self.0, &x, &shape, threads))
+            .map_err(to_py_err)?;
+        into_array(
+            py,
+            u,
+            &[shape.first().copied().unwrap_or(0), self.0.n_inputs()],
+        )
     }
 
     /// (cost, settled step or −1) of a closed loop run elsewhere (a plant defined in Python):
@@ -379,8 +511,14 @@ impl PyNativeModel {
             batch: xs_shape[0],
             n_steps: us_shape[1],
         };
-        let scores = py.detach(|| rollout::score(&result, n, m, &scoring, threads)).map_err(to_py_err)?;
-        let settled: Vec<i64> = scores.settled_step.iter().map(|d| d.map_or(-1, |k| k as i64)).collect();
+        let scores = py
+            .detach(|| rollout::score(&result, n, m, &scoring, threads))
+            .map_err(to_py_err)?;
+        let settled: Vec<i64> = scores
+            .settled_step
+            .iter()
+            .map(|d| d.map_or(-1, |k| k as i64))
+            .collect();
         Ok((scores.cost.into_pyarray(py), settled.into_pyarray(py)))
     }
 
@@ -403,7 +541,13 @@ impl PyNativeModel {
         let sys = any_system(system)?;
         let (feedback, scoring) = self.feedback(&spec)?;
         let (x0, x0_shape) = view("x0", &x0)?;
-        let opts = PlantOptions { dt, process_noise_var, measurement_noise_var, seed, threads };
+        let opts = PlantOptions {
+            dt,
+            process_noise_var,
+            measurement_noise_var,
+            seed,
+            threads,
+        };
         let (n, m) = (self.0.n_states(), self.0.n_inputs());
         let (result, scores) = py
             .detach(|| {

@@ -1,0 +1,272 @@
+"""Your own system and data: ragged trajectories, a plant in Python, models that know their
+system, the controller as a callable, python-control export, protocols, and bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import koopfast
+from koopfast import Dataset, FileFormatError, InvalidInputError, PythonSystem, load_dataset
+from koopfast.baselines import fit_dmdc
+from koopfast.systems import RecordedSystem
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def pendulum_rhs(x, u, g_over_l=9.81 / 5.0):
+    return np.stack([x[:, 1], -g_over_l * np.sin(x[:, 0]) + u[:, 0]], axis=1)
+
+
+def ragged(n=30, seed=0):
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(20, 60, n)
+    x0 = rng.uniform(-1, 1, (n, 2))
+    u = rng.uniform(-1, 1, (n, 60, 1))
+    x = koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01)
+    return [x[i, : lengths[i] + 1] for i in range(n)], [u[i, : lengths[i]] for i in range(n)], lengths
+
+
+def test_ragged_trajectories_are_stored_without_loss(tmp_path):
+    xs, us, lengths = ragged()
+    plant = PythonSystem(pendulum_rhs, 2, 1, name="my-pendulum", metadata={"length": 5.0})
+    ds = Dataset.from_trajectories(xs, us, 0.01, state_names=["angle", "rate"], input_names=["torque"], system=plant)
+    assert ds.lengths.tolist() == lengths.tolist() and len(ds.x_flat) == sum(lengths + 1) and len(ds.u_flat) == sum(lengths)
+    for i in (0, 7, 29):
+        np.testing.assert_array_equal(ds.trajectory(i)[0], xs[i])
+        np.testing.assert_array_equal(ds.trajectory(i)[1], us[i])
+    x, u, x_next = ds.pairs()
+    assert len(x) == sum(lengths)
+    np.testing.assert_array_equal(x_next[lengths[0] - 1], xs[0][-1])  # the last pair of trajectory 0
+    with pytest.raises(InvalidInputError, match="different lengths"):
+        ds.x
+    back = load_dataset(ds.save(tmp_path / "mine.npz"))
+    assert back.lengths.tolist() == lengths.tolist() and np.array_equal(back.x_flat, ds.x_flat) and np.array_equal(back.u_flat, ds.u_flat)
+    assert back.state_names == ["angle", "rate"] and back.input_names == ["torque"]
+    assert back.system == RecordedSystem("my-pendulum", 2, 1, {"length": 5.0})
+    parts = back.split(0.5, 0.25, 0.25, seed=1)
+    assert sorted(np.concatenate([p.indices for p in parts]).tolist()) == list(range(30))
+    assert sum(p.lengths.sum() for p in parts) == lengths.sum()
+    with pytest.raises(InvalidInputError, match="regenerate"):
+        back.regenerate()
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [
+        (lambda xs, us: (xs, us[:-1]), "30 state trajectories but 29 input trajectories"),
+        (lambda xs, us: (xs[:3] + [xs[3][:-1]], us[:4]), r"x\[3\]/u\[3\]: a trajectory of \d+ inputs needs"),
+        (lambda xs, us: ([np.where(np.arange(len(x))[:, None] == 5, np.nan, x) if i == 2 else x for i, x in enumerate(xs)], us),
+         "x: trajectory 2 has a non-finite value \\(nan\\) at step 5"),
+        (lambda xs, us: (xs, [np.full_like(u, np.inf) if i == 4 else u for i, u in enumerate(us)]), "u: trajectory 4 has a non-finite value"),
+        (lambda xs, us: (xs[:1] + [np.zeros((len(xs[1]), 3))], us[:2]), r"x\[1\]/u\[1\]: 3 states"),
+        (lambda xs, us: ("not arrays", us), "x: expected a 3-D array"),
+        (lambda xs, us: ([np.zeros((4, 2, 2))], [np.zeros((3, 1))]), r"x\[0\]: expected a 2-D array"),
+    ],
+)
+def test_bad_trajectories_are_named(change, match):
+    xs, us, _ = ragged()
+    x, u = change(xs, us)
+    with pytest.raises(InvalidInputError, match=match):
+        Dataset.from_trajectories(x, u, 0.01)
+
+
+def test_bad_dataset_arguments_are_named():
+    xs, us, _ = ragged(3)
+    with pytest.raises(InvalidInputError, match="dt: expected a finite number > 0"):
+        Dataset.from_trajectories(xs, us, 0.0)
+    with pytest.raises(InvalidInputError, match="system: cart_pole has 4 states and 1 inputs, the data 2 and 1"):
+        Dataset.from_trajectories(xs, us, 0.01, system=koopfast.CartPole())
+    with pytest.raises(InvalidInputError, match="state_names: expected 2 distinct names"):
+        Dataset.from_trajectories(xs, us, 0.01, state_names=["a", "a"])
+    with pytest.raises(InvalidInputError, match="x/u: expected x"):
+        Dataset(np.zeros((3, 5, 2)), np.zeros((3, 5, 1)), 0.01)
+
+
+def test_a_python_plant_simulates_like_the_built_in_one():
+    rng = np.random.default_rng(1)
+    x0, u = rng.uniform(-2, 2, (7, 2)), rng.uniform(-1, 1, (7, 300, 1))
+    mine = koopfast.simulate(PythonSystem(pendulum_rhs, 2, 1, name="p"), x0, u, 0.01)
+    np.testing.assert_allclose(mine, koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01), rtol=0, atol=1e-12)
+    # A discrete step instead of RK4: x⁺ = 0.5 x + u.
+    half = PythonSystem(n_states=1, n_inputs=1, name="half", step=lambda x, u, dt: 0.5 * x + u)
+    np.testing.assert_allclose(koopfast.simulate(half, [[8.0]], np.zeros((1, 3, 1)), 0.1)[0, :, 0], [8, 4, 2, 1])
+    # Noise is seeded; a diverging trajectory is reported and the others are unaffected.
+    noisy = PythonSystem(pendulum_rhs, 2, 1, name="p")
+    a = koopfast.simulate(noisy, x0, u, 0.01, process_noise_var=1e-4, seed=3)
+    assert np.array_equal(a, koopfast.simulate(noisy, x0, u, 0.01, process_noise_var=1e-4, seed=3))
+    blow = PythonSystem(lambda x, u: x**2, 1, 1, name="blow")
+    with pytest.warns(koopfast.NonFiniteWarning, match="1 of 2 trajectories"):
+        x = koopfast.simulate(blow, [[100.0], [0.0]], np.zeros((2, 200, 1)), 0.01)
+    assert np.isnan(x[0, -1]).all() and np.all(x[1] == 0.0)
+
+
+def test_errors_inside_the_users_function_reach_the_caller_unchanged():
+    class PlantFault(Exception):
+        pass
+
+    def broken(x, u):
+        raise PlantFault("sensor model failed")
+
+    with pytest.raises(PlantFault, match="sensor model failed"):
+        koopfast.simulate(PythonSystem(broken, 2, 1, name="b"), [[0.0, 0.0]], np.zeros((1, 3, 1)), 0.01)
+    with pytest.raises(InvalidInputError, match="rhs: w's rhs returned shape \\(1, 3\\), expected \\(1, 2\\)"):
+        koopfast.simulate(PythonSystem(lambda x, u: np.zeros((1, 3)), 2, 1, name="w"), [[0.0, 0.0]], np.zeros((1, 3, 1)), 0.01)
+    with pytest.raises(InvalidInputError, match="rhs: a PythonSystem needs"):
+        PythonSystem(None, 2, 1)
+    with pytest.raises(InvalidInputError, match="name: expected a non-empty name other than the built-in"):
+        PythonSystem(pendulum_rhs, 2, 1, name="pendulum")
+    with pytest.raises(InvalidInputError, match="known by name only"):
+        koopfast.simulate(RecordedSystem("x", 2, 1), [[0.0, 0.0]], np.zeros((1, 3, 1)), 0.01)
+
+
+@pytest.fixture(scope="module")
+def pendulum_model():
+    return fit_dmdc(koopfast.generate_dataset(n_trajectories=200, n_steps=50, seed=5))
+
+
+def test_the_closed_loop_on_a_python_plant_matches_the_rust_plant(pendulum_model):
+    model = pendulum_model
+    mine = PythonSystem(pendulum_rhs, 2, 1, name="p")
+    lqr = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, u_max=5.0)
+    x0 = np.array([[1.0, 0.0], [-1.5, 1.0], [2.0, 2.0]])
+    rust = koopfast.closed_loop(model, lqr, x0, 800, system=koopfast.Pendulum())
+    python = koopfast.closed_loop(model, lqr, x0, 800, system=mine, check_system=False)
+    np.testing.assert_allclose(python.states, rust.states, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(python.inputs, rust.inputs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(python.cost, rust.cost, rtol=1e-9)
+    np.testing.assert_array_equal(python.settling_time, rust.settling_time)
+    assert python.on == "p" and np.all(np.abs(python.inputs) <= 5.0)
+    with pytest.raises(InvalidInputError, match="trained on 'pendulum', not 'p'"):
+        koopfast.closed_loop(model, lqr, x0, 10, system=mine)
+
+
+def test_the_controller_is_a_callable_and_is_saved_with_its_model(pendulum_model, tmp_path):
+    model = pendulum_model
+    lqr = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, u_max=2.0, x_ref=[0.1, 0.0])
+    x = np.array([[0.5, -0.2], [1.5, 1.0], [-0.3, 0.0]])
+    want = np.clip(-(model.lift(x) - model.lift(np.array([[0.1, 0.0]]))) @ lqr.gain.T, -2.0, 2.0)
+    np.testing.assert_allclose(lqr(x), want, rtol=0, atol=1e-12)
+    assert lqr(x[0]).shape == (1,) and np.allclose(lqr(x[0]), want[0])
+    with pytest.raises(InvalidInputError, match="x: expected one state"):
+        lqr(np.zeros((2, 2, 2)))
+    back = koopfast.load(model.save(tmp_path / "m.npz", controller=lqr))
+    assert back.controller is not None and np.array_equal(back.controller.gain, lqr.gain) and back.controller.method == "continuous"
+    np.testing.assert_array_equal(back.controller(x), lqr(x))
+    np.testing.assert_array_equal(back.controller.u_max, [2.0])
+
+
+def test_a_model_exports_to_python_control(pendulum_model):
+    import control
+
+    model = pendulum_model
+    ss = model.to_statespace()
+    assert isinstance(ss, control.StateSpace) and ss.dt == model.dt
+    u = np.random.default_rng(0).uniform(-1, 1, (1, 100, 1))
+    x0 = np.array([[0.7, -0.1]])
+    response = control.forced_response(ss, U=u[0, :, 0], X0=x0[0])
+    np.testing.assert_allclose(response.outputs.T, model.rollout(x0, u, correct=False)[0, :100], rtol=0, atol=1e-12)
+
+
+def test_models_know_their_system_and_refuse_another(tmp_path):
+    vdp = koopfast.generate_dataset(koopfast.VanDerPol(mu=0.5), n_trajectories=60, n_steps=40, seed=1)
+    model = koopfast.load(fit_dmdc(vdp).save(tmp_path / "vdp.npz"))
+    assert model.system == {"name": "van_der_pol", "parameters": {"mu": 0.5}} and model.state_names == ["x", "x_dot"]
+    from koopfast.evaluate import evaluate
+
+    with pytest.raises(InvalidInputError, match="trained on 'van_der_pol', not 'pendulum'"):
+        evaluate(model, koopfast.Pendulum())
+    with pytest.raises(InvalidInputError, match=r"trained on van_der_pol with \{'mu': 0.5\}, not \{'mu': 2.0\}"):
+        evaluate(model, koopfast.VanDerPol(mu=2.0))
+    report = evaluate(model, koopfast.VanDerPol(mu=0.5))
+    assert set(report["inputs"]["u=0"]["corrected"]["all"]["10s"]) == {"pooled", "x", "x_dot"}
+
+
+def test_protocols_come_from_the_system():
+    cart = koopfast.generate_dataset(koopfast.CartPole(), n_trajectories=50, seed=0, process_noise_var=0.0, x0_noise_var=0.0)
+    assert cart.n_steps == 50 and cart.config["x0_high"] == [0.5, 0.5, 0.3, 0.5] and cart.config["u_high"] == 10.0
+    assert np.all(np.abs(cart.x[:, 0, 2]) <= 0.3) and np.abs(cart.u).max() > 9
+    assert cart.state_names == ["p", "p_dot", "theta", "theta_dot"]
+    pend = koopfast.generate_dataset(n_trajectories=5)
+    assert (pend.config["x0_low"], pend.config["x0_high"], pend.n_steps, pend.dt) == (-2.0, 2.0, 200, 0.01)
+
+
+def test_training_on_ragged_data_uses_every_long_enough_trajectory():
+    torch = pytest.importorskip("torch")  # noqa: F841
+    from koopfast.models import ModelConfig, build_model
+    from koopfast.train import ShortTrajectoryWarning, TrainConfig, train
+
+    xs, us, lengths = ragged(60, seed=2)
+    split = Dataset.from_trajectories(xs, us, 0.01).split(seed=0)
+    cfg = TrainConfig(horizon=40, batch_size=64, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False)
+    short = int(np.sum(split.train.lengths < 40))
+    assert short > 0
+    with pytest.warns(ShortTrajectoryWarning, match=f"{short} of {len(split.train)} training trajectories are shorter than the horizon"):
+        result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
+    assert len(result.history) == 2 and np.isfinite(result.history[-1]["validation_rmse"])
+    with pytest.raises(InvalidInputError, match=r"model_config: built for 4 states and 1 inputs, train_set has 2 and 1"):
+        train(build_model(ModelConfig(n_states=4, hidden=[8], n_observables=2)), split.train, split.validation, cfg)
+
+
+NAN_CHILD = """
+import numpy as np, koopfast
+from koopfast.models import ModelConfig, build_model
+from koopfast.train import TrainConfig, train
+x = np.zeros((20, 31, 2)); x[3, 7, 1] = np.nan
+ds = koopfast.Dataset(x, np.zeros((20, 30, 1)), 0.01)
+"""
+
+
+def test_nan_training_data_is_an_error_not_a_crash(tmp_path):
+    child = subprocess.run([sys.executable, "-c", NAN_CHILD], capture_output=True, text=True)
+    assert child.returncode == 1 and "x: trajectory 3 has a non-finite value (nan) at step 7" in child.stderr
+    good = koopfast.generate_dataset(n_trajectories=20, n_steps=30).save(tmp_path / "d.npz")
+    with np.load(good) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["x"][40, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", **arrays)
+    cli = subprocess.run([sys.executable, "-m", "koopfast", "train", "--data", str(tmp_path / "nan.npz"), "--out", str(tmp_path / "m.npz")],
+                         capture_output=True, text=True)
+    assert cli.returncode == 2 and "trajectory 1 has a non-finite value (nan) at step 9" in cli.stderr
+
+
+@pytest.mark.parametrize("system,params", [("pendulum", []), ("van_der_pol", ["--param", "mu=1.5"]), ("duffing", []), ("cart_pole", [])])
+def test_every_cli_subcommand_works_for_every_built_in_system(system, params, tmp_path):
+    pytest.importorskip("torch")
+    from koopfast.cli import main
+
+    data, model = tmp_path / "d.npz", tmp_path / "m.npz"
+    assert main(["generate", "--system", system, *params, "--out", str(data), "--n-trajectories", "60", "--n-steps", "40"]) == 0
+    assert main(["train", "--data", str(data), "--out", str(model), "--max-epochs", "1", "--hidden", "8", "--n-observables", "2",
+                 "--horizon", "10", "--members", "1", "--threads", "1"]) == 0
+    saved = koopfast.load(model)
+    assert saved.system["name"] == system and len(saved.state_names) == saved.n_states
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(model), "--n-starts", "5", "--seconds", "2", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())[str(model)]
+    assert set(report["inputs"]["u=0"]["corrected"]["all"]["2s"]) == {"pooled", *saved.state_names}
+    control_out = tmp_path / "control.json"
+    assert main(["control", str(model), "--seconds", "2", "--out", str(control_out)]) == 0
+    result = json.loads(control_out.read_text())
+    assert len(result["model"]["settling_time_s"]) == len(result[system]["settling_time_s"]) == 6
+
+
+def test_the_cli_refuses_a_custom_system_it_cannot_simulate(tmp_path, capsys):
+    from koopfast.cli import main
+
+    xs, us, _ = ragged(10)
+    model = fit_dmdc(Dataset.from_trajectories(xs, us, 0.01, system=PythonSystem(pendulum_rhs, 2, 1, name="rig")))
+    path = model.save(tmp_path / "rig.npz")
+    assert main(["evaluate", str(path)]) == 2
+    assert "trained on the custom system 'rig'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("script", ["own_plant.py", "cartpole_upright.py"])
+def test_the_examples_run(script):
+    pytest.importorskip("torch")
+    run = subprocess.run([sys.executable, str(ROOT / "examples" / script), "--quick"], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "settled" in run.stdout and "prediction RMSE" in run.stdout
