@@ -398,7 +398,7 @@ def test_float32_training_returns_a_float64_model(small_data):
     assert dtypes == [torch.float32] * 3 and np.isfinite(result.condition_number)
     assert all(t.dtype == torch.float64 for t in [*net.parameters(), *net.buffers()])
     K = net.K.clone()
-    refit(net, small_data.train, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius, small_data.train))
+    refit(net, small_data.train, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius))
     assert torch.equal(K, net.K)  # the final refit already ran in float64 on these weights
 
 
@@ -457,22 +457,7 @@ def test_an_unreachable_spectral_radius_is_reported(small_data):
     with pytest.warns(SpectralRadiusWarning, match=r"rho\(K\) = .* > 0.5"):
         result = train(net, small_data.train, small_data.validation, cfg)
     assert result.spectral_radius > 0.5
-
-
-def test_the_default_bound_keeps_an_unstable_plants_modes(small_data):
-    from koopfast.baselines import growth_rate
-
-    up = generate_dataset(n_trajectories=150, n_steps=60, x0_low=[np.pi - 0.5, -0.5], x0_high=[np.pi + 0.5, 0.5], seed=2).split()
-    x_up = [np.pi, 0.0]
-    # Linearised upright pendulum: eigenvalues ±sqrt(g/L) = ±1.40/s.
-    assert 0.8 < growth_rate(up.train, x_up) < 1.6
-    assert abs(growth_rate(small_data.train)) < 0.1
-    assert stable_radius("auto", up.train, x_up) is None and stable_radius("auto", small_data.train) == 0.999
-    assert stable_radius(0.9, up.train, x_up) == 0.9 and stable_radius(None, small_data.train) is None
-    net = build_model(ModelConfig(hidden=[16], n_observables=4, x_eq=x_up))
-    cfg = TrainConfig(horizon=5, batch_size=64, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False)
-    result = train(net, up.train, up.validation, cfg)
-    assert result.spectral_radius > np.exp(0.8 * up.train.dt)  # the unstable mode survives the refit
+    assert stable_radius("auto") == 0.999 and stable_radius(0.9) == 0.9 and stable_radius(None) is None
 
 
 @pytest.mark.parametrize("keep", ["last", "best"])

@@ -25,19 +25,6 @@ def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
     )
 
 
-def growth_rate(dataset: Dataset, x_eq=None) -> float:
-    """The fastest growth rate (1/s) of a linear least-squares fit of the data around `x_eq`
-    (default 0): x_{k+1} − x_eq ≈ A (x_k − x_eq) + B u_k + c; ln max|λ(A)| / dt. Clearly
-    positive for data of an unstable plant (the upright pendulum: 0.8/s; the cart-pole near
-    upright: several per second), near zero for a conservative one."""
-    n = dataset.n_states
-    x_eq = np.zeros(n) if x_eq is None else np.asarray(x_eq, dtype=np.float64)
-    x, u, x_next = dataset.pairs()
-    w = np.concatenate([x - x_eq, u, np.ones((len(x), 1))], axis=1)
-    theta = np.linalg.lstsq(w, x_next - x_eq, rcond=None)[0]
-    return float(np.log(np.abs(np.linalg.eigvals(theta[:n].T)).max()) / dataset.dt)
-
-
 class EDMDcModel:
     """EDMD with control on a fixed dictionary: Φ(x) = [x − x_eq; monomials of x̃ of degree
     2..`degree`, minus their value at x_eq], x̃ = (x − x_eq)/scale; or, with `dictionary` (a

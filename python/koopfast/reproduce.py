@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import platform
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -108,9 +109,14 @@ def _train(kind_config, train_set, val_set, budget_s: float | None, threads, see
     from .train import TrainConfig, train_model
 
     cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
-    net, result = train_model(kind_config, train_set, val_set, cfg, members=members)
-    model = to_koopman_model(net, train_set.dt, {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s}, data=train_set)
-    return model, result
+    # Warnings (a missed spectral-radius bound, a shrunk ensemble) are logged and kept in the results.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        net, result = train_model(kind_config, train_set, val_set, cfg, members=members)
+    for w in caught:
+        _log(f"warning: {w.message}")
+    info = {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s, "warnings": [str(w.message) for w in caught]}
+    return to_koopman_model(net, train_set.dt, info, data=train_set), result
 
 
 def _pointwise_rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -218,7 +224,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
         models[name] = model
         training[name] = {"wall_time_s": res.wall_time_s, "epochs": sum(h["loss"] is not None for h in res.history), "stop_reason": res.stop_reason,
                           "best_epoch": res.best_epoch, "best_validation_rmse": res.best_validation_rmse,
-                          "condition_number": res.condition_number, "history": res.history}
+                          "condition_number": res.condition_number, "history": res.history, "warnings": model.info["warnings"]}
         model.save(out / f"model_{name.lower().replace(' ', '_').replace('(', '').replace(')', '')}.npz")
     least_squares = {"DMDc": lambda: fit_dmdc(split.train), f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_edmdc(split.train, degree=cfg.edmd_degree),
                      # The noise floor of this dataset: least squares on the pendulum's exact model structure.

@@ -16,8 +16,8 @@ Validation after every epoch: K, B refitted (no gradient) on a fixed sample of t
 the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
 best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
 training was interrupted). After training, K and B are refitted once on all training pairs in
-float64; with ``spectral_radius`` (default "auto": 0.999 unless the data come from an unstable plant,
-see `stable_radius`) that refit keeps ρ(K) within it by moving only the
+float64; with ``spectral_radius`` (default "auto", 0.999, see `stable_radius`) that refit keeps ρ(K)
+within it by moving only the
 rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts stay bounded while
 corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
@@ -92,8 +92,7 @@ class TrainConfig:
     lifted_weight: float = 0.0
     reconstruction_weight: float = 1.0
     stability_weight: float = 1.0
-    # A bound on ρ(K) for the final refit (see `stable_radius`); "auto": 0.999, or none for data
-    # that show a growing mode (an unstable plant), whose growth is physics, not artefact.
+    # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999 (see `stable_radius`).
     spectral_radius: float | str | None = "auto"
     validation_trajectories: int = 400
     refit_trajectories: int = 800
@@ -288,28 +287,26 @@ class SpectralRadiusWarning(UserWarning):
     """The final refit did not reach its spectral-radius bound; the message says by how much."""
 
 
-# Data whose linear fit grows faster than this (1/s) come from an unstable plant (`stable_radius`).
-UNSTABLE_GROWTH_PER_S = 0.1
 AUTO_RADIUS = 0.999
 
 
-def stable_radius(setting: float | str | None, dataset: Dataset, x_eq=None) -> float | None:
+def stable_radius(setting: float | str | None) -> float | None:
     """The spectral-radius bound of the final refit for `setting` (`TrainConfig.spectral_radius`).
 
-    ``"auto"`` gives 0.999 — a learned K of a conservative or damped plant scatters eigenvalues
-    just outside the unit circle, and pure lifted rollouts would grow from them — unless a linear
-    least-squares fit of the data around `x_eq` (`koopfast.baselines.growth_rate`) grows faster
-    than 0.1/s: then the plant itself is unstable there (the cart-pole or the pendulum near
-    upright), capping its modes would destroy the model, and the refit is plain least squares.
+    ``"auto"`` is 0.999: a learned K scatters eigenvalues of its observables just outside the unit
+    circle, pure lifted rollouts grow from them, and an LQR design spends its gain on them (on the
+    planar quadrotor of `examples/own_plant.py`, plain least squares gave ρ(K) = 1.004 and gains of
+    5000 that settled none of six starts; the bound, six of six). The refit moves only observable
+    rows; where the kept state rows force a larger radius, `SpectralRadiusWarning` says by how much
+    the bound was missed. The bound also pulls an unstable plant's growing mode inside the circle
+    when the observables can cancel it (see the README), so pure lifted rollouts of such a model
+    under-predict its growth; `None` keeps plain least squares.
     """
-    if setting != "auto":
-        return setting
-    from .baselines import growth_rate
-
-    return None if growth_rate(dataset, x_eq) > UNSTABLE_GROWTH_PER_S else AUTO_RADIUS
+    return AUTO_RADIUS if setting == "auto" else setting
 
 
-def _check_radius(result: TrainResult, bound: float | None) -> None:
+def _check_radius(result: TrainResult, setting: float | str | None) -> None:
+    bound = stable_radius(setting)
     if bound is not None and result.spectral_radius > bound:
         warnings.warn(f"the refit missed its spectral-radius bound: rho(K) = {result.spectral_radius:.6g} > {bound:g} "
                       f"(by {result.spectral_radius - bound:.2g}); pure lifted rollouts may grow", SpectralRadiusWarning, stacklevel=3)
@@ -572,11 +569,10 @@ def _train(model, train_set, validation_set, cfg: TrainConfig, on_epoch, resume,
     if final_refit:
         t_refit = _clock()
         left = None if budget is None else budget - (_clock() - t_start)
-        bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.cpu().numpy())
-        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=bound, time_limit_s=left)
+        result.condition_number = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
         result.refit_s = _clock() - t_refit
         result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
-        _check_radius(result, bound)
+        _check_radius(result, cfg.spectral_radius)
     result.wall_time_s = _clock() - t_start
     return result
 
@@ -657,8 +653,7 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
     t_refit = _clock()
     # What is left of the budget, less about a second for the merged model's validation rollout.
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (_clock() - t_start) - 1.0
-    bound = stable_radius(cfg.spectral_radius, train_set, model.x_eq.cpu().numpy())
-    condition = refit(model, train_set, ridge=cfg.ridge, radius=bound, time_limit_s=left)
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
     refit_s = _clock() - t_refit
     x_val, u_val = _validation_windows(validation_set, cfg.validation_trajectories, "cpu", torch.float64)
     val = _validation_rmse(model, x_val, u_val, model.K, model.B)
@@ -673,5 +668,5 @@ def train_ensemble(model_config: ModelConfig, train_set: Dataset, validation_set
     result = TrainResult(history=history, best_epoch=len(history) - 1, best_validation_rmse=val, wall_time_s=wall,
                          stop_reason=f"{len(results)} members merged ({reasons})", condition_number=condition,
                          spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()), refit_s=refit_s)
-    _check_radius(result, bound)
+    _check_radius(result, cfg.spectral_radius)
     return model, result
