@@ -2,9 +2,8 @@
 |u| <= 20 on the true plant from eight starts 0.1–0.3 rad off vertical.
 
 Data: `generate_dataset(CartPole())`, whose protocol starts within 0.3 rad of upright (θ = 0) and
-records half-second trajectories under random forces of ±10 N. Prediction is scored where the
-controller works: from each start, both models predict 2 s of the true closed-loop run of the
-RLDK controller, replaying the inputs it applied (corrected rollouts).
+records half-second trajectories under random forces of ±10 N. Prediction is scored from the same
+eight starts: 2 s of the uncontrolled fall (u = 0) against the noise-free truth (corrected rollouts).
 
     .venv/bin/python examples/cartpole_upright.py            # 60 s of training
     .venv/bin/python examples/cartpole_upright.py --quick    # a smoke run (the test suite runs this)
@@ -49,11 +48,12 @@ def main() -> None:
         print(f"{name}-LQR on the true cart-pole (|u| <= {U_MAX:g}): {np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
               f"settling times {np.round(t, 2).tolist()} s; max |u| {np.nanmax(np.abs(runs[name].inputs)):.2f}")
 
-    truth, inputs = runs["RLDK"].states[:, :201], runs["RLDK"].inputs[:, :200]
+    u = np.zeros((len(starts), 200, 1))
+    truth = koopfast.simulate(plant, starts, u, data.dt)
     for name, model in models.items():
-        pred = model.rollout(starts, np.nan_to_num(inputs), correct=True, on_diverge="ignore")
+        pred = model.rollout(starts, u, correct=True, on_diverge="ignore")
         rmse = float(np.sqrt(np.mean(np.nan_to_num(pred - truth, nan=1e6) ** 2)))
-        print(f"{name} 2 s prediction RMSE along the RLDK closed loop: {rmse:.4f}")
+        print(f"{name} 2 s prediction RMSE from the eight starts (u = 0): {rmse:.4f}")
 
 
 if __name__ == "__main__":

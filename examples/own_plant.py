@@ -59,6 +59,7 @@ def prediction_rmse(model, test, steps: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small data and three epochs")
+    parser.add_argument("--save", help="also keep the trained model (with its controller) at this path")
     args = parser.parse_args()
     from koopfast.models import ModelConfig, build_model, to_koopman_model
     from koopfast.train import TrainConfig, train
@@ -92,6 +93,8 @@ def main() -> None:
     print(f"LQR on the Python plant: {settled.sum()} of {len(starts)} starts settled within 0.05 by 10 s "
           f"(settling times {np.round(run.settling_time, 2).tolist()} s)")
     print(f"the controller at one measured state {starts[0].tolist()}: u = {np.round(lqr(starts[0]), 3).tolist()}")
+    if args.save:
+        print(f"wrote {model.save(args.save, controller=lqr)}")
 
 
 if __name__ == "__main__":
