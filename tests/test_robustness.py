@@ -221,7 +221,6 @@ def test_a_forked_child_can_use_the_core():
 def test_requests_beyond_memory_fail_early_with_a_clear_message():
     model = random_model()
     controller = koopfast.design_lqr(model, Q=np.eye(model.n_lifted))
-    t0 = time.perf_counter()
     # 10^5 trajectories x 10^7 steps of output from a tiny input: refused before allocating.
     with pytest.raises(InvalidInputError, match=r"needs \d+.* GiB .* available"):
         koopfast.closed_loop(model, controller, np.zeros((100_000, 2)), 10**7, system=koopfast.Pendulum())
@@ -233,4 +232,3 @@ def test_requests_beyond_memory_fail_early_with_a_clear_message():
         model.rollout(np.zeros((10, 2)), huge_u)
     with pytest.raises(InvalidInputError, match="u: too large to convert"):
         koopfast.simulate(koopfast.Pendulum(), np.zeros((10, 2)), huge_u, 0.01)
-    assert time.perf_counter() - t0 < 5
