@@ -4,6 +4,8 @@
 Data: `generate_dataset(CartPole())`, whose protocol starts within 0.3 rad of upright (θ = 0) and
 records half-second trajectories under random forces of ±10 N. Prediction is scored from the same
 eight starts: 2 s of the uncontrolled fall (u = 0) against the noise-free truth (corrected rollouts).
+RLDK's controller is the linearised design (LQR on its learned corrected map linearised at
+upright); the paper's lifted design is shown beside it.
 
     .venv/bin/python examples/cartpole_upright.py            # 60 s of training
     .venv/bin/python examples/cartpole_upright.py --quick    # a smoke run (the test suite runs this)
@@ -41,12 +43,12 @@ def main() -> None:
 
     starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
     runs = {}
-    for name, model in models.items():
-        lqr = koopfast.design_lqr(model, Q=Q, R=R, u_max=U_MAX)
-        runs[name] = koopfast.closed_loop(model, lqr, starts, 500, system=plant, on_diverge="ignore")
-        t = runs[name].settling_time
-        print(f"{name}-LQR on the true cart-pole (|u| <= {U_MAX:g}): {np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
-              f"settling times {np.round(t, 2).tolist()} s; max |u| {np.nanmax(np.abs(runs[name].inputs)):.2f}")
+    for name, design in (("RLDK", "linearised"), ("RLDK", "lifted"), ("DMDc", "lifted")):
+        lqr = koopfast.design_lqr(models[name], Q=Q, R=R, u_max=U_MAX, design=design)
+        run = runs[name, design] = koopfast.closed_loop(models[name], lqr, starts, 500, system=plant, on_diverge="ignore")
+        t = run.settling_time
+        print(f"LQR on {name} ({design} design), true cart-pole, |u| <= {U_MAX:g}: {np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
+              f"settling times {np.round(t, 2).tolist()} s; max |u| {np.nanmax(np.abs(run.inputs)):.2f}")
 
     u = np.zeros((len(starts), 200, 1))
     truth = koopfast.simulate(plant, starts, u, data.dt)

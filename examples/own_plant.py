@@ -85,13 +85,18 @@ def main() -> None:
     print(f"1 s corrected prediction RMSE on {len(split.test)} held-out trajectories: RLDK {rldk_1s:.4f}, DMDc {dmdc_1s:.4f} "
           f"(ratio {rldk_1s / dmdc_1s:.2f})")
 
-    lqr = koopfast.design_lqr(model, Q=[10, 10, 1, 1, 1, 1], R=1.0)
+    # The linearised design: LQR on the learned corrected map linearised at hover (a gain on the
+    # state); the paper's lifted design leans on observable rows that training never makes predictive.
+    lqr = koopfast.design_lqr(model, Q=[10, 10, 1, 1, 1, 1], R=1.0, design="linearised")
     starts = np.array([[0.5, 0.0, 0, 0, 0, 0], [-0.5, 0.3, 0, 0, 0, 0], [0, -0.5, 0.2, 0, 0, 0],
                        [0.3, 0.3, -0.2, 0.2, 0, 0], [-0.3, -0.3, 0.1, 0, 0.2, 0], [0, 0, 0.3, 0, 0, 0.3]])
     run = koopfast.closed_loop(model, lqr, starts, 1000, system=plant)
     settled = np.isfinite(run.settling_time)
-    print(f"LQR on the Python plant: {settled.sum()} of {len(starts)} starts settled within 0.05 by 10 s "
+    print(f"LQR (linearised design) on the Python plant: {settled.sum()} of {len(starts)} starts settled within 0.05 by 10 s "
           f"(settling times {np.round(run.settling_time, 2).tolist()} s)")
+    lifted = koopfast.closed_loop(model, koopfast.design_lqr(model, Q=[10, 10, 1, 1, 1, 1], R=1.0), starts, 1000, system=plant, on_diverge="ignore")
+    dmdc_run = koopfast.closed_loop(dmdc, koopfast.design_lqr(dmdc, Q=[10, 10, 1, 1, 1, 1], R=1.0), starts, 1000, system=plant, check_system=False)
+    print(f"for comparison, settled: lifted design {np.isfinite(lifted.settling_time).sum()} of 6, DMDc {np.isfinite(dmdc_run.settling_time).sum()} of 6")
     print(f"the controller at one measured state {starts[0].tolist()}: u = {np.round(lqr(starts[0]), 3).tolist()}")
     if args.save:
         print(f"wrote {model.save(args.save, controller=lqr)}")

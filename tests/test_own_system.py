@@ -270,3 +270,41 @@ def test_the_examples_run(script):
     run = subprocess.run([sys.executable, str(ROOT / "examples" / script), "--quick"], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "settled" in run.stdout and "prediction RMSE" in run.stdout
+
+
+def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
+    torch = pytest.importorskip("torch")
+    import scipy.linalg
+
+    from koopfast.control import linearised_map
+    from koopfast.models import ModelConfig, build_model, from_koopman_model, to_koopman_model
+
+    # On a linear model the learned map is linear: both designs give DMDc's gain.
+    model = pendulum_model
+    lifted = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0)
+    linear = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, design="linearised")
+    np.testing.assert_allclose(linear.gain, lifted.gain, rtol=1e-7, atol=1e-9)
+    # On an RLDK: the Jacobian against torch autograd of the corrected one-step map, the gain
+    # against scipy's continuous Riccati solver on ((A − I)/dt, B/dt), zero gain on the observables.
+    net = build_model(ModelConfig(hidden=[16], n_observables=4, x_eq=[0.2, 0.0]), seed=3)
+    with torch.no_grad():
+        net.K.copy_(torch.eye(6) + 0.01 * torch.randn(6, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0)))
+        net.B[1, 0] = 0.01
+    rldk = to_koopman_model(net, 0.01)
+    A, B = linearised_map(rldk, [0.2, 0.0])
+    torch_net = from_koopman_model(rldk)
+    x = torch.tensor([[0.2, 0.0]], dtype=torch.float64)
+    step = lambda s: torch_net.project(torch_net.step(torch_net.lift(s), torch.zeros(1, 1, dtype=torch.float64)))[0]  # noqa: E731
+    np.testing.assert_allclose(A, torch.autograd.functional.jacobian(step, x)[:, 0].numpy(), rtol=0, atol=1e-8)
+    lqr = koopfast.design_lqr(rldk, Q=[3.0, 1.0], R=0.5, design="linearised")
+    S = scipy.linalg.solve_continuous_are((A - np.eye(2)) / 0.01, B / 0.01, np.diag([3.0, 1.0]), 0.5 * np.eye(1))
+    np.testing.assert_allclose(lqr.gain[:, :2], (B / 0.01).T @ S / 0.5, rtol=1e-6)
+    assert np.all(lqr.gain[:, 2:] == 0) and lqr.info["design"] == "linearised"
+    np.testing.assert_allclose(np.sort(np.abs(lqr.closed_loop_eigenvalues)), np.sort(np.abs(np.linalg.eigvals(A - B @ lqr.gain[:, :2]))))
+    back = koopfast.load(rldk.save(tmp_path / "rldk.npz", controller=lqr)).controller
+    assert back.info["design"] == "linearised"
+    np.testing.assert_allclose(np.sort(np.abs(back.closed_loop_eigenvalues)), np.sort(np.abs(lqr.closed_loop_eigenvalues)), rtol=1e-12)
+    with pytest.raises(InvalidInputError, match="design: expected one of"):
+        koopfast.design_lqr(rldk, design="nonlinear")
+    with pytest.raises(InvalidInputError, match="Q: expected a scalar, 2 diagonal entries"):
+        koopfast.design_lqr(rldk, Q=np.eye(6), design="linearised")

@@ -101,26 +101,59 @@ def cap_spectral_radius(K: np.ndarray, radius: float) -> np.ndarray:
     return np.real(V @ np.diag(capped) @ np.linalg.inv(V))
 
 
+DESIGNS = ("lifted", "linearised")
+
+
+def linearised_map(model: KoopmanModel, x) -> tuple[np.ndarray, np.ndarray]:
+    """The learned one-step map the corrected rollout uses, x⁺ = [K Φ(x) + B u]_state, linearised at
+    the state `x`: (A (n, n), B (n, m)). Φ's Jacobian by central differences (step 1e-6 relative)."""
+    if model.kind == "autoencoder":
+        raise InvalidInputError("design: 'linearised' needs a model whose lifted state begins with the state (RLDK or linear)")
+    n = model.n_states
+    x = _vector("x_ref", x, n)
+    h = 1e-6 * np.maximum(1.0, np.abs(x))
+    steps = np.diag(h)
+    jacobian = (model.lift(x + steps) - model.lift(x - steps)).T / (2 * h)  # (n_lifted, n)
+    return model.K[:n] @ jacobian, model.B[:n].copy()
+
+
+def _design_pair(model: KoopmanModel, design: str, x_lin, design_radius):
+    """The (A, B) the Riccati equation is solved for, with the size of its state."""
+    if design == "linearised":
+        A, B = linearised_map(model, x_lin)
+    else:
+        A, B = model.K, model.B
+    return (A if design_radius is None else cap_spectral_radius(A, as_positive("design_radius", design_radius))), B, A
+
+
 def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", *, x_ref=None, u_ref=None, u_max=None,
-               design_radius: float | None = None) -> LQRController:
+               design_radius: float | None = None, design: str = "lifted") -> LQRController:
     """LQR gain for `model` (see the module docstring).
 
     Parameters
     ----------
     Q : scalar, (n_states,) or (n_lifted,) diagonal, or (n_lifted, n_lifted), optional
         Lifted-state weight; n_states entries weigh the state alone, diag(Q, 0, …) (the paper's
-        design); default diag(I_n, 0).
+        design); default diag(I_n, 0). With ``design="linearised"``: a state weight (n_states).
     R : scalar, (n_inputs,) or (n_inputs, n_inputs), optional
         Input weight; default I.
     method : {"continuous", "discrete"}
     x_ref, u_ref : reference state and input the controller regulates to (default x_eq and 0).
     u_max : per-input saturation used when the controller is simulated (default none).
     design_radius : float, optional
-        If given, the Riccati equation is solved for a copy of K whose eigenvalues outside this
-        radius are pulled onto it. A learned K of a conservative system scatters eigenvalues just
-        outside the unit circle (spurious growth of learned observables); without the cap the
-        gain spends its effort "stabilising" those artefacts. Stability is then checked on the
-        capped model; ``closed_loop_eigenvalues`` are still those of the real K − B·G.
+        If given, the Riccati equation is solved for a copy of the design matrix whose eigenvalues
+        outside this radius are pulled onto it. A learned K of a conservative system scatters
+        eigenvalues just outside the unit circle (spurious growth of learned observables); without
+        the cap the gain spends its effort "stabilising" those artefacts. Stability is then
+        checked on the capped model; ``closed_loop_eigenvalues`` are still those of the real one.
+    design : {"lifted", "linearised"}
+        ``"lifted"`` (the paper): LQR on z⁺ = K z + B u, a gain on every lifted coordinate.
+        ``"linearised"``: LQR on the linearisation at x_ref of the learned map the corrected
+        rollout uses (`linearised_map`), a gain on the state alone. The observable rows of K are
+        least-squares fits that training never makes predictive, and a lifted design can lean on
+        them: on the planar quadrotor of `examples/own_plant.py` the lifted design settled none of
+        six starts (its loop diverged on the plant although K − B·G is stable) and the linearised
+        one all six.
 
     Raises
     ------
@@ -132,18 +165,22 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
 
     if method not in METHODS:
         raise InvalidInputError(f"method: expected one of {METHODS}, got {method!r}")
+    if design not in DESIGNS:
+        raise InvalidInputError(f"design: expected one of {DESIGNS}, got {design!r}")
     n, m, p = model.n_states, model.n_inputs, model.n_lifted
-    if Q is not None and np.ndim(Q) == 1 and len(Q) == n != p and model.kind != "autoencoder":
-        Q = np.r_[as_float_array("Q", Q), np.zeros(p - n)]  # a weight on the state alone: diag(Q, 0, …)
-    Q = _weight("Q", Q, p, np.diag(np.r_[np.ones(n), np.zeros(p - n)]))
+    x_lin = model.x_eq if x_ref is None else x_ref
+    K_design, B, K_real = _design_pair(model, design, x_lin, design_radius)
+    size = K_design.shape[0]
+    if Q is not None and np.ndim(Q) == 1 and len(Q) == n != size and model.kind != "autoencoder":
+        Q = np.r_[as_float_array("Q", Q), np.zeros(size - n)]  # a weight on the state alone: diag(Q, 0, …)
+    Q = _weight("Q", Q, size, np.diag(np.r_[np.ones(n), np.zeros(size - n)]))
     R = _weight("R", R, m, np.eye(m))
     if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
         raise ControlDesignError("Q: must be positive semidefinite")
     if np.linalg.eigvalsh(R).min() <= 0:
         raise ControlDesignError("R: must be positive definite")
-    K, B, dt = model.K, model.B, model.dt
-    K_design = K if design_radius is None else cap_spectral_radius(K, as_positive("design_radius", design_radius))
-    A, Bd = ((K_design - np.eye(p)) / dt, B / dt) if method == "continuous" else (K_design, B)
+    dt = model.dt
+    A, Bd = ((K_design - np.eye(size)) / dt, B / dt) if method == "continuous" else (K_design, B)
     unstable = (lambda lam: lam.real >= -1e-9) if method == "continuous" else (lambda lam: abs(lam) >= 1 - 1e-9)
     bad = [(lam, s) for lam, s in uncontrollable_modes(A, Bd) if unstable(lam)]
     if bad:
@@ -155,15 +192,17 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     except Exception as exc:  # python-control raises several types for a failed Riccati solve
         raise ControlDesignError(f"Riccati solve failed ({type(exc).__name__}: {exc}); check for unobservable marginal modes in Q") from None
     gain = np.ascontiguousarray(gain, dtype=np.float64)
-    eig = np.linalg.eigvals(K - B @ gain)
+    eig = np.linalg.eigvals(K_real - B @ gain)
     design_eig = eig if design_radius is None else np.linalg.eigvals(K_design - B @ gain)
     if not np.all(np.abs(design_eig) < 1):
         raise ControlDesignError(f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt")
+    if size < p:  # a state gain acts on z[:n] = x − x_eq, the observables get none
+        gain = np.hstack([gain, np.zeros((m, p - size))])
     as_vec = lambda name, v, size: None if v is None else _vector(name, v, size)  # noqa: E731
     return LQRController(
         gain, method, Q, R, dt, np.asarray(S, dtype=np.float64), eig,
         as_vec("x_ref", x_ref, n), as_vec("u_ref", u_ref, m), as_vec("u_max", u_max, m),
-        info={"design_radius": design_radius}, model=model,
+        info={"design_radius": design_radius, "design": design}, model=model,
     )
 
 
@@ -184,10 +223,13 @@ def controller_from_arrays(model: KoopmanModel, arrays: dict, meta: dict) -> LQR
     gain = arrays["controller.gain"]
     if gain.shape != (model.n_inputs, model.n_lifted):
         raise ValueError(f"controller.gain has shape {gain.shape}, expected ({model.n_inputs}, {model.n_lifted})")
-    eig = np.linalg.eigvals(model.K - model.B @ gain)
+    info = dict(meta.get("info") or {})
+    x_lin = arrays.get("controller.x_ref", model.x_eq)
+    _, B, K = _design_pair(model, info.get("design", "lifted"), x_lin, None)
+    eig = np.linalg.eigvals(K - B @ gain[:, : K.shape[0]])
     return LQRController(gain, meta["method"], arrays["controller.Q"], arrays["controller.R"], float(meta["dt"]), arrays["controller.riccati"], eig,
                          arrays.get("controller.x_ref"), arrays.get("controller.u_ref"), arrays.get("controller.u_max"),
-                         info=dict(meta.get("info") or {}), model=model)
+                         info=info, model=model)
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:
