@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import koopfast
-from koopfast import Dataset, FileFormatError, InvalidInputError, PythonSystem, load_dataset
+from koopfast import Dataset, InvalidInputError, PythonSystem, load_dataset
 from koopfast.baselines import fit_dmdc
 from koopfast.systems import RecordedSystem
 

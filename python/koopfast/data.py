@@ -29,7 +29,6 @@ metadata}`` or null. For a generated dataset, ``config`` holds every argument of
 from __future__ import annotations
 
 import json
-import numbers
 from pathlib import Path
 from typing import NamedTuple
 

@@ -187,8 +187,6 @@ def _accuracy_summary(ev: dict) -> dict:
 
 def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     """Run the reproduction into `out_dir`; returns the results dict also written to results.json."""
-    import torch
-
     from .figures import write_figures
     from .models import ModelConfig
 
@@ -348,7 +346,7 @@ def _fmt(v, spec=".3g") -> str:
 
 def render_report(results: dict) -> str:
     """The tables of ``results.json`` as Markdown."""
-    lines = [f"# koopfast reproduction of the pendulum study\n", f"Command: `{results['command']}`; koopfast {results['versions']['koopfast']}, "
+    lines = ["# koopfast reproduction of the pendulum study\n", f"Command: `{results['command']}`; koopfast {results['versions']['koopfast']}, "
              f"torch {results['versions']['torch']}; total {results['timings_s'].get('total', 0):.0f} s.\n"]
     ds = results["dataset"]
     lines.append(f"Dataset: {ds['n_trajectories']} trajectories x {ds['n_steps']} steps (dt {ds['dt']}), split {ds['split']}.\n")
