@@ -55,6 +55,7 @@ class LQRController:
     u_max: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     model: KoopmanModel | None = field(default=None, repr=False, compare=False)
+    _law: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __call__(self, x, *, threads: int | None = None) -> np.ndarray:
         if self.model is None:
@@ -62,8 +63,10 @@ class LQRController:
         x = as_float_array("x", x)
         if x.ndim not in (1, 2):
             raise InvalidInputError(f"x: expected one state ({self.model.n_states},) or a batch (batch, {self.model.n_states}), got shape {x.shape}")
-        spec = _loop_spec(self.model, self, None, None, None, None, 0.05)
-        u = self.model.native().feedback_inputs(spec, np.atleast_2d(x), as_threads(threads))
+        if self._law is None:  # built once: a real-time loop calls this every step
+            self._law = (self.model.native(), _loop_spec(self.model, self, None, None, None, None, 0.05))
+        native, spec = self._law
+        u = native.feedback_inputs(spec, np.atleast_2d(x), as_threads(threads))
         return u[0] if x.ndim == 1 else u
 
 

@@ -55,6 +55,11 @@ fn view<'a>(
     Ok((slice, array.shape().to_vec()))
 }
 
+/// Steps (a divergence or settling step) as numpy's convention: the step, or −1 for none.
+fn steps_or_minus_one(steps: &[Option<usize>]) -> Vec<i64> {
+    steps.iter().map(|d| d.map_or(-1, |k| k as i64)).collect()
+}
+
 fn into_array<'py>(
     py: Python<'py>,
     data: Vec<f64>,
@@ -199,11 +204,7 @@ fn simulate<'py>(
     let result = py
         .detach(|| with_system!(&sys, s => simulate_core(s, x0, &x0_shape, u, &u_shape, &opts)))
         .map_err(to_py_err)?;
-    let diverged: Vec<i64> = result
-        .diverged_step
-        .iter()
-        .map(|d| d.map_or(-1, |k| k as i64))
-        .collect();
+    let diverged = steps_or_minus_one(&result.diverged_step);
     let shape = [result.batch, result.n_steps + 1, result.n_states];
     Ok((
         into_array(py, result.states, &shape)?,
@@ -249,11 +250,7 @@ fn optional_array<'py>(
 }
 
 fn diverged_array<'py>(py: Python<'py>, result: &Rollout) -> Bound<'py, PyArray1<i64>> {
-    let d: Vec<i64> = result
-        .diverged_step
-        .iter()
-        .map(|d| d.map_or(-1, |k| k as i64))
-        .collect();
+    let d = steps_or_minus_one(&result.diverged_step);
     d.into_pyarray(py)
 }
 
@@ -317,11 +314,7 @@ impl PyNativeModel {
         let lifted = optional_array(py, result.lifted, &[b, k + 1, self.0.n_lifted()])?
             .filter(|_| return_lifted);
         let inputs = into_array(py, result.inputs, &[b, k, m])?;
-        let settled: Vec<i64> = scores
-            .settled_step
-            .iter()
-            .map(|d| d.map_or(-1, |k| k as i64))
-            .collect();
+        let settled = steps_or_minus_one(&scores.settled_step);
         Ok((
             states,
             lifted,
@@ -514,11 +507,7 @@ impl PyNativeModel {
         let scores = py
             .detach(|| rollout::score(&result, n, m, &scoring, threads))
             .map_err(to_py_err)?;
-        let settled: Vec<i64> = scores
-            .settled_step
-            .iter()
-            .map(|d| d.map_or(-1, |k| k as i64))
-            .collect();
+        let settled = steps_or_minus_one(&scores.settled_step);
         Ok((scores.cost.into_pyarray(py), settled.into_pyarray(py)))
     }
 
