@@ -40,13 +40,13 @@ def test_quick_reproduction_writes_every_file(quick_run):
     assert sorted(results["figures"]) == sorted(FIGURES)
     assert not list(out.glob(".*.tmp")), "no temporary files left behind"
     report = (out / "report.md").read_text()
-    for heading in ("## Training speed", "## Accuracy", "## LQR on the true pendulum, paper design", "## LQR on the true pendulum, tuned design", "## Noise sweep", "## Upright", "## Timings"):
+    for heading in ("## Training speed", "## Accuracy", "## LQR on the true pendulum, paper design", "## LQR on the true pendulum, tuned design", "## LQR over training seeds", "## Noise sweep", "## Upright", "## Timings"):
         assert heading in report
 
 
 def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
     _, results = quick_run
-    for key in ("config", "versions", "timings_s", "command", "dataset", "training", "training_speed", "accuracy", "error_vs_horizon_u0", "lqr", "noise_sweep", "upright", "figures"):
+    for key in ("config", "versions", "timings_s", "command", "dataset", "training", "training_speed", "accuracy", "error_vs_horizon_u0", "lqr", "control_seeds", "noise_sweep", "upright", "figures"):
         assert key in results, key
     assert results["versions"]["koopfast"] and results["versions"]["torch"]
     assert results["config"]["quick"] is True and results["timings_s"]["total"] > 0  # no bound: a loaded machine is slow
@@ -67,6 +67,13 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
     tuned = results["lqr"]["designs"]["tuned"]["models"]
     for name, st in tuned.items():
         assert len(st["settling_time_s"]) == 6 and max(st["max_abs_u"]) <= 5.0 + 1e-12, name
+    assert results["lqr"]["designs"]["tuned"]["spec"]["design"] == "linearised"
+    seeds = results["control_seeds"]
+    assert seeds["seeds"] == [0, 1] and set(seeds["designs"]) == {"tuned", "tuned, lifted"}
+    for block in seeds["designs"].values():
+        for row in [*block["RLDK"].values(), block["DMDc"]]:
+            assert len(row["six_settling_time_s"]) == 6 and 0 <= row["random_settled"] <= 50
+            assert row["six_within_4s"] == sum(t is not None and t <= 4.0 for t in row["six_settling_time_s"])
     assert set(results["noise_sweep"]["rmse"]) == {"0", "0.0001", "0.001", "0.01"}
     for row in results["noise_sweep"]["rmse"].values():
         assert all(v is not None and 0 < v < 100 for v in row.values())

@@ -34,11 +34,11 @@ def test_gains_match_scipy_riccati(kind):
     p, dt = model.n_lifted, model.dt
     Q = np.diag(np.r_[np.ones(model.n_states), np.zeros(p - model.n_states)]) if kind != "autoencoder" else np.eye(p)
     R = np.array([[0.5]])
-    cont = koopfast.design_lqr(model, Q=Q, R=R)
+    cont = koopfast.design_lqr(model, Q=Q, R=R, design="lifted")
     A, Bc = (model.K - np.eye(p)) / dt, model.B / dt
     P = solve_continuous_are(A, Bc, Q, R)
     np.testing.assert_allclose(cont.gain, np.linalg.solve(R, Bc.T @ P), rtol=1e-6, atol=1e-8)
-    disc = koopfast.design_lqr(model, Q=Q, R=R, method="discrete")
+    disc = koopfast.design_lqr(model, Q=Q, R=R, method="discrete", design="lifted")
     P = solve_discrete_are(model.K, model.B, Q, R)
     G = np.linalg.solve(R + model.B.T @ P @ model.B, model.B.T @ P @ model.K)
     np.testing.assert_allclose(disc.gain, G, rtol=1e-6, atol=1e-8)
@@ -49,9 +49,15 @@ def test_gains_match_scipy_riccati(kind):
 
 def test_default_weights_are_the_state_block():
     model = controllable_model()
-    c = koopfast.design_lqr(model)
-    np.testing.assert_array_equal(np.diag(c.Q), np.r_[1.0, 1.0, 0.0, 0.0, 0.0])
-    np.testing.assert_array_equal(c.R, np.eye(1))
+    lifted = koopfast.design_lqr(model, design="lifted")
+    np.testing.assert_array_equal(np.diag(lifted.Q), np.r_[1.0, 1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(lifted.R, np.eye(1))
+    # The default design is the linearised one: Q = I on the state, no gain on the observables.
+    default = koopfast.design_lqr(model)
+    assert default.info["design"] == "linearised"
+    np.testing.assert_array_equal(default.Q, np.eye(2))
+    np.testing.assert_array_equal(default.gain[:, 2:], 0.0)
+    assert koopfast.design_lqr(controllable_model("autoencoder")).info["design"] == "lifted"
 
 
 def test_unstabilisable_pairs_are_refused_with_the_mode():
@@ -68,10 +74,12 @@ def test_unstabilisable_pairs_are_refused_with_the_mode():
     "kwargs, match",
     [
         ({"method": "hinf"}, "method: expected one of"),
-        ({"Q": np.eye(3)}, "Q: expected a scalar, 5 diagonal entries"),
-        ({"Q": -np.eye(5)}, "Q: must be positive semidefinite"),
+        ({"Q": np.eye(3), "design": "lifted"}, "Q: expected a scalar, 5 diagonal entries"),
+        ({"Q": np.eye(3)}, "Q: expected a scalar, 2 diagonal entries"),
+        ({"Q": np.eye(5)}, "Q: 5 rows weigh the lifted state, but the linearised design weighs the state alone .* pass design='lifted'"),
+        ({"Q": -np.eye(5), "design": "lifted"}, "Q: must be positive semidefinite"),
         ({"R": 0.0}, "R: must be positive definite"),
-        ({"Q": np.triu(np.ones((5, 5)))}, "Q: must be finite and symmetric"),
+        ({"Q": np.triu(np.ones((5, 5))), "design": "lifted"}, "Q: must be finite and symmetric"),
     ],
 )
 def test_bad_weights_are_named(kwargs, match):
@@ -82,7 +90,7 @@ def test_bad_weights_are_named(kwargs, match):
 @pytest.mark.parametrize("kind, activation", [("rldk", "tanh"), ("autoencoder", "selu"), ("linear", "identity")])
 def test_plant_loop_matches_numpy(kind, activation):
     model = controllable_model(kind, activation)
-    c = koopfast.design_lqr(model, Q=np.eye(model.n_lifted))
+    c = koopfast.design_lqr(model, Q=np.eye(model.n_lifted), design="lifted")
     x_ref = np.array([0.3, 0.0])
     for batch in (6, 40):
         x0 = np.resize(STARTS, (batch, 2)) * 0.5

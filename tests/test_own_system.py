@@ -281,8 +281,8 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
 
     # On a linear model the learned map is linear: both designs give DMDc's gain.
     model = pendulum_model
-    lifted = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0)
-    linear = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, design="linearised")
+    lifted = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, design="lifted")
+    linear = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0)
     np.testing.assert_allclose(linear.gain, lifted.gain, rtol=1e-7, atol=1e-9)
     # On an RLDK: the Jacobian against torch autograd of the corrected one-step map, the gain
     # against scipy's continuous Riccati solver on ((A − I)/dt, B/dt), zero gain on the observables.
@@ -307,4 +307,6 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
     with pytest.raises(InvalidInputError, match="design: expected one of"):
         koopfast.design_lqr(rldk, design="nonlinear")
     with pytest.raises(InvalidInputError, match="Q: expected a scalar, 2 diagonal entries"):
-        koopfast.design_lqr(rldk, Q=np.eye(6), design="linearised")
+        koopfast.design_lqr(rldk, Q=np.eye(3))
+    with pytest.raises(InvalidInputError, match="Q: 6 rows weigh the lifted state"):
+        koopfast.design_lqr(rldk, Q=np.eye(6))

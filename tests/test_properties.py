@@ -108,7 +108,7 @@ def test_rollout_matches_numpy_or_names_the_argument(data, key, batch, n_steps, 
 @given(st.data())
 def test_closed_loop_arguments_are_checked_by_name(data):
     model = MODELS[("rldk", "tanh")]
-    controller = koopfast.design_lqr(model, Q=np.eye(model.n_lifted))
+    controller = koopfast.design_lqr(model, Q=np.eye(model.n_lifted), design="lifted")
     gain_shape = data.draw(st.sampled_from([(1, model.n_lifted), (1, model.n_lifted - 1), (2, model.n_lifted), (model.n_lifted,)]))
     controller.gain = np.ones(gain_shape)
     u_max = data.draw(st.one_of(st.none(), st.floats(-1, 10), st.just(np.nan)))

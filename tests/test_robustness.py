@@ -220,7 +220,7 @@ def test_a_forked_child_can_use_the_core():
 
 def test_requests_beyond_memory_fail_early_with_a_clear_message():
     model = random_model()
-    controller = koopfast.design_lqr(model, Q=np.eye(model.n_lifted))
+    controller = koopfast.design_lqr(model, Q=np.eye(model.n_lifted), design="lifted")
     # 10^5 trajectories x 10^7 steps of output from a tiny input: refused before allocating.
     with pytest.raises(InvalidInputError, match=r"needs \d+.* GiB .* available"):
         koopfast.closed_loop(model, controller, np.zeros((100_000, 2)), 10**7, system=koopfast.Pendulum())

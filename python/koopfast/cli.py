@@ -176,11 +176,12 @@ def _control(args: argparse.Namespace) -> int:
         ctrl = design_lqr(model, Q=q, u_max=u_max, design_radius=args.design_radius, method=args.method, design=args.design)
     except ControlDesignError as exc:
         raise InvalidInputError(str(exc)) from None
+    design = ctrl.info["design"]
     n_steps = int(round(args.seconds / model.dt))
     runs = {"model": closed_loop(model, ctrl, starts, n_steps, on_diverge="ignore"),
             system.name: closed_loop(model, ctrl, starts, n_steps, system=system, on_diverge="ignore")}
     settle = lambda t: f"{t:.2f} s" if np.isfinite(t) else "not settled"  # noqa: E731
-    print(f"LQR ({args.method}, {args.design} design, Q = {q} on the state, |u| <= {u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:")
+    print(f"LQR ({args.method}, {design} design, Q = {q} on the state, |u| <= {u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:")
     print(f"| start | settled on the model | settled on the {system.name} | max |u| on the {system.name} |")
     print("|---|---|---|---|")
     plant = runs[system.name]
@@ -190,7 +191,7 @@ def _control(args: argparse.Namespace) -> int:
     print(f"settled: {counts['model']}/{len(starts)} on the model, {counts[system.name]}/{len(starts)} on the {system.name}")
     if args.out:
         _write_json(Path(args.out), {
-            "starts": starts, "Q": q, "u_max": u_max, "design_radius": args.design_radius, "method": args.method, "design": args.design,
+            "starts": starts, "Q": q, "u_max": u_max, "design_radius": args.design_radius, "method": args.method, "design": design,
             **{on: {"settling_time_s": r.settling_time, "cost": r.cost, "max_abs_u": np.nanmax(np.abs(r.inputs), axis=(1, 2))} for on, r in runs.items()},
         })
         print(f"wrote {args.out}")
@@ -281,8 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     ct.add_argument("--u-max", type=_positive_float, default=None, help="input saturation (default: pendulum 5, else none)")
     ct.add_argument("--design-radius", type=_positive_float, default=None, help="cap on |eig K| for the design copy (default: none)")
     ct.add_argument("--method", choices=["continuous", "discrete"], default="continuous")
-    ct.add_argument("--design", choices=["lifted", "linearised"], default="lifted",
-                    help="LQR on the lifted model (the paper), or on the learned map linearised at the reference (a state gain)")
+    ct.add_argument("--design", choices=["linearised", "lifted"], default=None,
+                    help="LQR on the learned map linearised at the reference, a state gain (default; for an autoencoder: lifted), "
+                         "or on the lifted model (the paper)")
     ct.add_argument("--seconds", type=_positive_float, default=20.0)
     ct.add_argument("--start", type=float, nargs="+", action="append", help="a start state (repeatable); default: the paper's six for the pendulum, else six in the start box")
     ct.add_argument("--system", choices=sorted(SYSTEMS), help="the plant, for a file that records none (else it must match the file's)")

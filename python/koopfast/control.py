@@ -1,9 +1,18 @@
 """LQR on a learned lifted model, and closed loops on the true plant or on the model itself.
 
-Design (python-control): on z⁺ = K z + B u either
+Design (python-control), on one of two linear models of the plant:
+
+- ``design="linearised"`` (the default where the lifted state begins with the state: RLDK and
+  DMDc): the learned map the corrected rollout uses, x⁺ = [K Φ(x) + B u]_state, linearised at the
+  reference; a gain on the state alone;
+- ``design="lifted"`` (the paper, and the only one for an autoencoder): z⁺ = K z + B u, a gain on
+  every lifted coordinate.
+
+and with either
+
 
 - ``method="continuous"`` (the paper): A = (K − I)/Δt, B_c = B/Δt, ``control.lqr(A, B_c, Q, R)``;
-- ``method="discrete"``: ``control.dlqr(K, B, Q, R)``.
+- ``method="discrete"``: ``control.dlqr(K, B, Q, R)`` (K, B: the chosen model's matrices).
 
 Either way the controller is u = u_ref − G (Φ(x) − Φ(x_ref)), sampled every Δt with a zero-order
 hold. Q defaults to the state block only, diag(I_n, 0) (the paper's Q for RLDK, where the state is
@@ -104,7 +113,7 @@ def cap_spectral_radius(K: np.ndarray, radius: float) -> np.ndarray:
     return np.real(V @ np.diag(capped) @ np.linalg.inv(V))
 
 
-DESIGNS = ("lifted", "linearised")
+DESIGNS = ("linearised", "lifted")
 
 
 def linearised_map(model: KoopmanModel, x) -> tuple[np.ndarray, np.ndarray]:
@@ -130,7 +139,7 @@ def _design_pair(model: KoopmanModel, design: str, x_lin, design_radius):
 
 
 def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", *, x_ref=None, u_ref=None, u_max=None,
-               design_radius: float | None = None, design: str = "lifted") -> LQRController:
+               design_radius: float | None = None, design: str | None = None) -> LQRController:
     """LQR gain for `model` (see the module docstring).
 
     Parameters
@@ -149,14 +158,15 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
         eigenvalues just outside the unit circle (spurious growth of learned observables); without
         the cap the gain spends its effort "stabilising" those artefacts. Stability is then
         checked on the capped model; ``closed_loop_eigenvalues`` are still those of the real one.
-    design : {"lifted", "linearised"}
-        ``"lifted"`` (the paper): LQR on z⁺ = K z + B u, a gain on every lifted coordinate.
-        ``"linearised"``: LQR on the linearisation at x_ref of the learned map the corrected
-        rollout uses (`linearised_map`), a gain on the state alone. The observable rows of K are
-        least-squares fits that training never makes predictive, and a lifted design can lean on
-        them: on the planar quadrotor of `examples/own_plant.py` the lifted design settled none of
-        six starts (its loop diverged on the plant although K − B·G is stable) and the linearised
-        one all six.
+    design : {"linearised", "lifted"}, optional
+        ``"linearised"`` (default, except for an autoencoder): LQR on the linearisation at x_ref of
+        the learned map the corrected rollout uses (`linearised_map`), a gain on the state alone.
+        ``"lifted"`` (the paper; the default for an autoencoder): LQR on z⁺ = K z + B u, a gain on
+        every lifted coordinate. The observable rows of K are least-squares fits that training
+        never makes predictive, and a lifted gain leans on them: over five training seeds of the
+        default pendulum RLDK the lifted design settled all six starts within 4 s in fewer seeds
+        than the linearised one (docs/control.md has the study), and on the planar quadrotor of
+        `examples/own_plant.py` it settled none of six starts against all six.
 
     Raises
     ------
@@ -168,6 +178,8 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
 
     if method not in METHODS:
         raise InvalidInputError(f"method: expected one of {METHODS}, got {method!r}")
+    if design is None:
+        design = "lifted" if model.kind == "autoencoder" else "linearised"
     if design not in DESIGNS:
         raise InvalidInputError(f"design: expected one of {DESIGNS}, got {design!r}")
     n, m, p = model.n_states, model.n_inputs, model.n_lifted
@@ -176,6 +188,9 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     size = K_design.shape[0]
     if Q is not None and np.ndim(Q) == 1 and len(Q) == n != size and model.kind != "autoencoder":
         Q = np.r_[as_float_array("Q", Q), np.zeros(size - n)]  # a weight on the state alone: diag(Q, 0, …)
+    if design == "linearised" and Q is not None and np.ndim(Q) >= 1 and np.shape(Q)[0] == p != n:
+        raise InvalidInputError(f"Q: {p} rows weigh the lifted state, but the linearised design weighs the state alone "
+                                f"({n} entries or ({n}, {n})); pass design='lifted' for a lifted weight")
     Q = _weight("Q", Q, size, np.diag(np.r_[np.ones(n), np.zeros(size - n)]))
     R = _weight("R", R, m, np.eye(m))
     if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):

@@ -38,10 +38,12 @@ from .evaluate import evaluate, fresh_trajectories
 from .systems import make_system
 
 LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]]
-# The paper's design, and one tuned here for settling within 4 s under |u| <= 5 (same for every model).
+# The paper's design (lifted, Q = diag(I, 0)), and the design koopfast uses by default, tuned for
+# settling within 4 s under |u| <= 5 (linearised); the tuned lifted design for comparison.
 LQR_DESIGNS = {
-    "paper": {"Q": [1.0, 1.0], "u_max": None, "design_radius": None},
-    "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design_radius": 0.995},
+    "paper": {"Q": [1.0, 1.0], "u_max": None, "design": "lifted", "design_radius": None},
+    "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "design_radius": None},
+    "tuned, lifted": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "lifted", "design_radius": 0.995},
 }
 
 
@@ -71,13 +73,17 @@ class ReproduceConfig:
     seed: int = 0
     threads: int | None = None
     quick: bool = False
-    stages: list = field(default_factory=lambda: ["paper", "sweep", "upright"])
+    # Extra training seeds of the main RLDK for the control stage's seed spread (beside `seed`).
+    control_seeds: tuple = (1, 2, 3, 4)
+    control_random_starts: int = 200
+    stages: list = field(default_factory=lambda: ["paper", "control_seeds", "sweep", "upright"])
 
     @classmethod
     def quick_run(cls, **overrides) -> "ReproduceConfig":
         # Epoch caps and no time budgets, so a quick run trains the same on any machine, loaded or not.
         base = dict(n_trajectories=1000, budget_s=None, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
                     sweep_trajectories=300, sweep_budget_s=None, upright_trajectories=600, upright_budget_s=None, quick=True,
+                    control_seeds=(1,), control_random_starts=50,
                     train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
                     sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2})
         return cls(**{**base, **overrides})
@@ -127,14 +133,12 @@ def _pointwise_rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np
     return np.sqrt(np.mean(err**2, axis=(0, 2)))
 
 
-def _lqr_study(model, system, seconds: float, Q=None, x_ref=None, u_max=None, design_radius=None, starts=LQR_STARTS, on_model=True) -> dict:
-    """LQR on `model` (Q on the state block, zero on the rest), run on the true plant (and on the
-    model) from `starts`."""
+def _lqr_study(model, system, seconds: float, Q=None, x_ref=None, u_max=None, design=None, design_radius=None, starts=LQR_STARTS,
+               on_model=True) -> dict:
+    """LQR on `model` (Q on the state), run on the true plant (and on the model) from `starts`."""
     n_steps = int(round(seconds / model.dt))
-    if Q is not None and model.kind in ("rldk", "linear"):
-        Q = np.r_[Q, np.zeros(model.n_lifted - model.n_states)]
     try:
-        ctrl = design_lqr(model, Q=Q, x_ref=x_ref, u_max=u_max, design_radius=design_radius)
+        ctrl = design_lqr(model, Q=Q, x_ref=x_ref, u_max=u_max, design=design, design_radius=design_radius)
     except ControlDesignError as exc:
         return {"error": str(exc)}
     x0 = np.asarray(starts, dtype=float)
@@ -262,6 +266,9 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
                                   for d in lqr}}
     timed("lqr")
 
+    if "control_seeds" in cfg.stages:
+        results["control_seeds"] = _control_seeds(cfg, system, split, models)
+        timed("control_seeds")
     if "sweep" in cfg.stages:
         results["noise_sweep"] = _noise_sweep(cfg, system)
         timed("noise_sweep")
@@ -278,6 +285,36 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     atomic_write(out / "report.md", lambda f: f.write(report.encode()))
     _log(f"done in {results['timings_s']['total']:.0f} s; wrote {out / 'report.md'}")
     return results
+
+
+def _control_seeds(cfg: ReproduceConfig, system, split, models: dict) -> dict:
+    """The tuned designs on the main RLDK over training seeds (the paper stage's model and one per
+    `control_seeds`), against DMDc: six starts within 4 s, and settling over random starts."""
+    from .models import ModelConfig
+
+    rldk = {cfg.seed: models["RLDK"]}
+    for seed in cfg.control_seeds:
+        _log(f"control seeds: RLDK with seed {seed} for {_limit(cfg.budget_s, cfg.train)}")
+        rldk[seed] = _train(ModelConfig(), split.train, split.validation, cfg.budget_s, cfg.threads, seed, cfg.train, cfg.members)[0]
+    starts = np.random.default_rng(7).uniform(-2, 2, (cfg.control_random_starts, 2))
+    n_steps = int(round(cfg.lqr_seconds / split.train.dt))
+
+    def score(model, spec) -> dict:
+        try:
+            lqr = design_lqr(model, Q=spec["Q"], u_max=spec["u_max"], design=spec["design"], design_radius=spec["design_radius"])
+        except ControlDesignError as exc:
+            return {"error": str(exc)}
+        six = closed_loop(model, lqr, np.array(LQR_STARTS), n_steps, system=system, on_diverge="ignore").settling_time
+        many = closed_loop(model, lqr, starts, n_steps, system=system, on_diverge="ignore").settling_time
+        median = float(np.median(np.where(np.isfinite(many), many, np.inf)))  # unsettled starts count as slowest
+        return {"six_within_4s": int(np.sum(six <= 4.0)), "six_settling_time_s": six.tolist(), "random_settled": int(np.isfinite(many).sum()),
+                "random_median_settling_s": median if np.isfinite(median) else None}
+
+    designs = {}
+    for name in ("tuned", "tuned, lifted"):
+        spec = LQR_DESIGNS[name]
+        designs[name] = {"spec": spec, "RLDK": {str(seed): score(m, spec) for seed, m in rldk.items()}, "DMDc": score(models["DMDc"], spec)}
+    return {"seeds": list(rldk), "random_starts": cfg.control_random_starts, "budget": _limit(cfg.budget_s, cfg.train), "designs": designs}
 
 
 def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
@@ -344,6 +381,11 @@ def _fmt(v, spec=".3g") -> str:
     return format(v, spec)
 
 
+def _design_words(spec: dict) -> str:
+    return (f"{spec['design']}, Q = diag({spec['Q'][0]:g}, {spec['Q'][1]:g}) on the state, |u| <= {spec['u_max'] or '∞'}"
+            + (f", design radius {spec['design_radius']:g}" if spec["design_radius"] else ""))
+
+
 def render_report(results: dict) -> str:
     """The tables of ``results.json`` as Markdown."""
     lines = ["# koopfast reproduction of the pendulum study\n", f"Command: `{results['command']}`; koopfast {results['versions']['koopfast']}, "
@@ -368,8 +410,7 @@ def render_report(results: dict) -> str:
     lqr = results["lqr"]
     for design, block in lqr["designs"].items():
         spec = block["spec"]
-        lines.append(f"\n## LQR on the true pendulum, {design} design (Q = diag({spec['Q'][0]:g}, {spec['Q'][1]:g}, 0, …), R = {lqr['R']}, "
-                     f"|u| <= {spec['u_max'] or '∞'}, design radius {spec['design_radius'] or 'none'}; {lqr['method']} time, "
+        lines.append(f"\n## LQR on the true pendulum, {design} design ({_design_words(spec)}, R = {lqr['R']}; {lqr['method']} time, "
                      f"{lqr['seconds']:g} s; settled = |θ|, |θ̇| < {lqr['settle_band']} to the end)\n")
         lines.append("| model | settling time per start | worst final abs error | max abs u |")
         lines.append("|---|---|---|---|")
@@ -379,6 +420,19 @@ def render_report(results: dict) -> str:
                 continue
             times = ", ".join(_fmt(t, ".2f") if t is not None else "not settled" for t in st["settling_time_s"])
             lines.append(f"| {name} | {times} | {_fmt(max(st['final_abs_error']))} | {_fmt(max(st['max_abs_u']))} |")
+    if "control_seeds" in results:
+        cs = results["control_seeds"]
+        lines.append(f"\n## LQR over training seeds (RLDK seeds {', '.join(map(str, cs['seeds']))}, {cs['budget']} each; "
+                     f"the paper's six starts and {cs['random_starts']} random starts in [-2, 2]², true pendulum)\n")
+        lines.append("| design | model | seeds with all six starts settled within 4 s | random-start median settling time per seed (s) |")
+        lines.append("|---|---|---|---|")
+        for name, block in cs["designs"].items():
+            for model_name, per_seed in (("RLDK", block["RLDK"]), ("DMDc", {"-": block["DMDc"]})):
+                rows = [r for r in per_seed.values() if "error" not in r]
+                refused = len(per_seed) - len(rows)
+                medians = ", ".join(_fmt(r["random_median_settling_s"], ".2f") for r in rows) + (f"; {refused} design(s) refused" if refused else "")
+                within = sum(r["six_within_4s"] == 6 for r in rows)
+                lines.append(f"| {name} ({_design_words(block['spec'])}) | {model_name} | {within} of {len(per_seed)} | {medians} |")
     if "noise_sweep" in results:
         sw = results["noise_sweep"]
         names = list(next(iter(sw["rmse"].values())))
