@@ -76,7 +76,7 @@ def diagnosis(model, plant, lqr, loop, a_true) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2, 3, 4], help="training seeds (none: DMDc alone)")
     parser.add_argument("--budget", type=float, default=60.0)
     args = parser.parse_args()
     plant = koopfast.Pendulum()
@@ -86,6 +86,7 @@ def main() -> None:
     rows, why = [], []
     dmdc = fit_dmdc(split.train)
     rows.append(("DMDc", "-", "lifted", scores(dmdc, plant, random_starts, design_radius=0.995)))
+    print(f"DMDc: max abs(A − A_true) = {np.abs(dmdc.K - a_true).max():.2e}; A[1, 0] = {dmdc.K[1, 0]:.5f} against the true {a_true[1, 0]:.5f}")
     for seed in args.seeds:
         for name, (mcfg, members) in MODELS.items():
             with warnings.catch_warnings():
@@ -113,8 +114,10 @@ def main() -> None:
     for name in ["DMDc", *MODELS]:
         for design in (["lifted"] if name == "DMDc" else DESIGNS):
             sel = [r for m, _, d, r in rows if m == name and d == design]
-            med = [r["median"] for r in sel]
-            print(f"| {name} | {design} | {sum(r['within'] == 6 for r in sel)} of {len(sel)} | {np.median(med):.2f} [{min(med):.2f}, {max(med):.2f}] |")
+            if not sel:
+                continue
+            med = [r["median"] for r in sel]  # NaN: no random start settled
+            print(f"| {name} | {design} | {sum(r['within'] == 6 for r in sel)} of {len(sel)} | {np.median(med):.2f} [{np.nanmin(med):.2f}, {np.nanmax(med):.2f}] |")
 
 
 if __name__ == "__main__":
