@@ -24,8 +24,23 @@ def run(data: Path, out: Path, budget: float, busy: bool) -> tuple[float, float,
     load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
     try:
         t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "koopfast", "train", "--data", str(data), "--out", str(out), "--budget", str(budget)],
-                              capture_output=True, text=True, check=True)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "koopfast",
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--budget",
+                str(budget),
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         wall = time.perf_counter() - t
     finally:
         if load:
@@ -53,8 +68,10 @@ def main() -> None:
     print("\n| budget | machine | training (printed) | vs budget | whole command | vs budget |")
     print("|---|---|---|---|---|---|")
     for budget, busy, trained, wall in rows:
-        print(f"| {budget:g} s | {'one core busy' if busy else 'quiet'} | {trained:.1f} s | {100 * (trained / budget - 1):+.1f} % | "
-              f"{wall:.1f} s | {100 * (wall / budget - 1):+.1f} % |")
+        print(
+            f"| {budget:g} s | {'one core busy' if busy else 'quiet'} | {trained:.1f} s | {100 * (trained / budget - 1):+.1f} % | "
+            f"{wall:.1f} s | {100 * (wall / budget - 1):+.1f} % |"
+        )
 
 
 if __name__ == "__main__":

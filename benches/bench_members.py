@@ -14,9 +14,8 @@ import argparse
 import dataclasses
 
 import numpy as np
-from scipy.linalg import block_diag
-
 from bench_rollout import DT, STEPS, random_model, round_robin
+from scipy.linalg import block_diag
 
 
 def merged(models: list) -> object:
@@ -24,7 +23,9 @@ def merged(models: list) -> object:
     first, n = models[0], models[0].n_states
     layers = [(np.vstack([m.encoder[0][0] for m in models]), np.concatenate([m.encoder[0][1] for m in models]))]
     for j in range(1, len(first.encoder)):
-        layers.append((block_diag(*[m.encoder[j][0] for m in models]), np.concatenate([m.encoder[j][1] for m in models])))
+        layers.append(
+            (block_diag(*[m.encoder[j][0] for m in models]), np.concatenate([m.encoder[j][1] for m in models]))
+        )
     k = sum(m.n_lifted - n for m in models)
     rng = np.random.default_rng(1)
     K = 0.95 * np.eye(n + k) + 0.01 * rng.normal(size=(n + k, n + k))
@@ -46,8 +47,11 @@ def main() -> None:
     x0 = rng.uniform(-2, 2, (args.batch, 2))
     u = rng.uniform(-1, 1, (args.batch, STEPS, 1))
     np.testing.assert_allclose(two.rollout(x0[:50], u[:50]), dense.rollout(x0[:50], u[:50]), rtol=0, atol=1e-9)
-    impls = {"one network": lambda: one.rollout(x0, u), "two members, block-wise": lambda: two.rollout(x0, u),
-             "two members as one dense MLP": lambda: dense.rollout(x0, u)}
+    impls = {
+        "one network": lambda: one.rollout(x0, u),
+        "two members, block-wise": lambda: two.rollout(x0, u),
+        "two members as one dense MLP": lambda: dense.rollout(x0, u),
+    }
     med = round_robin(impls, args.repeats)
     print(f"\ncorrected rollout, {args.batch} x {STEPS} steps, medians of {args.repeats}\n")
     print("| model | median | vs one network |")

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from bench_rollout import round_robin
 
 import koopfast
-from bench_rollout import round_robin
 from koopfast.baselines import fit_dmdc
 
 STEPS = 1000

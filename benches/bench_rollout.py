@@ -28,8 +28,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import koopfast  # noqa: E402
-from koopfast.model import KoopmanModel  # noqa: E402
-from koopfast.models import from_koopman_model  # noqa: E402
+from koopfast.koopman_model import KoopmanModel  # noqa: E402
+from koopfast.learn import from_koopman_model  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import reference  # noqa: E402  (the plain numpy implementations the tests compare against)
@@ -108,8 +108,12 @@ def main() -> None:
         "wide": ("64-wide (Φ ∈ R³², tanh)", lambda: random_model([64, 64], 30, "tanh")),
     }
     models = {available[k][0]: available[k][1]() for k in args.models.split(",")}
-    print(f"Rollouts and closed loops, {STEPS} steps, float64; {platform.processor() or platform.machine()}, {threads} cores")
-    print(f"numpy {np.__version__}, torch {torch.__version__}, koopfast {koopfast.__version__}; medians of {args.repeats} round-robin repeats")
+    print(
+        f"Rollouts and closed loops, {STEPS} steps, float64; {platform.processor() or platform.machine()}, {threads} cores"
+    )
+    print(
+        f"numpy {np.__version__}, torch {torch.__version__}, koopfast {koopfast.__version__}; medians of {args.repeats} round-robin repeats"
+    )
     print()
     print("| model | task | batch | koopfast | torch loop | numpy loop | vs torch | vs numpy |")
     print("|---|---|---|---|---|---|---|---|")
@@ -145,12 +149,16 @@ def main() -> None:
             for task, impls in tasks.items():
                 med = round_robin(impls, args.repeats)
                 fmt = lambda s: f"{s * 1e3:.1f} ms" if s < 10 else f"{s:.2f} s"  # noqa: E731
-                print(f"| {label} | {task} | {batch} | {fmt(med['koopfast'])} | {fmt(med['torch'])} | {fmt(med['numpy'])} "
-                      f"| {med['torch'] / med['koopfast']:.1f}x | {med['numpy'] / med['koopfast']:.1f}x |")
+                print(
+                    f"| {label} | {task} | {batch} | {fmt(med['koopfast'])} | {fmt(med['torch'])} | {fmt(med['numpy'])} "
+                    f"| {med['torch'] / med['koopfast']:.1f}x | {med['numpy'] / med['koopfast']:.1f}x |"
+                )
                 if batch == 1:
                     latency[(label, task)] = med["koopfast"] / STEPS
     print()
-    print("Per-step latency of one trajectory (koopfast, 1 thread, including the call overhead spread over 1000 steps):")
+    print(
+        "Per-step latency of one trajectory (koopfast, 1 thread, including the call overhead spread over 1000 steps):"
+    )
     print()
     print("| model | task | µs per step |")
     print("|---|---|---|")

@@ -60,7 +60,9 @@ def torch_simulate(x0, u, seed, var=VAR):
         k2 = f(s + DT / 2 * k1, uk)
         k3 = f(s + DT / 2 * k2, uk)
         k4 = f(s + DT * k3, uk)
-        x[:, k + 1] = s + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4) + std * torch.randn((batch, 2), generator=gen, dtype=torch.float64)
+        x[:, k + 1] = (
+            s + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4) + std * torch.randn((batch, 2), generator=gen, dtype=torch.float64)
+        )
     return x.numpy()
 
 
@@ -76,7 +78,9 @@ def main() -> None:
     u = rng.uniform(-1, 1, (args.batch, args.steps, 1))
     system = koopfast.Pendulum()
     impls = {
-        f"koopfast ({os.cpu_count()} threads)": lambda s: koopfast.simulate(system, x0, u, DT, process_noise_var=VAR, seed=s),
+        f"koopfast ({os.cpu_count()} threads)": lambda s: koopfast.simulate(
+            system, x0, u, DT, process_noise_var=VAR, seed=s
+        ),
         "koopfast (1 thread)": lambda s: koopfast.simulate(system, x0, u, DT, process_noise_var=VAR, seed=s, threads=1),
         "numpy, vectorised": lambda s: numpy_simulate(x0, u, s),
         f"torch, vectorised ({torch.get_num_threads()} threads)": lambda s: torch_simulate(x0, u, s),
@@ -97,8 +101,10 @@ def main() -> None:
             assert out.shape == (args.batch, args.steps + 1, 2)
 
     numpy_median = statistics.median(times["numpy, vectorised"])
-    print(f"Pendulum dataset, {args.batch} x {args.steps} RK4 steps, process noise var {VAR}, float64, "
-          f"{args.repeats} round-robin repeats; {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+    print(
+        f"Pendulum dataset, {args.batch} x {args.steps} RK4 steps, process noise var {VAR}, float64, "
+        f"{args.repeats} round-robin repeats; {platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    )
     print(f"numpy {np.__version__}, torch {torch.__version__}, koopfast {koopfast.__version__}")
     print()
     print("| implementation | median | min | speed-up vs numpy |")

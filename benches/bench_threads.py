@@ -31,7 +31,9 @@ def main() -> None:
     x0, u = rng.uniform(-2, 2, (256, 2)), rng.uniform(-1, 1, (256, 1000, 1))
     tasks = {
         "rollout (256 x 1000, 64-wide)": lambda: model.rollout(x0, u, threads=1),
-        "simulate (256 x 1000, pendulum, noise)": lambda: koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01, process_noise_var=1e-3, threads=1),
+        "simulate (256 x 1000, pendulum, noise)": lambda: koopfast.simulate(
+            koopfast.Pendulum(), x0, u, 0.01, process_noise_var=1e-3, threads=1
+        ),
     }
     print("| task | 2 calls in series | 2 calls from 2 Python threads | speed-up |")
     print("|---|---|---|---|")

@@ -24,9 +24,8 @@ import torch
 
 import koopfast
 from koopfast.baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
-from koopfast.evaluate import evaluate, fresh_trajectories
-from koopfast.models import ModelConfig, to_koopman_model
-from koopfast.train import DEFAULT_MEMBERS, TrainConfig, train_model
+from koopfast.learn import DEFAULT_MEMBERS, ModelConfig, TrainConfig, to_koopman_model, train_model
+from koopfast.study.evaluate import evaluate, fresh_trajectories
 
 
 def peak_rss_mib() -> float:
@@ -40,8 +39,19 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="RLDK seeds (the autoencoder uses the first)")
     parser.add_argument("--no-autoencoder", action="store_true")
-    parser.add_argument("--members", type=int, help=f"RLDK networks trained by train_ensemble, sharing the budget (default {DEFAULT_MEMBERS}; 1: a single network)", default=DEFAULT_MEMBERS)
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=JSON", help="a TrainConfig override, e.g. --set horizon=60 (repeatable)")
+    parser.add_argument(
+        "--members",
+        type=int,
+        help=f"RLDK networks trained by train_ensemble, sharing the budget (default {DEFAULT_MEMBERS}; 1: a single network)",
+        default=DEFAULT_MEMBERS,
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=JSON",
+        help="a TrainConfig override, e.g. --set horizon=60 (repeatable)",
+    )
     args = parser.parse_args()
     overrides = {}
     for item in args.set:
@@ -55,7 +65,9 @@ def main() -> None:
     system = koopfast.Pendulum()
     data = koopfast.generate_dataset(system)
     split = data.split(seed=0)
-    print(f"dataset: {data.n_trajectories} trajectories, train/validation/test {len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mib():.0f} MiB")
+    print(
+        f"dataset: {data.n_trajectories} trajectories, train/validation/test {len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mib():.0f} MiB"
+    )
     test = fresh_trajectories(system, n_starts=100, n_steps=1000, seed=2024)
 
     models, rows = {}, {}
@@ -71,20 +83,34 @@ def main() -> None:
         runs["autoencoder"] = (ModelConfig(kind="autoencoder"), args.seeds[0])
     for name, (cfg, seed) in runs.items():
         train_cfg = TrainConfig(time_budget_s=args.budget, seed=seed, **overrides)
-        net, result = train_model(cfg, split.train, split.validation, train_cfg, members=args.members if cfg.kind == "rldk" else 1)
+        net, result = train_model(
+            cfg, split.train, split.validation, train_cfg, members=args.members if cfg.kind == "rldk" else 1
+        )
         model = to_koopman_model(net, data.dt, {"train_config": train_cfg.to_dict()})
         model.save(out / f"{name.lower().replace(', ', '_').replace(' ', '')}.npz")
         models[name] = model
-        rows[name] = {"train_s": result.wall_time_s, "epochs": len(result.history), "stop": result.stop_reason, "cond": result.condition_number, "peak_rss_mib": peak_rss_mib()}
-        print(f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mib():.0f} MiB")
+        rows[name] = {
+            "train_s": result.wall_time_s,
+            "epochs": len(result.history),
+            "stop": result.stop_reason,
+            "cond": result.condition_number,
+            "peak_rss_mib": peak_rss_mib(),
+        }
+        print(
+            f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mib():.0f} MiB"
+        )
 
     results = {name: evaluate(m, system, test) for name, m in models.items()}
     out.mkdir(parents=True, exist_ok=True)
     (out / "evaluation.json").write_text(json.dumps({"results": results, "training": rows}, indent=1))
     first = next(iter(results.values()))["inputs"]
     counts = {k: (v["n_bounded"], v["n_over_the_top"]) for k, v in first.items()}
-    print(f"\n100 fresh starts x0 ~ U(-2, 2)^2, noise-free truth, 10 s; RMSE over the bounded trajectories (bounded/over-the-top: {counts})\n")
-    print("| model | train time | 10 s corrected, u = 0 | 10 s corrected, u random | 10 s lifted, u = 0 | 10 s lifted, u random | 2 s corrected, u = 0 | one-step θ / θ̇ RMSE | max abs eig K |")
+    print(
+        f"\n100 fresh starts x0 ~ U(-2, 2)^2, noise-free truth, 10 s; RMSE over the bounded trajectories (bounded/over-the-top: {counts})\n"
+    )
+    print(
+        "| model | train time | 10 s corrected, u = 0 | 10 s corrected, u random | 10 s lifted, u = 0 | 10 s lifted, u random | 2 s corrected, u = 0 | one-step θ / θ̇ RMSE | max abs eig K |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, res in results.items():
         get = lambda mode, inp, h="10s": res["inputs"][inp][mode]["bounded"][h]["pooled"]  # noqa: E731

@@ -27,8 +27,8 @@ CHILD = r"""
 import json, sys, time
 settings = json.loads(sys.argv[1])
 import koopfast
-from koopfast.models import ModelConfig, build_model
-from koopfast.train import TrainConfig, train
+from koopfast.learn import ModelConfig, build_model
+from koopfast.learn import TrainConfig, train
 ds = koopfast.generate_dataset(n_trajectories=settings["n_trajectories"], seed=0)
 split = ds.split()
 config = ModelConfig.paper() if settings["model"] == "paper" else ModelConfig()
@@ -62,8 +62,12 @@ def measure(model: str, setting: dict, busy: str | None, epochs: int, n_trajecto
     try:
         if load:
             time.sleep(0.5)
-        args = json.dumps({"model": model, "threads": setting["threads"], "epochs": epochs, "n_trajectories": n_trajectories})
-        out = subprocess.run([sys.executable, "-c", CHILD, args], env=env, check=True, capture_output=True, text=True).stdout
+        args = json.dumps(
+            {"model": model, "threads": setting["threads"], "epochs": epochs, "n_trajectories": n_trajectories}
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD, args], env=env, check=True, capture_output=True, text=True
+        ).stdout
         result = json.loads(out.strip().splitlines()[-1])
         return result["s_per_epoch"], result["threads"]
     finally:
@@ -90,16 +94,28 @@ def main() -> None:
             seconds, threads = measure(model, SETTINGS[name], busy, args.epochs, args.n_trajectories)
             times[case].append(seconds)
             chosen[case] += threads
-            print(f"repeat {r}: {model}, {name}, {'busy' if busy else 'quiet'}: {seconds:.2f} s/epoch, threads {threads}", file=sys.stderr, flush=True)
-    print(f"\nseconds per epoch, medians of {args.repeats} ({args.n_trajectories} trajectories, {args.epochs} epochs a run, load: {args.load})\n")
+            print(
+                f"repeat {r}: {model}, {name}, {'busy' if busy else 'quiet'}: {seconds:.2f} s/epoch, threads {threads}",
+                file=sys.stderr,
+                flush=True,
+            )
+    print(
+        f"\nseconds per epoch, medians of {args.repeats} ({args.n_trajectories} trajectories, {args.epochs} epochs a run, load: {args.load})\n"
+    )
     print("| model | setting | quiet | one core busy | busy vs best busy | threads used (quiet / busy) |")
     print("|---|---|---|---|---|---|")
     for model in args.models:
-        med = {(name, busy): statistics.median(times[(model, name, busy)]) for name in args.settings for busy in (None, args.load)}
+        med = {
+            (name, busy): statistics.median(times[(model, name, busy)])
+            for name in args.settings
+            for busy in (None, args.load)
+        }
         best_busy = min(med[(name, args.load)] for name in args.settings)
         for name in args.settings:
             q, b = med[(name, None)], med[(name, args.load)]
-            used = " / ".join(",".join(str(t) for t in sorted(set(chosen[(model, name, busy)]))) for busy in (None, args.load))
+            used = " / ".join(
+                ",".join(str(t) for t in sorted(set(chosen[(model, name, busy)]))) for busy in (None, args.load)
+            )
             print(f"| {model} | {name} | {q:.2f} | {b:.2f} | {best_busy / b:.2f}x | {used} |")
 
 

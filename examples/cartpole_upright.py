@@ -28,27 +28,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small data and three epochs")
     args = parser.parse_args()
-    from koopfast.models import ModelConfig, build_model, to_koopman_model
-    from koopfast.train import TrainConfig, train
+    from koopfast.learn import ModelConfig, TrainConfig, build_model, to_koopman_model, train
 
     plant = koopfast.CartPole()
     data = koopfast.generate_dataset(plant, n_trajectories=400 if args.quick else 4000, seed=0)
     split = data.split(seed=0)
-    cfg = TrainConfig(horizon=25, batch_size=1024, batches_per_epoch=5, progress=False,
-                      **({"max_epochs": 3, "time_budget_s": None} if args.quick else {"time_budget_s": 60.0}))
+    cfg = TrainConfig(
+        horizon=25,
+        batch_size=1024,
+        batches_per_epoch=5,
+        progress=False,
+        **({"max_epochs": 3, "time_budget_s": None} if args.quick else {"time_budget_s": 60.0}),
+    )
     net = build_model(ModelConfig(n_states=4, n_inputs=1, hidden=[64, 64], n_observables=16))
     result = train(net, split.train, split.validation, cfg)
-    print(f"trained for {result.wall_time_s:.1f} s ({len(result.history)} epochs); rho(K) = {result.spectral_radius:.4f}")
+    print(
+        f"trained for {result.wall_time_s:.1f} s ({len(result.history)} epochs); rho(K) = {result.spectral_radius:.4f}"
+    )
     models = {"RLDK": to_koopman_model(net, data.dt, data=split.train), "DMDc": fit_dmdc(split.train)}
 
     starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
     runs = {}
     for name, design in (("RLDK", "linearised"), ("RLDK", "lifted"), ("DMDc", "lifted")):
         lqr = koopfast.design_lqr(models[name], Q=Q, R=R, u_max=U_MAX, design=design)
-        run = runs[name, design] = koopfast.closed_loop(models[name], lqr, starts, 500, system=plant, on_diverge="ignore")
+        run = runs[name, design] = koopfast.closed_loop(
+            models[name], lqr, starts, 500, system=plant, on_diverge="ignore"
+        )
         t = run.settling_time
-        print(f"LQR on {name} ({design} design), true cart-pole, |u| <= {U_MAX:g}: {np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
-              f"settling times {np.round(t, 2).tolist()} s; max |u| {np.nanmax(np.abs(run.inputs)):.2f}")
+        print(
+            f"LQR on {name} ({design} design), true cart-pole, |u| <= {U_MAX:g}: {np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
+            f"settling times {np.round(t, 2).tolist()} s; max |u| {np.nanmax(np.abs(run.inputs)):.2f}"
+        )
 
     u = np.zeros((len(starts), 200, 1))
     truth = koopfast.simulate(plant, starts, u, data.dt)

@@ -61,18 +61,26 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small data and three epochs")
     parser.add_argument("--save", help="also keep the trained model (with its controller) at this path")
     args = parser.parse_args()
-    from koopfast.models import ModelConfig, build_model, to_koopman_model
-    from koopfast.train import TrainConfig, train
+    from koopfast.learn import ModelConfig, TrainConfig, build_model, to_koopman_model, train
 
-    plant = koopfast.PythonSystem(quadrotor, 6, 2, name="planar-quadrotor", state_names=STATES, input_names=["thrust", "torque"])
+    plant = koopfast.PythonSystem(
+        quadrotor, 6, 2, name="planar-quadrotor", state_names=STATES, input_names=["thrust", "torque"]
+    )
     rng = np.random.default_rng(0)
     xs, us = measured_trajectories(plant, 150 if args.quick else 1000, rng)
-    data = koopfast.Dataset.from_trajectories(xs, us, DT, state_names=STATES, input_names=["thrust", "torque"], system=plant)
+    data = koopfast.Dataset.from_trajectories(
+        xs, us, DT, state_names=STATES, input_names=["thrust", "torque"], system=plant
+    )
     print(data.summary().splitlines()[0])
     split = data.split(seed=0)
 
-    cfg = TrainConfig(horizon=50, batch_size=512, batches_per_epoch=10, progress=False,
-                      **({"max_epochs": 3, "time_budget_s": None} if args.quick else {"time_budget_s": 60.0}))
+    cfg = TrainConfig(
+        horizon=50,
+        batch_size=512,
+        batches_per_epoch=10,
+        progress=False,
+        **({"max_epochs": 3, "time_budget_s": None} if args.quick else {"time_budget_s": 60.0}),
+    )
     net = build_model(ModelConfig(n_states=6, n_inputs=2, hidden=[64, 64], n_observables=16))
     result = train(net, split.train, split.validation, cfg)
     print(f"trained for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason})")
@@ -82,21 +90,44 @@ def main() -> None:
 
     dmdc = fit_dmdc(split.train)
     rldk_1s, dmdc_1s = prediction_rmse(model, split.test, 100), prediction_rmse(dmdc, split.test, 100)
-    print(f"1 s corrected prediction RMSE on {len(split.test)} held-out trajectories: RLDK {rldk_1s:.4f}, DMDc {dmdc_1s:.4f} "
-          f"(ratio {rldk_1s / dmdc_1s:.2f})")
+    print(
+        f"1 s corrected prediction RMSE on {len(split.test)} held-out trajectories: RLDK {rldk_1s:.4f}, DMDc {dmdc_1s:.4f} "
+        f"(ratio {rldk_1s / dmdc_1s:.2f})"
+    )
 
     # The linearised design: LQR on the learned corrected map linearised at hover (a gain on the
     # state); the paper's lifted design leans on observable rows that training never makes predictive.
     lqr = koopfast.design_lqr(model, Q=[10, 10, 1, 1, 1, 1], R=1.0, design="linearised")
-    starts = np.array([[0.5, 0.0, 0, 0, 0, 0], [-0.5, 0.3, 0, 0, 0, 0], [0, -0.5, 0.2, 0, 0, 0],
-                       [0.3, 0.3, -0.2, 0.2, 0, 0], [-0.3, -0.3, 0.1, 0, 0.2, 0], [0, 0, 0.3, 0, 0, 0.3]])
+    starts = np.array(
+        [
+            [0.5, 0.0, 0, 0, 0, 0],
+            [-0.5, 0.3, 0, 0, 0, 0],
+            [0, -0.5, 0.2, 0, 0, 0],
+            [0.3, 0.3, -0.2, 0.2, 0, 0],
+            [-0.3, -0.3, 0.1, 0, 0.2, 0],
+            [0, 0, 0.3, 0, 0, 0.3],
+        ]
+    )
     run = koopfast.closed_loop(model, lqr, starts, 1000, system=plant)
     settled = np.isfinite(run.settling_time)
-    print(f"LQR (linearised design) on the Python plant: {settled.sum()} of {len(starts)} starts settled within 0.05 by 10 s "
-          f"(settling times {np.round(run.settling_time, 2).tolist()} s)")
-    lifted = koopfast.closed_loop(model, koopfast.design_lqr(model, Q=[10, 10, 1, 1, 1, 1], R=1.0), starts, 1000, system=plant, on_diverge="ignore")
-    dmdc_run = koopfast.closed_loop(dmdc, koopfast.design_lqr(dmdc, Q=[10, 10, 1, 1, 1, 1], R=1.0), starts, 1000, system=plant, check_system=False)
-    print(f"for comparison, settled: lifted design {np.isfinite(lifted.settling_time).sum()} of 6, DMDc {np.isfinite(dmdc_run.settling_time).sum()} of 6")
+    print(
+        f"LQR (linearised design) on the Python plant: {settled.sum()} of {len(starts)} starts settled within 0.05 by 10 s "
+        f"(settling times {np.round(run.settling_time, 2).tolist()} s)"
+    )
+    lifted = koopfast.closed_loop(
+        model,
+        koopfast.design_lqr(model, Q=[10, 10, 1, 1, 1, 1], R=1.0),
+        starts,
+        1000,
+        system=plant,
+        on_diverge="ignore",
+    )
+    dmdc_run = koopfast.closed_loop(
+        dmdc, koopfast.design_lqr(dmdc, Q=[10, 10, 1, 1, 1, 1], R=1.0), starts, 1000, system=plant, check_system=False
+    )
+    print(
+        f"for comparison, settled: lifted design {np.isfinite(lifted.settling_time).sum()} of 6, DMDc {np.isfinite(dmdc_run.settling_time).sum()} of 6"
+    )
     print(f"the controller at one measured state {starts[0].tolist()}: u = {np.round(lqr(starts[0]), 3).tolist()}")
     if args.save:
         print(f"wrote {model.save(args.save, controller=lqr)}")

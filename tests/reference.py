@@ -92,7 +92,9 @@ def random_model(kind="rldk", activation="tanh", hidden=(16, 16), n_observables=
     K = 0.97 * np.eye(p) + 0.01 * rng.normal(size=(p, p))
     B = 0.05 * rng.normal(size=(p, m))
     x_eq = np.linspace(-0.2, 0.1, n)
-    return KoopmanModel(kind, n, m, 0.01, K, B, x_eq, np.linspace(0, 0.1, n), np.linspace(1.5, 2.0, n), activation, encoder, decoder)
+    return KoopmanModel(
+        kind, n, m, 0.01, K, B, x_eq, np.linspace(0, 0.1, n), np.linspace(1.5, 2.0, n), activation, encoder, decoder
+    )
 
 
 def koopman_rollout(model, x0, u, correct=True):

@@ -8,7 +8,7 @@ import pytest
 import koopfast
 from koopfast import generate_dataset
 from koopfast.baselines import fit_edmdc, pendulum_dictionary
-from koopfast.evaluate import evaluate, fresh_trajectories
+from koopfast.study.evaluate import evaluate, fresh_trajectories
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import koopfast
-
 from koopfast._defaults import DEFAULT_MEMBERS
 from koopfast.cli import main
 
@@ -16,11 +15,27 @@ pytest.importorskip("torch")
 pytest.importorskip("matplotlib")
 
 FIGURES = [
-    "one_step_prediction.png", "prediction_10s.png", "lqr_response.png", "lqr_inputs.png", "training_trajectories.png",
-    "training_loss.png", "ours_vs_autoencoder.png", "absolute_error.png", "error_vs_horizon.png", "noise_sweep.png",
+    "one_step_prediction.png",
+    "prediction_10s.png",
+    "lqr_response.png",
+    "lqr_inputs.png",
+    "training_trajectories.png",
+    "training_loss.png",
+    "ours_vs_autoencoder.png",
+    "absolute_error.png",
+    "error_vs_horizon.png",
+    "noise_sweep.png",
     "upright_stabilisation.png",
 ]
-MODELS = ["RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder", "DMDc", "EDMDc (degree 3)", "exact dictionary (noise floor)"]
+MODELS = [
+    "RLDK",
+    "RLDK (one network)",
+    "RLDK (paper size)",
+    "autoencoder",
+    "DMDc",
+    "EDMDc (degree 3)",
+    "exact dictionary (noise floor)",
+]
 
 
 @pytest.fixture(scope="module")
@@ -32,24 +47,58 @@ def quick_run(tmp_path_factory):
 
 def test_quick_reproduction_writes_every_file(quick_run):
     out, results = quick_run
-    for name in ["results.json", "report.md", "dataset.npz", "model_rldk.npz", "model_rldk_one_network.npz", "model_rldk_paper_size.npz",
-                 "model_autoencoder.npz", *FIGURES]:
+    for name in [
+        "results.json",
+        "report.md",
+        "dataset.npz",
+        "model_rldk.npz",
+        "model_rldk_one_network.npz",
+        "model_rldk_paper_size.npz",
+        "model_autoencoder.npz",
+        *FIGURES,
+    ]:
         assert (out / name).stat().st_size > 1000, name
     for name in FIGURES:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(results["figures"]) == sorted(FIGURES)
     assert not list(out.glob(".*.tmp")), "no temporary files left behind"
     report = (out / "report.md").read_text()
-    for heading in ("## Training speed", "## Accuracy", "## LQR on the true pendulum, paper design", "## LQR on the true pendulum, tuned design", "## LQR over training seeds", "## Noise sweep", "## Upright", "## Timings"):
+    for heading in (
+        "## Training speed",
+        "## Accuracy",
+        "## LQR on the true pendulum, paper design",
+        "## LQR on the true pendulum, tuned design",
+        "## LQR over training seeds",
+        "## Noise sweep",
+        "## Upright",
+        "## Timings",
+    ):
         assert heading in report
 
 
 def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
     _, results = quick_run
-    for key in ("config", "versions", "timings_s", "command", "dataset", "training", "training_speed", "accuracy", "error_vs_horizon_u0", "lqr", "control_seeds", "noise_sweep", "upright", "figures"):
+    for key in (
+        "config",
+        "versions",
+        "timings_s",
+        "command",
+        "dataset",
+        "training",
+        "training_speed",
+        "accuracy",
+        "error_vs_horizon_u0",
+        "lqr",
+        "control_seeds",
+        "noise_sweep",
+        "upright",
+        "figures",
+    ):
         assert key in results, key
     assert results["versions"]["koopfast"] and results["versions"]["torch"]
-    assert results["config"]["quick"] is True and results["timings_s"]["total"] > 0  # no bound: a loaded machine is slow
+    assert (
+        results["config"]["quick"] is True and results["timings_s"]["total"] > 0
+    )  # no bound: a loaded machine is slow
     assert set(results["accuracy"]) == set(MODELS)
     for name, acc in results["accuracy"].items():
         s = acc["summary"]
@@ -58,12 +107,22 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         assert math.isfinite(acc["max_abs_eig_K"])
     for name in ("RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder"):
         tr = results["training"][name]
-        assert tr["epochs"] == results["config"]["train"]["max_epochs"] * (DEFAULT_MEMBERS if name == "RLDK" else 1) and tr["wall_time_s"] > 0 and tr["history"]
+        assert (
+            tr["epochs"] == results["config"]["train"]["max_epochs"] * (DEFAULT_MEMBERS if name == "RLDK" else 1)
+            and tr["wall_time_s"] > 0
+            and tr["history"]
+        )
     assert {h["member"] for h in results["training"]["RLDK"]["history"]} == {*range(DEFAULT_MEMBERS), "merged"}
     # Stable observable rows: the pure lifted rollouts of both RLDK models stay within the unit circle.
-    assert results["accuracy"]["RLDK"]["max_abs_eig_K"] <= 0.999 and results["accuracy"]["RLDK (one network)"]["max_abs_eig_K"] <= 0.999
+    assert (
+        results["accuracy"]["RLDK"]["max_abs_eig_K"] <= 0.999
+        and results["accuracy"]["RLDK (one network)"]["max_abs_eig_K"] <= 0.999
+    )
     # The learned models beat DMDc at 10 s even in the quick run.
-    assert results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"] < results["accuracy"]["DMDc"]["summary"]["corrected_10s_u0"]
+    assert (
+        results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"]
+        < results["accuracy"]["DMDc"]["summary"]["corrected_10s_u0"]
+    )
     tuned = results["lqr"]["designs"]["tuned"]["models"]
     for name, st in tuned.items():
         assert len(st["settling_time_s"]) == 6 and max(st["max_abs_u"]) <= 5.0 + 1e-12, name
@@ -86,11 +145,32 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
 def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
     data, model = tmp_path / "d.npz", tmp_path / "m.npz"
     assert main(["generate", "--out", str(data), "--n-trajectories", "60", "--n-steps", "100"]) == 0
-    assert main(["train", "--data", str(data), "--out", str(model), "--max-epochs", "2", "--hidden", "16", "--n-observables", "4", "--horizon", "10"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(model),
+                "--max-epochs",
+                "2",
+                "--hidden",
+                "16",
+                "--n-observables",
+                "4",
+                "--horizon",
+                "10",
+            ]
+        )
+        == 0
+    )
     assert model.exists() and model.with_suffix(".history.json").exists()
     assert main(["evaluate", str(model), "--n-starts", "5", "--seconds", "2", "--out", str(tmp_path / "ev.json")]) == 0
     assert "one_step" in json.loads((tmp_path / "ev.json").read_text())[str(model)]
-    assert main(["control", str(model), "--seconds", "3", "--start", "0.5", "0", "--out", str(tmp_path / "lqr.json")]) == 0
+    assert (
+        main(["control", str(model), "--seconds", "3", "--start", "0.5", "0", "--out", str(tmp_path / "lqr.json")]) == 0
+    )
     out = capsys.readouterr().out
     assert "| [0.5, 0.0] |" in out and "on the model" in out and "on the pendulum" in out
     result = json.loads((tmp_path / "lqr.json").read_text())
@@ -103,11 +183,17 @@ def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
         (["train", "--data", "missing.npz", "--out", "m.npz"], "not found"),
         (["evaluate", "missing.npz"], "model file not found"),
         (["control", "DATASET", "--seconds", "1"], "not a koopfast model"),
-        (["control", "MODEL", "--system", "pendulum", "--start", "1", "2", "3"], "--start: expected 2 numbers per start"),
+        (
+            ["control", "MODEL", "--system", "pendulum", "--start", "1", "2", "3"],
+            "--start: expected 2 numbers per start",
+        ),
         (["control", "MODEL"], "the file records no system; name it with --system"),
         (["evaluate", "TRAINED", "--system", "duffing"], "trained on 'pendulum', not 'duffing'"),
         (["train", "--data", "DATASET", "--out", "m.npz", "--members", "0"], "--members: expected >= 1"),
-        (["train", "--data", "DATASET", "--out", "m.npz", "--kind", "autoencoder", "--members", "2"], "single-member RLDK"),
+        (
+            ["train", "--data", "DATASET", "--out", "m.npz", "--kind", "autoencoder", "--members", "2"],
+            "single-member RLDK",
+        ),
     ],
 )
 def test_bad_files_and_arguments_exit_2_with_a_message(tmp_path, capsys, argv, message):
@@ -119,14 +205,22 @@ def test_bad_files_and_arguments_exit_2_with_a_message(tmp_path, capsys, argv, m
     from koopfast.baselines import fit_dmdc
 
     trained = fit_dmdc(koopfast.load_dataset(data)).save(tmp_path / "dmdc.npz")
-    argv = [str(data) if a == "DATASET" else str(model) if a == "MODEL" else str(trained) if a == "TRAINED" else a for a in argv]
+    argv = [
+        str(data) if a == "DATASET" else str(model) if a == "MODEL" else str(trained) if a == "TRAINED" else a
+        for a in argv
+    ]
     assert main(argv) == 2
     assert message in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
     "argv",
-    [["reproduce", "pendulum"], ["reproduce", "cartpole", "--out", "x"], ["train", "--data", "d", "--out", "m", "--budget", "-1"], ["frobnicate"]],
+    [
+        ["reproduce", "pendulum"],
+        ["reproduce", "cartpole", "--out", "x"],
+        ["train", "--data", "d", "--out", "m", "--budget", "-1"],
+        ["frobnicate"],
+    ],
 )
 def test_argument_errors_are_reported_by_argparse(argv, capsys):
     with pytest.raises(SystemExit) as exc:

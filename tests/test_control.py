@@ -3,12 +3,12 @@
 
 import numpy as np
 import pytest
+from reference import closed_loop as numpy_closed_loop
+from reference import pendulum_f, random_model
 from scipy.linalg import solve_continuous_are, solve_discrete_are
 
 import koopfast
 from koopfast import ControlDesignError, InvalidInputError, KoopmanModel, Pendulum
-from reference import closed_loop as numpy_closed_loop
-from reference import pendulum_f, random_model
 
 STARTS = np.array([[1.4021, -1.013], [1, 0], [-1.5, 1], [0.5, 1.5], [2, 2], [-2, -0.5]])
 
@@ -44,7 +44,9 @@ def test_gains_match_scipy_riccati(kind):
     np.testing.assert_allclose(disc.gain, G, rtol=1e-6, atol=1e-8)
     for c in (cont, disc):
         assert np.all(np.abs(np.linalg.eigvals(model.K - model.B @ c.gain)) < 1)
-        np.testing.assert_allclose(np.sort_complex(c.closed_loop_eigenvalues), np.sort_complex(np.linalg.eigvals(model.K - model.B @ c.gain)))
+        np.testing.assert_allclose(
+            np.sort_complex(c.closed_loop_eigenvalues), np.sort_complex(np.linalg.eigvals(model.K - model.B @ c.gain))
+        )
 
 
 def test_default_weights_are_the_state_block():
@@ -61,12 +63,19 @@ def test_default_weights_are_the_state_block():
 
 
 def test_unstabilisable_pairs_are_refused_with_the_mode():
-    unstable_uncontrollable = KoopmanModel("linear", 2, 1, 0.01, np.diag([1.05, 0.5]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2))
+    unstable_uncontrollable = KoopmanModel(
+        "linear", 2, 1, 0.01, np.diag([1.05, 0.5]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2)
+    )
     for method in ("continuous", "discrete"):
-        with pytest.raises(ControlDesignError, match=r"not stabilisable: 1 uncontrollable mode.*1\.05|not stabilisable: 1 uncontrollable mode.*5"):
+        with pytest.raises(
+            ControlDesignError,
+            match=r"not stabilisable: 1 uncontrollable mode.*1\.05|not stabilisable: 1 uncontrollable mode.*5",
+        ):
             koopfast.design_lqr(unstable_uncontrollable, method=method)
     # An uncontrollable but stable mode is fine.
-    stable = KoopmanModel("linear", 2, 1, 0.01, np.diag([0.9, 1.01]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2))
+    stable = KoopmanModel(
+        "linear", 2, 1, 0.01, np.diag([0.9, 1.01]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2)
+    )
     koopfast.design_lqr(stable, Q=np.eye(2))
 
 
@@ -76,7 +85,10 @@ def test_unstabilisable_pairs_are_refused_with_the_mode():
         ({"method": "hinf"}, "method: expected one of"),
         ({"Q": np.eye(3), "design": "lifted"}, "Q: expected a scalar, 5 diagonal entries"),
         ({"Q": np.eye(3)}, "Q: expected a scalar, 2 diagonal entries"),
-        ({"Q": np.eye(5)}, "Q: 5 rows weigh the lifted state, but the linearised design weighs the state alone .* pass design='lifted'"),
+        (
+            {"Q": np.eye(5)},
+            "Q: 5 rows weigh the lifted state, but the linearised design weighs the state alone .* pass design='lifted'",
+        ),
         ({"Q": -np.eye(5), "design": "lifted"}, "Q: must be positive semidefinite"),
         ({"R": 0.0}, "R: must be positive definite"),
         ({"Q": np.triu(np.ones((5, 5))), "design": "lifted"}, "Q: must be finite and symmetric"),
@@ -131,7 +143,9 @@ def test_noise_is_reproducible_and_thread_invariant():
     model = pendulum_linearisation()
     c = koopfast.design_lqr(model, Q=[10.0, 1.0])
     x0 = np.resize(STARTS, (70, 2)) * 0.3
-    run = lambda **kw: koopfast.closed_loop(model, c, x0, 200, system=Pendulum(), measurement_noise_var=1e-4, process_noise_var=1e-6, **kw)  # noqa: E731
+    run = lambda **kw: koopfast.closed_loop(
+        model, c, x0, 200, system=Pendulum(), measurement_noise_var=1e-4, process_noise_var=1e-6, **kw
+    )  # noqa: E731
     a, b = run(threads=1, seed=5), run(threads=2, seed=5)
     np.testing.assert_array_equal(a.states, b.states)
     np.testing.assert_array_equal(a.inputs, b.inputs)

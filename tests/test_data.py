@@ -38,7 +38,9 @@ def test_bang_inputs_are_plus_minus_one():
 
 
 def test_other_systems_and_per_state_bounds():
-    ds = generate_dataset(VanDerPol(mu=0.5), n_trajectories=20, n_steps=10, x0_low=[-1, 0], x0_high=[1, 0.5], x0_noise_var=0.0)
+    ds = generate_dataset(
+        VanDerPol(mu=0.5), n_trajectories=20, n_steps=10, x0_low=[-1, 0], x0_high=[1, 0.5], x0_noise_var=0.0
+    )
     assert ds.system == VanDerPol(mu=0.5)
     assert np.all(ds.x[:, 0, 1] >= 0) and np.all(ds.x[:, 0, 1] <= 0.5)
 
@@ -92,8 +94,14 @@ def test_save_load_round_trip_is_exact(small, tmp_path):
 
 
 def test_version_1_files_are_read(small, tmp_path):
-    meta = {"format": "koopfast.dataset", "format_version": 1, "koopfast_version": "0.1.0", "dt": small.dt, "config": small.config,
-            "system": {"name": "pendulum", "parameters": {"g": 9.81, "length": 5.0, "damping": 0.0}}}
+    meta = {
+        "format": "koopfast.dataset",
+        "format_version": 1,
+        "koopfast_version": "0.1.0",
+        "dt": small.dt,
+        "config": small.config,
+        "system": {"name": "pendulum", "parameters": {"g": 9.81, "length": 5.0, "damping": 0.0}},
+    }
     np.savez(tmp_path / "v1.npz", x=small.x, u=small.u, indices=small.indices, meta=np.array(json.dumps(meta)))
     old = load_dataset(tmp_path / "v1.npz")
     assert np.array_equal(old.x, small.x) and np.array_equal(old.u, small.u) and old.system == small.system
@@ -141,7 +149,10 @@ def test_bad_files_are_refused_clearly(small, tmp_path):
         "format.npz": (dict(meta=np.array(json.dumps({**meta, "format": "other"}))), "not a koopfast dataset"),
         "shape.npz": (dict(u=np.zeros((3, 1))), "inconsistent dataset file"),
         "lengths.npz": (dict(lengths=np.full(300, 49)), "inconsistent dataset file"),
-        "nan.npz": (dict(x=np.where(np.arange(300 * 51)[:, None] == 700, np.nan, small.x_flat)), "trajectory 13 has a non-finite value"),
+        "nan.npz": (
+            dict(x=np.where(np.arange(300 * 51)[:, None] == 700, np.nan, small.x_flat)),
+            "trajectory 13 has a non-finite value",
+        ),
         "dtype.npz": (dict(x=small.x_flat.astype(np.float32)), "inconsistent dataset file"),
         "pickled.npz": (dict(x=np.array([object()], dtype=object)), "unreadable or corrupt"),
     }
@@ -177,10 +188,13 @@ def test_cli_generate(tmp_path):
     out = tmp_path / "ds.npz"
     run = subprocess.run(
         [sys.executable, "-m", "koopfast", "generate", "--out", str(out), "--n-trajectories", "40", "--n-steps", "10"],
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     assert run.returncode == 0, run.stderr
     assert "40 trajectories x 10 steps" in run.stdout and "32/4/4" in run.stdout
     assert load_dataset(out).x.shape == (40, 11, 2)
-    bad = subprocess.run([sys.executable, "-m", "koopfast", "generate", "--out", str(out), "--dt", "-1"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, "-m", "koopfast", "generate", "--out", str(out), "--dt", "-1"], capture_output=True, text=True
+    )
     assert bad.returncode == 2 and "dt: expected a finite number > 0" in bad.stderr

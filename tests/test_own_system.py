@@ -34,7 +34,11 @@ def test_ragged_trajectories_are_stored_without_loss(tmp_path):
     xs, us, lengths = ragged()
     plant = PythonSystem(pendulum_rhs, 2, 1, name="my-pendulum", metadata={"length": 5.0})
     ds = Dataset.from_trajectories(xs, us, 0.01, state_names=["angle", "rate"], input_names=["torque"], system=plant)
-    assert ds.lengths.tolist() == lengths.tolist() and len(ds.x_flat) == sum(lengths + 1) and len(ds.u_flat) == sum(lengths)
+    assert (
+        ds.lengths.tolist() == lengths.tolist()
+        and len(ds.x_flat) == sum(lengths + 1)
+        and len(ds.u_flat) == sum(lengths)
+    )
     for i in (0, 7, 29):
         np.testing.assert_array_equal(ds.trajectory(i)[0], xs[i])
         np.testing.assert_array_equal(ds.trajectory(i)[1], us[i])
@@ -44,7 +48,11 @@ def test_ragged_trajectories_are_stored_without_loss(tmp_path):
     with pytest.raises(InvalidInputError, match="different lengths"):
         ds.x
     back = load_dataset(ds.save(tmp_path / "mine.npz"))
-    assert back.lengths.tolist() == lengths.tolist() and np.array_equal(back.x_flat, ds.x_flat) and np.array_equal(back.u_flat, ds.u_flat)
+    assert (
+        back.lengths.tolist() == lengths.tolist()
+        and np.array_equal(back.x_flat, ds.x_flat)
+        and np.array_equal(back.u_flat, ds.u_flat)
+    )
     assert back.state_names == ["angle", "rate"] and back.input_names == ["torque"]
     assert back.system == RecordedSystem("my-pendulum", 2, 1, {"length": 5.0})
     parts = back.split(0.5, 0.25, 0.25, seed=1)
@@ -59,9 +67,17 @@ def test_ragged_trajectories_are_stored_without_loss(tmp_path):
     [
         (lambda xs, us: (xs, us[:-1]), "30 state trajectories but 29 input trajectories"),
         (lambda xs, us: (xs[:3] + [xs[3][:-1]], us[:4]), r"x\[3\]/u\[3\]: a trajectory of \d+ inputs needs"),
-        (lambda xs, us: ([np.where(np.arange(len(x))[:, None] == 5, np.nan, x) if i == 2 else x for i, x in enumerate(xs)], us),
-         "x: trajectory 2 has a non-finite value \\(nan\\) at step 5"),
-        (lambda xs, us: (xs, [np.full_like(u, np.inf) if i == 4 else u for i, u in enumerate(us)]), "u: trajectory 4 has a non-finite value"),
+        (
+            lambda xs, us: (
+                [np.where(np.arange(len(x))[:, None] == 5, np.nan, x) if i == 2 else x for i, x in enumerate(xs)],
+                us,
+            ),
+            "x: trajectory 2 has a non-finite value \\(nan\\) at step 5",
+        ),
+        (
+            lambda xs, us: (xs, [np.full_like(u, np.inf) if i == 4 else u for i, u in enumerate(us)]),
+            "u: trajectory 4 has a non-finite value",
+        ),
         (lambda xs, us: (xs[:1] + [np.zeros((len(xs[1]), 3))], us[:2]), r"x\[1\]/u\[1\]: 3 states"),
         (lambda xs, us: ("not arrays", us), "x: expected a 3-D array"),
         (lambda xs, us: ([np.zeros((4, 2, 2))], [np.zeros((3, 1))]), r"x\[0\]: expected a 2-D array"),
@@ -114,7 +130,9 @@ def test_errors_inside_the_users_function_reach_the_caller_unchanged():
     with pytest.raises(PlantFault, match="sensor model failed"):
         koopfast.simulate(PythonSystem(broken, 2, 1, name="b"), [[0.0, 0.0]], np.zeros((1, 3, 1)), 0.01)
     with pytest.raises(InvalidInputError, match="rhs: w's rhs returned shape \\(1, 3\\), expected \\(1, 2\\)"):
-        koopfast.simulate(PythonSystem(lambda x, u: np.zeros((1, 3)), 2, 1, name="w"), [[0.0, 0.0]], np.zeros((1, 3, 1)), 0.01)
+        koopfast.simulate(
+            PythonSystem(lambda x, u: np.zeros((1, 3)), 2, 1, name="w"), [[0.0, 0.0]], np.zeros((1, 3, 1)), 0.01
+        )
     with pytest.raises(InvalidInputError, match="rhs: a PythonSystem needs"):
         PythonSystem(None, 2, 1)
     with pytest.raises(InvalidInputError, match="name: expected a non-empty name other than the built-in"):
@@ -154,7 +172,11 @@ def test_the_controller_is_a_callable_and_is_saved_with_its_model(pendulum_model
     with pytest.raises(InvalidInputError, match="x: expected one state"):
         lqr(np.zeros((2, 2, 2)))
     back = koopfast.load(model.save(tmp_path / "m.npz", controller=lqr))
-    assert back.controller is not None and np.array_equal(back.controller.gain, lqr.gain) and back.controller.method == "continuous"
+    assert (
+        back.controller is not None
+        and np.array_equal(back.controller.gain, lqr.gain)
+        and back.controller.method == "continuous"
+    )
     np.testing.assert_array_equal(back.controller(x), lqr(x))
     np.testing.assert_array_equal(back.controller.u_max, [2.0])
 
@@ -175,7 +197,7 @@ def test_models_know_their_system_and_refuse_another(tmp_path):
     vdp = koopfast.generate_dataset(koopfast.VanDerPol(mu=0.5), n_trajectories=60, n_steps=40, seed=1)
     model = koopfast.load(fit_dmdc(vdp).save(tmp_path / "vdp.npz"))
     assert model.system == {"name": "van_der_pol", "parameters": {"mu": 0.5}} and model.state_names == ["x", "x_dot"]
-    from koopfast.evaluate import evaluate
+    from koopfast.study.evaluate import evaluate
 
     with pytest.raises(InvalidInputError, match="trained on 'van_der_pol', not 'pendulum'"):
         evaluate(model, koopfast.Pendulum())
@@ -186,7 +208,9 @@ def test_models_know_their_system_and_refuse_another(tmp_path):
 
 
 def test_protocols_come_from_the_system():
-    cart = koopfast.generate_dataset(koopfast.CartPole(), n_trajectories=50, seed=0, process_noise_var=0.0, x0_noise_var=0.0)
+    cart = koopfast.generate_dataset(
+        koopfast.CartPole(), n_trajectories=50, seed=0, process_noise_var=0.0, x0_noise_var=0.0
+    )
     assert cart.n_steps == 50 and cart.config["x0_high"] == [0.5, 0.5, 0.3, 0.5] and cart.config["u_high"] == 10.0
     assert np.all(np.abs(cart.x[:, 0, 2]) <= 0.3) and np.abs(cart.u).max() > 9
     assert cart.state_names == ["p", "p_dot", "theta", "theta_dot"]
@@ -196,25 +220,30 @@ def test_protocols_come_from_the_system():
 
 def test_training_on_ragged_data_uses_every_long_enough_trajectory():
     torch = pytest.importorskip("torch")  # noqa: F841
-    from koopfast.models import ModelConfig, build_model
-    from koopfast.train import ShortTrajectoryWarning, TrainConfig, train
+    from koopfast.errors import ShortTrajectoryWarning
+    from koopfast.learn import ModelConfig, TrainConfig, build_model, train
 
     xs, us, lengths = ragged(60, seed=2)
     split = Dataset.from_trajectories(xs, us, 0.01).split(seed=0)
     cfg = TrainConfig(horizon=40, batch_size=64, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False)
     short = int(np.sum(split.train.lengths < 40))
     assert short > 0
-    with pytest.warns(ShortTrajectoryWarning, match=f"{short} of {len(split.train)} training trajectories are shorter than the horizon"):
+    with pytest.warns(
+        ShortTrajectoryWarning,
+        match=f"{short} of {len(split.train)} training trajectories are shorter than the horizon",
+    ):
         result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
     assert len(result.history) == 2 and np.isfinite(result.history[-1]["validation_rmse"])
-    with pytest.raises(InvalidInputError, match=r"model_config: built for 4 states and 1 inputs, train_set has 2 and 1"):
+    with pytest.raises(
+        InvalidInputError, match=r"model_config: built for 4 states and 1 inputs, train_set has 2 and 1"
+    ):
         train(build_model(ModelConfig(n_states=4, hidden=[8], n_observables=2)), split.train, split.validation, cfg)
 
 
 NAN_CHILD = """
 import numpy as np, koopfast
-from koopfast.models import ModelConfig, build_model
-from koopfast.train import TrainConfig, train
+from koopfast.learn import ModelConfig, build_model
+from koopfast.learn import TrainConfig, train
 x = np.zeros((20, 31, 2)); x[3, 7, 1] = np.nan
 ds = koopfast.Dataset(x, np.zeros((20, 30, 1)), 0.01)
 """
@@ -228,20 +257,59 @@ def test_nan_training_data_is_an_error_not_a_crash(tmp_path):
         arrays = {k: z[k] for k in z.files}
     arrays["x"][40, 0] = np.nan
     np.savez(tmp_path / "nan.npz", **arrays)
-    cli = subprocess.run([sys.executable, "-m", "koopfast", "train", "--data", str(tmp_path / "nan.npz"), "--out", str(tmp_path / "m.npz")],
-                         capture_output=True, text=True)
+    cli = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "koopfast",
+            "train",
+            "--data",
+            str(tmp_path / "nan.npz"),
+            "--out",
+            str(tmp_path / "m.npz"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert cli.returncode == 2 and "trajectory 1 has a non-finite value (nan) at step 9" in cli.stderr
 
 
-@pytest.mark.parametrize("system,params", [("pendulum", []), ("van_der_pol", ["--param", "mu=1.5"]), ("duffing", []), ("cart_pole", [])])
+@pytest.mark.parametrize(
+    "system,params", [("pendulum", []), ("van_der_pol", ["--param", "mu=1.5"]), ("duffing", []), ("cart_pole", [])]
+)
 def test_every_cli_subcommand_works_for_every_built_in_system(system, params, tmp_path):
     pytest.importorskip("torch")
     from koopfast.cli import main
 
     data, model = tmp_path / "d.npz", tmp_path / "m.npz"
-    assert main(["generate", "--system", system, *params, "--out", str(data), "--n-trajectories", "60", "--n-steps", "40"]) == 0
-    assert main(["train", "--data", str(data), "--out", str(model), "--max-epochs", "1", "--hidden", "8", "--n-observables", "2",
-                 "--horizon", "10", "--members", "1", "--threads", "1"]) == 0
+    assert (
+        main(["generate", "--system", system, *params, "--out", str(data), "--n-trajectories", "60", "--n-steps", "40"])
+        == 0
+    )
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(model),
+                "--max-epochs",
+                "1",
+                "--hidden",
+                "8",
+                "--n-observables",
+                "2",
+                "--horizon",
+                "10",
+                "--members",
+                "1",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     saved = koopfast.load(model)
     assert saved.system["name"] == system and len(saved.state_names) == saved.n_states
     out = tmp_path / "eval.json"
@@ -267,7 +335,9 @@ def test_the_cli_refuses_a_custom_system_it_cannot_simulate(tmp_path, capsys):
 @pytest.mark.parametrize("script", ["own_plant.py", "cartpole_upright.py"])
 def test_the_examples_run(script):
     pytest.importorskip("torch")
-    run = subprocess.run([sys.executable, str(ROOT / "examples" / script), "--quick"], capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / script), "--quick"], capture_output=True, text=True, timeout=600
+    )
     assert run.returncode == 0, run.stderr
     assert "settled" in run.stdout and "prediction RMSE" in run.stdout
 
@@ -277,7 +347,7 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
     import scipy.linalg
 
     from koopfast.control import linearised_map
-    from koopfast.models import ModelConfig, build_model, from_koopman_model, to_koopman_model
+    from koopfast.learn import ModelConfig, build_model, from_koopman_model, to_koopman_model
 
     # On a linear model the learned map is linear: both designs give DMDc's gain.
     model = pendulum_model
@@ -288,7 +358,9 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
     # against scipy's continuous Riccati solver on ((A − I)/dt, B/dt), zero gain on the observables.
     net = build_model(ModelConfig(hidden=[16], n_observables=4, x_eq=[0.2, 0.0]), seed=3)
     with torch.no_grad():
-        net.K.copy_(torch.eye(6) + 0.01 * torch.randn(6, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0)))
+        net.K.copy_(
+            torch.eye(6) + 0.01 * torch.randn(6, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+        )
         net.B[1, 0] = 0.01
     rldk = to_koopman_model(net, 0.01)
     A, B = linearised_map(rldk, [0.2, 0.0])
@@ -300,10 +372,14 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
     S = scipy.linalg.solve_continuous_are((A - np.eye(2)) / 0.01, B / 0.01, np.diag([3.0, 1.0]), 0.5 * np.eye(1))
     np.testing.assert_allclose(lqr.gain[:, :2], (B / 0.01).T @ S / 0.5, rtol=1e-6)
     assert np.all(lqr.gain[:, 2:] == 0) and lqr.info["design"] == "linearised"
-    np.testing.assert_allclose(np.sort(np.abs(lqr.closed_loop_eigenvalues)), np.sort(np.abs(np.linalg.eigvals(A - B @ lqr.gain[:, :2]))))
+    np.testing.assert_allclose(
+        np.sort(np.abs(lqr.closed_loop_eigenvalues)), np.sort(np.abs(np.linalg.eigvals(A - B @ lqr.gain[:, :2])))
+    )
     back = koopfast.load(rldk.save(tmp_path / "rldk.npz", controller=lqr)).controller
     assert back.info["design"] == "linearised"
-    np.testing.assert_allclose(np.sort(np.abs(back.closed_loop_eigenvalues)), np.sort(np.abs(lqr.closed_loop_eigenvalues)), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.sort(np.abs(back.closed_loop_eigenvalues)), np.sort(np.abs(lqr.closed_loop_eigenvalues)), rtol=1e-12
+    )
     with pytest.raises(InvalidInputError, match="design: expected one of"):
         koopfast.design_lqr(rldk, design="nonlinear")
     with pytest.raises(InvalidInputError, match="Q: expected a scalar, 2 diagonal entries"):

@@ -10,14 +10,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from reference import koopman_rollout, pendulum_f, random_model, rk4
 
 import koopfast
 from koopfast import InvalidInputError, NonFiniteWarning
-from reference import koopman_rollout, pendulum_f, random_model, rk4
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 DTYPES = st.sampled_from([np.float64, np.float32, np.int32, np.int64])
-MODELS = {(kind, act): random_model(kind, act, hidden=(8,), n_observables=3) for kind in ("rldk", "autoencoder", "linear") for act in ("tanh", "selu", "relu")}
+MODELS = {
+    (kind, act): random_model(kind, act, hidden=(8,), n_observables=3)
+    for kind in ("rldk", "autoencoder", "linear")
+    for act in ("tanh", "selu", "relu")
+}
 
 
 @st.composite
@@ -83,8 +87,13 @@ def test_huge_dt_and_extreme_states_never_crash(dt, scale, n_steps):
     u = np.full((2, n_steps, 1), 1.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NonFiniteWarning)
-        x, diverged = koopfast.simulate(koopfast.CartPole() if n_steps % 2 else koopfast.Pendulum(), np.tile(x0, (1, 2)) if n_steps % 2 else x0,
-                                        u, dt, return_diverged=True)
+        x, diverged = koopfast.simulate(
+            koopfast.CartPole() if n_steps % 2 else koopfast.Pendulum(),
+            np.tile(x0, (1, 2)) if n_steps % 2 else x0,
+            u,
+            dt,
+            return_diverged=True,
+        )
     for row, d in zip(x, diverged):
         if d >= 0:  # finite before the divergence step, NaN from it on
             assert np.all(np.isfinite(row[:d])) and np.all(np.isnan(row[d:]))
@@ -109,7 +118,9 @@ def test_rollout_matches_numpy_or_names_the_argument(data, key, batch, n_steps, 
 def test_closed_loop_arguments_are_checked_by_name(data):
     model = MODELS[("rldk", "tanh")]
     controller = koopfast.design_lqr(model, Q=np.eye(model.n_lifted), design="lifted")
-    gain_shape = data.draw(st.sampled_from([(1, model.n_lifted), (1, model.n_lifted - 1), (2, model.n_lifted), (model.n_lifted,)]))
+    gain_shape = data.draw(
+        st.sampled_from([(1, model.n_lifted), (1, model.n_lifted - 1), (2, model.n_lifted), (model.n_lifted,)])
+    )
     controller.gain = np.ones(gain_shape)
     u_max = data.draw(st.one_of(st.none(), st.floats(-1, 10), st.just(np.nan)))
     x0 = data.draw(arrays((data.draw(st.integers(0, 5)), data.draw(st.sampled_from([1, 2, 3])))))
@@ -117,7 +128,9 @@ def test_closed_loop_arguments_are_checked_by_name(data):
     ok_umax = u_max is None or u_max >= 0
     ok_x0 = x0.shape[1] == 2
     try:
-        r = koopfast.closed_loop(model, controller, x0, 20, system=koopfast.Pendulum(), u_max=u_max, on_diverge="ignore")
+        r = koopfast.closed_loop(
+            model, controller, x0, 20, system=koopfast.Pendulum(), u_max=u_max, on_diverge="ignore"
+        )
     except InvalidInputError as exc:
         assert not (ok_gain and ok_umax and ok_x0), exc
         assert any(name in str(exc) for name in ("gain", "u_max", "x0")), exc
@@ -129,7 +142,10 @@ def test_closed_loop_arguments_are_checked_by_name(data):
 
 
 @SETTINGS
-@given(st.one_of(st.none(), st.floats(-2, 5), st.lists(st.floats(-1, 5), min_size=1, max_size=6)), st.sampled_from(["continuous", "discrete"]))
+@given(
+    st.one_of(st.none(), st.floats(-2, 5), st.lists(st.floats(-1, 5), min_size=1, max_size=6)),
+    st.sampled_from(["continuous", "discrete"]),
+)
 def test_lqr_weights_are_accepted_or_named(Q, method):
     model = MODELS[("linear", "tanh")]
     try:

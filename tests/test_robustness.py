@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reference import random_model
 
 import koopfast
 from koopfast import FileFormatError, InvalidInputError
-from reference import random_model
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,24 +79,90 @@ def test_bit_flips_are_refused_or_harmless(model_file, tmp_path):
 
 
 def test_wrong_version_shape_and_foreign_files(model_file, tmp_path):
-    meta = lambda **kw: lambda name, data: _npy(np.array(json.dumps({**json.loads(str(np.load(model_file)["meta"][()])), **kw}))) if name == "meta.npy" else data  # noqa: E731
+    meta = lambda **kw: (
+        lambda name, data: (
+            _npy(np.array(json.dumps({**json.loads(str(np.load(model_file)["meta"][()])), **kw})))
+            if name == "meta.npy"
+            else data
+        )
+    )  # noqa: E731
     cases = {
         "version 2": (_rewrite(model_file, tmp_path / "v2.npz", meta(format_version=2)), "model format version 2"),
-        "other format": (_rewrite(model_file, tmp_path / "fmt.npz", meta(format="koopfast.dataset")), "not a koopfast model"),
+        "other format": (
+            _rewrite(model_file, tmp_path / "fmt.npz", meta(format="koopfast.dataset")),
+            "not a koopfast model",
+        ),
         "unknown kind": (_rewrite(model_file, tmp_path / "kind.npz", meta(kind="transformer")), "unknown kind"),
-        "unknown activation": (_rewrite(model_file, tmp_path / "act.npz", meta(activation="gelu")), "unknown activation 'gelu'"),
-        "K wrong shape": (_rewrite(model_file, tmp_path / "k.npz", lambda n, d: _npy(np.zeros((2, 3))) if n == "K.npy" else d), "K has shape"),
-        "K float32": (_rewrite(model_file, tmp_path / "k32.npz", lambda n, d: _npy(np.zeros((3, 3), np.float32)) if n == "K.npy" else d), "members \\['K'\\] are not finite float64"),
-        "NaN in B": (_rewrite(model_file, tmp_path / "nan.npz", lambda n, d: _npy(np.full((3, 1), np.nan)) if n == "B.npy" else d), "members \\['B'\\] are not finite float64"),
-        "missing K": (_rewrite(model_file, tmp_path / "nok.npz", lambda n, d: None if n == "K.npy" else d), "inconsistent model file"),
-        "layer shape": (_rewrite(model_file, tmp_path / "w.npz", lambda n, d: _npy(np.zeros((5, 5))) if n == "encoder.0.weight.npy" else d), "encoder.0"),
-        "no meta": (_rewrite(model_file, tmp_path / "nometa.npz", lambda n, d: None if n == "meta.npy" else d), "no 'meta' member"),
-        "meta not JSON": (_rewrite(model_file, tmp_path / "badjson.npz", lambda n, d: _npy(np.array("{oops")) if n == "meta.npy" else d), "corrupt"),
-        "meta is a list": (_rewrite(model_file, tmp_path / "list.npz", lambda n, d: _npy(np.array("[1, 2]")) if n == "meta.npy" else d), "not a koopfast model"),
-        "oversized meta": (_rewrite(model_file, tmp_path / "big.npz", lambda n, d: _npy(np.array("x" * 3_000_000)) if n == "meta.npy" else d), "metadata of"),
-        "huge declared array": (_rewrite(model_file, tmp_path / "huge.npz", lambda n, d: _huge_header() if n == "K.npy" else d), "corrupt|inconsistent"),
-        "pickled object": (_rewrite(model_file, tmp_path / "pickle.npz", lambda n, d: _npy(np.array([{"x": 1}], dtype=object)) if n == "K.npy" else d), "corrupt"),
-        "dataset file": (koopfast.generate_dataset(n_trajectories=3, n_steps=5).save(tmp_path / "ds.npz"), "not a koopfast model"),
+        "unknown activation": (
+            _rewrite(model_file, tmp_path / "act.npz", meta(activation="gelu")),
+            "unknown activation 'gelu'",
+        ),
+        "K wrong shape": (
+            _rewrite(model_file, tmp_path / "k.npz", lambda n, d: _npy(np.zeros((2, 3))) if n == "K.npy" else d),
+            "K has shape",
+        ),
+        "K float32": (
+            _rewrite(
+                model_file, tmp_path / "k32.npz", lambda n, d: _npy(np.zeros((3, 3), np.float32)) if n == "K.npy" else d
+            ),
+            "members \\['K'\\] are not finite float64",
+        ),
+        "NaN in B": (
+            _rewrite(
+                model_file, tmp_path / "nan.npz", lambda n, d: _npy(np.full((3, 1), np.nan)) if n == "B.npy" else d
+            ),
+            "members \\['B'\\] are not finite float64",
+        ),
+        "missing K": (
+            _rewrite(model_file, tmp_path / "nok.npz", lambda n, d: None if n == "K.npy" else d),
+            "inconsistent model file",
+        ),
+        "layer shape": (
+            _rewrite(
+                model_file,
+                tmp_path / "w.npz",
+                lambda n, d: _npy(np.zeros((5, 5))) if n == "encoder.0.weight.npy" else d,
+            ),
+            "encoder.0",
+        ),
+        "no meta": (
+            _rewrite(model_file, tmp_path / "nometa.npz", lambda n, d: None if n == "meta.npy" else d),
+            "no 'meta' member",
+        ),
+        "meta not JSON": (
+            _rewrite(
+                model_file, tmp_path / "badjson.npz", lambda n, d: _npy(np.array("{oops")) if n == "meta.npy" else d
+            ),
+            "corrupt",
+        ),
+        "meta is a list": (
+            _rewrite(
+                model_file, tmp_path / "list.npz", lambda n, d: _npy(np.array("[1, 2]")) if n == "meta.npy" else d
+            ),
+            "not a koopfast model",
+        ),
+        "oversized meta": (
+            _rewrite(
+                model_file, tmp_path / "big.npz", lambda n, d: _npy(np.array("x" * 3_000_000)) if n == "meta.npy" else d
+            ),
+            "metadata of",
+        ),
+        "huge declared array": (
+            _rewrite(model_file, tmp_path / "huge.npz", lambda n, d: _huge_header() if n == "K.npy" else d),
+            "corrupt|inconsistent",
+        ),
+        "pickled object": (
+            _rewrite(
+                model_file,
+                tmp_path / "pickle.npz",
+                lambda n, d: _npy(np.array([{"x": 1}], dtype=object)) if n == "K.npy" else d,
+            ),
+            "corrupt",
+        ),
+        "dataset file": (
+            koopfast.generate_dataset(n_trajectories=3, n_steps=5).save(tmp_path / "ds.npz"),
+            "not a koopfast model",
+        ),
         "text file": (_write(tmp_path / "t.npz", b"hello, world\n"), "corrupt"),
         "empty file": (_write(tmp_path / "e.npz", b""), "corrupt"),
         "plain npy": (_write(tmp_path / "p.npz", _npy(np.zeros(3))), "corrupt"),
@@ -155,7 +221,11 @@ def test_a_killed_writer_leaves_the_old_file_intact(tmp_path):
     path = tmp_path / "model.npz"
     old = random_model("linear")
     old.save(path)
-    proc = subprocess.Popen([sys.executable, "-c", WRITER.format(tests=str(ROOT / "tests"), path=str(path))], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER.format(tests=str(ROOT / "tests"), path=str(path))],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stdout.readline().strip() == "ready"
         kinds = set()
@@ -179,12 +249,18 @@ def test_many_python_threads_match_serial_calls():
     model = random_model("rldk", "tanh", hidden=(32, 32), n_observables=8)
     rng = np.random.default_rng(0)
     jobs = [(rng.uniform(-2, 2, (50, 2)), rng.uniform(-1, 1, (50, 200, 1))) for _ in range(16)]
-    serial = [(model.rollout(x0, u), koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01, process_noise_var=1e-3, seed=i)) for i, (x0, u) in enumerate(jobs)]
+    serial = [
+        (model.rollout(x0, u), koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01, process_noise_var=1e-3, seed=i))
+        for i, (x0, u) in enumerate(jobs)
+    ]
     results = [None] * len(jobs)
 
     def work(i):
         x0, u = jobs[i]
-        results[i] = (model.rollout(x0, u), koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01, process_noise_var=1e-3, seed=i))
+        results[i] = (
+            model.rollout(x0, u),
+            koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01, process_noise_var=1e-3, seed=i),
+        )
 
     threads = [threading.Thread(target=work, args=(i,)) for i in range(len(jobs))]
     for t in threads:
@@ -205,7 +281,10 @@ def _child(queue):
 def test_a_forked_child_can_use_the_core():
     model = random_model()
     x0, u = np.ones((40, 2)), np.zeros((40, 50, 1))
-    expected = (koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01).sum(), model.rollout(x0, u).sum())  # the parent's pool is live
+    expected = (
+        koopfast.simulate(koopfast.Pendulum(), x0, u, 0.01).sum(),
+        model.rollout(x0, u).sum(),
+    )  # the parent's pool is live
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
     procs = [ctx.Process(target=_child, args=(queue,)) for _ in range(3)]

@@ -3,11 +3,11 @@ torch float64, every kind and activation, block-layout and thread invariance, di
 
 import numpy as np
 import pytest
+from reference import koopman_rollout, random_model
 
 import koopfast
 from koopfast import DivergenceError, InvalidInputError, NonFiniteWarning
 from koopfast._core import NativeModel
-from reference import koopman_rollout, random_model
 
 ACTIVATIONS = ["tanh", "selu", "relu", "elu", "identity"]
 
@@ -35,7 +35,7 @@ def test_matches_the_numpy_loop(kind, activation, correct):
 @pytest.mark.parametrize("kind", ["rldk", "autoencoder"])
 def test_matches_torch_float64(kind):
     torch = pytest.importorskip("torch")
-    from koopfast.models import from_koopman_model
+    from koopfast.learn import from_koopman_model
 
     model = random_model(kind, "selu", hidden=(6,) * 8, n_observables=2)
     net = from_koopman_model(model)
@@ -102,8 +102,17 @@ def test_bad_rollout_inputs_are_named(x0, u, match):
 
 def test_bad_models_are_refused_by_the_engine():
     good = random_model()
-    args = dict(kind="rldk", k=good.K, b=good.B, x_eq=[0.0, 0.0], norm_mean=[0.0, 0.0], norm_std=[1.0, 1.0],
-                activation="tanh", encoder=[good.encoder], decoder=[])
+    args = dict(
+        kind="rldk",
+        k=good.K,
+        b=good.B,
+        x_eq=[0.0, 0.0],
+        norm_mean=[0.0, 0.0],
+        norm_std=[1.0, 1.0],
+        activation="tanh",
+        encoder=[good.encoder],
+        decoder=[],
+    )
     NativeModel(**args)
     cases = [
         ({"kind": "mlp"}, "kind: expected"),
@@ -116,7 +125,10 @@ def test_bad_models_are_refused_by_the_engine():
         ({"encoder": [good.encoder, good.encoder]}, "encoder output"),  # two members: twice the observables
         ({"encoder": []}, "encoder: needs at least one member"),
         ({"encoder": [[good.encoder[0], good.encoder[0]]]}, "encoder: layer 0 has 16 outputs but layer 1 has 2 inputs"),
-        ({"encoder": [[(np.full((16, 2), np.nan), np.zeros(16))] + good.encoder[1:]]}, "encoder holds a non-finite value"),
+        (
+            {"encoder": [[(np.full((16, 2), np.nan), np.zeros(16))] + good.encoder[1:]]},
+            "encoder holds a non-finite value",
+        ),
         ({"kind": "autoencoder"}, "decoder: needs at least one layer"),
         ({"kind": "autoencoder", "encoder": [good.encoder, good.encoder]}, "an autoencoder has one encoder network"),
     ]

@@ -3,11 +3,11 @@ determinism, noise, and every bad-input case."""
 
 import numpy as np
 import pytest
+from reference import REFERENCE_F, pendulum_f, rk4
 from scipy.integrate import solve_ivp
 
 import koopfast
 from koopfast import CartPole, DivergenceError, Duffing, InvalidInputError, NonFiniteWarning, Pendulum, VanDerPol
-from reference import REFERENCE_F, pendulum_f, rk4
 
 SYSTEMS = [Pendulum(), Pendulum(g=9.0, length=1.3, damping=0.2), VanDerPol(mu=1.5), Duffing(), CartPole()]
 
@@ -46,7 +46,9 @@ def test_matches_solve_ivp_at_rk4_truncation_level():
 def test_rk4_is_fourth_order():
     system, t_end = Pendulum(), 2.0
     x0 = np.array([[1.5, 0.3]])
-    exact = solve_ivp(lambda t, y: pendulum_f(y, np.zeros(1)), (0, t_end), x0[0], method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+    exact = solve_ivp(
+        lambda t, y: pendulum_f(y, np.zeros(1)), (0, t_end), x0[0], method="DOP853", rtol=1e-13, atol=1e-13
+    ).y[:, -1]
     errors = []
     for dt in (0.1, 0.05, 0.025):
         n = round(t_end / dt)
@@ -65,7 +67,9 @@ def test_undamped_pendulum_conserves_energy():
     assert drift < 1e-7, drift
 
 
-@pytest.mark.parametrize("noise", [{}, {"process_noise_var": 1e-3}, {"process_noise_var": 1e-3, "measurement_noise_var": 1e-4}])
+@pytest.mark.parametrize(
+    "noise", [{}, {"process_noise_var": 1e-3}, {"process_noise_var": 1e-3, "measurement_noise_var": 1e-4}]
+)
 def test_thread_count_invariance(noise):
     system = Pendulum()
     x0, u = random_inputs(system, 203, 40)
@@ -113,15 +117,22 @@ def test_array_layouts_and_dtypes_are_accepted():
     system = Pendulum()
     x0, u = random_inputs(system, 9, 12)
     expected = koopfast.simulate(system, x0, u, 0.01)
-    np.testing.assert_array_equal(koopfast.simulate(system, np.asfortranarray(x0), np.asfortranarray(u), 0.01), expected)
+    np.testing.assert_array_equal(
+        koopfast.simulate(system, np.asfortranarray(x0), np.asfortranarray(u), 0.01), expected
+    )
     wide = np.zeros((9, 24, 2))
     wide[:, ::2, :1] = u
     np.testing.assert_array_equal(koopfast.simulate(system, x0, wide[:, ::2, :1], 0.01), expected)
     f32 = koopfast.simulate(system, x0.astype(np.float32), u.astype(np.float32), 0.01)
-    ref32 = koopfast.simulate(system, x0.astype(np.float32).astype(np.float64), u.astype(np.float32).astype(np.float64), 0.01)
+    ref32 = koopfast.simulate(
+        system, x0.astype(np.float32).astype(np.float64), u.astype(np.float32).astype(np.float64), 0.01
+    )
     np.testing.assert_array_equal(f32, ref32)
     np.testing.assert_array_equal(koopfast.simulate(system, x0.tolist(), u.tolist(), 0.01), expected)
-    np.testing.assert_array_equal(koopfast.simulate(system, x0.astype(int), np.zeros((9, 3, 1), int), 1), koopfast.simulate(system, x0.astype(int).astype(float), np.zeros((9, 3, 1)), 1.0))
+    np.testing.assert_array_equal(
+        koopfast.simulate(system, x0.astype(int), np.zeros((9, 3, 1), int), 1),
+        koopfast.simulate(system, x0.astype(int).astype(float), np.zeros((9, 3, 1)), 1.0),
+    )
 
 
 def test_batch_zero_one_and_zero_steps():
@@ -140,7 +151,7 @@ def test_divergent_trajectory_is_reported_and_isolated():
     with pytest.warns(NonFiniteWarning, match="trajectories became non-finite: 1"):
         x, step = koopfast.simulate(system, x0, u, 0.05, return_diverged=True)
     assert step[0] == -1 and step[2] == -1 and step[1] > 0
-    assert np.all(np.isnan(x[1, step[1]:])) and np.all(np.isfinite(x[1, : step[1]]))
+    assert np.all(np.isnan(x[1, step[1] :])) and np.all(np.isfinite(x[1, : step[1]]))
     healthy = koopfast.simulate(system, x0[[0, 2]], u[[0, 2]], 0.05)
     np.testing.assert_array_equal(x[[0, 2]], healthy)
     with pytest.raises(DivergenceError, match="trajectories became non-finite"):

@@ -40,14 +40,15 @@ def test_a_busy_neighbour_is_measured(busy_core):
 def test_training_beside_a_busy_process_leaves_it_its_core(busy_core):
     torch = pytest.importorskip("torch")
     from koopfast import generate_dataset
-    from koopfast.models import ModelConfig, build_model
-    from koopfast.train import TrainConfig, train
+    from koopfast.learn import ModelConfig, TrainConfig, build_model, train
 
     split = generate_dataset(n_trajectories=120, n_steps=40, seed=3).split()
     before = torch.get_num_threads()
     torch.set_num_threads(usable_cores())
     try:
-        cfg = TrainConfig(horizon=5, batch_size=64, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False)
+        cfg = TrainConfig(
+            horizon=5, batch_size=64, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False
+        )
         result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
         assert all(h["threads"] <= max(1, usable_cores() - 1) for h in result.history), result.history
         assert torch.get_num_threads() == usable_cores()  # the caller's setting is restored

@@ -10,11 +10,22 @@ import torch
 import koopfast
 from koopfast import FileFormatError, generate_dataset
 from koopfast.baselines import fit_dmdc
-from koopfast.evaluate import evaluate, fresh_trajectories
-from koopfast.lstsq import fit_koopman, fit_stable_rows
-from koopfast.model import load
-from koopfast.models import ModelConfig, build_model, from_koopman_model, stack_members, to_koopman_model
-from koopfast.train import TrainConfig, TrainingDivergedError, refit, stable_radius, train, train_ensemble
+from koopfast.errors import TrainingDivergedError
+from koopfast.koopman_model import load
+from koopfast.learn import (
+    ModelConfig,
+    TrainConfig,
+    build_model,
+    from_koopman_model,
+    refit,
+    stable_radius,
+    stack_members,
+    to_koopman_model,
+    train,
+    train_ensemble,
+)
+from koopfast.learn.lstsq import fit_koopman, fit_stable_rows
+from koopfast.study.evaluate import evaluate, fresh_trajectories
 
 
 def test_lstsq_layer_passes_gradcheck():
@@ -71,7 +82,9 @@ def small_data():
 @pytest.fixture(scope="module")
 def trained(small_data):
     net = build_model(ModelConfig(hidden=[32, 32], n_observables=8))
-    cfg = TrainConfig(horizon=20, batch_size=128, batches_per_epoch=10, max_epochs=12, time_budget_s=None, progress=False, seed=3)
+    cfg = TrainConfig(
+        horizon=20, batch_size=128, batches_per_epoch=10, max_epochs=12, time_budget_s=None, progress=False, seed=3
+    )
     result = train(net, small_data.train, small_data.validation, cfg)
     return net, result, cfg
 
@@ -82,7 +95,10 @@ def test_training_beats_dmdc_on_held_out_data(small_data, trained):
     model = to_koopman_model(net, small_data.train.dt)
     dmdc = fit_dmdc(small_data.train)
     test = fresh_trajectories(koopfast.Pendulum(), n_starts=40, n_steps=200, seed=9)
-    ours, base = evaluate(model, koopfast.Pendulum(), test, horizons_s=(2.0,)), evaluate(dmdc, koopfast.Pendulum(), test, horizons_s=(2.0,))
+    ours, base = (
+        evaluate(model, koopfast.Pendulum(), test, horizons_s=(2.0,)),
+        evaluate(dmdc, koopfast.Pendulum(), test, horizons_s=(2.0,)),
+    )
     for label in ("u=0", "u~U(-1,1)"):
         a = ours["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
         b = base["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
@@ -93,7 +109,16 @@ def test_training_beats_dmdc_on_held_out_data(small_data, trained):
 def test_training_is_reproducible(small_data):
     def run(budget):
         net = build_model(ModelConfig(hidden=[16], n_observables=4))
-        cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=2, time_budget_s=budget, progress=False, seed=11, threads=1)
+        cfg = TrainConfig(
+            horizon=5,
+            batch_size=32,
+            batches_per_epoch=3,
+            max_epochs=2,
+            time_budget_s=budget,
+            progress=False,
+            seed=11,
+            threads=1,
+        )
         train(net, small_data.train, small_data.validation, cfg)
         return net.state_dict()
 
@@ -110,7 +135,9 @@ def test_refit_equals_one_big_least_squares(small_data, trained):
     x, u = torch.tensor(small_data.train.x), torch.tensor(small_data.train.u)
     with torch.no_grad():
         z = net.lift(x.reshape(-1, 2)).reshape(x.shape[0], x.shape[1], -1)
-        fit = fit_koopman(z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, 1), z[:, 1:].reshape(-1, z.shape[-1]), ridge=0.0)
+        fit = fit_koopman(
+            z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, 1), z[:, 1:].reshape(-1, z.shape[-1]), ridge=0.0
+        )
     np.testing.assert_allclose(net.K.numpy(), fit.K.numpy(), atol=1e-8)
 
 
@@ -123,7 +150,9 @@ def test_stable_rows_clip_a_diagonal_system_to_the_circle():
     # gram = I: the excess loss is the Frobenius distance, whose nearest ρ ≤ 1 matrix to
     # diag(1.1, 0.5, −0.2) is diag(1, 0.5, −0.2) (off-diagonal moves cost at least twice as much).
     K, B = np.diag([1.1, 0.5, -0.2]), np.array([[1.0], [0.3], [0.0]])
-    theta = fit_stable_rows(torch.eye(4, dtype=torch.float64), torch.tensor(np.hstack([K, B]).T), n_fixed=0, radius=1.0).numpy()
+    theta = fit_stable_rows(
+        torch.eye(4, dtype=torch.float64), torch.tensor(np.hstack([K, B]).T), n_fixed=0, radius=1.0
+    ).numpy()
     np.testing.assert_allclose(theta.T[:, :3], np.diag([1.0, 0.5, -0.2]), atol=1e-4)
     np.testing.assert_allclose(theta.T[:, 3:], B, atol=1e-6)
     assert np.abs(np.linalg.eigvals(theta.T[:, :3])).max() <= 1.0
@@ -173,9 +202,13 @@ def test_stable_rows_match_a_constrained_scipy_solve():
 
     best = np.inf
     for start in (theta_ls[:, n_fixed:], theta[:, n_fixed:], np.zeros((p + m, p - n_fixed))):
-        res = minimize(lambda v: _excess(full(v), theta_ls, gram), start.ravel(), method="SLSQP",
-                       constraints=[{"type": "ineq", "fun": lambda v: radius - np.abs(np.linalg.eigvals(full(v).T[:, :p])).max()}],
-                       options={"maxiter": 500, "ftol": 1e-12})
+        res = minimize(
+            lambda v: _excess(full(v), theta_ls, gram),
+            start.ravel(),
+            method="SLSQP",
+            constraints=[{"type": "ineq", "fun": lambda v: radius - np.abs(np.linalg.eigvals(full(v).T[:, :p])).max()}],
+            options={"maxiter": 500, "ftol": 1e-12},
+        )
         if np.abs(np.linalg.eigvals(full(res.x).T[:, :p])).max() <= radius + 1e-9:
             best = min(best, res.fun)
     assert np.isfinite(best)
@@ -184,7 +217,10 @@ def test_stable_rows_match_a_constrained_scipy_solve():
 
 
 def test_stable_rows_leave_an_already_stable_fit_alone():
-    gram, rhs = torch.eye(3, dtype=torch.float64), torch.tensor([[0.5, 0.1], [0.0, 0.9], [1.0, 0.0]], dtype=torch.float64)
+    gram, rhs = (
+        torch.eye(3, dtype=torch.float64),
+        torch.tensor([[0.5, 0.1], [0.0, 0.9], [1.0, 0.0]], dtype=torch.float64),
+    )
     assert torch.equal(fit_stable_rows(gram, rhs, n_fixed=0, radius=1.0), torch.linalg.solve(gram, rhs))
     with pytest.raises(ValueError, match="n_fixed"):
         fit_stable_rows(gram, rhs, n_fixed=2, radius=1.0)
@@ -213,11 +249,22 @@ def test_stable_refit_keeps_corrected_rollouts_and_bounds_lifted_ones(small_data
 
 def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
     mcfg = ModelConfig(hidden=[16, 16], n_observables=4)
-    cfg = TrainConfig(horizon=5, batch_size=64, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False, seed=7, threads=1)
+    cfg = TrainConfig(
+        horizon=5,
+        batch_size=64,
+        batches_per_epoch=3,
+        max_epochs=2,
+        time_budget_s=None,
+        progress=False,
+        seed=7,
+        threads=1,
+    )
     merged, result = train_ensemble(mcfg, small_data.train, small_data.validation, cfg, members=2)
     assert merged.config.members == 2 and merged.n_lifted == 2 + 8
     assert [h["member"] for h in result.history] == [0, 0, 1, 1, "merged"]
-    assert result.best_validation_rmse == result.history[-1]["validation_rmse"] and np.isfinite(result.best_validation_rmse)
+    assert result.best_validation_rmse == result.history[-1]["validation_rmse"] and np.isfinite(
+        result.best_validation_rmse
+    )
     assert result.spectral_radius <= 0.999  # cfg.spectral_radius = 'auto' on a conservative plant
     # Each member's observable rows read only x, its own observables and u.
     assert torch.all(merged.K[2:6, 6:] == 0) and torch.all(merged.K[6:, 2:6] == 0)
@@ -248,7 +295,7 @@ def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
 
 
 def test_member_blocks_are_checked_when_a_file_is_read(tmp_path):
-    from koopfast.model import split_blocks
+    from koopfast.koopman_model import split_blocks
 
     nets = [build_model(ModelConfig(hidden=[8], n_observables=3), seed=s) for s in (1, 2, 3)]
     model = to_koopman_model(stack_members(nets), dt=0.01)
@@ -268,9 +315,16 @@ def test_member_blocks_are_checked_when_a_file_is_read(tmp_path):
 
 def test_members_are_trained_by_train_ensemble_only(small_data):
     with pytest.raises(ValueError, match="members"):
-        train(build_model(ModelConfig(hidden=[8], n_observables=2, members=2)), small_data.train, small_data.validation, TrainConfig(progress=False))
+        train(
+            build_model(ModelConfig(hidden=[8], n_observables=2, members=2)),
+            small_data.train,
+            small_data.validation,
+            TrainConfig(progress=False),
+        )
     with pytest.raises(ValueError, match="model_config"):
-        train_ensemble(ModelConfig(kind="autoencoder"), small_data.train, small_data.validation, TrainConfig(progress=False))
+        train_ensemble(
+            ModelConfig(kind="autoencoder"), small_data.train, small_data.validation, TrainConfig(progress=False)
+        )
     with pytest.raises(ValueError, match="members"):
         build_model(ModelConfig(kind="autoencoder", members=2))
     with pytest.raises(ValueError, match="members: expected >= 1"):
@@ -278,7 +332,12 @@ def test_members_are_trained_by_train_ensemble_only(small_data):
     with pytest.raises(ValueError, match="members: expected >= 1"):
         build_model(ModelConfig(members=0))
     with pytest.raises(ValueError, match="share their architecture"):
-        stack_members([build_model(ModelConfig(hidden=[8], n_observables=2)), build_model(ModelConfig(hidden=[4], n_observables=2))])
+        stack_members(
+            [
+                build_model(ModelConfig(hidden=[8], n_observables=2)),
+                build_model(ModelConfig(hidden=[4], n_observables=2)),
+            ]
+        )
     gram, rhs = torch.eye(4, dtype=torch.float64), torch.eye(4, 3, dtype=torch.float64) * 2
     with pytest.raises(ValueError, match="groups"):
         fit_stable_rows(gram, rhs, n_fixed=1, radius=1.0, groups=[(torch.tensor([1]), torch.arange(4))])
@@ -294,7 +353,15 @@ def test_interrupt_keeps_the_best_model_and_checkpoint(small_data, tmp_path):
             raise KeyboardInterrupt
 
     ckpt = tmp_path / "best.npz"
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=50, time_budget_s=None, progress=False, checkpoint=str(ckpt))
+    cfg = TrainConfig(
+        horizon=5,
+        batch_size=32,
+        batches_per_epoch=3,
+        max_epochs=50,
+        time_budget_s=None,
+        progress=False,
+        checkpoint=str(ckpt),
+    )
     result = train(net, small_data.train, small_data.validation, cfg, on_epoch=interrupt)
     assert result.stop_reason.startswith("interrupted") and len(result.history) == 3
     saved = load(ckpt)
@@ -303,8 +370,20 @@ def test_interrupt_keeps_the_best_model_and_checkpoint(small_data, tmp_path):
 
 
 def _resume_config(ckpt, **overrides):
-    return TrainConfig(**{"horizon": 5, "batch_size": 32, "batches_per_epoch": 3, "max_epochs": 5, "time_budget_s": None,
-                          "progress": False, "seed": 5, "threads": 1, "checkpoint": str(ckpt), **overrides})
+    return TrainConfig(
+        **{
+            "horizon": 5,
+            "batch_size": 32,
+            "batches_per_epoch": 3,
+            "max_epochs": 5,
+            "time_budget_s": None,
+            "progress": False,
+            "seed": 5,
+            "threads": 1,
+            "checkpoint": str(ckpt),
+            **overrides,
+        }
+    )
 
 
 def test_resuming_after_an_interrupt_gives_the_uninterrupted_result(small_data, tmp_path):
@@ -317,10 +396,18 @@ def test_resuming_after_an_interrupt_gives_the_uninterrupted_result(small_data, 
             raise KeyboardInterrupt
 
     part = build_model(mcfg)
-    stopped = train(part, small_data.train, small_data.validation, _resume_config(tmp_path / "b.npz"), on_epoch=interrupt)
+    stopped = train(
+        part, small_data.train, small_data.validation, _resume_config(tmp_path / "b.npz"), on_epoch=interrupt
+    )
     assert stopped.stop_reason.startswith("interrupted") and len(stopped.history) == 2
     resumed_net = build_model(mcfg, seed=123)  # different initial weights: all must come from the state file
-    resumed = train(resumed_net, small_data.train, small_data.validation, _resume_config(tmp_path / "b.npz"), resume=str(tmp_path / "b.npz.state"))
+    resumed = train(
+        resumed_net,
+        small_data.train,
+        small_data.validation,
+        _resume_config(tmp_path / "b.npz"),
+        resume=str(tmp_path / "b.npz.state"),
+    )
     a, b = whole.state_dict(), resumed_net.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert [h["loss"] for h in resumed.history] == [h["loss"] for h in full.history]
@@ -328,7 +415,7 @@ def test_resuming_after_an_interrupt_gives_the_uninterrupted_result(small_data, 
 
 
 def test_bad_or_incompatible_training_states_are_refused(small_data, tmp_path):
-    from koopfast.train import CheckpointError
+    from koopfast.errors import CheckpointError
 
     mcfg = ModelConfig(hidden=[16], n_observables=4)
     cfg = _resume_config(tmp_path / "c.npz", max_epochs=1)
@@ -339,7 +426,12 @@ def test_bad_or_incompatible_training_states_are_refused(small_data, tmp_path):
         "missing": (tmp_path / "none.state", cfg, mcfg, "not found"),
         "truncated": (raw[: len(raw) // 2], cfg, mcfg, "unreadable or corrupt"),
         "garbage": (b"not a checkpoint at all", cfg, mcfg, "unreadable or corrupt"),
-        "model file": ((tmp_path / "c.npz").read_bytes(), cfg, mcfg, "unreadable or corrupt|not a koopfast training-state"),
+        "model file": (
+            (tmp_path / "c.npz").read_bytes(),
+            cfg,
+            mcfg,
+            "unreadable or corrupt|not a koopfast training-state",
+        ),
         "other settings": (raw, _resume_config(tmp_path / "c.npz", max_epochs=1, horizon=7), mcfg, "horizon"),
         "other model": (raw, cfg, ModelConfig(hidden=[8], n_observables=4), "saved for model"),
     }
@@ -352,7 +444,7 @@ def test_bad_or_incompatible_training_states_are_refused(small_data, tmp_path):
 
 
 def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
-    import koopfast.train as train_module
+    import koopfast.learn.trainer as train_module
 
     calls = {"n": 0}
     real_fit = train_module.fit_koopman
@@ -364,8 +456,18 @@ def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
 
     monkeypatch.setattr(train_module, "fit_koopman", fit_that_breaks)
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=5, max_epochs=10, time_budget_s=None, progress=False, stability_weight=0.0)
-    with pytest.raises(TrainingDivergedError, match="non-finite at epoch 1; the model holds the best weights \\(epoch 0\\)"):
+    cfg = TrainConfig(
+        horizon=5,
+        batch_size=32,
+        batches_per_epoch=5,
+        max_epochs=10,
+        time_budget_s=None,
+        progress=False,
+        stability_weight=0.0,
+    )
+    with pytest.raises(
+        TrainingDivergedError, match="non-finite at epoch 1; the model holds the best weights \\(epoch 0\\)"
+    ):
         train(net, small_data.train, small_data.validation, cfg)
     assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
 
@@ -393,8 +495,12 @@ def test_bad_training_arguments(small_data):
 def test_float32_training_returns_a_float64_model(small_data):
     dtypes = []
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False, dtype="float32")
-    result = train(net, small_data.train, small_data.validation, cfg, on_epoch=lambda m, r: dtypes.append(m.psi[0].weight.dtype))
+    cfg = TrainConfig(
+        horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=3, time_budget_s=None, progress=False, dtype="float32"
+    )
+    result = train(
+        net, small_data.train, small_data.validation, cfg, on_epoch=lambda m, r: dtypes.append(m.psi[0].weight.dtype)
+    )
     assert dtypes == [torch.float32] * 3 and np.isfinite(result.condition_number)
     assert all(t.dtype == torch.float64 for t in [*net.parameters(), *net.buffers()])
     K = net.K.clone()
@@ -415,9 +521,17 @@ class SimulatedClock:
 
 
 def test_a_time_budget_anneals_the_learning_rate(small_data, monkeypatch):
-    monkeypatch.setattr("koopfast.train._clock", SimulatedClock(0.01))
+    monkeypatch.setattr("koopfast.learn.clock.now", SimulatedClock(0.01))
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=10**6, time_budget_s=1.0, progress=False, lr_final_fraction=0.01)
+    cfg = TrainConfig(
+        horizon=5,
+        batch_size=32,
+        batches_per_epoch=3,
+        max_epochs=10**6,
+        time_budget_s=1.0,
+        progress=False,
+        lr_final_fraction=0.01,
+    )
     result = train(net, small_data.train, small_data.validation, cfg)
     lrs = [h["lr"] for h in result.history]
     assert result.stop_reason.startswith("time budget") and lrs == sorted(lrs, reverse=True) and len(lrs) >= 4
@@ -428,7 +542,7 @@ def test_a_time_budget_anneals_the_learning_rate(small_data, monkeypatch):
 def test_a_time_budget_cuts_the_first_epoch(small_data, monkeypatch):
     # Each batch reads the clock a fixed number of times, so on this clock a 1 s budget fits some
     # tens of batches of an epoch of 200, the epoch's validation and the refit.
-    monkeypatch.setattr("koopfast.train._clock", SimulatedClock(0.005))
+    monkeypatch.setattr("koopfast.learn.clock.now", SimulatedClock(0.005))
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
     cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=200, max_epochs=10, time_budget_s=1.0, progress=False)
     result = train(net, small_data.train, small_data.validation, cfg)
@@ -439,20 +553,30 @@ def test_a_time_budget_cuts_the_first_epoch(small_data, monkeypatch):
 
 
 def test_a_budget_too_small_for_the_ensemble_says_so(small_data, monkeypatch):
-    from koopfast.train import BudgetWarning
+    from koopfast.errors import BudgetWarning
 
-    monkeypatch.setattr("koopfast.train._clock", SimulatedClock(0.5))
+    monkeypatch.setattr("koopfast.learn.clock.now", SimulatedClock(0.5))
     cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=3, time_budget_s=2.0, progress=False)
     with pytest.warns(BudgetWarning, match="trained only 1 of 3 ensemble members"):
-        model, result = train_ensemble(ModelConfig(hidden=[8], n_observables=2), small_data.train, small_data.validation, cfg, members=3)
+        model, result = train_ensemble(
+            ModelConfig(hidden=[8], n_observables=2), small_data.train, small_data.validation, cfg, members=3
+        )
     assert model.config.members == 1 and result.stop_reason.startswith("1 members merged")
 
 
 def test_an_unreachable_spectral_radius_is_reported(small_data):
-    from koopfast.train import SpectralRadiusWarning
+    from koopfast.errors import SpectralRadiusWarning
 
     net = build_model(ModelConfig(hidden=[8], n_observables=2))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=2, max_epochs=1, time_budget_s=None, progress=False, spectral_radius=0.5)
+    cfg = TrainConfig(
+        horizon=5,
+        batch_size=32,
+        batches_per_epoch=2,
+        max_epochs=1,
+        time_budget_s=None,
+        progress=False,
+        spectral_radius=0.5,
+    )
     # The state rows stay at their least-squares values, so the pendulum's modes near 1 stay near 1.
     with pytest.warns(SpectralRadiusWarning, match=r"rho\(K\) = .* > 0.5"):
         result = train(net, small_data.train, small_data.validation, cfg)
@@ -470,7 +594,16 @@ def test_interrupt_keeps_the_weights_keep_asks_for(small_data, keep):
             raise KeyboardInterrupt
 
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=50, time_budget_s=None, progress=False, keep=keep, lr=3e-2)
+    cfg = TrainConfig(
+        horizon=5,
+        batch_size=32,
+        batches_per_epoch=3,
+        max_epochs=50,
+        time_budget_s=None,
+        progress=False,
+        keep=keep,
+        lr=3e-2,
+    )
     result = train(net, small_data.train, small_data.validation, cfg, on_epoch=interrupt)
     assert result.stop_reason == f"interrupted (Ctrl-C); kept the {keep} weights"
     want = seen[-1][0] if keep == "last" else seen[result.best_epoch][0]
@@ -482,8 +615,16 @@ def test_interrupt_keeps_the_weights_keep_asks_for(small_data, keep):
 def test_keep_last_ends_with_the_last_weights(small_data):
     seen = []
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=4, time_budget_s=None, progress=False, keep="last")
-    train(net, small_data.train, small_data.validation, cfg, on_epoch=lambda m, r: seen.append(copy.deepcopy(m.psi.state_dict())))
+    cfg = TrainConfig(
+        horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=4, time_budget_s=None, progress=False, keep="last"
+    )
+    train(
+        net,
+        small_data.train,
+        small_data.validation,
+        cfg,
+        on_epoch=lambda m, r: seen.append(copy.deepcopy(m.psi.state_dict())),
+    )
     assert all(torch.equal(v, seen[-1][k]) for k, v in net.psi.state_dict().items())
 
 
@@ -492,14 +633,20 @@ def test_model_file_round_trip_is_bit_exact(kind, small_data, tmp_path):
     net = build_model(ModelConfig(kind=kind, hidden=[12, 12], n_observables=5, activation="selu"))
     net.set_normalisation([0.1, -0.2], [1.3, 0.8])
     with torch.no_grad():
-        net.K.copy_(torch.eye(net.n_lifted, dtype=torch.float64) + 1e-3 * torch.randn(net.n_lifted, net.n_lifted, dtype=torch.float64))
+        net.K.copy_(
+            torch.eye(net.n_lifted, dtype=torch.float64)
+            + 1e-3 * torch.randn(net.n_lifted, net.n_lifted, dtype=torch.float64)
+        )
         net.B.normal_()
     model = to_koopman_model(net, 0.01, {"note": "test"})
     path = model.save(tmp_path / "m.npz")
     back = load(path)
     for name in ("K", "B", "x_eq", "norm_mean", "norm_std"):
         assert np.array_equal(getattr(back, name), getattr(model, name))
-    assert all(np.array_equal(w1, w2) and np.array_equal(b1, b2) for (w1, b1), (w2, b2) in zip(back.encoder + back.decoder, model.encoder + model.decoder))
+    assert all(
+        np.array_equal(w1, w2) and np.array_equal(b1, b2)
+        for (w1, b1), (w2, b2) in zip(back.encoder + back.decoder, model.encoder + model.decoder)
+    )
     assert back.info["note"] == "test" and back.kind == kind
     x0 = small_data.test.x[:7, 0]
     u = small_data.test.u[:7, :50]
@@ -573,8 +720,8 @@ def test_evaluation_report_has_every_number(small_data):
 SIGINT_CHILD = """
 import sys
 from koopfast import generate_dataset
-from koopfast.models import ModelConfig, build_model
-from koopfast.train import TrainConfig, train
+from koopfast.learn import ModelConfig, build_model
+from koopfast.learn import TrainConfig, train
 split = generate_dataset(n_trajectories=200, n_steps=60, seed=4).split(seed=0)
 cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=100000, time_budget_s=None, progress=False,
                   seed=5, threads=1, checkpoint=sys.argv[1])
@@ -588,8 +735,6 @@ def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tm
     import signal
     import subprocess
     import sys
-
-    from koopfast.train import CheckpointError  # noqa: F401  (a bad state would raise it below)
 
     ckpt = tmp_path / "best.npz"
     proc = subprocess.Popen([sys.executable, "-c", SIGINT_CHILD, str(ckpt)], stdout=subprocess.PIPE, text=True)

@@ -1,48 +1,59 @@
 """koopfast: learn linear (Koopman) models of controlled nonlinear systems and control them with LQR.
 
-The fast parts run in a Rust core (`koopfast._core`); training modules (torch) are imported only
-when used, so ``import koopfast`` stays light.
+Layout: the numpy side is this package (data, systems, `KoopmanModel`, baselines, control), the
+fast parts run in a Rust core (`koopfast._core`), the torch side (networks, differentiable least
+squares, training) is `koopfast.learn`, and the paper's study (reproduction, evaluation, figures)
+is `koopfast.study`. ``import koopfast`` never imports torch.
 
 Array conventions: float64, C order, batch-major — x0 ``(batch, n_states)``,
 u ``(batch, n_steps, n_inputs)``, trajectories ``(batch, n_steps + 1, n_states)`` with index 0 = x0.
 """
 
-from ._core import (
-    CartPole,
+from ._core import CartPole, Duffing, Pendulum, VanDerPol, __version__
+from .control import ClosedLoopResult, LQRController, closed_loop, design_lqr
+from .data import Dataset, DatasetSplit, generate_dataset, load_dataset
+from .errors import (
+    BudgetWarning,
+    CheckpointError,
+    ControlDesignError,
     DivergenceError,
-    Duffing,
+    FileFormatError,
     InvalidInputError,
-    Pendulum,
-    VanDerPol,
-    __version__,
+    NonFiniteWarning,
+    ShortTrajectoryWarning,
+    SpectralRadiusWarning,
+    TrainingDivergedError,
 )
-from .simulate import NonFiniteWarning, simulate
+from .koopman_model import KoopmanModel, load
+from .simulate import simulate
 from .systems import PythonSystem, make_system
-from .data import Dataset, DatasetSplit, FileFormatError, generate_dataset, load_dataset
-from .model import KoopmanModel, load
-from .control import ClosedLoopResult, ControlDesignError, LQRController, closed_loop, design_lqr
 
 __all__ = [
+    "BudgetWarning",
     "CartPole",
+    "CheckpointError",
     "ClosedLoopResult",
     "ControlDesignError",
-    "KoopmanModel",
-    "LQRController",
-    "closed_loop",
-    "design_lqr",
-    "load",
     "Dataset",
     "DatasetSplit",
     "DivergenceError",
     "Duffing",
     "FileFormatError",
     "InvalidInputError",
+    "KoopmanModel",
+    "LQRController",
     "NonFiniteWarning",
     "Pendulum",
     "PythonSystem",
+    "ShortTrajectoryWarning",
+    "SpectralRadiusWarning",
+    "TrainingDivergedError",
     "VanDerPol",
     "__version__",
+    "closed_loop",
+    "design_lqr",
     "generate_dataset",
+    "load",
     "load_dataset",
     "make_system",
     "simulate",

@@ -38,7 +38,9 @@ class CartPole(_System):
     cart_mass: float
     pole_mass: float
     pole_length: float
-    def __init__(self, gravity: float = 9.81, cart_mass: float = 1.0, pole_mass: float = 0.1, pole_length: float = 0.5) -> None: ...
+    def __init__(
+        self, gravity: float = 9.81, cart_mass: float = 1.0, pole_mass: float = 0.1, pole_length: float = 0.5
+    ) -> None: ...
 
 def simulate(
     system: _System,
@@ -60,16 +62,36 @@ class NativeModel:
 
     n_lifted: int
     def __init__(
-        self, kind: str, k: _F64, b: _F64, x_eq: list[float], norm_mean: list[float], norm_std: list[float],
-        activation: str, encoder: list[_Layers], decoder: _Layers,
+        self,
+        kind: str,
+        k: _F64,
+        b: _F64,
+        x_eq: list[float],
+        norm_mean: list[float],
+        norm_std: list[float],
+        activation: str,
+        encoder: list[_Layers],
+        decoder: _Layers,
     ) -> None: ...
-    def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> tuple[_F64, _F64 | None, _I64]: ...
+    def rollout(
+        self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None
+    ) -> tuple[_F64, _F64 | None, _I64]: ...
     def closed_loop_model(
         self, spec: dict, x0: _F64, n_steps: int, correct: bool, return_lifted: bool, threads: int | None
     ) -> tuple[_F64, _F64 | None, _F64, _I64, _F64, _I64]: ...
     def feedback_inputs(self, spec: dict, x: _F64, threads: int | None) -> _F64: ...
-    def score(self, spec: dict, states: _F64, inputs: _F64, diverged: list[int], threads: int | None) -> tuple[_F64, _I64]: ...
+    def score(
+        self, spec: dict, states: _F64, inputs: _F64, diverged: list[int], threads: int | None
+    ) -> tuple[_F64, _I64]: ...
     def closed_loop_plant(
-        self, system: _System, spec: dict, x0: _F64, n_steps: int, dt: float, process_noise_var: list[float],
-        measurement_noise_var: list[float], seed: int, threads: int | None,
+        self,
+        system: _System,
+        spec: dict,
+        x0: _F64,
+        n_steps: int,
+        dt: float,
+        process_noise_var: list[float],
+        measurement_noise_var: list[float],
+        seed: int,
+        threads: int | None,
     ) -> tuple[_F64, _F64 | None, _F64, _I64, _F64, _I64]: ...

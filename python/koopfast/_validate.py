@@ -24,7 +24,9 @@ def as_float_array(name: str, value, ndim: int | None = None) -> np.ndarray:
         try:
             return np.ascontiguousarray(arr, dtype=np.float64)
         except MemoryError:
-            raise InvalidInputError(f"{name}: too large to convert to a contiguous float64 array ({arr.size * 8 / 2**30:.1f} GiB)") from None
+            raise InvalidInputError(
+                f"{name}: too large to convert to a contiguous float64 array ({arr.size * 8 / 2**30:.1f} GiB)"
+            ) from None
     return arr
 
 
@@ -32,7 +34,9 @@ def as_variances(name: str, value) -> list[float]:
     """A scalar or one value per state, as a list (the core checks length and sign)."""
     arr = as_float_array(name, value)
     if arr.ndim > 1:
-        raise InvalidInputError(f"{name}: expected a scalar or a 1-d array of per-state variances, got shape {arr.shape}")
+        raise InvalidInputError(
+            f"{name}: expected a scalar or a 1-d array of per-state variances, got shape {arr.shape}"
+        )
     return [float(v) for v in np.atleast_1d(arr)]
 
 

@@ -9,7 +9,7 @@ import itertools
 import numpy as np
 
 from .data import Dataset
-from .model import KoopmanModel, describe_data
+from .koopman_model import KoopmanModel, describe_data
 
 
 def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
@@ -20,8 +20,17 @@ def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
     gram = w.T @ w / len(w) + ridge * np.eye(n + m)
     theta = np.linalg.solve(gram, w.T @ target / len(w))
     return KoopmanModel(
-        "linear", n, m, dataset.dt, theta.T[:, :n].copy(), theta.T[:, n:].copy(),
-        np.zeros(n), np.zeros(n), np.ones(n), info={"fit": "dmdc", "ridge": ridge}, **describe_data(dataset),
+        "linear",
+        n,
+        m,
+        dataset.dt,
+        theta.T[:, :n].copy(),
+        theta.T[:, n:].copy(),
+        np.zeros(n),
+        np.zeros(n),
+        np.ones(n),
+        info={"fit": "dmdc", "ridge": ridge},
+        **describe_data(dataset),
     )
 
 
@@ -41,7 +50,11 @@ class EDMDcModel:
         self.degree, self.x_eq, self.scale, self.dt = degree, np.asarray(x_eq, float), np.asarray(scale, float), dt
         self.n_states = len(self.x_eq)
         self.dictionary = dictionary
-        self.powers = [] if dictionary else [p for p in itertools.product(range(degree + 1), repeat=self.n_states) if 2 <= sum(p) <= degree]
+        self.powers = (
+            []
+            if dictionary
+            else [p for p in itertools.product(range(degree + 1), repeat=self.n_states) if 2 <= sum(p) <= degree]
+        )
         self.K, self.B = K, B
 
     @property
@@ -57,7 +70,7 @@ class EDMDcModel:
         if self.dictionary:
             return np.concatenate([e, self.dictionary(x) - self.dictionary(self.x_eq)], axis=-1)
         xt = e / self.scale
-        monomials = [np.prod(xt**np.array(p), axis=-1) for p in self.powers]  # zero at x_eq (degree >= 2)
+        monomials = [np.prod(xt ** np.array(p), axis=-1) for p in self.powers]  # zero at x_eq (degree >= 2)
         return np.concatenate([e, np.stack(monomials, axis=-1)], axis=-1) if monomials else e
 
     def project(self, z: np.ndarray) -> np.ndarray:

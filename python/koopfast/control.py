@@ -33,14 +33,11 @@ import numpy as np
 
 from ._core import InvalidInputError
 from ._validate import as_count, as_float_array, as_positive, as_seed, as_threads, as_variances
-from .model import KoopmanModel
+from .errors import ControlDesignError
+from .koopman_model import KoopmanModel
 from .simulate import check_on_diverge, report_divergence
 
 METHODS = ("continuous", "discrete")
-
-
-class ControlDesignError(InvalidInputError):
-    """The lifted pair cannot be stabilised as asked (uncontrollable unstable or marginal modes)."""
 
 
 @dataclass
@@ -68,10 +65,14 @@ class LQRController:
 
     def __call__(self, x, *, threads: int | None = None) -> np.ndarray:
         if self.model is None:
-            raise InvalidInputError("controller: not attached to a model (design it with design_lqr or load it with its model)")
+            raise InvalidInputError(
+                "controller: not attached to a model (design it with design_lqr or load it with its model)"
+            )
         x = as_float_array("x", x)
         if x.ndim not in (1, 2):
-            raise InvalidInputError(f"x: expected one state ({self.model.n_states},) or a batch (batch, {self.model.n_states}), got shape {x.shape}")
+            raise InvalidInputError(
+                f"x: expected one state ({self.model.n_states},) or a batch (batch, {self.model.n_states}), got shape {x.shape}"
+            )
         if self._law is None:  # built once: a real-time loop calls this every step
             self._law = (self.model.native(), _loop_spec(self.model, self, None, None, None, None, 0.05))
         native, spec = self._law
@@ -88,7 +89,9 @@ def _weight(name: str, value, size: int, default: np.ndarray) -> np.ndarray:
     if w.ndim == 1:
         w = np.diag(w)
     if w.shape != (size, size):
-        raise InvalidInputError(f"{name}: expected a scalar, {size} diagonal entries or a ({size}, {size}) matrix, got shape {w.shape}")
+        raise InvalidInputError(
+            f"{name}: expected a scalar, {size} diagonal entries or a ({size}, {size}) matrix, got shape {w.shape}"
+        )
     if not np.all(np.isfinite(w)) or not np.allclose(w, w.T, rtol=1e-12, atol=1e-12):
         raise InvalidInputError(f"{name}: must be finite and symmetric")
     return w
@@ -120,7 +123,9 @@ def linearised_map(model: KoopmanModel, x) -> tuple[np.ndarray, np.ndarray]:
     """The learned one-step map the corrected rollout uses, x⁺ = [K Φ(x) + B u]_state, linearised at
     the state `x`: (A (n, n), B (n, m)). Φ's Jacobian by central differences (step 1e-6 relative)."""
     if model.kind == "autoencoder":
-        raise InvalidInputError("design: 'linearised' needs a model whose lifted state begins with the state (RLDK or linear)")
+        raise InvalidInputError(
+            "design: 'linearised' needs a model whose lifted state begins with the state (RLDK or linear)"
+        )
     n = model.n_states
     x = _vector("x_ref", x, n)
     h = 1e-6 * np.maximum(1.0, np.abs(x))
@@ -138,8 +143,18 @@ def _design_pair(model: KoopmanModel, design: str, x_lin, design_radius):
     return (A if design_radius is None else cap_spectral_radius(A, as_positive("design_radius", design_radius))), B, A
 
 
-def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", *, x_ref=None, u_ref=None, u_max=None,
-               design_radius: float | None = None, design: str | None = None) -> LQRController:
+def design_lqr(
+    model: KoopmanModel,
+    Q=None,
+    R=None,
+    method: str = "continuous",
+    *,
+    x_ref=None,
+    u_ref=None,
+    u_max=None,
+    design_radius: float | None = None,
+    design: str | None = None,
+) -> LQRController:
     """LQR gain for `model` (see the module docstring).
 
     Parameters
@@ -189,8 +204,10 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     if Q is not None and np.ndim(Q) == 1 and len(Q) == n != size and model.kind != "autoencoder":
         Q = np.r_[as_float_array("Q", Q), np.zeros(size - n)]  # a weight on the state alone: diag(Q, 0, …)
     if design == "linearised" and Q is not None and np.ndim(Q) >= 1 and np.shape(Q)[0] == p != n:
-        raise InvalidInputError(f"Q: {p} rows weigh the lifted state, but the linearised design weighs the state alone "
-                                f"({n} entries or ({n}, {n})); pass design='lifted' for a lifted weight")
+        raise InvalidInputError(
+            f"Q: {p} rows weigh the lifted state, but the linearised design weighs the state alone "
+            f"({n} entries or ({n}, {n})); pass design='lifted' for a lifted weight"
+        )
     Q = _weight("Q", Q, size, np.diag(np.r_[np.ones(n), np.zeros(size - n)]))
     R = _weight("R", R, m, np.eye(m))
     if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
@@ -208,28 +225,47 @@ def design_lqr(model: KoopmanModel, Q=None, R=None, method: str = "continuous", 
     try:
         gain, S, _ = control.lqr(A, Bd, Q, R) if method == "continuous" else control.dlqr(A, Bd, Q, R)
     except Exception as exc:  # python-control raises several types for a failed Riccati solve
-        raise ControlDesignError(f"Riccati solve failed ({type(exc).__name__}: {exc}); check for unobservable marginal modes in Q") from None
+        raise ControlDesignError(
+            f"Riccati solve failed ({type(exc).__name__}: {exc}); check for unobservable marginal modes in Q"
+        ) from None
     gain = np.ascontiguousarray(gain, dtype=np.float64)
     eig = np.linalg.eigvals(K_real - B @ gain)
     design_eig = eig if design_radius is None else np.linalg.eigvals(K_design - B @ gain)
     if not np.all(np.abs(design_eig) < 1):
-        raise ControlDesignError(f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt")
+        raise ControlDesignError(
+            f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt"
+        )
     if size < p:  # a state gain acts on z[:n] = x − x_eq, the observables get none
         gain = np.hstack([gain, np.zeros((m, p - size))])
     as_vec = lambda name, v, size: None if v is None else _vector(name, v, size)  # noqa: E731
     return LQRController(
-        gain, method, Q, R, dt, np.asarray(S, dtype=np.float64), eig,
-        as_vec("x_ref", x_ref, n), as_vec("u_ref", u_ref, m), as_vec("u_max", u_max, m),
-        info={"design_radius": design_radius, "design": design}, model=model,
+        gain,
+        method,
+        Q,
+        R,
+        dt,
+        np.asarray(S, dtype=np.float64),
+        eig,
+        as_vec("x_ref", x_ref, n),
+        as_vec("u_ref", u_ref, m),
+        as_vec("u_max", u_max, m),
+        info={"design_radius": design_radius, "design": design},
+        model=model,
     )
 
 
 def controller_arrays(controller: LQRController, model: KoopmanModel) -> tuple[dict, dict]:
     """The arrays and metadata under which a model file stores `controller`."""
     if controller.gain.shape != (model.n_inputs, model.n_lifted):
-        raise InvalidInputError(f"controller: its gain has shape {controller.gain.shape}, this model needs ({model.n_inputs}, {model.n_lifted})")
-    arrays = {"controller.gain": controller.gain, "controller.Q": controller.Q, "controller.R": controller.R,
-              "controller.riccati": controller.riccati}
+        raise InvalidInputError(
+            f"controller: its gain has shape {controller.gain.shape}, this model needs ({model.n_inputs}, {model.n_lifted})"
+        )
+    arrays = {
+        "controller.gain": controller.gain,
+        "controller.Q": controller.Q,
+        "controller.R": controller.R,
+        "controller.riccati": controller.riccati,
+    }
     for name in ("x_ref", "u_ref", "u_max"):
         if getattr(controller, name) is not None:
             arrays[f"controller.{name}"] = np.asarray(getattr(controller, name), dtype=np.float64)
@@ -245,9 +281,20 @@ def controller_from_arrays(model: KoopmanModel, arrays: dict, meta: dict) -> LQR
     x_lin = arrays.get("controller.x_ref", model.x_eq)
     _, B, K = _design_pair(model, info.get("design", "lifted"), x_lin, None)
     eig = np.linalg.eigvals(K - B @ gain[:, : K.shape[0]])
-    return LQRController(gain, meta["method"], arrays["controller.Q"], arrays["controller.R"], float(meta["dt"]), arrays["controller.riccati"], eig,
-                         arrays.get("controller.x_ref"), arrays.get("controller.u_ref"), arrays.get("controller.u_max"),
-                         info=info, model=model)
+    return LQRController(
+        gain,
+        meta["method"],
+        arrays["controller.Q"],
+        arrays["controller.R"],
+        float(meta["dt"]),
+        arrays["controller.riccati"],
+        eig,
+        arrays.get("controller.x_ref"),
+        arrays.get("controller.u_ref"),
+        arrays.get("controller.u_max"),
+        info=info,
+        model=model,
+    )
 
 
 def _vector(name: str, value, size: int) -> np.ndarray:
@@ -320,18 +367,27 @@ def closed_loop(
     if system is not None and check_system:
         model.check_plant(system)
     if isinstance(system, PythonSystem):
-        states, inputs, diverged = _python_plant_loop(native, spec, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var,
-                                                      seed, threads)
+        states, inputs, diverged = _python_plant_loop(
+            native, spec, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
+        )
         cost, settled = native.score(spec, states, inputs, diverged.tolist(), as_threads(threads))
         on = system.name
     elif system is None:
-        states, _, inputs, diverged, cost, settled = native.closed_loop_model(spec, x0, n_steps, bool(correct), False, as_threads(threads))
+        states, _, inputs, diverged, cost, settled = native.closed_loop_model(
+            spec, x0, n_steps, bool(correct), False, as_threads(threads)
+        )
         on = "model"
     else:
         states, _, inputs, diverged, cost, settled = native.closed_loop_plant(
-            system, spec, x0, n_steps, model.dt,
-            as_variances("process_noise_var", process_noise_var), as_variances("measurement_noise_var", measurement_noise_var),
-            as_seed("seed", seed), as_threads(threads),
+            system,
+            spec,
+            x0,
+            n_steps,
+            model.dt,
+            as_variances("process_noise_var", process_noise_var),
+            as_variances("measurement_noise_var", measurement_noise_var),
+            as_seed("seed", seed),
+            as_threads(threads),
         )
         on = system.name
     report_divergence(diverged, on_diverge)
@@ -352,9 +408,13 @@ def _loop_spec(model: KoopmanModel, controller: LQRController, x_ref, u_ref, u_m
         raise InvalidInputError(f"u_max: expected values >= 0, got {u_max_v}")
     W = np.eye(n) if state_weight is None else _weight("state_weight", state_weight, n, np.eye(n))
     return {
-        "gain": as_float_array("gain", controller.gain), "x_ref": x_ref.tolist(), "u_ref": u_ref.tolist(),
-        "u_min": None if u_max_v is None else (-u_max_v).tolist(), "u_max": None if u_max_v is None else u_max_v.tolist(),
-        "state_weight": W.ravel().tolist(), "input_weight": np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
+        "gain": as_float_array("gain", controller.gain),
+        "x_ref": x_ref.tolist(),
+        "u_ref": u_ref.tolist(),
+        "u_min": None if u_max_v is None else (-u_max_v).tolist(),
+        "u_max": None if u_max_v is None else u_max_v.tolist(),
+        "state_weight": W.ravel().tolist(),
+        "input_weight": np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
         "settle_tol": as_positive("settle_tol", settle_tol),
     }
 

@@ -38,6 +38,7 @@ from . import __version__
 from ._core import InvalidInputError, Pendulum
 from ._io import atomic_write
 from ._validate import as_count, as_positive, as_seed
+from .errors import FileFormatError
 from .simulate import simulate
 from .systems import default_names, is_builtin, make_system, protocol, system_to_dict
 
@@ -45,10 +46,6 @@ FORMAT = "koopfast.dataset"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 INPUT_KINDS = ("uniform", "bang")
-
-
-class FileFormatError(InvalidInputError):
-    """A file is missing members, truncated, corrupt, or of another format or version."""
 
 
 def _trajectory_list(name: str, value, extra: int) -> list[np.ndarray]:
@@ -59,8 +56,10 @@ def _trajectory_list(name: str, value, extra: int) -> list[np.ndarray]:
         items = list(value)
     else:
         shape = getattr(value, "shape", None)
-        raise InvalidInputError(f"{name}: expected a 3-D array (trajectories, steps{extra}, size) or a list of 2-D arrays, got "
-                                f"{type(value).__name__}{f' of shape {shape}' if shape is not None else ''}")
+        raise InvalidInputError(
+            f"{name}: expected a 3-D array (trajectories, steps{extra}, size) or a list of 2-D arrays, got "
+            f"{type(value).__name__}{f' of shape {shape}' if shape is not None else ''}"
+        )
     out = []
     for i, item in enumerate(items):
         try:
@@ -79,7 +78,9 @@ def _check_finite(name: str, arr: np.ndarray, i: int) -> None:
     bad = ~np.isfinite(arr)
     if bad.any():
         step, col = np.argwhere(bad)[0]
-        raise InvalidInputError(f"{name}: trajectory {i} has a non-finite value ({arr[step, col]}) at step {step}, entry {col}")
+        raise InvalidInputError(
+            f"{name}: trajectory {i} has a non-finite value ({arr[step, col]}) at step {step}, entry {col}"
+        )
 
 
 class Dataset:
@@ -104,10 +105,18 @@ class Dataset:
         self.dt = as_positive("dt", dt)
         self.system = system
         self.config = dict(config or {})
-        if isinstance(x, np.ndarray) and isinstance(u, np.ndarray) and x.ndim == 3 and u.ndim == 3 and x.dtype.kind in "biuf":
+        if (
+            isinstance(x, np.ndarray)
+            and isinstance(u, np.ndarray)
+            and x.ndim == 3
+            and u.ndim == 3
+            and x.dtype.kind in "biuf"
+        ):
             if x.shape[0] != u.shape[0] or x.shape[1] != u.shape[1] + 1:
-                raise InvalidInputError(f"x/u: expected x (n_trajectories, n_steps + 1, n_states) and u (n_trajectories, n_steps, n_inputs), "
-                                        f"got {x.shape} and {u.shape}")
+                raise InvalidInputError(
+                    f"x/u: expected x (n_trajectories, n_steps + 1, n_states) and u (n_trajectories, n_steps, n_inputs), "
+                    f"got {x.shape} and {u.shape}"
+                )
             xs = np.ascontiguousarray(x, dtype=np.float64)
             us = np.ascontiguousarray(u, dtype=np.float64)
             for name, arr in (("x", xs), ("u", us)):
@@ -123,10 +132,14 @@ class Dataset:
                 raise InvalidInputError(f"x/u: {len(xl)} state trajectories but {len(ul)} input trajectories")
             for i, (xi, ui) in enumerate(zip(xl, ul)):
                 if len(xi) != len(ui) + 1:
-                    raise InvalidInputError(f"x[{i}]/u[{i}]: a trajectory of {len(ui)} inputs needs {len(ui) + 1} states, got {len(xi)}")
+                    raise InvalidInputError(
+                        f"x[{i}]/u[{i}]: a trajectory of {len(ui)} inputs needs {len(ui) + 1} states, got {len(xi)}"
+                    )
                 if xi.shape[1] != xl[0].shape[1] or ui.shape[1] != ul[0].shape[1]:
-                    raise InvalidInputError(f"x[{i}]/u[{i}]: {xi.shape[1]} states and {ui.shape[1]} inputs, trajectory 0 has "
-                                            f"{xl[0].shape[1]} and {ul[0].shape[1]}")
+                    raise InvalidInputError(
+                        f"x[{i}]/u[{i}]: {xi.shape[1]} states and {ui.shape[1]} inputs, trajectory 0 has "
+                        f"{xl[0].shape[1]} and {ul[0].shape[1]}"
+                    )
                 _check_finite("x", xi, i)
                 _check_finite("u", ui, i)
             n = xl[0].shape[1] if xl else (system.n_states if system is not None else 1)
@@ -135,11 +148,17 @@ class Dataset:
             self.u_flat = np.concatenate(ul) if ul else np.zeros((0, m))
             self.lengths = np.array([len(ui) for ui in ul], dtype=np.int64)
         if system is not None and (self.n_states != system.n_states or self.n_inputs != system.n_inputs):
-            raise InvalidInputError(f"system: {system.name} has {system.n_states} states and {system.n_inputs} inputs, the data "
-                                    f"{self.n_states} and {self.n_inputs}")
-        self.indices = np.arange(len(self.lengths), dtype=np.int64) if indices is None else np.asarray(indices, dtype=np.int64)
+            raise InvalidInputError(
+                f"system: {system.name} has {system.n_states} states and {system.n_inputs} inputs, the data "
+                f"{self.n_states} and {self.n_inputs}"
+            )
+        self.indices = (
+            np.arange(len(self.lengths), dtype=np.int64) if indices is None else np.asarray(indices, dtype=np.int64)
+        )
         if self.indices.shape != self.lengths.shape:
-            raise InvalidInputError(f"indices: expected {len(self.lengths)} trajectory numbers, got shape {self.indices.shape}")
+            raise InvalidInputError(
+                f"indices: expected {len(self.lengths)} trajectory numbers, got shape {self.indices.shape}"
+            )
         self._x_start = np.concatenate([[0], np.cumsum(self.lengths + 1)]).astype(np.int64)
         self._u_start = np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)
         defaults = default_names(system, self.n_states, self.n_inputs)
@@ -156,7 +175,7 @@ class Dataset:
         return names
 
     @classmethod
-    def from_trajectories(cls, x, u, dt, *, state_names=None, input_names=None, system=None) -> "Dataset":
+    def from_trajectories(cls, x, u, dt, *, state_names=None, input_names=None, system=None) -> Dataset:
         """Your own trajectories as a dataset.
 
         x : list of arrays (n_steps_i + 1, n_states), one per trajectory, of any lengths, or one
@@ -206,12 +225,16 @@ class Dataset:
 
     def _require_equal_lengths(self, what: str) -> None:
         if not self.equal_lengths:
-            raise InvalidInputError(f"{what}: the trajectories have different lengths ({self.lengths.min()}–{self.lengths.max()} steps); "
-                                    "use trajectory(i), x_flat/u_flat or pairs()")
+            raise InvalidInputError(
+                f"{what}: the trajectories have different lengths ({self.lengths.min()}–{self.lengths.max()} steps); "
+                "use trajectory(i), x_flat/u_flat or pairs()"
+            )
 
     def trajectory(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(states (n_steps_i + 1, n_states), inputs (n_steps_i, n_inputs)) of trajectory i (views)."""
-        return self.x_flat[self._x_start[i] : self._x_start[i + 1]], self.u_flat[self._u_start[i] : self._u_start[i + 1]]
+        return self.x_flat[self._x_start[i] : self._x_start[i + 1]], self.u_flat[
+            self._u_start[i] : self._u_start[i + 1]
+        ]
 
     def window_starts(self, i: int | np.ndarray):
         """Offsets into ``x_flat`` and ``u_flat`` where trajectory (or trajectories) i begin."""
@@ -229,17 +252,25 @@ class Dataset:
         s, k = self.pair_indices()
         return self.x_flat[s], self.u_flat[k], self.x_flat[s + 1]
 
-    def subset(self, indices) -> "Dataset":
+    def subset(self, indices) -> Dataset:
         """The trajectories at positions `indices` (into this dataset)."""
         idx = np.asarray(indices, dtype=np.int64)
         if self.equal_lengths and len(self.lengths):
             x, u = self.x[idx], self.u[idx]
         else:
             x, u = [self.trajectory(i)[0] for i in idx], [self.trajectory(i)[1] for i in idx]
-        return Dataset(x, u, self.dt, self.system, self.config, self.indices[idx], state_names=self.state_names,
-                       input_names=self.input_names)
+        return Dataset(
+            x,
+            u,
+            self.dt,
+            self.system,
+            self.config,
+            self.indices[idx],
+            state_names=self.state_names,
+            input_names=self.input_names,
+        )
 
-    def split(self, train: float = 0.8, validation: float = 0.1, test: float = 0.1, seed: int = 0) -> "DatasetSplit":
+    def split(self, train: float = 0.8, validation: float = 0.1, test: float = 0.1, seed: int = 0) -> DatasetSplit:
         """Split by trajectory into train/validation/test with a seeded shuffle.
 
         Counts are ``round(n·train)``, ``round(n·validation)`` and the rest.
@@ -257,10 +288,12 @@ class Dataset:
         parts = np.split(order, [n_train, n_train + n_val])
         return DatasetSplit(*(self.subset(np.sort(p)) for p in parts))
 
-    def regenerate(self) -> "Dataset":
+    def regenerate(self) -> Dataset:
         """Rebuild these trajectories from `config` (bit-identical on the same software)."""
         if not self.config or not is_builtin(self.system):
-            raise InvalidInputError("regenerate: only a dataset made by generate_dataset for a built-in system can be regenerated")
+            raise InvalidInputError(
+                "regenerate: only a dataset made by generate_dataset for a built-in system can be regenerated"
+            )
         return generate_dataset(self.system, **self.config).subset(self.indices)
 
     def summary(self) -> str:
@@ -273,8 +306,10 @@ class Dataset:
             f"  x {self.x_flat.shape}, u {self.u_flat.shape} (end to end), float64, {(self.x_flat.nbytes + self.u_flat.nbytes) / 1e6:.1f} MB",
         ]
         if c:
-            lines.append(f"  inputs {c.get('input_kind')} in [{c.get('u_low')}, {c.get('u_high')}], "
-                         f"process noise var {c.get('process_noise_var')}, measurement noise var {c.get('measurement_noise_var')}")
+            lines.append(
+                f"  inputs {c.get('input_kind')} in [{c.get('u_low')}, {c.get('u_high')}], "
+                f"process noise var {c.get('process_noise_var')}, measurement noise var {c.get('measurement_noise_var')}"
+            )
         for s, state in enumerate(self.state_names):
             xs = self.x_flat[:, s]
             lines.append(f"  {state}: min {xs.min():+.3f}  max {xs.max():+.3f}  std {xs.std():.3f}")
@@ -283,15 +318,26 @@ class Dataset:
     def save(self, path) -> Path:
         """Write the dataset to `path` (.npz, format in the module docstring), atomically."""
         meta = {
-            "format": FORMAT, "format_version": FORMAT_VERSION, "koopfast_version": __version__,
-            "system": system_to_dict(self.system), "dt": self.dt, "state_names": self.state_names, "input_names": self.input_names,
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "koopfast_version": __version__,
+            "system": system_to_dict(self.system),
+            "dt": self.dt,
+            "state_names": self.state_names,
+            "input_names": self.input_names,
             "config": self.config,
         }
-        arrays = {"x": self.x_flat, "u": self.u_flat, "lengths": self.lengths, "indices": self.indices, "meta": np.array(json.dumps(meta))}
+        arrays = {
+            "x": self.x_flat,
+            "u": self.u_flat,
+            "lengths": self.lengths,
+            "indices": self.indices,
+            "meta": np.array(json.dumps(meta)),
+        }
         return atomic_write(path, lambda f: np.savez(f, **arrays))
 
     @classmethod
-    def load(cls, path) -> "Dataset":
+    def load(cls, path) -> Dataset:
         """Read a file written by `save` (format version 1 or 2); raises `FileFormatError` for anything else."""
         path = Path(path)
         if not path.is_file():
@@ -311,22 +357,44 @@ class Dataset:
             # NotImplementedError for a mangled zip version, MemoryError for a mangled size): all mean corrupt.
             raise FileFormatError(f"{path}: unreadable or corrupt dataset file ({exc})") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise FileFormatError(f"{path}: not a koopfast dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+            raise FileFormatError(
+                f"{path}: not a koopfast dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})"
+            )
         version = meta.get("format_version")
         if version not in READABLE_VERSIONS:
-            raise FileFormatError(f"{path}: dataset format version {version!r}, this koopfast reads {list(READABLE_VERSIONS)}")
+            raise FileFormatError(
+                f"{path}: dataset format version {version!r}, this koopfast reads {list(READABLE_VERSIONS)}"
+            )
         try:
             system = None if meta.get("system") is None else make_system(meta["system"])
             if x.dtype != np.float64 or u.dtype != np.float64 or indices.dtype != np.int64:
-                raise InvalidInputError(f"dtypes {x.dtype}, {u.dtype}, {indices.dtype}; expected float64, float64, int64")
+                raise InvalidInputError(
+                    f"dtypes {x.dtype}, {u.dtype}, {indices.dtype}; expected float64, float64, int64"
+                )
             if version == 1:
                 return cls(x, u, float(meta["dt"]), system, meta["config"], indices)
-            if lengths is None or lengths.dtype != np.int64 or lengths.ndim != 1 or np.any(lengths < 0) or x.ndim != 2 or u.ndim != 2 \
-                    or len(u) != lengths.sum() or len(x) != lengths.sum() + len(lengths):
+            if (
+                lengths is None
+                or lengths.dtype != np.int64
+                or lengths.ndim != 1
+                or np.any(lengths < 0)
+                or x.ndim != 2
+                or u.ndim != 2
+                or len(u) != lengths.sum()
+                or len(x) != lengths.sum() + len(lengths)
+            ):
                 raise InvalidInputError(f"x {x.shape}, u {u.shape} and lengths do not describe whole trajectories")
             cuts_x, cuts_u = np.cumsum(lengths + 1)[:-1], np.cumsum(lengths)[:-1]
-            return cls(np.split(x, cuts_x), np.split(u, cuts_u), float(meta["dt"]), system, meta.get("config", {}), indices,
-                       state_names=meta.get("state_names"), input_names=meta.get("input_names"))
+            return cls(
+                np.split(x, cuts_x),
+                np.split(u, cuts_u),
+                float(meta["dt"]),
+                system,
+                meta.get("config", {}),
+                indices,
+                state_names=meta.get("state_names"),
+                input_names=meta.get("input_names"),
+            )
         except (InvalidInputError, KeyError, TypeError, ValueError) as exc:
             raise FileFormatError(f"{path}: inconsistent dataset file ({exc})") from None
 
@@ -406,7 +474,11 @@ def generate_dataset(
     if input_kind not in INPUT_KINDS:
         raise InvalidInputError(f"input_kind: expected one of {INPUT_KINDS}, got {input_kind!r}")
     bounds = np.broadcast_arrays(*(np.asarray(b, dtype=np.float64) for b in (x0_low, x0_high, u_low, u_high)))
-    if not all(np.all(np.isfinite(b)) for b in bounds) or np.any(bounds[0] > bounds[1]) or np.any(bounds[2] > bounds[3]):
+    if (
+        not all(np.all(np.isfinite(b)) for b in bounds)
+        or np.any(bounds[0] > bounds[1])
+        or np.any(bounds[2] > bounds[3])
+    ):
         raise InvalidInputError("x0_low/x0_high/u_low/u_high: expected finite bounds with low <= high")
     if not (np.isfinite(x0_noise_var) and x0_noise_var >= 0):
         raise InvalidInputError(f"x0_noise_var: expected a finite variance >= 0, got {x0_noise_var!r}")
@@ -422,7 +494,10 @@ def generate_dataset(
     else:
         u = np.where(rng.random(shape) < 0.5, np.asarray(u_low, float), np.asarray(u_high, float))
     x = simulate(
-        system, x0, u, dt,
+        system,
+        x0,
+        u,
+        dt,
         process_noise_var=process_noise_var,
         measurement_noise_var=measurement_noise_var,
         seed=seed,
@@ -431,10 +506,17 @@ def generate_dataset(
     )
     as_list = lambda v: np.asarray(v, dtype=np.float64).tolist()  # noqa: E731  (a scalar stays a scalar)
     config = {
-        "n_trajectories": n_trajectories, "n_steps": n_steps, "dt": dt,
-        "x0_low": as_list(x0_low), "x0_high": as_list(x0_high), "x0_noise_var": float(x0_noise_var),
-        "input_kind": input_kind, "u_low": as_list(u_low), "u_high": as_list(u_high),
-        "process_noise_var": as_list(process_noise_var), "measurement_noise_var": as_list(measurement_noise_var),
+        "n_trajectories": n_trajectories,
+        "n_steps": n_steps,
+        "dt": dt,
+        "x0_low": as_list(x0_low),
+        "x0_high": as_list(x0_high),
+        "x0_noise_var": float(x0_noise_var),
+        "input_kind": input_kind,
+        "u_low": as_list(u_low),
+        "u_high": as_list(u_high),
+        "process_noise_var": as_list(process_noise_var),
+        "measurement_noise_var": as_list(measurement_noise_var),
         "seed": seed,
     }
     return Dataset(x, u, dt, system, config, np.arange(n_trajectories, dtype=np.int64))

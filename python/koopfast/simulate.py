@@ -9,11 +9,7 @@ import numpy as np
 from . import _core
 from ._core import DivergenceError, InvalidInputError
 from ._validate import as_float_array, as_seed, as_threads, as_variances
-
-
-class NonFiniteWarning(RuntimeWarning):
-    """Some trajectories left the finite range; their rows are NaN from that step on."""
-
+from .errors import NonFiniteWarning
 
 _ON_DIVERGE = ("warn", "raise", "ignore")
 
@@ -106,11 +102,17 @@ def simulate(
     from .systems import PythonSystem, RecordedSystem
 
     if isinstance(system, RecordedSystem):
-        raise InvalidInputError(f"system: {system.name!r} is a custom system known by name only; pass its PythonSystem to simulate it")
+        raise InvalidInputError(
+            f"system: {system.name!r} is a custom system known by name only; pass its PythonSystem to simulate it"
+        )
     if isinstance(system, PythonSystem):
         x, diverged = simulate_python(
-            system, as_float_array("x0", x0), as_float_array("u", u), float(dt),
-            as_variances("process_noise_var", process_noise_var), as_variances("measurement_noise_var", measurement_noise_var),
+            system,
+            as_float_array("x0", x0),
+            as_float_array("u", u),
+            float(dt),
+            as_variances("process_noise_var", process_noise_var),
+            as_variances("measurement_noise_var", measurement_noise_var),
             as_seed("seed", seed),
         )
         report_divergence(diverged, on_diverge, stacklevel=3)
@@ -136,7 +138,9 @@ def _noise_std(name: str, var: list[float], n: int) -> np.ndarray:
     return np.sqrt(np.broadcast_to(v, (n,)))
 
 
-def simulate_python(system, x0: np.ndarray, u: np.ndarray, dt: float, process_noise_var, measurement_noise_var, seed: int):
+def simulate_python(
+    system, x0: np.ndarray, u: np.ndarray, dt: float, process_noise_var, measurement_noise_var, seed: int
+):
     """`simulate` for a `PythonSystem`: (states, divergence step or −1 per trajectory)."""
     n, m = system.n_states, system.n_inputs
     if x0.ndim != 2 or x0.shape[1] != n:
@@ -148,7 +152,10 @@ def simulate_python(system, x0: np.ndarray, u: np.ndarray, dt: float, process_no
     for name, arr in (("x0", x0), ("u", u)):
         if not np.all(np.isfinite(arr)):
             raise InvalidInputError(f"{name} holds a non-finite value")
-    process, measurement = _noise_std("process_noise_var", process_noise_var, n), _noise_std("measurement_noise_var", measurement_noise_var, n)
+    process, measurement = (
+        _noise_std("process_noise_var", process_noise_var, n),
+        _noise_std("measurement_noise_var", measurement_noise_var, n),
+    )
     rng = np.random.default_rng(seed)
     batch, n_steps = u.shape[:2]
     x = np.full((batch, n_steps + 1, n), np.nan)

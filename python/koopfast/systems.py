@@ -28,7 +28,14 @@ PROTOCOLS = {
     "pendulum": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
     "van_der_pol": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
     "duffing": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
-    "cart_pole": {"x0_low": [-0.5, -0.5, -0.3, -0.5], "x0_high": [0.5, 0.5, 0.3, 0.5], "u_low": -10.0, "u_high": 10.0, "n_steps": 50, "dt": 0.01},
+    "cart_pole": {
+        "x0_low": [-0.5, -0.5, -0.3, -0.5],
+        "x0_high": [0.5, 0.5, 0.3, 0.5],
+        "u_low": -10.0,
+        "u_high": 10.0,
+        "n_steps": 50,
+        "dt": 0.01,
+    },
 }
 GENERIC_PROTOCOL = {"x0_low": -1.0, "x0_high": 1.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01}
 
@@ -55,10 +62,23 @@ class PythonSystem:
     Exceptions raised inside `rhs` or `step` reach the caller unchanged.
     """
 
-    def __init__(self, rhs=None, n_states: int = 1, n_inputs: int = 1, *, name: str = "custom", step=None, state_names=None,
-                 input_names=None, metadata: dict | None = None, protocol: dict | None = None):
+    def __init__(
+        self,
+        rhs=None,
+        n_states: int = 1,
+        n_inputs: int = 1,
+        *,
+        name: str = "custom",
+        step=None,
+        state_names=None,
+        input_names=None,
+        metadata: dict | None = None,
+        protocol: dict | None = None,
+    ):
         if rhs is None and step is None:
-            raise InvalidInputError("rhs: a PythonSystem needs a right-hand side rhs(x, u) or a discrete step(x, u, dt)")
+            raise InvalidInputError(
+                "rhs: a PythonSystem needs a right-hand side rhs(x, u) or a discrete step(x, u, dt)"
+            )
         for what, f in (("rhs", rhs), ("step", step)):
             if f is not None and not callable(f):
                 raise InvalidInputError(f"{what}: expected a callable, got {type(f).__name__}")
@@ -66,7 +86,9 @@ class PythonSystem:
             if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1:
                 raise InvalidInputError(f"{what}: expected an integer >= 1, got {v!r}")
         if not isinstance(name, str) or not name or name in SYSTEMS:
-            raise InvalidInputError(f"name: expected a non-empty name other than the built-in {sorted(SYSTEMS)}, got {name!r}")
+            raise InvalidInputError(
+                f"name: expected a non-empty name other than the built-in {sorted(SYSTEMS)}, got {name!r}"
+            )
         self.rhs, self.step_fn = rhs, step
         self.n_states, self.n_inputs, self.name = int(n_states), int(n_inputs), name
         self.metadata = dict(metadata or {})
@@ -83,7 +105,9 @@ class PythonSystem:
     def _call(self, what: str, f, *args) -> np.ndarray:
         out = np.asarray(f(*args), dtype=np.float64)
         if out.shape != args[0].shape:
-            raise InvalidInputError(f"{what}: {self.name}'s {what} returned shape {out.shape}, expected {args[0].shape}")
+            raise InvalidInputError(
+                f"{what}: {self.name}'s {what} returned shape {out.shape}, expected {args[0].shape}"
+            )
         return out
 
     def advance(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
@@ -141,7 +165,9 @@ def make_system(name, parameters: dict | None = None):
     if isinstance(name, dict):
         record = name
         if record.get("custom"):
-            return RecordedSystem(str(record["name"]), int(record["n_states"]), int(record["n_inputs"]), dict(record.get("metadata", {})))
+            return RecordedSystem(
+                str(record["name"]), int(record["n_states"]), int(record["n_inputs"]), dict(record.get("metadata", {}))
+            )
         name, parameters = record.get("name"), record.get("parameters")
     if name not in SYSTEMS:
         raise InvalidInputError(f"system: unknown system {name!r}; expected one of {sorted(SYSTEMS)}")
@@ -161,7 +187,13 @@ def system_to_dict(system) -> dict | None:
         return None
     if is_builtin(system):
         return {"name": system.name, "parameters": dict(system.parameters())}
-    return {"name": system.name, "custom": True, "n_states": system.n_states, "n_inputs": system.n_inputs, "metadata": system.parameters()}
+    return {
+        "name": system.name,
+        "custom": True,
+        "n_states": system.n_states,
+        "n_inputs": system.n_inputs,
+        "metadata": system.parameters(),
+    }
 
 
 def same_system(recorded: dict | None, system) -> str | None:

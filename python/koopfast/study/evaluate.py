@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import KoopmanModel
-from .simulate import simulate
-from .systems import default_names, protocol
+from ..koopman_model import KoopmanModel
+from ..simulate import simulate
+from ..systems import default_names, protocol
 
 
 def _capped(err: np.ndarray, cap: float = 1e6) -> np.ndarray:
@@ -38,8 +38,10 @@ def fresh_trajectories(system, n_starts=100, n_steps=1000, dt=0.01, seed=2024, x
     lo, hi = box["x0_low"] if x0_low is None else x0_low, box["x0_high"] if x0_high is None else x0_high
     x0 = rng.uniform(lo, hi, (n_starts, system.n_states))
     u_lo, u_hi = box["u_low"], box["u_high"]
-    inputs = {"u=0": np.zeros((n_starts, n_steps, system.n_inputs)),
-              f"u~U({u_lo:g},{u_hi:g})": rng.uniform(u_lo, u_hi, (n_starts, n_steps, system.n_inputs))}
+    inputs = {
+        "u=0": np.zeros((n_starts, n_steps, system.n_inputs)),
+        f"u~U({u_lo:g},{u_hi:g})": rng.uniform(u_lo, u_hi, (n_starts, n_steps, system.n_inputs)),
+    }
     return {"x0": x0, "u": inputs, "truth": {k: simulate(system, x0, u, dt) for k, u in inputs.items()}}
 
 
@@ -49,11 +51,17 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
         model.check_plant(system)
     tr = trajectories or fresh_trajectories(system, dt=model.dt)
     # The names the model records with its system, else the system's own.
-    names = model.state_names if getattr(model, "system", None) is not None else default_names(system, system.n_states, system.n_inputs)[0]
+    names = (
+        model.state_names
+        if getattr(model, "system", None) is not None
+        else default_names(system, system.n_states, system.n_inputs)[0]
+    )
     result: dict = {"inputs": {}}
     for label, u in tr["u"].items():
         truth = tr["truth"][label]
-        over = np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.zeros(len(truth), bool)
+        over = (
+            np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.zeros(len(truth), bool)
+        )
         entry = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
         for mode, correct in (("corrected", True), ("lifted", False)):
             pred = model.rollout(tr["x0"], u, correct=correct, on_diverge="ignore")
@@ -72,6 +80,8 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
     bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.ones(len(truth), bool)
     xk = truth[bounded, :-1].reshape(-1, system.n_states)
     uk = u[bounded].reshape(-1, 1, system.n_inputs)
-    one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(-1, system.n_states)
+    one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(
+        -1, system.n_states
+    )
     result["one_step"] = _rmse(_capped(one), names)
     return result

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_write
+from .._io import atomic_write
 
 OURS, AE = "RLDK", "autoencoder"
 STATE_LABELS = ("θ (rad)", "θ̇ (rad/s)")
@@ -52,7 +52,9 @@ def write_figures(out: Path, results: dict, art: dict) -> list[str]:
     for s, ax in enumerate(axes):
         ax.plot(t[1:], truth_u[i, 1:, s], "k", lw=2, label="truth")
         ax.plot(t[1:], one[:, s], "C1--", lw=1.2, label="RLDK one-step prediction")
-    _finish_state_panels(fig, axes, "One-step prediction from the true state, u ~ U(−1, 1)", out, "one_step_prediction.png", written)
+    _finish_state_panels(
+        fig, axes, "One-step prediction from the true state, u ~ U(−1, 1)", out, "one_step_prediction.png", written
+    )
     plt.close(fig)
 
     # 2. 10 s prediction vs truth (corrected rollout, u = 0)
@@ -60,7 +62,14 @@ def write_figures(out: Path, results: dict, art: dict) -> list[str]:
     for j, i in enumerate(shown):
         for s, ax in enumerate(axes):
             ax.plot(t, truth0[i, :, s], color=f"C{j}", lw=2, alpha=0.5, label="truth" if j == 0 else None)
-            ax.plot(t, preds[(OURS, "corrected")][i, :, s], "--", color=f"C{j}", lw=1.2, label="RLDK (corrected)" if j == 0 else None)
+            ax.plot(
+                t,
+                preds[(OURS, "corrected")][i, :, s],
+                "--",
+                color=f"C{j}",
+                lw=1.2,
+                label="RLDK (corrected)" if j == 0 else None,
+            )
     _finish_state_panels(fig, axes, "10 s prediction vs truth, u = 0, fresh starts", out, "prediction_10s.png", written)
     plt.close(fig)
 
@@ -130,7 +139,9 @@ def write_figures(out: Path, results: dict, art: dict) -> list[str]:
         ax.plot(t, truth0[i, :, s], "k", lw=2, label="truth")
         ax.plot(t, preds[(OURS, "corrected")][i, :, s], "C1--", label="RLDK")
         ax.plot(t, preds[(AE, "corrected")][i, :, s], "C2:", label="autoencoder")
-    _finish_state_panels(fig, axes, "RLDK vs the autoencoder baseline vs truth (u = 0)", out, "ours_vs_autoencoder.png", written)
+    _finish_state_panels(
+        fig, axes, "RLDK vs the autoencoder baseline vs truth (u = 0)", out, "ours_vs_autoencoder.png", written
+    )
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for name, style in ((OURS, "C1-"), (AE, "C2-")):

@@ -1,7 +1,7 @@
 """Trained Koopman models as plain numpy data, their file format, and `load`.
 
 No torch here: a model file can be used (lifted, rolled out, controlled) by a process that never
-imports torch. `koopfast.training` converts between these and the torch modules.
+imports torch. `koopfast.learn` converts between these and the torch networks.
 
 A model is fully described by:
 - ``kind``: "rldk" (Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], project(z) = z[:n_states] + x_eq),
@@ -26,8 +26,8 @@ import numpy as np
 from . import __version__, _core
 from ._io import atomic_write
 from ._validate import as_float_array, as_threads
+from .errors import FileFormatError
 from .simulate import check_on_diverge, report_divergence
-from .data import FileFormatError
 
 FORMAT = "koopfast.model"
 FORMAT_VERSION = 1
@@ -86,8 +86,12 @@ class KoopmanModel:
     controller: object = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        self.state_names = list(self.state_names) if self.state_names is not None else [f"x{i}" for i in range(self.n_states)]
-        self.input_names = list(self.input_names) if self.input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
+        self.state_names = (
+            list(self.state_names) if self.state_names is not None else [f"x{i}" for i in range(self.n_states)]
+        )
+        self.input_names = (
+            list(self.input_names) if self.input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
+        )
 
     def check_plant(self, system) -> None:
         """Raise `InvalidInputError` if `system` is not the plant this model was trained on (its
@@ -95,8 +99,10 @@ class KoopmanModel:
         from .systems import same_system
 
         if (system.n_states, system.n_inputs) != (self.n_states, self.n_inputs):
-            raise _core.InvalidInputError(f"system: {system.name} has {system.n_states} states and {system.n_inputs} inputs, "
-                                          f"the model {self.n_states} and {self.n_inputs}")
+            raise _core.InvalidInputError(
+                f"system: {system.name} has {system.n_states} states and {system.n_inputs} inputs, "
+                f"the model {self.n_states} and {self.n_inputs}"
+            )
         why = same_system(self.system, system)
         if why:
             raise _core.InvalidInputError(f"system: {why}")
@@ -144,13 +150,28 @@ class KoopmanModel:
         c = np.ascontiguousarray
         layers = lambda part: [(c(w, dtype=np.float64), c(b, dtype=np.float64)) for w, b in part]  # noqa: E731
         return _core.NativeModel(
-            self.kind, c(self.K, dtype=np.float64), c(self.B, dtype=np.float64), np.ravel(self.x_eq).tolist(),
-            np.ravel(self.norm_mean).tolist(), np.ravel(self.norm_std).tolist(), self.activation,
-            [layers(member) for member in self.member_layers()] if self.encoder else [], layers(self.decoder),
+            self.kind,
+            c(self.K, dtype=np.float64),
+            c(self.B, dtype=np.float64),
+            np.ravel(self.x_eq).tolist(),
+            np.ravel(self.norm_mean).tolist(),
+            np.ravel(self.norm_std).tolist(),
+            self.activation,
+            [layers(member) for member in self.member_layers()] if self.encoder else [],
+            layers(self.decoder),
         )
 
-    def rollout(self, x0, u, correct: bool = True, return_lifted: bool = False, *, threads: int | None = None,
-                on_diverge: str = "warn", return_diverged: bool = False):
+    def rollout(
+        self,
+        x0,
+        u,
+        correct: bool = True,
+        return_lifted: bool = False,
+        *,
+        threads: int | None = None,
+        on_diverge: str = "warn",
+        return_diverged: bool = False,
+    ):
         """Predict (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u (batch, n_steps, n_inputs).
 
         ``correct=True``: per-step correction, z ← K·Φ(x̂) + B·u, x̂ ← project(z) (re-lift every step);
@@ -186,12 +207,26 @@ class KoopmanModel:
             layers[part] = []
             for i, (w, b) in enumerate(getattr(self, part)):
                 arrays[f"{part}.{i}.weight"], arrays[f"{part}.{i}.bias"] = w, b
-                layers[part].append({"weight": f"{part}.{i}.weight", "bias": f"{part}.{i}.bias", "shape": list(w.shape)})
+                layers[part].append(
+                    {"weight": f"{part}.{i}.weight", "bias": f"{part}.{i}.bias", "shape": list(w.shape)}
+                )
         meta = {
-            "format": FORMAT, "format_version": FORMAT_VERSION, "koopfast_version": __version__,
-            "kind": self.kind, "n_states": self.n_states, "n_inputs": self.n_inputs, "n_lifted": self.n_lifted,
-            "dt": self.dt, "activation": self.activation, "layers": layers, "members": self.members, "info": self.info,
-            "system": self.system, "state_names": self.state_names, "input_names": self.input_names, "controller": controller_meta,
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "koopfast_version": __version__,
+            "kind": self.kind,
+            "n_states": self.n_states,
+            "n_inputs": self.n_inputs,
+            "n_lifted": self.n_lifted,
+            "dt": self.dt,
+            "activation": self.activation,
+            "layers": layers,
+            "members": self.members,
+            "info": self.info,
+            "system": self.system,
+            "state_names": self.state_names,
+            "input_names": self.input_names,
+            "controller": controller_meta,
         }
         arrays["meta"] = np.array(json.dumps(meta))
         return atomic_write(path, lambda f: np.savez(f, **arrays))
@@ -217,11 +252,20 @@ def load(path) -> KoopmanModel:
             if not isinstance(meta, dict) or meta.get("format") != FORMAT:
                 raise FileFormatError(f"{path}: not a koopfast model file")
             if meta.get("format_version") != FORMAT_VERSION:
-                raise FileFormatError(f"{path}: model format version {meta.get('format_version')!r}, this koopfast reads {FORMAT_VERSION}")
+                raise FileFormatError(
+                    f"{path}: model format version {meta.get('format_version')!r}, this koopfast reads {FORMAT_VERSION}"
+                )
             arrays = {k: z[k] for k in z.files if k != "meta"}
         # Finite float64 only; a saved controller's input bounds may be infinite (unbounded).
-        foreign = sorted(k for k, v in arrays.items() if not (isinstance(v, np.ndarray) and v.dtype == np.float64
-                                                              and np.all(np.isfinite(v) | (k == "controller.u_max"))))
+        foreign = sorted(
+            k
+            for k, v in arrays.items()
+            if not (
+                isinstance(v, np.ndarray)
+                and v.dtype == np.float64
+                and np.all(np.isfinite(v) | (k == "controller.u_max"))
+            )
+        )
         if foreign:
             raise FileFormatError(f"{path}: members {foreign} are not finite float64 arrays")
     except FileFormatError:
@@ -236,11 +280,28 @@ def load(path) -> KoopmanModel:
             raise ValueError(f"unknown kind {kind!r}")
         if meta["activation"] not in ACTIVATIONS:
             raise ValueError(f"unknown activation {meta['activation']!r}")
-        parts = {part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])] for part in ("encoder", "decoder")}
+        parts = {
+            part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])]
+            for part in ("encoder", "decoder")
+        }
         model = KoopmanModel(
-            kind, n, m, float(meta["dt"]), arrays["K"], arrays["B"], arrays["x_eq"], arrays["norm_mean"], arrays["norm_std"],
-            meta["activation"], parts["encoder"], parts["decoder"], meta.get("info", {}), int(meta.get("members", 1)),
-            meta.get("system"), meta.get("state_names"), meta.get("input_names"),
+            kind,
+            n,
+            m,
+            float(meta["dt"]),
+            arrays["K"],
+            arrays["B"],
+            arrays["x_eq"],
+            arrays["norm_mean"],
+            arrays["norm_std"],
+            meta["activation"],
+            parts["encoder"],
+            parts["decoder"],
+            meta.get("info", {}),
+            int(meta.get("members", 1)),
+            meta.get("system"),
+            meta.get("state_names"),
+            meta.get("input_names"),
         )
         _check_shapes(model, meta)
         split_blocks(model.encoder, model.members)
@@ -259,7 +320,11 @@ def describe_data(dataset) -> dict:
     """What a model records of the data it was fitted on: the system's record and the names."""
     from .systems import system_to_dict
 
-    return {"system": system_to_dict(dataset.system), "state_names": list(dataset.state_names), "input_names": list(dataset.input_names)}
+    return {
+        "system": system_to_dict(dataset.system),
+        "state_names": list(dataset.state_names),
+        "input_names": list(dataset.input_names),
+    }
 
 
 def split_blocks(layers: list, members: int) -> list[list[tuple[np.ndarray, np.ndarray]]]:
@@ -299,7 +364,11 @@ def _check_shapes(model: KoopmanModel, meta: dict) -> None:
                 raise ValueError(f"{part}.{i}: weight {w.shape}, bias {b.shape}, expected {spec['shape']}")
     if model.kind in ("rldk", "autoencoder"):
         enc = model.encoder
-        if not enc or enc[0][0].shape[1] != n or any(enc[i + 1][0].shape[1] != enc[i][0].shape[0] for i in range(len(enc) - 1)):
+        if (
+            not enc
+            or enc[0][0].shape[1] != n
+            or any(enc[i + 1][0].shape[1] != enc[i][0].shape[0] for i in range(len(enc) - 1))
+        ):
             raise ValueError("encoder layer sizes do not chain")
         out = enc[-1][0].shape[0]
         if (model.kind == "rldk" and n + out != p) or (model.kind == "autoencoder" and out != p):

@@ -52,7 +52,7 @@ class ModelConfig:
     members: int = 1
 
     @classmethod
-    def paper(cls, **overrides) -> "ModelConfig":
+    def paper(cls, **overrides) -> ModelConfig:
         """The authors' network: 2→6, eight SELU layers of width 6, 2 observables."""
         return cls(**{"hidden": [6] * 8, "activation": "selu", "n_observables": 2, **overrides})
 
@@ -67,7 +67,11 @@ class KoopmanNet(nn.Module):
         super().__init__()
         self.config = config
         n = config.n_states
-        x_eq = torch.zeros(n, dtype=torch.float64) if config.x_eq is None else torch.tensor(config.x_eq, dtype=torch.float64)
+        x_eq = (
+            torch.zeros(n, dtype=torch.float64)
+            if config.x_eq is None
+            else torch.tensor(config.x_eq, dtype=torch.float64)
+        )
         self.register_buffer("x_eq", x_eq)
         self.register_buffer("norm_mean", torch.zeros(n, dtype=torch.float64))
         self.register_buffer("norm_std", torch.ones(n, dtype=torch.float64))
@@ -136,7 +140,11 @@ class RLDK(KoopmanNet):
         self.n_observables = config.n_observables * config.members
         super().__init__(config)
         sizes = [config.n_states, *config.hidden, config.n_observables]
-        self.psi = mlp(sizes, config.activation) if config.members == 1 else MemberStack([mlp(sizes, config.activation) for _ in range(config.members)])
+        self.psi = (
+            mlp(sizes, config.activation)
+            if config.members == 1
+            else MemberStack([mlp(sizes, config.activation) for _ in range(config.members)])
+        )
 
     @property
     def n_lifted(self) -> int:
@@ -183,13 +191,18 @@ class DeepKoopmanAE(KoopmanNet):
         return self.decoder(z) * self.norm_std + self.norm_mean
 
 
-def stack_members(nets: list["RLDK"]) -> "RLDK":
+def stack_members(nets: list[RLDK]) -> RLDK:
     """One RLDK of ``len(nets)`` members whose ψ is the given networks' ψ side by side (copies of
     their weights; same normalisation and x_eq). K and B are the identity and zero: `refit` them."""
     if not nets or not all(isinstance(n, RLDK) and n.config.members == 1 for n in nets):
         raise ValueError("nets: expected one or more single-member RLDK networks")
     first = nets[0]
-    if any(n.config != first.config or not torch.equal(n.norm_std, first.norm_std) or not torch.equal(n.norm_mean, first.norm_mean) for n in nets):
+    if any(
+        n.config != first.config
+        or not torch.equal(n.norm_std, first.norm_std)
+        or not torch.equal(n.norm_mean, first.norm_mean)
+        for n in nets
+    ):
         raise ValueError("nets: members must share their architecture and normalisation")
     merged = RLDK(ModelConfig(**{**first.config.to_dict(), "members": len(nets)})).to(first.K.device)
     with torch.no_grad():
@@ -217,23 +230,38 @@ def _layers(seq: nn.Module) -> list[tuple]:
     """(weight, bias) per linear layer; a `MemberStack` as one MLP with block-diagonal weights."""
     if isinstance(seq, MemberStack):
         parts = [_layers(m) for m in seq.members]
-        return [(np.vstack([p[j][0] for p in parts]) if j == 0 else block_diag(*[p[j][0] for p in parts]), np.concatenate([p[j][1] for p in parts]))
-                for j in range(len(parts[0]))]
-    return [(m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()) for m in seq if isinstance(m, nn.Linear)]
+        return [
+            (
+                np.vstack([p[j][0] for p in parts]) if j == 0 else block_diag(*[p[j][0] for p in parts]),
+                np.concatenate([p[j][1] for p in parts]),
+            )
+            for j in range(len(parts[0]))
+        ]
+    return [
+        (m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy())
+        for m in seq
+        if isinstance(m, nn.Linear)
+    ]
 
 
 def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data=None):
     """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model; with
     `data` (the training `Dataset`) it records that data's system and state and input names."""
-    from .model import KoopmanModel, describe_data
+    from ..koopman_model import KoopmanModel, describe_data
 
     cfg = net.config
     is_ae = isinstance(net, DeepKoopmanAE)
     as_np = lambda t: t.detach().cpu().numpy().copy()  # noqa: E731
     return KoopmanModel(
         kind="autoencoder" if is_ae else "rldk",
-        n_states=cfg.n_states, n_inputs=cfg.n_inputs, dt=float(dt),
-        K=as_np(net.K), B=as_np(net.B), x_eq=as_np(net.x_eq), norm_mean=as_np(net.norm_mean), norm_std=as_np(net.norm_std),
+        n_states=cfg.n_states,
+        n_inputs=cfg.n_inputs,
+        dt=float(dt),
+        K=as_np(net.K),
+        B=as_np(net.B),
+        x_eq=as_np(net.x_eq),
+        norm_mean=as_np(net.norm_mean),
+        norm_std=as_np(net.norm_std),
         activation=cfg.activation,
         encoder=_layers(net.encoder if is_ae else net.psi),
         decoder=_layers(net.decoder) if is_ae else [],
@@ -249,9 +277,14 @@ def from_koopman_model(model) -> KoopmanNet:
         raise ValueError(f"kind: only 'rldk' and 'autoencoder' models have a torch form, got {model.kind!r}")
     nets = model.member_layers()
     cfg = ModelConfig(
-        n_states=model.n_states, n_inputs=model.n_inputs, kind=model.kind,
-        hidden=[w.shape[0] for w, _ in nets[0][:-1]], activation=model.activation,
-        n_observables=nets[0][-1][0].shape[0], x_eq=model.x_eq.tolist(), members=model.members,
+        n_states=model.n_states,
+        n_inputs=model.n_inputs,
+        kind=model.kind,
+        hidden=[w.shape[0] for w, _ in nets[0][:-1]],
+        activation=model.activation,
+        n_observables=nets[0][-1][0].shape[0],
+        x_eq=model.x_eq.tolist(),
+        members=model.members,
     )
     net = build_model(cfg)
     if model.kind == "autoencoder":

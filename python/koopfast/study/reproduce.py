@@ -28,14 +28,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from ._defaults import DEFAULT_MEMBERS
-from ._io import atomic_write
-from .baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
-from .control import ControlDesignError, closed_loop, design_lqr
-from .data import generate_dataset
+from .. import __version__
+from .._defaults import DEFAULT_MEMBERS
+from .._io import atomic_write
+from ..baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
+from ..control import closed_loop, design_lqr
+from ..data import generate_dataset
+from ..errors import ControlDesignError
+from ..systems import make_system
 from .evaluate import evaluate, fresh_trajectories
-from .systems import make_system
 
 LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]]
 # The paper's design (lifted, Q = diag(I, 0)), and the design koopfast uses by default, tuned for
@@ -79,20 +80,36 @@ class ReproduceConfig:
     stages: list = field(default_factory=lambda: ["paper", "control_seeds", "sweep", "upright"])
 
     @classmethod
-    def quick_run(cls, **overrides) -> "ReproduceConfig":
+    def quick_run(cls, **overrides) -> ReproduceConfig:
         # Epoch caps and no time budgets, so a quick run trains the same on any machine, loaded or not.
-        base = dict(n_trajectories=1000, budget_s=None, test_starts=30, edmd_degree=3, lqr_seconds=10.0,
-                    sweep_trajectories=300, sweep_budget_s=None, upright_trajectories=600, upright_budget_s=None, quick=True,
-                    control_seeds=(1,), control_random_starts=50,
-                    train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
-                    sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2})
+        base = dict(
+            n_trajectories=1000,
+            budget_s=None,
+            test_starts=30,
+            edmd_degree=3,
+            lqr_seconds=10.0,
+            sweep_trajectories=300,
+            sweep_budget_s=None,
+            upright_trajectories=600,
+            upright_budget_s=None,
+            quick=True,
+            control_seeds=(1,),
+            control_random_starts=50,
+            train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
+            sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2},
+        )
         return cls(**{**base, **overrides})
 
 
 def _versions() -> dict:
     import importlib.metadata as md
 
-    out = {"koopfast": __version__, "python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor()}
+    out = {
+        "koopfast": __version__,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+    }
     for pkg in ("numpy", "scipy", "control", "torch", "matplotlib"):
         try:
             out[pkg] = md.version(pkg)
@@ -110,9 +127,10 @@ def _limit(budget_s: float | None, overrides: dict) -> str:
     return f"{budget_s:g} s" if budget_s is not None else f"{overrides.get('max_epochs', 'max_epochs')} epochs"
 
 
-def _train(kind_config, train_set, val_set, budget_s: float | None, threads, seed: int, overrides: dict, members: int = 1):
-    from .models import to_koopman_model
-    from .train import TrainConfig, train_model
+def _train(
+    kind_config, train_set, val_set, budget_s: float | None, threads, seed: int, overrides: dict, members: int = 1
+):
+    from ..learn import TrainConfig, to_koopman_model, train_model
 
     cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
     # Warnings (a missed spectral-radius bound, a shrunk ensemble) are logged and kept in the results.
@@ -121,7 +139,12 @@ def _train(kind_config, train_set, val_set, budget_s: float | None, threads, see
         net, result = train_model(kind_config, train_set, val_set, cfg, members=members)
     for w in caught:
         _log(f"warning: {w.message}")
-    info = {"train_config": cfg.to_dict(), "members": members, "wall_time_s": result.wall_time_s, "warnings": [str(w.message) for w in caught]}
+    info = {
+        "train_config": cfg.to_dict(),
+        "members": members,
+        "wall_time_s": result.wall_time_s,
+        "warnings": [str(w.message) for w in caught],
+    }
     return to_koopman_model(net, train_set.dt, info, data=train_set), result
 
 
@@ -133,8 +156,18 @@ def _pointwise_rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np
     return np.sqrt(np.mean(err**2, axis=(0, 2)))
 
 
-def _lqr_study(model, system, seconds: float, Q=None, x_ref=None, u_max=None, design=None, design_radius=None, starts=LQR_STARTS,
-               on_model=True) -> dict:
+def _lqr_study(
+    model,
+    system,
+    seconds: float,
+    Q=None,
+    x_ref=None,
+    u_max=None,
+    design=None,
+    design_radius=None,
+    starts=LQR_STARTS,
+    on_model=True,
+) -> dict:
     """LQR on `model` (Q on the state), run on the true plant (and on the model) from `starts`."""
     n_steps = int(round(seconds / model.dt))
     try:
@@ -155,7 +188,9 @@ def _lqr_study(model, system, seconds: float, Q=None, x_ref=None, u_max=None, de
     }
     if on_model:
         out["_model"] = closed_loop(model, ctrl, x0, n_steps, x_ref=x_ref, u_max=u_max, on_diverge="ignore")
-        out["on_model_settling_time_s"] = [None if not np.isfinite(t) else float(t) for t in out["_model"].settling_time]
+        out["on_model_settling_time_s"] = [
+            None if not np.isfinite(t) else float(t) for t in out["_model"].settling_time
+        ]
     return out
 
 
@@ -171,7 +206,11 @@ def _training_speed(training: dict) -> dict:
             continue
         best_t = next(h["time_s"] for h in hist if h["validation_rmse"] <= tr["best_validation_rmse"])
         reach = next((h["time_s"] for h in hist if h["validation_rmse"] <= bar), None)
-        out["models"][name] = {"time_to_own_best_s": best_t, "time_to_autoencoder_best_s": reach, "best_validation_rmse": tr["best_validation_rmse"]}
+        out["models"][name] = {
+            "time_to_own_best_s": best_t,
+            "time_to_autoencoder_best_s": reach,
+            "best_validation_rmse": tr["best_validation_rmse"],
+        }
     return out
 
 
@@ -191,15 +230,20 @@ def _accuracy_summary(ev: dict) -> dict:
 
 def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     """Run the reproduction into `out_dir`; returns the results dict also written to results.json."""
+    from ..learn import ModelConfig
     from .figures import write_figures
-    from .models import ModelConfig
 
     cfg = config or ReproduceConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     system = make_system("pendulum", {})
     t_all = time.perf_counter()
-    results: dict = {"config": asdict(cfg), "versions": _versions(), "timings_s": {}, "command": "koopfast reproduce pendulum" + (" --quick" if cfg.quick else "")}
+    results: dict = {
+        "config": asdict(cfg),
+        "versions": _versions(),
+        "timings_s": {},
+        "command": "koopfast reproduce pendulum" + (" --quick" if cfg.quick else ""),
+    }
     artefacts: dict = {}
 
     def timed(stage):
@@ -212,25 +256,49 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     data.save(out / "dataset.npz")
     split = data.split(seed=cfg.seed)
     artefacts["train_set"] = split.train
-    results["dataset"] = {"n_trajectories": data.n_trajectories, "n_steps": data.n_steps, "dt": data.dt, "split": [len(split.train), len(split.validation), len(split.test)], "config": data.config}
+    results["dataset"] = {
+        "n_trajectories": data.n_trajectories,
+        "n_steps": data.n_steps,
+        "dt": data.dt,
+        "split": [len(split.train), len(split.validation), len(split.test)],
+        "config": data.config,
+    }
     timed("dataset")
 
     models, training = {}, {}
-    contenders = {"RLDK": (ModelConfig(), cfg.members), "RLDK (one network)": (ModelConfig(), 1),
-                  "RLDK (paper size)": (ModelConfig.paper(), 1), "autoencoder": (ModelConfig(kind="autoencoder"), 1)}
+    contenders = {
+        "RLDK": (ModelConfig(), cfg.members),
+        "RLDK (one network)": (ModelConfig(), 1),
+        "RLDK (paper size)": (ModelConfig.paper(), 1),
+        "autoencoder": (ModelConfig(kind="autoencoder"), 1),
+    }
     if cfg.members == 1:
         del contenders["RLDK (one network)"]
     for name, (mcfg, members) in contenders.items():
-        _log(f"training {name} for {_limit(cfg.budget_s, cfg.train)}" + (f" ({members} networks)" if members > 1 else ""))
-        model, res = _train(mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train, members)
+        _log(
+            f"training {name} for {_limit(cfg.budget_s, cfg.train)}" + (f" ({members} networks)" if members > 1 else "")
+        )
+        model, res = _train(
+            mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train, members
+        )
         models[name] = model
-        training[name] = {"wall_time_s": res.wall_time_s, "epochs": sum(h["loss"] is not None for h in res.history), "stop_reason": res.stop_reason,
-                          "best_epoch": res.best_epoch, "best_validation_rmse": res.best_validation_rmse,
-                          "condition_number": res.condition_number, "history": res.history, "warnings": model.info["warnings"]}
+        training[name] = {
+            "wall_time_s": res.wall_time_s,
+            "epochs": sum(h["loss"] is not None for h in res.history),
+            "stop_reason": res.stop_reason,
+            "best_epoch": res.best_epoch,
+            "best_validation_rmse": res.best_validation_rmse,
+            "condition_number": res.condition_number,
+            "history": res.history,
+            "warnings": model.info["warnings"],
+        }
         model.save(out / f"model_{name.lower().replace(' ', '_').replace('(', '').replace(')', '')}.npz")
-    least_squares = {"DMDc": lambda: fit_dmdc(split.train), f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_edmdc(split.train, degree=cfg.edmd_degree),
-                     # The noise floor of this dataset: least squares on the pendulum's exact model structure.
-                     "exact dictionary (noise floor)": lambda: fit_edmdc(split.train, dictionary=pendulum_dictionary)}
+    least_squares = {
+        "DMDc": lambda: fit_dmdc(split.train),
+        f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_edmdc(split.train, degree=cfg.edmd_degree),
+        # The noise floor of this dataset: least squares on the pendulum's exact model structure.
+        "exact dictionary (noise floor)": lambda: fit_edmdc(split.train, dictionary=pendulum_dictionary),
+    }
     for name, fit in least_squares.items():
         t0 = time.perf_counter()
         models[name] = fit()
@@ -245,7 +313,11 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     accuracy, curves, predictions = {}, {}, {}
     for name, model in models.items():
         ev = evaluate(model, system, test)
-        accuracy[name] = {"summary": _accuracy_summary(ev), "full": ev, "max_abs_eig_K": float(np.abs(np.linalg.eigvals(model.K)).max())}
+        accuracy[name] = {
+            "summary": _accuracy_summary(ev),
+            "full": ev,
+            "max_abs_eig_K": float(np.abs(np.linalg.eigvals(model.K)).max()),
+        }
         curves[name] = {}
         for mode, correct in (("corrected", True), ("lifted", False)):
             with np.errstate(all="ignore"):
@@ -258,12 +330,28 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
     timed("evaluation")
 
     _log("LQR on the true pendulum from the six starts")
-    lqr = {design: {name: _lqr_study(models[name], system, cfg.lqr_seconds, **spec) for name in ("RLDK", "RLDK (paper size)", "DMDc")}
-           for design, spec in LQR_DESIGNS.items()}
+    lqr = {
+        design: {
+            name: _lqr_study(models[name], system, cfg.lqr_seconds, **spec)
+            for name in ("RLDK", "RLDK (paper size)", "DMDc")
+        }
+        for design, spec in LQR_DESIGNS.items()
+    }
     artefacts["lqr"] = lqr["tuned"]
-    results["lqr"] = {"starts": LQR_STARTS, "R": 1, "method": "continuous", "seconds": cfg.lqr_seconds, "settle_band": 0.05,
-                      "designs": {d: {"spec": LQR_DESIGNS[d], "models": {k: {kk: vv for kk, vv in v.items() if not kk.startswith("_")} for k, v in lqr[d].items()}}
-                                  for d in lqr}}
+    results["lqr"] = {
+        "starts": LQR_STARTS,
+        "R": 1,
+        "method": "continuous",
+        "seconds": cfg.lqr_seconds,
+        "settle_band": 0.05,
+        "designs": {
+            d: {
+                "spec": LQR_DESIGNS[d],
+                "models": {k: {kk: vv for kk, vv in v.items() if not kk.startswith("_")} for k, v in lqr[d].items()},
+            }
+            for d in lqr
+        },
+    }
     timed("lqr")
 
     if "control_seeds" in cfg.stages:
@@ -290,71 +378,118 @@ def run(out_dir, config: ReproduceConfig | None = None) -> dict:
 def _control_seeds(cfg: ReproduceConfig, system, split, models: dict) -> dict:
     """The tuned designs on the main RLDK over training seeds (the paper stage's model and one per
     `control_seeds`), against DMDc: six starts within 4 s, and settling over random starts."""
-    from .models import ModelConfig
+    from ..learn import ModelConfig
 
     rldk = {cfg.seed: models["RLDK"]}
     for seed in cfg.control_seeds:
         _log(f"control seeds: RLDK with seed {seed} for {_limit(cfg.budget_s, cfg.train)}")
-        rldk[seed] = _train(ModelConfig(), split.train, split.validation, cfg.budget_s, cfg.threads, seed, cfg.train, cfg.members)[0]
+        rldk[seed] = _train(
+            ModelConfig(), split.train, split.validation, cfg.budget_s, cfg.threads, seed, cfg.train, cfg.members
+        )[0]
     starts = np.random.default_rng(7).uniform(-2, 2, (cfg.control_random_starts, 2))
     n_steps = int(round(cfg.lqr_seconds / split.train.dt))
 
     def score(model, spec) -> dict:
         try:
-            lqr = design_lqr(model, Q=spec["Q"], u_max=spec["u_max"], design=spec["design"], design_radius=spec["design_radius"])
+            lqr = design_lqr(
+                model, Q=spec["Q"], u_max=spec["u_max"], design=spec["design"], design_radius=spec["design_radius"]
+            )
         except ControlDesignError as exc:
             return {"error": str(exc)}
         six = closed_loop(model, lqr, np.array(LQR_STARTS), n_steps, system=system, on_diverge="ignore").settling_time
         many = closed_loop(model, lqr, starts, n_steps, system=system, on_diverge="ignore").settling_time
         median = float(np.median(np.where(np.isfinite(many), many, np.inf)))  # unsettled starts count as slowest
-        return {"six_within_4s": int(np.sum(six <= 4.0)), "six_settling_time_s": six.tolist(), "random_settled": int(np.isfinite(many).sum()),
-                "random_median_settling_s": median if np.isfinite(median) else None}
+        return {
+            "six_within_4s": int(np.sum(six <= 4.0)),
+            "six_settling_time_s": six.tolist(),
+            "random_settled": int(np.isfinite(many).sum()),
+            "random_median_settling_s": median if np.isfinite(median) else None,
+        }
 
     designs = {}
     for name in ("tuned", "tuned, lifted"):
         spec = LQR_DESIGNS[name]
-        designs[name] = {"spec": spec, "RLDK": {str(seed): score(m, spec) for seed, m in rldk.items()}, "DMDc": score(models["DMDc"], spec)}
-    return {"seeds": list(rldk), "random_starts": cfg.control_random_starts, "budget": _limit(cfg.budget_s, cfg.train), "designs": designs}
+        designs[name] = {
+            "spec": spec,
+            "RLDK": {str(seed): score(m, spec) for seed, m in rldk.items()},
+            "DMDc": score(models["DMDc"], spec),
+        }
+    return {
+        "seeds": list(rldk),
+        "random_starts": cfg.control_random_starts,
+        "budget": _limit(cfg.budget_s, cfg.train),
+        "designs": designs,
+    }
 
 
 def _noise_sweep(cfg: ReproduceConfig, system) -> dict:
-    from .models import ModelConfig
+    from ..learn import ModelConfig
 
     test = fresh_trajectories(system, n_starts=cfg.test_starts, n_steps=1000, seed=2025)
     rows = {}
     for var in cfg.sweep_noise:
-        _log(f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} trajectories, {_limit(cfg.sweep_budget_s, cfg.sweep_train)} per network)")
-        data = generate_dataset(system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads)
+        _log(
+            f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} trajectories, {_limit(cfg.sweep_budget_s, cfg.sweep_train)} per network)"
+        )
+        data = generate_dataset(
+            system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads
+        )
         split = data.split(seed=cfg.seed)
         fitted = {
-            name: _train(mcfg, split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed, cfg.sweep_train)[0]
+            name: _train(
+                mcfg, split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed, cfg.sweep_train
+            )[0]
             for name, mcfg in (("RLDK", ModelConfig()), ("autoencoder", ModelConfig(kind="autoencoder")))
         } | {
             "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
             "DMDc": fit_dmdc(split.train),
             "exact dictionary": fit_edmdc(split.train, dictionary=pendulum_dictionary),
         }
-        rows[f"{var:g}"] = {name: _accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()}
-    return {"variances": list(cfg.sweep_noise), "metric": "10 s corrected-rollout RMSE, u = 0, bounded fresh starts", "rmse": rows,
-            "budget_s": cfg.sweep_budget_s, "limit": _limit(cfg.sweep_budget_s, cfg.sweep_train), "n_trajectories": cfg.sweep_trajectories, "train_overrides": cfg.sweep_train}
+        rows[f"{var:g}"] = {
+            name: _accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()
+        }
+    return {
+        "variances": list(cfg.sweep_noise),
+        "metric": "10 s corrected-rollout RMSE, u = 0, bounded fresh starts",
+        "rmse": rows,
+        "budget_s": cfg.sweep_budget_s,
+        "limit": _limit(cfg.sweep_budget_s, cfg.sweep_train),
+        "n_trajectories": cfg.sweep_trajectories,
+        "train_overrides": cfg.sweep_train,
+    }
 
 
 def _upright(cfg: ReproduceConfig, system):
-    from .models import ModelConfig
+    from ..learn import ModelConfig
 
-    _log(f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, {_limit(cfg.upright_budget_s, cfg.train)}), LQR with |u| <= {cfg.upright_u_max:g}")
+    _log(
+        f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, {_limit(cfg.upright_budget_s, cfg.train)}), LQR with |u| <= {cfg.upright_u_max:g}"
+    )
     x_up = [np.pi, 0.0]
-    data = generate_dataset(system, n_trajectories=cfg.upright_trajectories, n_steps=100, x0_low=[np.pi - 1.3, -1.5],
-                            x0_high=[np.pi + 1.3, 1.5], seed=cfg.seed + 2, threads=cfg.threads)
+    data = generate_dataset(
+        system,
+        n_trajectories=cfg.upright_trajectories,
+        n_steps=100,
+        x0_low=[np.pi - 1.3, -1.5],
+        x0_high=[np.pi + 1.3, 1.5],
+        seed=cfg.seed + 2,
+        threads=cfg.threads,
+    )
     split = data.split(seed=cfg.seed)
-    model, res = _train(ModelConfig(x_eq=x_up), split.train, split.validation, cfg.upright_budget_s, cfg.threads, cfg.seed, cfg.train)
+    model, res = _train(
+        ModelConfig(x_eq=x_up), split.train, split.validation, cfg.upright_budget_s, cfg.threads, cfg.seed, cfg.train
+    )
     offsets = [-1.0, -0.75, -0.5, -0.25, 0.25, 0.5, 0.75, 1.0]
     starts = [[np.pi + d, 0.0] for d in offsets]
     spec = {**LQR_DESIGNS["tuned"], "u_max": cfg.upright_u_max}
     study = _lqr_study(model, system, cfg.lqr_seconds, x_ref=x_up, starts=starts, on_model=False, **spec)
     summary = {k: v for k, v in study.items() if not k.startswith("_")}
-    summary.update(offsets_rad=offsets, u_max=cfg.upright_u_max, training_wall_time_s=res.wall_time_s,
-                   held=[t is not None for t in study.get("settling_time_s", [None] * len(offsets))])
+    summary.update(
+        offsets_rad=offsets,
+        u_max=cfg.upright_u_max,
+        training_wall_time_s=res.wall_time_s,
+        held=[t is not None for t in study.get("settling_time_s", [None] * len(offsets))],
+    )
     return summary, study
 
 
@@ -382,36 +517,53 @@ def _fmt(v, spec=".3g") -> str:
 
 
 def _design_words(spec: dict) -> str:
-    return (f"{spec['design']}, Q = diag({spec['Q'][0]:g}, {spec['Q'][1]:g}) on the state, |u| <= {spec['u_max'] or '∞'}"
-            + (f", design radius {spec['design_radius']:g}" if spec["design_radius"] else ""))
+    return (
+        f"{spec['design']}, Q = diag({spec['Q'][0]:g}, {spec['Q'][1]:g}) on the state, |u| <= {spec['u_max'] or '∞'}"
+        + (f", design radius {spec['design_radius']:g}" if spec["design_radius"] else "")
+    )
 
 
 def render_report(results: dict) -> str:
     """The tables of ``results.json`` as Markdown."""
-    lines = ["# koopfast reproduction of the pendulum study\n", f"Command: `{results['command']}`; koopfast {results['versions']['koopfast']}, "
-             f"torch {results['versions']['torch']}; total {results['timings_s'].get('total', 0):.0f} s.\n"]
+    lines = [
+        "# koopfast reproduction of the pendulum study\n",
+        f"Command: `{results['command']}`; koopfast {results['versions']['koopfast']}, "
+        f"torch {results['versions']['torch']}; total {results['timings_s'].get('total', 0):.0f} s.\n",
+    ]
     ds = results["dataset"]
-    lines.append(f"Dataset: {ds['n_trajectories']} trajectories x {ds['n_steps']} steps (dt {ds['dt']}), split {ds['split']}.\n")
+    lines.append(
+        f"Dataset: {ds['n_trajectories']} trajectories x {ds['n_steps']} steps (dt {ds['dt']}), split {ds['split']}.\n"
+    )
     lines.append("## Accuracy on fresh test starts (10 s, noise-free truth, bounded trajectories)\n")
-    lines.append("| model | training time | epochs | 10 s corrected, u = 0 | 10 s corrected, random u | 10 s pure lifted, u = 0 | 2 s corrected, u = 0 | one-step θ̇ RMSE | max abs eig K |")
+    lines.append(
+        "| model | training time | epochs | 10 s corrected, u = 0 | 10 s corrected, random u | 10 s pure lifted, u = 0 | 2 s corrected, u = 0 | one-step θ̇ RMSE | max abs eig K |"
+    )
     lines.append("|---|---|---|---|---|---|---|---|---|")
     for name, acc in results["accuracy"].items():
         s, tr = acc["summary"], results["training"][name]
-        lines.append(f"| {name} | {tr['wall_time_s']:.1f} s | {tr['epochs']} | {_fmt(s['corrected_10s_u0'])} | {_fmt(s['corrected_10s_urand'])} | "
-                     f"{_fmt(s['lifted_10s_u0'])} | {_fmt(s['corrected_2s_u0'])} | {_fmt(s['one_step_theta_dot'])} | {acc['max_abs_eig_K']:.4f} |")
+        lines.append(
+            f"| {name} | {tr['wall_time_s']:.1f} s | {tr['epochs']} | {_fmt(s['corrected_10s_u0'])} | {_fmt(s['corrected_10s_urand'])} | "
+            f"{_fmt(s['lifted_10s_u0'])} | {_fmt(s['corrected_2s_u0'])} | {_fmt(s['one_step_theta_dot'])} | {acc['max_abs_eig_K']:.4f} |"
+        )
     speed = results.get("training_speed")
     if speed:
-        lines.append(f"\n## Training speed (equal budgets; the bar is the autoencoder's best validation RMSE, {speed['autoencoder_best_validation_rmse']:.3g})\n")
+        lines.append(
+            f"\n## Training speed (equal budgets; the bar is the autoencoder's best validation RMSE, {speed['autoencoder_best_validation_rmse']:.3g})\n"
+        )
         lines.append("| network | best validation RMSE | time to its best | time to reach the bar |")
         lines.append("|---|---|---|---|")
         for name, row in speed["models"].items():
             reach = row["time_to_autoencoder_best_s"]
-            lines.append(f"| {name} | {row['best_validation_rmse']:.3g} | {row['time_to_own_best_s']:.1f} s | {'%.1f s' % reach if reach is not None else 'never'} |")
+            lines.append(
+                f"| {name} | {row['best_validation_rmse']:.3g} | {row['time_to_own_best_s']:.1f} s | {'%.1f s' % reach if reach is not None else 'never'} |"
+            )
     lqr = results["lqr"]
     for design, block in lqr["designs"].items():
         spec = block["spec"]
-        lines.append(f"\n## LQR on the true pendulum, {design} design ({_design_words(spec)}, R = {lqr['R']}; {lqr['method']} time, "
-                     f"{lqr['seconds']:g} s; settled = |θ|, |θ̇| < {lqr['settle_band']} to the end)\n")
+        lines.append(
+            f"\n## LQR on the true pendulum, {design} design ({_design_words(spec)}, R = {lqr['R']}; {lqr['method']} time, "
+            f"{lqr['seconds']:g} s; settled = |θ|, |θ̇| < {lqr['settle_band']} to the end)\n"
+        )
         lines.append("| model | settling time per start | worst final abs error | max abs u |")
         lines.append("|---|---|---|---|")
         for name, st in block["models"].items():
@@ -422,35 +574,49 @@ def render_report(results: dict) -> str:
             lines.append(f"| {name} | {times} | {_fmt(max(st['final_abs_error']))} | {_fmt(max(st['max_abs_u']))} |")
     if "control_seeds" in results:
         cs = results["control_seeds"]
-        lines.append(f"\n## LQR over training seeds (RLDK seeds {', '.join(map(str, cs['seeds']))}, {cs['budget']} each; "
-                     f"the paper's six starts and {cs['random_starts']} random starts in [-2, 2]², true pendulum)\n")
-        lines.append("| design | model | seeds with all six starts settled within 4 s | random-start median settling time per seed (s) |")
+        lines.append(
+            f"\n## LQR over training seeds (RLDK seeds {', '.join(map(str, cs['seeds']))}, {cs['budget']} each; "
+            f"the paper's six starts and {cs['random_starts']} random starts in [-2, 2]², true pendulum)\n"
+        )
+        lines.append(
+            "| design | model | seeds with all six starts settled within 4 s | random-start median settling time per seed (s) |"
+        )
         lines.append("|---|---|---|---|")
         for name, block in cs["designs"].items():
             for model_name, per_seed in (("RLDK", block["RLDK"]), ("DMDc", {"-": block["DMDc"]})):
                 rows = [r for r in per_seed.values() if "error" not in r]
                 refused = len(per_seed) - len(rows)
-                medians = ", ".join(_fmt(r["random_median_settling_s"], ".2f") for r in rows) + (f"; {refused} design(s) refused" if refused else "")
+                medians = ", ".join(_fmt(r["random_median_settling_s"], ".2f") for r in rows) + (
+                    f"; {refused} design(s) refused" if refused else ""
+                )
                 within = sum(r["six_within_4s"] == 6 for r in rows)
-                lines.append(f"| {name} ({_design_words(block['spec'])}) | {model_name} | {within} of {len(per_seed)} | {medians} |")
+                lines.append(
+                    f"| {name} ({_design_words(block['spec'])}) | {model_name} | {within} of {len(per_seed)} | {medians} |"
+                )
     if "noise_sweep" in results:
         sw = results["noise_sweep"]
         names = list(next(iter(sw["rmse"].values())))
-        lines.append(f"\n## Noise sweep ({sw['metric']}; {sw['n_trajectories']} trajectories, {sw['limit']} per network)\n")
+        lines.append(
+            f"\n## Noise sweep ({sw['metric']}; {sw['n_trajectories']} trajectories, {sw['limit']} per network)\n"
+        )
         lines.append("| process-noise variance | " + " | ".join(names) + " |")
         lines.append("|---|" + "---|" * len(names))
         for var, row in sw["rmse"].items():
             lines.append(f"| {var} | " + " | ".join(_fmt(row[n]) for n in names) + " |")
     if "upright" in results:
         up = results["upright"]
-        lines.append(f"\n## Upright stabilisation (RLDK trained around θ = π, LQR, |u| <= {up['u_max']:g}, true plant)\n")
+        lines.append(
+            f"\n## Upright stabilisation (RLDK trained around θ = π, LQR, |u| <= {up['u_max']:g}, true plant)\n"
+        )
         if "error" in up:
             lines.append(f"Design refused: {up['error']}")
         else:
             lines.append("| offset from vertical (rad) | held | settling time | max abs u |")
             lines.append("|---|---|---|---|")
             for d, held, t, umax in zip(up["offsets_rad"], up["held"], up["settling_time_s"], up["max_abs_u"]):
-                lines.append(f"| {d:+.2f} | {'yes' if held else 'no'} | {_fmt(t, '.2f') + ' s' if t is not None else '—'} | {_fmt(umax)} |")
+                lines.append(
+                    f"| {d:+.2f} | {'yes' if held else 'no'} | {_fmt(t, '.2f') + ' s' if t is not None else '—'} | {_fmt(umax)} |"
+                )
     lines.append("\n## Timings\n")
     lines.append("| stage | seconds |")
     lines.append("|---|---|")

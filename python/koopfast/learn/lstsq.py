@@ -12,9 +12,8 @@ pseudo-inverse of the authors' code lost 1–21% of K and B (cond(G) reaches 1e5
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import time
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -28,7 +27,9 @@ class KoopmanFit(NamedTuple):
     condition: float
 
 
-def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: float = 1e-8, with_condition: bool = False) -> KoopmanFit:
+def fit_koopman(
+    z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: float = 1e-8, with_condition: bool = False
+) -> KoopmanFit:
     """Fit z_next ≈ K z + B u by ridge-regularised least squares in float64 (differentiable).
 
     Parameters
@@ -45,7 +46,9 @@ def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: f
     KoopmanFit
     """
     if z.ndim != 2 or z_next.shape != z.shape or u.ndim != 2 or u.shape[0] != z.shape[0]:
-        raise ValueError(f"fit_koopman: expected z, z_next (N, p) and u (N, m), got {tuple(z.shape)}, {tuple(z_next.shape)}, {tuple(u.shape)}")
+        raise ValueError(
+            f"fit_koopman: expected z, z_next (N, p) and u (N, m), got {tuple(z.shape)}, {tuple(z_next.shape)}, {tuple(u.shape)}"
+        )
     if ridge < 0:
         raise ValueError(f"ridge: expected >= 0, got {ridge}")
     p = z.shape[1]
@@ -73,8 +76,15 @@ def fit_koopman(z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor, ridge: f
     return KoopmanFit(kb[:, :p], kb[:, p:], condition)
 
 
-def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius: float, fixed: torch.Tensor | None = None,
-                    groups: list[tuple[torch.Tensor, torch.Tensor]] | None = None, time_limit_s: float | None = None) -> torch.Tensor:
+def fit_stable_rows(
+    gram: torch.Tensor,
+    rhs: torch.Tensor,
+    n_fixed: int,
+    radius: float,
+    fixed: torch.Tensor | None = None,
+    groups: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+    time_limit_s: float | None = None,
+) -> torch.Tensor:
     """[K B] of least squares under a spectral-radius bound, only rows n_fixed… of K, B free.
 
     Minimises the least-squares loss of the normal equations ``gram`` Θ = ``rhs`` (Θ = [K B]ᵀ,
@@ -115,7 +125,10 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
     q = rhs.shape[0]
     if groups is None:
         groups = [(torch.arange(n_fixed, p), torch.arange(q))]
-    groups = [(torch.as_tensor(rows, device=gram.device), torch.as_tensor(inputs, device=gram.device)) for rows, inputs in groups]
+    groups = [
+        (torch.as_tensor(rows, device=gram.device), torch.as_tensor(inputs, device=gram.device))
+        for rows, inputs in groups
+    ]
     if sorted(torch.cat([r for r, _ in groups]).tolist()) != list(range(n_fixed, p)):
         raise ValueError(f"groups: their rows must be the free rows {n_fixed}..{p - 1}, each once")
     chols = []
@@ -127,17 +140,25 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
 
     if spectral_radius(theta) <= radius:
         return theta
-    free = [torch.zeros(len(inputs), len(rows), dtype=torch.float64, device=gram.device, requires_grad=True) for rows, inputs in groups]
+    free = [
+        torch.zeros(len(inputs), len(rows), dtype=torch.float64, device=gram.device, requires_grad=True)
+        for rows, inputs in groups
+    ]
 
     def constrained() -> torch.Tensor:
         t = theta.clone()
         for (rows, inputs), chol, v in zip(groups, chols, free):
-            t[inputs[:, None], rows[None, :]] = t[inputs[:, None], rows[None, :]] + torch.linalg.solve_triangular(chol.T, v, upper=True)
+            t[inputs[:, None], rows[None, :]] = t[inputs[:, None], rows[None, :]] + torch.linalg.solve_triangular(
+                chol.T, v, upper=True
+            )
         return t
 
     def excess(t: torch.Tensor) -> float:
-        return sum(float(torch.trace(d.T @ gram[inputs][:, inputs] @ d)) for rows, inputs in groups
-                   for d in [(t - theta)[inputs[:, None], rows[None, :]]])
+        return sum(
+            float(torch.trace(d.T @ gram[inputs][:, inputs] @ d))
+            for rows, inputs in groups
+            for d in [(t - theta)[inputs[:, None], rows[None, :]]]
+        )
 
     def restart() -> None:
         with torch.no_grad():
@@ -146,7 +167,9 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
 
     def minimise(penalty_of_k) -> torch.Tensor | None:
         """L-BFGS on ||V||² + penalty_of_k(K); None if it went non-finite."""
-        optimiser = torch.optim.LBFGS(free, lr=1, max_iter=100, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16)
+        optimiser = torch.optim.LBFGS(
+            free, lr=1, max_iter=100, line_search_fn="strong_wolfe", tolerance_grad=1e-14, tolerance_change=1e-16
+        )
 
         def objective():
             optimiser.zero_grad()
@@ -197,7 +220,9 @@ def fit_stable_rows(gram: torch.Tensor, rhs: torch.Tensor, n_fixed: int, radius:
                 root = torch.as_tensor(U @ np.diag(np.sqrt(w)) @ U.T, device=gram.device)
                 root_inv = torch.as_tensor(U @ np.diag(1 / np.sqrt(w)) @ U.T, device=gram.device)
                 for mu in (1e2, 1e4, 1e6):
-                    result = minimise(lambda k: mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum())
+                    result = minimise(
+                        lambda k: mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum()
+                    )
                 if result is None:
                     break
                 tried.append(result)

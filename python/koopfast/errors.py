@@ -1,0 +1,53 @@
+"""Every exception and warning koopfast raises, in one place (none needs torch).
+
+`InvalidInputError` and `DivergenceError` are defined by the Rust core and registered under this
+package, so they pickle and cross process boundaries like the Python-defined ones.
+"""
+
+from ._core import DivergenceError, InvalidInputError
+
+
+class FileFormatError(InvalidInputError):
+    """A file is missing members, truncated, corrupt, or of another format or version."""
+
+
+class ControlDesignError(InvalidInputError):
+    """The lifted pair cannot be stabilised as asked (uncontrollable unstable or marginal modes)."""
+
+
+class TrainingDivergedError(DivergenceError):
+    """The training loss became non-finite; the model holds the best weights seen before."""
+
+
+class CheckpointError(FileFormatError):
+    """A training-state file is missing, corrupt, or does not match this model and configuration."""
+
+
+class NonFiniteWarning(RuntimeWarning):
+    """Some trajectories left the finite range; their rows are NaN from that step on."""
+
+
+class ShortTrajectoryWarning(UserWarning):
+    """Some training trajectories are shorter than the horizon; training windows skip them."""
+
+
+class BudgetWarning(UserWarning):
+    """A time budget was too small for what was asked (e.g. fewer ensemble members were trained)."""
+
+
+class SpectralRadiusWarning(UserWarning):
+    """The final refit did not reach its spectral-radius bound; the message says by how much."""
+
+
+__all__ = [
+    "BudgetWarning",
+    "CheckpointError",
+    "ControlDesignError",
+    "DivergenceError",
+    "FileFormatError",
+    "InvalidInputError",
+    "NonFiniteWarning",
+    "ShortTrajectoryWarning",
+    "SpectralRadiusWarning",
+    "TrainingDivergedError",
+]

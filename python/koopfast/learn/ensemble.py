@@ -1,0 +1,144 @@
+"""Ensembles: several RLDK networks trained in turn on shares of one budget and merged into one
+RLDK, and `train_model`, which builds and trains a model from its config."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .._defaults import DEFAULT_MEMBERS
+from ..data import Dataset
+from ..errors import BudgetWarning
+from . import clock
+from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members
+from .refit import refit, stable_radius, warn_if_radius_missed
+from .trainer import TrainConfig, TrainResult, train, validation_rmse, validation_windows
+
+
+def train_model(
+    model_config: ModelConfig,
+    train_set: Dataset,
+    validation_set: Dataset,
+    config: TrainConfig | None = None,
+    members: int = 1,
+) -> tuple[KoopmanNet, TrainResult]:
+    """Build and train a model from its config: one network by `train` (weights seeded with
+    ``config.seed``), or with ``members > 1`` an RLDK of that many by `train_ensemble`."""
+    cfg = config or TrainConfig()
+    if members > 1:
+        return train_ensemble(model_config, train_set, validation_set, cfg, members=members)
+    net = build_model(model_config, seed=cfg.seed)
+    return net, train(net, train_set, validation_set, cfg)
+
+
+def _merge_seconds(model_config: ModelConfig, train_set: Dataset, members: int) -> float:
+    """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
+    `members` untrained members (which cost what trained ones do) on 100 trajectories, scaled to
+    the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second) and
+    the merged model's validation rollout; with a 50 % margin."""
+    sample = train_set.subset(np.arange(min(100, len(train_set))))
+    probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
+    t = clock.now()
+    refit(probe, sample)
+    refit_all = (clock.now() - t) * len(train_set) / len(sample)
+    return 1.5 * (refit_all + 1.0 + 0.15 * members)
+
+
+def train_ensemble(
+    model_config: ModelConfig,
+    train_set: Dataset,
+    validation_set: Dataset,
+    config: TrainConfig | None = None,
+    members: int = DEFAULT_MEMBERS,
+    on_epoch=None,
+) -> tuple[RLDK, TrainResult]:
+    """Train `members` RLDK networks independently and merge them into one RLDK.
+
+    Member i is `train` with seed ``config.seed + i`` and an equal share of the time budget (less a
+    reserve for the merge, measured on this machine before training); the merged model's ψ is the members' ψ side by side and its state rows
+    are the average of the members' least-squares fits, so its corrected one-step map is the mean
+    of theirs. Averaging cuts the part of the error that differs from run to run, which on noisy
+    data is most of it (README, "Training"). `refit` then fits the observable rows on all
+    observables, within ``config.spectral_radius``.
+
+    Returns the merged model and a `TrainResult` whose history runs through the members in turn
+    (entries carry ``"member"``), ending with the merged model's validation RMSE. With
+    ``config.checkpoint``, member i writes its own (``name.member{i}.npz``); resuming is per member
+    with `train`. Ctrl-C ends training at the current member, which keeps its best weights, and
+    merges the members trained so far.
+    """
+    cfg = config or TrainConfig()
+    if members < 1:
+        raise ValueError(f"members: expected >= 1, got {members}")
+    if model_config.kind != "rldk" or model_config.members != 1:
+        raise ValueError(
+            "model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here"
+        )
+    t_start = clock.now()
+    # At most half the budget is kept back, so that a short budget still trains members.
+    reserve = (
+        min(_merge_seconds(model_config, train_set, members), 0.5 * cfg.time_budget_s)
+        if cfg.time_budget_s is not None
+        else 0.0
+    )
+    nets, results = [], []
+    for i in range(members):
+        budget = None
+        if cfg.time_budget_s is not None:
+            budget = (cfg.time_budget_s - (clock.now() - t_start) - reserve) / (members - i)
+            if budget <= 0 and nets:
+                break
+            budget = max(budget, 1e-9)  # the first member trains at least one batch
+        checkpoint = None
+        if cfg.checkpoint:
+            path = Path(cfg.checkpoint)
+            checkpoint = str(path.with_name(f"{path.stem}.member{i}{path.suffix}"))
+        member_cfg = replace(cfg, seed=cfg.seed + i, time_budget_s=budget, checkpoint=checkpoint)
+        net = build_model(model_config, seed=cfg.seed + i)
+        res = train(net, train_set, validation_set, member_cfg, on_epoch=on_epoch, final_refit=False)
+        nets.append(net)
+        results.append(res)
+        if res.stop_reason.startswith("interrupted"):
+            break
+
+    if len(nets) < members and not (results and results[-1].stop_reason.startswith("interrupted")):
+        warnings.warn(
+            f"time budget of {cfg.time_budget_s} s trained only {len(nets)} of {members} ensemble members "
+            f"(the merge keeps {reserve:.1f} s); give a larger budget or fewer members",
+            BudgetWarning,
+            stacklevel=2,
+        )
+    model = stack_members(nets)
+    t_refit = clock.now()
+    # What is left of the budget, less about a second for the merged model's validation rollout.
+    left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
+    refit_s = clock.now() - t_refit
+    x_val, u_val = validation_windows(validation_set, cfg.validation_trajectories, "cpu", torch.float64)
+    val = validation_rmse(model, x_val, u_val, model.K, model.B)
+
+    history, offset = [], 0.0
+    for i, res in enumerate(results):
+        history += [{**h, "member": i, "time_s": h["time_s"] + offset} for h in res.history]
+        offset += res.wall_time_s
+    wall = clock.now() - t_start
+    history.append(
+        {"epoch": len(history), "member": "merged", "loss": None, "validation_rmse": val, "time_s": wall, "lr": None}
+    )
+    reasons = "; ".join(f"member {i}: {r.stop_reason}" for i, r in enumerate(results))
+    result = TrainResult(
+        history=history,
+        best_epoch=len(history) - 1,
+        best_validation_rmse=val,
+        wall_time_s=wall,
+        stop_reason=f"{len(results)} members merged ({reasons})",
+        condition_number=condition,
+        spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()),
+        refit_s=refit_s,
+    )
+    warn_if_radius_missed(result.spectral_radius, cfg.spectral_radius)
+    return model, result

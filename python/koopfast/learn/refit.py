@@ -1,0 +1,123 @@
+"""The final least-squares refit of K and B on all training pairs, in float64, and the bound on
+ρ(K) it can keep (`stable_radius`)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import torch
+
+from ..data import Dataset
+from ..errors import SpectralRadiusWarning
+from . import clock
+from .lstsq import fit_stable_rows
+from .networks import KoopmanNet, to_koopman_model
+
+AUTO_RADIUS = 0.999
+
+
+def stable_radius(setting: float | str | None) -> float | None:
+    """The spectral-radius bound of the final refit for `setting` (`TrainConfig.spectral_radius`).
+
+    ``"auto"`` is 0.999: a learned K scatters eigenvalues of its observables just outside the unit
+    circle, pure lifted rollouts grow from them, and an LQR design spends its gain on them (on the
+    planar quadrotor of `examples/own_plant.py`, plain least squares gave ρ(K) = 1.004 and gains of
+    5000 that settled none of six starts; the bound, six of six). The refit moves only observable
+    rows; where the kept state rows force a larger radius, `SpectralRadiusWarning` says by how much
+    the bound was missed. The bound also pulls an unstable plant's growing mode inside the circle
+    when the observables can cancel it (see the README), so pure lifted rollouts of such a model
+    under-predict its growth; `None` keeps plain least squares.
+    """
+    return AUTO_RADIUS if setting == "auto" else setting
+
+
+def warn_if_radius_missed(spectral_radius: float, setting: float | str | None) -> None:
+    """`SpectralRadiusWarning` if ρ(K) = `spectral_radius` is above the bound `setting` asks for."""
+    bound = stable_radius(setting)
+    if bound is not None and spectral_radius > bound:
+        warnings.warn(
+            f"the refit missed its spectral-radius bound: rho(K) = {spectral_radius:.6g} > {bound:g} "
+            f"(by {spectral_radius - bound:.2g}); pure lifted rollouts may grow",
+            SpectralRadiusWarning,
+            stacklevel=3,
+        )
+
+
+def refit(
+    model: KoopmanNet,
+    dataset: Dataset,
+    ridge: float = 1e-9,
+    chunk: int = 1000,
+    radius: float | None = None,
+    time_limit_s: float | None = None,
+) -> float:
+    """Refit model.K, model.B on every one-step pair of `dataset` in float64; returns cond(G).
+
+    Works on accumulated normal equations, chunk by chunk, so memory stays bounded. With `radius`,
+    ρ(K) ≤ radius is enforced by `fit_stable_rows`, moving only the rows a corrected rollout does
+    not read (RLDK: the observable rows; the autoencoder decodes all of z, so all its rows move).
+    An RLDK of several members (`train_ensemble`) gets as state rows the average of the members'
+    own least-squares fits, each on its block of observables, and each member's observable rows
+    fitted on that member's block alone (zero elsewhere), as it would fit them alone.
+    `time_limit_s` bounds the whole refit's stable-rows solve (see `fit_stable_rows`).
+    """
+    t_start = clock.now()
+    device = model.K.device
+    p, m = model.n_lifted, dataset.n_inputs
+    gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
+    rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
+    count = 0
+    # The lifting of every state runs in the Rust engine (a zero-step rollout returns Φ(x₀)), members
+    # one after another: it is most of the refit's time, and several times faster there than in torch.
+    native = to_koopman_model(model, dataset.dt).native()
+    with torch.no_grad():
+        for i in range(0, len(dataset), chunk):
+            part = dataset.subset(np.arange(i, min(i + chunk, len(dataset))))
+            z = native.rollout(part.x_flat, np.zeros((len(part.x_flat), 0, m)), True, True, None)[1][:, 0]
+            z = torch.from_numpy(z).to(device)
+            s_idx, k_idx = (torch.from_numpy(v).to(device) for v in part.pair_indices())
+            w = torch.cat([z[s_idx], torch.as_tensor(part.u_flat, device=device)[k_idx]], dim=1)
+            gram += w.T @ w
+            rhs += w.T @ z[s_idx + 1]
+            count += w.shape[0]
+        gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
+        n_fixed, rhs = model.n_read_by_correction, rhs / count
+        blocks = _member_blocks(model, gram.shape[0])
+        limit = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
+        if blocks is None and radius is None:
+            theta = torch.linalg.solve(gram, rhs)
+        elif blocks is None:
+            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, time_limit_s=limit)
+        else:
+            # Each member's rows as it would fit them alone; the state rows averaged over members.
+            blocks = [b.to(device) for b in blocks]
+            full = torch.zeros(gram.shape[0], n_fixed, dtype=torch.float64, device=device)
+            for b in blocks:
+                full[b] += torch.linalg.solve(gram[b][:, b], rhs[b, :n_fixed]) / len(blocks)
+            k = model.config.n_observables
+            groups = [(n_fixed + i * k + torch.arange(k, device=device), b) for i, b in enumerate(blocks)]
+            theta = fit_stable_rows(
+                gram,
+                rhs,
+                n_fixed=n_fixed,
+                radius=math.inf if radius is None else radius,
+                fixed=full,
+                groups=groups,
+                time_limit_s=limit,
+            )
+        eig = torch.linalg.eigvalsh(gram)
+        model.K.copy_(theta.T[:, :p])
+        model.B.copy_(theta.T[:, p:])
+    return float(eig[-1] / eig[0])
+
+
+def _member_blocks(model: KoopmanNet, size: int) -> list[torch.Tensor] | None:
+    """Per member of a several-member RLDK, the indices of [x; ψ_i; u] in [z; u] (length `size`);
+    None for a single network."""
+    members = model.config.members
+    if model.config.kind != "rldk" or members == 1:
+        return None
+    n, k, p = model.config.n_states, model.config.n_observables, model.n_lifted
+    return [torch.cat([torch.arange(n), n + i * k + torch.arange(k), torch.arange(p, size)]) for i in range(members)]

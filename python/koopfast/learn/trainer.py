@@ -1,0 +1,532 @@
+"""Training loop for RLDK and the autoencoder baseline.
+
+Each batch: sample `batch_size` windows (x_k … x_{k+H}, u_k … u_{k+H−1}) from the training
+trajectories; lift every state; fit [K B] on the window's one-step pairs by differentiable least
+squares (`fit_koopman`); roll the model out H steps from x_k with per-step correction using the true
+input at every step; the loss is the weighted mean squared state error against x_{k+1..k+H}
+(normalised per state), plus optional terms:
+
+- ``linearity_weight``: one-step lifted error ||K Φ(x_k) + B u_k − Φ(x_{k+1})||²;
+- ``reconstruction_weight`` (autoencoder): ||dec(enc(x)) − x||²;
+- ``lifted_weight``: the same H-step state error for the pure lifted rollout (no re-lifting), which
+  makes the lifted dynamics themselves consistent;
+- ``stability_weight``: Σ relu(|λ_i(K)| − 1)², keeping pure lifted rollouts bounded.
+
+Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
+the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
+best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
+training was interrupted). After training, K and B are refitted once on all training pairs in
+float64; with ``spectral_radius`` (default "auto", 0.999, see `stable_radius`) that refit keeps ρ(K)
+within it by moving only the
+rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts stay bounded while
+corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
+`TrainingDivergedError` after restoring the best model.
+
+``dtype="float32"`` runs the network (lifting, rollouts, gradients) in float32, about 1.7× faster
+per step on CPU; the least-squares fits, the final refit and the returned model stay float64.
+
+A `Trainer` is one run as an object whose state is its checkpoint: ``state_dict()`` holds the
+weights, the best weights, Adam and schedule state, the batch sampler's random state and the
+history. With ``checkpoint=PATH`` the best model so far is kept at PATH (a model file) and the
+trainer's state after every epoch at PATH + ".state"; ``train(..., resume=PATH + ".state")``
+continues from it and, with the same seed and an epoch budget, ends with the same weights as an
+uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from .._core import InvalidInputError
+from ..data import Dataset
+from ..errors import ShortTrajectoryWarning, TrainingDivergedError
+from . import clock
+from .checkpoint import read_state, write_model_file, write_state
+from .lstsq import fit_koopman
+from .networks import KoopmanNet, ModelConfig
+from .refit import refit, stable_radius, warn_if_radius_missed
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
+
+    # Why these defaults, on the noisy pendulum: the multi-step loss is floored by process noise, so
+    # big batches and an annealed rate matter most; over five seeds H = 60 with 2048 windows beat
+    # H = 30 with 4096 (same cost per batch) and H = 100 with 1536 at 10 s; validation RMSE over noisy
+    # trajectories is nearly flat (~0.284–0.286) and picks early epochs, so the final annealed
+    # weights are kept (keep="last"), not the validation-best.
+
+    horizon: int = 60
+    batch_size: int = 2048
+    batches_per_epoch: int = 3
+    max_epochs: int = 400
+    time_budget_s: float | None = 60.0
+    lr: float = 3e-3
+    lr_final_fraction: float = 0.01
+    weight_decay: float = 0.0
+    ridge: float = 1e-9
+    horizon_decay: float = 1.0
+    linearity_weight: float = 0.0
+    lifted_weight: float = 0.0
+    reconstruction_weight: float = 1.0
+    stability_weight: float = 1.0
+    # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999 (see `stable_radius`).
+    spectral_radius: float | str | None = "auto"
+    validation_trajectories: int = 400
+    refit_trajectories: int = 800
+    patience: int = 60
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = None
+    progress: bool = True
+    checkpoint: str | None = None
+    keep: str = "last"
+    dtype: str = "float64"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    """What `train` did: per-epoch history, the best validation RMSE and why it stopped."""
+
+    history: list[dict] = field(default_factory=list)
+    best_epoch: int = -1
+    best_validation_rmse: float = math.inf
+    stop_reason: str = ""
+    wall_time_s: float = 0.0
+    condition_number: float = math.nan
+    spectral_radius: float = math.nan
+    refit_s: float = math.nan
+
+
+def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
+    """Lifted one-step pairs of windows x (b, T+1, n), u (b, T, m)."""
+    n, m = x.shape[-1], u.shape[-1]
+    z = model.lift(x.reshape(-1, n)).reshape(x.shape[0], x.shape[1], -1)
+    return z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1]), z
+
+
+def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
+    with torch.no_grad():
+        pred = model.rollout(x[:, 0], u, correct=True, K=K, B=B)
+        err = ((pred - x) / model.norm_std) ** 2
+        return float(torch.sqrt(err.mean()))
+
+
+def _check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
+    if not isinstance(dataset, Dataset):
+        raise InvalidInputError(f"{what}: expected a koopfast Dataset, got {type(dataset).__name__}")
+    if len(dataset) == 0:
+        raise InvalidInputError(f"{what}: has no trajectories")
+    if (config.n_states, config.n_inputs) != (dataset.n_states, dataset.n_inputs):
+        raise InvalidInputError(
+            f"model_config: built for {config.n_states} states and {config.n_inputs} inputs, {what} has "
+            f"{dataset.n_states} and {dataset.n_inputs}; use ModelConfig(n_states={dataset.n_states}, n_inputs={dataset.n_inputs}, ...)"
+        )
+
+
+def validation_windows(dataset: Dataset, count: int, device, dtype):
+    """The first `count` validation trajectories as (b, T+1, n) and (b, T, m) tensors, each cut to
+    the shortest of them (whole trajectories when all have the same length)."""
+    part = dataset.subset(np.arange(min(count, len(dataset))))
+    steps = int(part.lengths.min())
+    xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
+    us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
+    return torch.as_tensor(xs, device=device, dtype=dtype), torch.as_tensor(us, device=device, dtype=dtype)
+
+
+class _Threads:
+    """torch's intra-op threads for one run: fixed (`threads=N`), or re-chosen after every epoch from
+    the cores other processes left free (`koopfast._threads`); the caller's setting is restored."""
+
+    def __init__(self, threads: int | None):
+        from .._threads import LoadMonitor, probe_other_load, threads_for, usable_cores
+
+        self._before = torch.get_num_threads()
+        self._fixed = threads
+        self._cores = usable_cores()
+        self._most = min(self._before, self._cores)
+        if threads is None:
+            self._choose = lambda: threads_for(self._monitor.sample(), self._cores, self._most)
+            torch.set_num_threads(threads_for(probe_other_load(), self._cores, self._most))
+            self._monitor = LoadMonitor()
+        else:
+            torch.set_num_threads(threads)
+
+    def update(self) -> None:
+        if self._fixed is None:
+            torch.set_num_threads(self._choose())
+
+    def restore(self) -> None:
+        torch.set_num_threads(self._before)
+
+
+class Trainer:
+    """One training run of one network: `fit` trains `model` in place on `train_set`,
+    early-stopping on `validation_set`. Its state (`state_dict`) is the checkpoint; `save` writes
+    it atomically and `resume` reads it back, so a resumed run continues the same optimisation.
+
+    ``final_refit=False`` leaves K, B as the last validation fit (for `train_ensemble`, which refits
+    the merged model).
+    """
+
+    def __init__(
+        self,
+        model: KoopmanNet,
+        train_set: Dataset,
+        validation_set: Dataset,
+        config: TrainConfig | None = None,
+        *,
+        final_refit: bool = True,
+    ):
+        self.t_start = clock.now()
+        cfg = config or TrainConfig()
+        _check_config(model, cfg, train_set, validation_set)
+        self.model, self.train_set, self.config, self.final_refit = model, train_set, cfg, final_refit
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.device, self.dtype = torch.device(cfg.device), getattr(torch, cfg.dtype)
+        model.to(device=self.device, dtype=self.dtype)
+        model.set_normalisation(train_set.x_flat.mean(axis=0), train_set.x_flat.std(axis=0))
+        self._prepare_data(validation_set)
+        H = cfg.horizon
+        weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=self.dtype, device=self.device)
+        self.step_weights = weights / weights.sum()
+        self.optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.total_batches = cfg.max_epochs * cfg.batches_per_epoch
+        # Measured costs that a time budget must leave room for: one batch, the end of an epoch
+        # (validation), and the final refit (the validation fit's time scaled to the whole training set).
+        self.t_batch = self.t_epoch_end = self.refit_estimate = 0.0
+        # Set once the time budget is projected to end training before max_epochs; until then the
+        # schedule follows the batch count alone, so a run the budget does not cut is independent of timing.
+        self.time_binds = False
+        self.schedule = torch.optim.lr_scheduler.LambdaLR(self.optimiser, self._lr_factor)
+        self.result = TrainResult()
+        self.best_state = copy.deepcopy(model.state_dict())
+        self.last_state = self.best_state
+        self.epoch = 0  # the next epoch to train
+        self.elapsed_before = 0.0  # seconds trained before a resume
+
+    def _prepare_data(self, validation_set: Dataset) -> None:
+        cfg, data, device, dtype = self.config, self.train_set, self.device, self.dtype
+        # Windows of H steps come from every trajectory that has them, all windows equally likely.
+        self.windows = np.maximum(data.lengths - cfg.horizon + 1, 0)
+        self.cumulative = np.cumsum(self.windows)
+        starts = data.window_starts(np.arange(len(data)))
+        self.x_start, self.u_start = (torch.as_tensor(v, device=device) for v in starts)
+        self.x_train = torch.as_tensor(data.x_flat, device=device, dtype=dtype)
+        self.u_train = torch.as_tensor(data.u_flat, device=device, dtype=dtype)
+        self.x_val, self.u_val = validation_windows(validation_set, cfg.validation_trajectories, device, dtype)
+        chosen = self.rng.choice(len(data), min(cfg.refit_trajectories, len(data)), replace=False)
+        self.refit_part = data.subset(np.sort(chosen))
+        self.s_idx, self.k_idx = (torch.as_tensor(v, device=device) for v in self.refit_part.pair_indices())
+        self.x_refit = torch.as_tensor(self.refit_part.x_flat, device=device, dtype=dtype)
+        self.u_refit = torch.as_tensor(self.refit_part.u_flat, device=device, dtype=dtype)
+
+    # --- state ---------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to continue after the last completed epoch (tensors and plain values)."""
+        return {
+            "epoch": self.epoch - 1,
+            "model": self.model.state_dict(),
+            "best": self.best_state,
+            "optimiser": self.optimiser.state_dict(),
+            "schedule": self.schedule.state_dict(),
+            "rng": json.dumps(self.rng.bit_generator.state),
+            "result": json.dumps(asdict(self.result)),
+            "config": json.dumps(self.config.to_dict()),
+            "model_config": json.dumps(self.model.config.to_dict()),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.best_state = state["best"]
+        self.last_state = copy.deepcopy(self.model.state_dict())
+        self.optimiser.load_state_dict(state["optimiser"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.rng.bit_generator.state = json.loads(state["rng"])
+        self.result = TrainResult(**json.loads(state["result"]))
+        self.epoch = state["epoch"] + 1
+        self.elapsed_before = self.result.history[-1]["time_s"] if self.result.history else 0.0
+
+    def save(self, path: str) -> None:
+        """The state, written atomically; it loads with ``weights_only=True``."""
+        write_state(path, self.state_dict())
+
+    def resume(self, path: str) -> None:
+        """Continue from a state `save` wrote; `CheckpointError` if it is corrupt or was written for
+        another model or other settings."""
+        self.load_state_dict(read_state(path, self.model.config.to_dict(), self.config.to_dict(), self.model.K.device))
+
+    # --- one batch, one validation -----------------------------------------------------------------
+    def _validate(self):
+        """K, B fitted on the refit sample, the validation RMSE with them, and the fit's seconds."""
+        model, t = self.model, clock.now()
+        with torch.no_grad():
+            z_all = model.lift(self.x_refit)
+            fit = fit_koopman(
+                z_all[self.s_idx], self.u_refit[self.k_idx], z_all[self.s_idx + 1], ridge=self.config.ridge
+            )
+        t_fit = clock.now() - t
+        rmse = validation_rmse(model, self.x_val, self.u_val, fit.K.to(self.dtype), fit.B.to(self.dtype))
+        return fit, rmse, t_fit
+
+    def _windows(self):
+        """A batch of training windows: x (b, H+1, n), u (b, H, m)."""
+        cfg, data, rng, H = self.config, self.train_set, self.rng, self.config.horizon
+        if data.equal_lengths:
+            traj = rng.integers(0, len(data), cfg.batch_size)
+            start = rng.integers(0, data.n_steps - H + 1, cfg.batch_size)
+        else:
+            window = rng.integers(0, self.cumulative[-1], cfg.batch_size)
+            traj = np.searchsorted(self.cumulative, window, side="right")
+            start = window - (self.cumulative[traj] - self.windows[traj])
+        traj, start = torch.as_tensor(traj, device=self.device), torch.as_tensor(start, device=self.device)
+        steps = start[:, None] + torch.arange(H + 1, device=self.device)[None, :]
+        return self.x_train[self.x_start[traj][:, None] + steps], self.u_train[
+            self.u_start[traj][:, None] + steps[:, :H]
+        ]
+
+    def _loss(self, xw: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
+        """The recursive multi-step loss of one batch (see the module docstring)."""
+        cfg, model, w = self.config, self.model, self.step_weights
+        scaled_error = lambda pred: (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean(dim=(0, 2))  # noqa: E731
+        z, uu, z_next, z_all = _pairs(model, xw, uw)
+        fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
+        K, B = fit.K.to(self.dtype), fit.B.to(self.dtype)
+        loss = (w * scaled_error(model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:])).sum()
+        if cfg.lifted_weight:
+            lifted = model.rollout(xw[:, 0], uw, correct=False, K=K, B=B)[:, 1:]
+            loss = loss + cfg.lifted_weight * (w * scaled_error(lifted)).sum()
+        if cfg.linearity_weight:
+            loss = loss + cfg.linearity_weight * ((model.step(z, uu, K, B) - z_next) ** 2).mean()
+        if hasattr(model, "decoder") and cfg.reconstruction_weight:
+            recon = model.project(z_all.reshape(-1, z_all.shape[-1]))
+            target = xw.reshape(-1, xw.shape[-1])
+            loss = loss + cfg.reconstruction_weight * (((recon - target) / model.norm_std) ** 2).mean()
+        if cfg.stability_weight:
+            loss = loss + cfg.stability_weight * (torch.relu(torch.linalg.eigvals(fit.K).abs() - 1.0) ** 2).sum()
+        return loss
+
+    # --- the time budget ---------------------------------------------------------------------------
+    def _seconds_left(self) -> float:
+        budget = self.config.time_budget_s
+        return budget - (clock.now() - self.t_start) - self.t_epoch_end - self.refit_estimate
+
+    def _lr_factor(self, i: int) -> float:
+        """Cosine annealing over whichever budget runs out first, so a time-limited run still anneals."""
+        done = i / self.total_batches
+        if self.time_binds:
+            room = self.config.time_budget_s - self.t_epoch_end - self.refit_estimate
+            done = max(done, (clock.now() - self.t_start) / max(room, 1e-9))
+        done = min(done, 1.0)
+        return self.config.lr_final_fraction + (1 - self.config.lr_final_fraction) * 0.5 * (
+            1 + math.cos(math.pi * done)
+        )
+
+    def _note_batch_time(self, seconds: float, first: bool, batch: int) -> None:
+        self.t_batch = max(self.t_batch, seconds) if first else 0.8 * self.t_batch + 0.2 * seconds
+        if self.config.time_budget_s is not None and not self.time_binds:
+            left = self.total_batches - self.epoch * self.config.batches_per_epoch - batch - 1
+            per_batch = self.t_batch + self.t_epoch_end / self.config.batches_per_epoch
+            self.time_binds = left * per_batch > self._seconds_left()
+
+    # --- the run -------------------------------------------------------------------------------------
+    def _epoch(self, first_epoch: int) -> tuple[list[float], bool]:
+        """Train one epoch: its batch losses, and whether the budget cut it short."""
+        cfg, model, budget = self.config, self.model, self.config.time_budget_s
+        model.train()
+        losses: list[float] = []
+        for b in range(cfg.batches_per_epoch):
+            # A batch starts only if it, the epoch's validation and the refit fit in the budget
+            # (the very first batch always runs: a model needs one step to be a model at all).
+            if budget is not None and (self.epoch > first_epoch or b > 0) and self._seconds_left() < self.t_batch:
+                return losses, True
+            t = clock.now()
+            loss = self._loss(*self._windows())
+            if not torch.isfinite(loss):
+                model.to(torch.float64)
+                model.load_state_dict(self.best_state)
+                raise TrainingDivergedError(
+                    f"training loss became non-finite at epoch {self.epoch}; "
+                    f"the model holds the best weights (epoch {self.result.best_epoch})"
+                )
+            self.optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimiser.step()
+            self.schedule.step()
+            losses.append(float(loss.detach()))
+            self._note_batch_time(clock.now() - t, b == 0 and self.epoch == first_epoch, b)
+        return losses, False
+
+    def _end_epoch(self, losses: list[float], t_epoch: float, bar) -> None:
+        """Validate, record, keep the best, checkpoint and report one finished epoch."""
+        cfg, model, result = self.config, self.model, self.result
+        model.eval()
+        t = clock.now()
+        fit, val, t_fit = self._validate()
+        self.t_epoch_end = clock.now() - t
+        if self.final_refit:
+            self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part)
+        result.history.append(
+            {
+                "epoch": self.epoch,
+                "loss": float(np.mean(losses)),
+                "validation_rmse": val,
+                "time_s": clock.now() - self.t_start,
+                "lr": self.optimiser.param_groups[0]["lr"],
+                "batches": len(losses),
+                "threads": torch.get_num_threads(),
+            }
+        )
+        self.last_state = copy.deepcopy(model.state_dict())
+        if val < result.best_validation_rmse:
+            result.best_validation_rmse, result.best_epoch = val, self.epoch
+            self.best_state = self.last_state
+            if cfg.checkpoint:
+                info = {
+                    "train_config": cfg.to_dict(),
+                    "checkpoint": {"epoch": result.best_epoch, "validation_rmse": result.best_validation_rmse},
+                }
+                write_model_file(model, fit, self.train_set.dt, cfg.checkpoint, info)
+        if bar is not None:
+            if self.time_binds:  # the bar counts to the epoch the budget is projected to end at
+                epoch_s = clock.now() - t_epoch
+                ahead = max(int(self._seconds_left() / max(epoch_s, 1e-9)), 0)
+                bar.total = min(cfg.max_epochs, self.epoch + 1 + ahead)
+            bar.update(1)
+            bar.set_postfix(
+                loss=f"{np.mean(losses):.3e}", val_rmse=f"{val:.3e}", best=f"{result.best_validation_rmse:.3e}"
+            )
+        self.epoch += 1
+        if cfg.checkpoint:
+            self.save(cfg.checkpoint + ".state")
+
+    def fit(self, on_epoch=None) -> TrainResult:
+        """Train to the end (epochs, patience, time budget or Ctrl-C) and refit; returns the result.
+
+        The model ends with the weights `keep` asks for — the last completed epoch's
+        (`keep="last"`, also after Ctrl-C) or the best on validation (`keep="best"`) — and K, B
+        refitted on all of `train_set`. With ``time_budget_s`` the run, the final refit included,
+        ends within the budget: the time left is checked before every batch against the measured
+        cost of a batch, of the epoch's validation and of the refit. `on_epoch(model, result)` is
+        called after each epoch.
+        """
+        threads = _Threads(self.config.threads)
+        try:
+            return self._fit(on_epoch, threads)
+        finally:
+            threads.restore()
+
+    def _fit(self, on_epoch, threads: _Threads) -> TrainResult:
+        cfg, model, result, budget = self.config, self.model, self.result, self.config.time_budget_s
+        self.t_start -= self.elapsed_before
+        first_epoch = self.epoch
+        if budget is not None:
+            t = clock.now()
+            _, _, t_fit = self._validate()
+            self.t_epoch_end = clock.now() - t
+            self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part) if self.final_refit else 0.0
+        out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
+        bar = None
+        if cfg.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=cfg.max_epochs, desc=f"train {type(model).__name__}", unit="epoch", leave=False)
+            bar.update(first_epoch)
+        try:
+            while self.epoch < cfg.max_epochs:
+                t_epoch = clock.now()
+                losses, cut = self._epoch(first_epoch)
+                if not losses:
+                    result.stop_reason = out_of_time
+                    break
+                self._end_epoch(losses, t_epoch, bar)
+                if on_epoch is not None:
+                    on_epoch(model, result)
+                if self.epoch - 1 - result.best_epoch >= cfg.patience:
+                    result.stop_reason = f"early stop: no validation improvement for {cfg.patience} epochs"
+                    break
+                if cut or (budget is not None and self._seconds_left() < self.t_batch):
+                    result.stop_reason = out_of_time
+                    break
+                threads.update()
+            else:
+                result.stop_reason = f"max_epochs = {cfg.max_epochs} reached"
+        except KeyboardInterrupt:
+            result.stop_reason = f"interrupted (Ctrl-C); kept the {cfg.keep} weights"
+        finally:
+            if bar is not None:
+                bar.close()
+        model.to(torch.float64)
+        model.load_state_dict(self.best_state if cfg.keep == "best" else self.last_state)
+        if self.final_refit:
+            t_refit = clock.now()
+            left = None if budget is None else budget - (clock.now() - self.t_start)
+            radius = stable_radius(cfg.spectral_radius)
+            result.condition_number = refit(model, self.train_set, ridge=cfg.ridge, radius=radius, time_limit_s=left)
+            result.refit_s = clock.now() - t_refit
+            result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
+            warn_if_radius_missed(result.spectral_radius, cfg.spectral_radius)
+        result.wall_time_s = clock.now() - self.t_start
+        return result
+
+
+def _check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, validation_set: Dataset) -> None:
+    if model.config.members != 1:
+        raise ValueError(
+            f"members: a model of {model.config.members} members is trained by train_ensemble, one member at a time"
+        )
+    if cfg.keep not in ("best", "last"):
+        raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
+    if cfg.dtype not in ("float64", "float32"):
+        raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
+    _check_data(model.config, train_set, "train_set")
+    _check_data(model.config, validation_set, "validation_set")
+    if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
+        raise ValueError(
+            f"horizon: expected 1 <= horizon <= the longest trajectory's {train_set.n_steps} steps, got {cfg.horizon}"
+        )
+    short = int(np.sum(train_set.lengths < cfg.horizon))
+    if short:
+        warnings.warn(
+            f"{short} of {len(train_set)} training trajectories are shorter than the horizon of {cfg.horizon} steps: "
+            "no windows are drawn from them (their pairs still enter the final refit)",
+            ShortTrajectoryWarning,
+            stacklevel=4,
+        )
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("device: CUDA was asked for but is not available")
+    if cfg.threads is not None and (
+        isinstance(cfg.threads, bool) or not isinstance(cfg.threads, int) or cfg.threads < 1
+    ):
+        raise ValueError(
+            f"threads: expected None (chosen from the machine's load) or an integer >= 1, got {cfg.threads!r}"
+        )
+
+
+def train(
+    model: KoopmanNet,
+    train_set: Dataset,
+    validation_set: Dataset,
+    config: TrainConfig | None = None,
+    on_epoch=None,
+    resume: str | None = None,
+    final_refit: bool = True,
+) -> TrainResult:
+    """Train `model` in place: ``Trainer(model, train_set, validation_set, config).fit(on_epoch)``,
+    continued from the state file `resume` if given (see `Trainer`)."""
+    trainer = Trainer(model, train_set, validation_set, config, final_refit=final_refit)
+    if resume is not None:
+        trainer.resume(resume)
+    return trainer.fit(on_epoch)
