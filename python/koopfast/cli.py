@@ -79,9 +79,9 @@ def _plant_of(model, args: argparse.Namespace):
 
 
 def _write_json(path: Path, payload: dict) -> None:
-    from .study.reproduce import _jsonable
+    from ._io import jsonable
 
-    text = json.dumps(_jsonable(payload), indent=1, allow_nan=False)
+    text = json.dumps(jsonable(payload), indent=1, allow_nan=False)
     atomic_write(path, lambda f: f.write(text.encode()))
 
 

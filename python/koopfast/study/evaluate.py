@@ -18,7 +18,7 @@ from ..simulate import simulate
 from ..systems import default_names, protocol
 
 
-def _capped(err: np.ndarray, cap: float = 1e6) -> np.ndarray:
+def capped(err: np.ndarray, cap: float = 1e6) -> np.ndarray:
     """Errors with NaN/inf (a diverged rollout) and anything beyond ±cap counted as ±cap."""
     return np.clip(np.nan_to_num(err, nan=cap, posinf=cap, neginf=-cap), -cap, cap)
 
@@ -72,7 +72,7 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
                 for h in horizons_s:
                     k = int(round(h / model.dt))
                     e = err[mask, 1 : k + 1]
-                    rows[f"{h:g}s"] = _rmse(_capped(e), names)
+                    rows[f"{h:g}s"] = _rmse(capped(e), names)
                 entry[mode][subset] = rows
         result["inputs"][label] = entry
     random_u = next(k for k in tr["u"] if k != "u=0")
@@ -83,5 +83,5 @@ def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, hori
     one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(
         -1, system.n_states
     )
-    result["one_step"] = _rmse(_capped(one), names)
+    result["one_step"] = _rmse(capped(one), names)
     return result

@@ -1,0 +1,71 @@
+"""What the reproduction runs: its configuration, the paper's six LQR starts and the LQR designs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .._defaults import DEFAULT_MEMBERS
+
+LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]]
+# The paper's design (lifted, Q = diag(I, 0)), and the design koopfast uses by default, tuned for
+# settling within 4 s under |u| <= 5 (linearised); the tuned lifted design for comparison.
+LQR_DESIGNS = {
+    "paper": {"Q": [1.0, 1.0], "u_max": None, "design": "lifted", "design_radius": None},
+    "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "design_radius": None},
+    "tuned, lifted": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "lifted", "design_radius": 0.995},
+}
+
+
+@dataclass
+class ReproduceConfig:
+    """Sizes and budgets of the reproduction (defaults: the full run; `quick()` for a smoke run)."""
+
+    n_trajectories: int = 8000
+    # Training seconds per network; None trains to the epoch caps in `train` / `sweep_train` alone.
+    budget_s: float | None = 60.0
+    test_starts: int = 100
+    edmd_degree: int = 5
+    lqr_seconds: float = 20.0
+    sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
+    sweep_trajectories: int = 2000
+    sweep_budget_s: float | None = 15.0
+    # TrainConfig overrides for the paper and upright stages (none: the defaults, made for 60 s budgets).
+    train: dict = field(default_factory=dict)
+    # 15 s is too short for the default 2048-window batches (a dozen steps): smaller batches, more steps.
+    sweep_train: dict = field(default_factory=lambda: {"batch_size": 512, "batches_per_epoch": 20})
+    upright_trajectories: int = 4000
+    upright_budget_s: float | None = 30.0
+    upright_u_max: float = 3.0
+    # RLDK networks merged by `train_ensemble` into the main model (the sweep and upright stages
+    # train one); with more than one, "RLDK (one network)" is trained beside it on the same budget.
+    members: int = DEFAULT_MEMBERS
+    seed: int = 0
+    threads: int | None = None
+    quick: bool = False
+    # Extra training seeds of the main RLDK for the control stage's seed spread (beside `seed`).
+    control_seeds: tuple = (1, 2, 3, 4)
+    control_random_starts: int = 200
+    stages: list = field(default_factory=lambda: ["paper", "control_seeds", "sweep", "upright"])
+
+    @classmethod
+    def quick_run(cls, **overrides) -> ReproduceConfig:
+        # Epoch caps and no time budgets, so a quick run trains the same on any machine, loaded or not.
+        base = dict(
+            n_trajectories=1000,
+            budget_s=None,
+            test_starts=30,
+            edmd_degree=3,
+            lqr_seconds=10.0,
+            sweep_trajectories=300,
+            sweep_budget_s=None,
+            upright_trajectories=600,
+            upright_budget_s=None,
+            quick=True,
+            control_seeds=(1,),
+            control_random_starts=50,
+            train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
+            sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2},
+        )
+        return cls(**{**base, **overrides})
+
+
