@@ -69,7 +69,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for budget, busy, trained, wall in rows:
         print(
-            f"| {budget:g} s | {'one core busy' if busy else 'quiet'} | {trained:.1f} s | {100 * (trained / budget - 1):+.1f} % | "
+            f"| {budget:g} s | {'one core busy' if busy else 'quiet'} | "
+            f"{trained:.1f} s | {100 * (trained / budget - 1):+.1f} % | "
             f"{wall:.1f} s | {100 * (wall / budget - 1):+.1f} % |"
         )
 

@@ -2,10 +2,12 @@
 
 Models, each trained for the same budget per seed: the default RLDK (two merged networks), RLDK as
 one network, the paper-size RLDK; DMDc once (it has no seed). Designs, all with Q = diag(40, 4) on
-the state, R = 1, |u| <= 5, continuous time:
+the state, R = 1, |u| <= 5, continuous time (on DMDc's linear model "lifted, no radius" and
+"linearised" are the same design):
 
 - "lifted": the paper's design on z⁺ = K z + B u with the tuned design radius 0.995;
 - "lifted, discrete": the same with ``method="discrete"``;
+- "lifted, no radius": the lifted design without the design radius;
 - "linearised": ``design_lqr(design="linearised")``, the learned corrected map linearised at the
   origin, a gain on the state alone.
 
@@ -32,8 +34,9 @@ from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_mod
 from koopfast.study.reproduce import LQR_STARTS
 
 DESIGNS = {
-    "lifted": {"design_radius": 0.995},
-    "lifted, discrete": {"design_radius": 0.995, "method": "discrete"},
+    "lifted": {"design": "lifted", "design_radius": 0.995},
+    "lifted, discrete": {"design": "lifted", "design_radius": 0.995, "method": "discrete"},
+    "lifted, no radius": {"design": "lifted"},
     "linearised": {"design": "linearised"},
 }
 MODELS = {
@@ -98,9 +101,11 @@ def main() -> None:
     a_true = true_linearisation(plant, split.train.dt)
     rows, why = [], []
     dmdc = fit_dmdc(split.train)
-    rows.append(("DMDc", "-", "lifted", scores(dmdc, plant, random_starts, design_radius=0.995)))
+    for design_name, design in DESIGNS.items():  # for a linear model the lifted and linearised maps are one
+        rows.append(("DMDc", "-", design_name, scores(dmdc, plant, random_starts, **design)))
     print(
-        f"DMDc: max abs(A − A_true) = {np.abs(dmdc.K - a_true).max():.2e}; A[1, 0] = {dmdc.K[1, 0]:.5f} against the true {a_true[1, 0]:.5f}"
+        f"DMDc: max abs(A − A_true) = {np.abs(dmdc.K - a_true).max():.2e}; "
+        f"A[1, 0] = {dmdc.K[1, 0]:.5f} against the true {a_true[1, 0]:.5f}"
     )
     for seed in args.seeds:
         for name, (mcfg, members) in MODELS.items():
@@ -127,7 +132,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for name, seed, design, r in rows:
         print(
-            f"| {name} | {seed} | {design} | {r['within']} of 6 | {r['six']} | {r['settled']}/200 | {r['median']:.2f} | {r['cost']:.3g} | {r['peak_u']:.2f} |"
+            f"| {name} | {seed} | {design} | {r['within']} of 6 | {r['six']} | "
+            f"{r['settled']}/200 | {r['median']:.2f} | {r['cost']:.3g} | {r['peak_u']:.2f} |"
         )
     print(
         "\n| model | seed | lifted: within 4 s | eigenvalues of K with abs > 1 | max abs eig | median share of u from observables | time at abs(u) = 5 in the first 4 s | max abs(A_learned − A_true) |"
@@ -135,7 +141,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for name, seed, within, d in why:
         print(
-            f"| {name} | {seed} | {within} of 6 | {d['outside']} | {d['max_eig']:.4f} | {d['obs_share']:.2f} | {d['saturated']:.2f} | {d['lin_gap']:.2e} |"
+            f"| {name} | {seed} | {within} of 6 | {d['outside']} | {d['max_eig']:.4f} "
+            f"| {d['obs_share']:.2f} | {d['saturated']:.2f} | {d['lin_gap']:.2e} |"
         )
     print(
         "\nSummary per model and design: seeds with all six starts within 4 s; median over seeds of the random-start median settling time"
@@ -143,13 +150,14 @@ def main() -> None:
     print("| model | design | seeds with 6 of 6 | median settling (s), median over seeds [min, max] |")
     print("|---|---|---|---|")
     for name in ["DMDc", *MODELS]:
-        for design in ["lifted"] if name == "DMDc" else DESIGNS:
+        for design in DESIGNS:
             sel = [r for m, _, d, r in rows if m == name and d == design]
             if not sel:
                 continue
             med = [r["median"] for r in sel]  # NaN: no random start settled
             print(
-                f"| {name} | {design} | {sum(r['within'] == 6 for r in sel)} of {len(sel)} | {np.median(med):.2f} [{np.nanmin(med):.2f}, {np.nanmax(med):.2f}] |"
+                f"| {name} | {design} | {sum(r['within'] == 6 for r in sel)} of {len(sel)} "
+                f"| {np.median(med):.2f} [{np.nanmin(med):.2f}, {np.nanmax(med):.2f}] |"
             )
 
 

@@ -109,10 +109,12 @@ def main() -> None:
     }
     models = {available[k][0]: available[k][1]() for k in args.models.split(",")}
     print(
-        f"Rollouts and closed loops, {STEPS} steps, float64; {platform.processor() or platform.machine()}, {threads} cores"
+        f"Rollouts and closed loops, {STEPS} steps, float64; "
+        f"{platform.processor() or platform.machine()}, {threads} cores"
     )
     print(
-        f"numpy {np.__version__}, torch {torch.__version__}, koopfast {koopfast.__version__}; medians of {args.repeats} round-robin repeats"
+        f"numpy {np.__version__}, torch {torch.__version__}, koopfast "
+        f"{koopfast.__version__}; medians of {args.repeats} round-robin repeats"
     )
     print()
     print("| model | task | batch | koopfast | torch loop | numpy loop | vs torch | vs numpy |")
@@ -150,7 +152,8 @@ def main() -> None:
                 med = round_robin(impls, args.repeats)
                 fmt = lambda s: f"{s * 1e3:.1f} ms" if s < 10 else f"{s:.2f} s"  # noqa: E731
                 print(
-                    f"| {label} | {task} | {batch} | {fmt(med['koopfast'])} | {fmt(med['torch'])} | {fmt(med['numpy'])} "
+                    f"| {label} | {task} | {batch} | {fmt(med['koopfast'])} "
+                    f"| {fmt(med['torch'])} | {fmt(med['numpy'])} "
                     f"| {med['torch'] / med['koopfast']:.1f}x | {med['numpy'] / med['koopfast']:.1f}x |"
                 )
                 if batch == 1:

@@ -91,7 +91,7 @@ def main() -> None:
     assert np.allclose(torch_simulate(x0[:64], u[:64], 0, var=0.0), clean, atol=1e-12)
 
     times = {name: [] for name in impls}
-    for name, fn in impls.items():  # warm-up
+    for fn in impls.values():  # warm-up
         fn(0)
     for r in range(args.repeats):
         for name, fn in impls.items():

@@ -42,7 +42,8 @@ def main() -> None:
     parser.add_argument(
         "--members",
         type=int,
-        help=f"RLDK networks trained by train_ensemble, sharing the budget (default {DEFAULT_MEMBERS}; 1: a single network)",
+        help="RLDK networks trained by train_ensemble, sharing the "
+        f"budget (default {DEFAULT_MEMBERS}; 1: a single network)",
         default=DEFAULT_MEMBERS,
     )
     parser.add_argument(
@@ -66,7 +67,8 @@ def main() -> None:
     data = koopfast.generate_dataset(system)
     split = data.split(seed=0)
     print(
-        f"dataset: {data.n_trajectories} trajectories, train/validation/test {len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mib():.0f} MiB"
+        f"dataset: {data.n_trajectories} trajectories, train/validation/test "
+        f"{len(split.train)}/{len(split.validation)}/{len(split.test)}; peak RSS {peak_rss_mib():.0f} MiB"
     )
     test = fresh_trajectories(system, n_starts=100, n_steps=1000, seed=2024)
 
@@ -97,7 +99,8 @@ def main() -> None:
             "peak_rss_mib": peak_rss_mib(),
         }
         print(
-            f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mib():.0f} MiB"
+            f"{name}: {len(result.history)} epochs in {result.wall_time_s:.1f} s ({result.stop_reason}); "
+            f"cond(G) {result.condition_number:.2e}; peak RSS {peak_rss_mib():.0f} MiB"
         )
 
     results = {name: evaluate(m, system, test) for name, m in models.items()}
@@ -109,7 +112,8 @@ def main() -> None:
         f"\n100 fresh starts x0 ~ U(-2, 2)^2, noise-free truth, 10 s; RMSE over the bounded trajectories (bounded/over-the-top: {counts})\n"
     )
     print(
-        "| model | train time | 10 s corrected, u = 0 | 10 s corrected, u random | 10 s lifted, u = 0 | 10 s lifted, u random | 2 s corrected, u = 0 | one-step θ / θ̇ RMSE | max abs eig K |"
+        "| model | train time | 10 s corrected, u = 0 | 10 s corrected, u random | 10 s lifted, u = "
+        "0 | 10 s lifted, u random | 2 s corrected, u = 0 | one-step θ / θ̇ RMSE | max abs eig K |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, res in results.items():
@@ -117,7 +121,8 @@ def main() -> None:
         eig = np.abs(np.linalg.eigvals(models[name].K)).max()
         one = res["one_step"]
         print(
-            f"| {name} | {rows[name]['train_s']:.1f} s | {get('corrected', 'u=0'):.4f} | {get('corrected', 'u~U(-1,1)'):.4f} | "
+            f"| {name} | {rows[name]['train_s']:.1f} s | "
+            f"{get('corrected', 'u=0'):.4f} | {get('corrected', 'u~U(-1,1)'):.4f} | "
             f"{get('lifted', 'u=0'):.4g} | {get('lifted', 'u~U(-1,1)'):.4g} | {get('corrected', 'u=0', '2s'):.4f} | "
             f"{one['theta']:.2e} / {one['theta_dot']:.2e} | {eig:.4f} |"
         )

@@ -128,7 +128,7 @@ fn bench_rollouts(c: &mut Criterion) {
                             &opts,
                         )
                         .unwrap()
-                    })
+                    });
                 },
             );
             let plant = PlantOptions {
@@ -153,7 +153,7 @@ fn bench_rollouts(c: &mut Criterion) {
                             &plant,
                         )
                         .unwrap()
-                    })
+                    });
                 },
             );
         }

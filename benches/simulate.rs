@@ -42,7 +42,7 @@ fn bench_simulate(c: &mut Criterion) {
                     &[batch, n_steps, 1],
                     &opts,
                 )
-            })
+            });
         });
     }
     group.finish();
@@ -62,7 +62,7 @@ fn bench_simulate(c: &mut Criterion) {
                 &[8000, n_steps, 1],
                 &clean,
             )
-        })
+        });
     });
     let vdp = VanDerPol::new(1.0).unwrap();
     group.bench_function("van_der_pol/8000", |b| {
@@ -75,7 +75,7 @@ fn bench_simulate(c: &mut Criterion) {
                 &[8000, n_steps, 1],
                 &clean,
             )
-        })
+        });
     });
     group.finish();
 }

@@ -56,7 +56,8 @@ def main() -> None:
         )
         t = run.settling_time
         print(
-            f"LQR on {name} ({design} design), true cart-pole, |u| <= {U_MAX:g}: {np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
+            f"LQR on {name} ({design} design), true cart-pole, |u| <= {U_MAX:g}: "
+            f"{np.isfinite(t).sum()} of {len(starts)} settled within 5 s; "
             f"settling times {np.round(t, 2).tolist()} s; max |u| {np.nanmax(np.abs(run.inputs)):.2f}"
         )
 

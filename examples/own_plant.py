@@ -91,7 +91,8 @@ def main() -> None:
     dmdc = fit_dmdc(split.train)
     rldk_1s, dmdc_1s = prediction_rmse(model, split.test, 100), prediction_rmse(dmdc, split.test, 100)
     print(
-        f"1 s corrected prediction RMSE on {len(split.test)} held-out trajectories: RLDK {rldk_1s:.4f}, DMDc {dmdc_1s:.4f} "
+        f"1 s corrected prediction RMSE on {len(split.test)} held-out "
+        f"trajectories: RLDK {rldk_1s:.4f}, DMDc {dmdc_1s:.4f} "
         f"(ratio {rldk_1s / dmdc_1s:.2f})"
     )
 
@@ -111,7 +112,8 @@ def main() -> None:
     run = koopfast.closed_loop(model, lqr, starts, 1000, system=plant)
     settled = np.isfinite(run.settling_time)
     print(
-        f"LQR (linearised design) on the Python plant: {settled.sum()} of {len(starts)} starts settled within 0.05 by 10 s "
+        f"LQR (linearised design) on the Python plant: {settled.sum()} "
+        f"of {len(starts)} starts settled within 0.05 by 10 s "
         f"(settling times {np.round(run.settling_time, 2).tolist()} s)"
     )
     lifted = koopfast.closed_loop(
@@ -126,7 +128,8 @@ def main() -> None:
         dmdc, koopfast.design_lqr(dmdc, Q=[10, 10, 1, 1, 1, 1], R=1.0), starts, 1000, system=plant, check_system=False
     )
     print(
-        f"for comparison, settled: lifted design {np.isfinite(lifted.settling_time).sum()} of 6, DMDc {np.isfinite(dmdc_run.settling_time).sum()} of 6"
+        f"for comparison, settled: lifted design {np.isfinite(lifted.settling_time).sum()} "
+        f"of 6, DMDc {np.isfinite(dmdc_run.settling_time).sum()} of 6"
     )
     print(f"the controller at one measured state {starts[0].tolist()}: u = {np.round(lqr(starts[0]), 3).tolist()}")
     if args.save:

@@ -134,8 +134,12 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
             assert len(row["six_settling_time_s"]) == 6 and 0 <= row["random_settled"] <= 50
             assert row["six_within_4s"] == sum(t is not None and t <= 4.0 for t in row["six_settling_time_s"])
     assert set(results["noise_sweep"]["rmse"]) == {"0", "0.0001", "0.001", "0.01"}
-    for row in results["noise_sweep"]["rmse"].values():
-        assert all(v is not None and 0 < v < 100 for v in row.values())
+    sweep = results["noise_sweep"]["rmse"]
+    for var, row in sweep.items():
+        assert all(v is not None and v > 0 for v in row.values()), var
+        # Least squares on the exact model structure beats linear least squares at every noise level.
+        assert row["exact dictionary"] < row["DMDc"], var
+    assert sweep["0"]["exact dictionary"] < 1e-3  # noise-free data and the exact structure: nearly exact
     up = results["upright"]
     assert len(up["held"]) == 8 and max(up["max_abs_u"]) <= up["u_max"] + 1e-12
     curve = np.array(results["error_vs_horizon_u0"]["rmse"]["RLDK"]["corrected"])

@@ -66,11 +66,9 @@ def test_unstabilisable_pairs_are_refused_with_the_mode():
     unstable_uncontrollable = KoopmanModel(
         "linear", 2, 1, 0.01, np.diag([1.05, 0.5]), np.array([[0.0], [1.0]]), np.zeros(2), np.zeros(2), np.ones(2)
     )
-    for method in ("continuous", "discrete"):
-        with pytest.raises(
-            ControlDesignError,
-            match=r"not stabilisable: 1 uncontrollable mode.*1\.05|not stabilisable: 1 uncontrollable mode.*5",
-        ):
+    # The mode x₁⁺ = 1.05 x₁ (input-free): λ = (1.05 − 1)/dt = 5 in continuous time, 1.05 in discrete.
+    for method, mode in (("continuous", r"Re λ >= 0: 5 \(PBH"), ("discrete", r"\|λ\| >= 1: 1\.05 \(PBH")):
+        with pytest.raises(ControlDesignError, match=r"not stabilisable: 1 uncontrollable mode\(s\) with " + mode):
             koopfast.design_lqr(unstable_uncontrollable, method=method)
     # An uncontrollable but stable mode is fine.
     stable = KoopmanModel(
@@ -87,7 +85,8 @@ def test_unstabilisable_pairs_are_refused_with_the_mode():
         ({"Q": np.eye(3)}, "Q: expected a scalar, 2 diagonal entries"),
         (
             {"Q": np.eye(5)},
-            "Q: 5 rows weigh the lifted state, but the linearised design weighs the state alone .* pass design='lifted'",
+            "Q: 5 rows weigh the lifted state, but the linearised "
+            "design weighs the state alone .* pass design='lifted'",
         ),
         ({"Q": -np.eye(5), "design": "lifted"}, "Q: must be positive semidefinite"),
         ({"R": 0.0}, "R: must be positive definite"),
@@ -143,9 +142,11 @@ def test_noise_is_reproducible_and_thread_invariant():
     model = pendulum_linearisation()
     c = koopfast.design_lqr(model, Q=[10.0, 1.0])
     x0 = np.resize(STARTS, (70, 2)) * 0.3
-    run = lambda **kw: koopfast.closed_loop(
-        model, c, x0, 200, system=Pendulum(), measurement_noise_var=1e-4, process_noise_var=1e-6, **kw
-    )  # noqa: E731
+
+    def run(**kw):
+        noise = {"measurement_noise_var": 1e-4, "process_noise_var": 1e-6}
+        return koopfast.closed_loop(model, c, x0, 200, system=Pendulum(), **noise, **kw)
+
     a, b = run(threads=1, seed=5), run(threads=2, seed=5)
     np.testing.assert_array_equal(a.states, b.states)
     np.testing.assert_array_equal(a.inputs, b.inputs)

@@ -46,7 +46,7 @@ def test_ragged_trajectories_are_stored_without_loss(tmp_path):
     assert len(x) == sum(lengths)
     np.testing.assert_array_equal(x_next[lengths[0] - 1], xs[0][-1])  # the last pair of trajectory 0
     with pytest.raises(InvalidInputError, match="different lengths"):
-        ds.x
+        _ = ds.x
     back = load_dataset(ds.save(tmp_path / "mine.npz"))
     assert (
         back.lengths.tolist() == lengths.tolist()

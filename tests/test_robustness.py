@@ -54,7 +54,8 @@ def test_truncated_files_are_refused_at_every_length(model_file, tmp_path):
         cut.write_bytes(raw[:n])
         with pytest.raises(FileFormatError):
             koopfast.load(cut)
-    assert len(lengths) == 60
+    cut.write_bytes(raw)  # the control: the whole file, written the same way, loads
+    np.testing.assert_array_equal(koopfast.load(cut).K, koopfast.load(model_file).K)
 
 
 def test_bit_flips_are_refused_or_harmless(model_file, tmp_path):
@@ -62,6 +63,7 @@ def test_bit_flips_are_refused_or_harmless(model_file, tmp_path):
     zip CRC catches most); it never crashes, hangs or yields a model that fails to run."""
     raw = bytearray(model_file.read_bytes())
     rng = np.random.default_rng(0)
+    original = koopfast.load(model_file)
     flipped, refused = tmp_path / "flip.npz", 0
     positions = rng.integers(0, len(raw), 200)
     for pos in positions:
@@ -73,19 +75,21 @@ def test_bit_flips_are_refused_or_harmless(model_file, tmp_path):
         except FileFormatError:
             refused += 1
             continue
+        # Harmless: the same structure, and it runs.
+        assert (m.kind, m.n_states, m.n_inputs, m.K.shape, m.B.shape) == (
+            original.kind, original.n_states, original.n_inputs, original.K.shape, original.B.shape
+        )  # fmt: skip
         with np.errstate(all="ignore"):
-            m.rollout(np.zeros((2, 2)), np.zeros((2, 5, 1)), on_diverge="ignore")
+            assert m.rollout(np.zeros((2, 2)), np.zeros((2, 5, 1)), on_diverge="ignore").shape == (2, 6, 2)
     assert refused > 150, refused
 
 
 def test_wrong_version_shape_and_foreign_files(model_file, tmp_path):
-    meta = lambda **kw: (
-        lambda name, data: (
-            _npy(np.array(json.dumps({**json.loads(str(np.load(model_file)["meta"][()])), **kw})))
-            if name == "meta.npy"
-            else data
-        )
-    )  # noqa: E731
+    def meta(**kw):
+        """A member rewriter that changes `kw` in the file's metadata."""
+        saved = json.loads(str(np.load(model_file)["meta"][()]))
+        return lambda name, data: _npy(np.array(json.dumps({**saved, **kw}))) if name == "meta.npy" else data
+
     cases = {
         "version 2": (_rewrite(model_file, tmp_path / "v2.npz", meta(format_version=2)), "model format version 2"),
         "other format": (
@@ -167,14 +171,13 @@ def test_wrong_version_shape_and_foreign_files(model_file, tmp_path):
         "empty file": (_write(tmp_path / "e.npz", b""), "corrupt"),
         "plain npy": (_write(tmp_path / "p.npz", _npy(np.zeros(3))), "corrupt"),
     }
-    for name, (path, match) in cases.items():
+    for path, match in cases.values():
         with pytest.raises(FileFormatError, match=match):
             koopfast.load(path)
     with pytest.raises(FileNotFoundError):
         koopfast.load(tmp_path / "missing.npz")
     with pytest.raises(FileNotFoundError):
         koopfast.load(tmp_path)
-    assert len(cases) == 19
 
 
 def _write(path: Path, data: bytes) -> Path:

@@ -37,7 +37,8 @@ def test_matches_solve_ivp_at_rk4_truncation_level():
     for b in range(4):
         x = x0[b].copy()
         for k in range(50):
-            sol = solve_ivp(lambda t, y: pendulum_f(y, u[b, k]), (0, dt), x, method="DOP853", rtol=1e-13, atol=1e-13)
+            uk = u[b, k]
+            sol = solve_ivp(lambda t, y, uk=uk: pendulum_f(y, uk), (0, dt), x, method="DOP853", rtol=1e-13, atol=1e-13)
             x = sol.y[:, -1]
         # 50 steps of local error ~ dt^5 * |f''''| ~ 1e-10 * O(1): the global error is ~1e-9 or below.
         np.testing.assert_allclose(got[b, -1], x, rtol=0, atol=2e-9)

@@ -91,7 +91,8 @@ def trained(small_data):
 
 def test_training_beats_dmdc_on_held_out_data(small_data, trained):
     net, result, _ = trained
-    assert result.best_epoch >= 0 and np.isfinite(result.condition_number)
+    assert result.stop_reason == "max_epochs = 12 reached" and len(result.history) == 12
+    assert 0 <= result.best_epoch < 12 and np.isfinite(result.condition_number)
     model = to_koopman_model(net, small_data.train.dt)
     dmdc = fit_dmdc(small_data.train)
     test = fresh_trajectories(koopfast.Pendulum(), n_starts=40, n_steps=200, seed=9)
@@ -750,6 +751,6 @@ def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tm
         proc.stdout.close()
     assert "stopped: interrupted (Ctrl-C)" in out
     saved = load(ckpt)
-    assert saved.kind == "rldk" and saved.info["checkpoint"]["epoch"] >= 0
     state = torch.load(str(ckpt) + ".state", weights_only=True)
-    assert state["epoch"] >= 2
+    assert state["epoch"] >= 2  # the epochs before the signal were saved
+    assert saved.kind == "rldk" and 0 <= saved.info["checkpoint"]["epoch"] <= state["epoch"]

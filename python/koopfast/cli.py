@@ -140,7 +140,8 @@ def _train(args: argparse.Namespace) -> int:
     )
     merged = net.config.members  # fewer than asked when the budget ran out first
     print(
-        f"trained {mcfg.kind}{f' ({merged} of {members} networks merged)' if members > 1 else ''} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
+        f"trained {mcfg.kind}{f' ({merged} of {members} networks merged)' if members > 1 else ''} "
+        f"for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
         f"best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}"
     )
     return 0
@@ -215,18 +216,21 @@ def _control(args: argparse.Namespace) -> int:
     }
     settle = lambda t: f"{t:.2f} s" if np.isfinite(t) else "not settled"  # noqa: E731
     print(
-        f"LQR ({args.method}, {design} design, Q = {q} on the state, |u| <= {u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:"
+        f"LQR ({args.method}, {design} design, Q = {q} on the state, |u| <= "
+        f"{u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:"
     )
     print(f"| start | settled on the model | settled on the {system.name} | max |u| on the {system.name} |")
     print("|---|---|---|---|")
     plant = runs[system.name]
     for i, x0 in enumerate(starts.tolist()):
         print(
-            f"| {x0} | {settle(runs['model'].settling_time[i])} | {settle(plant.settling_time[i])} | {np.nanmax(np.abs(plant.inputs[i])):.3g} |"
+            f"| {x0} | {settle(runs['model'].settling_time[i])} | "
+            f"{settle(plant.settling_time[i])} | {np.nanmax(np.abs(plant.inputs[i])):.3g} |"
         )
     counts = {k: int(np.isfinite(r.settling_time).sum()) for k, r in runs.items()}
     print(
-        f"settled: {counts['model']}/{len(starts)} on the model, {counts[system.name]}/{len(starts)} on the {system.name}"
+        f"settled: {counts['model']}/{len(starts)} on the model, "
+        f"{counts[system.name]}/{len(starts)} on the {system.name}"
     )
     if args.out:
         _write_json(
@@ -360,7 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--members",
         type=int,
-        help=f"RLDK networks trained in turn on shares of the budget and merged into one (default: {DEFAULT_MEMBERS} for RLDK, 1 for the autoencoder)",
+        help="RLDK networks trained in turn on shares of the budget and merged into "
+        f"one (default: {DEFAULT_MEMBERS} for RLDK, 1 for the autoencoder)",
     )
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument(
@@ -447,7 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--members",
         type=int,
         default=None,
-        help=f"networks merged into the main RLDK (default {DEFAULT_MEMBERS}; above 1, one network is also trained beside it)",
+        help=f"networks merged into the main RLDK (default {DEFAULT_MEMBERS}; "
+        "above 1, one network is also trained beside it)",
     )
     rp.add_argument("--threads", type=int, default=None)
     rp.add_argument("--seed", type=int, default=None)

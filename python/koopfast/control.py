@@ -71,7 +71,8 @@ class LQRController:
         x = as_float_array("x", x)
         if x.ndim not in (1, 2):
             raise InvalidInputError(
-                f"x: expected one state ({self.model.n_states},) or a batch (batch, {self.model.n_states}), got shape {x.shape}"
+                f"x: expected one state ({self.model.n_states},) or a batch "
+                f"(batch, {self.model.n_states}), got shape {x.shape}"
             )
         if self._law is None:  # built once: a real-time loop calls this every step
             self._law = (self.model.native(), _loop_spec(self.model, self, None, None, None, None, 0.05))
@@ -219,7 +220,7 @@ def design_lqr(
     unstable = (lambda lam: lam.real >= -1e-9) if method == "continuous" else (lambda lam: abs(lam) >= 1 - 1e-9)
     bad = [(lam, s) for lam, s in uncontrollable_modes(A, Bd) if unstable(lam)]
     if bad:
-        shown = ", ".join(f"{lam:.6g} (PBH margin {s:.1e})" for lam, s in bad[:5])
+        shown = ", ".join(f"{lam.real if lam.imag == 0 else lam:.6g} (PBH margin {s:.1e})" for lam, s in bad[:5])
         kind = "Re λ >= 0" if method == "continuous" else "|λ| >= 1"
         raise ControlDesignError(f"(K, B) is not stabilisable: {len(bad)} uncontrollable mode(s) with {kind}: {shown}")
     try:
@@ -233,7 +234,8 @@ def design_lqr(
     design_eig = eig if design_radius is None else np.linalg.eigvals(K_design - B @ gain)
     if not np.all(np.abs(design_eig) < 1):
         raise ControlDesignError(
-            f"the sampled closed loop K − B·G is not stable (max |λ| = {np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt"
+            "the sampled closed loop K − B·G is not stable (max |λ| = "
+            f"{np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt"
         )
     if size < p:  # a state gain acts on z[:n] = x − x_eq, the observables get none
         gain = np.hstack([gain, np.zeros((m, p - size))])
@@ -258,7 +260,8 @@ def controller_arrays(controller: LQRController, model: KoopmanModel) -> tuple[d
     """The arrays and metadata under which a model file stores `controller`."""
     if controller.gain.shape != (model.n_inputs, model.n_lifted):
         raise InvalidInputError(
-            f"controller: its gain has shape {controller.gain.shape}, this model needs ({model.n_inputs}, {model.n_lifted})"
+            f"controller: its gain has shape {controller.gain.shape}, "
+            f"this model needs ({model.n_inputs}, {model.n_lifted})"
         )
     arrays = {
         "controller.gain": controller.gain,

@@ -114,7 +114,8 @@ class Dataset:
         ):
             if x.shape[0] != u.shape[0] or x.shape[1] != u.shape[1] + 1:
                 raise InvalidInputError(
-                    f"x/u: expected x (n_trajectories, n_steps + 1, n_states) and u (n_trajectories, n_steps, n_inputs), "
+                    "x/u: expected x (n_trajectories, n_steps + 1, "
+                    "n_states) and u (n_trajectories, n_steps, n_inputs), "
                     f"got {x.shape} and {u.shape}"
                 )
             xs = np.ascontiguousarray(x, dtype=np.float64)
@@ -303,12 +304,14 @@ class Dataset:
         name = repr(self.system) if self.system is not None else "measured data"
         lines = [
             f"{name}: {self.n_trajectories} trajectories x {steps}, dt = {self.dt}",
-            f"  x {self.x_flat.shape}, u {self.u_flat.shape} (end to end), float64, {(self.x_flat.nbytes + self.u_flat.nbytes) / 1e6:.1f} MB",
+            f"  x {self.x_flat.shape}, u {self.u_flat.shape} (end to end), "
+            f"float64, {(self.x_flat.nbytes + self.u_flat.nbytes) / 1e6:.1f} MB",
         ]
         if c:
             lines.append(
                 f"  inputs {c.get('input_kind')} in [{c.get('u_low')}, {c.get('u_high')}], "
-                f"process noise var {c.get('process_noise_var')}, measurement noise var {c.get('measurement_noise_var')}"
+                f"process noise var {c.get('process_noise_var')}, "
+                f"measurement noise var {c.get('measurement_noise_var')}"
             )
         for s, state in enumerate(self.state_names):
             xs = self.x_flat[:, s]

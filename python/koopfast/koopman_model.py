@@ -281,7 +281,7 @@ def load(path) -> KoopmanModel:
         if meta["activation"] not in ACTIVATIONS:
             raise ValueError(f"unknown activation {meta['activation']!r}")
         parts = {
-            part: [(arrays[l["weight"]], arrays[l["bias"]]) for l in meta["layers"].get(part, [])]
+            part: [(arrays[layer["weight"]], arrays[layer["bias"]]) for layer in meta["layers"].get(part, [])]
             for part in ("encoder", "decoder")
         }
         model = KoopmanModel(

@@ -66,7 +66,7 @@ impl Error {
 
 /// Formats a shape as `(a, b, c)`.
 pub fn shape_str(shape: &[usize]) -> String {
-    let parts: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let parts: Vec<String> = shape.iter().map(ToString::to_string).collect();
     if parts.len() == 1 {
         format!("({},)", parts[0])
     } else {

@@ -175,7 +175,7 @@ mod tests {
         let (mut worst_tanh, mut worst_expm1): (f64, f64) = (0.0, 0.0);
         let n = 400_000;
         for i in 0..=n {
-            let x = -25.0 + 50.0 * (i as f64) / (n as f64);
+            let x = -25.0 + 50.0 * f64::from(i) / f64::from(n);
             let want = x.tanh();
             worst_tanh = worst_tanh.max((tanh(x) - want).abs() / want.abs().max(f64::MIN_POSITIVE));
             if x <= 0.0 {
@@ -214,7 +214,7 @@ mod tests {
         let mut worst: f64 = 0.0;
         let n = 200_000;
         for i in 0..=n {
-            let x = -1000.0 + 2000.0 * (i as f64) / (n as f64);
+            let x = -1000.0 + 2000.0 * f64::from(i) / f64::from(n);
             let err = (sin(x) - x.sin()).abs();
             worst = worst.max(err);
         }

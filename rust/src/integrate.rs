@@ -168,7 +168,7 @@ fn available_memory() -> Option<u64> {
 pub(crate) fn check_memory(values: u128) -> Result<()> {
     let bytes = values.saturating_mul(8);
     match available_memory() {
-        Some(available) if bytes > available as u128 => Err(Error::value(
+        Some(available) if bytes > u128::from(available) => Err(Error::value(
             "batch",
             format!(
                 "the result needs {:.1} GiB but only {:.1} GiB of memory is available; split the batch or shorten the horizon",
@@ -306,7 +306,7 @@ fn run_block<S: System>(
         (2, 2),
         (3, 2),
         (4, 2)
-    )
+    );
 }
 
 /// State and input sizes the lock-step kernel is compiled for.
@@ -333,7 +333,7 @@ fn run_block_dispatch<S: System, const N: usize, const M: usize>(
             return unsafe { run_block_avx2::<S, N, M>(sys, job, first, out, div) };
         }
     }
-    run_block_impl::<S, N, M>(sys, job, first, out, div)
+    run_block_impl::<S, N, M>(sys, job, first, out, div);
 }
 
 /// The same kernel compiled for a wider instruction set; called only after a CPU-feature check.

@@ -161,7 +161,7 @@ impl Feedback {
                             *o = v[0];
                         }
                     }
-                })
+                });
         })?;
         Ok(u)
     }
@@ -463,7 +463,7 @@ fn run_block<J: BlockKernel, const L: usize>(job: &J, first: usize, out: &mut Bl
             return unsafe { run_block_avx2::<J, L>(job, first, out) };
         }
     }
-    job.run::<L, false>(first, out)
+    job.run::<L, false>(first, out);
 }
 
 /// The kernel compiled for a wider instruction set with FMA; called only after a CPU-feature check.
@@ -533,11 +533,11 @@ fn run_batch<J: BlockKernel>(
     parallel::run(threads, || {
         blocks.into_par_iter().enumerate().for_each(|(b, mut out)| {
             if lanes == LANES {
-                run_block::<J, LANES>(job, b * lanes, &mut out)
+                run_block::<J, LANES>(job, b * lanes, &mut out);
             } else {
-                run_block::<J, 1>(job, b * lanes, &mut out)
+                run_block::<J, 1>(job, b * lanes, &mut out);
             }
-        })
+        });
     })?;
     Ok(Rollout {
         states,
@@ -839,8 +839,8 @@ mod tests {
     }
 
     fn rldk() -> KoopmanModel {
-        let w1: Vec<f64> = (0..16).map(|i| ((i as f64) * 0.7).sin()).collect();
-        let w2: Vec<f64> = (0..24).map(|i| ((i as f64) * 0.3).cos() * 0.3).collect();
+        let w1: Vec<f64> = (0..16).map(|i| (f64::from(i) * 0.7).sin()).collect();
+        let w2: Vec<f64> = (0..24).map(|i| (f64::from(i) * 0.3).cos() * 0.3).collect();
         let psi = Mlp::new(
             "encoder",
             vec![

@@ -59,11 +59,11 @@ def train_ensemble(
     """Train `members` RLDK networks independently and merge them into one RLDK.
 
     Member i is `train` with seed ``config.seed + i`` and an equal share of the time budget (less a
-    reserve for the merge, measured on this machine before training); the merged model's ψ is the members' ψ side by side and its state rows
-    are the average of the members' least-squares fits, so its corrected one-step map is the mean
-    of theirs. Averaging cuts the part of the error that differs from run to run, which on noisy
-    data is most of it (README, "Training"). `refit` then fits the observable rows on all
-    observables, within ``config.spectral_radius``.
+    reserve for the merge, measured on this machine before training); the merged model's ψ is the
+    members' ψ side by side and its state rows are the average of the members' least-squares fits,
+    so its corrected one-step map is the mean of theirs. Averaging cuts the part of the error that
+    differs from run to run, which on noisy data is most of it (docs/training.md). `refit` then
+    fits the observable rows on all observables, within ``config.spectral_radius``.
 
     Returns the merged model and a `TrainResult` whose history runs through the members in turn
     (entries carry ``"member"``), ending with the merged model's validation RMSE. With

@@ -47,7 +47,8 @@ def fit_koopman(
     """
     if z.ndim != 2 or z_next.shape != z.shape or u.ndim != 2 or u.shape[0] != z.shape[0]:
         raise ValueError(
-            f"fit_koopman: expected z, z_next (N, p) and u (N, m), got {tuple(z.shape)}, {tuple(z_next.shape)}, {tuple(u.shape)}"
+            "fit_koopman: expected z, z_next (N, p) and u (N, m), got "
+            f"{tuple(z.shape)}, {tuple(z_next.shape)}, {tuple(u.shape)}"
         )
     if ridge < 0:
         raise ValueError(f"ridge: expected >= 0, got {ridge}")
@@ -102,8 +103,9 @@ def fit_stable_rows(
     (their gradients are undefined there). If it does, a Lyapunov route, which ended inside the
     bound on every case tested, where the first did not: with P
     from the discrete Lyapunov equation of the current K, penalise the singular values of
-    P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), updating P a few times. The
-    feasible result with the smallest excess is returned (float64, off the gradient path); should
+    P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), for growing μ as in the first
+    route, updating P up to six times until a result is feasible. The feasible result with the
+    smallest excess is returned (float64, off the gradient path); should
     neither route get inside the bound, the closest result found (check ρ of what comes back;
     `train` reports it as ``TrainResult.spectral_radius``). ``time_limit_s``: no new L-BFGS run is
     started after that many seconds (the first always runs), so a time budget holds.
@@ -197,7 +199,9 @@ def fit_stable_rows(
             for mu in (1e2, 1e4, 1e6):
                 if out_of_time():
                     break
-                result = minimise(lambda k: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum())
+                result = minimise(
+                    lambda k, mu=mu, target=target: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum()
+                )
                 if result is None:
                     break
                 tried.append(result)
@@ -219,15 +223,21 @@ def fit_stable_rows(
                 w, U = np.linalg.eigh(solve_discrete_lyapunov((k / scale).T, np.eye(p)))
                 root = torch.as_tensor(U @ np.diag(np.sqrt(w)) @ U.T, device=gram.device)
                 root_inv = torch.as_tensor(U @ np.diag(1 / np.sqrt(w)) @ U.T, device=gram.device)
+                # As in the first route: the penalty grows until its minimiser is feasible.
                 for mu in (1e2, 1e4, 1e6):
                     result = minimise(
-                        lambda k: mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum()
+                        lambda k, mu=mu, root=root, root_inv=root_inv: (
+                            mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum()
+                        )
                     )
-                if result is None:
+                    if result is None:
+                        break
+                    tried.append(result)
+                    if spectral_radius(result) <= radius:
+                        candidates.append(result)
+                        break
+                if candidates or result is None:
                     break
-                tried.append(result)
-                if spectral_radius(result) <= radius:
-                    candidates.append(result)
     if not candidates:
         # Rare (eigenvalues stalled on the bound in both routes): the caller sees ρ in the result.
         return min(tried, key=spectral_radius, default=theta)

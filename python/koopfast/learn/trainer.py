@@ -131,7 +131,8 @@ def _check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
     if (config.n_states, config.n_inputs) != (dataset.n_states, dataset.n_inputs):
         raise InvalidInputError(
             f"model_config: built for {config.n_states} states and {config.n_inputs} inputs, {what} has "
-            f"{dataset.n_states} and {dataset.n_inputs}; use ModelConfig(n_states={dataset.n_states}, n_inputs={dataset.n_inputs}, ...)"
+            f"{dataset.n_states} and {dataset.n_inputs}; use "
+            f"ModelConfig(n_states={dataset.n_states}, n_inputs={dataset.n_inputs}, ...)"
         )
 
 

@@ -67,5 +67,3 @@ class ReproduceConfig:
             sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2},
         )
         return cls(**{**base, **overrides})
-
-

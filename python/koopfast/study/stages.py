@@ -316,7 +316,8 @@ def noise_sweep_stage(cfg: ReproduceConfig, system) -> dict:
     rows = {}
     for var in cfg.sweep_noise:
         log(
-            f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} trajectories, {limit(cfg.sweep_budget_s, cfg.sweep_train)} per network)"
+            f"noise sweep: process-noise variance {var:g} ({cfg.sweep_trajectories} "
+            f"trajectories, {limit(cfg.sweep_budget_s, cfg.sweep_train)} per network)"
         )
         data = generate_dataset(
             system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads
@@ -350,7 +351,8 @@ def upright_stage(cfg: ReproduceConfig, system):
     from ..learn import ModelConfig
 
     log(
-        f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, {limit(cfg.upright_budget_s, cfg.train)}), LQR with |u| <= {cfg.upright_u_max:g}"
+        f"upright: RLDK around θ = π ({cfg.upright_trajectories} trajectories, "
+        f"{limit(cfg.upright_budget_s, cfg.train)}), LQR with |u| <= {cfg.upright_u_max:g}"
     )
     x_up = [np.pi, 0.0]
     data = generate_dataset(
@@ -378,5 +380,3 @@ def upright_stage(cfg: ReproduceConfig, system):
         held=[t is not None for t in study.get("settling_time_s", [None] * len(offsets))],
     )
     return summary, study
-
-
