@@ -8,7 +8,7 @@ OUT ?= runs/pendulum
 REPRODUCE_FLAGS ?=
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build test test-rust test-python reproduce bench bench-rust clean
+.PHONY: all venv build test test-rust test-python lint reproduce bench bench-rust clean
 
 all: test
 
@@ -16,7 +16,8 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install "maturin>=1.7,<2" "numpy>=1.24" "scipy>=1.10" "control>=0.10" \
-		"torch>=2.1" "tqdm>=4.60" "matplotlib>=3.7" "pytest>=8" "hypothesis>=6"
+		"torch>=2.1" "tqdm>=4.60" "matplotlib>=3.7" "pytest>=8" "pytest-timeout>=2.3" "hypothesis>=6" \
+		"ruff==0.17.7" "mypy>=1.11"
 	touch $@
 
 venv: $(VENV)/.installed
@@ -31,6 +32,15 @@ test-python: build
 	$(PY) -m pytest -q
 
 test: test-rust test-python
+
+# The lint gate: formatting, clippy with warnings as errors (the [lints] table in Cargo.toml), ruff,
+# and the type stub of the native module checked against the built module.
+lint: build
+	cargo fmt --check
+	PYO3_PYTHON=$(abspath $(PY)) cargo clippy --all-targets --release --features python -- -D warnings
+	$(VENV)/bin/ruff check python tests benches examples
+	$(VENV)/bin/ruff format --check python tests benches examples
+	$(PY) -m mypy.stubtest koopfast._core
 
 reproduce: build
 	$(VENV)/bin/koopfast reproduce pendulum --out $(OUT) $(REPRODUCE_FLAGS)

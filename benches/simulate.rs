@@ -3,7 +3,7 @@
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use koopfast::{simulate, Pendulum, SimulateOptions, VanDerPol};
+use koopfast::{simulate, Pendulum, PlantOptions, VanDerPol};
 
 /// Deterministic inputs in the paper's ranges without pulling a RNG into the bench.
 fn inputs(batch: usize, n_steps: usize) -> (Vec<f64>, Vec<f64>) {
@@ -24,10 +24,10 @@ fn bench_simulate(c: &mut Criterion) {
     let mut group = c.benchmark_group("simulate_pendulum_noisy");
     group.sample_size(20);
     let pendulum = Pendulum::default();
-    let opts = SimulateOptions {
+    let opts = PlantOptions {
         process_noise_var: vec![1e-3],
         seed: 7,
-        ..SimulateOptions::new(0.01)
+        ..PlantOptions::new(0.01)
     };
     for batch in [1usize, 64, 4096, 8000] {
         let (x0, u) = inputs(batch, n_steps);
@@ -50,7 +50,7 @@ fn bench_simulate(c: &mut Criterion) {
     let mut group = c.benchmark_group("simulate_noise_free");
     group.sample_size(20);
     let (x0, u) = inputs(8000, n_steps);
-    let clean = SimulateOptions::new(0.01);
+    let clean = PlantOptions::new(0.01);
     group.throughput(Throughput::Elements((8000 * n_steps) as u64));
     group.bench_function("pendulum/8000", |b| {
         b.iter(|| {

@@ -87,14 +87,13 @@ def test_huge_dt_and_extreme_states_never_crash(dt, scale, n_steps):
     u = np.full((2, n_steps, 1), 1.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NonFiniteWarning)
-        x, diverged = koopfast.simulate(
+        x = koopfast.simulate(
             koopfast.CartPole() if n_steps % 2 else koopfast.Pendulum(),
             np.tile(x0, (1, 2)) if n_steps % 2 else x0,
             u,
             dt,
-            return_diverged=True,
         )
-    for row, d in zip(x, diverged):
+    for row, d in zip(x, koopfast.diverged_steps(x)):
         if d >= 0:  # finite before the divergence step, NaN from it on
             assert np.all(np.isfinite(row[:d])) and np.all(np.isnan(row[d:]))
         else:

@@ -314,3 +314,24 @@ def test_requests_beyond_memory_fail_early_with_a_clear_message():
         model.rollout(np.zeros((10, 2)), huge_u)
     with pytest.raises(InvalidInputError, match="u: too large to convert"):
         koopfast.simulate(koopfast.Pendulum(), np.zeros((10, 2)), huge_u, 0.01)
+
+
+def _raise_invalid_input(_):
+    koopfast.simulate(koopfast.Pendulum(), np.zeros((1, 3)), np.zeros((1, 5, 1)), 0.01)
+
+
+def test_every_exception_pickles_and_crosses_a_process_boundary():
+    import concurrent.futures
+    import pickle
+
+    import koopfast.errors
+
+    for name in koopfast.errors.__all__:
+        cls = getattr(koopfast.errors, name)
+        back = pickle.loads(pickle.dumps(cls(f"{name}: a message")))
+        assert type(back) is cls and str(back) == f"{name}: a message"
+    # An error raised by the Rust core in a worker process arrives as itself.
+    ctx = mp.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+        with pytest.raises(InvalidInputError, match="x0: expected shape"):
+            pool.submit(_raise_invalid_input, 0).result(timeout=120)

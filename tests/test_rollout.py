@@ -24,7 +24,9 @@ def test_matches_the_numpy_loop(kind, activation, correct):
     model = random_model(kind, activation)
     for batch in (1, 5, 40):  # one by one, and in blocks of 32 with a ragged tail
         x0, u = inputs(batch, 60)
-        x, z = model.rollout(x0, u, correct=correct, return_lifted=True)
+        pred = model.predict(x0, u, correct=correct, lifted=True)
+        x, z = pred.states, pred.lifted
+        np.testing.assert_array_equal(model.rollout(x0, u, correct=correct), x)
         x_ref, z_ref = koopman_rollout(model, x0, u, correct)
         np.testing.assert_allclose(x, x_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-12)
@@ -63,7 +65,9 @@ def test_a_diverging_trajectory_is_stopped_and_reported():
     x0, u = inputs(40, 200)
     x0[7] = [1e-30, 0.3]  # grows from 1e-30: still finite for longer than the others
     with pytest.warns(NonFiniteWarning, match="40 of 40"):
-        x, diverged = model.rollout(x0, u, correct=False, return_diverged=True)
+        pred = model.predict(x0, u, correct=False)
+    x, diverged = pred.states, pred.diverged
+    np.testing.assert_array_equal(koopfast.diverged_steps(x), diverged)
     assert np.all(diverged > 0)
     assert diverged[7] > diverged[0]
     for i in (0, 7):

@@ -150,7 +150,8 @@ def test_divergent_trajectory_is_reported_and_isolated():
     x0 = np.array([[0.1, 0.0], [50.0, 0.0], [-0.2, 0.1]])
     u = np.zeros((3, 400, 1))
     with pytest.warns(NonFiniteWarning, match="trajectories became non-finite: 1"):
-        x, step = koopfast.simulate(system, x0, u, 0.05, return_diverged=True)
+        x = koopfast.simulate(system, x0, u, 0.05)
+    step = koopfast.diverged_steps(x)
     assert step[0] == -1 and step[2] == -1 and step[1] > 0
     assert np.all(np.isnan(x[1, step[1] :])) and np.all(np.isfinite(x[1, : step[1]]))
     healthy = koopfast.simulate(system, x0[[0, 2]], u[[0, 2]], 0.05)

@@ -25,7 +25,7 @@ from .errors import (
     TrainingDivergedError,
 )
 from .koopman_model import KoopmanModel, load
-from .simulate import simulate
+from .simulate import diverged_steps, simulate
 from .systems import PythonSystem, make_system
 
 __all__ = [
@@ -52,6 +52,7 @@ __all__ = [
     "__version__",
     "closed_loop",
     "design_lqr",
+    "diverged_steps",
     "generate_dataset",
     "load",
     "load_dataset",

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _core
 from ._core import InvalidInputError
 from ._validate import as_count, as_float_array, as_positive, as_seed, as_threads, as_variances
 from .errors import ControlDesignError
@@ -373,36 +374,40 @@ def closed_loop(
         states, inputs, diverged = _python_plant_loop(
             native, spec, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
         )
-        cost, settled = native.score(spec, states, inputs, diverged.tolist(), as_threads(threads))
-        on = system.name
-    elif system is None:
-        states, _, inputs, diverged, cost, settled = native.closed_loop_model(
-            spec, x0, n_steps, bool(correct), False, as_threads(threads)
-        )
-        on = "model"
+        out = native.score(spec, states, inputs, diverged.tolist(), as_threads(threads))
+        cost, settled, on = out.cost, out.settled, system.name
     else:
-        states, _, inputs, diverged, cost, settled = native.closed_loop_plant(
-            system,
-            spec,
-            x0,
-            n_steps,
-            model.dt,
-            as_variances("process_noise_var", process_noise_var),
-            as_variances("measurement_noise_var", measurement_noise_var),
-            as_seed("seed", seed),
-            as_threads(threads),
-        )
-        on = system.name
+        if system is None:
+            out = native.closed_loop_model(spec, x0, n_steps, bool(correct), False, as_threads(threads))
+        else:
+            out = native.closed_loop_plant(
+                system,
+                spec,
+                x0,
+                n_steps,
+                model.dt,
+                as_variances("process_noise_var", process_noise_var),
+                as_variances("measurement_noise_var", measurement_noise_var),
+                as_seed("seed", seed),
+                as_threads(threads),
+            )
+        states, inputs, diverged, cost, settled = out.states, out.inputs, out.diverged, out.cost, out.settled
+        on = "model" if system is None else system.name
     report_divergence(diverged, on_diverge)
     settle = np.where(settled >= 0, settled * model.dt, np.nan)
     return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on)
 
 
-def _loop_spec(model: KoopmanModel, controller: LQRController, x_ref, u_ref, u_max, state_weight, settle_tol) -> dict:
+def _loop_spec(
+    model: KoopmanModel, controller: LQRController, x_ref, u_ref, u_max, state_weight, settle_tol
+) -> _core.LoopSpec:
     """The feedback law and scoring the Rust loops take: references and bounds as given, else the
     controller's, else x_eq, 0 and none."""
     n, m = model.n_states, model.n_inputs
-    pick = lambda given, own, default: default if given is None and own is None else (own if given is None else given)  # noqa: E731
+
+    def pick(given, own, default):
+        return default if given is None and own is None else (own if given is None else given)
+
     x_ref = _vector("x_ref", pick(x_ref, controller.x_ref, model.x_eq), n)
     u_ref = _vector("u_ref", pick(u_ref, controller.u_ref, np.zeros(m)), m)
     u_max_v = pick(u_max, controller.u_max, None)
@@ -410,16 +415,16 @@ def _loop_spec(model: KoopmanModel, controller: LQRController, x_ref, u_ref, u_m
     if u_max_v is not None and np.any(~(u_max_v >= 0)):
         raise InvalidInputError(f"u_max: expected values >= 0, got {u_max_v}")
     W = np.eye(n) if state_weight is None else _weight("state_weight", state_weight, n, np.eye(n))
-    return {
-        "gain": as_float_array("gain", controller.gain),
-        "x_ref": x_ref.tolist(),
-        "u_ref": u_ref.tolist(),
-        "u_min": None if u_max_v is None else (-u_max_v).tolist(),
-        "u_max": None if u_max_v is None else u_max_v.tolist(),
-        "state_weight": W.ravel().tolist(),
-        "input_weight": np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
-        "settle_tol": as_positive("settle_tol", settle_tol),
-    }
+    return _core.LoopSpec(
+        np.ascontiguousarray(as_float_array("gain", controller.gain)),
+        x_ref.tolist(),
+        u_ref.tolist(),
+        None if u_max_v is None else (-u_max_v).tolist(),
+        None if u_max_v is None else u_max_v.tolist(),
+        W.ravel().tolist(),
+        np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
+        as_positive("settle_tol", settle_tol),
+    )
 
 
 def _python_plant_loop(native, spec, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads):

@@ -59,6 +59,21 @@ def mlp_forward(layers, activation: str, x: np.ndarray) -> np.ndarray:
     return x
 
 
+@dataclass
+class Prediction:
+    """What `KoopmanModel.predict` returns."""
+
+    states: np.ndarray  # (batch, n_steps + 1, n_states), NaN from a divergence on
+    lifted: np.ndarray | None  # (batch, n_steps + 1, n_lifted) if asked for
+    diverged: np.ndarray  # per trajectory, the first non-finite step, or -1
+    dt: float
+
+    @property
+    def t(self) -> np.ndarray:
+        """Times of the states (s)."""
+        return np.arange(self.states.shape[1]) * self.dt
+
+
 @dataclass(eq=False)
 class KoopmanModel:
     """A learned lifted linear model z⁺ = K z + B u with its lifting (see the module docstring)."""
@@ -145,11 +160,28 @@ class KoopmanModel:
             return mlp_forward(self.decoder, self.activation, z) * self.norm_std + self.norm_mean
         return z[:, : self.n_states] + self.x_eq
 
+    def _fingerprint(self) -> tuple:
+        """Identity, address, shape and sum of every array the engine copies: cheap next to a
+        rebuild, and it changes with any assignment or in-place edit of them."""
+        arrays = [self.K, self.B, self.x_eq, self.norm_mean, self.norm_std]
+        arrays += [a for part in (self.encoder, self.decoder) for layer in part for a in layer]
+        return (self.kind, self.activation, self.members) + tuple(
+            (id(a), np.asarray(a).__array_interface__["data"][0], np.shape(a), float(np.sum(a))) for a in arrays
+        )
+
     def native(self) -> _core.NativeModel:
-        """This model in the Rust engine (weights copied; cheap next to any rollout)."""
+        """This model in the Rust engine (weights copied), built once and rebuilt only when the
+        model's arrays change."""
+        key = self._fingerprint()
+        cached = self.__dict__.get("_native")
+        if cached is not None and cached[0] == key:
+            return cached[1]
         c = np.ascontiguousarray
-        layers = lambda part: [(c(w, dtype=np.float64), c(b, dtype=np.float64)) for w, b in part]  # noqa: E731
-        return _core.NativeModel(
+
+        def layers(part):
+            return [(c(w, dtype=np.float64), c(b, dtype=np.float64)) for w, b in part]
+
+        native = _core.NativeModel(
             self.kind,
             c(self.K, dtype=np.float64),
             c(self.B, dtype=np.float64),
@@ -160,34 +192,40 @@ class KoopmanModel:
             [layers(member) for member in self.member_layers()] if self.encoder else [],
             layers(self.decoder),
         )
+        self.__dict__["_native"] = (key, native)
+        return native
 
     def rollout(
+        self, x0, u, correct: bool = True, *, threads: int | None = None, on_diverge: str = "warn"
+    ) -> np.ndarray:
+        """Predicted states (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u
+        (batch, n_steps, n_inputs): ``predict(...).states``."""
+        return self.predict(x0, u, correct, threads=threads, on_diverge=on_diverge).states
+
+    def predict(
         self,
         x0,
         u,
         correct: bool = True,
-        return_lifted: bool = False,
         *,
+        lifted: bool = False,
         threads: int | None = None,
         on_diverge: str = "warn",
-        return_diverged: bool = False,
-    ):
-        """Predict (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u (batch, n_steps, n_inputs).
+    ) -> Prediction:
+        """Roll the model out from x0 (batch, n_states) under u (batch, n_steps, n_inputs).
 
         ``correct=True``: per-step correction, z ← K·Φ(x̂) + B·u, x̂ ← project(z) (re-lift every step);
         ``correct=False``: pure lifted propagation z ← K z + B u from z₀ = Φ(x₀).
-        Runs in the Rust core (GIL released, `threads` cores). ``return_lifted`` also returns the
-        propagated lifted states (batch, n_steps + 1, n_lifted); ``on_diverge`` and
-        ``return_diverged`` as in `koopfast.simulate` (a diverged trajectory is NaN from that step on).
+        Runs in the Rust core (GIL released, `threads` cores). With ``lifted=True`` the result also
+        holds the propagated lifted states. ``on_diverge`` as in `koopfast.simulate`: a diverged
+        trajectory is NaN from that step on, and `Prediction.diverged` gives the step.
         """
         check_on_diverge(on_diverge)
-        x, z, diverged = self.native().rollout(
-            as_float_array("x0", x0), as_float_array("u", u), bool(correct), bool(return_lifted), as_threads(threads)
+        out = self.native().rollout(
+            as_float_array("x0", x0), as_float_array("u", u), bool(correct), bool(lifted), as_threads(threads)
         )
-        report_divergence(diverged, on_diverge)
-        out = (x, z) if return_lifted else (x,)
-        out = out + (diverged,) if return_diverged else out
-        return out if len(out) > 1 else x
+        report_divergence(out.diverged, on_diverge)
+        return Prediction(out.states, out.lifted, out.diverged, self.dt)
 
     # --- files -------------------------------------------------------------------------------
     def save(self, path, controller=None) -> Path:

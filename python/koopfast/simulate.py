@@ -42,8 +42,7 @@ def simulate(
     seed: int = 0,
     threads: int | None = None,
     on_diverge: str = "warn",
-    return_diverged: bool = False,
-):
+) -> np.ndarray:
     """Simulate a batch of trajectories with classical RK4, u held constant over each step.
 
     Parameters
@@ -72,15 +71,13 @@ def simulate(
         What to do when a trajectory becomes non-finite. Its rows are NaN from that step on and the
         rest of the batch is unaffected; "warn" emits a `NonFiniteWarning`, "raise" a
         `DivergenceError`.
-    return_diverged : bool
-        Also return, per trajectory, the first non-finite step (-1 if none).
 
     Returns
     -------
     x : ndarray, shape (batch, n_steps + 1, n_states)
         float64, C order; x[:, 0] = x0.
-    diverged_step : ndarray of int64, shape (batch,)
-        Only if `return_diverged`.
+        A diverged trajectory's rows are NaN from its first non-finite step on
+        (`diverged_steps` finds it).
 
     Raises
     ------
@@ -116,8 +113,8 @@ def simulate(
             as_seed("seed", seed),
         )
         report_divergence(diverged, on_diverge, stacklevel=3)
-        return (x, diverged) if return_diverged else x
-    x, diverged = _core.simulate(
+        return x
+    out = _core.simulate(
         system,
         as_float_array("x0", x0),
         as_float_array("u", u),
@@ -127,8 +124,15 @@ def simulate(
         as_seed("seed", seed),
         as_threads(threads),
     )
-    report_divergence(diverged, on_diverge, stacklevel=3)
-    return (x, diverged) if return_diverged else x
+    report_divergence(out.diverged, on_diverge, stacklevel=3)
+    return out.states
+
+
+def diverged_steps(x) -> np.ndarray:
+    """Per trajectory of `x` (batch, n_steps + 1, n_states), as `simulate`, `KoopmanModel.rollout`
+    and `closed_loop` return them, the first step whose state is non-finite, or −1 if none."""
+    bad = ~np.all(np.isfinite(as_float_array("x", x, ndim=3)), axis=2)
+    return np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
 
 
 def _noise_std(name: str, var: list[float], n: int) -> np.ndarray:

@@ -1,6 +1,8 @@
 //! The one error type of the core. Every variant carries the numbers a user needs to find the
-//! problem; the Python bindings map shape/value errors to `InvalidInputError` (a `ValueError`) and
-//! divergence to `DivergenceError` (an `ArithmeticError`).
+//! problem; the Python bindings map shape/value errors to `InvalidInputError` (a `ValueError`), a
+//! request too large for memory to `MemoryError`, and a failed thread pool to `RuntimeError`.
+//! Divergence is not an error here: a diverging trajectory is NaN from that step on and its step
+//! is reported, so the rest of the batch stands.
 
 /// Result alias used throughout the crate.
 pub type Result<T> = std::result::Result<T, Error>;
@@ -36,13 +38,15 @@ pub enum Error {
         /// The offending value.
         value: f64,
     },
-    /// A trajectory left the finite range.
-    #[error("trajectory {trajectory} became non-finite at step {step}")]
-    Diverged {
-        /// Index of the trajectory in the batch.
-        trajectory: usize,
-        /// First step whose state is non-finite.
-        step: usize,
+    /// An output would not fit in memory (or cannot be addressed); refused before allocating.
+    #[error("the result ({what}) needs {needed}, {limit}; split the batch or shorten the horizon (n_steps)")]
+    TooLarge {
+        /// The output's dimensions, e.g. `batch × (n_steps + 1) × n_states`.
+        what: String,
+        /// Its size, e.g. `7.5 GiB`.
+        needed: String,
+        /// What it exceeds, e.g. `only 3.2 GiB of memory is available`.
+        limit: String,
     },
     /// The requested thread pool could not be built.
     #[error("threads: could not build a pool of {threads} threads: {reason}")]

@@ -23,41 +23,66 @@ use crate::fastmath::{Lanes, LANES};
 use crate::parallel::{self, stream_rng, Stream};
 use crate::systems::System;
 
+/// States up to which [`rk4_step`] and [`System::deriv_lanes`](crate::System::deriv_lanes) keep
+/// their scratch on the stack; larger systems use the heap (same arithmetic, same results).
+pub const STACK_STATES: usize = 16;
+
 /// One RK4 step of `sys` from `x` with input `u` held over `dt`; writes x(t + dt) into `out`.
 #[inline]
 pub fn rk4_step<S: System + ?Sized>(sys: &S, x: &[f64], u: &[f64], dt: f64, out: &mut [f64]) {
     let n = x.len();
-    let mut k = [[0.0; 16]; 4];
-    let mut tmp = [0.0; 16];
+    if n <= STACK_STATES {
+        let mut scratch = [0.0; 5 * STACK_STATES];
+        rk4_with(sys, x, u, dt, out, &mut scratch[..5 * n]);
+    } else {
+        rk4_with(sys, x, u, dt, out, &mut vec![0.0; 5 * n]);
+    }
+}
+
+#[inline(always)]
+fn rk4_with<S: System + ?Sized>(
+    sys: &S,
+    x: &[f64],
+    u: &[f64],
+    dt: f64,
+    out: &mut [f64],
+    scratch: &mut [f64],
+) {
+    let n = x.len();
+    let (k1, rest) = scratch.split_at_mut(n);
+    let (k2, rest) = rest.split_at_mut(n);
+    let (k3, rest) = rest.split_at_mut(n);
+    let (k4, tmp) = rest.split_at_mut(n);
     let half = 0.5 * dt;
-    sys.deriv(x, u, &mut k[0][..n]);
+    sys.deriv(x, u, k1);
     for s in 0..n {
-        tmp[s] = x[s] + half * k[0][s];
+        tmp[s] = x[s] + half * k1[s];
     }
-    let (k0, rest) = k.split_at_mut(1);
-    sys.deriv(&tmp[..n], u, &mut rest[0][..n]);
+    sys.deriv(tmp, u, k2);
     for s in 0..n {
-        tmp[s] = x[s] + half * rest[0][s];
+        tmp[s] = x[s] + half * k2[s];
     }
-    sys.deriv(&tmp[..n], u, &mut rest[1][..n]);
+    sys.deriv(tmp, u, k3);
     for s in 0..n {
-        tmp[s] = x[s] + dt * rest[1][s];
+        tmp[s] = x[s] + dt * k3[s];
     }
-    sys.deriv(&tmp[..n], u, &mut rest[2][..n]);
+    sys.deriv(tmp, u, k4);
     let sixth = dt / 6.0;
     for s in 0..n {
-        out[s] = x[s] + sixth * (k0[0][s] + 2.0 * rest[0][s] + 2.0 * rest[1][s] + rest[2][s]);
+        out[s] = x[s] + sixth * (k1[s] + 2.0 * k2[s] + 2.0 * k3[s] + k4[s]);
     }
 }
 
 /// Options of [`simulate`].
 #[derive(Debug, Clone, PartialEq)]
-pub struct SimulateOptions {
-    /// Step size (> 0).
+pub struct PlantOptions {
+    /// Step size (> 0); in a closed loop also the controller's sampling time (the model's Δt).
     pub dt: f64,
-    /// Process-noise variance per state (length `n_states`), or one value for all, or empty for none.
+    /// Process-noise variance per state (length `n_states`), or one value for all, or empty for
+    /// none; added to the state after every step and propagated.
     pub process_noise_var: Vec<f64>,
-    /// Measurement-noise variance, same conventions; added to the returned copy only.
+    /// Measurement-noise variance, same conventions; added to the returned copy only ([`simulate`])
+    /// or to the state the controller sees ([`crate::closed_loop_plant`]).
     pub measurement_noise_var: Vec<f64>,
     /// Seed of the noise streams.
     pub seed: u64,
@@ -65,7 +90,7 @@ pub struct SimulateOptions {
     pub threads: Option<usize>,
 }
 
-impl SimulateOptions {
+impl PlantOptions {
     /// Noise-free options with step `dt`.
     pub fn new(dt: f64) -> Self {
         Self {
@@ -165,17 +190,15 @@ fn available_memory() -> Option<u64> {
 }
 
 /// Refuses, before allocating, outputs of `values` f64s that exceed the available memory.
-pub(crate) fn check_memory(values: u128) -> Result<()> {
+pub(crate) fn check_memory(values: u128, what: &str) -> Result<()> {
     let bytes = values.saturating_mul(8);
+    let gib = |b: f64| format!("{:.1} GiB", b / 2f64.powi(30));
     match available_memory() {
-        Some(available) if bytes > u128::from(available) => Err(Error::value(
-            "batch",
-            format!(
-                "the result needs {:.1} GiB but only {:.1} GiB of memory is available; split the batch or shorten the horizon",
-                bytes as f64 / 2f64.powi(30),
-                available as f64 / 2f64.powi(30)
-            ),
-        )),
+        Some(available) if bytes > u128::from(available) => Err(Error::TooLarge {
+            what: what.to_string(),
+            needed: gib(bytes as f64),
+            limit: format!("but only {} of memory is available", gib(available as f64)),
+        }),
         _ => Ok(()),
     }
 }
@@ -185,11 +208,10 @@ pub(crate) fn output_len(dims: &[usize]) -> Result<usize> {
     dims.iter()
         .try_fold(1usize, |a, d| a.checked_mul(*d))
         .filter(|n| n.checked_mul(8).is_some())
-        .ok_or_else(|| {
-            Error::value(
-                "batch",
-                format!("output of shape {dims:?} is too large to allocate"),
-            )
+        .ok_or_else(|| Error::TooLarge {
+            what: format!("shape {dims:?}"),
+            needed: "more bytes than a pointer can address".to_string(),
+            limit: "which cannot be allocated".to_string(),
         })
 }
 
@@ -208,7 +230,7 @@ pub fn simulate<S: System>(
     x0_shape: &[usize],
     u: &[f64],
     u_shape: &[usize],
-    opts: &SimulateOptions,
+    opts: &PlantOptions,
 ) -> Result<Trajectories> {
     let (n, m) = (sys.n_states(), sys.n_inputs());
     if !(SUPPORTED_DIMS.0.contains(&n) && SUPPORTED_DIMS.1.contains(&m)) {
@@ -235,7 +257,10 @@ pub fn simulate<S: System>(
     check_finite("u", u, u_shape)?;
 
     let per_traj = (n_steps + 1) * n;
-    check_memory(batch as u128 * (n_steps as u128 + 1) * n as u128)?;
+    check_memory(
+        batch as u128 * (n_steps as u128 + 1) * n as u128,
+        &format!("{batch} × {} × {n} states", n_steps + 1),
+    )?;
     let len = output_len(&[batch, n_steps + 1, n])?;
     let mut states: Vec<f64> = Vec::with_capacity(len);
     let mut diverged_step = vec![None; batch];
@@ -472,12 +497,12 @@ mod tests {
     fn results_do_not_depend_on_thread_count() {
         let (x0, u) = inputs(101, 30);
         let run = |threads| {
-            let opts = SimulateOptions {
+            let opts = PlantOptions {
                 process_noise_var: vec![1e-3],
                 measurement_noise_var: vec![1e-4, 2e-4],
                 seed: 3,
                 threads,
-                ..SimulateOptions::new(0.01)
+                ..PlantOptions::new(0.01)
             };
             simulate(
                 &Pendulum::default(),
@@ -500,20 +525,12 @@ mod tests {
     fn bad_arguments_are_named() {
         let p = Pendulum::default();
         let (x0, u) = inputs(3, 4);
-        let opts = SimulateOptions::new(0.01);
+        let opts = PlantOptions::new(0.01);
         let err = simulate(&p, &x0, &[2, 3], &u, &[3, 4, 1], &opts).unwrap_err();
         assert!(matches!(err, Error::Shape { what: "x0", .. }), "{err}");
         let err = simulate(&p, &x0, &[3, 2], &u, &[3, 2, 2], &opts).unwrap_err();
         assert!(matches!(err, Error::Shape { what: "u", .. }), "{err}");
-        let err = simulate(
-            &p,
-            &x0,
-            &[3, 2],
-            &u,
-            &[3, 4, 1],
-            &SimulateOptions::new(-1.0),
-        )
-        .unwrap_err();
+        let err = simulate(&p, &x0, &[3, 2], &u, &[3, 4, 1], &PlantOptions::new(-1.0)).unwrap_err();
         assert!(err.to_string().starts_with("dt:"), "{err}");
         let mut bad = x0.clone();
         bad[3] = f64::NAN;
@@ -528,7 +545,7 @@ mod tests {
             &[3, 2],
             &u,
             &[3, 4, 1],
-            &SimulateOptions {
+            &PlantOptions {
                 threads: Some(0),
                 ..opts.clone()
             },
@@ -543,15 +560,7 @@ mod tests {
         let d = Duffing::new(1.0, -1.0, 0.0).unwrap();
         let x0 = [0.1, 0.0, 50.0, 0.0, -0.2, 0.1];
         let u = vec![0.0; 3 * 400];
-        let out = simulate(
-            &d,
-            &x0,
-            &[3, 2],
-            &u,
-            &[3, 400, 1],
-            &SimulateOptions::new(0.05),
-        )
-        .unwrap();
+        let out = simulate(&d, &x0, &[3, 2], &u, &[3, 400, 1], &PlantOptions::new(0.05)).unwrap();
         assert_eq!(out.diverged_step[0], None);
         assert_eq!(out.diverged_step[2], None);
         let step = out.diverged_step[1].unwrap();
@@ -566,15 +575,7 @@ mod tests {
         let p = Pendulum::default();
         let x0 = [1.0, -0.5, 0.3, 2.0, -1.9, 0.1];
         let u = [0.5, -1.0, 0.25];
-        let traj = simulate(
-            &p,
-            &x0,
-            &[3, 2],
-            &u,
-            &[3, 1, 1],
-            &SimulateOptions::new(0.01),
-        )
-        .unwrap();
+        let traj = simulate(&p, &x0, &[3, 2], &u, &[3, 1, 1], &PlantOptions::new(0.01)).unwrap();
         for b in 0..3 {
             let mut out = [0.0; 2];
             rk4_step(&p, &x0[2 * b..2 * b + 2], &u[b..b + 1], 0.01, &mut out);

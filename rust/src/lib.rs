@@ -32,9 +32,10 @@ pub mod systems;
 mod python;
 
 pub use error::{Error, Result};
-pub use integrate::{rk4_step, simulate, SimulateOptions, Trajectories};
+pub use integrate::{rk4_step, simulate, PlantOptions, Trajectories};
 pub use koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
 pub use rollout::{
-    closed_loop_model, closed_loop_plant, rollout, Feedback, PlantOptions, Rollout, RolloutOptions,
+    closed_loop_model, closed_loop_plant, lift, rollout, Feedback, Rollout, RolloutOptions, Scores,
+    Scoring,
 };
 pub use systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};

@@ -17,7 +17,9 @@ use rayon::prelude::*;
 
 use crate::error::{check_finite, check_shape, Error, Result};
 use crate::fastmath::LANES;
-use crate::integrate::{check_len, check_memory, check_x0_u, noise_std, output_len, rk4_step};
+use crate::integrate::{
+    check_len, check_memory, check_x0_u, noise_std, output_len, rk4_step, PlantOptions,
+};
 use crate::koopman::{dense, Activation, Dense, KoopmanModel, Workspace};
 use crate::parallel::{self, stream_rng, Stream};
 use crate::systems::System;
@@ -174,21 +176,6 @@ pub struct RolloutOptions {
     pub correct: bool,
     /// Also return the lifted states.
     pub return_lifted: bool,
-    /// Number of threads (`None`: all cores).
-    pub threads: Option<usize>,
-}
-
-/// Options of [`closed_loop_plant`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlantOptions {
-    /// Controller and integration step (the model's Δt).
-    pub dt: f64,
-    /// Process-noise variance (scalar or per state; empty: none), added after each plant step.
-    pub process_noise_var: Vec<f64>,
-    /// Measurement-noise variance (same conventions), added to the state the controller sees.
-    pub measurement_noise_var: Vec<f64>,
-    /// Seed of the noise streams.
-    pub seed: u64,
     /// Number of threads (`None`: all cores).
     pub threads: Option<usize>,
 }
@@ -399,7 +386,7 @@ impl<S: System> BlockKernel for PlantJob<'_, S> {
         let mut measure_rng: Vec<_> = (0..lanes)
             .map(|l| stream_rng(self.seed, first + l, Stream::MeasurementNoise))
             .collect();
-        let (mut xs, mut us, mut next) = ([0.0; 16], [0.0; 16], [0.0; 16]);
+        let (mut xs, mut us, mut next) = (vec![0.0; n], vec![0.0; m], vec![0.0; n]);
         self.layout.load_x0(self.x0, first, lanes, &mut x);
         let mut live = 0;
         for l in 0..lanes {
@@ -429,7 +416,7 @@ impl<S: System> BlockKernel for PlantJob<'_, S> {
                 for j in 0..m {
                     us[j] = u[j][l];
                 }
-                rk4_step(self.sys, &xs[..n], &us[..m], self.dt, &mut next[..n]);
+                rk4_step(self.sys, &xs, &us, self.dt, &mut next);
                 for s in 0..n {
                     x[s][l] = next[s];
                 }
@@ -503,7 +490,21 @@ fn run_batch<J: BlockKernel>(
     let per_traj = (steps + 1) * n as u128
         + if lifted { (steps + 1) * p as u128 } else { 0 }
         + if inputs { steps * m as u128 } else { 0 };
-    check_memory(batch as u128 * per_traj)?;
+    let what = format!(
+        "{batch} trajectories × {} steps of {n} states{}{}",
+        n_steps + 1,
+        if lifted {
+            format!(", {p} lifted")
+        } else {
+            String::new()
+        },
+        if inputs {
+            format!(", {m} inputs")
+        } else {
+            String::new()
+        },
+    );
+    check_memory(batch as u128 * per_traj, &what)?;
     let alloc = |wanted: bool, dims: &[usize]| -> Result<Vec<f64>> {
         Ok(if wanted {
             vec![f64::NAN; output_len(dims)?]
@@ -599,6 +600,26 @@ pub fn rollout(
         correct: opts.correct,
     };
     run_batch(&job, batch, layout, opts.return_lifted, false, opts.threads)
+}
+
+/// Φ(x) `(batch, n_lifted)` of states `x` `(batch, n_states)`, batched like a rollout (a zero-step
+/// rollout's lifted state, so it is the same bits as the lifting inside every rollout).
+///
+/// # Errors
+/// As [`rollout`].
+pub fn lift(
+    model: &KoopmanModel,
+    x: &[f64],
+    x_shape: &[usize],
+    threads: Option<usize>,
+) -> Result<Vec<f64>> {
+    let batch = x_shape.first().copied().unwrap_or(0);
+    let opts = RolloutOptions {
+        correct: true,
+        return_lifted: true,
+        threads,
+    };
+    Ok(rollout(model, x, x_shape, &[], &[batch, 0, model.n_inputs()], &opts)?.lifted)
 }
 
 /// Runs the feedback loop on the model itself for `n_steps` from `x0` `(batch, n_states)`.
@@ -820,7 +841,7 @@ pub fn score(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::integrate::{simulate, SimulateOptions};
+    use crate::integrate::simulate;
     use crate::koopman::{Lifting, Mlp};
     use crate::systems::Pendulum;
 
@@ -979,20 +1000,7 @@ mod tests {
             threads: None,
         };
         let looped = closed_loop_plant(&model, &feedback, &sys, &x0, &[40, 2], 100, &opts).unwrap();
-        let sim_opts = SimulateOptions {
-            process_noise_var: vec![1e-4],
-            seed: 3,
-            ..SimulateOptions::new(0.01)
-        };
-        let plain = simulate(
-            &sys,
-            &x0,
-            &[40, 2],
-            &vec![0.0; 4000],
-            &[40, 100, 1],
-            &sim_opts,
-        )
-        .unwrap();
+        let plain = simulate(&sys, &x0, &[40, 2], &vec![0.0; 4000], &[40, 100, 1], &opts).unwrap();
         assert_eq!(looped.states, plain.states);
         assert!(looped.inputs.iter().all(|u| *u == 0.0));
     }

@@ -12,6 +12,7 @@
 
 use crate::error::{Error, Result};
 use crate::fastmath::{self, Lanes, LANES};
+use crate::integrate::STACK_STATES;
 
 /// A controlled ODE with named real parameters.
 pub trait System: Sync + Send {
@@ -29,9 +30,16 @@ pub trait System: Sync + Send {
     #[inline(always)]
     fn deriv_lanes(&self, x: &[Lanes], u: &[Lanes], dx: &mut [Lanes]) {
         let (n, m) = (self.n_states(), self.n_inputs());
-        let mut xs = [0.0; 16];
-        let mut us = [0.0; 16];
-        let mut ds = [0.0; 16];
+        let mut stack = [0.0; 3 * STACK_STATES];
+        let mut heap = Vec::new();
+        let scratch = if 2 * n + m <= stack.len() {
+            &mut stack[..2 * n + m]
+        } else {
+            heap.resize(2 * n + m, 0.0);
+            &mut heap[..]
+        };
+        let (xs, rest) = scratch.split_at_mut(n);
+        let (us, ds) = rest.split_at_mut(m);
         for l in 0..LANES {
             for s in 0..n {
                 xs[s] = x[s][l];
@@ -39,7 +47,7 @@ pub trait System: Sync + Send {
             for j in 0..m {
                 us[j] = u[j][l];
             }
-            self.deriv(&xs[..n], &us[..m], &mut ds[..n]);
+            self.deriv(xs, us, ds);
             for s in 0..n {
                 dx[s][l] = ds[s];
             }

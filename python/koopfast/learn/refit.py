@@ -69,13 +69,13 @@ def refit(
     gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
     rhs = torch.zeros(p + m, p, dtype=torch.float64, device=device)
     count = 0
-    # The lifting of every state runs in the Rust engine (a zero-step rollout returns Φ(x₀)), members
-    # one after another: it is most of the refit's time, and several times faster there than in torch.
+    # The lifting of every state runs in the Rust engine, members one after another: it is most of
+    # the refit's time, and several times faster there than in torch.
     native = to_koopman_model(model, dataset.dt).native()
     with torch.no_grad():
         for i in range(0, len(dataset), chunk):
             part = dataset.subset(np.arange(i, min(i + chunk, len(dataset))))
-            z = native.rollout(part.x_flat, np.zeros((len(part.x_flat), 0, m)), True, True, None)[1][:, 0]
+            z = native.lift(part.x_flat, None)
             z = torch.from_numpy(z).to(device)
             s_idx, k_idx = (torch.from_numpy(v).to(device) for v in part.pair_indices())
             w = torch.cat([z[s_idx], torch.as_tensor(part.u_flat, device=device)[k_idx]], dim=1)

@@ -1,0 +1,421 @@
+//! `NativeModel`: a learned Koopman model in the native engine (built by `koopfast.KoopmanModel`),
+//! its lifting, rollouts and closed loops; `LoopSpec`, the feedback law and scoring of a closed
+//! loop; and the result classes the calls return.
+
+use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyReadonlyArrayDyn};
+use pyo3::prelude::*;
+
+use super::convert::{into_array, owned, steps_array, Owned};
+use super::errors::{to_py_err, InvalidInputError};
+use super::systems::any_system;
+use crate::integrate::PlantOptions;
+use crate::koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
+use crate::rollout::{self, Feedback, Rollout, RolloutOptions, Scores, Scoring};
+use crate::with_system;
+
+type Layers<'py> = Vec<(PyReadonlyArrayDyn<'py, f64>, PyReadonlyArrayDyn<'py, f64>)>;
+
+fn dense_layers(what: &'static str, layers: Layers<'_>) -> PyResult<Vec<Dense>> {
+    layers
+        .iter()
+        .map(|(w, b)| {
+            let (w, b) = (owned(what, w)?, owned(what, b)?);
+            if b.shape.len() != 1 {
+                return Err(InvalidInputError::new_err(format!(
+                    "{what}: a bias must be 1-D, got shape {:?}",
+                    b.shape
+                )));
+            }
+            Dense::new(what, &w.data, &w.shape, &b.data).map_err(to_py_err)
+        })
+        .collect()
+}
+
+/// The feedback law u = u_ref − G (Φ(x) − Φ(x_ref)), saturated to [u_min, u_max], and how a
+/// closed loop is scored (state and input weights, settling tolerance).
+#[pyclass(name = "LoopSpec", module = "koopfast._core", frozen)]
+pub struct PyLoopSpec {
+    gain: Owned,
+    x_ref: Vec<f64>,
+    u_ref: Vec<f64>,
+    u_min: Option<Vec<f64>>,
+    u_max: Option<Vec<f64>>,
+    scoring: Scoring,
+}
+
+#[pymethods]
+impl PyLoopSpec {
+    #[new]
+    #[pyo3(signature = (gain, x_ref, u_ref, u_min, u_max, state_weight, input_weight, settle_tol))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        gain: PyReadonlyArrayDyn<'_, f64>,
+        x_ref: Vec<f64>,
+        u_ref: Vec<f64>,
+        u_min: Option<Vec<f64>>,
+        u_max: Option<Vec<f64>>,
+        state_weight: Vec<f64>,
+        input_weight: Vec<f64>,
+        settle_tol: f64,
+    ) -> PyResult<Self> {
+        let scoring = Scoring {
+            state_weight,
+            input_weight,
+            x_ref: x_ref.clone(),
+            u_ref: u_ref.clone(),
+            settle_tol,
+        };
+        Ok(Self {
+            gain: owned("gain", &gain)?,
+            x_ref,
+            u_ref,
+            u_min,
+            u_max,
+            scoring,
+        })
+    }
+}
+
+/// What `rollout` returns.
+#[pyclass(name = "RolloutArrays", module = "koopfast._core", frozen)]
+pub struct PyRolloutArrays {
+    /// States `(batch, n_steps + 1, n_states)`, NaN from a divergence on.
+    #[pyo3(get)]
+    states: Py<PyArrayDyn<f64>>,
+    /// Lifted states `(batch, n_steps + 1, n_lifted)`, or None if not asked for.
+    #[pyo3(get)]
+    lifted: Option<Py<PyArrayDyn<f64>>>,
+    /// Per trajectory, the first non-finite step, or −1.
+    #[pyo3(get)]
+    diverged: Py<PyArray1<i64>>,
+}
+
+/// What the closed loops return.
+#[pyclass(name = "ClosedLoopArrays", module = "koopfast._core", frozen)]
+pub struct PyClosedLoopArrays {
+    /// States `(batch, n_steps + 1, n_states)`.
+    #[pyo3(get)]
+    states: Py<PyArrayDyn<f64>>,
+    /// Lifted states `(batch, n_steps + 1, n_lifted)` (model loops, if asked for), else None.
+    #[pyo3(get)]
+    lifted: Option<Py<PyArrayDyn<f64>>>,
+    /// Applied inputs `(batch, n_steps, n_inputs)`.
+    #[pyo3(get)]
+    inputs: Py<PyArrayDyn<f64>>,
+    /// Per trajectory, the first non-finite step, or −1.
+    #[pyo3(get)]
+    diverged: Py<PyArray1<i64>>,
+    /// Per trajectory, the quadratic cost (a sum over steps, not times Δt; +inf if diverged).
+    #[pyo3(get)]
+    cost: Py<PyArray1<f64>>,
+    /// Per trajectory, the step from which it stays settled, or −1.
+    #[pyo3(get)]
+    settled: Py<PyArray1<i64>>,
+}
+
+/// What `score` returns.
+#[pyclass(name = "Scores", module = "koopfast._core", frozen)]
+pub struct PyScores {
+    /// Per trajectory, the quadratic cost (+inf if diverged).
+    #[pyo3(get)]
+    cost: Py<PyArray1<f64>>,
+    /// Per trajectory, the step from which it stays settled, or −1.
+    #[pyo3(get)]
+    settled: Py<PyArray1<i64>>,
+}
+
+/// A learned Koopman model in the native engine; built by `koopfast.KoopmanModel`.
+#[pyclass(name = "NativeModel", module = "koopfast._core", frozen)]
+pub struct PyNativeModel(KoopmanModel);
+
+impl PyNativeModel {
+    fn feedback(&self, spec: &PyLoopSpec) -> PyResult<Feedback> {
+        Feedback::new(
+            &self.0,
+            &spec.gain.data,
+            &spec.gain.shape,
+            &spec.x_ref,
+            &spec.u_ref,
+            spec.u_min.as_deref(),
+            spec.u_max.as_deref(),
+        )
+        .map_err(to_py_err)
+    }
+
+    fn array<'py>(
+        &self,
+        py: Python<'py>,
+        data: Vec<f64>,
+        dims: &[usize],
+    ) -> PyResult<Py<PyArrayDyn<f64>>> {
+        Ok(into_array(py, data, dims)?.unbind())
+    }
+
+    fn closed_loop_arrays(
+        &self,
+        py: Python<'_>,
+        result: Rollout,
+        scores: Scores,
+        return_lifted: bool,
+    ) -> PyResult<PyClosedLoopArrays> {
+        let (b, k) = (result.batch, result.n_steps);
+        let (n, m, p) = (self.0.n_states(), self.0.n_inputs(), self.0.n_lifted());
+        let lifted = if return_lifted {
+            Some(self.array(py, result.lifted, &[b, k + 1, p])?)
+        } else {
+            None
+        };
+        Ok(PyClosedLoopArrays {
+            diverged: steps_array(py, &result.diverged_step).unbind(),
+            states: self.array(py, result.states, &[b, k + 1, n])?,
+            lifted,
+            inputs: self.array(py, result.inputs, &[b, k, m])?,
+            cost: scores.cost.into_pyarray(py).unbind(),
+            settled: steps_array(py, &scores.settled_step).unbind(),
+        })
+    }
+}
+
+#[pymethods]
+impl PyNativeModel {
+    #[new]
+    #[pyo3(signature = (kind, k, b, x_eq, norm_mean, norm_std, activation, encoder, decoder))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        kind: &str,
+        k: PyReadonlyArrayDyn<'_, f64>,
+        b: PyReadonlyArrayDyn<'_, f64>,
+        x_eq: Vec<f64>,
+        norm_mean: Vec<f64>,
+        norm_std: Vec<f64>,
+        activation: &str,
+        encoder: Vec<Layers<'_>>,
+        decoder: Layers<'_>,
+    ) -> PyResult<Self> {
+        let activation = Activation::parse(activation).map_err(to_py_err)?;
+        let mut nets = encoder
+            .into_iter()
+            .map(|layers| {
+                Mlp::new("encoder", dense_layers("encoder", layers)?, activation).map_err(to_py_err)
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        let lifting = match kind {
+            "linear" => Lifting::Linear,
+            "rldk" => Lifting::Rldk { psi: nets },
+            "autoencoder" if nets.len() == 1 => Lifting::Autoencoder {
+                encoder: nets.remove(0),
+                decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation)
+                    .map_err(to_py_err)?,
+            },
+            "autoencoder" => {
+                return Err(InvalidInputError::new_err(format!(
+                    "encoder: an autoencoder has one encoder network, got {}",
+                    nets.len()
+                )))
+            }
+            other => {
+                return Err(InvalidInputError::new_err(format!(
+                    "kind: expected 'rldk', 'autoencoder' or 'linear', got {other:?}"
+                )))
+            }
+        };
+        let (k, b) = (owned("K", &k)?, owned("B", &b)?);
+        KoopmanModel::new(
+            lifting, &k.data, &k.shape, &b.data, &b.shape, &x_eq, &norm_mean, &norm_std,
+        )
+        .map(Self)
+        .map_err(to_py_err)
+    }
+
+    /// Φ(x) `(batch, n_lifted)` of states x `(batch, n_states)`.
+    #[pyo3(signature = (x, threads))]
+    fn lift<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyReadonlyArrayDyn<'py, f64>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let x = owned("x", &x)?;
+        let z = py
+            .detach(|| rollout::lift(&self.0, &x.data, &x.shape, threads))
+            .map_err(to_py_err)?;
+        into_array(py, z, &[x.shape[0], self.0.n_lifted()])
+    }
+
+    /// Open-loop rollout from x0 `(batch, n_states)` under u `(batch, n_steps, n_inputs)`.
+    #[pyo3(signature = (x0, u, correct, return_lifted, threads))]
+    fn rollout(
+        &self,
+        py: Python<'_>,
+        x0: PyReadonlyArrayDyn<'_, f64>,
+        u: PyReadonlyArrayDyn<'_, f64>,
+        correct: bool,
+        return_lifted: bool,
+        threads: Option<usize>,
+    ) -> PyResult<PyRolloutArrays> {
+        let (x0, u) = (owned("x0", &x0)?, owned("u", &u)?);
+        let opts = RolloutOptions {
+            correct,
+            return_lifted,
+            threads,
+        };
+        let result = py
+            .detach(|| rollout::rollout(&self.0, &x0.data, &x0.shape, &u.data, &u.shape, &opts))
+            .map_err(to_py_err)?;
+        let (b, k) = (result.batch, result.n_steps);
+        let lifted = if return_lifted {
+            Some(self.array(py, result.lifted, &[b, k + 1, self.0.n_lifted()])?)
+        } else {
+            None
+        };
+        Ok(PyRolloutArrays {
+            diverged: steps_array(py, &result.diverged_step).unbind(),
+            states: self.array(py, result.states, &[b, k + 1, self.0.n_states()])?,
+            lifted,
+        })
+    }
+
+    /// The feedback loop of `spec` on the model itself for `n_steps` from x0 `(batch, n_states)`.
+    #[pyo3(signature = (spec, x0, n_steps, correct, return_lifted, threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn closed_loop_model(
+        &self,
+        py: Python<'_>,
+        spec: &PyLoopSpec,
+        x0: PyReadonlyArrayDyn<'_, f64>,
+        n_steps: usize,
+        correct: bool,
+        return_lifted: bool,
+        threads: Option<usize>,
+    ) -> PyResult<PyClosedLoopArrays> {
+        let feedback = self.feedback(spec)?;
+        let x0 = owned("x0", &x0)?;
+        let opts = RolloutOptions {
+            correct,
+            return_lifted,
+            threads,
+        };
+        let (n, m) = (self.0.n_states(), self.0.n_inputs());
+        let (result, scores) = py
+            .detach(|| {
+                let result = rollout::closed_loop_model(
+                    &self.0, &feedback, &x0.data, &x0.shape, n_steps, &opts,
+                )?;
+                let scores = rollout::score(&result, n, m, &spec.scoring, threads)?;
+                Ok((result, scores))
+            })
+            .map_err(to_py_err)?;
+        self.closed_loop_arrays(py, result, scores, return_lifted)
+    }
+
+    /// u `(batch, n_inputs)`: the feedback law of `spec` at states x `(batch, n_states)`.
+    #[pyo3(signature = (spec, x, threads))]
+    fn feedback_inputs<'py>(
+        &self,
+        py: Python<'py>,
+        spec: &PyLoopSpec,
+        x: PyReadonlyArrayDyn<'py, f64>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let feedback = self.feedback(spec)?;
+        let x = owned("x", &x)?;
+        let u = py
+            .detach(|| feedback.inputs(&self.0, &x.data, &x.shape, threads))
+            .map_err(to_py_err)?;
+        into_array(
+            py,
+            u,
+            &[x.shape.first().copied().unwrap_or(0), self.0.n_inputs()],
+        )
+    }
+
+    /// Cost and settling of a closed loop run elsewhere (a plant defined in Python): states
+    /// `(batch, n_steps + 1, n_states)`, inputs `(batch, n_steps, n_inputs)`, and per trajectory
+    /// its divergence step or −1.
+    #[pyo3(signature = (spec, states, inputs, diverged, threads))]
+    fn score(
+        &self,
+        py: Python<'_>,
+        spec: &PyLoopSpec,
+        states: PyReadonlyArrayDyn<'_, f64>,
+        inputs: PyReadonlyArrayDyn<'_, f64>,
+        diverged: Vec<i64>,
+        threads: Option<usize>,
+    ) -> PyResult<PyScores> {
+        let (n, m) = (self.0.n_states(), self.0.n_inputs());
+        let (xs, us) = (owned("states", &states)?, owned("inputs", &inputs)?);
+        let (xs_shape, us_shape) = (&xs.shape, &us.shape);
+        let consistent = xs_shape.len() == 3
+            && us_shape.len() == 3
+            && xs_shape[2] == n
+            && us_shape[2] == m
+            && us_shape[0] == xs_shape[0]
+            && us_shape[1] + 1 == xs_shape[1]
+            && diverged.len() == xs_shape[0];
+        if !consistent {
+            return Err(InvalidInputError::new_err(format!(
+                "states/inputs: expected (batch, n_steps + 1, {n}) and (batch, n_steps, {m}) with one divergence \
+                 step per trajectory, got {xs_shape:?}, {us_shape:?} and {}",
+                diverged.len()
+            )));
+        }
+        let result = Rollout {
+            batch: xs_shape[0],
+            n_steps: us_shape[1],
+            states: xs.data,
+            lifted: vec![],
+            inputs: us.data,
+            diverged_step: diverged.iter().map(|d| usize::try_from(*d).ok()).collect(),
+        };
+        let scores = py
+            .detach(|| rollout::score(&result, n, m, &spec.scoring, threads))
+            .map_err(to_py_err)?;
+        Ok(PyScores {
+            cost: scores.cost.into_pyarray(py).unbind(),
+            settled: steps_array(py, &scores.settled_step).unbind(),
+        })
+    }
+
+    /// The feedback loop of `spec` on the true system for `n_steps` from x0 `(batch, n_states)`.
+    #[pyo3(signature = (system, spec, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn closed_loop_plant(
+        &self,
+        py: Python<'_>,
+        system: &Bound<'_, PyAny>,
+        spec: &PyLoopSpec,
+        x0: PyReadonlyArrayDyn<'_, f64>,
+        n_steps: usize,
+        dt: f64,
+        process_noise_var: Vec<f64>,
+        measurement_noise_var: Vec<f64>,
+        seed: u64,
+        threads: Option<usize>,
+    ) -> PyResult<PyClosedLoopArrays> {
+        let sys = any_system(system)?;
+        let feedback = self.feedback(spec)?;
+        let x0 = owned("x0", &x0)?;
+        let opts = PlantOptions {
+            dt,
+            process_noise_var,
+            measurement_noise_var,
+            seed,
+            threads,
+        };
+        let (n, m) = (self.0.n_states(), self.0.n_inputs());
+        let (result, scores) = py
+            .detach(|| {
+                let result = with_system!(&sys, s => rollout::closed_loop_plant(&self.0, &feedback, s, &x0.data, &x0.shape, n_steps, &opts))?;
+                let scores = rollout::score(&result, n, m, &spec.scoring, threads)?;
+                Ok((result, scores))
+            })
+            .map_err(to_py_err)?;
+        self.closed_loop_arrays(py, result, scores, false)
+    }
+
+    /// Lifted dimension.
+    #[getter]
+    fn n_lifted(&self) -> usize {
+        self.0.n_lifted()
+    }
+}
