@@ -1,14 +1,44 @@
-"""Type stubs of the native module (see rust/src/python/mod.rs); use the wrappers in `koopfast`."""
+"""Type stubs of the native module (rust/src/python/); use the wrappers in `koopfast`."""
+
+from typing import final
 
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "__version__",
+    "InvalidInputError",
+    "DivergenceError",
+    "Pendulum",
+    "VanDerPol",
+    "Duffing",
+    "CartPole",
+    "Trajectories",
+    "simulate",
+    "NativeModel",
+    "LoopSpec",
+    "RolloutArrays",
+    "ClosedLoopArrays",
+    "Scores",
+]
 __version__: str
+
+_F64 = npt.NDArray[np.float64]
+_I64 = npt.NDArray[np.int64]
+_Layers = list[tuple[_F64, _F64]]
 
 class InvalidInputError(ValueError): ...
 class DivergenceError(ArithmeticError): ...
 
-class _System:
+@final
+class Pendulum:
+    def __new__(cls, g: float = ..., length: float = ..., damping: float = ...) -> Pendulum: ...
+    @property
+    def g(self) -> float: ...
+    @property
+    def length(self) -> float: ...
+    @property
+    def damping(self) -> float: ...
     @property
     def name(self) -> str: ...
     @property
@@ -17,52 +47,128 @@ class _System:
     def n_inputs(self) -> int: ...
     def parameters(self) -> dict[str, float]: ...
 
-class Pendulum(_System):
-    g: float
-    length: float
-    damping: float
-    def __init__(self, g: float = 9.81, length: float = 5.0, damping: float = 0.0) -> None: ...
+@final
+class VanDerPol:
+    def __new__(cls, mu: float = ...) -> VanDerPol: ...
+    @property
+    def mu(self) -> float: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def n_states(self) -> int: ...
+    @property
+    def n_inputs(self) -> int: ...
+    def parameters(self) -> dict[str, float]: ...
 
-class VanDerPol(_System):
-    mu: float
-    def __init__(self, mu: float = 1.0) -> None: ...
+@final
+class Duffing:
+    def __new__(cls, alpha: float = ..., beta: float = ..., delta: float = ...) -> Duffing: ...
+    @property
+    def alpha(self) -> float: ...
+    @property
+    def beta(self) -> float: ...
+    @property
+    def delta(self) -> float: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def n_states(self) -> int: ...
+    @property
+    def n_inputs(self) -> int: ...
+    def parameters(self) -> dict[str, float]: ...
 
-class Duffing(_System):
-    alpha: float
-    beta: float
-    delta: float
-    def __init__(self, alpha: float = -1.0, beta: float = 1.0, delta: float = 0.3) -> None: ...
+@final
+class CartPole:
+    def __new__(
+        cls, gravity: float = ..., cart_mass: float = ..., pole_mass: float = ..., pole_length: float = ...
+    ) -> CartPole: ...
+    @property
+    def gravity(self) -> float: ...
+    @property
+    def cart_mass(self) -> float: ...
+    @property
+    def pole_mass(self) -> float: ...
+    @property
+    def pole_length(self) -> float: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def n_states(self) -> int: ...
+    @property
+    def n_inputs(self) -> int: ...
+    def parameters(self) -> dict[str, float]: ...
 
-class CartPole(_System):
-    gravity: float
-    cart_mass: float
-    pole_mass: float
-    pole_length: float
-    def __init__(
-        self, gravity: float = 9.81, cart_mass: float = 1.0, pole_mass: float = 0.1, pole_length: float = 0.5
-    ) -> None: ...
+_System = Pendulum | VanDerPol | Duffing | CartPole
+
+@final
+class Trajectories:
+    @property
+    def states(self) -> _F64: ...
+    @property
+    def diverged(self) -> _I64: ...
 
 def simulate(
     system: _System,
-    x0: npt.NDArray[np.float64],
-    u: npt.NDArray[np.float64],
+    x0: _F64,
+    u: _F64,
     dt: float,
     process_noise_var: list[float],
     measurement_noise_var: list[float],
     seed: int,
     threads: int | None,
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]: ...
+) -> Trajectories: ...
 
-_F64 = npt.NDArray[np.float64]
-_I64 = npt.NDArray[np.int64]
-_Layers = list[tuple[_F64, _F64]]
+@final
+class LoopSpec:
+    def __new__(
+        cls,
+        gain: _F64,
+        x_ref: list[float],
+        u_ref: list[float],
+        u_min: list[float] | None,
+        u_max: list[float] | None,
+        state_weight: list[float],
+        input_weight: list[float],
+        settle_tol: float,
+    ) -> LoopSpec: ...
 
+@final
+class RolloutArrays:
+    @property
+    def states(self) -> _F64: ...
+    @property
+    def lifted(self) -> _F64 | None: ...
+    @property
+    def diverged(self) -> _I64: ...
+
+@final
+class ClosedLoopArrays:
+    @property
+    def states(self) -> _F64: ...
+    @property
+    def lifted(self) -> _F64 | None: ...
+    @property
+    def inputs(self) -> _F64: ...
+    @property
+    def diverged(self) -> _I64: ...
+    @property
+    def cost(self) -> _F64: ...
+    @property
+    def settled(self) -> _I64: ...
+
+@final
+class Scores:
+    @property
+    def cost(self) -> _F64: ...
+    @property
+    def settled(self) -> _I64: ...
+
+@final
 class NativeModel:
     """A model in the Rust engine; built by `koopfast.KoopmanModel.native()`."""
 
-    n_lifted: int
-    def __init__(
-        self,
+    def __new__(
+        cls,
         kind: str,
         k: _F64,
         b: _F64,
@@ -72,21 +178,20 @@ class NativeModel:
         activation: str,
         encoder: list[_Layers],
         decoder: _Layers,
-    ) -> None: ...
-    def rollout(
-        self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None
-    ) -> tuple[_F64, _F64 | None, _I64]: ...
+    ) -> NativeModel: ...
+    @property
+    def n_lifted(self) -> int: ...
+    def lift(self, x: _F64, threads: int | None) -> _F64: ...
+    def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> RolloutArrays: ...
     def closed_loop_model(
-        self, spec: dict, x0: _F64, n_steps: int, correct: bool, return_lifted: bool, threads: int | None
-    ) -> tuple[_F64, _F64 | None, _F64, _I64, _F64, _I64]: ...
-    def feedback_inputs(self, spec: dict, x: _F64, threads: int | None) -> _F64: ...
-    def score(
-        self, spec: dict, states: _F64, inputs: _F64, diverged: list[int], threads: int | None
-    ) -> tuple[_F64, _I64]: ...
+        self, spec: LoopSpec, x0: _F64, n_steps: int, correct: bool, return_lifted: bool, threads: int | None
+    ) -> ClosedLoopArrays: ...
+    def feedback_inputs(self, spec: LoopSpec, x: _F64, threads: int | None) -> _F64: ...
+    def score(self, spec: LoopSpec, states: _F64, inputs: _F64, diverged: list[int], threads: int | None) -> Scores: ...
     def closed_loop_plant(
         self,
         system: _System,
-        spec: dict,
+        spec: LoopSpec,
         x0: _F64,
         n_steps: int,
         dt: float,
@@ -94,4 +199,4 @@ class NativeModel:
         measurement_noise_var: list[float],
         seed: int,
         threads: int | None,
-    ) -> tuple[_F64, _F64 | None, _F64, _I64, _F64, _I64]: ...
+    ) -> ClosedLoopArrays: ...
