@@ -333,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser(
         "train",
         help="train RLDK (default) or the autoencoder baseline on a dataset file",
-        description="Train a model. Flags left out take the defaults of koopfast.train.TrainConfig.",
+        description="Train a model. Flags left out take the defaults of koopfast.learn.TrainConfig.",
     )
     tr.add_argument("--data", required=True, help="dataset .npz from `koopfast generate`")
     tr.add_argument("--out", required=True, help="output model .npz (a .checkpoint.npz and .history.json go beside it)")

@@ -229,7 +229,7 @@ class KoopmanModel:
 
     # --- files -------------------------------------------------------------------------------
     def save(self, path, controller=None) -> Path:
-        """Write the model (.npz + JSON metadata, no pickle) atomically; format in the README.
+        """Write the model (.npz + JSON metadata, no pickle) atomically; the format is in docs/models.md.
         With `controller` (an `LQRController` designed for this model, default the one loaded
         with it), its gain and design are saved too and `load` returns them as ``model.controller``."""
         arrays = {"K": self.K, "B": self.B, "x_eq": self.x_eq, "norm_mean": self.norm_mean, "norm_std": self.norm_std}

@@ -27,7 +27,7 @@ def stable_radius(setting: float | str | None) -> float | None:
     5000 that settled none of six starts; the bound, six of six). The refit moves only observable
     rows; where the kept state rows force a larger radius, `SpectralRadiusWarning` says by how much
     the bound was missed. The bound also pulls an unstable plant's growing mode inside the circle
-    when the observables can cancel it (see the README), so pure lifted rollouts of such a model
+    when the observables can cancel it (docs/training.md), so pure lifted rollouts of such a model
     under-predict its growth; `None` keeps plain least squares.
     """
     return AUTO_RADIUS if setting == "auto" else setting
