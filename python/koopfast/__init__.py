@@ -10,8 +10,8 @@ u ``(batch, n_steps, n_inputs)``, trajectories ``(batch, n_steps + 1, n_states)`
 """
 
 from ._core import CartPole, Duffing, Pendulum, VanDerPol, __version__
-from .control import ClosedLoopResult, LQRController, closed_loop, design_lqr
-from .data import Dataset, DatasetSplit, generate_dataset, load_dataset
+from .control import LQRController, design_lqr
+from .data import Dataset, DatasetSplit, load_dataset
 from .errors import (
     BudgetWarning,
     CheckpointError,
@@ -24,7 +24,9 @@ from .errors import (
     SpectralRadiusWarning,
     TrainingDivergedError,
 )
+from .generate import generate_dataset
 from .koopman_model import KoopmanModel, load
+from .loops import ClosedLoopResult, closed_loop
 from .simulate import diverged_steps, simulate
 from .systems import PythonSystem, make_system
 

@@ -7,45 +7,20 @@ trajectory 0, then of trajectory 1, …; ``u_flat`` every input likewise; ``leng
 steps of each. When all have the same length, ``x`` and ``u`` are the batch-major 3-D views
 ``(n_trajectories, n_steps + 1, n_states)`` and ``(n_trajectories, n_steps, n_inputs)``.
 
-File format (``.npz``, an uncompressed NumPy zip archive, read with ``allow_pickle=False``),
-version 2 (version 1 files, with 3-D ``x`` and ``u`` and no ``lengths``, are read too):
-
-=========  ==========================================  =========================================
-member     dtype / shape                               meaning
-=========  ==========================================  =========================================
-x          float64 (total states, n_states)             every trajectory's states, end to end
-u          float64 (total steps, n_inputs)              every trajectory's inputs, end to end
-lengths    int64 (n_trajectories,)                      steps of each trajectory
-indices    int64 (n_trajectories,)                      trajectory numbers in the full set
-meta       0-d unicode string                            JSON: format, format_version, system,
-                                                         dt, state_names, input_names, config
-=========  ==========================================  =========================================
-
-``system`` is a built-in system's ``{name, parameters}``, a custom one's ``{name, custom: true,
-metadata}`` or null. For a generated dataset, ``config`` holds every argument of
-:func:`generate_dataset`, so ``Dataset.regenerate()`` rebuilds the same arrays bit for bit.
+The file format is in `koopfast.dataset_file` (and docs/data.md); `generate_dataset` is in
+`koopfast.generate`.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from . import __version__
-from ._core import InvalidInputError, Pendulum
-from ._io import atomic_write
-from ._validate import as_count, as_positive, as_seed
-from .errors import FileFormatError
-from .simulate import simulate
-from .systems import default_names, is_builtin, make_system, protocol, system_to_dict
-
-FORMAT = "koopfast.dataset"
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
-INPUT_KINDS = ("uniform", "bang")
+from ._core import InvalidInputError
+from ._validate import as_positive, as_seed
+from .systems import default_names, is_builtin
 
 
 def _trajectory_list(name: str, value, extra: int) -> list[np.ndarray]:
@@ -295,6 +270,8 @@ class Dataset:
             raise InvalidInputError(
                 "regenerate: only a dataset made by generate_dataset for a built-in system can be regenerated"
             )
+        from .generate import generate_dataset
+
         return generate_dataset(self.system, **self.config).subset(self.indices)
 
     def summary(self) -> str:
@@ -319,87 +296,17 @@ class Dataset:
         return "\n".join(lines)
 
     def save(self, path) -> Path:
-        """Write the dataset to `path` (.npz, format in the module docstring), atomically."""
-        meta = {
-            "format": FORMAT,
-            "format_version": FORMAT_VERSION,
-            "koopfast_version": __version__,
-            "system": system_to_dict(self.system),
-            "dt": self.dt,
-            "state_names": self.state_names,
-            "input_names": self.input_names,
-            "config": self.config,
-        }
-        arrays = {
-            "x": self.x_flat,
-            "u": self.u_flat,
-            "lengths": self.lengths,
-            "indices": self.indices,
-            "meta": np.array(json.dumps(meta)),
-        }
-        return atomic_write(path, lambda f: np.savez(f, **arrays))
+        """Write the dataset to `path` (.npz, format in docs/data.md), atomically."""
+        from .dataset_file import write_dataset
+
+        return write_dataset(self, path)
 
     @classmethod
     def load(cls, path) -> Dataset:
         """Read a file written by `save` (format version 1 or 2); raises `FileFormatError` for anything else."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"dataset file not found: {path}")
-        try:
-            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
-                missing = {"x", "u", "indices", "meta"} - set(z.files)
-                if missing:
-                    raise FileFormatError(f"{path}: not a koopfast dataset (missing {sorted(missing)})")
-                meta = json.loads(str(z["meta"][()]))
-                x, u, indices = z["x"], z["u"], z["indices"]
-                lengths = z["lengths"] if "lengths" in z.files else None
-        except FileFormatError:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            # A damaged archive surfaces as many exception types (zipfile, zlib, numpy's header parser,
-            # NotImplementedError for a mangled zip version, MemoryError for a mangled size): all mean corrupt.
-            raise FileFormatError(f"{path}: unreadable or corrupt dataset file ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise FileFormatError(
-                f"{path}: not a koopfast dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})"
-            )
-        version = meta.get("format_version")
-        if version not in READABLE_VERSIONS:
-            raise FileFormatError(
-                f"{path}: dataset format version {version!r}, this koopfast reads {list(READABLE_VERSIONS)}"
-            )
-        try:
-            system = None if meta.get("system") is None else make_system(meta["system"])
-            if x.dtype != np.float64 or u.dtype != np.float64 or indices.dtype != np.int64:
-                raise InvalidInputError(
-                    f"dtypes {x.dtype}, {u.dtype}, {indices.dtype}; expected float64, float64, int64"
-                )
-            if version == 1:
-                return cls(x, u, float(meta["dt"]), system, meta["config"], indices)
-            if (
-                lengths is None
-                or lengths.dtype != np.int64
-                or lengths.ndim != 1
-                or np.any(lengths < 0)
-                or x.ndim != 2
-                or u.ndim != 2
-                or len(u) != lengths.sum()
-                or len(x) != lengths.sum() + len(lengths)
-            ):
-                raise InvalidInputError(f"x {x.shape}, u {u.shape} and lengths do not describe whole trajectories")
-            cuts_x, cuts_u = np.cumsum(lengths + 1)[:-1], np.cumsum(lengths)[:-1]
-            return cls(
-                np.split(x, cuts_x),
-                np.split(u, cuts_u),
-                float(meta["dt"]),
-                system,
-                meta.get("config", {}),
-                indices,
-                state_names=meta.get("state_names"),
-                input_names=meta.get("input_names"),
-            )
-        except (InvalidInputError, KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"{path}: inconsistent dataset file ({exc})") from None
+        from .dataset_file import read_dataset
+
+        return read_dataset(path)
 
 
 class DatasetSplit(NamedTuple):
@@ -408,121 +315,6 @@ class DatasetSplit(NamedTuple):
     train: Dataset
     validation: Dataset
     test: Dataset
-
-
-def generate_dataset(
-    system=None,
-    *,
-    n_trajectories: int = 8000,
-    n_steps: int | None = None,
-    dt: float | None = None,
-    x0_low=None,
-    x0_high=None,
-    x0_noise_var: float = 1e-3,
-    input_kind: str = "uniform",
-    u_low=None,
-    u_high=None,
-    process_noise_var=1e-3,
-    measurement_noise_var=0.0,
-    seed: int = 0,
-    threads: int | None = None,
-) -> Dataset:
-    """Generate trajectories with random starts and random inputs; defaults are the paper's protocol.
-
-    The defaults reproduce the authors' generator: the pendulum (g = 9.81, L = 5), 8000 starts
-    x0 ~ U(-2, 2)^2 plus N(0, 1e-3) noise, 200 RK4 steps of dt = 0.01, u ~ U(-1, 1) redrawn every
-    step (``input_kind="bang"`` draws ±1 instead, as the paper's text says), and process noise of
-    variance 1e-3 added after every step. For another system, the start box, input range, length
-    and dt left out come from its protocol (`koopfast.systems.protocol`): the cart-pole's starts
-    near upright, for stabilisation there.
-
-    Parameters
-    ----------
-    system : a built-in system or a `PythonSystem`, default ``Pendulum()``
-    n_trajectories, n_steps : int
-    dt : float
-    x0_low, x0_high : float or array_like (n_states,)
-        Box of the uniform initial states.
-    x0_noise_var : float
-        Variance of Gaussian noise added to x0.
-    input_kind : {"uniform", "bang"}
-        u ~ U(u_low, u_high), or u in {u_low, u_high} with equal probability; redrawn every step.
-    process_noise_var, measurement_noise_var : float or array_like (n_states,)
-        See `koopfast.simulate`.
-    seed : int
-        Seeds the starts, the inputs and the noise.
-    threads : int, optional
-
-    Returns
-    -------
-    Dataset
-
-    Raises
-    ------
-    InvalidInputError
-        For a bad argument. DivergenceError if a trajectory becomes non-finite.
-    """
-    system = Pendulum() if system is None else system
-    defaults = protocol(system)
-    n_steps = defaults["n_steps"] if n_steps is None else n_steps
-    dt = defaults["dt"] if dt is None else dt
-    x0_low = defaults["x0_low"] if x0_low is None else x0_low
-    x0_high = defaults["x0_high"] if x0_high is None else x0_high
-    u_low = defaults["u_low"] if u_low is None else u_low
-    u_high = defaults["u_high"] if u_high is None else u_high
-    n_trajectories = as_count("n_trajectories", n_trajectories)
-    n_steps = as_count("n_steps", n_steps)
-    dt = as_positive("dt", dt)
-    seed = as_seed("seed", seed)
-    if input_kind not in INPUT_KINDS:
-        raise InvalidInputError(f"input_kind: expected one of {INPUT_KINDS}, got {input_kind!r}")
-    bounds = np.broadcast_arrays(*(np.asarray(b, dtype=np.float64) for b in (x0_low, x0_high, u_low, u_high)))
-    if (
-        not all(np.all(np.isfinite(b)) for b in bounds)
-        or np.any(bounds[0] > bounds[1])
-        or np.any(bounds[2] > bounds[3])
-    ):
-        raise InvalidInputError("x0_low/x0_high/u_low/u_high: expected finite bounds with low <= high")
-    if not (np.isfinite(x0_noise_var) and x0_noise_var >= 0):
-        raise InvalidInputError(f"x0_noise_var: expected a finite variance >= 0, got {x0_noise_var!r}")
-
-    rng = np.random.default_rng(seed)
-    n, m = system.n_states, system.n_inputs
-    x0 = rng.uniform(np.asarray(x0_low, float), np.asarray(x0_high, float), size=(n_trajectories, n))
-    if x0_noise_var > 0:
-        x0 += rng.normal(0.0, np.sqrt(x0_noise_var), size=x0.shape)
-    shape = (n_trajectories, n_steps, m)
-    if input_kind == "uniform":
-        u = rng.uniform(u_low, u_high, size=shape)
-    else:
-        u = np.where(rng.random(shape) < 0.5, np.asarray(u_low, float), np.asarray(u_high, float))
-    x = simulate(
-        system,
-        x0,
-        u,
-        dt,
-        process_noise_var=process_noise_var,
-        measurement_noise_var=measurement_noise_var,
-        seed=seed,
-        threads=threads,
-        on_diverge="raise",
-    )
-    as_list = lambda v: np.asarray(v, dtype=np.float64).tolist()  # noqa: E731  (a scalar stays a scalar)
-    config = {
-        "n_trajectories": n_trajectories,
-        "n_steps": n_steps,
-        "dt": dt,
-        "x0_low": as_list(x0_low),
-        "x0_high": as_list(x0_high),
-        "x0_noise_var": float(x0_noise_var),
-        "input_kind": input_kind,
-        "u_low": as_list(u_low),
-        "u_high": as_list(u_high),
-        "process_noise_var": as_list(process_noise_var),
-        "measurement_noise_var": as_list(measurement_noise_var),
-        "seed": seed,
-    }
-    return Dataset(x, u, dt, system, config, np.arange(n_trajectories, dtype=np.int64))
 
 
 def load_dataset(path) -> Dataset:

@@ -3,6 +3,7 @@ that fits [K B] per batch, the training loop, ensembles and the final refit, and
 and from the numpy `koopfast.KoopmanModel`. Importing it imports torch."""
 
 from .._defaults import DEFAULT_MEMBERS
+from .config import TrainConfig, TrainResult
 from .ensemble import train_ensemble, train_model
 from .lstsq import KoopmanFit, fit_koopman, fit_stable_rows
 from .networks import (
@@ -16,7 +17,7 @@ from .networks import (
     to_koopman_model,
 )
 from .refit import refit, stable_radius
-from .trainer import TrainConfig, Trainer, TrainResult, train
+from .trainer import Trainer, train
 
 __all__ = [
     "DEFAULT_MEMBERS",

@@ -14,9 +14,10 @@ from .._defaults import DEFAULT_MEMBERS
 from ..data import Dataset
 from ..errors import BudgetWarning
 from . import clock
+from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members
 from .refit import refit, stable_radius, warn_if_radius_missed
-from .trainer import TrainConfig, TrainResult, train, validation_rmse, validation_windows
+from .trainer import train, validation_rmse, validation_windows
 
 
 def train_model(

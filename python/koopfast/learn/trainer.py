@@ -38,75 +38,21 @@ from __future__ import annotations
 import copy
 import json
 import math
-import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
-from .._core import InvalidInputError
 from ..data import Dataset
-from ..errors import ShortTrajectoryWarning, TrainingDivergedError
+from ..errors import TrainingDivergedError
 from . import clock
 from .checkpoint import read_state, write_model_file, write_state
+from .checks import check_config
+from .config import TrainConfig, TrainResult
 from .lstsq import fit_koopman
-from .networks import KoopmanNet, ModelConfig
+from .networks import KoopmanNet
 from .refit import refit, stable_radius, warn_if_radius_missed
-
-
-@dataclass
-class TrainConfig:
-    """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
-
-    # Why these defaults, on the noisy pendulum: the multi-step loss is floored by process noise, so
-    # big batches and an annealed rate matter most; over five seeds H = 60 with 2048 windows beat
-    # H = 30 with 4096 (same cost per batch) and H = 100 with 1536 at 10 s; validation RMSE over noisy
-    # trajectories is nearly flat (~0.284–0.286) and picks early epochs, so the final annealed
-    # weights are kept (keep="last"), not the validation-best.
-
-    horizon: int = 60
-    batch_size: int = 2048
-    batches_per_epoch: int = 3
-    max_epochs: int = 400
-    time_budget_s: float | None = 60.0
-    lr: float = 3e-3
-    lr_final_fraction: float = 0.01
-    weight_decay: float = 0.0
-    ridge: float = 1e-9
-    horizon_decay: float = 1.0
-    linearity_weight: float = 0.0
-    lifted_weight: float = 0.0
-    reconstruction_weight: float = 1.0
-    stability_weight: float = 1.0
-    # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999 (see `stable_radius`).
-    spectral_radius: float | str | None = "auto"
-    validation_trajectories: int = 400
-    refit_trajectories: int = 800
-    patience: int = 60
-    seed: int = 0
-    device: str = "cpu"
-    threads: int | None = None
-    progress: bool = True
-    checkpoint: str | None = None
-    keep: str = "last"
-    dtype: str = "float64"
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-@dataclass
-class TrainResult:
-    """What `train` did: per-epoch history, the best validation RMSE and why it stopped."""
-
-    history: list[dict] = field(default_factory=list)
-    best_epoch: int = -1
-    best_validation_rmse: float = math.inf
-    stop_reason: str = ""
-    wall_time_s: float = 0.0
-    condition_number: float = math.nan
-    spectral_radius: float = math.nan
-    refit_s: float = math.nan
+from .threads import TorchThreads
 
 
 def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
@@ -123,19 +69,6 @@ def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -
         return float(torch.sqrt(err.mean()))
 
 
-def _check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
-    if not isinstance(dataset, Dataset):
-        raise InvalidInputError(f"{what}: expected a koopfast Dataset, got {type(dataset).__name__}")
-    if len(dataset) == 0:
-        raise InvalidInputError(f"{what}: has no trajectories")
-    if (config.n_states, config.n_inputs) != (dataset.n_states, dataset.n_inputs):
-        raise InvalidInputError(
-            f"model_config: built for {config.n_states} states and {config.n_inputs} inputs, {what} has "
-            f"{dataset.n_states} and {dataset.n_inputs}; use "
-            f"ModelConfig(n_states={dataset.n_states}, n_inputs={dataset.n_inputs}, ...)"
-        )
-
-
 def validation_windows(dataset: Dataset, count: int, device, dtype):
     """The first `count` validation trajectories as (b, T+1, n) and (b, T, m) tensors, each cut to
     the shortest of them (whole trajectories when all have the same length)."""
@@ -144,32 +77,6 @@ def validation_windows(dataset: Dataset, count: int, device, dtype):
     xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
     us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
     return torch.as_tensor(xs, device=device, dtype=dtype), torch.as_tensor(us, device=device, dtype=dtype)
-
-
-class _Threads:
-    """torch's intra-op threads for one run: fixed (`threads=N`), or re-chosen after every epoch from
-    the cores other processes left free (`koopfast._threads`); the caller's setting is restored."""
-
-    def __init__(self, threads: int | None):
-        from .._threads import LoadMonitor, probe_other_load, threads_for, usable_cores
-
-        self._before = torch.get_num_threads()
-        self._fixed = threads
-        self._cores = usable_cores()
-        self._most = min(self._before, self._cores)
-        if threads is None:
-            self._choose = lambda: threads_for(self._monitor.sample(), self._cores, self._most)
-            torch.set_num_threads(threads_for(probe_other_load(), self._cores, self._most))
-            self._monitor = LoadMonitor()
-        else:
-            torch.set_num_threads(threads)
-
-    def update(self) -> None:
-        if self._fixed is None:
-            torch.set_num_threads(self._choose())
-
-    def restore(self) -> None:
-        torch.set_num_threads(self._before)
 
 
 class Trainer:
@@ -192,7 +99,7 @@ class Trainer:
     ):
         self.t_start = clock.now()
         cfg = config or TrainConfig()
-        _check_config(model, cfg, train_set, validation_set)
+        check_config(model, cfg, train_set, validation_set)
         self.model, self.train_set, self.config, self.final_refit = model, train_set, cfg, final_refit
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
@@ -423,13 +330,13 @@ class Trainer:
         cost of a batch, of the epoch's validation and of the refit. `on_epoch(model, result)` is
         called after each epoch.
         """
-        threads = _Threads(self.config.threads)
+        threads = TorchThreads(self.config.threads)
         try:
             return self._fit(on_epoch, threads)
         finally:
             threads.restore()
 
-    def _fit(self, on_epoch, threads: _Threads) -> TrainResult:
+    def _fit(self, on_epoch, threads: TorchThreads) -> TrainResult:
         cfg, model, result, budget = self.config, self.model, self.result, self.config.time_budget_s
         self.t_start -= self.elapsed_before
         first_epoch = self.epoch
@@ -481,39 +388,6 @@ class Trainer:
             warn_if_radius_missed(result.spectral_radius, cfg.spectral_radius)
         result.wall_time_s = clock.now() - self.t_start
         return result
-
-
-def _check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, validation_set: Dataset) -> None:
-    if model.config.members != 1:
-        raise ValueError(
-            f"members: a model of {model.config.members} members is trained by train_ensemble, one member at a time"
-        )
-    if cfg.keep not in ("best", "last"):
-        raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
-    if cfg.dtype not in ("float64", "float32"):
-        raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
-    _check_data(model.config, train_set, "train_set")
-    _check_data(model.config, validation_set, "validation_set")
-    if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
-        raise ValueError(
-            f"horizon: expected 1 <= horizon <= the longest trajectory's {train_set.n_steps} steps, got {cfg.horizon}"
-        )
-    short = int(np.sum(train_set.lengths < cfg.horizon))
-    if short:
-        warnings.warn(
-            f"{short} of {len(train_set)} training trajectories are shorter than the horizon of {cfg.horizon} steps: "
-            "no windows are drawn from them (their pairs still enter the final refit)",
-            ShortTrajectoryWarning,
-            stacklevel=4,
-        )
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("device: CUDA was asked for but is not available")
-    if cfg.threads is not None and (
-        isinstance(cfg.threads, bool) or not isinstance(cfg.threads, int) or cfg.threads < 1
-    ):
-        raise ValueError(
-            f"threads: expected None (chosen from the machine's load) or an integer >= 1, got {cfg.threads!r}"
-        )
 
 
 def train(

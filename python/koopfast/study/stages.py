@@ -13,9 +13,10 @@ import numpy as np
 
 from .. import __version__
 from ..baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
-from ..control import closed_loop, design_lqr
-from ..data import generate_dataset
+from ..control import design_lqr
 from ..errors import ControlDesignError
+from ..generate import generate_dataset
+from ..loops import closed_loop
 from .evaluate import capped, evaluate, fresh_trajectories
 from .settings import LQR_DESIGNS, LQR_STARTS, ReproduceConfig
 

@@ -1,0 +1,284 @@
+"""What each `koopfast` subcommand does (`koopfast.cli` parses the arguments)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from . import InvalidInputError, generate_dataset
+from ._defaults import DEFAULT_MEMBERS
+from ._io import atomic_write
+
+# `koopfast train` flags -> TrainConfig fields.
+_TRAIN_FLAGS = {
+    "time_budget_s": "budget",
+    "max_epochs": "max_epochs",
+    "horizon": "horizon",
+    "batch_size": "batch_size",
+    "lr": "lr",
+    "keep": "keep",
+    "dtype": "dtype",
+}
+
+
+def _params(items: list[str] | None) -> dict:
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise InvalidInputError(f"--param: expected NAME=NUMBER, got {item!r}")
+    return out
+
+
+def generate(args: argparse.Namespace) -> int:
+    from .systems import make_system
+
+    system = make_system(args.system, _params(args.param))
+    t0 = time.perf_counter()
+    ds = generate_dataset(
+        system,
+        n_trajectories=args.n_trajectories,
+        n_steps=args.n_steps,
+        dt=args.dt,
+        x0_low=args.x0_low,
+        x0_high=args.x0_high,
+        u_low=args.u_low,
+        u_high=args.u_high,
+        input_kind=args.input_kind,
+        process_noise_var=args.process_noise_var,
+        measurement_noise_var=args.measurement_noise_var,
+        seed=args.seed,
+    )
+    elapsed = time.perf_counter() - t0
+    path = ds.save(args.out)
+    split = ds.split(seed=args.seed)
+    print(ds.summary())
+    print(f"  split train/validation/test: {len(split.train)}/{len(split.validation)}/{len(split.test)} trajectories")
+    print(f"generated in {elapsed:.3f} s; wrote {path}")
+    return 0
+
+
+def _plant_of(model, args: argparse.Namespace):
+    """The built-in system to run a model on: `--system` (with `--param`), which must match the one
+    the file records, else the recorded one. The CLI simulates no custom system."""
+    from .systems import make_system
+
+    record = model.system
+    if record is not None and record.get("custom"):
+        raise InvalidInputError(
+            f"model: trained on the custom system {record['name']!r}; evaluate it from Python with its PythonSystem"
+        )
+    if args.system is not None:
+        system = make_system(args.system, _params(args.param))
+        model.check_plant(system)
+        return system
+    if record is None:
+        raise InvalidInputError("model: the file records no system; name it with --system (e.g. --system pendulum)")
+    return make_system(record)
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    from ._io import jsonable
+
+    text = json.dumps(jsonable(payload), indent=1, allow_nan=False)
+    atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def train(args: argparse.Namespace) -> int:
+    from .data import load_dataset
+
+    if args.members is not None and args.members < 1:
+        raise InvalidInputError(f"--members: expected >= 1, got {args.members}")
+    data = load_dataset(args.data)
+    split = data.split(seed=args.seed)
+    if args.kind == "dmdc":
+        from .baselines import fit_dmdc
+
+        t0 = time.perf_counter()
+        path = fit_dmdc(split.train).save(args.out)
+        print(f"fitted dmdc by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
+        return 0
+    from .learn import ModelConfig, TrainConfig, to_koopman_model, train_model
+
+    mcfg = (
+        ModelConfig.paper(n_states=data.n_states, n_inputs=data.n_inputs)
+        if args.preset == "paper"
+        else ModelConfig(
+            n_states=data.n_states,
+            n_inputs=data.n_inputs,
+            kind=args.kind,
+            hidden=args.hidden,
+            activation=args.activation,
+            n_observables=args.n_observables,
+        )
+    )
+    if args.preset == "paper":
+        mcfg.kind = args.kind
+    out = Path(args.out)
+    given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
+    cfg = TrainConfig(
+        **given,
+        seed=args.seed,
+        device=args.device,
+        threads=args.threads,
+        checkpoint=str(out.with_suffix(".checkpoint.npz")),
+    )
+    members = args.members if args.members is not None else (DEFAULT_MEMBERS if mcfg.kind == "rldk" else 1)
+    net, result = train_model(mcfg, split.train, split.validation, cfg, members=members)
+    path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}, data=data).save(
+        out
+    )
+    _write_json(
+        out.with_suffix(".history.json"),
+        {
+            "history": result.history,
+            "stop_reason": result.stop_reason,
+            "wall_time_s": result.wall_time_s,
+            "best_epoch": result.best_epoch,
+        },
+    )
+    merged = net.config.members  # fewer than asked when the budget ran out first
+    print(
+        f"trained {mcfg.kind}{f' ({merged} of {members} networks merged)' if members > 1 else ''} "
+        f"for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
+        f"best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}"
+    )
+    return 0
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    from .koopman_model import load
+    from .study.evaluate import evaluate, fresh_trajectories
+
+    rows = {}
+    for path in args.models:
+        model = load(path)
+        system = _plant_of(model, args)
+        test = fresh_trajectories(
+            system, n_starts=args.n_starts, n_steps=int(round(args.seconds / model.dt)), dt=model.dt, seed=args.seed
+        )
+        horizons = tuple(h for h in (1.0, 2.0, 5.0, 10.0) if h <= args.seconds) or (args.seconds,)
+        ev = evaluate(model, system, test, horizons_s=horizons)
+        rows[path] = ev
+        print(f"{path} ({system.name}, {args.n_starts} fresh starts, corrected rollout RMSE):")
+        for label, entry in ev["inputs"].items():
+            cells = []
+            for h, err in entry["corrected"]["all"].items():
+                per_state = ", ".join(f"{name} {err[name]:.4g}" for name in model.state_names)
+                cells.append(f"{h} {err['pooled']:.4g} ({per_state})")
+            print(f"  {label}: " + "; ".join(cells))
+        print("  one step: " + ", ".join(f"{k} {v:.3g}" for k, v in ev["one_step"].items()))
+    if args.out:
+        _write_json(Path(args.out), rows)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def control(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .control import design_lqr
+    from .errors import ControlDesignError
+    from .koopman_model import load
+    from .loops import closed_loop
+    from .study.reproduce import LQR_DESIGNS, LQR_STARTS
+    from .systems import protocol
+
+    model = load(args.model)
+    system = _plant_of(model, args)
+    n = model.n_states
+    pendulum = system.name == "pendulum"
+    if args.start:
+        starts = np.array(args.start, dtype=float)
+    elif pendulum:
+        starts = np.array(LQR_STARTS)
+    else:  # six starts in the inner half of the system's start box
+        box = protocol(system)
+        starts = 0.5 * np.random.default_rng(0).uniform(box["x0_low"], box["x0_high"], (6, n))
+    if starts.ndim != 2 or starts.shape[1] != n:
+        raise InvalidInputError(f"--start: expected {n} numbers per start")
+    tuned = LQR_DESIGNS["tuned"] if pendulum else {"Q": [1.0] * n, "u_max": None}
+    q = args.q if args.q is not None else tuned["Q"]
+    u_max = args.u_max if args.u_max is not None else tuned["u_max"]
+    if len(q) != n:
+        raise InvalidInputError(f"--q: expected {n} state weights, got {len(q)}")
+    try:
+        ctrl = design_lqr(
+            model, Q=q, u_max=u_max, design_radius=args.design_radius, method=args.method, design=args.design
+        )
+    except ControlDesignError as exc:
+        raise InvalidInputError(str(exc)) from None
+    design = ctrl.info["design"]
+    n_steps = int(round(args.seconds / model.dt))
+    runs = {
+        "model": closed_loop(model, ctrl, starts, n_steps, on_diverge="ignore"),
+        system.name: closed_loop(model, ctrl, starts, n_steps, system=system, on_diverge="ignore"),
+    }
+    settle = lambda t: f"{t:.2f} s" if np.isfinite(t) else "not settled"  # noqa: E731
+    print(
+        f"LQR ({args.method}, {design} design, Q = {q} on the state, |u| <= "
+        f"{u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:"
+    )
+    print(f"| start | settled on the model | settled on the {system.name} | max |u| on the {system.name} |")
+    print("|---|---|---|---|")
+    plant = runs[system.name]
+    for i, x0 in enumerate(starts.tolist()):
+        print(
+            f"| {x0} | {settle(runs['model'].settling_time[i])} | "
+            f"{settle(plant.settling_time[i])} | {np.nanmax(np.abs(plant.inputs[i])):.3g} |"
+        )
+    counts = {k: int(np.isfinite(r.settling_time).sum()) for k, r in runs.items()}
+    print(
+        f"settled: {counts['model']}/{len(starts)} on the model, "
+        f"{counts[system.name]}/{len(starts)} on the {system.name}"
+    )
+    if args.out:
+        _write_json(
+            Path(args.out),
+            {
+                "starts": starts,
+                "Q": q,
+                "u_max": u_max,
+                "design_radius": args.design_radius,
+                "method": args.method,
+                "design": design,
+                **{
+                    on: {
+                        "settling_time_s": r.settling_time,
+                        "cost": r.cost,
+                        "max_abs_u": np.nanmax(np.abs(r.inputs), axis=(1, 2)),
+                    }
+                    for on, r in runs.items()
+                },
+            },
+        )
+        print(f"wrote {args.out}")
+    return 0
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    from .study.reproduce import ReproduceConfig, run
+
+    if args.system != "pendulum":
+        raise InvalidInputError(f"system: only 'pendulum' has a reproduction, got {args.system!r}")
+    overrides = {
+        k: v
+        for k, v in {
+            "budget_s": args.budget,
+            "threads": args.threads,
+            "seed": args.seed,
+            "members": args.members,
+        }.items()
+        if v is not None
+    }
+    if args.skip:
+        overrides["stages"] = [s for s in ReproduceConfig().stages if s not in args.skip]
+    cfg = ReproduceConfig.quick_run(**overrides) if args.quick else ReproduceConfig(**overrides)
+    run(args.out, cfg)
+    return 0

@@ -1,0 +1,60 @@
+"""Checks of a training run's model, data and settings, before anything trains."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch
+
+from .._core import InvalidInputError
+from ..data import Dataset
+from ..errors import ShortTrajectoryWarning
+from .config import TrainConfig
+from .networks import KoopmanNet, ModelConfig
+
+
+def check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
+    if not isinstance(dataset, Dataset):
+        raise InvalidInputError(f"{what}: expected a koopfast Dataset, got {type(dataset).__name__}")
+    if len(dataset) == 0:
+        raise InvalidInputError(f"{what}: has no trajectories")
+    if (config.n_states, config.n_inputs) != (dataset.n_states, dataset.n_inputs):
+        raise InvalidInputError(
+            f"model_config: built for {config.n_states} states and {config.n_inputs} inputs, {what} has "
+            f"{dataset.n_states} and {dataset.n_inputs}; use "
+            f"ModelConfig(n_states={dataset.n_states}, n_inputs={dataset.n_inputs}, ...)"
+        )
+
+
+def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, validation_set: Dataset) -> None:
+    if model.config.members != 1:
+        raise ValueError(
+            f"members: a model of {model.config.members} members is trained by train_ensemble, one member at a time"
+        )
+    if cfg.keep not in ("best", "last"):
+        raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
+    if cfg.dtype not in ("float64", "float32"):
+        raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
+    check_data(model.config, train_set, "train_set")
+    check_data(model.config, validation_set, "validation_set")
+    if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
+        raise ValueError(
+            f"horizon: expected 1 <= horizon <= the longest trajectory's {train_set.n_steps} steps, got {cfg.horizon}"
+        )
+    short = int(np.sum(train_set.lengths < cfg.horizon))
+    if short:
+        warnings.warn(
+            f"{short} of {len(train_set)} training trajectories are shorter than the horizon of {cfg.horizon} steps: "
+            "no windows are drawn from them (their pairs still enter the final refit)",
+            ShortTrajectoryWarning,
+            stacklevel=4,
+        )
+    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError("device: CUDA was asked for but is not available")
+    if cfg.threads is not None and (
+        isinstance(cfg.threads, bool) or not isinstance(cfg.threads, int) or cfg.threads < 1
+    ):
+        raise ValueError(
+            f"threads: expected None (chosen from the machine's load) or an integer >= 1, got {cfg.threads!r}"
+        )

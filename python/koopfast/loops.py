@@ -1,0 +1,141 @@
+"""Closed loops of an `LQRController`, in the Rust core: `closed_loop` with ``system=`` controls
+the true nonlinear plant (RK4, optional input saturation, measurement and process noise; a
+`PythonSystem` is stepped in numpy); without it, the model itself (what the paper plotted).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._core import InvalidInputError
+from ._validate import as_count, as_float_array, as_seed, as_threads, as_variances
+from .control import LQRController, _loop_spec
+from .koopman_model import KoopmanModel
+from .simulate import check_on_diverge, report_divergence
+
+
+@dataclass
+class ClosedLoopResult:
+    """A closed-loop run: states (batch, n_steps + 1, n), inputs (batch, n_steps, m), per trajectory the
+    quadratic cost Σ [(x − x_ref)ᵀ W (x − x_ref) + (u − u_ref)ᵀ R (u − u_ref)]·Δt (+inf if diverged), the
+    settling time (s; NaN if the state does not stay within ``settle_tol`` of x_ref until the end)
+    and the divergence step (−1: none)."""
+
+    states: np.ndarray
+    inputs: np.ndarray
+    cost: np.ndarray
+    settling_time: np.ndarray
+    diverged: np.ndarray
+    dt: float
+    on: str
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.arange(self.states.shape[1]) * self.dt
+
+
+def closed_loop(
+    model: KoopmanModel,
+    controller: LQRController,
+    x0,
+    n_steps: int,
+    *,
+    system=None,
+    x_ref=None,
+    u_ref=None,
+    u_max=None,
+    measurement_noise_var=0.0,
+    process_noise_var=0.0,
+    seed: int = 0,
+    correct: bool = False,
+    settle_tol: float = 0.05,
+    state_weight=None,
+    threads: int | None = None,
+    on_diverge: str = "warn",
+    check_system: bool = True,
+) -> ClosedLoopResult:
+    """Run u = u_ref − G (Φ(x) − Φ(x_ref)) from x0 (batch, n_states) for `n_steps` steps of Δt.
+
+    With ``system`` (e.g. ``Pendulum()``, or your own `PythonSystem`) the loop closes on the true
+    nonlinear plant: the controller sees the state plus optional measurement noise, the plant is
+    integrated with RK4 and optional process noise. A built-in plant runs wholly in Rust; for a
+    `PythonSystem`, each step lifts and applies the law in Rust and advances the plant in numpy.
+    A plant other than the one the model records (name or parameters) is refused unless
+    ``check_system=False``. Without it the loop closes on the model: pure lifted propagation
+    (the paper's plot) or, with ``correct=True``, re-lifted every step.
+    x_ref / u_ref / u_max default to the controller's (then x_eq, 0, unbounded).
+    ``state_weight`` (n × n, default I) weighs the state error in the reported cost.
+    """
+    check_on_diverge(on_diverge)
+    n_steps = as_count("n_steps", n_steps)
+    spec = _loop_spec(model, controller, x_ref, u_ref, u_max, state_weight, settle_tol)
+    x0 = as_float_array("x0", x0)
+    native = model.native()
+    from .systems import PythonSystem
+
+    if system is not None and check_system:
+        model.check_plant(system)
+    if isinstance(system, PythonSystem):
+        states, inputs, diverged = _python_plant_loop(
+            native, spec, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
+        )
+        out = native.score(spec, states, inputs, diverged.tolist(), as_threads(threads))
+        cost, settled, on = out.cost, out.settled, system.name
+    else:
+        if system is None:
+            out = native.closed_loop_model(spec, x0, n_steps, bool(correct), False, as_threads(threads))
+        else:
+            out = native.closed_loop_plant(
+                system,
+                spec,
+                x0,
+                n_steps,
+                model.dt,
+                as_variances("process_noise_var", process_noise_var),
+                as_variances("measurement_noise_var", measurement_noise_var),
+                as_seed("seed", seed),
+                as_threads(threads),
+            )
+        states, inputs, diverged, cost, settled = out.states, out.inputs, out.diverged, out.cost, out.settled
+        on = "model" if system is None else system.name
+    report_divergence(diverged, on_diverge)
+    settle = np.where(settled >= 0, settled * model.dt, np.nan)
+    return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on)
+
+
+def _python_plant_loop(native, spec, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads):
+    """The closed loop on a `PythonSystem`: u from the Rust law at the measured state, the plant
+    stepped in numpy. Returns states, inputs and the divergence step (−1: none) per trajectory."""
+    from .simulate import _noise_std
+
+    n, m = system.n_states, system.n_inputs
+    if x0.ndim != 2 or x0.shape[1] != n or not np.all(np.isfinite(x0)):
+        raise InvalidInputError(f"x0: expected finite states of shape (batch, {n}), got {x0.shape}")
+    process = _noise_std("process_noise_var", as_variances("process_noise_var", process_noise_var), n)
+    measurement = _noise_std("measurement_noise_var", as_variances("measurement_noise_var", measurement_noise_var), n)
+    rng = np.random.default_rng(as_seed("seed", seed))
+    batch = len(x0)
+    states = np.full((batch, n_steps + 1, n), np.nan)
+    inputs = np.full((batch, n_steps, m), np.nan)
+    states[:, 0] = x0
+    diverged = np.full(batch, -1, dtype=np.int64)
+    alive = np.arange(batch)
+    threads = as_threads(threads)
+    for k in range(n_steps):
+        if not alive.size:
+            break
+        x = states[alive, k]
+        seen = x + rng.normal(size=x.shape) * measurement if measurement.any() else x
+        u = native.feedback_inputs(spec, np.ascontiguousarray(seen), threads)
+        with np.errstate(all="ignore"):
+            nxt = system.advance(x, u, dt)
+            if process.any():
+                nxt = nxt + rng.normal(size=nxt.shape) * process
+        inputs[alive, k] = u
+        ok = np.all(np.isfinite(nxt), axis=1)
+        states[alive[ok], k + 1] = nxt[ok]
+        diverged[alive[~ok]] = k + 1
+        alive = alive[ok]
+    return states, inputs, diverged
