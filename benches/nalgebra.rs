@@ -170,10 +170,10 @@ fn bench(c: &mut Criterion) {
                 &opts,
             )
             .unwrap()
-        })
+        });
     });
     group.bench_function("nalgebra", |bench| {
-        bench.iter(|| nalg.rollout(black_box(&x0), black_box(&u)))
+        bench.iter(|| nalg.rollout(black_box(&x0), black_box(&u)));
     });
     group.finish();
 }

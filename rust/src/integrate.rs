@@ -10,7 +10,7 @@
 //!
 //! The kernel advances [`LANES`] trajectories in lock-step (structure of arrays) so the sine and the
 //! RK4 arithmetic run as vector instructions; the widest instruction set the CPU offers is picked at
-//! run time. Lanes never interact and no fused multiply-add is used, so every path gives the same
+//! run time ([`crate::simd`]). Lanes never interact and no fused multiply-add is used, so every path gives the same
 //! bits, and a trajectory's result does not depend on its neighbours or on the thread count.
 
 use std::mem::MaybeUninit;
@@ -18,9 +18,11 @@ use std::mem::MaybeUninit;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
-use crate::error::{check_finite, check_shape, Error, Result};
+use crate::checks::{check_len, check_memory, check_x0_u, noise_std, output_len};
+use crate::error::{check_finite, Error, Result};
 use crate::fastmath::{Lanes, LANES};
 use crate::parallel::{self, stream_rng, Stream};
+use crate::simd::{self, Kernel};
 use crate::systems::System;
 
 /// States up to which [`rk4_step`] and [`System::deriv_lanes`](crate::System::deriv_lanes) keep
@@ -116,103 +118,6 @@ pub struct Trajectories {
     pub n_steps: usize,
     /// State dimension.
     pub n_states: usize,
-}
-
-pub(crate) fn noise_std(what: &str, var: &[f64], n_states: usize) -> Result<Vec<f64>> {
-    let std: Vec<f64> = match var.len() {
-        0 => return Ok(vec![]),
-        1 => vec![var[0]; n_states],
-        len if len == n_states => var.to_vec(),
-        len => {
-            return Err(Error::value(
-                what,
-                format!("expected a scalar or {n_states} variances (one per state), got {len}"),
-            ))
-        }
-    };
-    if let Some(bad) = std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
-        return Err(Error::value(
-            what,
-            format!("variances must be finite and >= 0, got {bad}"),
-        ));
-    }
-    if std.iter().all(|v| *v == 0.0) {
-        return Ok(vec![]);
-    }
-    Ok(std.iter().map(|v| v.sqrt()).collect())
-}
-
-/// Checks the shared arguments of batch kernels; returns (batch, n_steps).
-pub(crate) fn check_x0_u(
-    x0_shape: &[usize],
-    u_shape: &[usize],
-    n_states: usize,
-    n_inputs: usize,
-) -> Result<(usize, usize)> {
-    check_shape(
-        "x0",
-        x0_shape,
-        &[None, Some(n_states)],
-        &["batch", "n_states"],
-    )?;
-    let batch = x0_shape[0];
-    check_shape(
-        "u",
-        u_shape,
-        &[Some(batch), None, Some(n_inputs)],
-        &["batch", "n_steps", "n_inputs"],
-    )?;
-    Ok((batch, u_shape[1]))
-}
-
-/// Checks that a C-ordered buffer matches its declared shape.
-pub(crate) fn check_len(what: &'static str, data: &[f64], shape: &[usize]) -> Result<()> {
-    let expected = shape.iter().try_fold(1usize, |a, d| a.checked_mul(*d));
-    match expected {
-        Some(len) if len == data.len() => Ok(()),
-        _ => Err(Error::value(
-            what,
-            format!(
-                "buffer of {} values does not match shape {:?}",
-                data.len(),
-                shape
-            ),
-        )),
-    }
-}
-
-/// Bytes of memory the OS reports as available (Linux `MemAvailable`), if known.
-fn available_memory() -> Option<u64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    kib.checked_mul(1024)
-}
-
-/// Refuses, before allocating, outputs of `values` f64s that exceed the available memory.
-pub(crate) fn check_memory(values: u128, what: &str) -> Result<()> {
-    let bytes = values.saturating_mul(8);
-    let gib = |b: f64| format!("{:.1} GiB", b / 2f64.powi(30));
-    match available_memory() {
-        Some(available) if bytes > u128::from(available) => Err(Error::TooLarge {
-            what: what.to_string(),
-            needed: gib(bytes as f64),
-            limit: format!("but only {} of memory is available", gib(available as f64)),
-        }),
-        _ => Ok(()),
-    }
-}
-
-/// Element count of an output, or an error if it cannot be addressed.
-pub(crate) fn output_len(dims: &[usize]) -> Result<usize> {
-    dims.iter()
-        .try_fold(1usize, |a, d| a.checked_mul(*d))
-        .filter(|n| n.checked_mul(8).is_some())
-        .ok_or_else(|| Error::TooLarge {
-            what: format!("shape {dims:?}"),
-            needed: "more bytes than a pointer can address".to_string(),
-            limit: "which cannot be allocated".to_string(),
-        })
 }
 
 /// Simulates a batch of trajectories of `sys` with RK4 and a zero-order-hold input.
@@ -317,7 +222,7 @@ fn run_block<S: System>(
     macro_rules! dims {
         ($(($n:literal, $m:literal)),*) => {
             match (job.n, job.m) {
-                $(($n, $m) => run_block_dispatch::<S, $n, $m>(sys, job, first, out, div),)*
+                $(($n, $m) => simd::dispatch(&mut SimRun::<S, $n, $m> { sys, job, first, out, div }),)*
                 (n, m) => unreachable!("no kernel for {n} states and {m} inputs; see SUPPORTED_DIMS"),
             }
         };
@@ -340,45 +245,22 @@ pub const SUPPORTED_DIMS: (
     std::ops::RangeInclusive<usize>,
 ) = (1..=4, 1..=2);
 
-fn run_block_dispatch<S: System, const N: usize, const M: usize>(
-    sys: &S,
-    job: &Block,
+/// One block of a simulation, as a kernel for [`simd::dispatch`]. The RK4 arithmetic never asks
+/// for fused multiply-adds, so every build gives the same bits.
+struct SimRun<'a, 'b, S, const N: usize, const M: usize> {
+    sys: &'a S,
+    job: &'a Block<'b>,
     first: usize,
-    out: &mut [MaybeUninit<f64>],
-    div: &mut [Option<usize>],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F, checked just above.
-            return unsafe { run_block_avx512::<S, N, M>(sys, job, first, out, div) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { run_block_avx2::<S, N, M>(sys, job, first, out, div) };
-        }
-    }
-    run_block_impl::<S, N, M>(sys, job, first, out, div);
+    out: &'a mut [MaybeUninit<f64>],
+    div: &'a mut [Option<usize>],
 }
 
-/// The same kernel compiled for a wider instruction set; called only after a CPU-feature check.
-macro_rules! kernel_with_feature {
-    ($name:ident, $feature:literal) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $feature)]
-        fn $name<S: System, const N: usize, const M: usize>(
-            sys: &S,
-            job: &Block,
-            first: usize,
-            out: &mut [MaybeUninit<f64>],
-            div: &mut [Option<usize>],
-        ) {
-            run_block_impl::<S, N, M>(sys, job, first, out, div)
-        }
-    };
+impl<S: System, const N: usize, const M: usize> Kernel for SimRun<'_, '_, S, N, M> {
+    #[inline(always)]
+    fn run<const WIDE: bool>(&mut self) {
+        run_block_impl::<S, N, M>(self.sys, self.job, self.first, self.out, self.div);
+    }
 }
-kernel_with_feature!(run_block_avx512, "avx512f");
-kernel_with_feature!(run_block_avx2, "avx2");
 
 #[inline(always)]
 fn axpy_lanes<const N: usize>(x: &[Lanes; N], a: f64, y: &[Lanes; N]) -> [Lanes; N] {

@@ -1,6 +1,6 @@
 //! Learned lifted linear models z⁺ = K z + B u and their liftings, evaluated in blocks of lanes.
 //!
-//! A [`KoopmanModel`] holds exactly what a koopfast model file holds (see the README):
+//! A [`KoopmanModel`] holds exactly what a koopfast model file holds (docs/models.md):
 //! - `Rldk`: Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], x = z[..n] + x_eq;
 //! - `Autoencoder`: Φ(x) = enc(x̃) − enc(x̃_eq), x = dec(z)·σ + μ;
 //! - `Linear`: Φ(x) = x (DMDc),
@@ -8,298 +8,12 @@
 //! with x̃ = (x − μ)/σ and dense layers in torch `nn.Linear` convention (W is `(out, in)`), the
 //! activation between layers and none after the last.
 //!
-//! Every function here works on a block of `L` trajectories stored lane-wise (`v[i][l]` is entry
-//! `i` of trajectory `l`). For `L > 1` a layer is a register-blocked product that vectorises over
-//! lanes; for `L = 1` it is a sum of weight columns that vectorises over outputs. Both add the terms
-//! in the same order, so a trajectory's result does not depend on the block it was computed in.
+//! The lifting and projection work on a block of `L` trajectories stored lane-wise, with the
+//! kernels of [`crate::layers`].
 
+use crate::checks::check_len;
 use crate::error::{check_shape, Error, Result};
-use crate::fastmath;
-
-/// Element-wise nonlinearity between dense layers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Activation {
-    /// y = x.
-    Identity,
-    /// y = tanh x.
-    Tanh,
-    /// y = max(x, 0).
-    Relu,
-    /// y = x for x > 0, eˣ − 1 otherwise.
-    Elu,
-    /// y = λ·x for x > 0, λα(eˣ − 1) otherwise (torch's constants).
-    Selu,
-}
-
-const SELU_ALPHA: f64 = 1.673_263_242_354_377_3;
-const SELU_SCALE: f64 = 1.050_700_987_355_480_5;
-
-impl Activation {
-    /// Parses a name as written in model files (`"tanh"`, `"relu"`, `"elu"`, `"selu"`, `"identity"`).
-    ///
-    /// # Errors
-    /// [`Error::Value`] naming `activation` for an unknown name.
-    pub fn parse(name: &str) -> Result<Self> {
-        Ok(match name {
-            "identity" => Self::Identity,
-            "tanh" => Self::Tanh,
-            "relu" => Self::Relu,
-            "elu" => Self::Elu,
-            "selu" => Self::Selu,
-            other => {
-                return Err(Error::value(
-                    "activation",
-                    format!("expected one of identity, tanh, relu, elu, selu, got {other:?}"),
-                ))
-            }
-        })
-    }
-
-    /// Applies the activation in place; one loop per kind so each vectorises.
-    #[inline(always)]
-    fn apply_all<const L: usize>(self, values: &mut [[f64; L]]) {
-        macro_rules! each {
-            ($kind:expr) => {
-                for v in values.iter_mut() {
-                    for x in v.iter_mut() {
-                        *x = $kind.apply(*x);
-                    }
-                }
-            };
-        }
-        match self {
-            Self::Identity => {}
-            Self::Tanh => each!(Self::Tanh),
-            Self::Relu => each!(Self::Relu),
-            Self::Elu => each!(Self::Elu),
-            Self::Selu => each!(Self::Selu),
-        }
-    }
-
-    #[inline(always)]
-    fn apply(self, x: f64) -> f64 {
-        match self {
-            Self::Identity => x,
-            Self::Tanh => fastmath::tanh(x),
-            // NaN passes through: the comparison is false for NaN.
-            Self::Relu => {
-                if x < 0.0 {
-                    0.0
-                } else {
-                    x
-                }
-            }
-            Self::Elu => {
-                let neg = fastmath::expm1_nonpositive(x);
-                if x > 0.0 {
-                    x
-                } else {
-                    neg
-                }
-            }
-            Self::Selu => {
-                let neg = SELU_SCALE * SELU_ALPHA * fastmath::expm1_nonpositive(x);
-                if x > 0.0 {
-                    SELU_SCALE * x
-                } else {
-                    neg
-                }
-            }
-        }
-    }
-}
-
-/// y = W x + b with W of shape `(n_out, n_in)`, kept in both row and column order.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Dense {
-    weight: Vec<f64>,
-    weight_t: Vec<f64>,
-    bias: Vec<f64>,
-    n_in: usize,
-    n_out: usize,
-}
-
-impl Dense {
-    /// A layer from a C-order `(n_out, n_in)` weight and an `n_out` bias.
-    ///
-    /// # Errors
-    /// [`Error::Shape`] if the buffers do not match, [`Error::NonFinite`] for NaN/inf entries.
-    pub fn new(
-        what: &'static str,
-        weight: &[f64],
-        weight_shape: &[usize],
-        bias: &[f64],
-    ) -> Result<Self> {
-        check_shape(what, weight_shape, &[None, None], &["n_out", "n_in"])?;
-        let (n_out, n_in) = (weight_shape[0], weight_shape[1]);
-        if weight.len() != n_out * n_in || n_out == 0 || n_in == 0 {
-            return Err(Error::value(
-                what,
-                format!(
-                    "weight of shape {weight_shape:?} with {} values",
-                    weight.len()
-                ),
-            ));
-        }
-        check_shape(what, &[bias.len()], &[Some(n_out)], &["n_out (bias)"])?;
-        crate::error::check_finite(what, weight, weight_shape)?;
-        crate::error::check_finite(what, bias, &[n_out])?;
-        let mut weight_t = vec![0.0; weight.len()];
-        for o in 0..n_out {
-            for i in 0..n_in {
-                weight_t[i * n_out + o] = weight[o * n_in + i];
-            }
-        }
-        Ok(Self {
-            weight: weight.to_vec(),
-            weight_t,
-            bias: bias.to_vec(),
-            n_in,
-            n_out,
-        })
-    }
-
-    /// Input width.
-    pub fn n_in(&self) -> usize {
-        self.n_in
-    }
-
-    /// Output width.
-    pub fn n_out(&self) -> usize {
-        self.n_out
-    }
-}
-
-#[inline(always)]
-pub(crate) fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
-    if FMA {
-        a.mul_add(b, c)
-    } else {
-        a * b + c
-    }
-}
-
-/// `out[..n_out] = act(W · input[..n_in] + b)` for `L` lanes.
-#[inline(always)]
-pub(crate) fn dense<const L: usize, const FMA: bool>(
-    layer: &Dense,
-    act: Activation,
-    input: &[[f64; L]],
-    out: &mut [[f64; L]],
-) {
-    let (n_in, n_out) = (layer.n_in, layer.n_out);
-    let input = &input[..n_in];
-    let out = &mut out[..n_out];
-    if L == 1 {
-        for (o, b) in out.iter_mut().zip(&layer.bias) {
-            o[0] = *b;
-        }
-        for (i, x) in input.iter().enumerate() {
-            let column = &layer.weight_t[i * n_out..(i + 1) * n_out];
-            for (o, w) in out.iter_mut().zip(column) {
-                o[0] = madd::<FMA>(*w, x[0], o[0]);
-            }
-        }
-    } else {
-        // Two outputs at a time: 2·L accumulators stay in registers while the inputs stream by (with
-        // more rows LLVM stops promoting the accumulator array to registers and the kernel is 5× slower).
-        const ROWS: usize = 2;
-        let mut o = 0;
-        while o + ROWS <= n_out {
-            let mut acc = [[0.0; L]; ROWS];
-            for r in 0..ROWS {
-                acc[r] = [layer.bias[o + r]; L];
-            }
-            for (i, x) in input.iter().enumerate() {
-                for r in 0..ROWS {
-                    let w = layer.weight[(o + r) * n_in + i];
-                    for l in 0..L {
-                        acc[r][l] = madd::<FMA>(w, x[l], acc[r][l]);
-                    }
-                }
-            }
-            out[o..o + ROWS].copy_from_slice(&acc);
-            o += ROWS;
-        }
-        for (r, out_r) in out.iter_mut().enumerate().skip(o) {
-            let mut acc = [layer.bias[r]; L];
-            for (i, x) in input.iter().enumerate() {
-                let w = layer.weight[r * n_in + i];
-                for l in 0..L {
-                    acc[l] = madd::<FMA>(w, x[l], acc[l]);
-                }
-            }
-            *out_r = acc;
-        }
-    }
-    act.apply_all(out);
-}
-
-/// Dense layers with an activation between them (none after the last).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Mlp {
-    layers: Vec<Dense>,
-    activation: Activation,
-}
-
-impl Mlp {
-    /// Chains `layers`; their widths must match.
-    ///
-    /// # Errors
-    /// [`Error::Value`] naming `what` if there are no layers or consecutive widths differ.
-    pub fn new(what: &'static str, layers: Vec<Dense>, activation: Activation) -> Result<Self> {
-        if layers.is_empty() {
-            return Err(Error::value(what, "needs at least one layer"));
-        }
-        for (i, pair) in layers.windows(2).enumerate() {
-            if pair[0].n_out != pair[1].n_in {
-                return Err(Error::value(
-                    what,
-                    format!(
-                        "layer {i} has {} outputs but layer {} has {} inputs",
-                        pair[0].n_out,
-                        i + 1,
-                        pair[1].n_in
-                    ),
-                ));
-            }
-        }
-        Ok(Self { layers, activation })
-    }
-
-    /// Input width.
-    pub fn n_in(&self) -> usize {
-        self.layers[0].n_in
-    }
-
-    /// Output width.
-    pub fn n_out(&self) -> usize {
-        self.layers[self.layers.len() - 1].n_out
-    }
-
-    fn max_width(&self) -> usize {
-        self.layers
-            .iter()
-            .map(|l| l.n_out.max(l.n_in))
-            .max()
-            .unwrap_or(0)
-    }
-
-    /// Forward pass from `ws.a[..n_in]`; the result is left in `ws.a[..n_out]`.
-    #[inline(always)]
-    fn forward<const L: usize, const FMA: bool>(&self, ws: &mut Workspace<L>) {
-        let last = self.layers.len() - 1;
-        for (i, layer) in self.layers.iter().enumerate() {
-            let act = if i < last {
-                self.activation
-            } else {
-                Activation::Identity
-            };
-            dense::<L, FMA>(layer, act, &ws.a, &mut ws.b);
-            std::mem::swap(&mut ws.a, &mut ws.b);
-        }
-    }
-}
+use crate::layers::{dense, Activation, Dense, Mlp, Workspace};
 
 /// How states are lifted and read back.
 #[derive(Debug, Clone, PartialEq)]
@@ -336,7 +50,7 @@ pub struct KoopmanModel {
     norm_std: Vec<f64>,
     /// The encoder at the equilibrium, subtracted so that Φ(x_eq) = 0.
     encoded_eq: Vec<f64>,
-    width: usize,
+    pub(crate) width: usize,
 }
 
 impl KoopmanModel {
@@ -367,8 +81,8 @@ impl KoopmanModel {
         check_shape("K", k_shape, &[Some(p), Some(p)], &["n_lifted", "n_lifted"])?;
         check_shape("B", b_shape, &[Some(p), None], &["n_lifted", "n_inputs"])?;
         let m = b_shape[1];
-        crate::integrate::check_len("K", k, k_shape)?;
-        crate::integrate::check_len("B", b, b_shape)?;
+        check_len("K", k, k_shape)?;
+        check_len("B", b, b_shape)?;
         for (what, v) in [
             ("x_eq", x_eq),
             ("norm_mean", norm_mean),
@@ -587,21 +301,6 @@ impl KoopmanModel {
         let mut z = vec![[0.0; 1]; self.width];
         self.lift::<1, false>(&xl, &mut z, &mut ws);
         Ok(z[..self.n_lifted].iter().map(|v| v[0]).collect())
-    }
-}
-
-/// Scratch space for one block: two ping-pong layer buffers.
-pub(crate) struct Workspace<const L: usize> {
-    a: Vec<[f64; L]>,
-    b: Vec<[f64; L]>,
-}
-
-impl<const L: usize> Workspace<L> {
-    pub(crate) fn new(model: &KoopmanModel) -> Self {
-        Self {
-            a: vec![[0.0; L]; model.width],
-            b: vec![[0.0; L]; model.width],
-        }
     }
 }
 

@@ -20,22 +20,28 @@
 // purpose so that NaN takes the failing branch.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+mod batch;
+mod checks;
+pub mod control;
 pub mod error;
 pub mod fastmath;
 pub mod integrate;
 pub mod koopman;
+pub mod layers;
 pub mod parallel;
 pub mod rollout;
+pub mod scoring;
+mod simd;
 pub mod systems;
 
 #[cfg(feature = "python")]
 mod python;
 
+pub use control::{closed_loop_model, closed_loop_plant, Feedback};
 pub use error::{Error, Result};
 pub use integrate::{rk4_step, simulate, PlantOptions, Trajectories};
-pub use koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
-pub use rollout::{
-    closed_loop_model, closed_loop_plant, lift, rollout, Feedback, Rollout, RolloutOptions, Scores,
-    Scoring,
-};
+pub use koopman::{KoopmanModel, Lifting};
+pub use layers::{Activation, Dense, Mlp};
+pub use rollout::{lift, rollout, Rollout, RolloutOptions};
+pub use scoring::{score, Scores, Scoring};
 pub use systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};

@@ -8,9 +8,12 @@ use pyo3::prelude::*;
 use super::convert::{into_array, owned, steps_array, Owned};
 use super::errors::{to_py_err, InvalidInputError};
 use super::systems::any_system;
+use crate::control::{closed_loop_model, closed_loop_plant, Feedback};
 use crate::integrate::PlantOptions;
-use crate::koopman::{Activation, Dense, KoopmanModel, Lifting, Mlp};
-use crate::rollout::{self, Feedback, Rollout, RolloutOptions, Scores, Scoring};
+use crate::koopman::{KoopmanModel, Lifting};
+use crate::layers::{Activation, Dense, Mlp};
+use crate::rollout::{self, Rollout, RolloutOptions};
+use crate::scoring::{score, Scores, Scoring};
 use crate::with_system;
 
 type Layers<'py> = Vec<(PyReadonlyArrayDyn<'py, f64>, PyReadonlyArrayDyn<'py, f64>)>;
@@ -298,10 +301,9 @@ impl PyNativeModel {
         let (n, m) = (self.0.n_states(), self.0.n_inputs());
         let (result, scores) = py
             .detach(|| {
-                let result = rollout::closed_loop_model(
-                    &self.0, &feedback, &x0.data, &x0.shape, n_steps, &opts,
-                )?;
-                let scores = rollout::score(&result, n, m, &spec.scoring, threads)?;
+                let result =
+                    closed_loop_model(&self.0, &feedback, &x0.data, &x0.shape, n_steps, &opts)?;
+                let scores = score(&result, n, m, &spec.scoring, threads)?;
                 Ok((result, scores))
             })
             .map_err(to_py_err)?;
@@ -368,7 +370,7 @@ impl PyNativeModel {
             diverged_step: diverged.iter().map(|d| usize::try_from(*d).ok()).collect(),
         };
         let scores = py
-            .detach(|| rollout::score(&result, n, m, &spec.scoring, threads))
+            .detach(|| score(&result, n, m, &spec.scoring, threads))
             .map_err(to_py_err)?;
         Ok(PyScores {
             cost: scores.cost.into_pyarray(py).unbind(),
@@ -405,8 +407,8 @@ impl PyNativeModel {
         let (n, m) = (self.0.n_states(), self.0.n_inputs());
         let (result, scores) = py
             .detach(|| {
-                let result = with_system!(&sys, s => rollout::closed_loop_plant(&self.0, &feedback, s, &x0.data, &x0.shape, n_steps, &opts))?;
-                let scores = rollout::score(&result, n, m, &spec.scoring, threads)?;
+                let result = with_system!(&sys, s => closed_loop_plant(&self.0, &feedback, s, &x0.data, &x0.shape, n_steps, &opts))?;
+                let scores = score(&result, n, m, &spec.scoring, threads)?;
                 Ok((result, scores))
             })
             .map_err(to_py_err)?;

@@ -1,0 +1,305 @@
+//! The block machinery shared by rollouts and closed loops: output layout, the per-block kernels'
+//! interface, and the parallel run over blocks of [`LANES`] trajectories (batches of at least
+//! `LANES`) or one by one (smaller batches). Both block sizes sum in the same order, so results are
+//! bit-identical for any thread count and block layout. On x86-64 with AVX2/AVX-512 and FMA the
+//! kernels use fused multiply-adds (one rounding fewer per term than the portable path, so results
+//! can differ from it in the last bits).
+
+use rayon::prelude::*;
+
+use crate::checks::{check_len, check_memory, output_len};
+use crate::control::Feedback;
+use crate::error::{check_finite, check_shape, Result};
+use crate::fastmath::LANES;
+use crate::koopman::KoopmanModel;
+use crate::layers::Workspace;
+use crate::parallel;
+use crate::rollout::Rollout;
+use crate::simd::{self, Kernel};
+
+pub(crate) enum InputSource<'a> {
+    OpenLoop(&'a [f64]),
+    Feedback(&'a Feedback),
+}
+
+/// The output chunks of one block of trajectories.
+pub(crate) struct BlockOut<'a> {
+    pub(crate) states: &'a mut [f64],
+    pub(crate) lifted: &'a mut [f64],
+    pub(crate) inputs: &'a mut [f64],
+    pub(crate) diverged: &'a mut [Option<usize>],
+}
+
+/// Sizes shared by every block of one call.
+#[derive(Clone, Copy)]
+pub(crate) struct Layout {
+    pub(crate) n: usize,
+    pub(crate) m: usize,
+    pub(crate) p: usize,
+    pub(crate) n_steps: usize,
+}
+
+impl Layout {
+    /// Records state `k` of lane `l` unless the lane has diverged; marks it diverged (its rows stay
+    /// NaN) when the state is non-finite. Returns whether the lane is still live.
+    #[inline(always)]
+    pub(crate) fn record_state<const L: usize>(
+        &self,
+        out: &mut BlockOut,
+        l: usize,
+        k: usize,
+        x: &[[f64; L]],
+    ) -> bool {
+        if out.diverged[l].is_some() {
+            return false;
+        }
+        if (0..self.n).any(|s| !x[s][l].is_finite()) {
+            out.diverged[l] = Some(k);
+            return false;
+        }
+        let row = &mut out.states[(l * (self.n_steps + 1) + k) * self.n..][..self.n];
+        for (s, r) in row.iter_mut().enumerate() {
+            *r = x[s][l];
+        }
+        true
+    }
+
+    #[inline(always)]
+    pub(crate) fn record_lifted<const L: usize>(
+        &self,
+        out: &mut BlockOut,
+        lanes: usize,
+        k: usize,
+        z: &[[f64; L]],
+    ) {
+        if out.lifted.is_empty() {
+            return;
+        }
+        for l in (0..lanes).filter(|l| out.diverged[*l].is_none()) {
+            let row = &mut out.lifted[(l * (self.n_steps + 1) + k) * self.p..][..self.p];
+            for (i, r) in row.iter_mut().enumerate() {
+                *r = z[i][l];
+            }
+        }
+    }
+
+    #[inline(always)]
+    pub(crate) fn record_inputs<const L: usize>(
+        &self,
+        out: &mut BlockOut,
+        lanes: usize,
+        k: usize,
+        u: &[[f64; L]],
+    ) {
+        if out.inputs.is_empty() {
+            return;
+        }
+        for l in (0..lanes).filter(|l| out.diverged[*l].is_none()) {
+            let row = &mut out.inputs[(l * self.n_steps + k) * self.m..][..self.m];
+            for (j, r) in row.iter_mut().enumerate() {
+                *r = u[j][l];
+            }
+        }
+    }
+
+    /// Lane-wise initial states of the block starting at trajectory `first`; padding lanes repeat
+    /// the block's first trajectory (finite, never written out).
+    pub(crate) fn load_x0<const L: usize>(
+        &self,
+        x0: &[f64],
+        first: usize,
+        lanes: usize,
+        x: &mut [[f64; L]],
+    ) {
+        for l in 0..L {
+            let t = first + if l < lanes { l } else { 0 };
+            for s in 0..self.n {
+                x[s][l] = x0[t * self.n + s];
+            }
+        }
+    }
+}
+
+pub(crate) trait BlockKernel: Sync {
+    fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut);
+}
+
+pub(crate) struct ModelJob<'a> {
+    pub(crate) model: &'a KoopmanModel,
+    pub(crate) inputs: InputSource<'a>,
+    pub(crate) x0: &'a [f64],
+    pub(crate) layout: Layout,
+    pub(crate) correct: bool,
+}
+
+impl BlockKernel for ModelJob<'_> {
+    #[inline(always)]
+    fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut) {
+        let Layout { m, p, n_steps, .. } = self.layout;
+        let lanes = out.diverged.len();
+        let width = self.model.buffer_width();
+        let mut ws = Workspace::<L>::new(self.model);
+        let mut x = vec![[0.0; L]; width];
+        let mut zu = vec![[0.0; L]; width];
+        let mut z_next = vec![[0.0; L]; width];
+        self.layout.load_x0(self.x0, first, lanes, &mut x);
+        self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
+        let mut live = 0;
+        for l in 0..lanes {
+            live += usize::from(self.layout.record_state(out, l, 0, &x));
+        }
+        self.layout.record_lifted(out, lanes, 0, &zu);
+        for k in 0..n_steps {
+            if live == 0 {
+                break;
+            }
+            let (z, u) = zu.split_at_mut(p);
+            match self.inputs {
+                InputSource::OpenLoop(inputs) => {
+                    for l in 0..L {
+                        let t = first + if l < lanes { l } else { 0 };
+                        for j in 0..m {
+                            u[j][l] = inputs[(t * n_steps + k) * m + j];
+                        }
+                    }
+                }
+                InputSource::Feedback(fb) => {
+                    fb.apply::<L, FMA>(z, u);
+                    self.layout.record_inputs(out, lanes, k, u);
+                }
+            }
+            self.model.advance::<L, FMA>(&zu, &mut z_next);
+            self.layout.record_lifted(out, lanes, k + 1, &z_next);
+            self.model.project::<L, FMA>(&z_next, &mut x, &mut ws);
+            live = 0;
+            for l in 0..lanes {
+                live += usize::from(self.layout.record_state(out, l, k + 1, &x));
+            }
+            if self.correct {
+                self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
+            } else {
+                zu[..p].copy_from_slice(&z_next[..p]);
+            }
+        }
+    }
+}
+
+/// One block of a job, as a kernel for [`simd::dispatch`].
+struct BlockRun<'j, 'o, 'b, J, const L: usize> {
+    job: &'j J,
+    first: usize,
+    out: &'o mut BlockOut<'b>,
+}
+
+impl<J: BlockKernel, const L: usize> Kernel for BlockRun<'_, '_, '_, J, L> {
+    #[inline(always)]
+    fn run<const WIDE: bool>(&mut self) {
+        self.job.run::<L, WIDE>(self.first, self.out);
+    }
+}
+
+fn run_block<J: BlockKernel, const L: usize>(job: &J, first: usize, out: &mut BlockOut) {
+    simd::dispatch(&mut BlockRun::<J, L> { job, first, out });
+}
+
+/// `count` chunks of `size` values (all empty if `data` is).
+fn chunks(data: &mut [f64], size: usize, count: usize) -> Vec<&mut [f64]> {
+    if data.is_empty() {
+        (0..count).map(|_| <&mut [f64]>::default()).collect()
+    } else {
+        data.chunks_mut(size).collect()
+    }
+}
+
+/// Allocates the outputs (NaN-filled, so diverged rows need no extra pass) and runs `job` over
+/// blocks in parallel.
+pub(crate) fn run_batch<J: BlockKernel>(
+    job: &J,
+    batch: usize,
+    layout: Layout,
+    lifted: bool,
+    inputs: bool,
+    threads: Option<usize>,
+) -> Result<Rollout> {
+    let Layout { n, m, p, n_steps } = layout;
+    let steps = n_steps as u128;
+    let per_traj = (steps + 1) * n as u128
+        + if lifted { (steps + 1) * p as u128 } else { 0 }
+        + if inputs { steps * m as u128 } else { 0 };
+    let what = format!(
+        "{batch} trajectories × {} steps of {n} states{}{}",
+        n_steps + 1,
+        if lifted {
+            format!(", {p} lifted")
+        } else {
+            String::new()
+        },
+        if inputs {
+            format!(", {m} inputs")
+        } else {
+            String::new()
+        },
+    );
+    check_memory(batch as u128 * per_traj, &what)?;
+    let alloc = |wanted: bool, dims: &[usize]| -> Result<Vec<f64>> {
+        Ok(if wanted {
+            vec![f64::NAN; output_len(dims)?]
+        } else {
+            vec![]
+        })
+    };
+    let mut states = alloc(true, &[batch, n_steps + 1, n])?;
+    let mut lifted_out = alloc(lifted, &[batch, n_steps + 1, p])?;
+    let mut inputs_out = alloc(inputs, &[batch, n_steps, m])?;
+    let mut diverged_step = vec![None; batch];
+    let lanes = if batch >= LANES { LANES } else { 1 };
+    let n_blocks = batch.div_ceil(lanes);
+    let per = |w: usize| lanes * w;
+    let blocks: Vec<BlockOut> = chunks(&mut states, per((n_steps + 1) * n), n_blocks)
+        .into_iter()
+        .zip(chunks(&mut lifted_out, per((n_steps + 1) * p), n_blocks))
+        .zip(chunks(&mut inputs_out, per(n_steps * m), n_blocks))
+        .zip(diverged_step.chunks_mut(lanes))
+        .map(|(((states, lifted), inputs), diverged)| BlockOut {
+            states,
+            lifted,
+            inputs,
+            diverged,
+        })
+        .collect();
+    parallel::run(threads, || {
+        blocks.into_par_iter().enumerate().for_each(|(b, mut out)| {
+            if lanes == LANES {
+                run_block::<J, LANES>(job, b * lanes, &mut out);
+            } else {
+                run_block::<J, 1>(job, b * lanes, &mut out);
+            }
+        });
+    })?;
+    Ok(Rollout {
+        states,
+        lifted: lifted_out,
+        inputs: inputs_out,
+        diverged_step,
+        batch,
+        n_steps,
+    })
+}
+
+/// Checks a batch of states `(batch, n_states)` named `what`; returns the batch size.
+pub(crate) fn check_states(
+    what: &'static str,
+    model: &KoopmanModel,
+    x: &[f64],
+    x_shape: &[usize],
+) -> Result<usize> {
+    check_shape(
+        what,
+        x_shape,
+        &[None, Some(model.n_states())],
+        &["batch", "n_states"],
+    )?;
+    check_len(what, x, x_shape)?;
+    check_finite(what, x, x_shape)?;
+    Ok(x_shape[0])
+}
