@@ -36,7 +36,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
     return path
 
 
-def jsonable(obj):
+def jsonable(obj: object):
     """Plain JSON types; non-finite floats become null (JSON has no NaN or infinity)."""
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}

@@ -8,6 +8,7 @@ import itertools
 
 import numpy as np
 
+from ._types import ArrayLike, Dictionary
 from .data import Dataset
 from .koopman_model import KoopmanModel, describe_data
 
@@ -76,7 +77,7 @@ class EDMDcModel:
     def project(self, z: np.ndarray) -> np.ndarray:
         return z[..., : self.n_states] + self.x_eq
 
-    def rollout(self, x0, u, correct: bool = True, **_ignored) -> np.ndarray:
+    def rollout(self, x0: ArrayLike, u: ArrayLike, correct: bool = True, **_ignored) -> np.ndarray:
         x0, u = np.asarray(x0, float), np.asarray(u, float)
         xs = np.empty((len(x0), u.shape[1] + 1, self.n_states))
         xs[:, 0] = x0
@@ -99,7 +100,13 @@ def pendulum_dictionary(x: np.ndarray) -> np.ndarray:
     return np.stack([s, c - 1.0, omega * s, omega * c], axis=-1)
 
 
-def fit_edmdc(dataset: Dataset, degree: int = 3, ridge: float = 1e-8, x_eq=None, dictionary=None) -> EDMDcModel:
+def fit_edmdc(
+    dataset: Dataset,
+    degree: int = 3,
+    ridge: float = 1e-8,
+    x_eq: ArrayLike | None = None,
+    dictionary: Dictionary | None = None,
+) -> EDMDcModel:
     """EDMDc over every one-step pair of `dataset` (float64), with monomials up to `degree`, or with
     the observables `dictionary(x)` (e.g. `pendulum_dictionary`) in their place."""
     n = dataset.n_states

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import _core
 from ._core import InvalidInputError
+from ._types import ArrayLike
 from ._validate import as_float_array, as_positive, as_threads
 from .errors import ControlDesignError
 from .koopman_model import KoopmanModel
@@ -119,7 +120,7 @@ def cap_spectral_radius(K: np.ndarray, radius: float) -> np.ndarray:
 DESIGNS = ("linearised", "lifted")
 
 
-def linearised_map(model: KoopmanModel, x) -> tuple[np.ndarray, np.ndarray]:
+def linearised_map(model: KoopmanModel, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The learned one-step map the corrected rollout uses, x⁺ = [K Φ(x) + B u]_state, linearised at
     the state `x`: (A (n, n), B (n, m)). Φ's Jacobian by central differences (step 1e-6 relative)."""
     if model.kind == "autoencoder":
@@ -145,13 +146,13 @@ def _design_pair(model: KoopmanModel, design: str, x_lin, design_radius):
 
 def design_lqr(
     model: KoopmanModel,
-    Q=None,
-    R=None,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
     method: str = "continuous",
     *,
-    x_ref=None,
-    u_ref=None,
-    u_max=None,
+    x_ref: ArrayLike | None = None,
+    u_ref: ArrayLike | None = None,
+    u_max: ArrayLike | None = None,
     design_radius: float | None = None,
     design: str | None = None,
 ) -> LQRController:

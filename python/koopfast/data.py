@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ._core import InvalidInputError
+from ._types import ArrayLike, PathLike, System
 from ._validate import as_positive, as_seed
 from .systems import default_names, is_builtin
 
@@ -151,7 +152,16 @@ class Dataset:
         return names
 
     @classmethod
-    def from_trajectories(cls, x, u, dt, *, state_names=None, input_names=None, system=None) -> Dataset:
+    def from_trajectories(
+        cls,
+        x: ArrayLike,
+        u: ArrayLike,
+        dt: float,
+        *,
+        state_names: list[str] | None = None,
+        input_names: list[str] | None = None,
+        system: System | None = None,
+    ) -> Dataset:
         """Your own trajectories as a dataset.
 
         x : list of arrays (n_steps_i + 1, n_states), one per trajectory, of any lengths, or one
@@ -228,7 +238,7 @@ class Dataset:
         s, k = self.pair_indices()
         return self.x_flat[s], self.u_flat[k], self.x_flat[s + 1]
 
-    def subset(self, indices) -> Dataset:
+    def subset(self, indices: ArrayLike) -> Dataset:
         """The trajectories at positions `indices` (into this dataset)."""
         idx = np.asarray(indices, dtype=np.int64)
         if self.equal_lengths and len(self.lengths):
@@ -295,14 +305,14 @@ class Dataset:
             lines.append(f"  {state}: min {xs.min():+.3f}  max {xs.max():+.3f}  std {xs.std():.3f}")
         return "\n".join(lines)
 
-    def save(self, path) -> Path:
+    def save(self, path: PathLike) -> Path:
         """Write the dataset to `path` (.npz, format in docs/data.md), atomically."""
         from .dataset_file import write_dataset
 
         return write_dataset(self, path)
 
     @classmethod
-    def load(cls, path) -> Dataset:
+    def load(cls, path: PathLike) -> Dataset:
         """Read a file written by `save` (format version 1 or 2); raises `FileFormatError` for anything else."""
         from .dataset_file import read_dataset
 
@@ -317,6 +327,6 @@ class DatasetSplit(NamedTuple):
     test: Dataset
 
 
-def load_dataset(path) -> Dataset:
+def load_dataset(path: PathLike) -> Dataset:
     """Read a dataset file; see `Dataset.load`."""
     return Dataset.load(path)

@@ -23,21 +23,26 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import __version__
 from ._core import InvalidInputError
 from ._io import atomic_write
+from ._types import PathLike
 from .errors import FileFormatError
 from .systems import make_system, system_to_dict
+
+if TYPE_CHECKING:
+    from .data import Dataset
 
 FORMAT = "koopfast.dataset"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 
 
-def write_dataset(dataset, path) -> Path:
+def write_dataset(dataset: Dataset, path: PathLike) -> Path:
     """Write `dataset` to `path`, atomically."""
     meta = {
         "format": FORMAT,
@@ -59,7 +64,7 @@ def write_dataset(dataset, path) -> Path:
     return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def read_dataset(path):
+def read_dataset(path: PathLike):
     """The `Dataset` in a file `write_dataset` wrote; `FileFormatError` for anything else."""
     from .data import Dataset
 

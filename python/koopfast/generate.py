@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._core import InvalidInputError, Pendulum
+from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_positive, as_seed
 from .data import Dataset
 from .simulate import simulate
@@ -15,19 +16,19 @@ INPUT_KINDS = ("uniform", "bang")
 
 
 def generate_dataset(
-    system=None,
+    system: System | None = None,
     *,
     n_trajectories: int = 8000,
     n_steps: int | None = None,
     dt: float | None = None,
-    x0_low=None,
-    x0_high=None,
+    x0_low: ArrayLike | None = None,
+    x0_high: ArrayLike | None = None,
     x0_noise_var: float = 1e-3,
     input_kind: str = "uniform",
-    u_low=None,
-    u_high=None,
-    process_noise_var=1e-3,
-    measurement_noise_var=0.0,
+    u_low: ArrayLike | None = None,
+    u_high: ArrayLike | None = None,
+    process_noise_var: Variance = 1e-3,
+    measurement_noise_var: Variance = 0.0,
     seed: int = 0,
     threads: int | None = None,
 ) -> Dataset:

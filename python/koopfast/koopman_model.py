@@ -20,14 +20,20 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import __version__, _core
 from ._io import atomic_write
+from ._types import ArrayLike, PathLike, System
 from ._validate import as_float_array, as_threads
 from .errors import FileFormatError
 from .simulate import check_on_diverge, report_divergence
+
+if TYPE_CHECKING:
+    from .control import LQRController
+    from .data import Dataset
 
 FORMAT = "koopfast.model"
 FORMAT_VERSION = 1
@@ -108,7 +114,7 @@ class KoopmanModel:
             list(self.input_names) if self.input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
         )
 
-    def check_plant(self, system) -> None:
+    def check_plant(self, system: System) -> None:
         """Raise `InvalidInputError` if `system` is not the plant this model was trained on (its
         name or parameters differ) or does not have its state and input sizes."""
         from .systems import same_system
@@ -145,7 +151,7 @@ class KoopmanModel:
         xt_eq = ((self.x_eq - self.norm_mean) / self.norm_std)[None, :]
         return mlp_forward(self.encoder, self.activation, xt) - mlp_forward(self.encoder, self.activation, xt_eq)
 
-    def lift(self, x) -> np.ndarray:
+    def lift(self, x: ArrayLike) -> np.ndarray:
         """Φ(x) for x of shape (batch, n_states); returns (batch, n_lifted)."""
         x = as_float_array("x", x, ndim=2)
         if self.kind == "linear":
@@ -154,7 +160,7 @@ class KoopmanModel:
             return np.concatenate([x - self.x_eq, self._encode(x)], axis=1)
         return self._encode(x)
 
-    def project(self, z) -> np.ndarray:
+    def project(self, z: ArrayLike) -> np.ndarray:
         """The state read from lifted states z (batch, n_lifted)."""
         if self.kind == "autoencoder":
             return mlp_forward(self.decoder, self.activation, z) * self.norm_std + self.norm_mean
@@ -196,7 +202,7 @@ class KoopmanModel:
         return native
 
     def rollout(
-        self, x0, u, correct: bool = True, *, threads: int | None = None, on_diverge: str = "warn"
+        self, x0: ArrayLike, u: ArrayLike, correct: bool = True, *, threads: int | None = None, on_diverge: str = "warn"
     ) -> np.ndarray:
         """Predicted states (batch, n_steps + 1, n_states) from x0 (batch, n_states) under u
         (batch, n_steps, n_inputs): ``predict(...).states``."""
@@ -204,8 +210,8 @@ class KoopmanModel:
 
     def predict(
         self,
-        x0,
-        u,
+        x0: ArrayLike,
+        u: ArrayLike,
         correct: bool = True,
         *,
         lifted: bool = False,
@@ -228,7 +234,7 @@ class KoopmanModel:
         return Prediction(out.states, out.lifted, out.diverged, self.dt)
 
     # --- files -------------------------------------------------------------------------------
-    def save(self, path, controller=None) -> Path:
+    def save(self, path: PathLike, controller: LQRController | None = None) -> Path:
         """Write the model (.npz + JSON metadata, no pickle) atomically; the format is in docs/models.md.
         With `controller` (an `LQRController` designed for this model, default the one loaded
         with it), its gain and design are saved too and `load` returns them as ``model.controller``."""
@@ -270,7 +276,7 @@ class KoopmanModel:
         return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def load(path) -> KoopmanModel:
+def load(path: PathLike) -> KoopmanModel:
     """Read a model file written by `KoopmanModel.save`.
 
     Raises FileNotFoundError for a missing file and `FileFormatError` for a truncated, corrupt,
@@ -354,7 +360,7 @@ def load(path) -> KoopmanModel:
     return model
 
 
-def describe_data(dataset) -> dict:
+def describe_data(dataset: Dataset) -> dict:
     """What a model records of the data it was fitted on: the system's record and the names."""
     from .systems import system_to_dict
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._core import InvalidInputError
+from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_float_array, as_seed, as_threads, as_variances
 from .control import LQRController, _loop_spec
 from .koopman_model import KoopmanModel
@@ -39,19 +40,19 @@ class ClosedLoopResult:
 def closed_loop(
     model: KoopmanModel,
     controller: LQRController,
-    x0,
+    x0: ArrayLike,
     n_steps: int,
     *,
-    system=None,
-    x_ref=None,
-    u_ref=None,
-    u_max=None,
-    measurement_noise_var=0.0,
-    process_noise_var=0.0,
+    system: System | None = None,
+    x_ref: ArrayLike | None = None,
+    u_ref: ArrayLike | None = None,
+    u_max: ArrayLike | None = None,
+    measurement_noise_var: Variance = 0.0,
+    process_noise_var: Variance = 0.0,
     seed: int = 0,
     correct: bool = False,
     settle_tol: float = 0.05,
-    state_weight=None,
+    state_weight: ArrayLike | None = None,
     threads: int | None = None,
     on_diverge: str = "warn",
     check_system: bool = True,

@@ -8,6 +8,7 @@ import numpy as np
 
 from . import _core
 from ._core import DivergenceError, InvalidInputError
+from ._types import ArrayLike, System, Variance
 from ._validate import as_float_array, as_seed, as_threads, as_variances
 from .errors import NonFiniteWarning
 
@@ -32,13 +33,13 @@ def report_divergence(diverged: np.ndarray, on_diverge: str, stacklevel: int = 3
 
 
 def simulate(
-    system,
-    x0,
-    u,
+    system: System,
+    x0: ArrayLike,
+    u: ArrayLike,
     dt: float,
     *,
-    process_noise_var=0.0,
-    measurement_noise_var=0.0,
+    process_noise_var: Variance = 0.0,
+    measurement_noise_var: Variance = 0.0,
     seed: int = 0,
     threads: int | None = None,
     on_diverge: str = "warn",
@@ -128,7 +129,7 @@ def simulate(
     return out.states
 
 
-def diverged_steps(x) -> np.ndarray:
+def diverged_steps(x: ArrayLike) -> np.ndarray:
     """Per trajectory of `x` (batch, n_steps + 1, n_states), as `simulate`, `KoopmanModel.rollout`
     and `closed_loop` return them, the first step whose state is non-finite, or −1 if none."""
     bad = ~np.all(np.isfinite(as_float_array("x", x, ndim=3)), axis=2)
@@ -143,7 +144,13 @@ def _noise_std(name: str, var: list[float], n: int) -> np.ndarray:
 
 
 def simulate_python(
-    system, x0: np.ndarray, u: np.ndarray, dt: float, process_noise_var, measurement_noise_var, seed: int
+    system: System,
+    x0: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    process_noise_var: Variance,
+    measurement_noise_var: Variance,
+    seed: int,
 ):
     """`simulate` for a `PythonSystem`: (states, divergence step or −1 per trajectory)."""
     n, m = system.n_states, system.n_inputs

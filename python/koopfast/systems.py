@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._core import CartPole, Duffing, InvalidInputError, Pendulum, VanDerPol
+
+if TYPE_CHECKING:
+    from ._types import System
 
 SYSTEMS = {cls().name: cls for cls in (Pendulum, VanDerPol, Duffing, CartPole)}
 
@@ -136,18 +140,18 @@ class RecordedSystem:
         return dict(self.metadata)
 
 
-def is_builtin(system) -> bool:
+def is_builtin(system: System) -> bool:
     return isinstance(system, tuple(SYSTEMS.values()))
 
 
-def protocol(system) -> dict:
+def protocol(system: System) -> dict:
     """The data protocol (`generate_dataset` defaults) of a system."""
     if isinstance(system, PythonSystem):
         return dict(system.protocol)
     return dict(PROTOCOLS.get(system.name, GENERIC_PROTOCOL))
 
 
-def default_names(system, n_states: int, n_inputs: int) -> tuple[list[str], list[str]]:
+def default_names(system: System, n_states: int, n_inputs: int) -> tuple[list[str], list[str]]:
     """State and input names of `system` (x0, x1, … and u0, … when it has none)."""
     if system is not None and system.name in NAMES:
         return NAMES[system.name]
@@ -180,7 +184,7 @@ def make_system(name, parameters: dict | None = None):
     return cls(**{k: float(v) for k, v in parameters.items()})
 
 
-def system_to_dict(system) -> dict | None:
+def system_to_dict(system: System) -> dict | None:
     """The JSON record of a system: {"name", "parameters"} for a built-in one, {"name", "custom":
     true, "n_states", "n_inputs", "metadata"} for your own, None for none."""
     if system is None:
@@ -196,7 +200,7 @@ def system_to_dict(system) -> dict | None:
     }
 
 
-def same_system(recorded: dict | None, system) -> str | None:
+def same_system(recorded: dict | None, system: System) -> str | None:
     """Why `system` is not the plant a model was trained on (its record), or None if it is (or
     the model records none)."""
     if recorded is None:

@@ -4,6 +4,7 @@ RLDK, and `train_model`, which builds and trains a model from its config."""
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -55,7 +56,7 @@ def train_ensemble(
     validation_set: Dataset,
     config: TrainConfig | None = None,
     members: int = DEFAULT_MEMBERS,
-    on_epoch=None,
+    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
 ) -> tuple[RLDK, TrainResult]:
     """Train `members` RLDK networks independently and merge them into one RLDK.
 

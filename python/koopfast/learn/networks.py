@@ -11,11 +11,18 @@ Pure lifted rollout:               z ← K·z + B·u,         x̂ = project(z), 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from scipy.linalg import block_diag
 from torch import nn
+
+from .._types import ArrayLike
+
+if TYPE_CHECKING:
+    from ..data import Dataset
+    from ..koopman_model import KoopmanModel
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "selu": nn.SELU, "elu": nn.ELU, "identity": nn.Identity}
 
@@ -88,7 +95,7 @@ class KoopmanNet(nn.Module):
         """Leading rows of z⁺ = K z + B u that a corrected rollout reads (it re-lifts the rest away)."""
         raise NotImplementedError
 
-    def set_normalisation(self, mean, std) -> None:
+    def set_normalisation(self, mean: ArrayLike, std: ArrayLike) -> None:
         self.norm_mean.copy_(torch.as_tensor(mean, dtype=torch.float64))
         self.norm_std.copy_(torch.as_tensor(std, dtype=torch.float64).clamp_min(1e-12))
 
@@ -244,7 +251,7 @@ def _layers(seq: nn.Module) -> list[tuple]:
     ]
 
 
-def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data=None):
+def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data: Dataset | None = None):
     """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model; with
     `data` (the training `Dataset`) it records that data's system and state and input names."""
     from ..koopman_model import KoopmanModel, describe_data
@@ -271,7 +278,7 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data=
     )
 
 
-def from_koopman_model(model) -> KoopmanNet:
+def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
     """A torch module with the weights of a numpy `KoopmanModel` (RLDK, with its members, or autoencoder)."""
     if model.kind not in ("rldk", "autoencoder"):
         raise ValueError(f"kind: only 'rldk' and 'autoencoder' models have a torch form, got {model.kind!r}")

@@ -38,6 +38,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict
 
 import numpy as np
@@ -320,7 +321,7 @@ class Trainer:
         if cfg.checkpoint:
             self.save(cfg.checkpoint + ".state")
 
-    def fit(self, on_epoch=None) -> TrainResult:
+    def fit(self, on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None) -> TrainResult:
         """Train to the end (epochs, patience, time budget or Ctrl-C) and refit; returns the result.
 
         The model ends with the weights `keep` asks for — the last completed epoch's
@@ -395,7 +396,7 @@ def train(
     train_set: Dataset,
     validation_set: Dataset,
     config: TrainConfig | None = None,
-    on_epoch=None,
+    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
     resume: str | None = None,
     final_refit: bool = True,
 ) -> TrainResult:

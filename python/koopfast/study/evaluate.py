@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._types import ArrayLike, System
 from ..koopman_model import KoopmanModel
 from ..simulate import simulate
 from ..systems import default_names, protocol
@@ -30,7 +31,15 @@ def _rmse(err: np.ndarray, names: list[str]) -> dict:
     return out
 
 
-def fresh_trajectories(system, n_starts=100, n_steps=1000, dt=0.01, seed=2024, x0_low=None, x0_high=None) -> dict:
+def fresh_trajectories(
+    system: System,
+    n_starts: int = 100,
+    n_steps=1000,
+    dt: float = 0.01,
+    seed=2024,
+    x0_low: ArrayLike | None = None,
+    x0_high: ArrayLike | None = None,
+) -> dict:
     """Fresh starts and noise-free truths: {"x0", "u": {name: u}, "truth": {name: x}}. Starts are
     uniform in the system's protocol box (unless given), inputs zero and uniform in its input range."""
     rng = np.random.default_rng(seed)
@@ -45,7 +54,9 @@ def fresh_trajectories(system, n_starts=100, n_steps=1000, dt=0.01, seed=2024, x
     return {"x0": x0, "u": inputs, "truth": {k: simulate(system, x0, u, dt) for k, u in inputs.items()}}
 
 
-def evaluate(model: KoopmanModel, system, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)) -> dict:
+def evaluate(
+    model: KoopmanModel, system: System, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)
+) -> dict:
     """Accuracy of `model` on `trajectories` (default: `fresh_trajectories(system)` at the model's dt)."""
     if hasattr(model, "check_plant"):  # a KoopmanModel knows its plant; a numpy EDMDc model does not
         model.check_plant(system)
