@@ -60,5 +60,7 @@ def test_commands_run_or_exist(path, tmp_path, monkeypatch):
             assert argv[0] == "pip" or (ROOT / argv[1]).exists(), argv
         elif argv[0] == "cd":  # `cd benches && ../.venv/bin/python bench_x.py`
             assert (ROOT / argv[1] / next(a for a in argv if a.endswith(".py"))).exists(), argv
-        else:  # a script run by the project's Python
-            assert argv[0].endswith("/python") and (ROOT / argv[1]).exists(), argv
+        elif argv[0].endswith("/python"):  # a script run by the project's Python
+            assert (ROOT / argv[1]).exists(), argv
+        else:  # one of the project's own scripts
+            assert (ROOT / argv[0]).is_file(), argv

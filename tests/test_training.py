@@ -5,7 +5,8 @@ import json
 
 import numpy as np
 import pytest
-import torch
+
+torch = pytest.importorskip("torch")  # the training tests need the `train` extra
 
 import koopfast
 from koopfast import FileFormatError, generate_dataset

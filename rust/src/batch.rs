@@ -15,7 +15,7 @@ use crate::koopman::KoopmanModel;
 use crate::layers::Workspace;
 use crate::parallel;
 use crate::rollout::Rollout;
-use crate::simd::{self, Kernel};
+use crate::simd::simd_dispatch;
 
 pub(crate) enum InputSource<'a> {
     OpenLoop(&'a [f64]),
@@ -184,23 +184,17 @@ impl BlockKernel for ModelJob<'_> {
     }
 }
 
-/// One block of a job, as a kernel for [`simd::dispatch`].
-struct BlockRun<'j, 'o, 'b, J, const L: usize> {
-    job: &'j J,
+/// One block of a job, in the build `WIDE` asks for.
+#[inline(always)]
+fn run_job<J: BlockKernel, const L: usize, const WIDE: bool>(
+    job: &J,
     first: usize,
-    out: &'o mut BlockOut<'b>,
+    out: &mut BlockOut,
+) {
+    job.run::<L, WIDE>(first, out);
 }
 
-impl<J: BlockKernel, const L: usize> Kernel for BlockRun<'_, '_, '_, J, L> {
-    #[inline(always)]
-    fn run<const WIDE: bool>(&mut self) {
-        self.job.run::<L, WIDE>(self.first, self.out);
-    }
-}
-
-fn run_block<J: BlockKernel, const L: usize>(job: &J, first: usize, out: &mut BlockOut) {
-    simd::dispatch(&mut BlockRun::<J, L> { job, first, out });
-}
+simd_dispatch!(run_block, [J: BlockKernel, const L: usize], [J, L], (job: &J, first: usize, out: &mut BlockOut), run_job);
 
 /// `count` chunks of `size` values (all empty if `data` is).
 fn chunks(data: &mut [f64], size: usize, count: usize) -> Vec<&mut [f64]> {
@@ -226,21 +220,23 @@ pub(crate) fn run_batch<J: BlockKernel>(
     let per_traj = (steps + 1) * n as u128
         + if lifted { (steps + 1) * p as u128 } else { 0 }
         + if inputs { steps * m as u128 } else { 0 };
-    let what = format!(
-        "{batch} trajectories × {} steps of {n} states{}{}",
-        n_steps + 1,
-        if lifted {
-            format!(", {p} lifted")
-        } else {
-            String::new()
-        },
-        if inputs {
-            format!(", {m} inputs")
-        } else {
-            String::new()
-        },
-    );
-    check_memory(batch as u128 * per_traj, &what)?;
+    let what = || {
+        format!(
+            "{batch} trajectories × {} steps of {n} states{}{}",
+            n_steps + 1,
+            if lifted {
+                format!(", {p} lifted")
+            } else {
+                String::new()
+            },
+            if inputs {
+                format!(", {m} inputs")
+            } else {
+                String::new()
+            },
+        )
+    };
+    check_memory(batch as u128 * per_traj, what)?;
     let alloc = |wanted: bool, dims: &[usize]| -> Result<Vec<f64>> {
         Ok(if wanted {
             vec![f64::NAN; output_len(dims)?]

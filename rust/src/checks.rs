@@ -74,13 +74,14 @@ fn available_memory() -> Option<u64> {
     kib.checked_mul(1024)
 }
 
-/// Refuses, before allocating, outputs of `values` f64s that exceed the available memory.
-pub(crate) fn check_memory(values: u128, what: &str) -> Result<()> {
+/// Refuses, before allocating, outputs of `values` f64s that exceed the available memory;
+/// `what()` describes them (built only for the message).
+pub(crate) fn check_memory(values: u128, what: impl FnOnce() -> String) -> Result<()> {
     let bytes = values.saturating_mul(8);
     let gib = |b: f64| format!("{:.1} GiB", b / 2f64.powi(30));
     match available_memory() {
         Some(available) if bytes > u128::from(available) => Err(Error::TooLarge {
-            what: what.to_string(),
+            what: what(),
             needed: gib(bytes as f64),
             limit: format!("but only {} of memory is available", gib(available as f64)),
         }),

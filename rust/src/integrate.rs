@@ -10,7 +10,7 @@
 //!
 //! The kernel advances [`LANES`] trajectories in lock-step (structure of arrays) so the sine and the
 //! RK4 arithmetic run as vector instructions; the widest instruction set the CPU offers is picked at
-//! run time ([`crate::simd`]). Lanes never interact and no fused multiply-add is used, so every path gives the same
+//! run time (`crate::simd`). Lanes never interact and no fused multiply-add is used, so every path gives the same
 //! bits, and a trajectory's result does not depend on its neighbours or on the thread count.
 
 use std::mem::MaybeUninit;
@@ -22,7 +22,7 @@ use crate::checks::{check_len, check_memory, check_x0_u, noise_std, output_len};
 use crate::error::{check_finite, Error, Result};
 use crate::fastmath::{Lanes, LANES};
 use crate::parallel::{self, stream_rng, Stream};
-use crate::simd::{self, Kernel};
+use crate::simd::simd_dispatch;
 use crate::systems::System;
 
 /// States up to which [`rk4_step`] and [`System::deriv_lanes`](crate::System::deriv_lanes) keep
@@ -162,10 +162,9 @@ pub fn simulate<S: System>(
     check_finite("u", u, u_shape)?;
 
     let per_traj = (n_steps + 1) * n;
-    check_memory(
-        batch as u128 * (n_steps as u128 + 1) * n as u128,
-        &format!("{batch} × {} × {n} states", n_steps + 1),
-    )?;
+    check_memory(batch as u128 * (n_steps as u128 + 1) * n as u128, || {
+        format!("{batch} × {} × {n} states", n_steps + 1)
+    })?;
     let len = output_len(&[batch, n_steps + 1, n])?;
     let mut states: Vec<f64> = Vec::with_capacity(len);
     let mut diverged_step = vec![None; batch];
@@ -222,7 +221,7 @@ fn run_block<S: System>(
     macro_rules! dims {
         ($(($n:literal, $m:literal)),*) => {
             match (job.n, job.m) {
-                $(($n, $m) => simd::dispatch(&mut SimRun::<S, $n, $m> { sys, job, first, out, div }),)*
+                $(($n, $m) => run_block_dispatch::<S, $n, $m>(sys, job, first, out, div),)*
                 (n, m) => unreachable!("no kernel for {n} states and {m} inputs; see SUPPORTED_DIMS"),
             }
         };
@@ -245,22 +244,26 @@ pub const SUPPORTED_DIMS: (
     std::ops::RangeInclusive<usize>,
 ) = (1..=4, 1..=2);
 
-/// One block of a simulation, as a kernel for [`simd::dispatch`]. The RK4 arithmetic never asks
-/// for fused multiply-adds, so every build gives the same bits.
-struct SimRun<'a, 'b, S, const N: usize, const M: usize> {
-    sys: &'a S,
-    job: &'a Block<'b>,
+/// One block in the build `WIDE` asks for; the RK4 arithmetic never fuses, so every build gives
+/// the same bits.
+#[inline(always)]
+fn run_sim<S: System, const N: usize, const M: usize, const WIDE: bool>(
+    sys: &S,
+    job: &Block,
     first: usize,
-    out: &'a mut [MaybeUninit<f64>],
-    div: &'a mut [Option<usize>],
+    out: &mut [MaybeUninit<f64>],
+    div: &mut [Option<usize>],
+) {
+    run_block_impl::<S, N, M>(sys, job, first, out, div);
 }
 
-impl<S: System, const N: usize, const M: usize> Kernel for SimRun<'_, '_, S, N, M> {
-    #[inline(always)]
-    fn run<const WIDE: bool>(&mut self) {
-        run_block_impl::<S, N, M>(self.sys, self.job, self.first, self.out, self.div);
-    }
-}
+simd_dispatch!(
+    run_block_dispatch,
+    [S: System, const N: usize, const M: usize],
+    [S, N, M],
+    (sys: &S, job: &Block, first: usize, out: &mut [MaybeUninit<f64>], div: &mut [Option<usize>]),
+    run_sim
+);
 
 #[inline(always)]
 fn axpy_lanes<const N: usize>(x: &[Lanes; N], a: f64, y: &[Lanes; N]) -> [Lanes; N] {
