@@ -4,20 +4,12 @@
 //! same weights and are checked to agree first.
 use std::hint::black_box;
 
+mod common;
+
+use common::Xorshift;
 use criterion::{criterion_group, criterion_main, Criterion};
 use koopfast::{rollout, Activation, Dense, KoopmanModel, Lifting, Mlp, RolloutOptions};
 use nalgebra::{DMatrix, DVector};
-
-struct Xorshift(u64);
-
-impl Xorshift {
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
-}
 
 /// Row-major weights (out, in) and biases of each layer, and K (p, p), B (p, 1).
 struct Weights {

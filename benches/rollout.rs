@@ -4,23 +4,14 @@
 //! weights: speed does not depend on what they learned.
 use std::hint::black_box;
 
+mod common;
+
+use common::Xorshift;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use koopfast::{
     closed_loop_plant, rollout, Activation, Dense, Feedback, KoopmanModel, Lifting, Mlp, Pendulum,
     PlantOptions, RolloutOptions,
 };
-
-struct Xorshift(u64);
-
-impl Xorshift {
-    /// Uniform in [−1, 1).
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
-}
 
 /// An RLDK of `members` random networks 2 → hidden → n_observables (each), with a pendulum-like K.
 fn model(

@@ -12,6 +12,7 @@ pseudo-inverse of the authors' code lost 1–21% of K and B (cond(G) reaches 1e5
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import NamedTuple
 
@@ -185,30 +186,36 @@ def fit_stable_rows(
 
     deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
     tried: list[torch.Tensor] = []
+    candidates: list[torch.Tensor] = []
 
     def out_of_time() -> bool:
         return bool(tried) and deadline is not None and time.perf_counter() > deadline
 
+    def grow_penalty(penalty) -> bool:
+        """Minimise penalty(k, mu) for growing mu until a result is inside the bound (kept in
+        `candidates`); every result is kept in `tried`. False when a minimisation failed."""
+        for mu in (1e2, 1e4, 1e6):
+            if out_of_time():
+                return True
+            result = minimise(functools.partial(penalty, mu=mu))
+            if result is None:
+                return False
+            tried.append(result)
+            if spectral_radius(result) <= radius:
+                candidates.append(result)
+                return True
+        return True
+
     # The penalties aim inside the bound (their minimisers sit O(1/μ) outside their target), further
     # inside when an eigenvalue the free rows barely move stalls just outside.
-    candidates = []
     with torch.enable_grad():
         for margin in (1e-3, 1e-2):
             target = radius * (1 - margin)
             restart()  # from Θ* again: a stalled start stays stalled
-            for mu in (1e2, 1e4, 1e6):
-                if out_of_time():
-                    break
-                result = minimise(
-                    lambda k, mu=mu, target=target: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum()
-                )
-                if result is None:
-                    break
-                tried.append(result)
-                if spectral_radius(result) <= radius:
-                    candidates.append(result)
-                    break
-            if candidates or result is None:
+            ran = grow_penalty(
+                lambda k, mu, target=target: mu * (torch.relu(torch.linalg.eigvals(k).abs() - target) ** 2).sum()
+            )
+            if candidates or not ran:
                 break
         if not candidates and not out_of_time():
             from scipy.linalg import solve_discrete_lyapunov
@@ -223,20 +230,12 @@ def fit_stable_rows(
                 w, U = np.linalg.eigh(solve_discrete_lyapunov((k / scale).T, np.eye(p)))
                 root = torch.as_tensor(U @ np.diag(np.sqrt(w)) @ U.T, device=gram.device)
                 root_inv = torch.as_tensor(U @ np.diag(1 / np.sqrt(w)) @ U.T, device=gram.device)
-                # As in the first route: the penalty grows until its minimiser is feasible.
-                for mu in (1e2, 1e4, 1e6):
-                    result = minimise(
-                        lambda k, mu=mu, root=root, root_inv=root_inv: (
-                            mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum()
-                        )
+                ran = grow_penalty(
+                    lambda k, mu, root=root, root_inv=root_inv: (
+                        mu * (torch.relu(torch.linalg.svdvals(root @ k @ root_inv) - target) ** 2).sum()
                     )
-                    if result is None:
-                        break
-                    tried.append(result)
-                    if spectral_radius(result) <= radius:
-                        candidates.append(result)
-                        break
-                if candidates or result is None:
+                )
+                if candidates or not ran:
                     break
     if not candidates:
         # Rare (eigenvalues stalled on the bound in both routes): the caller sees ρ in the result.
