@@ -1,4 +1,5 @@
-"""Least-squares baselines: EDMDc on monomials and on a given dictionary (the pendulum's exact one)."""
+"""Least-squares baselines: EDMDc on monomials, on a given dictionary (the pendulum's exact one) and
+on random Fourier features and Gaussian RBFs (Rust-engine models)."""
 
 import itertools
 
@@ -7,7 +8,17 @@ import pytest
 
 import koopfast
 from koopfast import generate_dataset
-from koopfast.baselines import fit_edmdc, pendulum_dictionary
+from koopfast import InvalidInputError
+from koopfast.baselines import (
+    fit_dmdc,
+    fit_edmdc,
+    fit_edmdc_features,
+    pendulum_dictionary,
+    tune_edmdc_features,
+    validation_error,
+)
+from koopfast.control import design_lqr
+from koopfast.koopman_model import load
 from koopfast.study.evaluate import evaluate, fresh_trajectories
 
 
@@ -55,3 +66,79 @@ def test_polynomial_edmdc_matches_a_plain_numpy_fit(clean_pendulum):
     for k in range(u.shape[1]):
         expected.append((np.concatenate([lift(expected[-1]), u[:, k]], axis=1) @ theta)[:, :2])
     np.testing.assert_allclose(model.rollout(x0, u), np.stack(expected, axis=1), atol=1e-8)
+
+
+def _reference_features(model, features):
+    """The dictionary of a fitted "edmdc" model, written out in plain numpy from its definition."""
+    w, b = model.encoder[0]
+
+    def psi(x):
+        xt = (x - model.norm_mean) / model.norm_std
+        if features == "fourier":
+            return np.cos(xt @ w.T + b)
+        return np.exp(-(((xt[..., None, :] - w) ** 2).sum(-1)) / (2 * b**2))
+
+    return psi
+
+
+@pytest.mark.parametrize("features", ["fourier", "rbf"])
+def test_random_dictionaries_match_a_plain_numpy_edmdc(clean_pendulum, features, tmp_path):
+    model = fit_edmdc_features(clean_pendulum, features, n_features=30, length_scale=1.3, seed=5)
+    assert model.kind == "edmdc" and model.n_lifted == 32
+    # Independent reference: the numpy EDMDc of the same dictionary, and np.linalg.lstsq.
+    psi = _reference_features(model, features)
+    reference = fit_edmdc(clean_pendulum, dictionary=psi, ridge=1e-8)
+    x = np.random.default_rng(1).uniform(-2, 2, (64, 2))
+    np.testing.assert_allclose(model.native().lift(x, 1), reference.lift(x), atol=1e-13)
+    np.testing.assert_allclose(model.lift(x), reference.lift(x), atol=1e-13)
+    u = np.random.default_rng(2).uniform(-1, 1, (64, 100, 1))
+    for correct in (True, False):
+        np.testing.assert_allclose(
+            model.rollout(x, u, correct=correct, on_diverge="ignore"),
+            reference.rollout(x, u, correct=correct),
+            rtol=1e-7,
+            atol=1e-8,
+        )
+    # Without a ridge, [K B] is the least-squares solution: np.linalg.lstsq on the lifted pairs
+    # (the condition number of [Φ(x) u] is ~1e5–2e6 here, so 1e-7 is ample).
+    plain = fit_edmdc_features(clean_pendulum, features, n_features=30, length_scale=1.3, seed=5, ridge=0.0)
+    xs, us, xn = clean_pendulum.pairs()
+    theta = np.linalg.lstsq(np.concatenate([plain.lift(xs), us], axis=1), plain.lift(xn), rcond=None)[0]
+    one_step = lambda th: np.concatenate([plain.lift(x), u[:, 0]], axis=1) @ th  # noqa: E731
+    np.testing.assert_allclose(one_step(np.vstack([plain.K.T, plain.B.T]))[:, :2], one_step(theta)[:, :2], atol=1e-7)
+    # Files keep the dictionary; the reloaded model predicts the same, bit for bit.
+    again = load(model.save(tmp_path / "m.npz"))
+    assert again.kind == "edmdc" and again.activation == model.activation
+    np.testing.assert_array_equal(again.rollout(x, u), model.rollout(x, u))
+
+
+def test_a_tuned_dictionary_is_the_best_of_its_grid_and_controls_the_pendulum(clean_pendulum):
+    split = clean_pendulum.split(seed=1)
+    model, rows = tune_edmdc_features(
+        split.train, split.validation, "rbf", n_features=(10, 40), length_scales=(0.5, 2.0), ridges=(1e-8, 1e-3)
+    )
+    assert len(rows) == 8
+    best = min(rows, key=lambda r: r["validation_rmse"])
+    assert model.info["validation_rmse"] == best["validation_rmse"] == validation_error(model, split.validation)
+    assert (model.info["n_features"], model.info["length_scale"]) == (best["n_features"], best["length_scale"])
+    # Much better than DMDc on the validation data, and its linearised LQR settles the true pendulum.
+    assert best["validation_rmse"] < 0.3 * validation_error(fit_dmdc(split.train), split.validation)
+    loop = koopfast.closed_loop(
+        model, design_lqr(model, Q=[40.0, 4.0], u_max=5.0), np.array([[1.0, 0.0], [-1.5, 1.0]]), 1000,
+        system=koopfast.Pendulum(),
+    )  # fmt: skip
+    assert np.all(loop.settling_time < 5.0)
+
+
+def test_bad_dictionary_arguments_name_themselves(clean_pendulum):
+    for kwargs, name in (
+        ({"features": "wavelet"}, "features"),
+        ({"n_features": 0}, "n_features"),
+        ({"length_scale": -1.0}, "length_scale"),
+    ):
+        with pytest.raises(InvalidInputError, match=name):
+            fit_edmdc_features(clean_pendulum, **kwargs)
+    good = fit_edmdc_features(clean_pendulum, "rbf", n_features=4)
+    bad = koopfast.KoopmanModel(**{**good.__getstate__(), "activation": "tanh"})
+    with pytest.raises(InvalidInputError, match="activation"):
+        bad.native()

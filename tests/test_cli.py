@@ -25,6 +25,7 @@ FIGURES = [
     "absolute_error.png",
     "error_vs_horizon.png",
     "noise_sweep.png",
+    "training_efficiency.png",
     "upright_stabilisation.png",
 ]
 MODELS = [
@@ -35,6 +36,8 @@ MODELS = [
     "DMDc",
     "EDMDc (degree 3)",
     "exact dictionary (noise floor)",
+    "EDMDc (Fourier features)",
+    "EDMDc (RBF)",
 ]
 
 
@@ -55,6 +58,8 @@ def test_quick_reproduction_writes_every_file(quick_run):
         "model_rldk_one_network.npz",
         "model_rldk_paper_size.npz",
         "model_autoencoder.npz",
+        "model_edmdc_fourier_features.npz",
+        "model_edmdc_rbf.npz",
         *FIGURES,
     ]:
         assert (out / name).stat().st_size > 1000, name
@@ -69,6 +74,8 @@ def test_quick_reproduction_writes_every_file(quick_run):
         "## LQR on the true pendulum, paper design",
         "## LQR on the true pendulum, tuned design",
         "## LQR over training seeds",
+        "## RLDK against the tuned dictionaries over dataset seeds",
+        "## Training efficiency on the clock",
         "## Noise sweep",
         "## Upright",
         "## Timings",
@@ -90,6 +97,8 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         "error_vs_horizon_u0",
         "lqr",
         "control_seeds",
+        "dataset_seeds",
+        "efficiency",
         "noise_sweep",
         "upright",
         "figures",
@@ -140,6 +149,27 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         # Least squares on the exact model structure beats linear least squares at every noise level.
         assert row["exact dictionary"] < row["DMDc"], var
     assert sweep["0"]["exact dictionary"] < 1e-3  # noise-free data and the exact structure: nearly exact
+    # The dictionaries were chosen on their (one-point, in the quick run) grid and refitted per dataset seed.
+    for name in ("EDMDc (Fourier features)", "EDMDc (RBF)"):
+        chosen = results["training"][name]["chosen"]
+        assert (
+            chosen["n_features"] == 20
+            and chosen["validation_rmse"] == results["training"][name]["grid"][0]["validation_rmse"]
+        )
+    ds = results["dataset_seeds"]
+    assert ds["seeds"] == [0, 1] and set(ds["per_seed"]) == {"RLDK", "EDMDc (Fourier features)", "EDMDc (RBF)", "DMDc"}
+    for name, per_seed in ds["per_seed"].items():
+        values = [r["corrected_10s_u0"] for r in per_seed.values()]
+        assert ds["spread"][name]["corrected_10s_u0"]["median"] == pytest.approx(float(np.median(values)))
+    assert ds["per_seed"]["RLDK"]["0"]["corrected_10s_u0"] == results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"]
+    ef = results["efficiency"]
+    for name, runs in ef["runs"].items():
+        run = runs["0"]
+        times = [p["time_s"] for p in run["points"]]
+        assert times == sorted(times) and run["points"][-1]["final"] and run["epochs"] == 3, name
+        assert all(0 < p["2s"] <= p["10s"] * 10 for p in run["points"]), name
+        # The final point is the trained model itself: its 2 s error is the accuracy stage's (same test starts).
+        assert run["points"][-1]["2s"] == pytest.approx(results["accuracy"][name]["summary"]["corrected_2s_u0"])
     up = results["upright"]
     assert len(up["held"]) == 8 and max(up["max_abs_u"]) <= up["u_max"] + 1e-12
     curve = np.array(results["error_vs_horizon_u0"]["rmse"]["RLDK"]["corrected"])
@@ -231,3 +261,17 @@ def test_argument_errors_are_reported_by_argparse(argv, capsys):
         main(argv)
     assert exc.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_peak_memory_counts_what_a_block_allocates():
+    import sys
+
+    from koopfast.study.memory import PeakMemory
+
+    with PeakMemory() as memory:
+        block = np.ones(80 * 2**20 // 8)  # 80 MiB, touched
+    del block
+    if sys.platform.startswith("linux"):
+        assert 75 <= memory.growth_mib < 200
+    else:
+        assert memory.growth_mib is None

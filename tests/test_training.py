@@ -388,26 +388,37 @@ def _resume_config(ckpt, **overrides):
     )
 
 
-def test_resuming_after_an_interrupt_gives_the_uninterrupted_result(small_data, tmp_path):
-    mcfg = ModelConfig(hidden=[16], n_observables=4)
+AE_LUSCH = {"objective": "lusch", "operator": "trained", "horizon_start": 2, "warmup_epochs": 1, "infinity_weight": 0.1}
+
+
+@pytest.mark.parametrize(
+    "mcfg, settings",
+    [
+        (ModelConfig(hidden=[16], n_observables=4), {}),
+        (ModelConfig(kind="autoencoder", hidden=[16], n_observables=4), AE_LUSCH),
+    ],
+    ids=["rldk", "autoencoder-lusch-trained-operator"],
+)
+def test_resuming_after_an_interrupt_gives_the_uninterrupted_result(small_data, tmp_path, mcfg, settings):
+    def config(ckpt):
+        return _resume_config(ckpt, **settings)
+
     whole = build_model(mcfg)
-    full = train(whole, small_data.train, small_data.validation, _resume_config(tmp_path / "a.npz"))
+    full = train(whole, small_data.train, small_data.validation, config(tmp_path / "a.npz"))
 
     def interrupt(model, result):
         if len(result.history) == 2:
             raise KeyboardInterrupt
 
     part = build_model(mcfg)
-    stopped = train(
-        part, small_data.train, small_data.validation, _resume_config(tmp_path / "b.npz"), on_epoch=interrupt
-    )
+    stopped = train(part, small_data.train, small_data.validation, config(tmp_path / "b.npz"), on_epoch=interrupt)
     assert stopped.stop_reason.startswith("interrupted") and len(stopped.history) == 2
     resumed_net = build_model(mcfg, seed=123)  # different initial weights: all must come from the state file
     resumed = train(
         resumed_net,
         small_data.train,
         small_data.validation,
-        _resume_config(tmp_path / "b.npz"),
+        config(tmp_path / "b.npz"),
         resume=str(tmp_path / "b.npz.state"),
     )
     a, b = whole.state_dict(), resumed_net.state_dict()
@@ -492,6 +503,56 @@ def test_bad_training_arguments(small_data):
         train(net, small_data.train, small_data.validation, TrainConfig(keep="worst", progress=False))
     with pytest.raises(ValueError, match="dtype: expected 'float64' or 'float32'"):
         train(net, small_data.train, small_data.validation, TrainConfig(dtype="float16", progress=False))
+
+
+def test_bad_autoencoder_settings_name_themselves(small_data):
+    net = build_model(ModelConfig(kind="autoencoder", hidden=[8], n_observables=2))
+    for settings, name in (
+        ({"objective": "mse"}, "objective"),
+        ({"operator": "fixed"}, "operator"),
+        ({"horizon_start": 50, "horizon": 10}, "horizon_start"),
+        ({"warmup_epochs": -1}, "warmup_epochs"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            train(net, small_data.train, small_data.validation, TrainConfig(progress=False, **settings))
+
+
+@pytest.mark.parametrize("operator", ["lstsq", "trained"])
+def test_the_lusch_objective_trains_an_autoencoder(small_data, operator):
+    from koopfast.learn.trainer import Trainer
+
+    mcfg = ModelConfig(kind="autoencoder", hidden=[32, 32], n_observables=8)
+    assert ModelConfig(kind="autoencoder").hidden == [128, 128] and ModelConfig().hidden == [64, 64]
+    cfg = TrainConfig.autoencoder(
+        horizon=10, horizon_start=2, warmup_epochs=1, batch_size=64, batches_per_epoch=20, max_epochs=8,
+        time_budget_s=None, progress=False, threads=1, operator=operator, dtype="float64",
+    )  # fmt: skip
+    assert cfg.objective == "lusch" and TrainConfig.for_kind("autoencoder").objective == "lusch"
+    net = build_model(mcfg, seed=1)
+    trainer = Trainer(net, small_data.train, small_data.validation, cfg)
+    # During the warm-up the loss is the reconstruction error alone (an independent computation),
+    # over the current horizon's window (horizon_start = 2 steps, so 3 states).
+    xw, uw = trainer._windows()
+    assert xw.shape[1] == 11
+    window = xw[:, :3]
+    recon = net.project(net.lift(window.reshape(-1, 2))).reshape(window.shape)
+    expected = (((recon - window) / net.norm_std) ** 2).mean()
+    assert torch.allclose(trainer._loss(xw, uw), expected, rtol=1e-12)
+    # The horizon grows from horizon_start to horizon over the first half of the batches.
+    assert trainer._horizon() == 2
+    result = trainer.fit()
+    assert trainer._horizon() == 10 and result.stop_reason == "max_epochs = 8 reached"
+    val = [h["validation_rmse"] for h in result.history]
+    assert val[-1] < 0.7 * val[0], val
+    if operator == "trained":
+        # K, B are the trained parameters, not a least-squares refit.
+        assert np.isnan(result.refit_s)
+        assert torch.equal(net.K, trainer.operator[0].detach())
+        kept = net.K.clone()
+        refit(net, small_data.train)
+        assert not torch.allclose(net.K, kept, atol=1e-6)
+    else:
+        assert np.isfinite(result.refit_s)
 
 
 def test_float32_training_returns_a_float64_model(small_data):

@@ -1,15 +1,20 @@
-"""Linear baselines fitted by least squares (numpy): DMDc on the state, the floor the authors'
-code sits on, EDMDc on a polynomial dictionary, and EDMDc on a given dictionary — with
-`pendulum_dictionary`, the pendulum's exact model structure, the noise floor of a dataset."""
+"""Baselines fitted by least squares: DMDc on the state, the floor the authors' code sits on; EDMDc on
+the random dictionaries users pick instead of a learned lifting (random Fourier features, Gaussian
+RBFs: `fit_edmdc_features`, `KoopmanModel`s the Rust engine runs, and `tune_edmdc_features`, which
+chooses their hyper-parameters on validation data); and numpy EDMDc on a polynomial or a given
+dictionary — with `pendulum_dictionary`, the pendulum's exact model structure, the noise floor of a dataset."""
 
 from __future__ import annotations
 
+import copy
 import itertools
 
 import numpy as np
 
 from ._types import ArrayLike, Dictionary
+from ._validate import as_threads
 from .data import Dataset
+from .errors import InvalidInputError
 from .koopman_model import KoopmanModel, describe_data
 
 
@@ -122,3 +127,147 @@ def fit_edmdc(
     p = z.shape[1]
     model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
     return model
+
+
+FEATURES = ("fourier", "rbf")
+
+
+def _dictionary_layer(dataset: Dataset, features: str, n_features: int, length_scale: float, rng) -> tuple:
+    """The (W, b) layer of a `KoopmanModel` "edmdc" dictionary, in standardised state units."""
+    n = dataset.n_states
+    if features == "fourier":
+        # cos(w·x̃ + b) with w ~ N(0, I/ℓ²), b ~ U[0, 2π): features of a Gaussian kernel of width ℓ
+        # (Rahimi & Recht 2007).
+        return rng.normal(0.0, 1.0 / length_scale, (n_features, n)), rng.uniform(0.0, 2 * np.pi, n_features)
+    x = dataset.x_flat
+    chosen = rng.choice(len(x), n_features, replace=len(x) < n_features)
+    std = x.std(axis=0)
+    centres = (x[chosen] - x.mean(axis=0)) / np.where(std > 0, std, 1.0)
+    return centres, np.full(n_features, float(length_scale))
+
+
+def fit_edmdc_features(
+    dataset: Dataset,
+    features: str = "fourier",
+    n_features: int = 100,
+    length_scale: float = 1.0,
+    ridge: float = 1e-8,
+    seed: int = 0,
+    x_eq: ArrayLike | None = None,
+    threads: int | None = None,
+) -> KoopmanModel:
+    """EDMDc on a random dictionary of the standardised state x̃ = (x − μ)/σ (μ, σ of `dataset`), as a
+    `KoopmanModel` of kind "edmdc", so its rollouts, lifted propagation and LQR run in the Rust engine.
+
+    Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], u entering linearly, with ψ
+
+    - ``features="fourier"``: random Fourier features ψ_j = cos(w_j·x̃ + b_j), w_j ~ N(0, I/ℓ²),
+      b_j ~ U[0, 2π);
+    - ``features="rbf"``: Gaussian radial basis functions ψ_j = exp(−‖x̃ − c_j‖²/(2ℓ²)) centred on
+      `n_features` training states drawn at random,
+
+    ℓ = `length_scale`, drawn from `seed`. [K B] by ridge least squares over every one-step pair
+    (`ridge` relative to the Gram matrix's mean diagonal), accumulated over chunks of trajectories.
+    """
+    model = _dictionary_model(dataset, features, n_features, length_scale, seed, x_eq)
+    _solve(model, *_normal_equations(model, dataset, threads), ridge)
+    return model
+
+
+def _dictionary_model(dataset: Dataset, features, n_features, length_scale, seed, x_eq) -> KoopmanModel:
+    """An "edmdc" `KoopmanModel` with its dictionary drawn and K = I, B = 0 (to be solved for)."""
+    if features not in FEATURES:
+        raise InvalidInputError(f"features: expected one of {FEATURES}, got {features!r}")
+    if isinstance(n_features, bool) or not isinstance(n_features, (int, np.integer)) or n_features < 1:
+        raise InvalidInputError(f"n_features: expected an integer >= 1, got {n_features!r}")
+    if not (np.isfinite(length_scale) and length_scale > 0):
+        raise InvalidInputError(f"length_scale: expected a number > 0, got {length_scale!r}")
+    n, m = dataset.n_states, dataset.n_inputs
+    std = dataset.x_flat.std(axis=0)
+    layer = _dictionary_layer(dataset, features, int(n_features), float(length_scale), np.random.default_rng(seed))
+    p = n + int(n_features)
+    model = KoopmanModel(
+        "edmdc",
+        n,
+        m,
+        dataset.dt,
+        np.eye(p),
+        np.zeros((p, m)),
+        np.zeros(n) if x_eq is None else np.asarray(x_eq, float),
+        dataset.x_flat.mean(axis=0),
+        np.where(std > 0, std, 1.0),
+        "cos" if features == "fourier" else "gaussian",
+        [layer],
+        info={
+            "fit": "edmdc",
+            "features": features,
+            "n_features": int(n_features),
+            "length_scale": length_scale,
+            "seed": seed,
+        },
+        **describe_data(dataset),
+    )
+    return model
+
+
+def _normal_equations(model: KoopmanModel, dataset: Dataset, threads: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """E[w wᵀ] and E[w Φ(x⁺)ᵀ] over the one-step pairs of `dataset`, w = [Φ(x); u], in chunks."""
+    p, m = model.n_lifted, model.n_inputs
+    gram, cross = np.zeros((p + m, p + m)), np.zeros((p + m, p))
+    native, chunk = model.native(), max(1, 200_000 // (int(dataset.lengths.mean()) + 1))
+    for start in range(0, len(dataset), chunk):
+        part = dataset.subset(np.arange(start, min(start + chunk, len(dataset))))
+        z = native.lift(part.x_flat, as_threads(threads))
+        s, k = part.pair_indices()
+        w = np.concatenate([z[s], part.u_flat[k]], axis=1)
+        gram += w.T @ w
+        cross += w.T @ z[s + 1]
+    pairs = int(dataset.lengths.sum())
+    return gram / pairs, cross / pairs
+
+
+def _solve(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray, ridge: float) -> None:
+    """Set K, B from the normal equations with a ridge relative to the mean diagonal."""
+    p = model.n_lifted
+    theta = np.linalg.solve(gram + ridge * np.trace(gram) / len(gram) * np.eye(len(gram)), cross)
+    model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
+    model.info["ridge"] = ridge
+
+
+def validation_error(model: KoopmanModel, validation: Dataset, count: int = 400, threads: int | None = None) -> float:
+    """RMSE of the corrected rollout over the first `count` trajectories of `validation` (cut to the
+    shortest), each state scaled by the model's σ: the score RLDK's training validates on."""
+    part = validation.subset(np.arange(min(count, len(validation))))
+    steps = int(part.lengths.min())
+    x = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
+    u = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
+    pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
+    err = ((pred - x) / model.norm_std) ** 2
+    return float(np.sqrt(err.mean())) if np.all(np.isfinite(err)) else float("inf")
+
+
+def tune_edmdc_features(
+    train: Dataset,
+    validation: Dataset,
+    features: str = "fourier",
+    n_features: tuple[int, ...] = (50, 100, 200),
+    length_scales: tuple[float, ...] = (0.5, 1.0, 2.0),
+    ridges: tuple[float, ...] = (1e-8, 1e-5),
+    seed: int = 0,
+    threads: int | None = None,
+) -> tuple[KoopmanModel, list[dict]]:
+    """`fit_edmdc_features` over the grid n_features × length_scales × ridges, each scored by
+    `validation_error` on `validation`; returns the best model and one row per configuration."""
+    rows, best = [], None
+    for size in n_features:
+        for scale in length_scales:
+            model = _dictionary_model(train, features, size, scale, seed, None)
+            gram, cross = _normal_equations(model, train, threads)
+            for ridge in ridges:
+                _solve(model, gram, cross, ridge)
+                score = validation_error(model, validation, threads=threads)
+                rows.append({"n_features": size, "length_scale": scale, "ridge": ridge, "validation_rmse": score})
+                if best is None or score < best[0]:
+                    best = (score, copy.deepcopy(model))
+    best[1].info["validation_rmse"] = best[0]
+    return best[1], rows

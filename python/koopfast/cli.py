@@ -57,22 +57,28 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser(
         "train",
         help="train RLDK (default) or the autoencoder baseline on a dataset file",
-        description="Train a model. Flags left out take the defaults of koopfast.learn.TrainConfig.",
+        description="Train a model. Flags left out take the model kind's defaults "
+        "(koopfast.learn.TrainConfig.for_kind).",
     )
     tr.add_argument("--data", required=True, help="dataset .npz from `koopfast generate`")
     tr.add_argument("--out", required=True, help="output model .npz (a .checkpoint.npz and .history.json go beside it)")
     tr.add_argument(
         "--kind",
-        choices=["rldk", "autoencoder", "dmdc"],
+        choices=["rldk", "autoencoder", "dmdc", "fourier", "rbf"],
         default="rldk",
-        help="dmdc: the linear least-squares baseline (no training)",
+        help="dmdc, fourier, rbf: least-squares baselines, no training (EDMDc on random Fourier "
+        "features or Gaussian RBFs, with --n-features and --length-scale)",
     )
     tr.add_argument(
         "--preset", choices=["default", "paper"], default="default", help="'paper': the authors' 2->6x8 SELU network"
     )
-    tr.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
+    tr.add_argument("--hidden", type=int, nargs="+", help="hidden widths (default: RLDK 64 64, autoencoder 128 128)")
     tr.add_argument("--activation", choices=["tanh", "selu", "relu", "elu", "identity"], default="tanh")
     tr.add_argument("--n-observables", type=int, default=16)
+    tr.add_argument("--n-features", type=int, default=100, help="fourier, rbf: dictionary size")
+    tr.add_argument(
+        "--length-scale", type=_positive_float, default=1.0, help="fourier, rbf: length scale in standardised units"
+    )
     # Defaults (None) come from TrainConfig, so they are defined once.
     tr.add_argument("--budget", type=_positive_float, help="training seconds, the final refit included")
     tr.add_argument("--max-epochs", type=int, help="epoch budget")

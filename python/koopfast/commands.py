@@ -97,12 +97,17 @@ def train(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"--members: expected >= 1, got {args.members}")
     data = load_dataset(args.data)
     split = data.split(seed=args.seed)
-    if args.kind == "dmdc":
-        from .baselines import fit_dmdc
+    if args.kind in ("dmdc", "fourier", "rbf"):
+        from .baselines import fit_dmdc, fit_edmdc_features
 
         t0 = time.perf_counter()
-        path = fit_dmdc(split.train).save(args.out)
-        print(f"fitted dmdc by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
+        model = (
+            fit_dmdc(split.train)
+            if args.kind == "dmdc"
+            else fit_edmdc_features(split.train, args.kind, args.n_features, args.length_scale, seed=args.seed)
+        )
+        path = model.save(args.out)
+        print(f"fitted {args.kind} by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
         return 0
     from .learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
@@ -122,7 +127,8 @@ def train(args: argparse.Namespace) -> int:
         mcfg.kind = args.kind
     out = Path(args.out)
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
-    cfg = TrainConfig(
+    cfg = TrainConfig.for_kind(
+        mcfg.kind,
         **given,
         seed=args.seed,
         device=args.device,

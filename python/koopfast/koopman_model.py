@@ -5,7 +5,10 @@ imports torch. `koopfast.learn` converts between these and the torch networks.
 
 A model is fully described by:
 - ``kind``: "rldk" (Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], project(z) = z[:n_states] + x_eq),
-  "autoencoder" (Φ(x) = enc(x̃) − enc(x̃_eq), project(z) = dec(z)·σ + μ) or "linear" (Φ(x) = x: DMDc);
+  "autoencoder" (Φ(x) = enc(x̃) − enc(x̃_eq), project(z) = dec(z)·σ + μ), "edmdc" (the RLDK form with
+  a fixed dictionary ψ of one layer (W, b): ``activation`` "cos", ψ_j = cos(W_j·x̃ + b_j), random Fourier
+  features; or "gaussian", ψ_j = exp(−‖x̃ − W_j‖²/(2 b_j²)), radial basis functions) or "linear"
+  (Φ(x) = x: DMDc);
 - x̃ = (x − μ)/σ with μ = ``norm_mean``, σ = ``norm_std``;
 - dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
   ``activation`` between layers and none after the last;
@@ -37,7 +40,8 @@ if TYPE_CHECKING:
 
 FORMAT = "koopfast.model"
 FORMAT_VERSION = 1
-KINDS = ("rldk", "autoencoder", "linear")
+KINDS = ("rldk", "autoencoder", "edmdc", "linear")
+DICTIONARIES = ("cos", "gaussian")
 MAX_META_BYTES = 1 << 20  # a real model's metadata is a few kB; refuse to parse megabytes of JSON
 
 
@@ -53,6 +57,14 @@ ACTIVATIONS = {
     "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0))),
     "identity": lambda x: x,
 }
+
+
+def dictionary_forward(layer, kind: str, x: np.ndarray) -> np.ndarray:
+    """An EDMDc dictionary ψ(x̃) (see the module docstring) of x̃ (batch, n_states)."""
+    w, b = layer
+    if kind == "cos":
+        return np.cos(x @ w.T + b)
+    return np.exp(-(((x[:, None, :] - w[None]) ** 2).sum(axis=-1)) / (2 * b**2))
 
 
 def mlp_forward(layers, activation: str, x: np.ndarray) -> np.ndarray:
@@ -114,6 +126,10 @@ class KoopmanModel:
             list(self.input_names) if self.input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
         )
 
+    def __getstate__(self) -> dict:
+        """Copies and pickles leave out the cached engine model (`native` rebuilds it)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_native"}
+
     def check_plant(self, system: System) -> None:
         """Raise `InvalidInputError` if `system` is not the plant this model was trained on (its
         name or parameters differ) or does not have its state and input sizes."""
@@ -149,6 +165,10 @@ class KoopmanModel:
     def _encode(self, x: np.ndarray) -> np.ndarray:
         xt = (x - self.norm_mean) / self.norm_std
         xt_eq = ((self.x_eq - self.norm_mean) / self.norm_std)[None, :]
+        if self.kind == "edmdc":
+            return dictionary_forward(self.encoder[0], self.activation, xt) - dictionary_forward(
+                self.encoder[0], self.activation, xt_eq
+            )
         return mlp_forward(self.encoder, self.activation, xt) - mlp_forward(self.encoder, self.activation, xt_eq)
 
     def lift(self, x: ArrayLike) -> np.ndarray:
@@ -156,7 +176,7 @@ class KoopmanModel:
         x = as_float_array("x", x, ndim=2)
         if self.kind == "linear":
             return x.copy()
-        if self.kind == "rldk":
+        if self.kind in ("rldk", "edmdc"):
             return np.concatenate([x - self.x_eq, self._encode(x)], axis=1)
         return self._encode(x)
 
@@ -322,7 +342,7 @@ def load(path: PathLike) -> KoopmanModel:
         kind, n, m = meta["kind"], int(meta["n_states"]), int(meta["n_inputs"])
         if kind not in KINDS:
             raise ValueError(f"unknown kind {kind!r}")
-        if meta["activation"] not in ACTIVATIONS:
+        if meta["activation"] not in (DICTIONARIES if kind == "edmdc" else ACTIVATIONS):
             raise ValueError(f"unknown activation {meta['activation']!r}")
         parts = {
             part: [(arrays[layer["weight"]], arrays[layer["bias"]]) for layer in meta["layers"].get(part, [])]
@@ -406,7 +426,9 @@ def _check_shapes(model: KoopmanModel, meta: dict) -> None:
         for i, ((w, b), spec) in enumerate(zip(getattr(model, part), meta["layers"].get(part, []))):
             if list(w.shape) != spec["shape"] or b.shape != (w.shape[0],) or w.dtype != np.float64:
                 raise ValueError(f"{part}.{i}: weight {w.shape}, bias {b.shape}, expected {spec['shape']}")
-    if model.kind in ("rldk", "autoencoder"):
+    if model.kind == "edmdc" and (len(model.encoder) != 1 or model.members != 1):
+        raise ValueError("an EDMDc dictionary is one layer")
+    if model.kind in ("rldk", "autoencoder", "edmdc"):
         enc = model.encoder
         if (
             not enc
@@ -415,7 +437,7 @@ def _check_shapes(model: KoopmanModel, meta: dict) -> None:
         ):
             raise ValueError("encoder layer sizes do not chain")
         out = enc[-1][0].shape[0]
-        if (model.kind == "rldk" and n + out != p) or (model.kind == "autoencoder" and out != p):
+        if (model.kind in ("rldk", "edmdc") and n + out != p) or (model.kind == "autoencoder" and out != p):
             raise ValueError(f"encoder output {out} does not match n_lifted {p}")
     if model.kind == "autoencoder":
         dec = model.decoder

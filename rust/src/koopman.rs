@@ -3,7 +3,8 @@
 //! A [`KoopmanModel`] holds exactly what a koopfast model file holds (docs/models.md):
 //! - `Rldk`: Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], x = z[..n] + x_eq;
 //! - `Autoencoder`: Φ(x) = enc(x̃) − enc(x̃_eq), x = dec(z)·σ + μ;
-//! - `Linear`: Φ(x) = x (DMDc),
+//! - `Linear`: Φ(x) = x (DMDc);
+//! - `Edmdc`: Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)] with a fixed [`Dictionary`] ψ, x = z[..n] + x_eq,
 //!
 //! with x̃ = (x − μ)/σ and dense layers in torch `nn.Linear` convention (W is `(out, in)`), the
 //! activation between layers and none after the last.
@@ -12,6 +13,7 @@
 //! kernels of [`crate::layers`].
 
 use crate::checks::check_len;
+use crate::dictionary::Dictionary;
 use crate::error::{check_shape, Error, Result};
 use crate::layers::{dense, Activation, Dense, Mlp, Workspace};
 
@@ -26,6 +28,11 @@ pub enum Lifting {
         /// side by side (n_states → n_lifted − n_states in all). An ensemble of M networks costs M
         /// times one network, where one dense block-diagonal MLP would cost M² times.
         psi: Vec<Mlp>,
+    },
+    /// Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)] with a fixed dictionary ψ (EDMDc), no decoder.
+    Edmdc {
+        /// n_states → n_lifted − n_states.
+        features: Dictionary,
     },
     /// Φ(x) = enc(x̃) − enc(x̃_eq), x = dec(z)·σ + μ.
     Autoencoder {
@@ -124,6 +131,14 @@ impl KoopmanModel {
                     p,
                 )?;
             }
+            Lifting::Edmdc { features } => {
+                expect("encoder input", features.n_in(), n)?;
+                expect(
+                    "encoder output (n_lifted - n_states)",
+                    features.n_out() + n,
+                    p,
+                )?;
+            }
             Lifting::Autoencoder { encoder, decoder } => {
                 expect("encoder input", encoder.n_in(), n)?;
                 expect("encoder output (n_lifted)", encoder.n_out(), p)?;
@@ -143,6 +158,7 @@ impl KoopmanModel {
         let width = match &lifting {
             Lifting::Linear => 0,
             Lifting::Rldk { psi } => psi.iter().map(Mlp::max_width).max().unwrap_or(0),
+            Lifting::Edmdc { features } => features.n_out(),
             Lifting::Autoencoder { encoder, decoder } => {
                 encoder.max_width().max(decoder.max_width())
             }
@@ -197,18 +213,26 @@ impl KoopmanModel {
         out: &mut [[f64; L]],
         ws: &mut Workspace<L>,
     ) {
-        let nets = match &self.lifting {
-            Lifting::Linear => return,
-            Lifting::Rldk { psi } => psi.as_slice(),
-            Lifting::Autoencoder { encoder, .. } => std::slice::from_ref(encoder),
-        };
-        let mut offset = 0;
-        for net in nets {
+        let normalise = |ws: &mut Workspace<L>| {
             for s in 0..self.n_states {
                 for l in 0..L {
                     ws.a[s][l] = (x[s][l] - self.norm_mean[s]) / self.norm_std[s];
                 }
             }
+        };
+        let nets = match &self.lifting {
+            Lifting::Linear => return,
+            Lifting::Edmdc { features } => {
+                normalise(ws);
+                features.forward::<L, FMA>(&ws.a, out);
+                return;
+            }
+            Lifting::Rldk { psi } => psi.as_slice(),
+            Lifting::Autoencoder { encoder, .. } => std::slice::from_ref(encoder),
+        };
+        let mut offset = 0;
+        for net in nets {
+            normalise(ws);
             net.forward::<L, FMA>(ws);
             let k = net.n_out();
             out[offset..offset + k].copy_from_slice(&ws.a[..k]);
@@ -227,7 +251,7 @@ impl KoopmanModel {
         let n = self.n_states;
         match &self.lifting {
             Lifting::Linear => z[..n].copy_from_slice(&x[..n]),
-            Lifting::Rldk { .. } => {
+            Lifting::Rldk { .. } | Lifting::Edmdc { .. } => {
                 for s in 0..n {
                     for l in 0..L {
                         z[s][l] = x[s][l] - self.x_eq[s];
@@ -261,7 +285,7 @@ impl KoopmanModel {
     ) {
         let n = self.n_states;
         match &self.lifting {
-            Lifting::Linear | Lifting::Rldk { .. } => {
+            Lifting::Linear | Lifting::Rldk { .. } | Lifting::Edmdc { .. } => {
                 for s in 0..n {
                     for l in 0..L {
                         x[s][l] = z[s][l] + self.x_eq[s];

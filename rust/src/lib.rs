@@ -23,6 +23,7 @@
 mod batch;
 mod checks;
 pub mod control;
+pub mod dictionary;
 pub mod error;
 pub mod fastmath;
 pub mod integrate;
@@ -38,6 +39,7 @@ pub mod systems;
 mod python;
 
 pub use control::{closed_loop_model, closed_loop_plant, Feedback};
+pub use dictionary::Dictionary;
 pub use error::{Error, Result};
 pub use integrate::{rk4_step, simulate, PlantOptions, Trajectories};
 pub use koopman::{KoopmanModel, Lifting};

@@ -34,6 +34,16 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
         )
     if cfg.keep not in ("best", "last"):
         raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
+    for name, value, allowed in (
+        ("objective", cfg.objective, ("corrected", "lusch")),
+        ("operator", cfg.operator, ("lstsq", "trained")),
+    ):
+        if value not in allowed:
+            raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
+    if cfg.horizon_start is not None and not 1 <= cfg.horizon_start <= cfg.horizon:
+        raise ValueError(f"horizon_start: expected None or 1 <= horizon_start <= horizon, got {cfg.horizon_start}")
+    if cfg.warmup_epochs < 0:
+        raise ValueError(f"warmup_epochs: expected >= 0, got {cfg.warmup_epochs}")
     if cfg.dtype not in ("float64", "float32"):
         raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
     check_data(model.config, train_set, "train_set")

@@ -42,9 +42,61 @@ class TrainConfig:
     checkpoint: str | None = None
     keep: str = "last"
     dtype: str = "float64"
+    # The loss: "corrected" (RLDK's recursive multi-step loss with re-lifting) or "lusch" (the
+    # deep-Koopman terms of Lusch et al. 2018: reconstruction, multi-step prediction and latent
+    # linearity of the pure lifted rollout, an L∞ term; see `koopfast.learn.trainer`).
+    objective: str = "corrected"
+    # [K B]: "lstsq", fitted per batch by differentiable least squares, or "trained", parameters
+    # optimised with the network (initialised by least squares on the first batch, no final refit).
+    operator: str = "lstsq"
+    prediction_weight: float = 1.0
+    infinity_weight: float = 0.0
+    # objective "lusch": the weight of the corrected (re-lifted) H-step state error added to its terms.
+    corrected_weight: float = 0.0
+    # Epochs at the start that train the reconstruction alone (objective "lusch").
+    warmup_epochs: int = 0
+    # A growing horizon: from horizon_start steps to `horizon` over the first half of training
+    # (by the batch count, or the clock when the time budget binds); None: `horizon` throughout.
+    horizon_start: int | None = None
+
+    @classmethod
+    def autoencoder(cls, **overrides) -> TrainConfig:
+        """The autoencoder's own defaults, chosen on validation data of the noisy pendulum
+        (docs/training.md has the study)."""
+        return cls(**{**AUTOENCODER_DEFAULTS, **overrides})
+
+    @classmethod
+    def for_kind(cls, kind: str, **overrides) -> TrainConfig:
+        """The defaults of a model kind ("rldk": `TrainConfig()`, "autoencoder": `autoencoder()`)."""
+        return cls.autoencoder(**overrides) if kind == "autoencoder" else cls(**overrides)
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+# Chosen by 60 s runs on the noisy pendulum, scored by the 2 s corrected error on 300 noise-free
+# validation starts (not the reproduction's test starts); docs/training.md has the table. Small
+# batches and many of them per validation matter most: with RLDK's shape (3 batches of 2048 windows
+# per epoch) the autoencoder made ~200 steps in 60 s and its 2 s error stayed at 1.3.
+AUTOENCODER_DEFAULTS: dict = {
+    "objective": "lusch",
+    "operator": "lstsq",
+    "horizon": 30,
+    "horizon_start": 5,
+    "warmup_epochs": 5,
+    "batch_size": 256,
+    "batches_per_epoch": 50,
+    "validation_trajectories": 100,
+    "lr": 3e-3,
+    "dtype": "float32",
+    "reconstruction_weight": 1.0,
+    "prediction_weight": 1.0,
+    "linearity_weight": 1.0,
+    "infinity_weight": 1e-3,
+    "stability_weight": 0.0,
+    "spectral_radius": None,
+    "patience": 400,
+}
 
 
 @dataclass

@@ -29,8 +29,9 @@ def train_model(
     members: int = 1,
 ) -> tuple[KoopmanNet, TrainResult]:
     """Build and train a model from its config: one network by `train` (weights seeded with
-    ``config.seed``), or with ``members > 1`` an RLDK of that many by `train_ensemble`."""
-    cfg = config or TrainConfig()
+    ``config.seed``, default settings `TrainConfig.for_kind`), or with ``members > 1`` an RLDK of
+    that many by `train_ensemble`."""
+    cfg = config or TrainConfig.for_kind(model_config.kind)
     if members > 1:
         return train_ensemble(model_config, train_set, validation_set, cfg, members=members)
     net = build_model(model_config, seed=cfg.seed)

@@ -10,7 +10,7 @@ Pure lifted rollout:               z ← K·z + B·u,         x̂ = project(z), 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,7 +43,7 @@ def mlp(sizes: list[int], activation: str) -> nn.Sequential:
 class ModelConfig:
     """Architecture of a Koopman model.
 
-    kind: "rldk" or "autoencoder". hidden: widths of the hidden layers. n_observables: learned
+    kind: "rldk" or "autoencoder". hidden: widths of the hidden layers (the decoder's reversed). n_observables: learned
     observables (RLDK: Φ has n_states + n_observables entries; autoencoder: the latent size).
     members (RLDK): ψ is that many such MLPs side by side, ψ = [ψ_1; …; ψ_M], each trained on its
     own by `train_ensemble`; hidden and n_observables are per member.
@@ -52,7 +52,8 @@ class ModelConfig:
     n_states: int = 2
     n_inputs: int = 1
     kind: str = "rldk"
-    hidden: list[int] = field(default_factory=lambda: [64, 64])
+    # None: the kind's own default (RLDK [64, 64]; the autoencoder [128, 128], chosen on validation).
+    hidden: list[int] | None = None
     activation: str = "tanh"
     n_observables: int = 16
     x_eq: list[float] | None = None
@@ -62,6 +63,10 @@ class ModelConfig:
     def paper(cls, **overrides) -> ModelConfig:
         """The authors' network: 2→6, eight SELU layers of width 6, 2 observables."""
         return cls(**{"hidden": [6] * 8, "activation": "selu", "n_observables": 2, **overrides})
+
+    def __post_init__(self) -> None:
+        if self.hidden is None:
+            self.hidden = [128, 128] if self.kind == "autoencoder" else [64, 64]
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -12,6 +12,16 @@ input at every step; the loss is the weighted mean squared state error against x
   makes the lifted dynamics themselves consistent;
 - ``stability_weight``: Σ relu(|λ_i(K)| − 1)², keeping pure lifted rollouts bounded.
 
+With ``objective="lusch"`` (the autoencoder's default, `TrainConfig.autoencoder`) the loss is
+instead the deep-Koopman objective of Lusch et al. (2018) with control entering as z⁺ = K z + B u:
+the weighted sum of the reconstruction error ||dec(enc(x)) − x||² over the window, the H-step
+prediction error of the pure lifted rollout ||dec(z_h) − x_{k+h}||², its latent linearity error
+||z_h − enc(x_{k+h})||² and an L∞ term (the largest reconstruction and one-step errors of the
+batch), and with ``corrected_weight`` RLDK's corrected H-step error as well. ``warmup_epochs``
+train the reconstruction alone; ``horizon_start`` grows the horizon from that many steps to H over
+the first half of training. ``operator="trained"`` makes K and B
+parameters optimised with the networks (Lusch's choice) instead of the per-batch least squares.
+
 Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
 the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
 best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
@@ -43,6 +53,7 @@ from dataclasses import asdict
 
 import numpy as np
 import torch
+from torch import nn
 
 from ..data import Dataset
 from ..errors import TrainingDivergedError
@@ -50,7 +61,7 @@ from . import clock
 from .checkpoint import read_state, write_model_file, write_state
 from .checks import check_config
 from .config import TrainConfig, TrainResult
-from .lstsq import fit_koopman
+from .lstsq import KoopmanFit, fit_koopman
 from .networks import KoopmanNet
 from .refit import refit, stable_radius, warn_if_radius_missed
 from .threads import TorchThreads
@@ -99,7 +110,7 @@ class Trainer:
         final_refit: bool = True,
     ):
         self.t_start = clock.now()
-        cfg = config or TrainConfig()
+        cfg = config or TrainConfig.for_kind(model.config.kind)
         check_config(model, cfg, train_set, validation_set)
         self.model, self.train_set, self.config, self.final_refit = model, train_set, cfg, final_refit
         torch.manual_seed(cfg.seed)
@@ -111,7 +122,15 @@ class Trainer:
         H = cfg.horizon
         weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=self.dtype, device=self.device)
         self.step_weights = weights / weights.sum()
-        self.optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        parameters = list(model.parameters())
+        self.operator: tuple[nn.Parameter, nn.Parameter] | None = None
+        if cfg.operator == "trained":
+            start = self._refit_sample_fit()
+            self.operator = (nn.Parameter(start.K.to(self.dtype)), nn.Parameter(start.B.to(self.dtype)))
+            parameters += list(self.operator)
+        self.optimiser = torch.optim.Adam(parameters, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        # A trained operator is the model's K, B: no least-squares refit replaces it.
+        self.refits = final_refit and self.operator is None
         self.total_batches = cfg.max_epochs * cfg.batches_per_epoch
         # Measured costs that a time budget must leave room for: one batch, the end of an epoch
         # (validation), and the final refit (the validation fit's time scaled to the whole training set).
@@ -159,6 +178,10 @@ class Trainer:
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
+        if self.operator is not None:
+            with torch.no_grad():
+                self.operator[0].copy_(self.model.K)
+                self.operator[1].copy_(self.model.B)
         self.best_state = state["best"]
         self.last_state = copy.deepcopy(self.model.state_dict())
         self.optimiser.load_state_dict(state["optimiser"])
@@ -178,17 +201,32 @@ class Trainer:
         self.load_state_dict(read_state(path, self.model.config.to_dict(), self.config.to_dict(), self.model.K.device))
 
     # --- one batch, one validation -----------------------------------------------------------------
-    def _validate(self):
-        """K, B fitted on the refit sample, the validation RMSE with them, and the fit's seconds."""
-        model, t = self.model, clock.now()
+    def _refit_sample_fit(self) -> KoopmanFit:
+        """K, B fitted (no gradient) on the refit sample's pairs."""
         with torch.no_grad():
-            z_all = model.lift(self.x_refit)
-            fit = fit_koopman(
+            z_all = self.model.lift(self.x_refit)
+            return fit_koopman(
                 z_all[self.s_idx], self.u_refit[self.k_idx], z_all[self.s_idx + 1], ridge=self.config.ridge
             )
+
+    def _validate(self):
+        """K, B (fitted on the refit sample, or the trained ones), the validation RMSE with them,
+        and the seconds a fit on the refit sample took."""
+        model, t = self.model, clock.now()
+        fit = self._refit_sample_fit()
         t_fit = clock.now() - t
+        if self.operator is not None:
+            fit = KoopmanFit(self.operator[0].detach().double(), self.operator[1].detach().double(), fit.condition)
         rmse = validation_rmse(model, self.x_val, self.u_val, fit.K.to(self.dtype), fit.B.to(self.dtype))
         return fit, rmse, t_fit
+
+    def _horizon(self) -> int:
+        """The horizon of the next batch (growing from ``horizon_start`` if set)."""
+        cfg = self.config
+        if cfg.horizon_start is None:
+            return cfg.horizon
+        grown = min(1.0, 2.0 * self._progress(self.schedule.last_epoch))
+        return int(round(cfg.horizon_start + (cfg.horizon - cfg.horizon_start) * grown))
 
     def _windows(self):
         """A batch of training windows: x (b, H+1, n), u (b, H, m)."""
@@ -206,13 +244,26 @@ class Trainer:
             self.u_start[traj][:, None] + steps[:, :H]
         ]
 
+    def _operator(self, z, uu, z_next) -> tuple[torch.Tensor, torch.Tensor, KoopmanFit | None]:
+        """K, B for a batch: the trained parameters, or the least-squares fit on its pairs."""
+        if self.operator is not None:
+            return self.operator[0], self.operator[1], None
+        fit = fit_koopman(z, uu, z_next, ridge=self.config.ridge)
+        return fit.K.to(self.dtype), fit.B.to(self.dtype), fit
+
+    def _stability(self, K: torch.Tensor) -> torch.Tensor:
+        return self.config.stability_weight * (torch.relu(torch.linalg.eigvals(K).abs() - 1.0) ** 2).sum()
+
     def _loss(self, xw: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
-        """The recursive multi-step loss of one batch (see the module docstring)."""
-        cfg, model, w = self.config, self.model, self.step_weights
+        """The loss of one batch (see the module docstring)."""
+        h = self._horizon()
+        xw, uw = xw[:, : h + 1], uw[:, :h]
+        if self.config.objective == "lusch":
+            return self._lusch_loss(xw, uw)
+        cfg, model, w = self.config, self.model, self.step_weights[:h] / self.step_weights[:h].sum()
         scaled_error = lambda pred: (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean(dim=(0, 2))  # noqa: E731
         z, uu, z_next, z_all = _pairs(model, xw, uw)
-        fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
-        K, B = fit.K.to(self.dtype), fit.B.to(self.dtype)
+        K, B, fit = self._operator(z, uu, z_next)
         loss = (w * scaled_error(model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:])).sum()
         if cfg.lifted_weight:
             lifted = model.rollout(xw[:, 0], uw, correct=False, K=K, B=B)[:, 1:]
@@ -224,7 +275,34 @@ class Trainer:
             target = xw.reshape(-1, xw.shape[-1])
             loss = loss + cfg.reconstruction_weight * (((recon - target) / model.norm_std) ** 2).mean()
         if cfg.stability_weight:
-            loss = loss + cfg.stability_weight * (torch.relu(torch.linalg.eigvals(fit.K).abs() - 1.0) ** 2).sum()
+            loss = loss + self._stability(K if fit is None else fit.K)
+        return loss
+
+    def _lusch_loss(self, xw: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
+        """The deep-Koopman loss of Lusch et al. with control (see the module docstring)."""
+        cfg, model = self.config, self.model
+        scaled = lambda pred, target: (pred - target) / model.norm_std  # noqa: E731
+        z, uu, z_next, z_all = _pairs(model, xw, uw)
+        recon = scaled(model.project(z_all), xw)
+        loss = cfg.reconstruction_weight * (recon**2).mean()
+        if self.epoch < cfg.warmup_epochs:
+            return loss
+        K, B, fit = self._operator(z, uu, z_next)
+        zs, zk = [], z_all[:, 0]
+        for k in range(uw.shape[1]):
+            zk = model.step(zk, uw[:, k], K, B)
+            zs.append(zk)
+        lifted = torch.stack(zs, dim=1)
+        prediction = scaled(model.project(lifted), xw[:, 1:])
+        loss = loss + cfg.prediction_weight * (prediction**2).mean()
+        loss = loss + cfg.linearity_weight * ((lifted - z_all[:, 1:]) ** 2).mean()
+        if cfg.infinity_weight:
+            loss = loss + cfg.infinity_weight * (recon[:, 0].abs().max() + prediction[:, 0].abs().max())
+        if cfg.corrected_weight:
+            corrected = model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:]
+            loss = loss + cfg.corrected_weight * (scaled(corrected, xw[:, 1:]) ** 2).mean()
+        if cfg.stability_weight:
+            loss = loss + self._stability(K if fit is None else fit.K)
         return loss
 
     # --- the time budget ---------------------------------------------------------------------------
@@ -232,13 +310,18 @@ class Trainer:
         budget = self.config.time_budget_s
         return budget - (clock.now() - self.t_start) - self.t_epoch_end - self.refit_estimate
 
-    def _lr_factor(self, i: int) -> float:
-        """Cosine annealing over whichever budget runs out first, so a time-limited run still anneals."""
+    def _progress(self, i: int) -> float:
+        """The share of training done after `i` batches: of the batch count, or of the time budget
+        once it binds."""
         done = i / self.total_batches
         if self.time_binds:
             room = self.config.time_budget_s - self.t_epoch_end - self.refit_estimate
             done = max(done, (clock.now() - self.t_start) / max(room, 1e-9))
-        done = min(done, 1.0)
+        return min(done, 1.0)
+
+    def _lr_factor(self, i: int) -> float:
+        """Cosine annealing over whichever budget runs out first, so a time-limited run still anneals."""
+        done = self._progress(i)
         return self.config.lr_final_fraction + (1 - self.config.lr_final_fraction) * 0.5 * (
             1 + math.cos(math.pi * done)
         )
@@ -285,7 +368,11 @@ class Trainer:
         t = clock.now()
         fit, val, t_fit = self._validate()
         self.t_epoch_end = clock.now() - t
-        if self.final_refit:
+        if self.operator is not None:
+            with torch.no_grad():
+                model.K.copy_(self.operator[0])
+                model.B.copy_(self.operator[1])
+        if self.refits:
             self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part)
         result.history.append(
             {
@@ -345,7 +432,7 @@ class Trainer:
             t = clock.now()
             _, _, t_fit = self._validate()
             self.t_epoch_end = clock.now() - t
-            self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part) if self.final_refit else 0.0
+            self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part) if self.refits else 0.0
         out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
         bar = None
         if cfg.progress:
@@ -379,7 +466,7 @@ class Trainer:
                 bar.close()
         model.to(torch.float64)
         model.load_state_dict(self.best_state if cfg.keep == "best" else self.last_state)
-        if self.final_refit:
+        if self.refits:
             t_refit = clock.now()
             left = None if budget is None else budget - (clock.now() - self.t_start)
             radius = stable_radius(cfg.spectral_radius)

@@ -187,6 +187,29 @@ def noise_sweep(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
+def training_efficiency(plt, results: dict, art: dict, shown: _Shown):
+    if "efficiency" not in results:
+        return None
+    ef = results["efficiency"]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharey="row")
+    for j, (name, runs) in enumerate(ef["runs"].items()):
+        for k, run in enumerate(runs.values()):
+            pts = run["points"]
+            for row, horizon in enumerate(("2s", "10s")):
+                for col, axis in enumerate(("time_s", "epoch")):
+                    axes[row, col].loglog(
+                        [p[axis] for p in pts], [p[horizon] for p in pts], "o-", color=f"C{j}", ms=3, lw=1,
+                        label=name if k == 0 else None,
+                    )  # fmt: skip
+    for row, horizon in enumerate(("2 s", "10 s")):
+        axes[row, 0].set_ylabel(f"{horizon} corrected RMSE, u = 0")
+    axes[1, 0].set_xlabel("wall-clock time (s)")
+    axes[1, 1].set_xlabel("epoch")
+    axes[0, 0].legend()
+    fig.suptitle(f"Test error while training (each model at its own defaults, seeds {ef['seeds']})")
+    return fig
+
+
 def upright_stabilisation(plt, results: dict, art: dict, shown: _Shown):
     up = art.get("upright", {})
     if "_plant" not in up:
@@ -213,6 +236,7 @@ FIGURES = {
     "absolute_error.png": absolute_error,
     "error_vs_horizon.png": error_vs_horizon,
     "noise_sweep.png": noise_sweep,
+    "training_efficiency.png": training_efficiency,
     "upright_stabilisation.png": upright_stabilisation,
 }
 

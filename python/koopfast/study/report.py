@@ -91,6 +91,49 @@ def _control_seeds(cs: dict) -> list[str]:
     return [title, *_table(header, rows)]
 
 
+def _dataset_seeds(ds: dict) -> list[str]:
+    title = (
+        f"\n## RLDK against the tuned dictionaries over dataset seeds ({', '.join(map(str, ds['seeds']))}; "
+        f"{ds['test_starts']} test starts, bounded ones scored; RLDK {ds['budget']}; median [min, max] over seeds)\n"
+    )
+    keys = ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0")
+    rows = [
+        [name, *(f"{_fmt(sp[k]['median'])} [{_fmt(sp[k]['min'])}, {_fmt(sp[k]['max'])}]" for k in keys)]
+        for name, sp in ds["spread"].items()
+    ]
+    return [
+        title,
+        *_table(["model", "10 s corrected, u = 0", "10 s corrected, random u", "10 s pure lifted, u = 0"], rows),
+    ]
+
+
+def _efficiency(ef: dict) -> list[str]:
+    title = (
+        f"\n## Training efficiency on the clock (seeds {', '.join(map(str, ef['seeds']))}, {ef['budget']} each, "
+        f"each model at its own defaults; corrected RMSE, u = 0, {ef['test_starts']} bounded test starts; "
+        "median [min, max] over seeds)\n"
+    )
+
+    def spread(values) -> str:
+        got = [v for v in values if v is not None]
+        if not got:
+            return "never"
+        text = f"{_fmt(float(np.median(got)))} [{_fmt(min(got))}, {_fmt(max(got))}]"
+        return text + (f" ({len(values) - len(got)} never)" if len(got) < len(values) else "")
+
+    rows = []
+    for name, runs in ef["runs"].items():
+        r = list(runs.values())
+        final = [next(p for p in x["points"] if p.get("final")) for x in r]
+        rows.append([name, spread([x["epochs"] for x in r]), spread([x["seconds_per_epoch_median"] for x in r]),
+                     *(spread([x["time_to_2s"][f"{lv:g}"] for x in r]) for lv in ef["levels"]),
+                     spread([f["2s"] for f in final]), spread([f["10s"] for f in final]),
+                     spread([x["peak_memory_growth_mib"] for x in r])])  # fmt: skip
+    header = ["model", "epochs", "s per epoch", *(f"time to 2 s RMSE {lv:g} (s)" for lv in ef["levels"]),
+              "final 2 s RMSE", "final 10 s RMSE", "peak memory growth (MiB)"]  # fmt: skip
+    return [title, *_table(header, rows)]
+
+
 def _noise_sweep(sw: dict) -> list[str]:
     names = list(next(iter(sw["rmse"].values())))
     title = f"\n## Noise sweep ({sw['metric']}; {sw['n_trajectories']} trajectories, {sw['limit']} per network)\n"
@@ -120,7 +163,8 @@ def render_report(results: dict) -> str:
         *_accuracy(results),
     ]
     sections = {"training_speed": _training_speed, "lqr": _lqr, "control_seeds": _control_seeds,
-                "noise_sweep": _noise_sweep, "upright": _upright}  # fmt: skip
+                "dataset_seeds": _dataset_seeds, "efficiency": _efficiency, "noise_sweep": _noise_sweep,
+                "upright": _upright}  # fmt: skip
     for key, section in sections.items():
         if results.get(key):
             lines += section(results[key])

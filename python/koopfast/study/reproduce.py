@@ -5,14 +5,18 @@ Stages (each timed, written into ``results.json``):
 1. the paper's dataset (8000 noisy pendulum trajectories; `--quick`: fewer);
 2. RLDK (two networks trained in turn and merged), RLDK as one network, the paper-size RLDK and
    the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc, EDMDc
-   (polynomial dictionary) and EDMDc on the pendulum's exact model structure (`pendulum_dictionary`:
-   the noise floor of the data) fitted by least squares;
+   (polynomial dictionary), EDMDc on random Fourier features and on Gaussian RBFs (hyper-parameters
+   chosen on noise-free validation starts) and EDMDc on the pendulum's exact model structure
+   (`pendulum_dictionary`: the noise floor of the data) fitted by least squares;
 3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
    u, one-step error, RMSE against horizon;
 4. LQR on the true pendulum from the six starts: the paper's lifted design (Q = diag(I, 0), R = 1,
    continuous time) and koopfast's default, the linearised design, tuned for |u| <= 5;
 5. the tuned designs over training seeds of the main RLDK;
-6. a process-noise sweep, and upright stabilisation (a model trained around θ = π, LQR with
+6. RLDK against the tuned dictionaries over dataset seeds (equal data, the same test starts);
+7. training efficiency on the clock: test error against wall-clock time and epochs for RLDK and
+   the autoencoder at their own defaults, over training seeds, with time per epoch and peak memory;
+8. a process-noise sweep, and upright stabilisation (a model trained around θ = π, LQR with
    saturation on the true plant).
 
 Each stage is one function of `koopfast.study.stages`; `run` returns a `Reproduction`.
@@ -52,6 +56,8 @@ class Reproduction:
     error_vs_horizon_u0: dict | None = None
     lqr: dict | None = None
     control_seeds: dict | None = None
+    dataset_seeds: dict | None = None
+    efficiency: dict | None = None
     noise_sweep: dict | None = None
     upright: dict | None = None
     figures: list = field(default_factory=list)
@@ -80,7 +86,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> Reproduction:
 
     res.dataset, split = stages.dataset_stage(cfg, system, out)
     timed("dataset")
-    res.training, models = stages.training_stage(cfg, split, out)
+    res.training, models = stages.training_stage(cfg, system, split, out)
     res.training_speed = stages.training_speed(res.training)
     timed("training")
     res.accuracy, res.error_vs_horizon_u0, arrays = stages.accuracy_stage(cfg, system, models, split.train.dt)
@@ -91,8 +97,14 @@ def run(out_dir, config: ReproduceConfig | None = None) -> Reproduction:
     if "control_seeds" in cfg.stages:
         res.control_seeds = stages.control_seeds_stage(cfg, system, split, models)
         timed("control_seeds")
+    if "dataset_seeds" in cfg.stages:
+        res.dataset_seeds = stages.dataset_seeds_stage(cfg, system, models, arrays)
+        timed("dataset_seeds")
+    if "efficiency" in cfg.stages:
+        res.efficiency = stages.efficiency_stage(cfg, system, split, arrays)
+        timed("efficiency")
     if "sweep" in cfg.stages:
-        res.noise_sweep = stages.noise_sweep_stage(cfg, system)
+        res.noise_sweep = stages.noise_sweep_stage(cfg, system, models)
         timed("noise_sweep")
     if "upright" in cfg.stages:
         res.upright, arrays["upright"] = stages.upright_stage(cfg, system)

@@ -23,7 +23,7 @@ class ReproduceConfig:
     n_trajectories: int = 8000
     # Training seconds per network; None trains to the epoch caps in `train` / `sweep_train` alone.
     budget_s: float | None = 60.0
-    test_starts: int = 100
+    test_starts: int = 1000
     edmd_degree: int = 5
     lqr_seconds: float = 20.0
     sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
@@ -45,7 +45,18 @@ class ReproduceConfig:
     # Extra training seeds of the main RLDK for the control stage's seed spread (beside `seed`).
     control_seeds: tuple = (1, 2, 3, 4)
     control_random_starts: int = 200
-    stages: list = field(default_factory=lambda: ["paper", "control_seeds", "sweep", "upright"])
+    # The fixed dictionaries' grid, searched on this many noise-free validation starts.
+    dictionary_features: tuple = (50, 100, 200)
+    dictionary_length_scales: tuple = (0.5, 1.0, 2.0)
+    dictionary_ridges: tuple = (1e-8, 1e-5)
+    dictionary_validation_starts: int = 300
+    # Dataset seeds of the accuracy comparison of RLDK and the dictionaries (beside `seed`).
+    dataset_seeds: tuple = (1, 2, 3, 4)
+    # Training seeds of the training-efficiency study (RLDK as one network and the autoencoder).
+    efficiency_seeds: tuple = (0, 1, 2)
+    stages: list = field(
+        default_factory=lambda: ["paper", "control_seeds", "dataset_seeds", "efficiency", "sweep", "upright"]
+    )
 
     @classmethod
     def quick_run(cls, **overrides) -> ReproduceConfig:
@@ -63,6 +74,12 @@ class ReproduceConfig:
             quick=True,
             control_seeds=(1,),
             control_random_starts=50,
+            dictionary_features=(20,),
+            dictionary_length_scales=(1.0,),
+            dictionary_ridges=(1e-8,),
+            dictionary_validation_starts=30,
+            dataset_seeds=(1,),
+            efficiency_seeds=(0,),
             train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
             sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2},
         )

@@ -4,6 +4,7 @@ stage takes the configuration and what earlier stages made, and returns its part
 
 from __future__ import annotations
 
+import copy
 import platform
 import time
 import warnings
@@ -12,12 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..baselines import fit_dmdc, fit_edmdc, pendulum_dictionary
+from ..baselines import fit_dmdc, fit_edmdc, fit_edmdc_features, pendulum_dictionary, tune_edmdc_features
 from ..control import design_lqr
+from ..data import Dataset
 from ..errors import ControlDesignError
 from ..generate import generate_dataset
 from ..loops import closed_loop
 from .evaluate import capped, evaluate, fresh_trajectories
+from .memory import PeakMemory
 from .settings import LQR_DESIGNS, LQR_STARTS, ReproduceConfig
 
 
@@ -52,7 +55,7 @@ def train_network(
 ):
     from ..learn import TrainConfig, to_koopman_model, train_model
 
-    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
+    cfg = TrainConfig.for_kind(kind_config.kind, time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
     # Warnings (a missed spectral-radius bound, a shrunk ensemble) are logged and kept in the results.
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -163,11 +166,47 @@ def dataset_stage(cfg: ReproduceConfig, system, out: Path):
     return summary, split
 
 
+# The fixed dictionaries users pick instead of a learned lifting, each tuned on validation starts.
+DICTIONARIES = {"EDMDc (Fourier features)": "fourier", "EDMDc (RBF)": "rbf"}
+
+
+def validation_starts(system, n_starts: int, dt: float, seed: int = 2023) -> Dataset:
+    """Noise-free 10 s trajectories from fresh starts under random inputs (the protocol's box and
+    input range, like the test starts but drawn from another seed): what the dictionaries'
+    hyper-parameters are chosen on. The noisy validation split cannot choose them: its multi-step
+    error is the process noise's (every configuration scores 0.284–0.287 there)."""
+    tr = fresh_trajectories(system, n_starts=n_starts, n_steps=1000, dt=dt, seed=seed)
+    label = next(k for k in tr["u"] if k != "u=0")
+    return Dataset(tr["truth"][label], tr["u"][label], dt, system)
+
+
+def tuned_dictionaries(cfg: ReproduceConfig, system, train_set) -> tuple[dict, dict]:
+    """Each of `DICTIONARIES` tuned on `validation_starts` over the `ReproduceConfig` grid; returns
+    the models and, per dictionary, the grid's validation scores."""
+    validation = validation_starts(system, cfg.dictionary_validation_starts, train_set.dt)
+    models, grids = {}, {}
+    for name, features in DICTIONARIES.items():
+        log(f"tuning {name} on {len(validation)} validation starts")
+        models[name], grids[name] = tune_edmdc_features(
+            train_set, validation, features, cfg.dictionary_features, cfg.dictionary_length_scales,
+            cfg.dictionary_ridges, seed=cfg.seed, threads=cfg.threads,
+        )  # fmt: skip
+    return models, grids
+
+
+def refit_dictionary(model, train_set, seed: int):
+    """A dictionary with `model`'s tuned hyper-parameters fitted on `train_set`."""
+    info = model.info
+    return fit_edmdc_features(
+        train_set, info["features"], info["n_features"], info["length_scale"], info["ridge"], seed=seed
+    )
+
+
 def _file_name(name: str) -> str:
     return "model_" + name.lower().replace(" ", "_").replace("(", "").replace(")", "") + ".npz"
 
 
-def training_stage(cfg: ReproduceConfig, split, out: Path):
+def training_stage(cfg: ReproduceConfig, system, split, out: Path):
     """Every contender trained (or fitted) on the training split, each network file saved; returns
     the per-model training summary and the models."""
     from ..learn import ModelConfig
@@ -208,6 +247,21 @@ def training_stage(cfg: ReproduceConfig, split, out: Path):
         t0 = time.perf_counter()
         models[name] = fit()
         training[name] = {"wall_time_s": time.perf_counter() - t0, "epochs": 0, "stop_reason": "least squares"}
+    t0 = time.perf_counter()
+    dictionaries, grids = tuned_dictionaries(cfg, system, split.train)
+    tuning_s = time.perf_counter() - t0
+    for name, model in dictionaries.items():
+        t0 = time.perf_counter()
+        models[name] = refit_dictionary(model, split.train, cfg.seed)  # timed: one fit at the chosen size
+        training[name] = {
+            "wall_time_s": time.perf_counter() - t0,
+            "epochs": 0,
+            "stop_reason": "least squares, hyper-parameters chosen on validation starts",
+            "tuning_s": tuning_s,
+            "chosen": {k: model.info[k] for k in ("n_features", "length_scale", "ridge", "validation_rmse")},
+            "grid": grids[name],
+        }
+        models[name].save(out / _file_name(name))
     return training, models
 
 
@@ -242,7 +296,7 @@ def lqr_stage(cfg: ReproduceConfig, system, models: dict):
     lqr = {
         design: {
             name: lqr_study(models[name], system, cfg.lqr_seconds, **spec)
-            for name in ("RLDK", "RLDK (paper size)", "DMDc")
+            for name in ("RLDK", "RLDK (paper size)", *DICTIONARIES, "DMDc")
         }
         for design, spec in LQR_DESIGNS.items()
     }
@@ -310,7 +364,9 @@ def control_seeds_stage(cfg: ReproduceConfig, system, split, models: dict) -> di
     }
 
 
-def noise_sweep_stage(cfg: ReproduceConfig, system) -> dict:
+def noise_sweep_stage(cfg: ReproduceConfig, system, models: dict) -> dict:
+    """Every contender retrained (the dictionaries refitted with the paper stage's hyper-parameters)
+    on datasets of several process-noise levels."""
     from ..learn import ModelConfig
 
     test = fresh_trajectories(system, n_starts=cfg.test_starts, n_steps=1000, seed=2025)
@@ -324,16 +380,20 @@ def noise_sweep_stage(cfg: ReproduceConfig, system) -> dict:
             system, n_trajectories=cfg.sweep_trajectories, process_noise_var=var, seed=cfg.seed + 1, threads=cfg.threads
         )
         split = data.split(seed=cfg.seed)
-        fitted = {
-            name: train_network(
-                mcfg, split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed, cfg.sweep_train
-            )[0]
-            for name, mcfg in (("RLDK", ModelConfig()), ("autoencoder", ModelConfig(kind="autoencoder")))
-        } | {
-            "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
-            "DMDc": fit_dmdc(split.train),
-            "exact dictionary": fit_edmdc(split.train, dictionary=pendulum_dictionary),
-        }
+        fitted = (
+            {
+                name: train_network(
+                    mcfg, split.train, split.validation, cfg.sweep_budget_s, cfg.threads, cfg.seed, cfg.sweep_train
+                )[0]
+                for name, mcfg in (("RLDK", ModelConfig()), ("autoencoder", ModelConfig(kind="autoencoder")))
+            }
+            | {
+                "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
+                "DMDc": fit_dmdc(split.train),
+                "exact dictionary": fit_edmdc(split.train, dictionary=pendulum_dictionary),
+            }
+            | {name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES}
+        )
         rows[f"{var:g}"] = {
             name: accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()
         }
@@ -381,3 +441,125 @@ def upright_stage(cfg: ReproduceConfig, system):
         held=[t is not None for t in study.get("settling_time_s", [None] * len(offsets))],
     )
     return summary, study
+
+
+def _corrected_errors(model, test: dict, bounded: np.ndarray) -> dict:
+    """Corrected-rollout RMSE over 2 s and 10 s (u = 0, bounded test starts, pooled over states)."""
+    truth = test["truth"]["u=0"][bounded]
+    pred = model.rollout(test["x0"][bounded], test["u"]["u=0"][bounded], on_diverge="ignore")
+    err = capped(pred - truth)
+    steps = {h: int(round(h / model.dt)) for h in (2.0, 10.0)}
+    return {f"{h:g}s": float(np.sqrt(np.mean(err[:, 1 : k + 1] ** 2))) for h, k in steps.items()}
+
+
+def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict) -> dict:
+    """RLDK against the tuned dictionaries at equal data over dataset seeds: a fresh dataset per
+    seed (the paper's protocol), RLDK trained on it and each dictionary refitted on it with the
+    hyper-parameters chosen in the paper stage, all scored on the paper stage's test starts."""
+    from ..learn import ModelConfig
+
+    test, names = arrays["test"], ["RLDK", *DICTIONARIES, "DMDc"]
+    rows: dict = {name: {} for name in names}
+    for seed in (cfg.seed, *cfg.dataset_seeds):
+        if seed == cfg.seed:
+            fitted = {name: models[name] for name in names}
+        else:
+            log(f"dataset seeds: dataset {seed}, RLDK for {limit(cfg.budget_s, cfg.train)} and the dictionaries")
+            data = generate_dataset(system, n_trajectories=cfg.n_trajectories, seed=seed, threads=cfg.threads)
+            split = data.split(seed=seed)
+            fitted = {
+                "RLDK": train_network(
+                    ModelConfig(),
+                    split.train,
+                    split.validation,
+                    cfg.budget_s,
+                    cfg.threads,
+                    cfg.seed,
+                    cfg.train,
+                    cfg.members,
+                )[0],  # fmt: skip
+                **{name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES},
+                "DMDc": fit_dmdc(split.train),
+            }
+        for name, model in fitted.items():
+            summary = accuracy_summary(evaluate(model, system, test))
+            rows[name][str(seed)] = {
+                key: summary[key] for key in ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0")
+            }
+    spread = {
+        name: {
+            key: {
+                "median": float(np.median([r[key] for r in per_seed.values()])),
+                "min": float(np.min([r[key] for r in per_seed.values()])),
+                "max": float(np.max([r[key] for r in per_seed.values()])),
+            }
+            for key in ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0")
+        }
+        for name, per_seed in rows.items()
+    }
+    return {
+        "seeds": [cfg.seed, *cfg.dataset_seeds],
+        "test_starts": int(len(test["x0"])),
+        "budget": limit(cfg.budget_s, cfg.train),
+        "per_seed": rows,
+        "spread": spread,
+    }
+
+
+def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
+    """Training efficiency on the clock: RLDK (one network) and the autoencoder at their own
+    defaults, for `efficiency_seeds`. Every epoch's weights are kept; afterwards up to 12 of them
+    (log-spaced in epochs) are fitted (K, B by least squares on the trainer's 800-trajectory
+    refit sample; the autoencoder's trained K, B as they are) and scored by `_corrected_errors`, so
+    scoring costs the runs no training time. Reports error against wall-clock time and epochs, the
+    time to reach 2 s RMSE levels, seconds per epoch and the peak memory growth while training."""
+    import torch
+
+    from ..learn import ModelConfig, TrainConfig, build_model, refit, to_koopman_model, train
+
+    test, bounded = arrays["test"], arrays["bounded"]
+    sample = split.train.subset(np.arange(min(800, len(split.train))))
+    contenders = {"RLDK (one network)": ModelConfig(), "autoencoder": ModelConfig(kind="autoencoder")}
+    levels = (0.1, 0.03)
+    runs: dict = {name: {} for name in contenders}
+    for name, mcfg in contenders.items():
+        for seed in cfg.efficiency_seeds:
+            log(f"efficiency: {name}, seed {seed}, {limit(cfg.budget_s, cfg.train)}")
+            tcfg = TrainConfig.for_kind(
+                mcfg.kind, time_budget_s=cfg.budget_s, threads=cfg.threads, seed=seed, **cfg.train
+            )
+            net = build_model(mcfg, seed=seed)
+            kept: list = []
+
+            def keep(model, result, kept=kept) -> None:
+                kept.append((result.history[-1], copy.deepcopy(model.state_dict())))
+
+            with PeakMemory() as memory:
+                result = train(net, split.train, split.validation, tcfg, on_epoch=keep)
+            chosen = sorted({int(round(i)) for i in np.geomspace(1, len(kept), 12)} - {0})
+            points = []
+            for i in chosen:
+                entry, state = kept[i - 1]
+                probe = build_model(mcfg, seed=seed)
+                probe.load_state_dict(state)
+                probe.to(torch.float64)
+                if tcfg.operator == "lstsq":
+                    refit(probe, sample, ridge=tcfg.ridge)
+                errors = _corrected_errors(to_koopman_model(probe, split.train.dt), test, bounded)
+                points.append({"epoch": entry["epoch"] + 1, "time_s": entry["time_s"], **errors})
+            final = _corrected_errors(to_koopman_model(net, split.train.dt), test, bounded)
+            points.append({"epoch": len(kept), "time_s": result.wall_time_s, "final": True, **final})
+            per_epoch = np.diff([0.0] + [h["time_s"] for h in result.history])
+            runs[name][str(seed)] = {
+                "points": points,
+                "epochs": len(result.history),
+                "seconds_per_epoch_median": float(np.median(per_epoch)),
+                "batches_per_epoch": tcfg.batches_per_epoch,
+                "batch_size": tcfg.batch_size,
+                "peak_memory_growth_mib": memory.growth_mib,
+                "time_to_2s": {
+                    f"{level:g}": next((p["time_s"] for p in points if p["2s"] <= level), None) for level in levels
+                },
+            }
+    return {"seeds": list(cfg.efficiency_seeds), "budget": limit(cfg.budget_s, cfg.train), "levels": levels,
+            "test_starts": int(bounded.sum()), "runs": runs}  # fmt: skip

@@ -9,6 +9,7 @@ use super::convert::{into_array, owned, steps_array, Owned};
 use super::errors::{to_py_err, InvalidInputError};
 use super::systems::any_system;
 use crate::control::{closed_loop_model, closed_loop_plant, Feedback};
+use crate::dictionary::Dictionary;
 use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
 use crate::layers::{Activation, Dense, Mlp};
@@ -32,6 +33,70 @@ fn dense_layers(what: &'static str, layers: Layers<'_>) -> PyResult<Vec<Dense>> 
             Dense::new(what, &w.data, &w.shape, &b.data).map_err(to_py_err)
         })
         .collect()
+}
+
+/// The lifting of an `rldk`, `autoencoder` or `linear` model from its MLP layers.
+fn mlp_lifting(
+    kind: &str,
+    activation: &str,
+    encoder: Vec<Layers<'_>>,
+    decoder: Layers<'_>,
+) -> PyResult<Lifting> {
+    let activation = Activation::parse(activation).map_err(to_py_err)?;
+    let mut nets = encoder
+        .into_iter()
+        .map(|layers| {
+            Mlp::new("encoder", dense_layers("encoder", layers)?, activation).map_err(to_py_err)
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok(match kind {
+        "linear" => Lifting::Linear,
+        "rldk" => Lifting::Rldk { psi: nets },
+        "autoencoder" if nets.len() == 1 => Lifting::Autoencoder {
+            encoder: nets.remove(0),
+            decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation)
+                .map_err(to_py_err)?,
+        },
+        "autoencoder" => {
+            return Err(InvalidInputError::new_err(format!(
+                "encoder: an autoencoder has one encoder network, got {}",
+                nets.len()
+            )))
+        }
+        other => {
+            return Err(InvalidInputError::new_err(format!(
+                "kind: expected 'rldk', 'autoencoder', 'edmdc' or 'linear', got {other:?}"
+            )))
+        }
+    })
+}
+
+/// The dictionary of an `edmdc` model: one layer, `activation` "cos" (random Fourier features:
+/// frequencies and phases) or "gaussian" (radial basis functions: centres and widths).
+fn dictionary(activation: &str, encoder: Vec<Layers<'_>>) -> PyResult<Dictionary> {
+    let [layers] = <[Layers<'_>; 1]>::try_from(encoder).map_err(|e| {
+        InvalidInputError::new_err(format!(
+            "encoder: an EDMDc dictionary is one network, got {}",
+            e.len()
+        ))
+    })?;
+    let [layer] = <[Dense; 1]>::try_from(dense_layers("encoder", layers)?).map_err(|e| {
+        InvalidInputError::new_err(format!(
+            "encoder: an EDMDc dictionary is one layer, got {}",
+            e.len()
+        ))
+    })?;
+    let shape = [layer.n_out(), layer.n_in()];
+    match activation {
+        "cos" => Dictionary::fourier(&layer.weight, &shape, &layer.bias),
+        "gaussian" => Dictionary::gaussian(&layer.weight, &shape, &layer.bias),
+        other => {
+            return Err(InvalidInputError::new_err(format!(
+                "activation: an EDMDc dictionary is 'cos' or 'gaussian', got {other:?}"
+            )))
+        }
+    }
+    .map_err(to_py_err)
 }
 
 /// The feedback law u = u_ref − G (Φ(x) − Φ(x_ref)), saturated to [u_min, u_max], and how a
@@ -195,32 +260,12 @@ impl PyNativeModel {
         encoder: Vec<Layers<'_>>,
         decoder: Layers<'_>,
     ) -> PyResult<Self> {
-        let activation = Activation::parse(activation).map_err(to_py_err)?;
-        let mut nets = encoder
-            .into_iter()
-            .map(|layers| {
-                Mlp::new("encoder", dense_layers("encoder", layers)?, activation).map_err(to_py_err)
-            })
-            .collect::<PyResult<Vec<_>>>()?;
-        let lifting = match kind {
-            "linear" => Lifting::Linear,
-            "rldk" => Lifting::Rldk { psi: nets },
-            "autoencoder" if nets.len() == 1 => Lifting::Autoencoder {
-                encoder: nets.remove(0),
-                decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation)
-                    .map_err(to_py_err)?,
-            },
-            "autoencoder" => {
-                return Err(InvalidInputError::new_err(format!(
-                    "encoder: an autoencoder has one encoder network, got {}",
-                    nets.len()
-                )))
+        let lifting = if kind == "edmdc" {
+            Lifting::Edmdc {
+                features: dictionary(activation, encoder)?,
             }
-            other => {
-                return Err(InvalidInputError::new_err(format!(
-                    "kind: expected 'rldk', 'autoencoder' or 'linear', got {other:?}"
-                )))
-            }
+        } else {
+            mlp_lifting(kind, activation, encoder, decoder)?
         };
         let (k, b) = (owned("K", &k)?, owned("B", &b)?);
         KoopmanModel::new(

@@ -1,0 +1,151 @@
+//! Fixed dictionaries of EDMDc models: ψ(x̃) of a normalised state, evaluated on `L` lanes.
+//!
+//! - [`Dictionary::fourier`]: random Fourier features ψ_j = cos(w_j · x̃ + b_j);
+//! - [`Dictionary::gaussian`]: Gaussian radial basis functions ψ_j = exp(−‖x̃ − c_j‖² / (2 ℓ_j²)).
+//!
+//! Both are one dense layer followed by an element-wise map, so they share the MLP kernels: the
+//! Gaussian is written as exp(c_j·x̃/ℓ_j² − ‖c_j‖²/(2ℓ_j²) − ‖x̃‖²/(2ℓ_j²)), a dense layer minus a
+//! per-lane term.
+
+use crate::error::{Error, Result};
+use crate::fastmath;
+use crate::layers::{dense, Activation, Dense};
+
+/// The element-wise map after the dictionary's dense layer.
+#[derive(Debug, Clone, PartialEq)]
+enum FeatureMap {
+    Cos,
+    /// 1/(2 ℓ_j²) per feature.
+    Gaussian {
+        half_inv_sq: Vec<f64>,
+    },
+}
+
+/// A fixed dictionary ψ: n_states → n_features.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dictionary {
+    layer: Dense,
+    map: FeatureMap,
+}
+
+impl Dictionary {
+    /// ψ_j(x̃) = cos(w_j · x̃ + b_j) with frequencies `weight` `(k, n)` and phases `bias` `(k,)`.
+    ///
+    /// # Errors
+    /// As [`Dense::new`], naming `encoder`.
+    pub fn fourier(weight: &[f64], shape: &[usize], bias: &[f64]) -> Result<Self> {
+        Ok(Self {
+            layer: Dense::new("encoder", weight, shape, bias)?,
+            map: FeatureMap::Cos,
+        })
+    }
+
+    /// ψ_j(x̃) = exp(−‖x̃ − c_j‖² / (2 ℓ_j²)) with centres `centres` `(k, n)` and widths `widths` `(k,)`.
+    ///
+    /// # Errors
+    /// As [`Dense::new`], naming `encoder`; [`Error::Value`] for a width that is not > 0.
+    pub fn gaussian(centres: &[f64], shape: &[usize], widths: &[f64]) -> Result<Self> {
+        let probe = Dense::new("encoder", centres, shape, widths)?;
+        if let Some(w) = widths.iter().find(|w| !(**w > 0.0)) {
+            return Err(Error::value(
+                "encoder",
+                format!("Gaussian widths (the layer's bias) must be > 0, got {w}"),
+            ));
+        }
+        let (k, n) = (probe.n_out(), probe.n_in());
+        let half_inv_sq: Vec<f64> = widths.iter().map(|l| 0.5 / (l * l)).collect();
+        let mut weight = vec![0.0; k * n];
+        let mut bias = vec![0.0; k];
+        for j in 0..k {
+            let c = &centres[j * n..(j + 1) * n];
+            for i in 0..n {
+                weight[j * n + i] = 2.0 * half_inv_sq[j] * c[i];
+            }
+            bias[j] = -half_inv_sq[j] * c.iter().map(|v| v * v).sum::<f64>();
+        }
+        Ok(Self {
+            layer: Dense::new("encoder", &weight, shape, &bias)?,
+            map: FeatureMap::Gaussian { half_inv_sq },
+        })
+    }
+
+    /// Input width n.
+    pub fn n_in(&self) -> usize {
+        self.layer.n_in()
+    }
+
+    /// Number of features k.
+    pub fn n_out(&self) -> usize {
+        self.layer.n_out()
+    }
+
+    /// `out[..k] = ψ(x̃[..n])` for `L` lanes.
+    #[inline(always)]
+    pub(crate) fn forward<const L: usize, const FMA: bool>(
+        &self,
+        x: &[[f64; L]],
+        out: &mut [[f64; L]],
+    ) {
+        dense::<L, FMA>(&self.layer, Activation::Identity, x, out);
+        let out = &mut out[..self.n_out()];
+        match &self.map {
+            FeatureMap::Cos => {
+                for v in out.iter_mut() {
+                    for a in v.iter_mut() {
+                        *a = fastmath::sin(*a + std::f64::consts::FRAC_PI_2);
+                    }
+                }
+            }
+            FeatureMap::Gaussian { half_inv_sq } => {
+                let mut norm = [0.0; L];
+                for xi in &x[..self.n_in()] {
+                    for l in 0..L {
+                        norm[l] += xi[l] * xi[l];
+                    }
+                }
+                for (v, h) in out.iter_mut().zip(half_inv_sq) {
+                    for l in 0..L {
+                        // ≤ 0 exactly; the clamp only removes rounding above 0 (NaN passes through).
+                        let e = v[l] - h * norm[l];
+                        let e = if e > 0.0 { 0.0 } else { e };
+                        v[l] = fastmath::expm1_nonpositive(e) + 1.0;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn features(d: &Dictionary, x: &[f64]) -> Vec<f64> {
+        let xl: Vec<[f64; 1]> = x.iter().map(|v| [*v]).collect();
+        let mut out = vec![[0.0; 1]; d.n_out()];
+        d.forward::<1, false>(&xl, &mut out);
+        out.iter().map(|v| v[0]).collect()
+    }
+
+    #[test]
+    fn features_match_their_definitions() {
+        let w = [0.7, -1.3, 2.1, 0.4, -0.2, 0.9];
+        let b = [0.3, 1.1, 2.9];
+        let x = [0.8, -0.45];
+        let fourier = Dictionary::fourier(&w, &[3, 2], &b).unwrap();
+        for (j, got) in features(&fourier, &x).iter().enumerate() {
+            let want = (w[2 * j] * x[0] + w[2 * j + 1] * x[1] + b[j]).cos();
+            assert!((got - want).abs() < 1e-14, "{got} vs {want}");
+        }
+        let widths = [0.5, 1.0, 2.5];
+        let gaussian = Dictionary::gaussian(&w, &[3, 2], &widths).unwrap();
+        for (j, got) in features(&gaussian, &x).iter().enumerate() {
+            let d2 = (x[0] - w[2 * j]).powi(2) + (x[1] - w[2 * j + 1]).powi(2);
+            let want = (-d2 / (2.0 * widths[j] * widths[j])).exp();
+            assert!((got - want).abs() < 1e-14, "{got} vs {want}");
+        }
+        assert_eq!(features(&gaussian, &[0.7, -1.3])[0], 1.0);
+        let err = Dictionary::gaussian(&w, &[3, 2], &[1.0, 0.0, 1.0]).unwrap_err();
+        assert!(err.to_string().contains("widths"), "{err}");
+    }
+}
