@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 import koopfast
-from koopfast import generate_dataset
-from koopfast import InvalidInputError
+from koopfast import InvalidInputError, generate_dataset
 from koopfast.baselines import (
     fit_dmdc,
     fit_edmdc,
