@@ -114,6 +114,8 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         assert 0 < s["corrected_10s_u0"] < 10 and 0 < s["corrected_2s_u0"] < 10, name
         assert 0 < s["one_step_theta_dot"] < 1, name
         assert math.isfinite(acc["max_abs_eig_K"])
+        bounded = acc["full"]["inputs"]["u=0"]["n_bounded"]
+        assert 0 <= s["separatrix_misses_u0"] <= bounded and s["corrected_10s_u0_rest"] >= 0, name
     for name in ("RLDK", "RLDK (one network)", "RLDK (paper size)", "autoencoder"):
         tr = results["training"][name]
         assert (
@@ -161,6 +163,8 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
     for name, per_seed in ds["per_seed"].items():
         values = [r["corrected_10s_u0"] for r in per_seed.values()]
         assert ds["spread"][name]["corrected_10s_u0"]["median"] == pytest.approx(float(np.median(values)))
+        misses = [r["separatrix_misses_u0"] for r in per_seed.values()]
+        assert ds["spread"][name]["separatrix_misses_u0"]["max"] == max(misses)
     assert ds["per_seed"]["RLDK"]["0"]["corrected_10s_u0"] == results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"]
     ef = results["efficiency"]
     for name, runs in ef["runs"].items():

@@ -771,7 +771,7 @@ def test_evaluation_report_has_every_number(small_data):
         entry = res["inputs"][label]
         assert entry["n_bounded"] + entry["n_over_the_top"] == 30
         for mode in ("corrected", "lifted"):
-            assert set(entry[mode]) == {"bounded", "over_the_top", "all"}
+            assert set(entry[mode]) == {"bounded", "over_the_top", "all", "separatrix_misses", "rest"}
             assert set(entry[mode]["bounded"]["3s"]) == {"pooled", "theta", "theta_dot"}
             assert entry[mode]["bounded"]["1s"]["pooled"] <= entry[mode]["bounded"]["3s"]["pooled"] + 1e-12
     # For DMDc (Φ = x) correction changes nothing.
@@ -816,3 +816,23 @@ def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tm
     state = torch.load(str(ckpt) + ".state", weights_only=True)
     assert state["epoch"] >= 2  # the epochs before the signal were saved
     assert saved.kind == "rldk" and 0 <= saved.info["checkpoint"]["epoch"] <= state["epoch"]
+
+
+def test_separatrix_misses_and_the_rest_match_the_rollout(small_data):
+    # A DMDc model made to grow sends some bounded starts over the top and keeps others.
+    system = koopfast.Pendulum()
+    model = copy.deepcopy(fit_dmdc(small_data.train))
+    model.K = model.K * 1.002
+    test = fresh_trajectories(system, n_starts=40, n_steps=300, seed=1)
+    res = evaluate(model, system, test, horizons_s=(3.0,))
+    for label, u in test["u"].items():
+        truth = test["truth"][label]
+        pred = model.rollout(test["x0"], u, correct=True, on_diverge="ignore")
+        bounded = np.abs(truth[..., 0]).max(axis=1) <= np.pi
+        missed = bounded & (np.abs(pred[..., 0]).max(axis=1) > np.pi)
+        assert 0 < missed.sum() < bounded.sum()
+        entry = res["inputs"][label]["corrected"]
+        assert entry["separatrix_misses"] == missed.sum()
+        kept = bounded & ~missed
+        rest = np.sqrt(np.mean((pred[kept, 1:] - truth[kept, 1:]) ** 2))
+        assert entry["rest"]["pooled"] == pytest.approx(rest, rel=1e-12)

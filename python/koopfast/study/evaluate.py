@@ -6,6 +6,9 @@ the protocol's input range (U(−1, 1) for the pendulum), and predict with the
 corrected and the pure lifted rollout. ``rmse[h]`` is the RMSE over all predicted steps in (0, h]
 (so "10 s" is the trajectory RMSE over the whole 10 s), pooled over states and per named state.
 Trajectories whose truth ever has |θ| > π (over the top) are reported apart from the bounded ones.
+Over 1000 starts the 10 s RMSE of the bounded ones is dominated by the few near the separatrix that
+a model sends over the top: ``separatrix_misses`` counts them per mode and input, and
+``rest`` is the RMSE over the whole trajectory of the bounded starts the model keeps bounded.
 One-step RMSE: each true state of the u-random trajectories mapped one step ahead.
 """
 
@@ -85,6 +88,10 @@ def evaluate(
                     e = err[mask, 1 : k + 1]
                     rows[f"{h:g}s"] = _rmse(capped(e), names)
                 entry[mode][subset] = rows
+            if system.name == "pendulum":
+                missed = ~over & np.any(~(np.abs(pred[..., 0]) <= np.pi), axis=1)
+                entry[mode]["separatrix_misses"] = int(missed.sum())
+                entry[mode]["rest"] = _rmse(capped(err[~over & ~missed, 1:]), names)
         result["inputs"][label] = entry
     random_u = next(k for k in tr["u"] if k != "u=0")
     truth, u = tr["truth"][random_u], tr["u"][random_u]

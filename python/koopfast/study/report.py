@@ -30,14 +30,19 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
 
 def _accuracy(results: dict) -> list[str]:
     header = ["model", "training time", "epochs", "10 s corrected, u = 0", "10 s corrected, random u",
-              "10 s pure lifted, u = 0", "2 s corrected, u = 0", "one-step θ̇ RMSE", "max abs eig K"]  # fmt: skip
+              "10 s pure lifted, u = 0", "2 s corrected, u = 0", "one-step θ̇ RMSE", "max abs eig K",
+              "separatrix misses, u = 0", "10 s corrected, u = 0, without the misses"]  # fmt: skip
     rows = []
     for name, acc in results["accuracy"].items():
         s, tr = acc["summary"], results["training"][name]
         rows.append([name, f"{tr['wall_time_s']:.1f} s", tr["epochs"], _fmt(s["corrected_10s_u0"]),
                      _fmt(s["corrected_10s_urand"]), _fmt(s["lifted_10s_u0"]), _fmt(s["corrected_2s_u0"]),
-                     _fmt(s["one_step_theta_dot"]), f"{acc['max_abs_eig_K']:.4f}"])  # fmt: skip
-    title = "## Accuracy on fresh test starts (10 s, noise-free truth, bounded trajectories)\n"
+                     _fmt(s["one_step_theta_dot"]), f"{acc['max_abs_eig_K']:.4f}", s["separatrix_misses_u0"],
+                     _fmt(s["corrected_10s_u0_rest"])])  # fmt: skip
+    title = (
+        "## Accuracy on fresh test starts (10 s, noise-free truth, bounded trajectories; a separatrix miss is "
+        "a bounded start the corrected rollout sends over the top)\n"
+    )
     return [title, *_table(header, rows)]
 
 
@@ -96,15 +101,14 @@ def _dataset_seeds(ds: dict) -> list[str]:
         f"\n## RLDK against the tuned dictionaries over dataset seeds ({', '.join(map(str, ds['seeds']))}; "
         f"{ds['test_starts']} test starts, bounded ones scored; RLDK {ds['budget']}; median [min, max] over seeds)\n"
     )
-    keys = ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0")
+    keys = ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0", "separatrix_misses_u0", "corrected_10s_u0_rest")
     rows = [
         [name, *(f"{_fmt(sp[k]['median'])} [{_fmt(sp[k]['min'])}, {_fmt(sp[k]['max'])}]" for k in keys)]
         for name, sp in ds["spread"].items()
     ]
-    return [
-        title,
-        *_table(["model", "10 s corrected, u = 0", "10 s corrected, random u", "10 s pure lifted, u = 0"], rows),
-    ]
+    header = ["model", "10 s corrected, u = 0", "10 s corrected, random u", "10 s pure lifted, u = 0",
+              "separatrix misses, u = 0", "10 s corrected, u = 0, without the misses"]  # fmt: skip
+    return [title, *_table(header, rows)]
 
 
 def _efficiency(ef: dict) -> list[str]:

@@ -147,6 +147,9 @@ def accuracy_summary(ev: dict) -> dict:
         "corrected_2s_u0": get("u=0", "corrected", "2s"),
         "one_step_theta": ev["one_step"]["theta"],
         "one_step_theta_dot": ev["one_step"]["theta_dot"],
+        # Bounded test starts the corrected rollout sends over the top (u = 0), and the 10 s RMSE of the rest.
+        "separatrix_misses_u0": ev["inputs"]["u=0"]["corrected"]["separatrix_misses"],
+        "corrected_10s_u0_rest": ev["inputs"]["u=0"]["corrected"]["rest"]["pooled"],
     }
 
 
@@ -452,6 +455,12 @@ def _corrected_errors(model, test: dict, bounded: np.ndarray) -> dict:
     return {f"{h:g}s": float(np.sqrt(np.mean(err[:, 1 : k + 1] ** 2))) for h, k in steps.items()}
 
 
+# What the dataset-seeds stage keeps of each `accuracy_summary`.
+SEED_KEYS = (
+    "corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0", "separatrix_misses_u0", "corrected_10s_u0_rest"
+)  # fmt: skip
+
+
 def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict) -> dict:
     """RLDK against the tuned dictionaries at equal data over dataset seeds: a fresh dataset per
     seed (the paper's protocol), RLDK trained on it and each dictionary refitted on it with the
@@ -483,9 +492,7 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict
             }
         for name, model in fitted.items():
             summary = accuracy_summary(evaluate(model, system, test))
-            rows[name][str(seed)] = {
-                key: summary[key] for key in ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0")
-            }
+            rows[name][str(seed)] = {key: summary[key] for key in SEED_KEYS}
     spread = {
         name: {
             key: {
@@ -493,7 +500,7 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict
                 "min": float(np.min([r[key] for r in per_seed.values()])),
                 "max": float(np.max([r[key] for r in per_seed.values()])),
             }
-            for key in ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0")
+            for key in SEED_KEYS
         }
         for name, per_seed in rows.items()
     }
