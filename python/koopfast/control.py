@@ -63,6 +63,10 @@ class LQRController:
     model: KoopmanModel | None = field(default=None, repr=False, compare=False)
     _law: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
+    def __getstate__(self) -> dict:
+        # The cached law holds the Rust engine's model, which does not pickle; it is rebuilt on use.
+        return {**self.__dict__, "_law": None}
+
     def __call__(self, x, *, threads: int | None = None) -> np.ndarray:
         if self.model is None:
             raise InvalidInputError(
