@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 import koopfast
+from koopfast._ray import start_ray
 from koopfast.baselines import fit_edmdc_features
 from koopfast.montecarlo import monte_carlo
 
@@ -39,7 +40,7 @@ def main() -> None:
     n_starts, n_steps = int(args.trajectory_seconds / 10.0), int(round(10.0 / model.dt))
     common = dict(n_starts=n_starts, process_noise_var=1e-4, seed=1, chunk_size=args.chunk_size)
     t = time.perf_counter()
-    ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False)
+    start_ray("bench", num_cpus=args.cpus)
     startup = time.perf_counter() - t
     rates: dict[str, list[float]] = {"one process, one Rust thread": [], f"local Ray, {args.cpus} CPUs": []}
     results = {}

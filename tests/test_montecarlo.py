@@ -9,6 +9,7 @@ import pytest
 
 import koopfast
 from koopfast import InvalidInputError, closed_loop, design_lqr
+from koopfast._ray import start_ray
 from koopfast.baselines import fit_edmdc_features
 from koopfast.montecarlo import monte_carlo
 
@@ -92,10 +93,10 @@ def test_without_ray_the_ray_runner_says_how_to_install_it(loop, monkeypatch):
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray = pytest.importorskip("ray")
+    pytest.importorskip("ray")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray = start_ray("test", num_cpus=2)
     yield ray
     ray.shutdown()
 

@@ -188,6 +188,25 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--threads", type=int, default=None)
     rp.add_argument("--seed", type=int, default=None)
     rp.set_defaults(run=commands.reproduce)
+
+    sw = sub.add_parser(
+        "sweep",
+        help="a sweep of training runs on Ray Tune, from a TOML or JSON spec (needs the ray extra)",
+        description="Run the trials a sweep spec names (docs/sweeps.md): data, training, evaluation and a model "
+        "file each; results.csv, best_model.npz and report.md in --out. Without --address (or RAY_ADDRESS) "
+        "it starts a local Ray on this machine's cores.",
+    )
+    sw.add_argument("spec", help="the sweep spec, a .toml or .json file")
+    sw.add_argument("--out", required=True, help="output folder (Tune's state is kept in OUT/tune)")
+    sw.add_argument("--address", default=None, help="an existing Ray cluster (default: RAY_ADDRESS, else local)")
+    sw.add_argument("--resume", action="store_true", help="resume the interrupted sweep in --out")
+    sw.add_argument(
+        "--asha",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="stop bad trials early on the per-epoch validation RMSE (default: the spec's scheduler)",
+    )
+    sw.set_defaults(run=commands.sweep)
     return parser
 
 

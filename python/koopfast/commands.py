@@ -288,3 +288,12 @@ def reproduce(args: argparse.Namespace) -> int:
     cfg = ReproduceConfig.quick_run(**overrides) if args.quick else ReproduceConfig(**overrides)
     run(args.out, cfg)
     return 0
+
+
+def sweep(args: argparse.Namespace) -> int:
+    from .sweep import sweep as run_sweep
+
+    rows = run_sweep(args.spec, args.out, address=args.address, resume=args.resume, asha=args.asha)
+    counts = {status: sum(r["status"] == status for r in rows) for status in dict.fromkeys(r["status"] for r in rows)}
+    print(f"{len(rows)} trials ({', '.join(f'{n} {s}' for s, n in counts.items())}); results in {args.out}")
+    return 0

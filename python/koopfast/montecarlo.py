@@ -11,12 +11,12 @@ their seeds do not depend on the runner or the thread count, so neither changes 
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ._core import InvalidInputError
+from ._ray import start_ray
 from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_float_array, as_seed
 from .control import LQRController
@@ -81,23 +81,10 @@ def _chunk(job: dict, model, controller, system) -> tuple[np.ndarray, np.ndarray
 def _run_on_ray(jobs: list[dict], shared: tuple, address: str | None) -> list:
     """The chunks as Ray tasks of one CPU and one Rust thread each; the model, controller and
     plant are put in the object store once and passed by reference."""
-    ray = require_ray("runner")
-    if not ray.is_initialized():
-        ray.init(address=address or os.environ.get("RAY_ADDRESS"), log_to_driver=False)
+    ray = start_ray("runner", address)
     task = ray.remote(num_cpus=1)(_chunk)
     refs = [ray.put(obj) for obj in shared]
     return ray.get([task.remote({**job, "threads": 1}, *refs) for job in jobs])
-
-
-def require_ray(argument: str):
-    """The `ray` module, or `InvalidInputError` naming `argument` and how to install it."""
-    try:
-        import ray
-    except ImportError as exc:
-        raise InvalidInputError(
-            f"{argument}: this needs Ray, which is not installed: pip install 'koopfast[ray]'"
-        ) from exc
-    return ray
 
 
 def _quantiles(values: np.ndarray) -> dict[str, float]:

@@ -27,15 +27,16 @@ def train_model(
     validation_set: Dataset,
     config: TrainConfig | None = None,
     members: int = 1,
+    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
 ) -> tuple[KoopmanNet, TrainResult]:
     """Build and train a model from its config: one network by `train` (weights seeded with
     ``config.seed``, default settings `TrainConfig.for_kind`), or with ``members > 1`` an RLDK of
-    that many by `train_ensemble`."""
+    that many by `train_ensemble`; `on_epoch` as theirs."""
     cfg = config or TrainConfig.for_kind(model_config.kind)
     if members > 1:
-        return train_ensemble(model_config, train_set, validation_set, cfg, members=members)
+        return train_ensemble(model_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
     net = build_model(model_config, seed=cfg.seed)
-    return net, train(net, train_set, validation_set, cfg)
+    return net, train(net, train_set, validation_set, cfg, on_epoch=on_epoch)
 
 
 def _merge_seconds(model_config: ModelConfig, train_set: Dataset, members: int) -> float:

@@ -1,0 +1,424 @@
+"""Sweeps of training runs on Ray Tune: `sweep(spec, out)` and ``koopfast sweep SPEC``.
+
+A spec (TOML or JSON, or the same as a dict) names the plant, the data, the model and training
+settings, what is swept and how trials are scored (docs/sweeps.md has every key):
+
+- ``system``: a built-in name (with ``system_parameters``) or ``"module:function"`` returning a
+  `System` (your own plant, a `PythonSystem`);
+- ``[data]``: `generate_dataset` keywords (``seed``, ``n_trajectories``, ``process_noise_var``, …)
+  or ``file``, a dataset file; ``[model]``: `ModelConfig` fields; ``[train]``: `TrainConfig` fields
+  (``time_budget_s`` is each trial's training budget); ``members``;
+- ``[grid]``: ``"section.field" = [values]``, every combination; ``[random]``: ``"section.field" =
+  {uniform | loguniform = [low, high]} or {choice = [...]}``, drawn ``[search].samples`` times;
+- ``[search]``: ``samples``, ``scheduler = "asha"`` (stop bad trials early on the validation RMSE
+  reported every epoch), ``metric`` and ``mode`` (what "best" is: default the corrected u = 0
+  RMSE at the longest horizon, "min"),
+  ``cpus_per_trial``;
+- ``[evaluate]``: ``test_starts``, ``test_seed``, ``horizons_s``, and ``lqr_starts`` with the
+  ``[evaluate.lqr]`` design (`design_lqr` keywords and ``seconds``).
+
+Each trial: data → train (torch and the Rust core pinned to its CPU share) → evaluate (corrected
+and pure lifted errors, one-step error, ρ(K), LQR settling on the plant) → model file. Results go to
+``out``: ``results.csv`` (a row per trial, failed ones with their error), ``best_model.npz``,
+``report.md`` and ``sweep.png``; Tune's own state lives in ``out/tune`` so that a sweep interrupted
+(Ctrl-C, a lost machine) resumes with ``resume=True`` without rerunning finished trials. A trial
+that raises, or whose worker process dies, is recorded as failed and the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import importlib
+import itertools
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ._core import InvalidInputError
+from ._ray import require_ray, start_ray
+
+SECTIONS = ("data", "model", "train")
+# What a grid or random key may name: these, and "system" (the plant's parameters).
+SWEPT = ("system", *SECTIONS)
+DEFAULT_EVALUATE = {"test_starts": 200, "test_seed": 2024, "horizons_s": [2.0, 10.0], "lqr_starts": []}
+DEFAULT_LQR = {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "seconds": 10.0}
+TOP_KEYS = {"name", "system", "system_parameters", "members", *SECTIONS, "grid", "random", "search", "evaluate"}
+
+
+def load_spec(path: str | os.PathLike) -> dict:
+    """A sweep spec from a TOML (.toml) or JSON file, checked (`check_spec`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidInputError(f"spec: no such file {str(path)!r}")
+    text = path.read_text()
+    if path.suffix == ".toml":
+        import tomllib
+
+        try:
+            spec = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InvalidInputError(f"spec: {path} is not valid TOML: {exc}") from exc
+    else:
+        try:
+            spec = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InvalidInputError(f"spec: {path} is not valid JSON: {exc}") from exc
+    return check_spec(spec, base=path.parent)
+
+
+def check_spec(spec: dict, base: Path | None = None) -> dict:
+    """The spec with defaults filled in and dataset files made absolute (relative to `base`, the
+    spec file's folder, else the working directory: trials run in their own folders);
+    `InvalidInputError` naming the first bad key."""
+    if not isinstance(spec, dict):
+        raise InvalidInputError(f"spec: expected a table of settings, got {type(spec).__name__}")
+    unknown = set(spec) - TOP_KEYS
+    if unknown:
+        raise InvalidInputError(f"spec: unknown key(s) {sorted(unknown)}; expected some of {sorted(TOP_KEYS)}")
+    if "system" not in spec:
+        raise InvalidInputError("spec.system: missing (a built-in name such as 'pendulum', or 'module:function')")
+    spec = copy.deepcopy(spec)
+    for section in (*SECTIONS, "grid", "random", "search", "evaluate", "system_parameters"):
+        if not isinstance(spec.setdefault(section, {}), dict):
+            raise InvalidInputError(f"spec.{section}: expected a table")
+    absolute = lambda f: str((base or Path.cwd()) / Path(f).expanduser())  # noqa: E731
+    if "file" in spec["data"]:
+        spec["data"]["file"] = absolute(spec["data"]["file"])
+    if isinstance(spec["grid"].get("data.file"), list):
+        spec["grid"]["data.file"] = [absolute(f) for f in spec["grid"]["data.file"]]
+    spec["evaluate"] = {**DEFAULT_EVALUATE, **spec["evaluate"]}
+    spec["evaluate"]["lqr"] = {**DEFAULT_LQR, **spec["evaluate"].get("lqr", {})}
+    search = spec["search"]
+    search.setdefault("samples", 1)
+    horizons = spec["evaluate"]["horizons_s"]
+    if (
+        not isinstance(horizons, list)
+        or not horizons
+        or not all(isinstance(h, (int, float)) and h > 0 for h in horizons)
+    ):
+        raise InvalidInputError(f"spec.evaluate.horizons_s: expected a list of seconds > 0, got {horizons!r}")
+    search.setdefault("metric", f"corrected_{max(horizons):g}s_u0")
+    if search["metric"] not in metric_names(spec["evaluate"]):
+        raise InvalidInputError(
+            f"spec.search.metric: {search['metric']!r} is not a score of this evaluation; "
+            f"expected one of {metric_names(spec['evaluate'])}"
+        )
+    search.setdefault("mode", "min")
+    if search["mode"] not in ("min", "max"):
+        raise InvalidInputError(f"spec.search.mode: expected 'min' or 'max', got {search['mode']!r}")
+    search.setdefault("cpus_per_trial", 1)
+    search.setdefault("scheduler", None)
+    if search["scheduler"] not in (None, "asha"):
+        raise InvalidInputError(f"spec.search.scheduler: expected 'asha' or none, got {search['scheduler']!r}")
+    for table in ("grid", "random"):
+        for key, values in spec[table].items():
+            section, _, field = key.partition(".")
+            if section not in SWEPT or not field:
+                raise InvalidInputError(
+                    f"spec.{table}: key {key!r} must be 'system.PARAMETER', 'data.FIELD', 'model.FIELD', 'train.FIELD'"
+                )
+            if table == "grid" and (not isinstance(values, list) or not values):
+                raise InvalidInputError(f"spec.grid.{key}: expected a non-empty list of values")
+            if table == "random" and not (isinstance(values, dict) and len(values) == 1 and
+                                          next(iter(values)) in ("uniform", "loguniform", "choice")):  # fmt: skip
+                raise InvalidInputError(
+                    f"spec.random.{key}: expected {{uniform|loguniform = [low, high]}} or {{choice = [...]}}"
+                )
+    # Build every grid point's configs once here, so a bad field fails before Ray starts.
+    for point in grid_points(spec):
+        _configs(_merged(spec, point), system=None)
+    return spec
+
+
+def metric_names(evaluate: dict) -> list[str]:
+    """The numeric scores a trial reports with the evaluation `evaluate` (see `score`)."""
+    names = [
+        f"{mode}_{h:g}s_{u}"
+        for mode in ("corrected", "lifted")
+        for u in ("u0", "urand")
+        for h in evaluate["horizons_s"]
+    ]
+    names += ["separatrix_misses_u0", "separatrix_misses_urand", "one_step", "spectral_radius", "validation_rmse"]
+    return names + (["lqr_settled", "lqr_median_settling_s"] if evaluate.get("lqr_starts") else [])
+
+
+def grid_points(spec: dict) -> list[dict]:
+    """Every combination of the grid, as {"section.field": value}."""
+    keys = list(spec["grid"])
+    return [dict(zip(keys, values)) for values in itertools.product(*(spec["grid"][k] for k in keys))]
+
+
+def _merged(spec: dict, point: dict) -> dict:
+    """The spec's sections with a trial's swept values put in."""
+    out = {section: dict(spec[section]) for section in SECTIONS}
+    out["system"] = dict(spec["system_parameters"])
+    for key, value in point.items():
+        section, _, field = key.partition(".")
+        out[section][field] = value
+    return out
+
+
+def _configs(sections: dict, system, threads: int | None = None):
+    """ModelConfig, TrainConfig of a trial (torch-free: the dataclasses are checked by construction)."""
+    from .learn.config import TrainConfig
+    from .learn.networks import ModelConfig
+
+    n_states, n_inputs = (system.n_states, system.n_inputs) if system is not None else (2, 1)
+    try:
+        model = ModelConfig(**{"n_states": n_states, "n_inputs": n_inputs, **sections["model"]})
+        train = TrainConfig.for_kind(model.kind, **{**sections["train"], "progress": False, "threads": threads})
+    except TypeError as exc:
+        raise InvalidInputError(f"spec: {exc}") from exc
+    return model, train
+
+
+def make_plant(spec: dict, parameters: dict):
+    """The spec's system with `parameters`: a built-in by name, or the `System` that
+    "module:function" returns (the module importable on every Ray node)."""
+    from .systems import make_system
+
+    name = spec["system"]
+    if ":" not in name:
+        return make_system(name, parameters)
+    module, _, function = name.partition(":")
+    try:
+        return getattr(importlib.import_module(module), function)(**parameters)
+    except (ImportError, AttributeError) as exc:
+        raise InvalidInputError(f"spec.system: cannot load {name!r}: {exc}") from exc
+
+
+def _trial(config: dict) -> None:
+    """One trial on a Tune worker; its metrics go to Tune (every epoch, then the final scores)."""
+    spec, sections = config["spec"], config["sections"]
+    cpus = int(spec["search"]["cpus_per_trial"])
+    os.environ["RAYON_NUM_THREADS"] = str(cpus)  # before the Rust core's pool starts in this worker
+    from ray import tune
+
+    from .data import load_dataset
+    from .generate import generate_dataset
+    from .learn import train_model
+    from .learn.networks import to_koopman_model
+
+    system = make_plant(spec, sections["system"])
+    data_kw = dict(sections["data"])
+    data = load_dataset(data_kw.pop("file")) if "file" in data_kw else generate_dataset(system, **data_kw, threads=cpus)
+    split = data.split(seed=int(data_kw.get("seed", 0)))
+    model_config, train_config = _configs(sections, system, threads=cpus)
+
+    def report(net, result) -> None:
+        tune.report({"epoch": len(result.history), "validation_rmse": float(result.history[-1]["validation_rmse"])})
+
+    net, result = train_model(
+        model_config, split.train, split.validation, train_config, members=spec.get("members", 1), on_epoch=report
+    )
+    model = to_koopman_model(net, data.dt, data=split.train)
+    metrics = score(model, system, spec["evaluate"], threads=cpus)
+    path = Path(tune.get_context().get_trial_dir()) / "model.npz"
+    model.save(path)
+    tune.report({
+        **metrics, "epoch": len(result.history), "validation_rmse": float(result.history[-1]["validation_rmse"]),
+        "training_s": result.wall_time_s, "model_file": str(path), "scored": True,
+    })  # fmt: skip
+
+
+def score(model, system, evaluate: dict, threads: int | None = None) -> dict:
+    """A trained model's scores: corrected and pure lifted RMSE at each horizon, u = 0 and random u
+    (the pendulum's bounded starts, with its separatrix misses), one-step RMSE, ρ(K), and the LQR
+    design's settled starts and median settling time on the plant."""
+    from .control import design_lqr
+    from .errors import ControlDesignError
+    from .loops import closed_loop
+    from .study.evaluate import evaluate as accuracy
+    from .study.evaluate import fresh_trajectories
+
+    horizons = [float(h) for h in evaluate["horizons_s"]]
+    test = fresh_trajectories(
+        system, n_starts=int(evaluate["test_starts"]), n_steps=int(round(max(horizons) / model.dt)), dt=model.dt,
+        seed=int(evaluate["test_seed"]),
+    )  # fmt: skip
+    res = accuracy(model, system, test, horizons_s=horizons)
+    out: dict = {}
+    for label, entry in res["inputs"].items():
+        key = "u0" if label == "u=0" else "urand"
+        for mode in ("corrected", "lifted"):
+            for h in horizons:
+                out[f"{mode}_{h:g}s_{key}"] = entry[mode]["bounded"][f"{h:g}s"]["pooled"]
+        if "separatrix_misses" in entry["corrected"]:
+            out[f"separatrix_misses_{key}"] = entry["corrected"]["separatrix_misses"]
+    out["one_step"] = res["one_step"]["pooled"]
+    out["spectral_radius"] = float(np.abs(np.linalg.eigvals(model.K)).max())
+    if evaluate["lqr_starts"]:
+        design = dict(evaluate["lqr"])
+        n_steps = int(round(design.pop("seconds") / model.dt))
+        try:
+            controller = design_lqr(model, **design)
+        except ControlDesignError as exc:
+            return {**out, "lqr_settled": 0, "lqr_error": str(exc).splitlines()[0]}
+        starts = np.asarray(evaluate["lqr_starts"], dtype=float)
+        loop = closed_loop(model, controller, starts, n_steps, system=system, threads=threads, on_diverge="ignore")
+        settled = np.isfinite(loop.settling_time)
+        out["lqr_settled"] = int(settled.sum())
+        out["lqr_median_settling_s"] = float(np.median(loop.settling_time[settled])) if settled.any() else math.nan
+    return out
+
+
+def _param_space(spec: dict, tune) -> dict:
+    sections = _merged(spec, {})
+    for key, values in spec["grid"].items():
+        section, _, field = key.partition(".")
+        sections[section][field] = tune.grid_search(values)
+    for key, dist in spec["random"].items():
+        section, _, field = key.partition(".")
+        ((kind, args),) = dist.items()
+        sections[section][field] = tune.choice(args) if kind == "choice" else getattr(tune, kind)(*args)
+    return {"spec": spec, "sections": sections}
+
+
+def sweep(spec, out, *, address: str | None = None, resume: bool = False, asha: bool | None = None) -> list[dict]:
+    """Run the sweep `spec` (a file path or a dict) into the folder `out` (see the module
+    docstring); returns the rows of results.csv. `address` (or ``RAY_ADDRESS``): an existing Ray
+    cluster; none starts a local Ray on this machine's cores. `asha` overrides the spec's scheduler."""
+    spec = load_spec(spec) if isinstance(spec, (str, os.PathLike)) else check_spec(spec)
+    if asha is not None:
+        spec["search"]["scheduler"] = "asha" if asha else None
+    require_ray("sweep")
+    from ray import tune
+
+    out = Path(out).absolute()
+    state = out / "tune"
+    if state.exists() and not resume:
+        raise InvalidInputError(f"out: {out} already holds a sweep; resume it, or choose another folder")
+    if resume and not tune.Tuner.can_restore(str(state)):
+        raise InvalidInputError(f"out: {out} holds no sweep to resume")
+    out.mkdir(parents=True, exist_ok=True)
+    start_ray("sweep", address)
+    trainable = tune.with_resources(_trial, {"cpu": int(spec["search"]["cpus_per_trial"])})
+    param_space = _param_space(spec, tune)
+    if resume:
+        tuner = tune.Tuner.restore(
+            str(state), trainable, resume_errored=False, restart_errored=False, param_space=param_space
+        )
+    else:
+        scheduler = None
+        if spec["search"]["scheduler"] == "asha":
+            from ray.tune.schedulers import ASHAScheduler
+
+            max_epochs = _configs(_merged(spec, {}), system=None)[1].max_epochs
+            scheduler = ASHAScheduler(metric="validation_rmse", mode="min", max_t=max_epochs, grace_period=2)
+        tuner = tune.Tuner(
+            trainable,
+            param_space=param_space,
+            tune_config=tune.TuneConfig(num_samples=int(spec["search"]["samples"]), scheduler=scheduler),
+            run_config=tune.RunConfig(
+                name="tune", storage_path=str(out), failure_config=tune.FailureConfig(max_failures=0), verbose=1
+            ),
+        )
+    rows = [_row(spec, result) for result in tuner.fit()]
+    write_results(spec, rows, out)
+    return rows
+
+
+def _row(spec: dict, result) -> dict:
+    """A results.csv row of a Tune result: the swept values, status, scores, error."""
+    sections = result.config["sections"]
+    swept = {key: sections[key.partition(".")[0]][key.partition(".")[2]] for key in (*spec["grid"], *spec["random"])}
+    metrics = result.metrics or {}
+    if result.error is not None:
+        status = "failed"
+    elif metrics.get("scored"):
+        status = "ok"
+    else:
+        status = "stopped early" if metrics else "not run"
+    kept = {
+        k: v for k, v in metrics.items() if k in METRIC_KEYS or k.startswith(("corrected_", "lifted_", "separatrix_"))
+    }
+    error = "" if result.error is None else (str(result.error).strip().splitlines() or [""])[-1][:300]
+    return {"trial": Path(result.path).name, "status": status, **swept, **kept, "error": error}
+
+
+METRIC_KEYS = ("epoch", "validation_rmse", "one_step", "spectral_radius", "lqr_settled", "lqr_median_settling_s",
+               "lqr_error", "training_s", "model_file")  # fmt: skip
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def write_results(spec: dict, rows: list[dict], out: Path) -> None:
+    """results.csv, best_model.npz (the finished trial with the lowest spec metric), report.md and
+    sweep.png (the metric against the first swept field, median and range over the rest)."""
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+
+    def write_csv(tmp: Path) -> None:
+        with tmp.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=columns)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    _atomic_write(out / "results.csv", write_csv)
+    metric = spec["search"]["metric"]
+    done = [r for r in rows if r["status"] == "ok" and isinstance(r.get(metric), (int, float))]
+    pick = min if spec["search"]["mode"] == "min" else max
+    best = pick(done, key=lambda r: r[metric]) if done else None
+    if best is not None:
+        _atomic_write(out / "best_model.npz", lambda tmp: shutil.copyfile(best["model_file"], tmp))
+    swept = [*spec["grid"], *spec["random"]]
+    lines = [f"# Sweep {spec.get('name', '')}".rstrip(), "",
+             f"{len(rows)} trials: " + ", ".join(f"{n} {s}" for s, n in _counts(rows).items()) + ".", ""]  # fmt: skip
+    if best is not None:
+        lines += [f"Best by {metric}: trial {best['trial']} ({', '.join(f'{k} = {best[k]}' for k in swept)}), "
+                  f"{metric} = {best[metric]:.4g}; its model is best_model.npz.", ""]  # fmt: skip
+    if swept and done:
+        lines += [f"| {swept[0]} | trials | {metric}: median [min, max] |", "|---|---|---|"]
+        for value, got in _by_value(done, swept[0], metric):
+            lines.append(f"| {value} | {len(got)} | {np.median(got):.4g} [{min(got):.4g}, {max(got):.4g}] |")
+        if _figure(done, swept[0], metric, out / "sweep.png"):
+            lines += ["", "![sweep](sweep.png)"]
+    failed = [r for r in rows if r["status"] == "failed"]
+    if failed:
+        lines += ["", "Failed trials:", *(f"- {r['trial']}: {r['error']}" for r in failed)]
+    _atomic_write(out / "report.md", lambda tmp: tmp.write_text("\n".join(lines) + "\n"))
+
+
+def _counts(rows: list[dict]) -> dict:
+    counts: dict = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    return counts
+
+
+def _by_value(rows: list[dict], key: str, metric: str) -> list[tuple]:
+    values = sorted({json.dumps(r[key]) for r in rows})
+    return [(v, [r[metric] for r in rows if json.dumps(r[key]) == v]) for v in values]
+
+
+def _figure(rows: list[dict], key: str, metric: str, path: Path) -> bool:
+    """The metric against `key` (median, and the range of the other trials at that value); False
+    without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    groups = _by_value(rows, key, metric)
+    xs = np.arange(len(groups))
+    med = np.array([np.median(g) for _, g in groups])
+    lo, hi = med - np.array([min(g) for _, g in groups]), np.array([max(g) for _, g in groups]) - med
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.errorbar(xs, med, yerr=[lo, hi], fmt="o-", capsize=4)
+    ax.set_xticks(xs, [v for v, _ in groups])
+    ax.set_xlabel(key)
+    ax.set_ylabel(f"{metric} (median, range)")
+    fig.tight_layout()
+    _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    plt.close(fig)
+    return True

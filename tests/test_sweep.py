@@ -1,0 +1,184 @@
+"""`koopfast sweep` on a real local Ray (2 CPUs): a 4-trial sweep end to end, a trial that raises
+and one whose worker process is killed, and an interrupted sweep resumed."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("ray")
+
+import koopfast  # noqa: E402
+from koopfast import InvalidInputError  # noqa: E402
+from koopfast._ray import start_ray  # noqa: E402
+from koopfast.sweep import check_spec, load_spec, make_plant, score, sweep  # noqa: E402
+
+# Your own plant (a PythonSystem pendulum): `mode` makes its trial raise or kill its own worker,
+# and every build of the plant is logged, so a test can count how often each trial ran.
+PLANT = """
+import os, signal
+import numpy as np
+import koopfast
+
+def make(tag=0, mode="ok"):
+    with open(os.environ["KOOPFAST_TEST_PLANT_LOG"], "a") as fh:
+        fh.write(f"{tag}\\n")
+    def rhs(x, u):
+        if mode == "raise":
+            raise RuntimeError("the plant failed on purpose")
+        if mode == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        return np.stack([x[:, 1], -9.81 / 5.0 * np.sin(x[:, 0]) + u[:, 0]], axis=1)
+    protocol = {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 60, "dt": 0.01}
+    return koopfast.PythonSystem(rhs, 2, 1, name="test_pendulum", protocol=protocol, metadata={"tag": tag})
+"""
+
+TINY = {
+    "data": {"n_trajectories": 120, "n_steps": 60, "seed": 0},
+    "model": {"hidden": [8], "n_observables": 2},
+    "train": {"max_epochs": 2, "horizon": 5, "batch_size": 32, "batches_per_epoch": 2, "time_budget_s": None,
+              "validation_trajectories": 10, "refit_trajectories": 30},
+    "evaluate": {"test_starts": 10, "horizons_s": [0.5, 1.0], "lqr_starts": [[1.0, 0.0], [-0.5, 0.5]]},
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def plant_log(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("plant")
+    (folder / "sweep_test_plant.py").write_text(PLANT)
+    log = folder / "builds.log"
+    # Ray's workers inherit this process's environment: they import the plant module from here.
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")])
+    os.environ["KOOPFAST_TEST_PLANT_LOG"] = str(log)
+    sys.path.insert(0, str(folder))
+    import ray
+
+    ray.shutdown()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        start_ray("test", num_cpus=2)
+    yield log
+    ray.shutdown()
+
+
+def builds(log, tag) -> int:
+    return log.read_text().split().count(str(tag)) if log.exists() else 0
+
+
+def read_rows(out):
+    with (out / "results.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+def test_a_four_trial_sweep_end_to_end(plant_log, tmp_path):
+    spec = {"name": "four", "system": "pendulum", **TINY,
+            "grid": {"train.seed": [0, 1], "model.n_observables": [2, 4]}}  # fmt: skip
+    rows = sweep(spec, tmp_path)
+    assert len(rows) == 4 and {r["status"] for r in rows} == {"ok"}
+    assert sorted((r["train.seed"], r["model.n_observables"]) for r in rows) == [(0, 2), (0, 4), (1, 2), (1, 4)]
+    assert [r["trial"] for r in read_rows(tmp_path)] == [r["trial"] for r in rows]
+    # Every row's scores are those of its model file, recomputed here (any thread count gives the same).
+    system = koopfast.Pendulum()
+    for row in rows:
+        model = koopfast.load(row["model_file"])
+        assert model.n_lifted == 2 + row["model.n_observables"] and row["epoch"] == 2
+        again = score(model, system, check_spec(spec)["evaluate"])
+        for key in ("corrected_1s_u0", "lifted_0.5s_urand", "one_step", "spectral_radius", "lqr_settled"):
+            assert row[key] == pytest.approx(again[key], rel=1e-12), key
+    # Best: the lowest corrected u = 0 error at the longest horizon (the default metric).
+    best = min(rows, key=lambda r: r["corrected_1s_u0"])
+    np.testing.assert_array_equal(koopfast.load(tmp_path / "best_model.npz").K, koopfast.load(best["model_file"]).K)
+    report = (tmp_path / "report.md").read_text()
+    assert "4 trials: 4 ok" in report and f"Best by corrected_1s_u0: trial {best['trial']}" in report
+    assert (tmp_path / "sweep.png").stat().st_size > 1000
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+def test_a_trial_that_raises_or_is_killed_is_recorded_and_the_sweep_completes(plant_log, tmp_path):
+    spec = {"system": "sweep_test_plant:make", "system_parameters": {"tag": 100}, **TINY,
+            "grid": {"system.mode": ["ok", "raise", "kill"]}}  # fmt: skip
+    rows = {r["system.mode"]: r for r in sweep(spec, tmp_path)}
+    assert rows["ok"]["status"] == "ok" and rows["ok"]["error"] == ""
+    assert rows["raise"]["status"] == "failed" and "the plant failed on purpose" in rows["raise"]["error"]
+    assert rows["kill"]["status"] == "failed" and rows["kill"]["error"]
+    assert "Failed trials:" in (tmp_path / "report.md").read_text()
+    assert sorted(r["status"] for r in read_rows(tmp_path)) == ["failed", "failed", "ok"]
+
+
+def _finished_tags(out) -> set:
+    """Tags of the trials whose final result Tune has written."""
+    tags = set()
+    for path in out.glob("tune/*/result.json"):
+        for line in path.read_text().splitlines():
+            result = json.loads(line)
+            if result.get("scored") is True:
+                tags.add(result["config"]["sections"]["system"]["tag"])
+    return tags
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+def test_an_interrupted_sweep_resumes_without_rerunning_finished_trials(plant_log, tmp_path):
+    tags = [10, 11, 12, 13]
+    spec = {"system": "sweep_test_plant:make", **TINY, "grid": {"system.tag": tags},
+            "train": {**TINY["train"], "max_epochs": 30}}  # fmt: skip
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    out = tmp_path / "out"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "koopfast", "sweep", str(tmp_path / "spec.json"), "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    finished: set = set()
+    deadline = time.monotonic() + 600  # a guard against a hung child, not a timing assertion
+    while not finished and child.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.5)
+        finished = _finished_tags(out)
+    assert finished and child.poll() is None, "no trial finished before the sweep ended"
+    child.send_signal(signal.SIGINT)
+    child.communicate(timeout=300)
+    finished = _finished_tags(out)
+    assert finished != set(tags), "every trial finished before the interrupt"
+    with pytest.raises(InvalidInputError, match="already holds a sweep"):
+        sweep(tmp_path / "spec.json", out)
+    rows = sweep(tmp_path / "spec.json", out, resume=True)
+    assert sorted(r["system.tag"] for r in rows) == tags and {r["status"] for r in rows} == {"ok"}
+    for tag in finished:
+        assert builds(plant_log, tag) == 1, tag  # not run again
+    assert all(builds(plant_log, tag) >= 1 for tag in tags)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"grid": {"train.seed": 3}}, "spec.grid.train.seed: expected a non-empty list"),
+        ({"grid": {"optimiser.lr": [1]}}, "must be 'system.PARAMETER'"),
+        ({"train": {"no_such_field": 1}}, "no_such_field"),
+        ({"search": {"metric": "accuracy"}}, "spec.search.metric: 'accuracy' is not a score"),
+        ({"search": {"scheduler": "pbt"}}, "spec.search.scheduler"),
+        ({"random": {"train.lr": {"normal": [0, 1]}}}, "spec.random.train.lr"),
+        ({"colour": "blue"}, "unknown key"),
+    ],
+)
+def test_bad_specs_are_refused_before_ray_starts(change, message):
+    with pytest.raises(InvalidInputError, match=message):
+        check_spec({"system": "pendulum", **TINY, **change})
+
+
+def test_spec_files_and_plants(tmp_path):
+    (tmp_path / "bad.toml").write_text("system = ")
+    with pytest.raises(InvalidInputError, match="not valid TOML"):
+        load_spec(tmp_path / "bad.toml")
+    (tmp_path / "ok.toml").write_text('system = "pendulum"\n[data]\nfile = "data.npz"\n[grid]\n"train.seed" = [0, 1]\n')
+    spec = load_spec(tmp_path / "ok.toml")
+    assert spec["data"]["file"] == str(tmp_path / "data.npz")  # relative to the spec's folder
+    assert make_plant(spec, {"damping": 0.1}).parameters()["damping"] == 0.1
+    with pytest.raises(InvalidInputError, match="spec.system: cannot load"):
+        make_plant({"system": "no_such_module:make"}, {})
