@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +20,9 @@ pytest.importorskip("ray")
 import koopfast  # noqa: E402
 from koopfast import InvalidInputError  # noqa: E402
 from koopfast._ray import start_ray  # noqa: E402
-from koopfast.sweep import check_spec, load_spec, make_plant, score, sweep  # noqa: E402
+from koopfast.sweep import check_spec, grid_points, load_spec, make_plant, score, sweep  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # Your own plant (a PythonSystem pendulum): `mode` makes its trial raise or kill its own worker,
 # and every build of the plant is logged, so a test can count how often each trial ran.
@@ -114,6 +117,19 @@ def test_a_trial_that_raises_or_is_killed_is_recorded_and_the_sweep_completes(pl
     assert sorted(r["status"] for r in read_rows(tmp_path)) == ["failed", "failed", "ok"]
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+def test_least_squares_baselines_are_trials_too(plant_log, tmp_path):
+    spec = {"system": "pendulum", **TINY, "model": {"n_features": 20},
+            "grid": {"model.kind": ["fourier", "rbf"], "model.length_scale": [1.0]}}  # fmt: skip
+    rows = {r["model.kind"]: r for r in sweep(spec, tmp_path)}
+    for kind, row in rows.items():
+        model = koopfast.load(row["model_file"])
+        assert row["status"] == "ok" and row["epoch"] == 0 and model.kind == "edmdc" and model.n_lifted == 22, kind
+        assert model.info["features"] == {"fourier": "fourier", "rbf": "rbf"}[kind]
+    with pytest.raises(InvalidInputError, match="kind 'dmdc' takes only"):
+        check_spec({"system": "pendulum", "model": {"kind": "dmdc", "hidden": [8]}})
+
+
 def _finished_tags(out) -> set:
     """Tags of the trials whose final result Tune has written."""
     tags = set()
@@ -182,3 +198,16 @@ def test_spec_files_and_plants(tmp_path):
     assert make_plant(spec, {"damping": 0.1}).parameters()["damping"] == 0.1
     with pytest.raises(InvalidInputError, match="spec.system: cannot load"):
         make_plant({"system": "no_such_module:make"}, {})
+
+
+def test_the_example_and_the_studies_are_valid_specs(tmp_path, capsys):
+    from koopfast.cli import main
+
+    assert main(["sweep", "--write-example", str(tmp_path / "example.toml")]) == 0
+    example = load_spec(tmp_path / "example.toml")
+    assert len(grid_points(example)) == 4
+    studies = {p.stem: load_spec(p) for p in (ROOT / "benches" / "sweeps").glob("*.toml")}
+    assert {"seed_spread", "noise_floor", "eight_trials"} <= set(studies)
+    assert len(grid_points(studies["noise_floor"])) == 30 and len(grid_points(studies["eight_trials"])) == 8
+    assert main(["sweep", str(tmp_path / "example.toml")]) == 2
+    assert "give a SPEC and --out" in capsys.readouterr().err

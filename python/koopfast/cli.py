@@ -196,8 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
         "file each; results.csv, best_model.npz and report.md in --out. Without --address (or RAY_ADDRESS) "
         "it starts a local Ray on this machine's cores.",
     )
-    sw.add_argument("spec", help="the sweep spec, a .toml or .json file")
-    sw.add_argument("--out", required=True, help="output folder (Tune's state is kept in OUT/tune)")
+    sw.add_argument("spec", nargs="?", help="the sweep spec, a .toml or .json file")
+    sw.add_argument("--out", help="output folder (Tune's state is kept in OUT/tune)")
+    sw.add_argument("--write-example", metavar="PATH", help="write a small example spec to PATH and exit")
     sw.add_argument("--address", default=None, help="an existing Ray cluster (default: RAY_ADDRESS, else local)")
     sw.add_argument("--resume", action="store_true", help="resume the interrupted sweep in --out")
     sw.add_argument(

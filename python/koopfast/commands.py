@@ -291,8 +291,15 @@ def reproduce(args: argparse.Namespace) -> int:
 
 
 def sweep(args: argparse.Namespace) -> int:
+    from .sweep import EXAMPLE_SPEC
     from .sweep import sweep as run_sweep
 
+    if args.write_example:
+        atomic_write(args.write_example, lambda f: f.write(EXAMPLE_SPEC.encode()))
+        print(f"wrote {args.write_example}")
+        return 0
+    if args.spec is None or args.out is None:
+        raise InvalidInputError("sweep: give a SPEC and --out (or --write-example PATH)")
     rows = run_sweep(args.spec, args.out, address=args.address, resume=args.resume, asha=args.asha)
     counts = {status: sum(r["status"] == status for r in rows) for status in dict.fromkeys(r["status"] for r in rows)}
     print(f"{len(rows)} trials ({', '.join(f'{n} {s}' for s, n in counts.items())}); results in {args.out}")

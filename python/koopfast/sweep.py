@@ -30,17 +30,20 @@ from __future__ import annotations
 import copy
 import csv
 import importlib
+import io
 import itertools
 import json
 import math
 import os
-import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 
 from ._core import InvalidInputError
+from ._io import atomic_write
 from ._ray import require_ray, start_ray
+from .baselines import fit_dmdc, fit_edmdc_features, validation_error
 
 SECTIONS = ("data", "model", "train")
 # What a grid or random key may name: these, and "system" (the plant's parameters).
@@ -48,6 +51,42 @@ SWEPT = ("system", *SECTIONS)
 DEFAULT_EVALUATE = {"test_starts": 200, "test_seed": 2024, "horizons_s": [2.0, 10.0], "lqr_starts": []}
 DEFAULT_LQR = {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "seconds": 10.0}
 TOP_KEYS = {"name", "system", "system_parameters", "members", *SECTIONS, "grid", "random", "search", "evaluate"}
+
+
+# `koopfast sweep --write-example PATH`: a small spec to start from (a few seconds per trial).
+EXAMPLE_SPEC = """\
+name = "example"
+system = "pendulum"            # or "my_module:make_plant", returning your own System
+
+[data]                         # generate_dataset keywords, or file = "my_data.npz"
+n_trajectories = 200
+n_steps = 60
+seed = 0
+
+[model]                        # ModelConfig fields, or kind = "dmdc" / "fourier" / "rbf"
+hidden = [16]
+
+[train]                        # TrainConfig fields; time_budget_s per trial
+max_epochs = 3
+horizon = 5
+batch_size = 32
+batches_per_epoch = 3
+time_budget_s = 30.0
+validation_trajectories = 20
+refit_trajectories = 50
+
+[grid]                         # every combination is a trial
+"train.seed" = [0, 1]
+"model.n_observables" = [2, 4]
+
+[search]
+cpus_per_trial = 1
+
+[evaluate]
+test_starts = 20
+horizons_s = [1.0, 2.0]
+lqr_starts = [[1.0, 0.0], [-0.5, 0.5]]
+"""
 
 
 def load_spec(path: str | os.PathLike) -> dict:
@@ -163,8 +202,20 @@ def _merged(spec: dict, point: dict) -> dict:
     return out
 
 
+# Model kinds fitted by least squares instead of trained, with the model fields they take.
+FITTED = {"dmdc": ("ridge",), "fourier": ("n_features", "length_scale", "ridge"),
+          "rbf": ("n_features", "length_scale", "ridge")}  # fmt: skip
+
+
 def _configs(sections: dict, system, threads: int | None = None):
-    """ModelConfig, TrainConfig of a trial (torch-free: the dataclasses are checked by construction)."""
+    """ModelConfig, TrainConfig of a trial (the dataclasses are checked by construction); None,
+    None for a fitted kind (`FITTED`)."""
+    kind = sections["model"].get("kind", "rldk")
+    if kind in FITTED:
+        extra = set(sections["model"]) - {"kind", *FITTED[kind]}
+        if extra:
+            raise InvalidInputError(f"spec.model: kind {kind!r} takes only {FITTED[kind]}, got {sorted(extra)}")
+        return None, None
     from .learn.config import TrainConfig
     from .learn.networks import ModelConfig
 
@@ -209,21 +260,36 @@ def _trial(config: dict) -> None:
     data = load_dataset(data_kw.pop("file")) if "file" in data_kw else generate_dataset(system, **data_kw, threads=cpus)
     split = data.split(seed=int(data_kw.get("seed", 0)))
     model_config, train_config = _configs(sections, system, threads=cpus)
+    t_start = time.perf_counter()
+    if model_config is None:
+        model, epochs = _fit(sections["model"], split.train, cpus), 0
+        validation = validation_error(model, split.validation, threads=cpus)
+    else:
 
-    def report(net, result) -> None:
-        tune.report({"epoch": len(result.history), "validation_rmse": float(result.history[-1]["validation_rmse"])})
+        def report(net, result) -> None:
+            tune.report({"epoch": len(result.history), "validation_rmse": float(result.history[-1]["validation_rmse"])})
 
-    net, result = train_model(
-        model_config, split.train, split.validation, train_config, members=spec.get("members", 1), on_epoch=report
-    )
-    model = to_koopman_model(net, data.dt, data=split.train)
+        members = spec.get("members", 1)
+        net, result = train_model(model_config, split.train, split.validation, train_config, members, report)
+        model, epochs = to_koopman_model(net, data.dt, data=split.train), len(result.history)
+        validation = float(result.history[-1]["validation_rmse"])
+    training_s = time.perf_counter() - t_start
     metrics = score(model, system, spec["evaluate"], threads=cpus)
     path = Path(tune.get_context().get_trial_dir()) / "model.npz"
     model.save(path)
     tune.report({
-        **metrics, "epoch": len(result.history), "validation_rmse": float(result.history[-1]["validation_rmse"]),
-        "training_s": result.wall_time_s, "model_file": str(path), "scored": True,
+        **metrics, "epoch": epochs, "validation_rmse": validation, "training_s": training_s,
+        "model_file": str(path), "scored": True,
     })  # fmt: skip
+
+
+def _fit(model_fields: dict, train, threads: int):
+    """A least-squares model of a `FITTED` kind on `train`."""
+    fields = dict(model_fields)
+    kind = fields.pop("kind")
+    if kind == "dmdc":
+        return fit_dmdc(train, **fields)
+    return fit_edmdc_features(train, kind, **fields, threads=threads)
 
 
 def score(model, system, evaluate: dict, threads: int | None = None) -> dict:
@@ -345,30 +411,22 @@ METRIC_KEYS = ("epoch", "validation_rmse", "one_step", "spectral_radius", "lqr_s
                "lqr_error", "training_s", "model_file")  # fmt: skip
 
 
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def write_results(spec: dict, rows: list[dict], out: Path) -> None:
     """results.csv, best_model.npz (the finished trial with the lowest spec metric), report.md and
     sweep.png (the metric against the first swept field, median and range over the rest)."""
     columns = list(dict.fromkeys(k for row in rows for k in row))
 
-    def write_csv(tmp: Path) -> None:
-        with tmp.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=columns)
-            writer.writeheader()
-            writer.writerows(rows)
-
-    _atomic_write(out / "results.csv", write_csv)
+    table = io.StringIO(newline="")
+    writer = csv.DictWriter(table, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write(out / "results.csv", lambda f: f.write(table.getvalue().encode()))
     metric = spec["search"]["metric"]
     done = [r for r in rows if r["status"] == "ok" and isinstance(r.get(metric), (int, float))]
     pick = min if spec["search"]["mode"] == "min" else max
     best = pick(done, key=lambda r: r[metric]) if done else None
     if best is not None:
-        _atomic_write(out / "best_model.npz", lambda tmp: shutil.copyfile(best["model_file"], tmp))
+        atomic_write(out / "best_model.npz", lambda f: f.write(Path(best["model_file"]).read_bytes()))
     swept = [*spec["grid"], *spec["random"]]
     lines = [f"# Sweep {spec.get('name', '')}".rstrip(), "",
              f"{len(rows)} trials: " + ", ".join(f"{n} {s}" for s, n in _counts(rows).items()) + ".", ""]  # fmt: skip
@@ -384,7 +442,7 @@ def write_results(spec: dict, rows: list[dict], out: Path) -> None:
     failed = [r for r in rows if r["status"] == "failed"]
     if failed:
         lines += ["", "Failed trials:", *(f"- {r['trial']}: {r['error']}" for r in failed)]
-    _atomic_write(out / "report.md", lambda tmp: tmp.write_text("\n".join(lines) + "\n"))
+    atomic_write(out / "report.md", lambda f: f.write(("\n".join(lines) + "\n").encode()))
 
 
 def _counts(rows: list[dict]) -> dict:
@@ -419,6 +477,6 @@ def _figure(rows: list[dict], key: str, metric: str, path: Path) -> bool:
     ax.set_xlabel(key)
     ax.set_ylabel(f"{metric} (median, range)")
     fig.tight_layout()
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    atomic_write(path, lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
     return True
