@@ -211,3 +211,14 @@ def test_the_example_and_the_studies_are_valid_specs(tmp_path, capsys):
     assert len(grid_points(studies["noise_floor"])) == 30 and len(grid_points(studies["eight_trials"])) == 8
     assert main(["sweep", str(tmp_path / "example.toml")]) == 2
     assert "give a SPEC and --out" in capsys.readouterr().err
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+def test_asha_and_merged_members(plant_log, tmp_path):
+    spec = {"system": "pendulum", **TINY, "model": {**TINY["model"], "members": 2},
+            "train": {**TINY["train"], "max_epochs": 4}, "grid": {"train.lr": [3e-3, 1e-9]}}  # fmt: skip
+    rows = sweep(spec, tmp_path, asha=True)
+    assert {r["status"] for r in rows} <= {"ok", "stopped early"} and "ok" in {r["status"] for r in rows}
+    for row in rows:
+        if row["status"] == "ok":
+            assert koopfast.load(row["model_file"]).members == 2

@@ -7,7 +7,8 @@ settings, what is swept and how trials are scored (docs/sweeps.md has every key)
   `System` (your own plant, a `PythonSystem`);
 - ``[data]``: `generate_dataset` keywords (``seed``, ``n_trajectories``, ``process_noise_var``, …)
   or ``file``, a dataset file; ``[model]``: `ModelConfig` fields; ``[train]``: `TrainConfig` fields
-  (``time_budget_s`` is each trial's training budget); ``members``;
+  (``time_budget_s`` is each trial's training budget); ``model.members`` RLDK networks are
+  trained by `train_ensemble` and merged;
 - ``[grid]``: ``"section.field" = [values]``, every combination; ``[random]``: ``"section.field" =
   {uniform | loguniform = [low, high]} or {choice = [...]}``, drawn ``[search].samples`` times;
 - ``[search]``: ``samples``, ``scheduler = "asha"`` (stop bad trials early on the validation RMSE
@@ -50,7 +51,7 @@ SECTIONS = ("data", "model", "train")
 SWEPT = ("system", *SECTIONS)
 DEFAULT_EVALUATE = {"test_starts": 200, "test_seed": 2024, "horizons_s": [2.0, 10.0], "lqr_starts": []}
 DEFAULT_LQR = {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "seconds": 10.0}
-TOP_KEYS = {"name", "system", "system_parameters", "members", *SECTIONS, "grid", "random", "search", "evaluate"}
+TOP_KEYS = {"name", "system", "system_parameters", *SECTIONS, "grid", "random", "search", "evaluate"}
 
 
 # `koopfast sweep --write-example PATH`: a small spec to start from (a few seconds per trial).
@@ -269,7 +270,7 @@ def _trial(config: dict) -> None:
         def report(net, result) -> None:
             tune.report({"epoch": len(result.history), "validation_rmse": float(result.history[-1]["validation_rmse"])})
 
-        members = spec.get("members", 1)
+        members, model_config.members = model_config.members, 1  # an ensemble of single networks
         net, result = train_model(model_config, split.train, split.validation, train_config, members, report)
         model, epochs = to_koopman_model(net, data.dt, data=split.train), len(result.history)
         validation = float(result.history[-1]["validation_rmse"])
@@ -374,8 +375,9 @@ def sweep(spec, out, *, address: str | None = None, resume: bool = False, asha: 
         if spec["search"]["scheduler"] == "asha":
             from ray.tune.schedulers import ASHAScheduler
 
-            max_epochs = _configs(_merged(spec, {}), system=None)[1].max_epochs
-            scheduler = ASHAScheduler(metric="validation_rmse", mode="min", max_t=max_epochs, grace_period=2)
+            # Rungs at 2, 8, 32, … reports (epochs); no trial is cut for reaching max_t, so every
+            # survivor ends with its scores.
+            scheduler = ASHAScheduler(metric="validation_rmse", mode="min", max_t=10**9, grace_period=2)
         tuner = tune.Tuner(
             trainable,
             param_space=param_space,
