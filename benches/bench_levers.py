@@ -15,6 +15,9 @@ The lever "fixed Fourier features beside ψ" lifts with Φ(x) = [x; ψ(x̃); cos
 Fourier features of length scale 1 (the tuned dictionary's choice on seed 0) next to the learned
 ones; it runs in torch here, not in the Rust engine.
 
+The reference rows (`REFERENCES`) are least-squares models fitted on the same train splits and
+scored the same way: the tuned dictionaries' settings and the exact structure (the noise floor).
+
 Rows are appended to ``--out`` as JSON lines, and a rerun skips the (lever, seed) pairs already
 there, so an interrupted run loses at most the runs in flight. Prints a markdown table.
 
@@ -30,6 +33,8 @@ import multiprocessing
 from pathlib import Path
 
 import numpy as np
+
+from koopfast.study.evaluate import capped, fresh_trajectories
 
 LEVERS: dict[str, dict] = {
     "default (one network)": {},
@@ -48,6 +53,13 @@ LEVERS: dict[str, dict] = {
 # The refit's ridges tried on 300 noise-free validation starts (the dictionaries' selection), relative.
 RIDGES = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
 NETS = Path("runs/bench_levers")
+# Least-squares models fitted on the same train splits and scored the same way: the dictionaries with
+# the hyper-parameters the reproduction's tuning chose on seed 0, and the exact structure.
+REFERENCES = {
+    "EDMDc, Fourier features (100, length scale 1, ridge 1e-8)": ("fourier", 100, 1.0, 1e-8),
+    "EDMDc, RBF (200, length scale 2, ridge 1e-5)": ("rbf", 200, 2.0, 1e-5),
+    "exact structure, least squares (the noise floor)": None,
+}
 MODEL_KEYS = ("hidden", "activation", "n_observables")
 TRAIN_KEYS = ("horizon", "batch_size", "ridge")
 
@@ -60,7 +72,6 @@ def run(lever: str, seed: int, epochs: int | None = None) -> dict:
     from koopfast.learn import ModelConfig, TrainConfig
     from koopfast.learn.networks import RLDK
     from koopfast.learn.trainer import Trainer
-    from koopfast.study.evaluate import capped, fresh_trajectories
     from koopfast.study.stages import validation_starts
 
     torch.set_num_threads(1)
@@ -118,20 +129,43 @@ def run(lever: str, seed: int, epochs: int | None = None) -> dict:
         row: dict = {"lever": lever, "seed": seed, "epochs": len(result.history), "chosen_ridge": ridges[chosen]}
         for suffix, theta in (("", fits[0]), ("_tuned", fits[chosen])):
             _set_operator(net, theta)
-            for label, u in test["u"].items():
-                key = ("u0" if label == "u=0" else "urand") + suffix
-                truth = test["truth"][label]
-                pred = _corrected(net, test["x0"], u)
-                bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1)
-                missed = np.any(~(np.abs(pred[bounded, :, 0]) <= np.pi), axis=1)
-                err = capped(pred - truth[:, 1:])[bounded]
-                row[f"10s_{key}"] = float(np.sqrt(np.mean(err**2)))
-                row[f"2s_{key}"] = float(np.sqrt(np.mean(err[:, :200] ** 2)))
-                row[f"misses_{key}"] = int(missed.sum())
-                row[f"rest_{key}"] = float(np.sqrt(np.mean(err[~missed] ** 2)))
+            _score(row, suffix, test, lambda x0, u: _corrected(net, x0, u))
         _set_operator(net, fits[0])
         NETS.mkdir(parents=True, exist_ok=True)
         torch.save(net.state_dict(), NETS / f"{lever}-{seed}.pt".replace(" ", "_").replace("/", "_"))
+    return row
+
+
+def _score(row: dict, suffix: str, test: dict, predict) -> None:
+    """The row's scores of the corrected rollouts `predict(x0, u)` on `test`."""
+    for label, u in test["u"].items():
+        key = ("u0" if label == "u=0" else "urand") + suffix
+        truth = test["truth"][label]
+        pred = predict(test["x0"], u)
+        bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1)
+        missed = np.any(~(np.abs(pred[bounded, :, 0]) <= np.pi), axis=1)
+        err = capped(pred - truth[:, 1:])[bounded]
+        row[f"10s_{key}"] = float(np.sqrt(np.mean(err**2)))
+        row[f"2s_{key}"] = float(np.sqrt(np.mean(err[:, :200] ** 2)))
+        row[f"misses_{key}"] = int(missed.sum())
+        row[f"rest_{key}"] = float(np.sqrt(np.mean(err[~missed] ** 2)))
+
+
+def reference(name: str, seed: int) -> dict:
+    """A `REFERENCES` model fitted on dataset `seed`'s train split and scored like the levers."""
+    from koopfast import Pendulum, generate_dataset
+    from koopfast.baselines import fit_edmdc, fit_edmdc_features, pendulum_dictionary
+
+    system = Pendulum()
+    split = generate_dataset(system, n_trajectories=8000, seed=seed, threads=1).split(seed=seed)
+    test = fresh_trajectories(system, n_starts=1000, dt=split.train.dt, seed=2024)
+    settings = REFERENCES[name]
+    if settings is None:
+        model = fit_edmdc(split.train, dictionary=pendulum_dictionary)
+    else:
+        model = fit_edmdc_features(split.train, *settings, seed=0, threads=1)
+    row: dict = {"lever": name, "seed": seed, "epochs": 0}
+    _score(row, "", test, lambda x0, u: model.rollout(x0, u, threads=1, on_diverge="ignore")[:, 1:])
     return row
 
 
@@ -162,7 +196,7 @@ def _validation_rmse(net, theta, validation) -> float:
 
 
 def _run(job: tuple[str, int, int | None]) -> dict:
-    return run(*job)
+    return reference(*job[:2]) if job[0] in REFERENCES else run(*job)
 
 
 def table(rows: list[dict], levers: list[str]) -> str:
@@ -175,18 +209,23 @@ def table(rows: list[dict], levers: list[str]) -> str:
     ]
     for lever in levers:
         got = [r for r in rows if r["lever"] == lever]
-        for suffix, ridge in (("", "training's"), ("_tuned", "chosen on validation starts")):
-            if got:
-                cols = [spread([r[k + suffix] for r in got], spec) for k, spec in
-                        (("10s_u0", ".3f"), ("10s_urand", ".3f"), ("misses_u0", ".0f"), ("rest_u0", ".3f"),
-                         ("2s_u0", ".4f"))]  # fmt: skip
-                lines.append(f"| {lever} ({ridge}) | {len(got)} | " + " | ".join(cols) + " |")
+        variants = (
+            [("", "its own")]
+            if lever in REFERENCES
+            else [("", "training's"), ("_tuned", "chosen on validation starts")]
+        )
+        for suffix, ridge in variants if got else []:
+            cols = [spread([r[k + suffix] for r in got], spec) for k, spec in
+                    (("10s_u0", ".3f"), ("10s_urand", ".3f"), ("misses_u0", ".0f"), ("rest_u0", ".3f"), ("2s_u0", ".4f"))]  # fmt: skip
+            lines.append(f"| {lever} ({ridge}) | {len(got)} | " + " | ".join(cols) + " |")
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--levers", nargs="+", default=list(LEVERS), choices=list(LEVERS), metavar="NAME")
+    parser.add_argument(
+        "--levers", nargs="+", default=[*LEVERS, *REFERENCES], choices=[*LEVERS, *REFERENCES], metavar="NAME"
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="dataset seeds")
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
     parser.add_argument("--epochs", type=int, help="epochs of every lever (default: each lever's own)")

@@ -205,7 +205,7 @@ def test_the_example_and_the_studies_are_valid_specs(tmp_path, capsys):
 
     assert main(["sweep", "--write-example", str(tmp_path / "example.toml")]) == 0
     example = load_spec(tmp_path / "example.toml")
-    assert len(grid_points(example)) == 4
+    assert len(grid_points(example)) == 2
     studies = {p.stem: load_spec(p) for p in (ROOT / "benches" / "sweeps").glob("*.toml")}
     assert {"seed_spread", "noise_floor", "eight_trials"} <= set(studies)
     assert len(grid_points(studies["noise_floor"])) == 30 and len(grid_points(studies["eight_trials"])) == 8

@@ -66,6 +66,7 @@ seed = 0
 
 [model]                        # ModelConfig fields, or kind = "dmdc" / "fourier" / "rbf"
 hidden = [16]
+n_observables = 4
 
 [train]                        # TrainConfig fields; time_budget_s per trial
 max_epochs = 3
@@ -78,7 +79,6 @@ refit_trajectories = 50
 
 [grid]                         # every combination is a trial
 "train.seed" = [0, 1]
-"model.n_observables" = [2, 4]
 
 [search]
 cpus_per_trial = 1
