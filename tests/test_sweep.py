@@ -159,7 +159,9 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_trials(plant_lo
         finished = _finished_tags(out)
     assert finished and child.poll() is None, "no trial finished before the sweep ended"
     child.send_signal(signal.SIGINT)
-    child.communicate(timeout=300)
+    output = child.communicate(timeout=300)[0]
+    assert child.returncode == 0 and "--resume" in output, output[-3000:]
+    assert {"ok", "unfinished"} <= {r["status"] for r in read_rows(out)}
     finished = _finished_tags(out)
     assert finished != set(tags), "every trial finished before the interrupt"
     with pytest.raises(InvalidInputError, match="already holds a sweep"):
@@ -218,7 +220,7 @@ def test_asha_and_merged_members(plant_log, tmp_path):
     spec = {"system": "pendulum", **TINY, "model": {**TINY["model"], "members": 2},
             "train": {**TINY["train"], "max_epochs": 4}, "grid": {"train.lr": [3e-3, 1e-9]}}  # fmt: skip
     rows = sweep(spec, tmp_path, asha=True)
-    assert {r["status"] for r in rows} <= {"ok", "stopped early"} and "ok" in {r["status"] for r in rows}
+    assert {r["status"] for r in rows} <= {"ok", "unfinished"} and "ok" in {r["status"] for r in rows}
     for row in rows:
         if row["status"] == "ok":
             assert koopfast.load(row["model_file"]).members == 2

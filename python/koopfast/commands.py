@@ -303,4 +303,8 @@ def sweep(args: argparse.Namespace) -> int:
     rows = run_sweep(args.spec, args.out, address=args.address, resume=args.resume, asha=args.asha)
     counts = {status: sum(r["status"] == status for r in rows) for status in dict.fromkeys(r["status"] for r in rows)}
     print(f"{len(rows)} trials ({', '.join(f'{n} {s}' for s, n in counts.items())}); results in {args.out}")
+    if counts.get("unfinished"):
+        print(
+            f"unfinished trials: after an interrupt, `koopfast sweep {args.spec} --out {args.out} --resume` runs them"
+        )
     return 0

@@ -396,12 +396,9 @@ def _row(spec: dict, result) -> dict:
     sections = result.config["sections"]
     swept = {key: sections[key.partition(".")[0]][key.partition(".")[2]] for key in (*spec["grid"], *spec["random"])}
     metrics = result.metrics or {}
-    if result.error is not None:
-        status = "failed"
-    elif metrics.get("scored"):
-        status = "ok"
-    else:
-        status = "stopped early" if metrics else "not run"
+    # "unfinished": no scores yet, because the sweep was interrupted (--resume runs it) or, with
+    # ASHA, because the scheduler stopped it.
+    status = "failed" if result.error is not None else "ok" if metrics.get("scored") else "unfinished"
     kept = {
         k: v for k, v in metrics.items() if k in METRIC_KEYS or k.startswith(("corrected_", "lifted_", "separatrix_"))
     }
