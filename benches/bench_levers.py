@@ -18,6 +18,10 @@ ones; it runs in torch here, not in the Rust engine.
 The reference rows (`REFERENCES`) are least-squares models fitted on the same train splits and
 scored the same way: the tuned dictionaries' settings and the exact structure (the noise floor).
 
+``--lifted`` takes the kept networks through the refit that follows training in `koopfast.learn`
+(ρ(K) ≤ 0.999 on the observable rows; the state rows, all that a corrected rollout reads, stay the
+least squares) and scores their pure lifted rollouts in the Rust engine.
+
 Rows are appended to ``--out`` as JSON lines, and a rerun skips the (lever, seed) pairs already
 there, so an interrupted run loses at most the runs in flight. Prints a markdown table.
 
@@ -53,6 +57,7 @@ LEVERS: dict[str, dict] = {
 # The refit's ridges tried on 300 noise-free validation starts (the dictionaries' selection), relative.
 RIDGES = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
 NETS = Path("runs/bench_levers")
+TRAIN_DEFAULT_RIDGE = 1e-9  # TrainConfig's, which the refit after training uses
 # Least-squares models fitted on the same train splits and scored the same way: the dictionaries with
 # the hyper-parameters the reproduction's tuning chose on seed 0, and the exact structure.
 REFERENCES = {
@@ -132,7 +137,7 @@ def run(lever: str, seed: int, epochs: int | None = None) -> dict:
             _score(row, suffix, test, lambda x0, u: _corrected(net, x0, u))
         _set_operator(net, fits[0])
         NETS.mkdir(parents=True, exist_ok=True)
-        torch.save(net.state_dict(), NETS / f"{lever}-{seed}.pt".replace(" ", "_").replace("/", "_"))
+        torch.save(net.state_dict(), NETS / _net_file(lever, seed))
     return row
 
 
@@ -195,6 +200,43 @@ def _validation_rmse(net, theta, validation) -> float:
     return float(np.sqrt(err.mean())) if np.all(np.isfinite(err)) else float("inf")
 
 
+def lifted(lever: str, seed: int) -> dict:
+    """A kept network (not the fixed-feature lever, which has no engine form) refitted as
+    `koopfast.learn` refits after training, ρ(K) ≤ 0.999 on the observable rows, and scored by
+    `evaluate` in the Rust engine: its corrected 10 s error (the bench's, the state rows being the
+    same least squares) and its pure lifted 10 s error, u = 0."""
+    import torch
+
+    from koopfast import Pendulum, generate_dataset
+    from koopfast.learn import ModelConfig
+    from koopfast.learn.networks import RLDK, to_koopman_model
+    from koopfast.learn.refit import refit
+    from koopfast.study.evaluate import evaluate
+    from koopfast.study.stages import accuracy_summary
+
+    torch.set_num_threads(1)
+    spec = LEVERS[lever]
+    net = RLDK(ModelConfig(**{k: spec[k] for k in MODEL_KEYS if k in spec}))
+    state = torch.load(NETS / _net_file(lever, seed))
+    net.load_state_dict({k: v for k, v in state.items() if k not in ("W", "b")})
+    system = Pendulum()
+    split = generate_dataset(system, n_trajectories=8000, seed=seed, threads=1).split(seed=seed)
+    refit(net, split.train, ridge=TRAIN_DEFAULT_RIDGE, radius=0.999)
+    summary = accuracy_summary(
+        evaluate(
+            to_koopman_model(net, split.train.dt),
+            system,
+            fresh_trajectories(system, n_starts=1000, dt=split.train.dt, seed=2024),
+        )
+    )
+    return {"lever": lever, "seed": seed, "corrected_10s_u0": summary["corrected_10s_u0"],
+            "lifted_10s_u0": summary["lifted_10s_u0"], "spectral_radius": float(torch.linalg.eigvals(net.K).abs().max())}  # fmt: skip
+
+
+def _net_file(lever: str, seed: int) -> str:
+    return f"{lever}-{seed}.pt".replace(" ", "_").replace("/", "_")
+
+
 def _run(job: tuple[str, int, int | None]) -> dict:
     return reference(*job[:2]) if job[0] in REFERENCES else run(*job)
 
@@ -229,8 +271,19 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="dataset seeds")
     parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one torch thread each)")
     parser.add_argument("--epochs", type=int, help="epochs of every lever (default: each lever's own)")
+    parser.add_argument(
+        "--lifted", action="store_true", help="refit the kept networks with the stable refit; pure lifted errors"
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench_levers.jsonl"), help="rows, appended")
     args = parser.parse_args()
+    if args.lifted:
+        print("| lever | seed | 10 s corrected, u = 0 | 10 s pure lifted, u = 0 | ρ(K) |\n|---|---|---|---|---|")
+        for lever in args.levers:
+            for seed in args.seeds if lever in LEVERS and "fourier" not in LEVERS[lever] else []:
+                if (NETS / _net_file(lever, seed)).exists():
+                    r = lifted(lever, seed)
+                    print(f"| {lever} | {seed} | {r['corrected_10s_u0']:.3f} | {r['lifted_10s_u0']:.3g} | {r['spectral_radius']:.4f} |", flush=True)  # fmt: skip
+        return
     args.out.parent.mkdir(parents=True, exist_ok=True)
     done = [json.loads(line) for line in args.out.read_text().splitlines()] if args.out.exists() else []
     seen = {(r["lever"], r["seed"]) for r in done}

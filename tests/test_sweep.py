@@ -25,13 +25,14 @@ from koopfast.sweep import check_spec, grid_points, load_spec, make_plant, score
 ROOT = Path(__file__).resolve().parents[1]
 
 # Your own plant (a PythonSystem pendulum): `mode` makes its trial raise or kill its own worker,
-# and every build of the plant is logged, so a test can count how often each trial ran.
+# tags from `slow_from` on make it slow, and every build of the plant is logged, so a test can
+# count how often each trial ran.
 PLANT = """
-import os, signal
+import os, signal, time
 import numpy as np
 import koopfast
 
-def make(tag=0, mode="ok"):
+def make(tag=0, mode="ok", slow_from=None):
     with open(os.environ["KOOPFAST_TEST_PLANT_LOG"], "a") as fh:
         fh.write(f"{tag}\\n")
     def rhs(x, u):
@@ -39,6 +40,8 @@ def make(tag=0, mode="ok"):
             raise RuntimeError("the plant failed on purpose")
         if mode == "kill":
             os.kill(os.getpid(), signal.SIGKILL)
+        if slow_from is not None and tag >= slow_from:
+            time.sleep(0.02)
         return np.stack([x[:, 1], -9.81 / 5.0 * np.sin(x[:, 0]) + u[:, 0]], axis=1)
     protocol = {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 60, "dt": 0.01}
     return koopfast.PythonSystem(rhs, 2, 1, name="test_pendulum", protocol=protocol, metadata={"tag": tag})
@@ -144,8 +147,9 @@ def _finished_tags(out) -> set:
 @pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
 def test_an_interrupted_sweep_resumes_without_rerunning_finished_trials(plant_log, tmp_path):
     tags = [10, 11, 12, 13]
-    spec = {"system": "sweep_test_plant:make", **TINY, "grid": {"system.tag": tags},
-            "train": {**TINY["train"], "max_epochs": 30}}  # fmt: skip
+    # The last two trials are slow, so the first ones finish while they still run.
+    spec = {"system": "sweep_test_plant:make", "system_parameters": {"slow_from": 12}, **TINY,
+            "grid": {"system.tag": tags}, "evaluate": {**TINY["evaluate"], "lqr_starts": []}}  # fmt: skip
     (tmp_path / "spec.json").write_text(json.dumps(spec))
     out = tmp_path / "out"
     child = subprocess.Popen(

@@ -381,7 +381,10 @@ def sweep(spec, out, *, address: str | None = None, resume: bool = False, asha: 
         tuner = tune.Tuner(
             trainable,
             param_space=param_space,
-            tune_config=tune.TuneConfig(num_samples=int(spec["search"]["samples"]), scheduler=scheduler),
+            # Reused worker processes: a fresh one per trial costs seconds of start-up and imports.
+            tune_config=tune.TuneConfig(
+                num_samples=int(spec["search"]["samples"]), scheduler=scheduler, reuse_actors=True
+            ),
             run_config=tune.RunConfig(
                 name="tune", storage_path=str(out), failure_config=tune.FailureConfig(max_failures=0), verbose=1
             ),
