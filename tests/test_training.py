@@ -638,12 +638,13 @@ def test_an_unreachable_spectral_radius_is_reported(small_data):
         max_epochs=1,
         time_budget_s=None,
         progress=False,
-        spectral_radius=0.5,
+        spectral_radius=0.1,
     )
-    # The state rows stay at their least-squares values, so the pendulum's modes near 1 stay near 1.
-    with pytest.warns(SpectralRadiusWarning, match=r"rho\(K\) = .* > 0.5"):
+    # The state rows stay at their least-squares values, which keeps ρ(K) far above 0.1 (0.91 here;
+    # a bound of 0.5 was reached on one machine's arithmetic and not on another's).
+    with pytest.warns(SpectralRadiusWarning, match=r"rho\(K\) = .* > 0.1"):
         result = train(net, small_data.train, small_data.validation, cfg)
-    assert result.spectral_radius > 0.5
+    assert result.spectral_radius > 0.1
     assert stable_radius("auto") == 0.999 and stable_radius(0.9) == 0.9 and stable_radius(None) is None
 
 
