@@ -3,6 +3,8 @@ each stage's subcommand on a small problem, and clear errors for bad arguments a
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -268,14 +270,17 @@ def test_argument_errors_are_reported_by_argparse(argv, capsys):
 
 
 def test_peak_memory_counts_what_a_block_allocates():
-    import sys
-
-    from koopfast.study.memory import PeakMemory
-
-    with PeakMemory() as memory:
-        block = np.ones(80 * 2**20 // 8)  # 80 MiB, touched
-    del block
+    # In a fresh interpreter: in the suite's long-lived process the block can land on pages an earlier
+    # test left resident, which is no growth (CI saw 0.0).
+    script = """
+import sys, numpy as np
+from koopfast.study.memory import PeakMemory
+with PeakMemory() as memory:
+    block = np.ones(80 * 2**20 // 8)  # 80 MiB, touched
+print(memory.growth_mib)
+"""
+    growth = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip()
     if sys.platform.startswith("linux"):
-        assert 75 <= memory.growth_mib < 200
+        assert 75 <= float(growth) < 200
     else:
-        assert memory.growth_mib is None
+        assert growth == "None"

@@ -133,6 +133,43 @@ def test_least_squares_baselines_are_trials_too(plant_log, tmp_path):
         check_spec({"system": "pendulum", "model": {"kind": "dmdc", "hidden": [8]}})
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+def test_whole_sections_in_the_grid_and_a_dictionary_fit(plant_log, tmp_path):
+    from koopfast.baselines import fit_edmdc, pendulum_dictionary
+
+    exact = {"kind": "edmdc", "dictionary": "koopfast.baselines:pendulum_dictionary"}
+    spec = {"system": "pendulum", **TINY, "model": {}, "evaluate": {**TINY["evaluate"], "lqr_starts": []},
+            "grid": {"model": [{"kind": "dmdc"}, exact], "data.seed": [0, 1]}}  # fmt: skip
+    rows = sweep(spec, tmp_path)
+    assert sorted((r["model"], r["data.seed"]) for r in rows) == [
+        ("kind=dmdc", 0), ("kind=dmdc", 1),
+        ("kind=edmdc, dictionary=koopfast.baselines:pendulum_dictionary", 0),
+        ("kind=edmdc, dictionary=koopfast.baselines:pendulum_dictionary", 1),
+    ]  # fmt: skip
+    for row in rows:
+        assert row["status"] == "ok", row["error"]
+        if row["model"].startswith("kind=edmdc"):
+            # A Python dictionary has no model file; its scores are those of the same fit made here.
+            assert row["model_file"] == ""
+            data = koopfast.generate_dataset(koopfast.Pendulum(), **{**TINY["data"], "seed": row["data.seed"]})
+            again = score(fit_edmdc(data.split(seed=row["data.seed"]).train, dictionary=pendulum_dictionary),
+                          koopfast.Pendulum(), check_spec(spec)["evaluate"])  # fmt: skip
+            assert row["corrected_1s_u0"] == pytest.approx(again["corrected_1s_u0"], rel=1e-9)
+    # The report: a row per model, each score's median and range over the dataset seeds.
+    report = (tmp_path / "report.md").read_text()
+    assert "Each score: median [min, max] over data.seed." in report
+    table = [line for line in report.splitlines() if line.startswith("| kind=")]
+    assert len(table) == 2 and all(line.split(" | ")[1] == "2" for line in table)
+    exact_rows = sorted(r["corrected_1s_u0"] for r in rows if r["model"].startswith("kind=edmdc"))
+    assert f"{np.median(exact_rows):.4g} [{exact_rows[0]:.4g}, {exact_rows[1]:.4g}]" in report
+    with pytest.raises(InvalidInputError, match="spec.grid.model: expected a non-empty list of tables"):
+        check_spec({"system": "pendulum", "grid": {"model": ["dmdc"]}})
+    with pytest.raises(InvalidInputError, match="sweeps the whole section, so \\['model.hidden'\\] cannot"):
+        check_spec({"system": "pendulum", "grid": {"model": [{"kind": "rldk"}], "model.hidden": [[8]]}})
+    with pytest.raises(InvalidInputError, match="spec.model.dictionary: expected 'module:function'"):
+        check_spec({"system": "pendulum", "model": {"kind": "edmdc", "dictionary": "pendulum"}})
+
+
 def _finished_tags(out) -> set:
     """Tags of the trials whose final result Tune has written."""
     tags = set()
@@ -214,7 +251,7 @@ def test_the_example_and_the_studies_are_valid_specs(tmp_path, capsys):
     assert len(grid_points(example)) == 2
     studies = {p.stem: load_spec(p) for p in (ROOT / "benches" / "sweeps").glob("*.toml")}
     assert {"seed_spread", "noise_floor", "eight_trials"} <= set(studies)
-    assert len(grid_points(studies["noise_floor"])) == 30 and len(grid_points(studies["eight_trials"])) == 8
+    assert len(grid_points(studies["noise_floor"])) == 80 and len(grid_points(studies["seed_spread"])) == 10 and len(grid_points(studies["eight_trials"])) == 8
     assert main(["sweep", str(tmp_path / "example.toml")]) == 2
     assert "give a SPEC and --out" in capsys.readouterr().err
 

@@ -71,6 +71,11 @@ class EDMDcModel:
     def n_lifted(self) -> int:
         return self.K.shape[0]
 
+    @property
+    def norm_std(self) -> np.ndarray:
+        """The training data's per-state σ, as `KoopmanModel.norm_std`."""
+        return self.scale
+
     def lift(self, x: np.ndarray) -> np.ndarray:
         e = x - self.x_eq
         if self.dictionary:

@@ -9,8 +9,10 @@ settings, what is swept and how trials are scored (docs/sweeps.md has every key)
   or ``file``, a dataset file; ``[model]``: `ModelConfig` fields; ``[train]``: `TrainConfig` fields
   (``time_budget_s`` is each trial's training budget); ``model.members`` RLDK networks are
   trained by `train_ensemble` and merged;
-- ``[grid]``: ``"section.field" = [values]``, every combination; ``[random]``: ``"section.field" =
-  {uniform | loguniform = [low, high]} or {choice = [...]}``, drawn ``[search].samples`` times;
+- ``[grid]``: ``"section.field" = [values]``, every combination, or ``section = [tables]``, each
+  table's fields put in that section together (e.g. model kinds with their own fields);
+  ``[random]``: ``"section.field" = {uniform | loguniform = [low, high]} or {choice = [...]}``,
+  drawn ``[search].samples`` times;
 - ``[search]``: ``samples``, ``scheduler = "asha"`` (stop bad trials early on the validation RMSE
   reported every epoch), ``metric`` and ``mode`` (what "best" is: default the corrected u = 0
   RMSE at the longest horizon, "min"),
@@ -21,7 +23,8 @@ settings, what is swept and how trials are scored (docs/sweeps.md has every key)
 Each trial: data → train (torch and the Rust core pinned to its CPU share) → evaluate (corrected
 and pure lifted errors, one-step error, ρ(K), LQR settling on the plant) → model file. Results go to
 ``out``: ``results.csv`` (a row per trial, failed ones with their error), ``best_model.npz``,
-``report.md`` and ``sweep.png``; Tune's own state lives in ``out/tune`` so that a sweep interrupted
+``report.md`` (median and range over the last grid field, e.g. the seeds, for each combination of
+the others) and ``sweep.png``; Tune's own state lives in ``out/tune`` so that a sweep interrupted
 (Ctrl-C, a lost machine) resumes with ``resume=True`` without rerunning finished trials. A trial
 that raises, or whose worker process dies, is recorded as failed and the sweep goes on.
 """
@@ -44,7 +47,7 @@ import numpy as np
 from ._core import InvalidInputError
 from ._io import atomic_write
 from ._ray import require_ray, start_ray
-from .baselines import fit_dmdc, fit_edmdc_features, validation_error
+from .baselines import fit_dmdc, fit_edmdc, fit_edmdc_features, validation_error
 
 SECTIONS = ("data", "model", "train")
 # What a grid or random key may name: these, and "system" (the plant's parameters).
@@ -158,9 +161,17 @@ def check_spec(spec: dict, base: Path | None = None) -> dict:
     for table in ("grid", "random"):
         for key, values in spec[table].items():
             section, _, field = key.partition(".")
+            if table == "grid" and key in SECTIONS:
+                if not isinstance(values, list) or not values or not all(isinstance(v, dict) for v in values):
+                    raise InvalidInputError(f"spec.grid.{key}: expected a non-empty list of tables of {key} fields")
+                also = [k for k in (*spec["grid"], *spec["random"]) if k.startswith(f"{key}.")]
+                if also:
+                    raise InvalidInputError(f"spec.grid.{key}: sweeps the whole section, so {also} cannot sweep it too")
+                continue
             if section not in SWEPT or not field:
                 raise InvalidInputError(
                     f"spec.{table}: key {key!r} must be 'system.PARAMETER', 'data.FIELD', 'model.FIELD', 'train.FIELD'"
+                    + (" (or, in the grid, 'data', 'model' or 'train' with a list of tables)" if table == "grid" else "")
                 )
             if table == "grid" and (not isinstance(values, list) or not values):
                 raise InvalidInputError(f"spec.grid.{key}: expected a non-empty list of values")
@@ -188,7 +199,7 @@ def metric_names(evaluate: dict) -> list[str]:
 
 
 def grid_points(spec: dict) -> list[dict]:
-    """Every combination of the grid, as {"section.field": value}."""
+    """Every combination of the grid, as {"section.field": value} (and {"section": table})."""
     keys = list(spec["grid"])
     return [dict(zip(keys, values)) for values in itertools.product(*(spec["grid"][k] for k in keys))]
 
@@ -199,13 +210,27 @@ def _merged(spec: dict, point: dict) -> dict:
     out["system"] = dict(spec["system_parameters"])
     for key, value in point.items():
         section, _, field = key.partition(".")
-        out[section][field] = value
+        if field:
+            out[section][field] = value
+        else:
+            out[section].update(value)
     return out
 
 
+def _swept_value(spec: dict, sections: dict, key: str):
+    """A trial's value of the swept `key`; for a whole section, the grid's table it took, as "k=v, …"."""
+    section, _, field = key.partition(".")
+    if field:
+        return sections[section][field]
+    table = next(t for t in spec["grid"][key] if all(sections[section].get(k) == v for k, v in t.items()))
+    return ", ".join(f"{k}={v}" for k, v in table.items())
+
+
 # Model kinds fitted by least squares instead of trained, with the model fields they take.
+# "edmdc": monomials up to `degree`, or `dictionary`, a "module:function" of the state (e.g.
+# "koopfast.baselines:pendulum_dictionary", the pendulum's exact structure: the noise floor).
 FITTED = {"dmdc": ("ridge",), "fourier": ("n_features", "length_scale", "ridge"),
-          "rbf": ("n_features", "length_scale", "ridge")}  # fmt: skip
+          "rbf": ("n_features", "length_scale", "ridge"), "edmdc": ("degree", "dictionary", "ridge")}  # fmt: skip
 
 
 def _configs(sections: dict, system, threads: int | None = None):
@@ -216,6 +241,9 @@ def _configs(sections: dict, system, threads: int | None = None):
         extra = set(sections["model"]) - {"kind", *FITTED[kind]}
         if extra:
             raise InvalidInputError(f"spec.model: kind {kind!r} takes only {FITTED[kind]}, got {sorted(extra)}")
+        dictionary = sections["model"].get("dictionary")
+        if dictionary is not None and not (isinstance(dictionary, str) and ":" in dictionary):
+            raise InvalidInputError(f"spec.model.dictionary: expected 'module:function', got {dictionary!r}")
         return None, None
     from .learn.config import TrainConfig
     from .learn.networks import ModelConfig
@@ -237,11 +265,16 @@ def make_plant(spec: dict, parameters: dict):
     name = spec["system"]
     if ":" not in name:
         return make_system(name, parameters)
+    return _load("spec.system", name)(**parameters)
+
+
+def _load(argument: str, name: str):
+    """The function that "module:function" names."""
     module, _, function = name.partition(":")
     try:
-        return getattr(importlib.import_module(module), function)(**parameters)
+        return getattr(importlib.import_module(module), function)
     except (ImportError, AttributeError) as exc:
-        raise InvalidInputError(f"spec.system: cannot load {name!r}: {exc}") from exc
+        raise InvalidInputError(f"{argument}: cannot load {name!r}: {exc}") from exc
 
 
 def _trial(config: dict) -> None:
@@ -277,7 +310,10 @@ def _trial(config: dict) -> None:
     training_s = time.perf_counter() - t_start
     metrics = score(model, system, spec["evaluate"], threads=cpus)
     path = Path(tune.get_context().get_trial_dir()) / "model.npz"
-    model.save(path)
+    if hasattr(model, "save"):
+        model.save(path)
+    else:  # EDMDc on a Python dictionary has no model file
+        path = ""
     tune.report({
         **metrics, "epoch": epochs, "validation_rmse": validation, "training_s": training_s,
         "model_file": str(path), "scored": True,
@@ -290,6 +326,10 @@ def _fit(model_fields: dict, train, threads: int):
     kind = fields.pop("kind")
     if kind == "dmdc":
         return fit_dmdc(train, **fields)
+    if kind == "edmdc":
+        if "dictionary" in fields:
+            fields["dictionary"] = _load("spec.model.dictionary", fields["dictionary"])
+        return fit_edmdc(train, **fields)
     return fit_edmdc_features(train, kind, **fields, threads=threads)
 
 
@@ -338,7 +378,10 @@ def _param_space(spec: dict, tune) -> dict:
     sections = _merged(spec, {})
     for key, values in spec["grid"].items():
         section, _, field = key.partition(".")
-        sections[section][field] = tune.grid_search(values)
+        if field:
+            sections[section][field] = tune.grid_search(values)
+        else:
+            sections[section] = tune.grid_search([{**sections[section], **table} for table in values])
     for key, dist in spec["random"].items():
         section, _, field = key.partition(".")
         ((kind, args),) = dist.items()
@@ -397,7 +440,7 @@ def sweep(spec, out, *, address: str | None = None, resume: bool = False, asha: 
 def _row(spec: dict, result) -> dict:
     """A results.csv row of a Tune result: the swept values, status, scores, error."""
     sections = result.config["sections"]
-    swept = {key: sections[key.partition(".")[0]][key.partition(".")[2]] for key in (*spec["grid"], *spec["random"])}
+    swept = {key: _swept_value(spec, sections, key) for key in (*spec["grid"], *spec["random"])}
     metrics = result.metrics or {}
     # "unfinished": no scores yet, because the sweep was interrupted (--resume runs it) or, with
     # ASHA, because the scheduler stopped it.
@@ -427,24 +470,50 @@ def write_results(spec: dict, rows: list[dict], out: Path) -> None:
     done = [r for r in rows if r["status"] == "ok" and isinstance(r.get(metric), (int, float))]
     pick = min if spec["search"]["mode"] == "min" else max
     best = pick(done, key=lambda r: r[metric]) if done else None
-    if best is not None:
+    if best is not None and best["model_file"]:
         atomic_write(out / "best_model.npz", lambda f: f.write(Path(best["model_file"]).read_bytes()))
     swept = [*spec["grid"], *spec["random"]]
     lines = [f"# Sweep {spec.get('name', '')}".rstrip(), "",
              f"{len(rows)} trials: " + ", ".join(f"{n} {s}" for s, n in _counts(rows).items()) + ".", ""]  # fmt: skip
     if best is not None:
+        where = "its model is best_model.npz" if best["model_file"] else "a fitted dictionary, it has no model file"
         lines += [f"Best by {metric}: trial {best['trial']} ({', '.join(f'{k} = {best[k]}' for k in swept)}), "
-                  f"{metric} = {best[metric]:.4g}; its model is best_model.npz.", ""]  # fmt: skip
-    if swept and done:
-        lines += [f"| {swept[0]} | trials | {metric}: median [min, max] |", "|---|---|---|"]
-        for value, got in _by_value(done, swept[0], metric):
-            lines.append(f"| {value} | {len(got)} | {np.median(got):.4g} [{min(got):.4g}, {max(got):.4g}] |")
-        if _figure(done, swept[0], metric, out / "sweep.png"):
+                  f"{metric} = {best[metric]:.4g}; {where}.", ""]  # fmt: skip
+    if done:
+        lines += _table(spec, done, metric)
+        if swept and _figure(done, swept[0], metric, out / "sweep.png"):
             lines += ["", "![sweep](sweep.png)"]
     failed = [r for r in rows if r["status"] == "failed"]
     if failed:
         lines += ["", "Failed trials:", *(f"- {r['trial']}: {r['error']}" for r in failed)]
     atomic_write(out / "report.md", lambda f: f.write(("\n".join(lines) + "\n").encode()))
+
+
+def _table(spec: dict, rows: list[dict], metric: str) -> list[str]:
+    """The report's table: a row per combination of the grid fields but the last, each score's
+    median [min, max] over the last (e.g. the seeds) and over random draws."""
+    grid = list(spec["grid"])
+    by, over = grid[:-1], grid[-1:] + list(spec["random"])
+    scores = [metric] + [
+        k for k in metric_names(spec["evaluate"])
+        if k != metric and k.startswith(("corrected_", "separatrix_misses_")) and any(k in r for r in rows)
+    ]  # fmt: skip
+    longest = f"{max(spec['evaluate']['horizons_s']):g}s"
+    scores += [k for k in (f"lifted_{longest}_u0", "lqr_settled") if k != metric and any(k in r for r in rows)]
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(tuple(json.dumps(r[k]) for k in by), []).append(r)
+    spread = f"median [min, max] over {', '.join(over)}" if over else "the one trial"
+    lines = [f"Each score: {spread}.", "", "| " + " | ".join([*by, "trials", *scores]) + " |",
+             "|" + "---|" * (len(by) + 1 + len(scores))]  # fmt: skip
+    for key, got in groups.items():
+        cells = [str(json.loads(v)) for v in key] + [str(len(got))]
+        for score_name in scores:
+            values = [r[score_name] for r in got if isinstance(r.get(score_name), (int, float))]
+            values = [v for v in values if math.isfinite(v)]
+            cells.append(f"{np.median(values):.4g} [{min(values):.4g}, {max(values):.4g}]" if values else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def _counts(rows: list[dict]) -> dict:
