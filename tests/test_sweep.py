@@ -251,7 +251,8 @@ def test_the_example_and_the_studies_are_valid_specs(tmp_path, capsys):
     assert len(grid_points(example)) == 2
     studies = {p.stem: load_spec(p) for p in (ROOT / "benches" / "sweeps").glob("*.toml")}
     assert {"seed_spread", "noise_floor", "eight_trials"} <= set(studies)
-    assert len(grid_points(studies["noise_floor"])) == 80 and len(grid_points(studies["seed_spread"])) == 10 and len(grid_points(studies["eight_trials"])) == 8
+    counts = {name: len(grid_points(study)) for name, study in studies.items()}
+    assert counts["noise_floor"] == 80 and counts["seed_spread"] == 10 and counts["eight_trials"] == 8
     assert main(["sweep", str(tmp_path / "example.toml")]) == 2
     assert "give a SPEC and --out" in capsys.readouterr().err
 

@@ -171,7 +171,7 @@ def check_spec(spec: dict, base: Path | None = None) -> dict:
             if section not in SWEPT or not field:
                 raise InvalidInputError(
                     f"spec.{table}: key {key!r} must be 'system.PARAMETER', 'data.FIELD', 'model.FIELD', 'train.FIELD'"
-                    + (" (or, in the grid, 'data', 'model' or 'train' with a list of tables)" if table == "grid" else "")
+                    + (" (or in the grid 'data', 'model' or 'train' with a list of tables)" if table == "grid" else "")
                 )
             if table == "grid" and (not isinstance(values, list) or not values):
                 raise InvalidInputError(f"spec.grid.{key}: expected a non-empty list of values")
