@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install "maturin>=1.7,<2" "numpy>=1.24" "scipy>=1.10" "control>=0.10" \
 		"torch>=2.1" "tqdm>=4.60" "matplotlib>=3.7" "pytest>=8" "pytest-timeout>=2.3" "hypothesis>=6" \
-		"ruff==0.17.7" "mypy>=1.11" "ray[tune]>=2.9"
+		"ruff==0.17.7" "mypy>=1.11" "ray[tune]>=2.9" "optuna>=3"
 	touch $@
 
 venv: $(VENV)/.installed

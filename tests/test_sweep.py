@@ -170,6 +170,28 @@ def test_whole_sections_in_the_grid_and_a_dictionary_fit(plant_log, tmp_path):
         check_spec({"system": "pendulum", "model": {"kind": "edmdc", "dictionary": "pendulum"}})
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+@pytest.mark.parametrize("algorithm", ["random", "optuna"])
+def test_random_and_optuna_searches_draw_seeded_values_in_range(plant_log, tmp_path, algorithm):
+    if algorithm == "optuna":
+        pytest.importorskip("optuna")
+    spec = {"system": "pendulum", **TINY, "evaluate": {**TINY["evaluate"], "lqr_starts": []},
+            "random": {"train.lr": {"loguniform": [1e-3, 1e-2]}, "model.n_observables": {"choice": [2, 4]}},
+            "search": {"samples": 3, "algorithm": algorithm, "seed": 7}}  # fmt: skip
+    draws = []
+    for run in ("a", "b"):
+        rows = sweep(spec, tmp_path / run)
+        assert [r["status"] for r in rows] == ["ok"] * 3
+        assert all(1e-3 <= r["train.lr"] <= 1e-2 and r["model.n_observables"] in (2, 4) for r in rows)
+        assert {koopfast.load(r["model_file"]).n_lifted for r in rows} <= {4, 6}
+        draws.append(sorted((r["train.lr"], r["model.n_observables"]) for r in rows))
+    assert draws[0] == draws[1] and len(set(draws[0])) == 3  # the same seed, the same draws
+    with pytest.raises(InvalidInputError, match="'optuna' draws the \\[random\\] table and takes no \\[grid\\]"):
+        check_spec({**spec, "grid": {"train.seed": [0, 1]}, "search": {"algorithm": "optuna"}})
+    with pytest.raises(InvalidInputError, match="spec.search.algorithm: expected 'random' or 'optuna'"):
+        check_spec({**spec, "search": {"algorithm": "bayes"}})
+
+
 def _finished_tags(out) -> set:
     """Tags of the trials whose final result Tune has written."""
     tags = set()

@@ -13,7 +13,9 @@ settings, what is swept and how trials are scored (docs/sweeps.md has every key)
   table's fields put in that section together (e.g. model kinds with their own fields);
   ``[random]``: ``"section.field" = {uniform | loguniform = [low, high]} or {choice = [...]}``,
   drawn ``[search].samples`` times;
-- ``[search]``: ``samples``, ``scheduler = "asha"`` (stop bad trials early on the validation RMSE
+- ``[search]``: ``samples``, ``algorithm = "optuna"`` (draw the ``[random]`` table by Optuna's TPE
+  sampler, which learns from the finished trials' metric, instead of independently; needs the
+  ``optuna`` package), ``scheduler = "asha"`` (stop bad trials early on the validation RMSE
   reported every epoch), ``metric`` and ``mode`` (what "best" is: default the corrected u = 0
   RMSE at the longest horizon, "min"),
   ``cpus_per_trial``;
@@ -34,6 +36,7 @@ from __future__ import annotations
 import copy
 import csv
 import importlib
+import importlib.util
 import io
 import itertools
 import json
@@ -41,6 +44,7 @@ import math
 import os
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
@@ -158,6 +162,17 @@ def check_spec(spec: dict, base: Path | None = None) -> dict:
     search.setdefault("scheduler", None)
     if search["scheduler"] not in (None, "asha"):
         raise InvalidInputError(f"spec.search.scheduler: expected 'asha' or none, got {search['scheduler']!r}")
+    search.setdefault("algorithm", "random")
+    search.setdefault("seed", 0)
+    if isinstance(search["seed"], bool) or not isinstance(search["seed"], int) or search["seed"] < 0:
+        raise InvalidInputError(f"spec.search.seed: expected an integer >= 0, got {search['seed']!r}")
+    if search["algorithm"] not in ("random", "optuna"):
+        raise InvalidInputError(f"spec.search.algorithm: expected 'random' or 'optuna', got {search['algorithm']!r}")
+    if search["algorithm"] == "optuna" and (spec["grid"] or not spec["random"]):
+        raise InvalidInputError(
+            "spec.search.algorithm: 'optuna' draws the [random] table and takes no [grid] "
+            "(a grid's values can go in [random] as {choice = [...]})"
+        )
     for table in ("grid", "random"):
         for key, values in spec[table].items():
             section, _, field = key.partition(".")
@@ -397,6 +412,8 @@ def sweep(spec, out, *, address: str | None = None, resume: bool = False, asha: 
     if asha is not None:
         spec["search"]["scheduler"] = "asha" if asha else None
     require_ray("sweep")
+    if spec["search"]["algorithm"] == "optuna" and importlib.util.find_spec("optuna") is None:
+        raise InvalidInputError("spec.search.algorithm: 'optuna' needs optuna, not installed: pip install optuna")
     from ray import tune
 
     out = Path(out).absolute()
@@ -426,15 +443,40 @@ def sweep(spec, out, *, address: str | None = None, resume: bool = False, asha: 
             param_space=param_space,
             # Reused worker processes: a fresh one per trial costs seconds of start-up and imports.
             tune_config=tune.TuneConfig(
-                num_samples=int(spec["search"]["samples"]), scheduler=scheduler, reuse_actors=True
+                num_samples=int(spec["search"]["samples"]),
+                scheduler=scheduler,
+                search_alg=_search_algorithm(spec),
+                reuse_actors=True,
             ),
             run_config=tune.RunConfig(
                 name="tune", storage_path=str(out), failure_config=tune.FailureConfig(max_failures=0), verbose=1
             ),
         )
-    rows = [_row(spec, result) for result in tuner.fit()]
+    # Tune checks every report for the searcher's metric; ours carry it only in the final one.
+    lenient = {"TUNE_DISABLE_STRICT_METRIC_CHECKING": "1"} if spec["search"]["algorithm"] == "optuna" else {}
+    with mock.patch.dict(os.environ, lenient):
+        rows = [_row(spec, result) for result in tuner.fit()]
     write_results(spec, rows, out)
     return rows
+
+
+def _search_algorithm(spec: dict):
+    """Tune's searcher, seeded by ``search.seed``: grid and independent random draws, or Optuna's
+    TPE on the spec's metric, fed only the final scored reports (the epochs' reports carry the
+    validation RMSE, not the metric)."""
+    search = spec["search"]
+    if search["algorithm"] == "random":
+        from ray.tune.search import BasicVariantGenerator
+
+        return BasicVariantGenerator(random_state=int(search["seed"]))
+    from ray.tune.search.optuna import OptunaSearch
+
+    class FinalScores(OptunaSearch):
+        def on_trial_result(self, trial_id: str, result: dict) -> None:
+            if self.metric in result:
+                super().on_trial_result(trial_id, result)
+
+    return FinalScores(metric=search["metric"], mode=search["mode"], seed=int(search["seed"]))
 
 
 def _row(spec: dict, result) -> dict:
