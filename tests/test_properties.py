@@ -28,7 +28,9 @@ MODELS = {
 def arrays(draw, shape, elements=None):
     dtype = draw(DTYPES)
     if elements is None:
-        elements = st.floats(-3, 3) if np.dtype(dtype).kind == "f" else st.integers(-3, 3)
+        # Floats of the dtype's own width: hypothesis refuses elements the dtype cannot hold exactly.
+        kind, bits = np.dtype(dtype).kind, 8 * np.dtype(dtype).itemsize
+        elements = st.floats(-3, 3, width=bits) if kind == "f" else st.integers(-3, 3)
     a = draw(hnp.arrays(dtype, shape, elements=elements))
     return np.asfortranarray(a) if draw(st.booleans()) else a
 
