@@ -288,3 +288,12 @@ def test_asha_and_merged_members(plant_log, tmp_path):
     for row in rows:
         if row["status"] == "ok":
             assert koopfast.load(row["model_file"]).members == 2
+
+
+def test_the_report_orders_numbers_by_value_and_the_rest_as_the_grid():
+    from koopfast.sweep import _by_value
+
+    rows = [{"n": 32000, "m": "kind=rldk", "e": 1.0}, {"n": 8000, "m": "kind=dmdc", "e": 2.0},
+            {"n": 32000, "m": "kind=rldk", "e": 3.0}]  # fmt: skip
+    assert _by_value(rows, "n", "e") == [("8000", [2.0]), ("32000", [1.0, 3.0])]
+    assert [v for v, _ in _by_value(rows, "m", "e")] == ['"kind=rldk"', '"kind=dmdc"']

@@ -523,7 +523,7 @@ def write_results(spec: dict, rows: list[dict], out: Path) -> None:
                   f"{metric} = {best[metric]:.4g}; {where}.", ""]  # fmt: skip
     if done:
         lines += _table(spec, done, metric)
-        if swept and _figure(done, swept[0], metric, out / "sweep.png"):
+        if swept and _figure(spec, done, metric, out / "sweep.png"):
             lines += ["", "![sweep](sweep.png)"]
     failed = [r for r in rows if r["status"] == "failed"]
     if failed:
@@ -566,13 +566,18 @@ def _counts(rows: list[dict]) -> dict:
 
 
 def _by_value(rows: list[dict], key: str, metric: str) -> list[tuple]:
-    values = sorted({json.dumps(r[key]) for r in rows})
+    """(value, the metric of the rows with it) for each value of `key`: numbers in order, other
+    values in the order of the trials (the grid's)."""
+    values = list(dict.fromkeys(json.dumps(r[key]) for r in rows))
+    if all(isinstance(json.loads(v), (int, float)) for v in values):
+        values.sort(key=json.loads)
     return [(v, [r[metric] for r in rows if json.dumps(r[key]) == v]) for v in values]
 
 
-def _figure(rows: list[dict], key: str, metric: str, path: Path) -> bool:
-    """The metric against `key` (median, and the range of the other trials at that value); False
-    without matplotlib."""
+def _figure(spec: dict, rows: list[dict], metric: str, path: Path) -> bool:
+    """The metric against the first swept field: a line per combination of the grid fields between
+    the first and the last, the median and range over the rest at each value; False without
+    matplotlib."""
     try:
         import matplotlib
 
@@ -580,15 +585,27 @@ def _figure(rows: list[dict], key: str, metric: str, path: Path) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    groups = _by_value(rows, key, metric)
-    xs = np.arange(len(groups))
-    med = np.array([np.median(g) for _, g in groups])
-    lo, hi = med - np.array([min(g) for _, g in groups]), np.array([max(g) for _, g in groups]) - med
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.errorbar(xs, med, yerr=[lo, hi], fmt="o-", capsize=4)
-    ax.set_xticks(xs, [v for v, _ in groups])
+    swept = [*spec["grid"], *spec["random"]]
+    key, between = swept[0], list(spec["grid"])[1:-1]
+    ticks = [v for v, _ in _by_value(rows, key, metric)]
+    series: dict = {}
+    for r in rows:
+        series.setdefault(", ".join(str(r[k]) for k in between), []).append(r)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for n, (label, members) in enumerate(series.items()):
+        groups = _by_value(members, key, metric)
+        xs = np.array([ticks.index(v) for v, _ in groups]) + 0.08 * (n - (len(series) - 1) / 2)
+        med = np.array([np.median(g) for _, g in groups])
+        lo, hi = med - np.array([min(g) for _, g in groups]), np.array([max(g) for _, g in groups]) - med
+        ax.errorbar(xs, med, yerr=[lo, hi], fmt="o-", capsize=4, label=label or None)
+    values = [r[metric] for r in rows if isinstance(r[metric], (int, float)) and r[metric] > 0]
+    if values and max(values) > 20 * min(values):
+        ax.set_yscale("log")
+    ax.set_xticks(np.arange(len(ticks)), [str(json.loads(v)) for v in ticks])
     ax.set_xlabel(key)
     ax.set_ylabel(f"{metric} (median, range)")
+    if len(series) > 1:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     atomic_write(path, lambda f: fig.savefig(f, dpi=120, format="png"))
     plt.close(fig)
