@@ -4,7 +4,10 @@ Lusch et al. (2018) objective against a separately written plain one.
 Each run trains the deep-Koopman autoencoder for a wall-clock budget on the paper's noisy pendulum
 dataset (8000 trajectories, seed 0, the reproduction's split) and scores it on 300 noise-free
 *validation* starts (seed 77; the reproduction's test starts are seed 2024): corrected-rollout RMSE
-over 2 s and 10 s (u = 0), one-step θ̇ RMSE, pure lifted RMSE over 10 s.
+over 2 s and 10 s (u = 0), one-step θ̇ RMSE, pure lifted RMSE over 10 s; and, for koopfast's
+runs, what its reconstruction alone costs: the RMSE of x -> dec(enc(x)) on the true states, and
+the 2 s RMSE of the exact plant step followed by that reconstruction at every step (the corrected
+rollout's error if the latent dynamics were exact).
 
 - ``--configs NAME ...``: runs of `koopfast.learn.train_model` with `TrainConfig.autoencoder`
   changed as named in ``CONFIGS`` (``defaults`` is the shipped setting);
@@ -50,6 +53,8 @@ CONFIGS: dict[str, tuple[dict, dict]] = {
     "lr-1e-3": ({"lr": 1e-3}, {}),
     "batch-128": ({"batch_size": 128}, {}),
     "trained-operator": ({"operator": "trained"}, {}),
+    "reconstruction-x10": ({"reconstruction_weight": 10.0}, {}),
+    "reconstruction-x100": ({"reconstruction_weight": 100.0}, {}),
 }
 
 
@@ -63,12 +68,33 @@ def scores(model, system, test) -> dict:
     }
 
 
+def reconstruction_floor(net, system, test, seconds: float = 2.0) -> dict:
+    """The reconstruction's RMSE on the true states (u = 0, bounded starts) and the `seconds` RMSE of
+    the exact RK4 step followed by x -> dec(enc(x)) at every step."""
+    net = net.double().eval()
+    truth = test["truth"]["u=0"]
+    bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1)
+    steps = int(round(seconds / 0.01))
+    with torch.no_grad():
+        recon = lambda x: net.project(net.lift(torch.as_tensor(x))).numpy()  # noqa: E731
+        once = recon(truth[bounded, : steps + 1].reshape(-1, 2)) - truth[bounded, : steps + 1].reshape(-1, 2)
+        x, errors = truth[bounded, 0], []
+        for k in range(steps):
+            x = recon(koopfast.simulate(system, x, np.zeros((len(x), 1, 1)), 0.01)[:, 1])
+            errors.append(x - truth[bounded, k + 1])
+    return {
+        "reconstruction": float(np.sqrt(np.mean(once**2))),
+        "reconstruction_floor_2s": float(np.sqrt(np.mean(np.square(errors)))),
+    }
+
+
 def run_config(name: str, split, system, test, budget: float, threads: int) -> dict:
     overrides, model_overrides = CONFIGS[name]
     cfg = TrainConfig.autoencoder(time_budget_s=budget, threads=threads, progress=False, **overrides)
     net, result = train_model(ModelConfig(kind="autoencoder", **model_overrides), split.train, split.validation, cfg)
     model = to_koopman_model(net, split.train.dt, data=split.train)
-    return {"config": name, "epochs": len(result.history), "wall_s": result.wall_time_s, **scores(model, system, test)}
+    row = {"config": name, "epochs": len(result.history), "wall_s": result.wall_time_s, **scores(model, system, test)}
+    return {**row, **reconstruction_floor(net, system, test)}
 
 
 def plain_lusch(split, system, test, budget: float, threads: int, seed: int = 0) -> dict:
