@@ -9,8 +9,8 @@ mod common;
 use common::Xorshift;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use koopfast::{
-    closed_loop_plant, rollout, Activation, Dense, Feedback, KoopmanModel, Lifting, Mlp, Pendulum,
-    PlantOptions, RolloutOptions,
+    closed_loop_plant, rollout, Activation, Dense, KoopmanModel, Lifting, LinearFeedback, Mlp,
+    Pendulum, PlantOptions, RolloutOptions,
 };
 
 /// An RLDK of `members` random networks 2 → hidden → n_observables (each), with a pendulum-like K.
@@ -82,7 +82,7 @@ fn bench_rollouts(c: &mut Criterion) {
         let p = model.n_lifted();
         let mut gain = vec![0.0; p];
         gain[..2].copy_from_slice(&[3.0, 2.5]);
-        let feedback = Feedback::new(
+        let feedback = LinearFeedback::new(
             model,
             &gain,
             &[1, p],

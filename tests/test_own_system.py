@@ -171,14 +171,10 @@ def test_the_controller_is_a_callable_and_is_saved_with_its_model(pendulum_model
     assert lqr(x[0]).shape == (1,) and np.allclose(lqr(x[0]), want[0])
     with pytest.raises(InvalidInputError, match="x: expected one state"):
         lqr(np.zeros((2, 2, 2)))
-    back = koopfast.load(model.save(tmp_path / "m.npz", controller=lqr))
-    assert (
-        back.controller is not None
-        and np.array_equal(back.controller.gain, lqr.gain)
-        and back.controller.method == "continuous"
-    )
-    np.testing.assert_array_equal(back.controller(x), lqr(x))
-    np.testing.assert_array_equal(back.controller.u_max, [2.0])
+    back = koopfast.load_controller(model.save(tmp_path / "m.npz", controller=lqr))
+    assert back is not None and np.array_equal(back.gain, lqr.gain) and back.method == "continuous"
+    np.testing.assert_array_equal(back(x), lqr(x))
+    np.testing.assert_array_equal(back.u_max, [2.0])
 
 
 def test_a_model_exports_to_python_control(pendulum_model):
@@ -375,7 +371,7 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
     np.testing.assert_allclose(
         np.sort(np.abs(lqr.closed_loop_eigenvalues)), np.sort(np.abs(np.linalg.eigvals(A - B @ lqr.gain[:, :2])))
     )
-    back = koopfast.load(rldk.save(tmp_path / "rldk.npz", controller=lqr)).controller
+    back = koopfast.load_controller(rldk.save(tmp_path / "rldk.npz", controller=lqr))
     assert back.info["design"] == "linearised"
     np.testing.assert_allclose(
         np.sort(np.abs(back.closed_loop_eigenvalues)), np.sort(np.abs(lqr.closed_loop_eigenvalues)), rtol=1e-12

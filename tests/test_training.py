@@ -456,6 +456,62 @@ def test_bad_or_incompatible_training_states_are_refused(small_data, tmp_path):
             train(build_model(m), small_data.train, small_data.validation, c, resume=str(path))
 
 
+# A value other than the default for every field a resumed run must keep. A field added to
+# TrainConfig fails the test below until it is classified here or in checkpoint.RUNTIME_FIELDS.
+OTHER_SETTINGS = {
+    "horizon": 7,
+    "batch_size": 16,
+    "batches_per_epoch": 2,
+    "max_epochs": 9,
+    "lr": 1e-3,
+    "lr_final_fraction": 0.5,
+    "weight_decay": 1e-4,
+    "ridge": 1e-6,
+    "horizon_decay": 0.9,
+    "linearity_weight": 0.5,
+    "lifted_weight": 0.5,
+    "reconstruction_weight": 0.5,
+    "stability_weight": 0.5,
+    "spectral_radius": None,
+    "validation_trajectories": 10,
+    "refit_trajectories": 10,
+    "patience": 3,
+    "seed": 6,
+    "keep": "best",
+    "dtype": "float32",
+    "objective": "lusch",
+    "operator": "trained",
+    "prediction_weight": 0.5,
+    "infinity_weight": 0.5,
+    "corrected_weight": 0.5,
+    "warmup_epochs": 2,
+    "horizon_start": 2,
+}
+
+
+def test_every_optimisation_setting_must_match_on_resume(small_data, tmp_path):
+    """Each field outside the runtime-only set is checked on resume; runtime-only ones may change."""
+    from dataclasses import fields
+
+    from koopfast.errors import CheckpointError
+    from koopfast.learn.checkpoint import RUNTIME_FIELDS, read_state
+
+    names = {f.name for f in fields(TrainConfig)}
+    unclassified = names - RUNTIME_FIELDS - set(OTHER_SETTINGS)
+    assert not unclassified, f"classify {sorted(unclassified)}: runtime-only, or must match on resume"
+    mcfg = ModelConfig(hidden=[8], n_observables=2)
+    cfg = _resume_config(tmp_path / "r.npz", max_epochs=1)
+    train(build_model(mcfg), small_data.train, small_data.validation, cfg)
+    state, saved = str(tmp_path / "r.npz.state"), cfg.to_dict()
+    for name, value in OTHER_SETTINGS.items():
+        assert value != saved[name], name
+        with pytest.raises(CheckpointError, match=f"{name} \\("):
+            read_state(state, mcfg.to_dict(), {**saved, name: value}, "cpu")
+    runtime = {"time_budget_s": 30.0, "device": "cpu", "threads": 2, "progress": True, "checkpoint": None}
+    assert set(runtime) == RUNTIME_FIELDS
+    read_state(state, mcfg.to_dict(), {**saved, **runtime}, "cpu")
+
+
 def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
     import koopfast.learn.trainer as train_module
 

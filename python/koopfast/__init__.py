@@ -24,8 +24,9 @@ from .errors import (
     SpectralRadiusWarning,
     TrainingDivergedError,
 )
+from .feedback import Controller
 from .generate import generate_dataset
-from .koopman_model import KoopmanModel, load
+from .koopman_model import KoopmanModel, load, load_controller
 from .loops import ClosedLoopResult, closed_loop
 from .simulate import diverged_steps, simulate
 from .systems import PythonSystem, make_system
@@ -35,6 +36,7 @@ __all__ = [
     "CartPole",
     "CheckpointError",
     "ClosedLoopResult",
+    "Controller",
     "ControlDesignError",
     "Dataset",
     "DatasetSplit",
@@ -57,6 +59,7 @@ __all__ = [
     "diverged_steps",
     "generate_dataset",
     "load",
+    "load_controller",
     "load_dataset",
     "make_system",
     "simulate",

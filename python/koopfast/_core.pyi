@@ -16,7 +16,8 @@ __all__ = [
     "Trajectories",
     "simulate",
     "NativeModel",
-    "LoopSpec",
+    "LinearLaw",
+    "Scoring",
     "RolloutArrays",
     "ClosedLoopArrays",
     "Scores",
@@ -119,18 +120,29 @@ def simulate(
 ) -> Trajectories: ...
 
 @final
-class LoopSpec:
+class LinearLaw:
     def __new__(
         cls,
+        model: NativeModel,
         gain: _F64,
         x_ref: list[float],
         u_ref: list[float],
         u_min: list[float] | None,
         u_max: list[float] | None,
+    ) -> LinearLaw: ...
+
+_Law = LinearLaw
+
+@final
+class Scoring:
+    def __new__(
+        cls,
         state_weight: list[float],
         input_weight: list[float],
+        x_ref: list[float],
+        u_ref: list[float],
         settle_tol: float,
-    ) -> LoopSpec: ...
+    ) -> Scoring: ...
 
 @final
 class RolloutArrays:
@@ -184,14 +196,24 @@ class NativeModel:
     def lift(self, x: _F64, threads: int | None) -> _F64: ...
     def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> RolloutArrays: ...
     def closed_loop_model(
-        self, spec: LoopSpec, x0: _F64, n_steps: int, correct: bool, return_lifted: bool, threads: int | None
+        self,
+        law: _Law,
+        scoring: Scoring,
+        x0: _F64,
+        n_steps: int,
+        correct: bool,
+        return_lifted: bool,
+        threads: int | None,
     ) -> ClosedLoopArrays: ...
-    def feedback_inputs(self, spec: LoopSpec, x: _F64, threads: int | None) -> _F64: ...
-    def score(self, spec: LoopSpec, states: _F64, inputs: _F64, diverged: list[int], threads: int | None) -> Scores: ...
+    def law_inputs(self, law: _Law, x: _F64, threads: int | None) -> _F64: ...
+    def score(
+        self, scoring: Scoring, states: _F64, inputs: _F64, diverged: list[int], threads: int | None
+    ) -> Scores: ...
     def closed_loop_plant(
         self,
         system: _System,
-        spec: LoopSpec,
+        law: _Law,
+        scoring: Scoring,
         x0: _F64,
         n_steps: int,
         dt: float,

@@ -9,7 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import InvalidInputError, commands
+from . import commands
+from ._core import InvalidInputError
 from ._defaults import DEFAULT_MEMBERS
 from .systems import SYSTEMS
 

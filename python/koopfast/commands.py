@@ -7,9 +7,10 @@ import json
 import time
 from pathlib import Path
 
-from . import InvalidInputError, generate_dataset
+from ._core import InvalidInputError
 from ._defaults import DEFAULT_MEMBERS
 from ._io import atomic_write
+from .generate import generate_dataset
 
 # `koopfast train` flags -> TrainConfig fields.
 _TRAIN_FLAGS = {

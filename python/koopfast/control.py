@@ -15,40 +15,42 @@ and with either
 - ``method="discrete"``: ``control.dlqr(K, B, Q, R)`` (K, B: the chosen model's matrices).
 
 Either way the controller is u = u_ref − G (Φ(x) − Φ(x_ref)), sampled every Δt with a zero-order
-hold. Q defaults to the state block only, diag(I_n, 0) (the paper's Q for RLDK, where the state is
-part of z), and R to I. Before the Riccati solve the pair is checked (PBH test): a mode that is
-not controllable and not stable is refused with `ControlDesignError` naming it, rather than
-surfacing as a Riccati failure.
+hold: an `LQRController`, one kind of `koopfast.feedback.Controller`. Q defaults to the state block
+only, diag(I_n, 0) (the paper's Q for RLDK, where the state is part of z), and R to I. Before the
+Riccati solve the pair is checked (PBH test): a mode that is not controllable and not stable is
+refused with `ControlDesignError` naming it, rather than surfacing as a Riccati failure.
 
-The feedback law runs in the Rust core; `koopfast.loops.closed_loop` closes it on the plant or on
-the model.
+The law runs in the Rust core (`_core.LinearLaw`); `koopfast.closed_loop` closes it on the plant
+or on the model.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from . import _core
 from ._core import InvalidInputError
 from ._types import ArrayLike
-from ._validate import as_float_array, as_positive, as_threads
+from ._validate import as_float_array, as_positive
 from .errors import ControlDesignError
+from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel
 
 METHODS = ("continuous", "discrete")
 
 
-@dataclass
-class LQRController:
-    """u = u_ref − gain · (Φ(x) − Φ(x_ref)), clipped to ±u_max.
+@register
+@dataclass(eq=False)
+class LQRController(Controller):
+    """u = u_ref − gain · (Φ(x) − Φ(x_ref)), clipped to ±u_max (see `Controller` for the call).
 
     ``closed_loop_eigenvalues``: of K − B·gain (discrete time, what the sampled loop sees).
-    ``controller(x)`` gives the input at one measured state x (n_states,) → (n_inputs,), or at a
-    batch (batch, n_states) → (batch, n_inputs); the lifting and the law run in the Rust core.
     """
 
+    kind: ClassVar[str] = "lqr"
     gain: np.ndarray
     method: str
     Q: np.ndarray
@@ -56,50 +58,49 @@ class LQRController:
     dt: float
     riccati: np.ndarray
     closed_loop_eigenvalues: np.ndarray
+    model: KoopmanModel = field(repr=False)
     x_ref: np.ndarray | None = None
     u_ref: np.ndarray | None = None
     u_max: np.ndarray | None = None
     info: dict = field(default_factory=dict)
-    model: KoopmanModel | None = field(default=None, repr=False, compare=False)
-    _law: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
-    def __getstate__(self) -> dict:
-        # The cached law holds the Rust engine's model, which does not pickle; it is rebuilt on use.
-        return {**self.__dict__, "_law": None}
-
-    def __call__(self, x, *, threads: int | None = None) -> np.ndarray:
-        if self.model is None:
-            raise InvalidInputError(
-                "controller: not attached to a model (design it with design_lqr or load it with its model)"
-            )
-        x = as_float_array("x", x)
-        if x.ndim not in (1, 2):
-            raise InvalidInputError(
-                f"x: expected one state ({self.model.n_states},) or a batch "
-                f"(batch, {self.model.n_states}), got shape {x.shape}"
-            )
-        if self._law is None:  # built once: a real-time loop calls this every step
-            self._law = (self.model.native(), _loop_spec(self.model, self, None, None, None, None, 0.05))
-        native, spec = self._law
-        u = native.feedback_inputs(spec, np.atleast_2d(x), as_threads(threads))
-        return u[0] if x.ndim == 1 else u
-
-
-def _weight(name: str, value, size: int, default: np.ndarray) -> np.ndarray:
-    if value is None:
-        return default
-    w = as_float_array(name, value)
-    if w.ndim == 0:
-        w = np.full(size, float(w))
-    if w.ndim == 1:
-        w = np.diag(w)
-    if w.shape != (size, size):
-        raise InvalidInputError(
-            f"{name}: expected a scalar, {size} diagonal entries or a ({size}, {size}) matrix, got shape {w.shape}"
+    def native_law(self, model: KoopmanModel, targets: Targets) -> _core.LinearLaw:
+        u_max = targets.u_max
+        return _core.LinearLaw(
+            model.native(),
+            as_float_array("gain", self.gain),
+            targets.x_ref.tolist(),
+            targets.u_ref.tolist(),
+            None if u_max is None else (-u_max).tolist(),
+            None if u_max is None else u_max.tolist(),
         )
-    if not np.all(np.isfinite(w)) or not np.allclose(w, w.T, rtol=1e-12, atol=1e-12):
-        raise InvalidInputError(f"{name}: must be finite and symmetric")
-    return w
+
+    def to_file(self) -> tuple[dict[str, np.ndarray], dict]:
+        arrays = {"gain": self.gain, "Q": self.Q, "R": self.R, "riccati": self.riccati}
+        arrays.update({k: v for k in ("x_ref", "u_ref", "u_max") if (v := getattr(self, k)) is not None})
+        return arrays, {"method": self.method, "dt": self.dt, "info": self.info}
+
+    @classmethod
+    def from_file(cls, model: KoopmanModel, arrays: dict[str, np.ndarray], meta: dict) -> LQRController:
+        gain = arrays["gain"]
+        if gain.shape != (model.n_inputs, model.n_lifted):
+            raise ValueError(f"controller.gain has shape {gain.shape}, expected ({model.n_inputs}, {model.n_lifted})")
+        info = dict(meta.get("info") or {})
+        _, B, K = _design_pair(model, info.get("design", "lifted"), arrays.get("x_ref", model.x_eq), None)
+        return cls(
+            gain,
+            meta["method"],
+            arrays["Q"],
+            arrays["R"],
+            float(meta["dt"]),
+            arrays["riccati"],
+            np.linalg.eigvals(K - B @ gain[:, : K.shape[0]]),
+            model,
+            arrays.get("x_ref"),
+            arrays.get("u_ref"),
+            arrays.get("u_max"),
+            info=info,
+        )
 
 
 def uncontrollable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-7) -> list[tuple[complex, float]]:
@@ -132,7 +133,7 @@ def linearised_map(model: KoopmanModel, x: ArrayLike) -> tuple[np.ndarray, np.nd
             "design: 'linearised' needs a model whose lifted state begins with the state (RLDK or linear)"
         )
     n = model.n_states
-    x = _vector("x_ref", x, n)
+    x = vector("x_ref", x, n)
     h = 1e-6 * np.maximum(1.0, np.abs(x))
     steps = np.diag(h)
     jacobian = (model.lift(x + steps) - model.lift(x - steps)).T / (2 * h)  # (n_lifted, n)
@@ -140,7 +141,8 @@ def linearised_map(model: KoopmanModel, x: ArrayLike) -> tuple[np.ndarray, np.nd
 
 
 def _design_pair(model: KoopmanModel, design: str, x_lin, design_radius):
-    """The (A, B) the Riccati equation is solved for, with the size of its state."""
+    """(A_design, B, A): the model's matrices for `design` (A, B), and the A the Riccati equation is
+    solved for (A with its spectral radius capped at `design_radius`, if given)."""
     if design == "linearised":
         A, B = linearised_map(model, x_lin)
     else:
@@ -213,8 +215,8 @@ def design_lqr(
             f"Q: {p} rows weigh the lifted state, but the linearised design weighs the state alone "
             f"({n} entries or ({n}, {n})); pass design='lifted' for a lifted weight"
         )
-    Q = _weight("Q", Q, size, np.diag(np.r_[np.ones(n), np.zeros(size - n)]))
-    R = _weight("R", R, m, np.eye(m))
+    Q = weight("Q", Q, size, np.diag(np.r_[np.ones(n), np.zeros(size - n)]))
+    R = weight("R", R, m, np.eye(m))
     if np.linalg.eigvalsh(Q).min() < -1e-12 * max(1.0, np.abs(Q).max()):
         raise ControlDesignError("Q: must be positive semidefinite")
     if np.linalg.eigvalsh(R).min() <= 0:
@@ -243,7 +245,7 @@ def design_lqr(
         )
     if size < p:  # a state gain acts on z[:n] = x − x_eq, the observables get none
         gain = np.hstack([gain, np.zeros((m, p - size))])
-    as_vec = lambda name, v, size: None if v is None else _vector(name, v, size)  # noqa: E731
+    as_vec = lambda name, v, size: None if v is None else vector(name, v, size)  # noqa: E731
     return LQRController(
         gain,
         method,
@@ -252,90 +254,9 @@ def design_lqr(
         dt,
         np.asarray(S, dtype=np.float64),
         eig,
+        model,
         as_vec("x_ref", x_ref, n),
         as_vec("u_ref", u_ref, m),
-        as_vec("u_max", u_max, m),
+        input_bound("u_max", u_max, m),
         info={"design_radius": design_radius, "design": design},
-        model=model,
-    )
-
-
-def controller_arrays(controller: LQRController, model: KoopmanModel) -> tuple[dict, dict]:
-    """The arrays and metadata under which a model file stores `controller`."""
-    if controller.gain.shape != (model.n_inputs, model.n_lifted):
-        raise InvalidInputError(
-            f"controller: its gain has shape {controller.gain.shape}, "
-            f"this model needs ({model.n_inputs}, {model.n_lifted})"
-        )
-    arrays = {
-        "controller.gain": controller.gain,
-        "controller.Q": controller.Q,
-        "controller.R": controller.R,
-        "controller.riccati": controller.riccati,
-    }
-    for name in ("x_ref", "u_ref", "u_max"):
-        if getattr(controller, name) is not None:
-            arrays[f"controller.{name}"] = np.asarray(getattr(controller, name), dtype=np.float64)
-    return arrays, {"method": controller.method, "dt": controller.dt, "info": controller.info}
-
-
-def controller_from_arrays(model: KoopmanModel, arrays: dict, meta: dict) -> LQRController:
-    """The controller a model file stores (see `controller_arrays`)."""
-    gain = arrays["controller.gain"]
-    if gain.shape != (model.n_inputs, model.n_lifted):
-        raise ValueError(f"controller.gain has shape {gain.shape}, expected ({model.n_inputs}, {model.n_lifted})")
-    info = dict(meta.get("info") or {})
-    x_lin = arrays.get("controller.x_ref", model.x_eq)
-    _, B, K = _design_pair(model, info.get("design", "lifted"), x_lin, None)
-    eig = np.linalg.eigvals(K - B @ gain[:, : K.shape[0]])
-    return LQRController(
-        gain,
-        meta["method"],
-        arrays["controller.Q"],
-        arrays["controller.R"],
-        float(meta["dt"]),
-        arrays["controller.riccati"],
-        eig,
-        arrays.get("controller.x_ref"),
-        arrays.get("controller.u_ref"),
-        arrays.get("controller.u_max"),
-        info=info,
-        model=model,
-    )
-
-
-def _vector(name: str, value, size: int) -> np.ndarray:
-    v = as_float_array(name, value)
-    v = np.full(size, float(v)) if v.ndim == 0 else v
-    if v.shape != (size,) or not np.all(np.isfinite(v) | (name == "u_max")):
-        raise InvalidInputError(f"{name}: expected a scalar or {size} finite values, got shape {v.shape}")
-    return v
-
-
-def _loop_spec(
-    model: KoopmanModel, controller: LQRController, x_ref, u_ref, u_max, state_weight, settle_tol
-) -> _core.LoopSpec:
-    """The feedback law and scoring the Rust loops take: references and bounds as given, else the
-    controller's, else x_eq, 0 and none."""
-    n, m = model.n_states, model.n_inputs
-
-    def pick(given, own, default):
-        return default if given is None and own is None else (own if given is None else given)
-
-    x_ref = _vector("x_ref", pick(x_ref, controller.x_ref, model.x_eq), n)
-    u_ref = _vector("u_ref", pick(u_ref, controller.u_ref, np.zeros(m)), m)
-    u_max_v = pick(u_max, controller.u_max, None)
-    u_max_v = None if u_max_v is None else _vector("u_max", u_max_v, m)
-    if u_max_v is not None and np.any(~(u_max_v >= 0)):
-        raise InvalidInputError(f"u_max: expected values >= 0, got {u_max_v}")
-    W = np.eye(n) if state_weight is None else _weight("state_weight", state_weight, n, np.eye(n))
-    return _core.LoopSpec(
-        np.ascontiguousarray(as_float_array("gain", controller.gain)),
-        x_ref.tolist(),
-        u_ref.tolist(),
-        None if u_max_v is None else (-u_max_v).tolist(),
-        None if u_max_v is None else u_max_v.tolist(),
-        W.ravel().tolist(),
-        np.asarray(controller.R, dtype=np.float64).ravel().tolist(),
-        as_positive("settle_tol", settle_tol),
     )

@@ -27,8 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import __version__
-from ._core import InvalidInputError
+from ._core import InvalidInputError, __version__
 from ._io import atomic_write
 from ._types import PathLike
 from .errors import FileFormatError

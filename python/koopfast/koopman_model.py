@@ -27,15 +27,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import __version__, _core
+from . import _core
+from ._core import __version__
 from ._io import atomic_write
 from ._types import ArrayLike, PathLike, System
 from ._validate import as_float_array, as_threads
 from .errors import FileFormatError
+from .feedback import Controller, controller_from_file, controller_to_file
 from .simulate import check_on_diverge, report_divergence
 
 if TYPE_CHECKING:
-    from .control import LQRController
     from .data import Dataset
 
 FORMAT = "koopfast.model"
@@ -115,8 +116,6 @@ class KoopmanModel:
     system: dict | None = None
     state_names: list | None = None
     input_names: list | None = None
-    # An LQR controller saved with the model (`save(path, controller=...)`), or None.
-    controller: object = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.state_names = (
@@ -254,18 +253,16 @@ class KoopmanModel:
         return Prediction(out.states, out.lifted, out.diverged, self.dt)
 
     # --- files -------------------------------------------------------------------------------
-    def save(self, path: PathLike, controller: LQRController | None = None) -> Path:
+    def save(self, path: PathLike, controller: Controller | None = None) -> Path:
         """Write the model (.npz + JSON metadata, no pickle) atomically; the format is in docs/models.md.
-        With `controller` (an `LQRController` designed for this model, default the one loaded
-        with it), its gain and design are saved too and `load` returns them as ``model.controller``."""
+        With `controller` (designed for this model: an `LQRController` or any other kind), it is
+        saved too and `load_controller` reads it back."""
         arrays = {"K": self.K, "B": self.B, "x_eq": self.x_eq, "norm_mean": self.norm_mean, "norm_std": self.norm_std}
-        controller = self.controller if controller is None else controller
         controller_meta = None
         if controller is not None:
-            from .control import controller_arrays
-
-            controller_arrays_, controller_meta = controller_arrays(controller, self)
-            arrays.update(controller_arrays_)
+            controller.native_law(self, controller.targets(self))  # refuses one designed for another model
+            controller_arrays, controller_meta = controller_to_file(controller)
+            arrays.update(controller_arrays)
         layers = {}
         for part in ("encoder", "decoder"):
             layers[part] = []
@@ -302,6 +299,16 @@ def load(path: PathLike) -> KoopmanModel:
     Raises FileNotFoundError for a missing file and `FileFormatError` for a truncated, corrupt,
     foreign or wrong-version one.
     """
+    return _read(path)[0]
+
+
+def load_controller(path: PathLike) -> Controller | None:
+    """The controller saved with the model at `path` (`save(path, controller=...)`), designed for
+    that model (``controller.model``), or None if the file holds none. Raises as `load`."""
+    return _read(path)[1]
+
+
+def _read(path: PathLike) -> tuple[KoopmanModel, Controller | None]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file not found: {path}")
@@ -371,13 +378,10 @@ def load(path: PathLike) -> KoopmanModel:
         split_blocks(model.encoder, model.members)
         if len(model.state_names) != n or len(model.input_names) != m:
             raise ValueError(f"state_names/input_names: expected {n} and {m} names")
-        if meta.get("controller") is not None:
-            from .control import controller_from_arrays
-
-            model.controller = controller_from_arrays(model, arrays, meta["controller"])
+        controller = None if meta.get("controller") is None else controller_from_file(model, arrays, meta["controller"])
     except (KeyError, ValueError, TypeError, IndexError, _core.InvalidInputError) as exc:
         raise FileFormatError(f"{path}: inconsistent model file ({exc})") from None
-    return model
+    return model, controller
 
 
 def describe_data(dataset: Dataset) -> dict:

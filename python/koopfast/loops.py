@@ -1,6 +1,7 @@
-"""Closed loops of an `LQRController`, in the Rust core: `closed_loop` with ``system=`` controls
-the true nonlinear plant (RK4, optional input saturation, measurement and process noise; a
-`PythonSystem` is stepped in numpy); without it, the model itself (what the paper plotted).
+"""Closed loops of a controller (any `koopfast.feedback.Controller`), in the Rust core:
+`closed_loop` with ``system=`` controls the true nonlinear plant (RK4, optional input saturation,
+measurement and process noise; a `PythonSystem` is stepped in numpy); without it, the model itself
+(what the paper plotted).
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ import numpy as np
 from ._core import InvalidInputError
 from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_float_array, as_seed, as_threads, as_variances
-from .control import LQRController, _loop_spec
+from .feedback import Controller, scoring
 from .koopman_model import KoopmanModel
-from .simulate import check_on_diverge, report_divergence
+from .simulate import check_on_diverge, noise_std, report_divergence, step_plant
 
 
 @dataclass
@@ -39,7 +40,7 @@ class ClosedLoopResult:
 
 def closed_loop(
     model: KoopmanModel,
-    controller: LQRController,
+    controller: Controller,
     x0: ArrayLike,
     n_steps: int,
     *,
@@ -57,7 +58,7 @@ def closed_loop(
     on_diverge: str = "warn",
     check_system: bool = True,
 ) -> ClosedLoopResult:
-    """Run u = u_ref − G (Φ(x) − Φ(x_ref)) from x0 (batch, n_states) for `n_steps` steps of Δt.
+    """Run `controller` (e.g. an `LQRController`) from x0 (batch, n_states) for `n_steps` steps of Δt.
 
     With ``system`` (e.g. ``Pendulum()``, or your own `PythonSystem`) the loop closes on the true
     nonlinear plant: the controller sees the state plus optional measurement noise, the plant is
@@ -71,7 +72,9 @@ def closed_loop(
     """
     check_on_diverge(on_diverge)
     n_steps = as_count("n_steps", n_steps)
-    spec = _loop_spec(model, controller, x_ref, u_ref, u_max, state_weight, settle_tol)
+    targets = controller.targets(model, x_ref, u_ref, u_max)
+    law = controller.native_law(model, targets)
+    rating = scoring(model, controller, targets, state_weight, settle_tol)
     x0 = as_float_array("x0", x0)
     native = model.native()
     from .systems import PythonSystem
@@ -80,17 +83,18 @@ def closed_loop(
         model.check_plant(system)
     if isinstance(system, PythonSystem):
         states, inputs, diverged = _python_plant_loop(
-            native, spec, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
+            native, law, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
         )
-        out = native.score(spec, states, inputs, diverged.tolist(), as_threads(threads))
+        out = native.score(rating, states, inputs, diverged.tolist(), as_threads(threads))
         cost, settled, on = out.cost, out.settled, system.name
     else:
         if system is None:
-            out = native.closed_loop_model(spec, x0, n_steps, bool(correct), False, as_threads(threads))
+            out = native.closed_loop_model(law, rating, x0, n_steps, bool(correct), False, as_threads(threads))
         else:
             out = native.closed_loop_plant(
                 system,
-                spec,
+                law,
+                rating,
                 x0,
                 n_steps,
                 model.dt,
@@ -106,37 +110,20 @@ def closed_loop(
     return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on)
 
 
-def _python_plant_loop(native, spec, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads):
-    """The closed loop on a `PythonSystem`: u from the Rust law at the measured state, the plant
-    stepped in numpy. Returns states, inputs and the divergence step (−1: none) per trajectory."""
-    from .simulate import _noise_std
-
-    n, m = system.n_states, system.n_inputs
+def _python_plant_loop(native, law, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads):
+    """The closed loop on a `PythonSystem`: u from the Rust law at the measured state (the state
+    plus measurement noise), the plant stepped in numpy. Returns states, inputs and the divergence
+    step (−1: none) per trajectory."""
+    n = system.n_states
     if x0.ndim != 2 or x0.shape[1] != n or not np.all(np.isfinite(x0)):
         raise InvalidInputError(f"x0: expected finite states of shape (batch, {n}), got {x0.shape}")
-    process = _noise_std("process_noise_var", as_variances("process_noise_var", process_noise_var), n)
-    measurement = _noise_std("measurement_noise_var", as_variances("measurement_noise_var", measurement_noise_var), n)
+    process = noise_std("process_noise_var", as_variances("process_noise_var", process_noise_var), n)
+    measurement = noise_std("measurement_noise_var", as_variances("measurement_noise_var", measurement_noise_var), n)
     rng = np.random.default_rng(as_seed("seed", seed))
-    batch = len(x0)
-    states = np.full((batch, n_steps + 1, n), np.nan)
-    inputs = np.full((batch, n_steps, m), np.nan)
-    states[:, 0] = x0
-    diverged = np.full(batch, -1, dtype=np.int64)
-    alive = np.arange(batch)
     threads = as_threads(threads)
-    for k in range(n_steps):
-        if not alive.size:
-            break
-        x = states[alive, k]
+
+    def policy(k, idx, x):
         seen = x + rng.normal(size=x.shape) * measurement if measurement.any() else x
-        u = native.feedback_inputs(spec, np.ascontiguousarray(seen), threads)
-        with np.errstate(all="ignore"):
-            nxt = system.advance(x, u, dt)
-            if process.any():
-                nxt = nxt + rng.normal(size=nxt.shape) * process
-        inputs[alive, k] = u
-        ok = np.all(np.isfinite(nxt), axis=1)
-        states[alive[ok], k + 1] = nxt[ok]
-        diverged[alive[~ok]] = k + 1
-        alive = alive[ok]
-    return states, inputs, diverged
+        return native.law_inputs(law, np.ascontiguousarray(seen), threads)
+
+    return step_plant(system, x0, n_steps, dt, policy, process, rng)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
@@ -136,7 +137,7 @@ def diverged_steps(x: ArrayLike) -> np.ndarray:
     return np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
 
 
-def _noise_std(name: str, var: list[float], n: int) -> np.ndarray:
+def noise_std(name: str, var: list[float], n: int) -> np.ndarray:
     v = np.asarray(var, dtype=np.float64)
     if v.size not in (1, n) or not np.all(np.isfinite(v)) or np.any(v < 0):
         raise InvalidInputError(f"{name}: expected a variance >= 0 or {n} of them, got {var}")
@@ -164,27 +165,48 @@ def simulate_python(
         if not np.all(np.isfinite(arr)):
             raise InvalidInputError(f"{name} holds a non-finite value")
     process, measurement = (
-        _noise_std("process_noise_var", process_noise_var, n),
-        _noise_std("measurement_noise_var", measurement_noise_var, n),
+        noise_std("process_noise_var", process_noise_var, n),
+        noise_std("measurement_noise_var", measurement_noise_var, n),
     )
     rng = np.random.default_rng(seed)
-    batch, n_steps = u.shape[:2]
-    x = np.full((batch, n_steps + 1, n), np.nan)
-    x[:, 0] = x0
-    diverged = np.full(batch, -1, dtype=np.int64)
-    alive = np.ones(batch, dtype=bool)
-    for k in range(n_steps):
-        idx = np.flatnonzero(alive)
-        if not idx.size:
-            break
-        with np.errstate(all="ignore"):
-            nxt = system.advance(x[idx, k], u[idx, k], dt)
-            if process.any():
-                nxt = nxt + rng.normal(size=nxt.shape) * process
-        bad = ~np.all(np.isfinite(nxt), axis=1)
-        diverged[idx[bad]] = k + 1
-        alive[idx[bad]] = False
-        x[idx[~bad], k + 1] = nxt[~bad]
+    x, _, diverged = step_plant(system, x0, u.shape[1], dt, lambda k, idx, _x: u[idx, k], process, rng)
     if measurement.any():
         x = x + rng.normal(size=x.shape) * measurement
     return x, diverged
+
+
+def step_plant(
+    system: System,
+    x0: np.ndarray,
+    n_steps: int,
+    dt: float,
+    policy: Callable[[int, np.ndarray, np.ndarray], np.ndarray],
+    process_std: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Advance a `PythonSystem` (its own step or RK4 on its right-hand side) from x0 (batch, n) for
+    `n_steps` steps of `dt`, with u = policy(k, live trajectories' indices, their states) at step k
+    and N(0, process_std²) noise from `rng` added after each step. A trajectory that becomes
+    non-finite stops there. Returns states (batch, n_steps + 1, n), NaN after a divergence, the
+    inputs (batch, n_steps, m) and the divergence step per trajectory (−1: none)."""
+    batch = len(x0)
+    states = np.full((batch, n_steps + 1, system.n_states), np.nan)
+    inputs = np.full((batch, n_steps, system.n_inputs), np.nan)
+    states[:, 0] = x0
+    diverged = np.full(batch, -1, dtype=np.int64)
+    alive = np.arange(batch)
+    for k in range(n_steps):
+        if not alive.size:
+            break
+        x = states[alive, k]
+        u = policy(k, alive, x)
+        with np.errstate(all="ignore"):
+            nxt = system.advance(x, u, dt)
+            if process_std.any():
+                nxt = nxt + rng.normal(size=nxt.shape) * process_std
+        inputs[alive, k] = u
+        ok = np.all(np.isfinite(nxt), axis=1)
+        states[alive[ok], k + 1] = nxt[ok]
+        diverged[alive[~ok]] = k + 1
+        alive = alive[ok]
+    return states, inputs, diverged

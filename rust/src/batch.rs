@@ -1,5 +1,5 @@
-//! The block machinery shared by rollouts and closed loops: output layout, the per-block kernels'
-//! interface, and the parallel run over blocks of [`LANES`] trajectories (batches of at least
+//! The block machinery shared by rollouts and closed loops: their output ([`Rollout`]) and its
+//! layout, the per-block kernels' interface, and the parallel run over blocks of [`LANES`] trajectories (batches of at least
 //! `LANES`) or one by one (smaller batches). Both block sizes sum in the same order, so results are
 //! bit-identical for any thread count and block layout. On x86-64 with AVX2/AVX-512 and FMA the
 //! kernels use fused multiply-adds (one rounding fewer per term than the portable path, so results
@@ -8,18 +8,27 @@
 use rayon::prelude::*;
 
 use crate::checks::{check_len, check_memory, output_len};
-use crate::control::Feedback;
 use crate::error::{check_finite, check_shape, Result};
 use crate::fastmath::LANES;
 use crate::koopman::KoopmanModel;
-use crate::layers::Workspace;
 use crate::parallel;
-use crate::rollout::Rollout;
 use crate::simd::simd_dispatch;
 
-pub(crate) enum InputSource<'a> {
-    OpenLoop(&'a [f64]),
-    Feedback(&'a Feedback),
+/// Output of the rollout and closed-loop functions (all C order, batch-major).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rollout {
+    /// States `(batch, n_steps + 1, n_states)`; NaN from a trajectory's divergence on.
+    pub states: Vec<f64>,
+    /// Lifted states `(batch, n_steps + 1, n_lifted)` if requested (before any re-lift), else empty.
+    pub lifted: Vec<f64>,
+    /// Applied inputs `(batch, n_steps, n_inputs)` for closed loops, else empty.
+    pub inputs: Vec<f64>,
+    /// Per trajectory, the first step whose state was non-finite, if any.
+    pub diverged_step: Vec<Option<usize>>,
+    /// Number of trajectories.
+    pub batch: usize,
+    /// Number of steps.
+    pub n_steps: usize,
 }
 
 /// The output chunks of one block of trajectories.
@@ -122,66 +131,6 @@ impl Layout {
 
 pub(crate) trait BlockKernel: Sync {
     fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut);
-}
-
-pub(crate) struct ModelJob<'a> {
-    pub(crate) model: &'a KoopmanModel,
-    pub(crate) inputs: InputSource<'a>,
-    pub(crate) x0: &'a [f64],
-    pub(crate) layout: Layout,
-    pub(crate) correct: bool,
-}
-
-impl BlockKernel for ModelJob<'_> {
-    #[inline(always)]
-    fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut) {
-        let Layout { m, p, n_steps, .. } = self.layout;
-        let lanes = out.diverged.len();
-        let width = self.model.buffer_width();
-        let mut ws = Workspace::<L>::new(self.model);
-        let mut x = vec![[0.0; L]; width];
-        let mut zu = vec![[0.0; L]; width];
-        let mut z_next = vec![[0.0; L]; width];
-        self.layout.load_x0(self.x0, first, lanes, &mut x);
-        self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
-        let mut live = 0;
-        for l in 0..lanes {
-            live += usize::from(self.layout.record_state(out, l, 0, &x));
-        }
-        self.layout.record_lifted(out, lanes, 0, &zu);
-        for k in 0..n_steps {
-            if live == 0 {
-                break;
-            }
-            let (z, u) = zu.split_at_mut(p);
-            match self.inputs {
-                InputSource::OpenLoop(inputs) => {
-                    for l in 0..L {
-                        let t = first + if l < lanes { l } else { 0 };
-                        for j in 0..m {
-                            u[j][l] = inputs[(t * n_steps + k) * m + j];
-                        }
-                    }
-                }
-                InputSource::Feedback(fb) => {
-                    fb.apply::<L, FMA>(z, u);
-                    self.layout.record_inputs(out, lanes, k, u);
-                }
-            }
-            self.model.advance::<L, FMA>(&zu, &mut z_next);
-            self.layout.record_lifted(out, lanes, k + 1, &z_next);
-            self.model.project::<L, FMA>(&z_next, &mut x, &mut ws);
-            live = 0;
-            for l in 0..lanes {
-                live += usize::from(self.layout.record_state(out, l, k + 1, &x));
-            }
-            if self.correct {
-                self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
-            } else {
-                zu[..p].copy_from_slice(&z_next[..p]);
-            }
-        }
-    }
 }
 
 /// One block of a job, in the build `WIDE` asks for.

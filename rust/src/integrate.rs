@@ -23,11 +23,7 @@ use crate::error::{check_finite, Error, Result};
 use crate::fastmath::{Lanes, LANES};
 use crate::parallel::{self, stream_rng, Stream};
 use crate::simd::simd_dispatch;
-use crate::systems::System;
-
-/// States up to which [`rk4_step`] and [`System::deriv_lanes`](crate::System::deriv_lanes) keep
-/// their scratch on the stack; larger systems use the heap (same arithmetic, same results).
-pub const STACK_STATES: usize = 16;
+use crate::systems::{System, STACK_STATES};
 
 /// One RK4 step of `sys` from `x` with input `u` held over `dt`; writes x(t + dt) into `out`.
 #[inline]

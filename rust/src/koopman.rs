@@ -177,7 +177,7 @@ impl KoopmanModel {
             encoded_eq: vec![],
             width,
         };
-        let mut ws = Workspace::<1>::new(&model);
+        let mut ws = model.workspace::<1>();
         let mut encoded = vec![[0.0; 1]; model.width];
         let x_eq_lanes: Vec<[f64; 1]> = model.x_eq.iter().map(|v| [*v]).collect();
         model.encode::<1, false>(&x_eq_lanes, &mut encoded, &mut ws);
@@ -203,6 +203,11 @@ impl KoopmanModel {
     /// Length of the lane buffers a block needs: the widest layer, p + m, and n.
     pub(crate) fn buffer_width(&self) -> usize {
         self.width
+    }
+
+    /// Scratch space for lifting and projecting `L` lanes through this model.
+    pub(crate) fn workspace<const L: usize>(&self) -> Workspace<L> {
+        Workspace::new(self.width)
     }
 
     /// The raw encoder output at x (no equilibrium shift), into `out[..]`.
@@ -320,7 +325,7 @@ impl KoopmanModel {
     /// [`Error::Shape`] if `x` does not have `n_states` entries.
     pub fn lift_one(&self, x: &[f64]) -> Result<Vec<f64>> {
         check_shape("x", &[x.len()], &[Some(self.n_states)], &["n_states"])?;
-        let mut ws = Workspace::<1>::new(self);
+        let mut ws = self.workspace::<1>();
         let xl: Vec<[f64; 1]> = x.iter().map(|v| [*v]).collect();
         let mut z = vec![[0.0; 1]; self.width];
         self.lift::<1, false>(&xl, &mut z, &mut ws);

@@ -6,7 +6,6 @@
 
 use crate::error::{check_shape, Error, Result};
 use crate::fastmath;
-use crate::koopman::KoopmanModel;
 
 /// Element-wise nonlinearity between dense layers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -300,10 +299,11 @@ pub(crate) struct Workspace<const L: usize> {
 }
 
 impl<const L: usize> Workspace<L> {
-    pub(crate) fn new(model: &KoopmanModel) -> Self {
+    /// Buffers of `width` lanes each (the widest layer they must hold).
+    pub(crate) fn new(width: usize) -> Self {
         Self {
-            a: vec![[0.0; L]; model.width],
-            b: vec![[0.0; L]; model.width],
+            a: vec![[0.0; L]; width],
+            b: vec![[0.0; L]; width],
         }
     }
 }

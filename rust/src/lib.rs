@@ -28,6 +28,7 @@ pub mod error;
 pub mod fastmath;
 pub mod integrate;
 pub mod koopman;
+pub mod law;
 pub mod layers;
 pub mod parallel;
 pub mod rollout;
@@ -38,11 +39,12 @@ pub mod systems;
 #[cfg(feature = "python")]
 mod python;
 
-pub use control::{closed_loop_model, closed_loop_plant, Feedback};
+pub use control::{closed_loop_model, closed_loop_plant};
 pub use dictionary::Dictionary;
 pub use error::{Error, Result};
 pub use integrate::{rk4_step, simulate, PlantOptions, Trajectories};
 pub use koopman::{KoopmanModel, Lifting};
+pub use law::{law_inputs, Block, FeedbackLaw, LinearFeedback, OpenLoop};
 pub use layers::{Activation, Dense, Mlp};
 pub use rollout::{lift, rollout, Rollout, RolloutOptions};
 pub use scoring::{score, Scores, Scoring};

@@ -1,14 +1,17 @@
 //! Batched rollouts of a [`KoopmanModel`] under given inputs: z ← K z + B u; with `correct`, z is
 //! re-lifted from the predicted state every step (z ← K Φ(x̂) + B u, x̂ = P z), otherwise pure lifted
-//! propagation; and [`lift`], Φ of a batch of states. The closed loops are in [`crate::control`],
-//! the block machinery in [`crate::batch`].
+//! propagation; and [`lift`], Φ of a batch of states. The loop itself runs any
+//! [`FeedbackLaw`]: here [`OpenLoop`] replays the given inputs; the closed loops are in
+//! [`crate::control`], the block machinery in [`crate::batch`].
 
-use crate::batch::{run_batch, InputSource, Layout, ModelJob};
+pub use crate::batch::Rollout;
+use crate::batch::{run_batch, BlockKernel, BlockOut, Layout};
 use crate::checks::{check_len, check_x0_u};
 use crate::error::{check_finite, Result};
 use crate::koopman::KoopmanModel;
+use crate::law::{Block, FeedbackLaw, OpenLoop};
 
-/// Options of [`rollout`] and [`closed_loop_model`].
+/// Options of [`rollout`] and [`closed_loop_model`](crate::closed_loop_model).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RolloutOptions {
     /// Re-lift from the predicted state every step (per-step correction).
@@ -19,21 +22,58 @@ pub struct RolloutOptions {
     pub threads: Option<usize>,
 }
 
-/// Output of the rollout and closed-loop functions (all C order, batch-major).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Rollout {
-    /// States `(batch, n_steps + 1, n_states)`; NaN from a trajectory's divergence on.
-    pub states: Vec<f64>,
-    /// Lifted states `(batch, n_steps + 1, n_lifted)` if requested (before any re-lift), else empty.
-    pub lifted: Vec<f64>,
-    /// Applied inputs `(batch, n_steps, n_inputs)` for closed loops, else empty.
-    pub inputs: Vec<f64>,
-    /// Per trajectory, the first step whose state was non-finite, if any.
-    pub diverged_step: Vec<Option<usize>>,
-    /// Number of trajectories.
-    pub batch: usize,
-    /// Number of steps.
-    pub n_steps: usize,
+/// The model driven by a feedback law (given inputs, for an open-loop rollout).
+pub(crate) struct ModelJob<'a, F: FeedbackLaw> {
+    pub(crate) model: &'a KoopmanModel,
+    pub(crate) law: &'a F,
+    pub(crate) x0: &'a [f64],
+    pub(crate) layout: Layout,
+    pub(crate) correct: bool,
+}
+
+impl<F: FeedbackLaw> BlockKernel for ModelJob<'_, F> {
+    #[inline(always)]
+    fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut) {
+        let Layout { p, n_steps, .. } = self.layout;
+        let block = Block {
+            first,
+            lanes: out.diverged.len(),
+        };
+        let lanes = block.lanes;
+        let width = self.model.buffer_width();
+        let mut ws = self.model.workspace::<L>();
+        let mut x = vec![[0.0; L]; width];
+        let mut zu = vec![[0.0; L]; width];
+        let mut z_next = vec![[0.0; L]; width];
+        let mut memory = self.law.memory(block);
+        self.layout.load_x0(self.x0, first, lanes, &mut x);
+        self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
+        let mut live = 0;
+        for l in 0..lanes {
+            live += usize::from(self.layout.record_state(out, l, 0, &x));
+        }
+        self.layout.record_lifted(out, lanes, 0, &zu);
+        for k in 0..n_steps {
+            if live == 0 {
+                break;
+            }
+            let (z, u) = zu.split_at_mut(p);
+            self.law.apply::<L, FMA>(&mut memory, block, k, &x, z, u);
+            self.layout.record_inputs(out, lanes, k, u);
+            self.model.advance::<L, FMA>(&zu, &mut z_next);
+            self.layout.record_lifted(out, lanes, k + 1, &z_next);
+            self.model.project::<L, FMA>(&z_next, &mut x, &mut ws);
+            live = 0;
+            for l in 0..lanes {
+                live += usize::from(self.layout.record_state(out, l, k + 1, &x));
+            }
+            if self.correct {
+                self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
+            } else {
+                zu[..p].copy_from_slice(&z_next[..p]);
+            }
+        }
+    }
 }
 
 /// Propagates `model` from `x0` `(batch, n_states)` under `u` `(batch, n_steps, n_inputs)`.
@@ -60,9 +100,14 @@ pub fn rollout(
         p: model.n_lifted(),
         n_steps,
     };
+    let law = OpenLoop {
+        inputs: u,
+        n_steps,
+        sizes: (layout.n, layout.p, layout.m),
+    };
     let job = ModelJob {
         model,
-        inputs: InputSource::OpenLoop(u),
+        law: &law,
         x0,
         layout,
         correct: opts.correct,
@@ -93,9 +138,10 @@ pub fn lift(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::{closed_loop_plant, Feedback};
+    use crate::control::closed_loop_plant;
     use crate::integrate::{simulate, PlantOptions};
     use crate::koopman::Lifting;
+    use crate::law::LinearFeedback;
     use crate::layers::{Activation, Dense, Mlp};
     use crate::scoring::{score, Scoring};
     use crate::systems::Pendulum;
@@ -245,7 +291,7 @@ mod tests {
         let model = rldk();
         let sys = Pendulum::default();
         let feedback =
-            Feedback::new(&model, &[0.0; 5], &[1, 5], &[0.0; 2], &[0.0], None, None).unwrap();
+            LinearFeedback::new(&model, &[0.0; 5], &[1, 5], &[0.0; 2], &[0.0], None, None).unwrap();
         let (x0, _) = inputs(40, 0);
         let opts = PlantOptions {
             dt: 0.01,
@@ -293,10 +339,10 @@ mod tests {
     #[test]
     fn bad_feedback_is_named() {
         let model = rldk();
-        let err =
-            Feedback::new(&model, &[0.0; 4], &[1, 4], &[0.0; 2], &[0.0], None, None).unwrap_err();
+        let err = LinearFeedback::new(&model, &[0.0; 4], &[1, 4], &[0.0; 2], &[0.0], None, None)
+            .unwrap_err();
         assert!(err.to_string().starts_with("gain: expected shape"), "{err}");
-        let err = Feedback::new(
+        let err = LinearFeedback::new(
             &model,
             &[0.0; 5],
             &[1, 5],
@@ -307,7 +353,7 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("exceeds u_max"), "{err}");
-        let err = Feedback::new(
+        let err = LinearFeedback::new(
             &model,
             &[0.0; 5],
             &[1, 5],

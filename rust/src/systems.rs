@@ -12,7 +12,10 @@
 
 use crate::error::{Error, Result};
 use crate::fastmath::{self, Lanes, LANES};
-use crate::integrate::STACK_STATES;
+
+/// States up to which [`rk4_step`](crate::rk4_step) and [`System::deriv_lanes`] keep their
+/// scratch on the stack; larger systems use the heap (same arithmetic, same results).
+pub const STACK_STATES: usize = 16;
 
 /// A controlled ODE with named real parameters.
 pub trait System: Sync + Send {

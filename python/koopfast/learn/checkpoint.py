@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import io
 import json
 import pickle
@@ -12,29 +13,14 @@ import torch
 
 from .._io import atomic_write
 from ..errors import CheckpointError
+from .config import TrainConfig
 from .networks import KoopmanNet, to_koopman_model
 
 STATE_FORMAT, STATE_VERSION = "koopfast.train_state", 1
-# Settings that must match for a resumed run to continue the same optimisation.
-RESUME_KEYS = (
-    "horizon",
-    "batch_size",
-    "batches_per_epoch",
-    "max_epochs",
-    "lr",
-    "lr_final_fraction",
-    "weight_decay",
-    "ridge",
-    "horizon_decay",
-    "linearity_weight",
-    "lifted_weight",
-    "reconstruction_weight",
-    "stability_weight",
-    "validation_trajectories",
-    "refit_trajectories",
-    "seed",
-    "dtype",
-)
+# Fields of `TrainConfig` that say how a run is executed or reported, not what it optimises: a
+# resumed run may change these. Every other field must match the checkpoint's.
+RUNTIME_FIELDS = frozenset({"time_budget_s", "device", "threads", "progress", "checkpoint"})
+RESUME_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in RUNTIME_FIELDS)
 
 
 def write_model_file(model: KoopmanNet, fit, dt: float, path: str, info: dict) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from .._core import __version__
 from ..baselines import fit_dmdc, fit_edmdc, fit_edmdc_features, pendulum_dictionary, tune_edmdc_features
 from ..control import design_lqr
 from ..data import Dataset

@@ -1,7 +1,7 @@
 //! The only code that touches pyo3 and numpy: the `koopfast._core` module. `errors` maps core
 //! errors to Python exceptions, `convert` moves arrays across the boundary, `systems` holds the
 //! built-in systems and simulation, `model` the native Koopman model, its closed loops and the
-//! result classes.
+//! result classes, `law` the feedback laws and scoring they take.
 //!
 //! Arrays arrive coerced to C-contiguous float64 by the Python wrappers; shapes are checked by the
 //! core, which names the offending argument. Heavy work runs with the thread detached from the
@@ -9,6 +9,7 @@
 
 mod convert;
 mod errors;
+mod law;
 mod model;
 mod systems;
 
@@ -30,7 +31,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<systems::PyTrajectories>()?;
     m.add_function(wrap_pyfunction!(systems::simulate, m)?)?;
     m.add_class::<model::PyNativeModel>()?;
-    m.add_class::<model::PyLoopSpec>()?;
+    m.add_class::<law::PyLinearLaw>()?;
+    m.add_class::<law::PyScoring>()?;
     m.add_class::<model::PyRolloutArrays>()?;
     m.add_class::<model::PyClosedLoopArrays>()?;
     m.add_class::<model::PyScores>()?;

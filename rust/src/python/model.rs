@@ -1,20 +1,22 @@
 //! `NativeModel`: a learned Koopman model in the native engine (built by `koopfast.KoopmanModel`),
-//! its lifting, rollouts and closed loops; `LoopSpec`, the feedback law and scoring of a closed
-//! loop; and the result classes the calls return.
+//! its lifting, rollouts and the closed loops of a law (`law`), and the result classes the calls
+//! return.
 
 use numpy::{IntoPyArray, PyArray1, PyArrayDyn, PyReadonlyArrayDyn};
 use pyo3::prelude::*;
 
-use super::convert::{into_array, owned, steps_array, Owned};
+use super::convert::{into_array, owned, steps_array};
 use super::errors::{to_py_err, InvalidInputError};
+use super::law::{with_law, AnyLaw, PyScoring};
 use super::systems::any_system;
-use crate::control::{closed_loop_model, closed_loop_plant, Feedback};
+use crate::control::{closed_loop_model, closed_loop_plant};
 use crate::dictionary::Dictionary;
 use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
+use crate::law::law_inputs;
 use crate::layers::{Activation, Dense, Mlp};
 use crate::rollout::{self, Rollout, RolloutOptions};
-use crate::scoring::{score, Scores, Scoring};
+use crate::scoring::{score, Scores};
 use crate::with_system;
 
 type Layers<'py> = Vec<(PyReadonlyArrayDyn<'py, f64>, PyReadonlyArrayDyn<'py, f64>)>;
@@ -99,51 +101,6 @@ fn dictionary(activation: &str, encoder: Vec<Layers<'_>>) -> PyResult<Dictionary
     .map_err(to_py_err)
 }
 
-/// The feedback law u = u_ref − G (Φ(x) − Φ(x_ref)), saturated to [u_min, u_max], and how a
-/// closed loop is scored (state and input weights, settling tolerance).
-#[pyclass(name = "LoopSpec", module = "koopfast._core", frozen)]
-pub struct PyLoopSpec {
-    gain: Owned,
-    x_ref: Vec<f64>,
-    u_ref: Vec<f64>,
-    u_min: Option<Vec<f64>>,
-    u_max: Option<Vec<f64>>,
-    scoring: Scoring,
-}
-
-#[pymethods]
-impl PyLoopSpec {
-    #[new]
-    #[pyo3(signature = (gain, x_ref, u_ref, u_min, u_max, state_weight, input_weight, settle_tol))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        gain: PyReadonlyArrayDyn<'_, f64>,
-        x_ref: Vec<f64>,
-        u_ref: Vec<f64>,
-        u_min: Option<Vec<f64>>,
-        u_max: Option<Vec<f64>>,
-        state_weight: Vec<f64>,
-        input_weight: Vec<f64>,
-        settle_tol: f64,
-    ) -> PyResult<Self> {
-        let scoring = Scoring {
-            state_weight,
-            input_weight,
-            x_ref: x_ref.clone(),
-            u_ref: u_ref.clone(),
-            settle_tol,
-        };
-        Ok(Self {
-            gain: owned("gain", &gain)?,
-            x_ref,
-            u_ref,
-            u_min,
-            u_max,
-            scoring,
-        })
-    }
-}
-
 /// What `rollout` returns.
 #[pyclass(name = "RolloutArrays", module = "koopfast._core", frozen)]
 pub struct PyRolloutArrays {
@@ -197,17 +154,8 @@ pub struct PyScores {
 pub struct PyNativeModel(KoopmanModel);
 
 impl PyNativeModel {
-    fn feedback(&self, spec: &PyLoopSpec) -> PyResult<Feedback> {
-        Feedback::new(
-            &self.0,
-            &spec.gain.data,
-            &spec.gain.shape,
-            &spec.x_ref,
-            &spec.u_ref,
-            spec.u_min.as_deref(),
-            spec.u_max.as_deref(),
-        )
-        .map_err(to_py_err)
+    pub(crate) fn inner(&self) -> &KoopmanModel {
+        &self.0
     }
 
     fn array<'py>(
@@ -323,20 +271,22 @@ impl PyNativeModel {
         })
     }
 
-    /// The feedback loop of `spec` on the model itself for `n_steps` from x0 `(batch, n_states)`.
-    #[pyo3(signature = (spec, x0, n_steps, correct, return_lifted, threads))]
+    /// The loop of `law` on the model itself for `n_steps` from x0 `(batch, n_states)`, rated by
+    /// `scoring`.
+    #[pyo3(signature = (law, scoring, x0, n_steps, correct, return_lifted, threads))]
     #[allow(clippy::too_many_arguments)]
     fn closed_loop_model(
         &self,
         py: Python<'_>,
-        spec: &PyLoopSpec,
+        law: &Bound<'_, PyAny>,
+        scoring: &PyScoring,
         x0: PyReadonlyArrayDyn<'_, f64>,
         n_steps: usize,
         correct: bool,
         return_lifted: bool,
         threads: Option<usize>,
     ) -> PyResult<PyClosedLoopArrays> {
-        let feedback = self.feedback(spec)?;
+        let law = AnyLaw::extract(law)?;
         let x0 = owned("x0", &x0)?;
         let opts = RolloutOptions {
             correct,
@@ -344,31 +294,29 @@ impl PyNativeModel {
             threads,
         };
         let (n, m) = (self.0.n_states(), self.0.n_inputs());
-        let (result, scores) = py
-            .detach(|| {
-                let result =
-                    closed_loop_model(&self.0, &feedback, &x0.data, &x0.shape, n_steps, &opts)?;
-                let scores = score(&result, n, m, &spec.scoring, threads)?;
-                Ok((result, scores))
-            })
-            .map_err(to_py_err)?;
+        let (result, scores) = with_law!(&law, l => py.detach(|| {
+            let result = closed_loop_model(&self.0, l, &x0.data, &x0.shape, n_steps, &opts)?;
+            let scores = score(&result, n, m, &scoring.0, threads)?;
+            Ok((result, scores))
+        }))
+        .map_err(to_py_err)?;
         self.closed_loop_arrays(py, result, scores, return_lifted)
     }
 
-    /// u `(batch, n_inputs)`: the feedback law of `spec` at states x `(batch, n_states)`.
-    #[pyo3(signature = (spec, x, threads))]
-    fn feedback_inputs<'py>(
+    /// u `(batch, n_inputs)`: what `law` applies at each of the states x `(batch, n_states)`.
+    #[pyo3(signature = (law, x, threads))]
+    fn law_inputs<'py>(
         &self,
         py: Python<'py>,
-        spec: &PyLoopSpec,
+        law: &Bound<'py, PyAny>,
         x: PyReadonlyArrayDyn<'py, f64>,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let feedback = self.feedback(spec)?;
+        let law = AnyLaw::extract(law)?;
         let x = owned("x", &x)?;
-        let u = py
-            .detach(|| feedback.inputs(&self.0, &x.data, &x.shape, threads))
-            .map_err(to_py_err)?;
+        let u =
+            with_law!(&law, l => py.detach(|| law_inputs(l, &self.0, &x.data, &x.shape, threads)))
+                .map_err(to_py_err)?;
         into_array(
             py,
             u,
@@ -379,11 +327,11 @@ impl PyNativeModel {
     /// Cost and settling of a closed loop run elsewhere (a plant defined in Python): states
     /// `(batch, n_steps + 1, n_states)`, inputs `(batch, n_steps, n_inputs)`, and per trajectory
     /// its divergence step or −1.
-    #[pyo3(signature = (spec, states, inputs, diverged, threads))]
+    #[pyo3(signature = (scoring, states, inputs, diverged, threads))]
     fn score(
         &self,
         py: Python<'_>,
-        spec: &PyLoopSpec,
+        scoring: &PyScoring,
         states: PyReadonlyArrayDyn<'_, f64>,
         inputs: PyReadonlyArrayDyn<'_, f64>,
         diverged: Vec<i64>,
@@ -415,7 +363,7 @@ impl PyNativeModel {
             diverged_step: diverged.iter().map(|d| usize::try_from(*d).ok()).collect(),
         };
         let scores = py
-            .detach(|| score(&result, n, m, &spec.scoring, threads))
+            .detach(|| score(&result, n, m, &scoring.0, threads))
             .map_err(to_py_err)?;
         Ok(PyScores {
             cost: scores.cost.into_pyarray(py).unbind(),
@@ -423,14 +371,16 @@ impl PyNativeModel {
         })
     }
 
-    /// The feedback loop of `spec` on the true system for `n_steps` from x0 `(batch, n_states)`.
-    #[pyo3(signature = (system, spec, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads))]
+    /// The loop of `law` on the true system for `n_steps` from x0 `(batch, n_states)`, rated by
+    /// `scoring`.
+    #[pyo3(signature = (system, law, scoring, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads))]
     #[allow(clippy::too_many_arguments)]
     fn closed_loop_plant(
         &self,
         py: Python<'_>,
         system: &Bound<'_, PyAny>,
-        spec: &PyLoopSpec,
+        law: &Bound<'_, PyAny>,
+        scoring: &PyScoring,
         x0: PyReadonlyArrayDyn<'_, f64>,
         n_steps: usize,
         dt: f64,
@@ -440,7 +390,7 @@ impl PyNativeModel {
         threads: Option<usize>,
     ) -> PyResult<PyClosedLoopArrays> {
         let sys = any_system(system)?;
-        let feedback = self.feedback(spec)?;
+        let law = AnyLaw::extract(law)?;
         let x0 = owned("x0", &x0)?;
         let opts = PlantOptions {
             dt,
@@ -450,13 +400,12 @@ impl PyNativeModel {
             threads,
         };
         let (n, m) = (self.0.n_states(), self.0.n_inputs());
-        let (result, scores) = py
-            .detach(|| {
-                let result = with_system!(&sys, s => closed_loop_plant(&self.0, &feedback, s, &x0.data, &x0.shape, n_steps, &opts))?;
-                let scores = score(&result, n, m, &spec.scoring, threads)?;
-                Ok((result, scores))
-            })
-            .map_err(to_py_err)?;
+        let (result, scores) = with_law!(&law, l => py.detach(|| {
+            let result = with_system!(&sys, s => closed_loop_plant(&self.0, l, s, &x0.data, &x0.shape, n_steps, &opts))?;
+            let scores = score(&result, n, m, &scoring.0, threads)?;
+            Ok((result, scores))
+        }))
+        .map_err(to_py_err)?;
         self.closed_loop_arrays(py, result, scores, false)
     }
 

@@ -1,0 +1,301 @@
+//! Feedback laws: what turns the measured state of a block of trajectories into their inputs, one
+//! step at a time. [`FeedbackLaw`] is the interface every loop runs ([`crate::closed_loop_model`],
+//! [`crate::closed_loop_plant`], [`law_inputs`]); [`LinearFeedback`] is the LQR law and
+//! [`OpenLoop`] replays given inputs (what a rollout runs). How a finished run is rated is
+//! separate: [`crate::scoring`].
+
+use rayon::prelude::*;
+
+use crate::batch::check_states;
+use crate::checks::check_len;
+use crate::error::{check_finite, check_shape, Error, Result};
+use crate::koopman::KoopmanModel;
+use crate::layers::{dense, Activation, Dense};
+use crate::parallel;
+
+/// Which trajectories a block holds: `lanes` of them from trajectory `first` on (lanes past
+/// `lanes`, up to the block width, are padding that repeats trajectory `first`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Block {
+    /// Index of the block's first trajectory.
+    pub first: usize,
+    /// Number of real trajectories in the block.
+    pub lanes: usize,
+}
+
+impl Block {
+    /// The trajectory lane `l` stands for (padding lanes repeat the first).
+    #[inline(always)]
+    pub fn trajectory(&self, l: usize) -> usize {
+        self.first + if l < self.lanes { l } else { 0 }
+    }
+}
+
+/// A feedback law on `L` trajectories stored lane-wise (`v[i][l]`: entry `i` of lane `l`).
+pub trait FeedbackLaw: Sync {
+    /// What the law keeps from one step to the next for one block (warm starts, the last input);
+    /// `()` for a static law.
+    type Memory;
+
+    /// Sizes this law was built for: (states, lifted states, inputs).
+    fn sizes(&self) -> (usize, usize, usize);
+
+    /// Fresh memory for `block` before its first step.
+    fn memory(&self, block: Block) -> Self::Memory;
+
+    /// u[..m] at step `step` from the measured state x[..n] and its lifting z[..p] = Φ(x) (in a
+    /// loop on the model without correction, z is the propagated lifted state).
+    fn apply<const L: usize, const FMA: bool>(
+        &self,
+        memory: &mut Self::Memory,
+        block: Block,
+        step: usize,
+        x: &[[f64; L]],
+        z: &[[f64; L]],
+        u: &mut [[f64; L]],
+    );
+
+    /// [`Error::Value`] naming `law` if it was built for a model of other sizes.
+    fn check(&self, model: &KoopmanModel) -> Result<()> {
+        let (n, p, m) = self.sizes();
+        if (n, p, m) != (model.n_states(), model.n_lifted(), model.n_inputs()) {
+            return Err(Error::value(
+                "law",
+                format!(
+                    "built for {n} states, {p} lifted states and {m} inputs, the model has {}, {} and {}",
+                    model.n_states(),
+                    model.n_lifted(),
+                    model.n_inputs()
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Clamps each input to its bounds; NaN passes through (both comparisons are false).
+#[inline(always)]
+pub(crate) fn saturate<const L: usize>(u: &mut [[f64; L]], u_min: &[f64], u_max: &[f64]) {
+    for (j, uj) in u[..u_min.len()].iter_mut().enumerate() {
+        let (lo, hi) = (u_min[j], u_max[j]);
+        for v in uj.iter_mut() {
+            *v = if *v < lo {
+                lo
+            } else if *v > hi {
+                hi
+            } else {
+                *v
+            };
+        }
+    }
+}
+
+/// Per-input bounds `(u_min, u_max)` checked for size `m`, NaN and order (`None`: unbounded).
+///
+/// # Errors
+/// [`Error::Shape`] / [`Error::Value`] naming `u_min` or `u_max`.
+pub fn input_bounds(
+    m: usize,
+    u_min: Option<&[f64]>,
+    u_max: Option<&[f64]>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let bound = |what: &'static str, v: Option<&[f64]>, default: f64| -> Result<Vec<f64>> {
+        match v {
+            None => Ok(vec![default; m]),
+            Some(v) => {
+                check_shape(what, &[v.len()], &[Some(m)], &["n_inputs"])?;
+                if let Some(bad) = v.iter().find(|b| b.is_nan()) {
+                    return Err(Error::value(what, format!("must not be NaN, got {bad}")));
+                }
+                Ok(v.to_vec())
+            }
+        }
+    };
+    let u_min = bound("u_min", u_min, f64::NEG_INFINITY)?;
+    let u_max = bound("u_max", u_max, f64::INFINITY)?;
+    if let Some(j) = (0..m).find(|j| u_min[*j] > u_max[*j]) {
+        return Err(Error::value(
+            "u_min",
+            format!(
+                "u_min[{j}] = {} exceeds u_max[{j}] = {}",
+                u_min[j], u_max[j]
+            ),
+        ));
+    }
+    Ok((u_min, u_max))
+}
+
+/// State feedback u = clamp(u_ref − G (z − z_ref), u_min, u_max) with z_ref = Φ(x_ref): the LQR law.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearFeedback {
+    /// Weight −G and bias u_ref + G z_ref, so the feedback is one dense layer.
+    law: Dense,
+    n_states: usize,
+    u_min: Vec<f64>,
+    u_max: Vec<f64>,
+}
+
+impl LinearFeedback {
+    /// Feedback for `model` from the gain G `(n_inputs, n_lifted)`, the reference state and input,
+    /// and optional per-input bounds (`None`: unbounded).
+    ///
+    /// # Errors
+    /// [`Error::Shape`] / [`Error::Value`] naming `gain`, `x_ref`, `u_ref`, `u_min` or `u_max`.
+    pub fn new(
+        model: &KoopmanModel,
+        gain: &[f64],
+        gain_shape: &[usize],
+        x_ref: &[f64],
+        u_ref: &[f64],
+        u_min: Option<&[f64]>,
+        u_max: Option<&[f64]>,
+    ) -> Result<Self> {
+        let (m, p) = (model.n_inputs(), model.n_lifted());
+        check_shape(
+            "gain",
+            gain_shape,
+            &[Some(m), Some(p)],
+            &["n_inputs", "n_lifted"],
+        )?;
+        check_len("gain", gain, gain_shape)?;
+        check_finite("gain", gain, gain_shape)?;
+        check_shape(
+            "x_ref",
+            &[x_ref.len()],
+            &[Some(model.n_states())],
+            &["n_states"],
+        )?;
+        check_finite("x_ref", x_ref, &[x_ref.len()])?;
+        check_shape("u_ref", &[u_ref.len()], &[Some(m)], &["n_inputs"])?;
+        check_finite("u_ref", u_ref, &[m])?;
+        let (u_min, u_max) = input_bounds(m, u_min, u_max)?;
+        let z_ref = model.lift_one(x_ref)?;
+        let neg_gain: Vec<f64> = gain.iter().map(|g| -g).collect();
+        let bias: Vec<f64> = (0..m)
+            .map(|j| u_ref[j] + (0..p).map(|i| gain[j * p + i] * z_ref[i]).sum::<f64>())
+            .collect();
+        if !bias.iter().all(|b| b.is_finite()) {
+            return Err(Error::value(
+                "x_ref",
+                "Φ(x_ref) is not finite for this model",
+            ));
+        }
+        Ok(Self {
+            law: Dense::new("gain", &neg_gain, gain_shape, &bias)?,
+            n_states: model.n_states(),
+            u_min,
+            u_max,
+        })
+    }
+}
+
+impl FeedbackLaw for LinearFeedback {
+    type Memory = ();
+
+    fn sizes(&self) -> (usize, usize, usize) {
+        (self.n_states, self.law.n_in(), self.law.n_out())
+    }
+
+    fn memory(&self, _block: Block) {}
+
+    #[inline(always)]
+    fn apply<const L: usize, const FMA: bool>(
+        &self,
+        _memory: &mut (),
+        _block: Block,
+        _step: usize,
+        _x: &[[f64; L]],
+        z: &[[f64; L]],
+        u: &mut [[f64; L]],
+    ) {
+        dense::<L, FMA>(&self.law, Activation::Identity, z, u);
+        saturate(u, &self.u_min, &self.u_max);
+    }
+}
+
+/// Given inputs `(batch, n_steps, n_inputs)` replayed step by step: an open-loop rollout.
+#[derive(Debug, Clone, Copy)]
+pub struct OpenLoop<'a> {
+    /// The inputs, C order.
+    pub inputs: &'a [f64],
+    /// Steps per trajectory.
+    pub n_steps: usize,
+    /// Sizes of the model they drive: (states, lifted states, inputs).
+    pub sizes: (usize, usize, usize),
+}
+
+impl FeedbackLaw for OpenLoop<'_> {
+    type Memory = ();
+
+    fn sizes(&self) -> (usize, usize, usize) {
+        self.sizes
+    }
+
+    fn memory(&self, _block: Block) {}
+
+    #[inline(always)]
+    fn apply<const L: usize, const FMA: bool>(
+        &self,
+        _memory: &mut (),
+        block: Block,
+        step: usize,
+        _x: &[[f64; L]],
+        _z: &[[f64; L]],
+        u: &mut [[f64; L]],
+    ) {
+        let m = self.sizes.2;
+        for l in 0..L {
+            let t = block.trajectory(l);
+            for j in 0..m {
+                u[j][l] = self.inputs[(t * self.n_steps + step) * m + j];
+            }
+        }
+    }
+}
+
+/// The inputs u `(batch, n_inputs)` that `law` gives at states x `(batch, n_states)` through
+/// `model`, each as the first step of a run of its own (fresh memory): what a controller applies
+/// at one measured state, or at each state of a batch. A result does not depend on the batch or
+/// the thread count.
+///
+/// # Errors
+/// [`Error::Shape`] / [`Error::NonFinite`] naming `x`, [`Error::Value`] if `law` was built for
+/// another model or for `threads == Some(0)`.
+pub fn law_inputs<F: FeedbackLaw>(
+    law: &F,
+    model: &KoopmanModel,
+    x: &[f64],
+    x_shape: &[usize],
+    threads: Option<usize>,
+) -> Result<Vec<f64>> {
+    let batch = check_states("x", model, x, x_shape)?;
+    law.check(model)?;
+    let (n, m) = (model.n_states(), model.n_inputs());
+    let mut u = vec![0.0; batch * m];
+    const CHUNK: usize = 64;
+    parallel::run(threads, || {
+        u.par_chunks_mut(m * CHUNK)
+            .zip(x.par_chunks(n * CHUNK))
+            .enumerate()
+            .for_each(|(c, (u_chunk, x_chunk))| {
+                let mut ws = model.workspace::<1>();
+                let mut z = vec![[0.0; 1]; model.buffer_width()];
+                let mut uu = vec![[0.0; 1]; model.buffer_width()];
+                for (i, (u_row, x_row)) in u_chunk.chunks_mut(m).zip(x_chunk.chunks(n)).enumerate()
+                {
+                    let block = Block {
+                        first: c * CHUNK + i,
+                        lanes: 1,
+                    };
+                    let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
+                    model.lift::<1, false>(&xl, &mut z, &mut ws);
+                    let mut memory = law.memory(block);
+                    law.apply::<1, false>(&mut memory, block, 0, &xl, &z, &mut uu);
+                    for (o, v) in u_row.iter_mut().zip(&uu) {
+                        *o = v[0];
+                    }
+                }
+            });
+    })?;
+    Ok(u)
+}
