@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 import koopfast
+from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
-from koopfast.study.evaluate import evaluate, fresh_trajectories
 from koopfast.study.stages import accuracy_summary
 
 H64 = {"hidden": [64, 64]}

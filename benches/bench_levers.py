@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from koopfast.study.evaluate import capped, fresh_trajectories
+from koopfast.evaluate import capped, fresh_trajectories
 
 LEVERS: dict[str, dict] = {
     "default (one network)": {},
@@ -208,10 +208,10 @@ def lifted(lever: str, seed: int) -> dict:
     import torch
 
     from koopfast import Pendulum, generate_dataset
+    from koopfast.evaluate import evaluate
     from koopfast.learn import ModelConfig
     from koopfast.learn.networks import RLDK, to_koopman_model
     from koopfast.learn.refit import refit
-    from koopfast.study.evaluate import evaluate
     from koopfast.study.stages import accuracy_summary
 
     torch.set_num_threads(1)

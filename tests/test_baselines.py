@@ -17,8 +17,8 @@ from koopfast.baselines import (
     validation_error,
 )
 from koopfast.control import design_lqr
+from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.koopman_model import load
-from koopfast.study.evaluate import evaluate, fresh_trajectories
 
 
 @pytest.fixture(scope="module")

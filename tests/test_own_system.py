@@ -193,7 +193,7 @@ def test_models_know_their_system_and_refuse_another(tmp_path):
     vdp = koopfast.generate_dataset(koopfast.VanDerPol(mu=0.5), n_trajectories=60, n_steps=40, seed=1)
     model = koopfast.load(fit_dmdc(vdp).save(tmp_path / "vdp.npz"))
     assert model.system == {"name": "van_der_pol", "parameters": {"mu": 0.5}} and model.state_names == ["x", "x_dot"]
-    from koopfast.study.evaluate import evaluate
+    from koopfast.evaluate import evaluate
 
     with pytest.raises(InvalidInputError, match="trained on 'van_der_pol', not 'pendulum'"):
         evaluate(model, koopfast.Pendulum())

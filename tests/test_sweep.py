@@ -291,7 +291,7 @@ def test_asha_and_merged_members(plant_log, tmp_path):
 
 
 def test_the_report_orders_numbers_by_value_and_the_rest_as_the_grid():
-    from koopfast.sweep import _by_value
+    from koopfast.sweep.report import _by_value
 
     rows = [{"n": 32000, "m": "kind=rldk", "e": 1.0}, {"n": 8000, "m": "kind=dmdc", "e": 2.0},
             {"n": 32000, "m": "kind=rldk", "e": 3.0}]  # fmt: skip

@@ -12,6 +12,7 @@ import koopfast
 from koopfast import FileFormatError, generate_dataset
 from koopfast.baselines import fit_dmdc
 from koopfast.errors import TrainingDivergedError
+from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.koopman_model import load
 from koopfast.learn import (
     ModelConfig,
@@ -26,7 +27,6 @@ from koopfast.learn import (
     train_ensemble,
 )
 from koopfast.learn.lstsq import fit_koopman, fit_stable_rows
-from koopfast.study.evaluate import evaluate, fresh_trajectories
 
 
 def test_lstsq_layer_passes_gradcheck():

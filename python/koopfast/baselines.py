@@ -242,10 +242,7 @@ def _solve(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray, ridge: floa
 def validation_error(model: KoopmanModel, validation: Dataset, count: int = 400, threads: int | None = None) -> float:
     """RMSE of the corrected rollout over the first `count` trajectories of `validation` (cut to the
     shortest), each state scaled by the model's σ: the score RLDK's training validates on."""
-    part = validation.subset(np.arange(min(count, len(validation))))
-    steps = int(part.lengths.min())
-    x = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
-    u = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
+    x, u = validation.leading_windows(count)
     pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
     err = ((pred - x) / model.norm_std) ** 2
     return float(np.sqrt(err.mean())) if np.all(np.isfinite(err)) else float("inf")
@@ -276,3 +273,29 @@ def tune_edmdc_features(
                     best = (score, copy.deepcopy(model))
     best[1].info["validation_rmse"] = best[0]
     return best[1], rows
+
+
+# Least-squares baselines by kind, with the keywords each takes beside the data: the one registry
+# the CLI, the sweeps and the study fit them through.
+BASELINES = {
+    "dmdc": ("ridge",),
+    "edmdc": ("degree", "dictionary", "ridge"),
+    "fourier": ("n_features", "length_scale", "ridge", "seed"),
+    "rbf": ("n_features", "length_scale", "ridge", "seed"),
+}
+
+
+def fit_baseline(kind: str, train: Dataset, *, threads: int | None = None, **fields) -> KoopmanModel | EDMDcModel:
+    """The least-squares model of `kind` (a key of `BASELINES`) on `train`, with its `fields`:
+    `fit_dmdc`, `fit_edmdc` or `fit_edmdc_features`. `InvalidInputError` names a field the kind
+    does not take."""
+    if kind not in BASELINES:
+        raise InvalidInputError(f"kind: expected one of {sorted(BASELINES)}, got {kind!r}")
+    extra = set(fields) - set(BASELINES[kind])
+    if extra:
+        raise InvalidInputError(f"{kind}: takes only {BASELINES[kind]}, got {sorted(extra)}")
+    if kind == "dmdc":
+        return fit_dmdc(train, **fields)
+    if kind == "edmdc":
+        return fit_edmdc(train, **fields)
+    return fit_edmdc_features(train, kind, **fields, threads=threads)

@@ -99,14 +99,11 @@ def train(args: argparse.Namespace) -> int:
     data = load_dataset(args.data)
     split = data.split(seed=args.seed)
     if args.kind in ("dmdc", "fourier", "rbf"):
-        from .baselines import fit_dmdc, fit_edmdc_features
+        from .baselines import fit_baseline
 
         t0 = time.perf_counter()
-        model = (
-            fit_dmdc(split.train)
-            if args.kind == "dmdc"
-            else fit_edmdc_features(split.train, args.kind, args.n_features, args.length_scale, seed=args.seed)
-        )
+        features = {"n_features": args.n_features, "length_scale": args.length_scale, "seed": args.seed}
+        model = fit_baseline(args.kind, split.train, **({} if args.kind == "dmdc" else features))
         path = model.save(args.out)
         print(f"fitted {args.kind} by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
         return 0
@@ -160,8 +157,8 @@ def train(args: argparse.Namespace) -> int:
 
 
 def evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate, fresh_trajectories
     from .koopman_model import load
-    from .study.evaluate import evaluate, fresh_trajectories
 
     rows = {}
     for path in args.models:

@@ -222,6 +222,15 @@ class Dataset:
             self._u_start[i] : self._u_start[i + 1]
         ]
 
+    def leading_windows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first `count` trajectories as states (b, T + 1, n) and inputs (b, T, m), each cut to the
+        shortest of them (whole trajectories when all have the same length): validation windows."""
+        part = self.subset(np.arange(min(count, len(self))))
+        steps = int(part.lengths.min())
+        xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
+        us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
+        return xs, us
+
     def window_starts(self, i: int | np.ndarray):
         """Offsets into ``x_flat`` and ``u_flat`` where trajectory (or trajectories) i begin."""
         return self._x_start[i], self._u_start[i]

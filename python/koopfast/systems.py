@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -27,9 +28,19 @@ NAMES = {
 # Data protocols: where `generate_dataset` draws starts and inputs, and for how long. The pendulum's
 # is the paper's. The cart-pole's covers the upright (θ = 0), where its controller has to work:
 # starts within 0.3 rad of it and half-second trajectories, which random inputs of ±10 N (about
-# the 20 N a stabilising controller may use) keep mostly within reach of that region.
+# the 20 N a stabilising controller may use) keep mostly within reach of that region. A
+# "separatrix" ({"state": s, "bound": b}) tells `koopfast.evaluate` to report apart the
+# trajectories that leave |x_s| <= b: the pendulum's going over the top.
 PROTOCOLS = {
-    "pendulum": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
+    "pendulum": {
+        "x0_low": -2.0,
+        "x0_high": 2.0,
+        "u_low": -1.0,
+        "u_high": 1.0,
+        "n_steps": 200,
+        "dt": 0.01,
+        "separatrix": {"state": 0, "bound": math.pi},
+    },
     "van_der_pol": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
     "duffing": {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01},
     "cart_pole": {

@@ -84,10 +84,7 @@ def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -
 def validation_windows(dataset: Dataset, count: int, device, dtype):
     """The first `count` validation trajectories as (b, T+1, n) and (b, T, m) tensors, each cut to
     the shortest of them (whole trajectories when all have the same length)."""
-    part = dataset.subset(np.arange(min(count, len(dataset))))
-    steps = int(part.lengths.min())
-    xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
-    us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
+    xs, us = dataset.leading_windows(count)
     return torch.as_tensor(xs, device=device, dtype=dtype), torch.as_tensor(us, device=device, dtype=dtype)
 
 

@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from .._core import __version__
-from ..baselines import fit_dmdc, fit_edmdc, fit_edmdc_features, pendulum_dictionary, tune_edmdc_features
+from ..baselines import fit_baseline, pendulum_dictionary, tune_edmdc_features
 from ..control import design_lqr
 from ..data import Dataset
 from ..errors import ControlDesignError
+from ..evaluate import capped, evaluate, fresh_trajectories
 from ..generate import generate_dataset
 from ..loops import closed_loop
-from .evaluate import capped, evaluate, fresh_trajectories
 from .memory import PeakMemory
 from .settings import LQR_DESIGNS, LQR_STARTS, ReproduceConfig
 
@@ -200,8 +200,13 @@ def tuned_dictionaries(cfg: ReproduceConfig, system, train_set) -> tuple[dict, d
 def refit_dictionary(model, train_set, seed: int):
     """A dictionary with `model`'s tuned hyper-parameters fitted on `train_set`."""
     info = model.info
-    return fit_edmdc_features(
-        train_set, info["features"], info["n_features"], info["length_scale"], info["ridge"], seed=seed
+    return fit_baseline(
+        info["features"],
+        train_set,
+        n_features=info["n_features"],
+        length_scale=info["length_scale"],
+        ridge=info["ridge"],
+        seed=seed,
     )
 
 
@@ -241,10 +246,10 @@ def training_stage(cfg: ReproduceConfig, system, split, out: Path):
         }
         model.save(out / _file_name(name))
     least_squares = {
-        "DMDc": lambda: fit_dmdc(split.train),
-        f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_edmdc(split.train, degree=cfg.edmd_degree),
+        "DMDc": lambda: fit_baseline("dmdc", split.train),
+        f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_baseline("edmdc", split.train, degree=cfg.edmd_degree),
         # The noise floor of this dataset: least squares on the pendulum's exact model structure.
-        "exact dictionary (noise floor)": lambda: fit_edmdc(split.train, dictionary=pendulum_dictionary),
+        "exact dictionary (noise floor)": lambda: fit_baseline("edmdc", split.train, dictionary=pendulum_dictionary),
     }
     for name, fit in least_squares.items():
         t0 = time.perf_counter()
@@ -391,9 +396,9 @@ def noise_sweep_stage(cfg: ReproduceConfig, system, models: dict) -> dict:
                 for name, mcfg in (("RLDK", ModelConfig()), ("autoencoder", ModelConfig(kind="autoencoder")))
             }
             | {
-                "EDMDc": fit_edmdc(split.train, degree=cfg.edmd_degree),
-                "DMDc": fit_dmdc(split.train),
-                "exact dictionary": fit_edmdc(split.train, dictionary=pendulum_dictionary),
+                "EDMDc": fit_baseline("edmdc", split.train, degree=cfg.edmd_degree),
+                "DMDc": fit_baseline("dmdc", split.train),
+                "exact dictionary": fit_baseline("edmdc", split.train, dictionary=pendulum_dictionary),
             }
             | {name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES}
         )
@@ -488,7 +493,7 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict
                     cfg.members,
                 )[0],  # fmt: skip
                 **{name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES},
-                "DMDc": fit_dmdc(split.train),
+                "DMDc": fit_baseline("dmdc", split.train),
             }
         for name, model in fitted.items():
             summary = accuracy_summary(evaluate(model, system, test))

@@ -1,25 +1,27 @@
-"""Prediction accuracy on fresh, noise-free test trajectories.
+"""Prediction accuracy of any model that rolls out, on fresh, noise-free test trajectories.
 
-For each model: draw `n_starts` fresh x0 ~ U(x0_low, x0_high) (the system's protocol box), simulate
-the noise-free truth for `n_steps` steps (10 s for the pendulum) with u = 0 and with u uniform in
-the protocol's input range (U(−1, 1) for the pendulum), and predict with the
-corrected and the pure lifted rollout. ``rmse[h]`` is the RMSE over all predicted steps in (0, h]
-(so "10 s" is the trajectory RMSE over the whole 10 s), pooled over states and per named state.
-Trajectories whose truth ever has |θ| > π (over the top) are reported apart from the bounded ones.
-Over 1000 starts the 10 s RMSE of the bounded ones is dominated by the few near the separatrix that
-a model sends over the top: ``separatrix_misses`` counts them per mode and input, and
-``rest`` is the RMSE over the whole trajectory of the bounded starts the model keeps bounded.
-One-step RMSE: each true state of the u-random trajectories mapped one step ahead.
+`fresh_trajectories` draws `n_starts` fresh x0 ~ U(x0_low, x0_high) (the system's protocol box) and
+simulates the noise-free truth for `n_steps` steps with u = 0 and with u uniform in the protocol's
+input range; `evaluate` predicts them with the corrected and the pure lifted rollout. ``rmse[h]``
+is the RMSE over all predicted steps in (0, h] (so "10 s" is the trajectory RMSE over the whole
+10 s), pooled over states and per named state. One-step RMSE: each true state of the u-random
+trajectories mapped one step ahead.
+
+A protocol may name a separatrix, ``{"state": s, "bound": b}`` (the pendulum's: |θ| = π, over the
+top). Trajectories whose truth ever has |x_s| > b are then reported apart from the bounded ones,
+``separatrix_misses`` counts the bounded starts a model sends past it (per mode and input), and
+``rest`` is the RMSE over the whole trajectory of the bounded starts the model keeps bounded: over
+1000 pendulum starts, the few near the separatrix dominate the 10 s RMSE of the bounded ones.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .._types import ArrayLike, System
-from ..koopman_model import KoopmanModel
-from ..simulate import simulate
-from ..systems import default_names, protocol
+from ._types import ArrayLike, RolloutModel, System
+from .koopman_model import KoopmanModel
+from .simulate import simulate
+from .systems import default_names, protocol
 
 
 def capped(err: np.ndarray, cap: float = 1e6) -> np.ndarray:
@@ -57,12 +59,21 @@ def fresh_trajectories(
     return {"x0": x0, "u": inputs, "truth": {k: simulate(system, x0, u, dt) for k, u in inputs.items()}}
 
 
+def _outside(x: np.ndarray, separatrix: dict | None) -> np.ndarray:
+    """Per trajectory of x (batch, steps, n): whether it ever leaves the separatrix's bound (or is
+    non-finite there); all False without a separatrix."""
+    if separatrix is None:
+        return np.zeros(len(x), bool)
+    return np.any(~(np.abs(x[..., int(separatrix["state"])]) <= float(separatrix["bound"])), axis=1)
+
+
 def evaluate(
-    model: KoopmanModel, system: System, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)
+    model: RolloutModel, system: System, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)
 ) -> dict:
     """Accuracy of `model` on `trajectories` (default: `fresh_trajectories(system)` at the model's dt)."""
-    if hasattr(model, "check_plant"):  # a KoopmanModel knows its plant; a numpy EDMDc model does not
+    if isinstance(model, KoopmanModel):  # it records its plant; a numpy EDMDc model does not
         model.check_plant(system)
+    separatrix = protocol(system).get("separatrix")
     tr = trajectories or fresh_trajectories(system, dt=model.dt)
     # The names the model records with its system, else the system's own.
     names = (
@@ -73,9 +84,7 @@ def evaluate(
     result: dict = {"inputs": {}}
     for label, u in tr["u"].items():
         truth = tr["truth"][label]
-        over = (
-            np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.zeros(len(truth), bool)
-        )
+        over = _outside(truth, separatrix)
         entry = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
         for mode, correct in (("corrected", True), ("lifted", False)):
             pred = model.rollout(tr["x0"], u, correct=correct, on_diverge="ignore")
@@ -88,14 +97,14 @@ def evaluate(
                     e = err[mask, 1 : k + 1]
                     rows[f"{h:g}s"] = _rmse(capped(e), names)
                 entry[mode][subset] = rows
-            if system.name == "pendulum":
-                missed = ~over & np.any(~(np.abs(pred[..., 0]) <= np.pi), axis=1)
+            if separatrix is not None:
+                missed = ~over & _outside(pred, separatrix)
                 entry[mode]["separatrix_misses"] = int(missed.sum())
                 entry[mode]["rest"] = _rmse(capped(err[~over & ~missed, 1:]), names)
         result["inputs"][label] = entry
     random_u = next(k for k in tr["u"] if k != "u=0")
     truth, u = tr["truth"][random_u], tr["u"][random_u]
-    bounded = ~np.any(np.abs(truth[..., 0]) > np.pi, axis=1) if system.name == "pendulum" else np.ones(len(truth), bool)
+    bounded = ~_outside(truth, separatrix)
     xk = truth[bounded, :-1].reshape(-1, system.n_states)
     uk = u[bounded].reshape(-1, 1, system.n_inputs)
     one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(
