@@ -1,5 +1,6 @@
 # Two entry points do all set-up on a fresh clone: `make test` and `make reproduce`.
-# Each creates .venv, installs the Python dependencies from PyPI (pip keeps its download cache),
+# Each creates .venv, installs the Python dependencies from PyPI (pyproject.toml's, the dev extra and
+# the build backend, listed by .ci/requirements.py; pip keeps its download cache),
 # builds the extension in release mode with maturin, and runs.
 PYTHON ?= python3
 VENV ?= .venv
@@ -15,9 +16,8 @@ all: test
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
-	$(PY) -m pip install "maturin>=1.7,<2" "numpy>=1.24" "scipy>=1.10" "control>=0.10" \
-		"torch>=2.1" "tqdm>=4.60" "matplotlib>=3.7" "pytest>=8" "pytest-timeout>=2.3" "hypothesis>=6" \
-		"ruff==0.17.7" "mypy>=1.11" "ray[tune]>=2.9" "optuna>=3"
+	$(PY) .ci/requirements.py > $(VENV)/requirements.txt
+	$(PY) -m pip install -r $(VENV)/requirements.txt
 	touch $@
 
 venv: $(VENV)/.installed

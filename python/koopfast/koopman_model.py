@@ -46,36 +46,8 @@ DICTIONARIES = ("cos", "gaussian")
 MAX_META_BYTES = 1 << 20  # a real model's metadata is a few kB; refuse to parse megabytes of JSON
 
 
-def _selu(x):
-    alpha, scale = 1.6732632423543772, 1.0507009873554805
-    return scale * np.where(x > 0, x, alpha * np.expm1(np.minimum(x, 0)))
-
-
-ACTIVATIONS = {
-    "tanh": np.tanh,
-    "relu": lambda x: np.maximum(x, 0.0),
-    "selu": _selu,
-    "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0))),
-    "identity": lambda x: x,
-}
-
-
-def dictionary_forward(layer, kind: str, x: np.ndarray) -> np.ndarray:
-    """An EDMDc dictionary ψ(x̃) (see the module docstring) of x̃ (batch, n_states)."""
-    w, b = layer
-    if kind == "cos":
-        return np.cos(x @ w.T + b)
-    return np.exp(-(((x[:, None, :] - w[None]) ** 2).sum(axis=-1)) / (2 * b**2))
-
-
-def mlp_forward(layers, activation: str, x: np.ndarray) -> np.ndarray:
-    """Dense layers (W (out, in), b (out,)) with `activation` between them; x is (batch, in)."""
-    act = ACTIVATIONS[activation]
-    for i, (w, b) in enumerate(layers):
-        x = x @ w.T + b
-        if i < len(layers) - 1:
-            x = act(x)
-    return x
+# What the Rust engine evaluates between layers (tests/reference.py has numpy versions of each).
+ACTIVATIONS = ("tanh", "relu", "selu", "elu", "identity")
 
 
 @dataclass
@@ -161,29 +133,10 @@ class KoopmanModel:
         """The encoder as a list of member networks (one unless an RLDK has several members)."""
         return split_blocks(self.encoder, self.members)
 
-    def _encode(self, x: np.ndarray) -> np.ndarray:
-        xt = (x - self.norm_mean) / self.norm_std
-        xt_eq = ((self.x_eq - self.norm_mean) / self.norm_std)[None, :]
-        if self.kind == "edmdc":
-            return dictionary_forward(self.encoder[0], self.activation, xt) - dictionary_forward(
-                self.encoder[0], self.activation, xt_eq
-            )
-        return mlp_forward(self.encoder, self.activation, xt) - mlp_forward(self.encoder, self.activation, xt_eq)
-
-    def lift(self, x: ArrayLike) -> np.ndarray:
-        """Φ(x) for x of shape (batch, n_states); returns (batch, n_lifted)."""
-        x = as_float_array("x", x, ndim=2)
-        if self.kind == "linear":
-            return x.copy()
-        if self.kind in ("rldk", "edmdc"):
-            return np.concatenate([x - self.x_eq, self._encode(x)], axis=1)
-        return self._encode(x)
-
-    def project(self, z: ArrayLike) -> np.ndarray:
-        """The state read from lifted states z (batch, n_lifted)."""
-        if self.kind == "autoencoder":
-            return mlp_forward(self.decoder, self.activation, z) * self.norm_std + self.norm_mean
-        return z[:, : self.n_states] + self.x_eq
+    def lift(self, x: ArrayLike, *, threads: int | None = None) -> np.ndarray:
+        """Φ(x) for x of shape (batch, n_states); returns (batch, n_lifted). Runs in the Rust core,
+        the same bits as the lifting inside every rollout."""
+        return self.native().lift(as_float_array("x", x, ndim=2), as_threads(threads))
 
     def _fingerprint(self) -> tuple:
         """Identity, address, shape and sum of every array the engine copies: cheap next to a
