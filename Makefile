@@ -34,12 +34,14 @@ test-python: build
 test: test-rust test-python
 
 # The lint gate: formatting, clippy with warnings as errors (the [lints] table in Cargo.toml), ruff,
-# and the type stub of the native module checked against the built module.
+# mypy on the package ([tool.mypy] in pyproject.toml), and the type stub of the native module
+# checked against the built module.
 lint: build
 	cargo fmt --check
 	PYO3_PYTHON=$(abspath $(PY)) cargo clippy --all-targets --release --features python -- -D warnings
 	$(VENV)/bin/ruff check python tests benches examples
 	$(VENV)/bin/ruff format --check python tests benches examples
+	$(PY) -m mypy
 	$(PY) -m mypy.stubtest koopfast._core
 
 reproduce: build

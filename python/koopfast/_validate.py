@@ -3,6 +3,7 @@ Rust core expects (C-contiguous float64) and raises `InvalidInputError` naming t
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -60,7 +61,7 @@ def as_threads(value) -> int | None:
 
 def as_positive(name: str, value) -> float:
     """A finite float > 0."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value <= 0:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
         raise InvalidInputError(f"{name}: expected a finite number > 0, got {value!r}")
     return float(value)
 

@@ -271,6 +271,7 @@ def tune_edmdc_features(
                 rows.append({"n_features": size, "length_scale": scale, "ridge": ridge, "validation_rmse": score})
                 if best is None or score < best[0]:
                     best = (score, copy.deepcopy(model))
+    assert best is not None  # the grid is not empty
     best[1].info["validation_rmse"] = best[0]
     return best[1], rows
 

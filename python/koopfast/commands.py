@@ -6,11 +6,13 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from ._core import InvalidInputError
 from ._defaults import DEFAULT_MEMBERS
 from ._io import atomic_write
 from .generate import generate_dataset
+from .koopman_model import KoopmanModel
 
 # `koopfast train` flags -> TrainConfig fields.
 _TRAIN_FLAGS = {
@@ -104,6 +106,7 @@ def train(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         features = {"n_features": args.n_features, "length_scale": args.length_scale, "seed": args.seed}
         model = fit_baseline(args.kind, split.train, **({} if args.kind == "dmdc" else features))
+        assert isinstance(model, KoopmanModel)  # these kinds run in the Rust engine
         path = model.save(args.out)
         print(f"fitted {args.kind} by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
         return 0
@@ -207,7 +210,7 @@ def control(args: argparse.Namespace) -> int:
         starts = 0.5 * np.random.default_rng(0).uniform(box["x0_low"], box["x0_high"], (6, n))
     if starts.ndim != 2 or starts.shape[1] != n:
         raise InvalidInputError(f"--start: expected {n} numbers per start")
-    tuned = LQR_DESIGNS["tuned"] if pendulum else {"Q": [1.0] * n, "u_max": None}
+    tuned: dict[str, Any] = LQR_DESIGNS["tuned"] if pendulum else {"Q": [1.0] * n, "u_max": None}
     q = args.q if args.q is not None else tuned["Q"]
     u_max = args.u_max if args.u_max is not None else tuned["u_max"]
     if len(q) != n:

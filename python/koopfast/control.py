@@ -208,7 +208,7 @@ def design_lqr(
     x_lin = model.x_eq if x_ref is None else x_ref
     K_design, B, K_real = _design_pair(model, design, x_lin, design_radius)
     size = K_design.shape[0]
-    if Q is not None and np.ndim(Q) == 1 and len(Q) == n != size and model.kind != "autoencoder":
+    if Q is not None and np.ndim(Q) == 1 and np.size(Q) == n != size and model.kind != "autoencoder":
         Q = np.r_[as_float_array("Q", Q), np.zeros(size - n)]  # a weight on the state alone: diag(Q, 0, …)
     if design == "linearised" and Q is not None and np.ndim(Q) >= 1 and np.shape(Q)[0] == p != n:
         raise InvalidInputError(

@@ -250,6 +250,8 @@ class Dataset:
     def subset(self, indices: ArrayLike) -> Dataset:
         """The trajectories at positions `indices` (into this dataset)."""
         idx = np.asarray(indices, dtype=np.int64)
+        x: np.ndarray | list[np.ndarray]
+        u: np.ndarray | list[np.ndarray]
         if self.equal_lengths and len(self.lengths):
             x, u = self.x[idx], self.u[idx]
         else:

@@ -50,7 +50,7 @@ def fresh_trajectories(
     rng = np.random.default_rng(seed)
     box = protocol(system)
     lo, hi = box["x0_low"] if x0_low is None else x0_low, box["x0_high"] if x0_high is None else x0_high
-    x0 = rng.uniform(lo, hi, (n_starts, system.n_states))
+    x0 = rng.uniform(np.asarray(lo, float), np.asarray(hi, float), (n_starts, system.n_states))
     u_lo, u_hi = box["u_low"], box["u_high"]
     inputs = {
         "u=0": np.zeros((n_starts, n_steps, system.n_inputs)),
@@ -78,14 +78,14 @@ def evaluate(
     # The names the model records with its system, else the system's own.
     names = (
         model.state_names
-        if getattr(model, "system", None) is not None
+        if isinstance(model, KoopmanModel) and model.system is not None
         else default_names(system, system.n_states, system.n_inputs)[0]
     )
     result: dict = {"inputs": {}}
     for label, u in tr["u"].items():
         truth = tr["truth"][label]
         over = _outside(truth, separatrix)
-        entry = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
+        entry: dict = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
         for mode, correct in (("corrected", True), ("lifted", False)):
             pred = model.rollout(tr["x0"], u, correct=correct, on_diverge="ignore")
             err = pred - truth

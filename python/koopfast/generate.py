@@ -98,7 +98,7 @@ def generate_dataset(
         x0 += rng.normal(0.0, np.sqrt(x0_noise_var), size=x0.shape)
     shape = (n_trajectories, n_steps, m)
     if input_kind == "uniform":
-        u = rng.uniform(u_low, u_high, size=shape)
+        u = rng.uniform(np.asarray(u_low, float), np.asarray(u_high, float), size=shape)
     else:
         u = np.where(rng.random(shape) < 0.5, np.asarray(u_low, float), np.asarray(u_high, float))
     x = simulate(

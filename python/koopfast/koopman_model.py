@@ -86,16 +86,12 @@ class KoopmanModel:
     # What the model was trained on: the system's record (`koopfast.systems.system_to_dict`, None if
     # unknown) and the names of the states and inputs.
     system: dict | None = None
-    state_names: list | None = None
-    input_names: list | None = None
+    state_names: list[str] = field(default_factory=list)  # empty: x0, x1, …
+    input_names: list[str] = field(default_factory=list)  # empty: u0, u1, …
 
     def __post_init__(self) -> None:
-        self.state_names = (
-            list(self.state_names) if self.state_names is not None else [f"x{i}" for i in range(self.n_states)]
-        )
-        self.input_names = (
-            list(self.input_names) if self.input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
-        )
+        self.state_names = list(self.state_names or [f"x{i}" for i in range(self.n_states)])
+        self.input_names = list(self.input_names or [f"u{i}" for i in range(self.n_inputs)])
 
     def __getstate__(self) -> dict:
         """Copies and pickles leave out the cached engine model (`native` rebuilds it)."""
@@ -216,7 +212,7 @@ class KoopmanModel:
             controller.native_law(self, controller.targets(self))  # refuses one designed for another model
             controller_arrays, controller_meta = controller_to_file(controller)
             arrays.update(controller_arrays)
-        layers = {}
+        layers: dict[str, list[dict]] = {}
         for part in ("encoder", "decoder"):
             layers[part] = []
             for i, (w, b) in enumerate(getattr(self, part)):
@@ -243,7 +239,7 @@ class KoopmanModel:
             "controller": controller_meta,
         }
         arrays["meta"] = np.array(json.dumps(meta))
-        return atomic_write(path, lambda f: np.savez(f, **arrays))
+        return atomic_write(path, lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
 
 
 def load(path: PathLike) -> KoopmanModel:
@@ -324,8 +320,8 @@ def _read(path: PathLike) -> tuple[KoopmanModel, Controller | None]:
             meta.get("info", {}),
             int(meta.get("members", 1)),
             meta.get("system"),
-            meta.get("state_names"),
-            meta.get("input_names"),
+            meta.get("state_names") or [],
+            meta.get("input_names") or [],
         )
         _check_shapes(model, meta)
         split_blocks(model.encoder, model.members)

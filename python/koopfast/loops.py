@@ -77,16 +77,20 @@ def closed_loop(
     rating = scoring(model, controller, targets, state_weight, settle_tol)
     x0 = as_float_array("x0", x0)
     native = model.native()
-    from .systems import PythonSystem
+    from .systems import PythonSystem, RecordedSystem
 
+    if isinstance(system, RecordedSystem):
+        raise InvalidInputError(
+            f"system: {system.name!r} is a custom system known by name only; pass its PythonSystem to control it"
+        )
     if system is not None and check_system:
         model.check_plant(system)
     if isinstance(system, PythonSystem):
         states, inputs, diverged = _python_plant_loop(
             native, law, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
         )
-        out = native.score(rating, states, inputs, diverged.tolist(), as_threads(threads))
-        cost, settled, on = out.cost, out.settled, system.name
+        scores = native.score(rating, states, inputs, diverged.tolist(), as_threads(threads))
+        cost, settled, on = scores.cost, scores.settled, system.name
     else:
         if system is None:
             out = native.closed_loop_model(law, rating, x0, n_steps, bool(correct), False, as_threads(threads))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -12,6 +13,9 @@ from ._core import DivergenceError, InvalidInputError
 from ._types import ArrayLike, System, Variance
 from ._validate import as_float_array, as_seed, as_threads, as_variances
 from .errors import NonFiniteWarning
+
+if TYPE_CHECKING:
+    from .systems import PythonSystem
 
 _ON_DIVERGE = ("warn", "raise", "ignore")
 
@@ -145,12 +149,12 @@ def noise_std(name: str, var: list[float], n: int) -> np.ndarray:
 
 
 def simulate_python(
-    system: System,
+    system: PythonSystem,
     x0: np.ndarray,
     u: np.ndarray,
     dt: float,
-    process_noise_var: Variance,
-    measurement_noise_var: Variance,
+    process_noise_var: list[float],
+    measurement_noise_var: list[float],
     seed: int,
 ):
     """`simulate` for a `PythonSystem`: (states, divergence step or −1 per trajectory)."""
@@ -176,7 +180,7 @@ def simulate_python(
 
 
 def step_plant(
-    system: System,
+    system: PythonSystem,
     x0: np.ndarray,
     n_steps: int,
     dt: float,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,7 +31,7 @@ NAMES = {
 # the 20 N a stabilising controller may use) keep mostly within reach of that region. A
 # "separatrix" ({"state": s, "bound": b}) tells `koopfast.evaluate` to report apart the
 # trajectories that leave |x_s| <= b: the pendulum's going over the top.
-PROTOCOLS = {
+PROTOCOLS: dict[str, dict[str, Any]] = {
     "pendulum": {
         "x0_low": -2.0,
         "x0_high": 2.0,
@@ -109,7 +109,7 @@ class PythonSystem:
         self.metadata = dict(metadata or {})
         self.state_names = list(state_names) if state_names is not None else [f"x{i}" for i in range(self.n_states)]
         self.input_names = list(input_names) if input_names is not None else [f"u{i}" for i in range(self.n_inputs)]
-        self.protocol = {**GENERIC_PROTOCOL, **(protocol or {})}
+        self.protocol: dict = {**GENERIC_PROTOCOL, **(protocol or {})}
 
     def parameters(self) -> dict:
         return dict(self.metadata)
@@ -216,9 +216,9 @@ def same_system(recorded: dict | None, system: System) -> str | None:
     the model records none)."""
     if recorded is None:
         return None
-    got = system_to_dict(system)
-    if got["name"] != recorded.get("name"):
-        return f"the model was trained on {recorded.get('name')!r}, not {got['name']!r}"
+    got = system_to_dict(system) or {}
+    if got.get("name") != recorded.get("name"):
+        return f"the model was trained on {recorded.get('name')!r}, not {got.get('name')!r}"
     want_params = recorded.get("metadata" if recorded.get("custom") else "parameters", {})
     have_params = got.get("metadata" if got.get("custom") else "parameters", {})
     if want_params != have_params:

@@ -89,7 +89,8 @@ def train_ensemble(
         if cfg.time_budget_s is not None
         else 0.0
     )
-    nets, results = [], []
+    nets: list[KoopmanNet] = []
+    results: list[TrainResult] = []
     for i in range(members):
         budget = None
         if cfg.time_budget_s is not None:

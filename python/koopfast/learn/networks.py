@@ -10,6 +10,7 @@ Pure lifted rollout:               z ← K·z + B·u,         x̂ = project(z), 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
@@ -68,12 +69,24 @@ class ModelConfig:
         if self.hidden is None:
             self.hidden = [128, 128] if self.kind == "autoencoder" else [64, 64]
 
+    @property
+    def widths(self) -> list[int]:
+        """The hidden widths (the kind's default filled in)."""
+        assert self.hidden is not None  # set by __post_init__
+        return self.hidden
+
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 class KoopmanNet(nn.Module):
     """Common parts: input normalisation, K and B buffers, rollouts."""
+
+    x_eq: torch.Tensor
+    norm_mean: torch.Tensor
+    norm_std: torch.Tensor
+    K: torch.Tensor
+    B: torch.Tensor
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -151,8 +164,8 @@ class RLDK(KoopmanNet):
             raise ValueError(f"members: expected >= 1, got {config.members}")
         self.n_observables = config.n_observables * config.members
         super().__init__(config)
-        sizes = [config.n_states, *config.hidden, config.n_observables]
-        self.psi = (
+        sizes = [config.n_states, *config.widths, config.n_observables]
+        self.psi: nn.Module = (
             mlp(sizes, config.activation)
             if config.members == 1
             else MemberStack([mlp(sizes, config.activation) for _ in range(config.members)])
@@ -185,8 +198,8 @@ class DeepKoopmanAE(KoopmanNet):
             raise ValueError(f"members: the autoencoder has one network, got members={config.members}")
         self.latent = config.n_observables
         super().__init__(config)
-        self.encoder = mlp([config.n_states, *config.hidden, config.n_observables], config.activation)
-        self.decoder = mlp([config.n_observables, *reversed(config.hidden), config.n_states], config.activation)
+        self.encoder = mlp([config.n_states, *config.widths, config.n_observables], config.activation)
+        self.decoder = mlp([config.n_observables, *reversed(config.widths), config.n_states], config.activation)
 
     @property
     def n_lifted(self) -> int:
@@ -203,12 +216,13 @@ class DeepKoopmanAE(KoopmanNet):
         return self.decoder(z) * self.norm_std + self.norm_mean
 
 
-def stack_members(nets: list[RLDK]) -> RLDK:
+def stack_members(nets: Sequence[KoopmanNet]) -> RLDK:
     """One RLDK of ``len(nets)`` members whose ψ is the given networks' ψ side by side (copies of
     their weights; same normalisation and x_eq). K and B are the identity and zero: `refit` them."""
-    if not nets or not all(isinstance(n, RLDK) and n.config.members == 1 for n in nets):
+    rldk = [n for n in nets if isinstance(n, RLDK) and n.config.members == 1]
+    if not nets or len(rldk) != len(nets):
         raise ValueError("nets: expected one or more single-member RLDK networks")
-    first = nets[0]
+    first = rldk[0]
     if any(
         n.config != first.config
         or not torch.equal(n.norm_std, first.norm_std)
@@ -218,11 +232,16 @@ def stack_members(nets: list[RLDK]) -> RLDK:
         raise ValueError("nets: members must share their architecture and normalisation")
     merged = RLDK(ModelConfig(**{**first.config.to_dict(), "members": len(nets)})).to(first.K.device)
     with torch.no_grad():
-        for target, source in zip(merged.psi.members if len(nets) > 1 else [merged.psi], nets):
+        for target, source in zip(_member_networks(merged), rldk):
             target.load_state_dict(source.psi.state_dict())
         merged.norm_mean.copy_(first.norm_mean)
         merged.norm_std.copy_(first.norm_std)
     return merged
+
+
+def _member_networks(net: RLDK) -> list[nn.Module]:
+    """The member MLPs of an RLDK's ψ (one unless it stacks several)."""
+    return list(net.psi.members) if isinstance(net.psi, MemberStack) else [net.psi]
 
 
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
@@ -241,7 +260,7 @@ def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
 def _layers(seq: nn.Module) -> list[tuple]:
     """(weight, bias) per linear layer; a `MemberStack` as one MLP with block-diagonal weights."""
     if isinstance(seq, MemberStack):
-        parts = [_layers(m) for m in seq.members]
+        parts = [_layers(m) for m in seq.members.children()]
         return [
             (
                 np.vstack([p[j][0] for p in parts]) if j == 0 else block_diag(*[p[j][0] for p in parts]),
@@ -251,7 +270,7 @@ def _layers(seq: nn.Module) -> list[tuple]:
         ]
     return [
         (m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy())
-        for m in seq
+        for m in seq.modules()
         if isinstance(m, nn.Linear)
     ]
 
@@ -262,10 +281,15 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
     from ..koopman_model import KoopmanModel, describe_data
 
     cfg = net.config
-    is_ae = isinstance(net, DeepKoopmanAE)
     as_np = lambda t: t.detach().cpu().numpy().copy()  # noqa: E731
+    if isinstance(net, DeepKoopmanAE):
+        kind, encoder, decoder = "autoencoder", _layers(net.encoder), _layers(net.decoder)
+    elif isinstance(net, RLDK):
+        kind, encoder, decoder = "rldk", _layers(net.psi), []
+    else:
+        raise TypeError(f"net: expected an RLDK or DeepKoopmanAE, got {type(net).__name__}")
     return KoopmanModel(
-        kind="autoencoder" if is_ae else "rldk",
+        kind=kind,
         n_states=cfg.n_states,
         n_inputs=cfg.n_inputs,
         dt=float(dt),
@@ -275,8 +299,8 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
         norm_mean=as_np(net.norm_mean),
         norm_std=as_np(net.norm_std),
         activation=cfg.activation,
-        encoder=_layers(net.encoder if is_ae else net.psi),
-        decoder=_layers(net.decoder) if is_ae else [],
+        encoder=encoder,
+        decoder=decoder,
         info={"model_config": cfg.to_dict(), **(info or {})},
         members=cfg.members,
         **(describe_data(data) if data is not None else {}),
@@ -299,13 +323,15 @@ def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
         members=model.members,
     )
     net = build_model(cfg)
-    if model.kind == "autoencoder":
+    parts: list[tuple[nn.Module, list]]
+    if isinstance(net, DeepKoopmanAE):
         parts = [(net.encoder, nets[0]), (net.decoder, model.decoder)]
     else:
-        parts = list(zip(net.psi.members if model.members > 1 else [net.psi], nets))
+        assert isinstance(net, RLDK)
+        parts = list(zip(_member_networks(net), nets))
     with torch.no_grad():
         for seq, layers in parts:
-            linear = [m for m in seq if isinstance(m, nn.Linear)]
+            linear = [m for m in seq.modules() if isinstance(m, nn.Linear)]
             for lin, (w, b) in zip(linear, layers):
                 lin.weight.copy_(torch.from_numpy(w))
                 lin.bias.copy_(torch.from_numpy(b))

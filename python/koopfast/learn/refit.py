@@ -30,7 +30,9 @@ def stable_radius(setting: float | str | None) -> float | None:
     when the observables can cancel it (docs/training.md), so pure lifted rollouts of such a model
     under-predict its growth; `None` keeps plain least squares.
     """
-    return AUTO_RADIUS if setting == "auto" else setting
+    if setting == "auto":
+        return AUTO_RADIUS
+    return None if setting is None else float(setting)
 
 
 def warn_if_radius_missed(spectral_radius: float, setting: float | str | None) -> None:
@@ -89,6 +91,7 @@ def refit(
         if blocks is None and radius is None:
             theta = torch.linalg.solve(gram, rhs)
         elif blocks is None:
+            assert radius is not None
             theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, time_limit_s=limit)
         else:
             # Each member's rows as it would fit them alone; the state rows averaged over members.

@@ -16,6 +16,7 @@ class TorchThreads:
         self._fixed = threads
         self._cores = usable_cores()
         self._most = min(self._before, self._cores)
+        self._monitor: LoadMonitor
         if threads is None:
             self._choose = lambda: threads_for(self._monitor.sample(), self._cores, self._most)
             torch.set_num_threads(threads_for(probe_other_load(), self._cores, self._most))

@@ -305,6 +305,7 @@ class Trainer:
     # --- the time budget ---------------------------------------------------------------------------
     def _seconds_left(self) -> float:
         budget = self.config.time_budget_s
+        assert budget is not None  # asked only under a time budget
         return budget - (clock.now() - self.t_start) - self.t_epoch_end - self.refit_estimate
 
     def _progress(self, i: int) -> float:
@@ -312,6 +313,7 @@ class Trainer:
         once it binds."""
         done = i / self.total_batches
         if self.time_binds:
+            assert self.config.time_budget_s is not None  # only a budget binds
             room = self.config.time_budget_s - self.t_epoch_end - self.refit_estimate
             done = max(done, (clock.now() - self.t_start) / max(room, 1e-9))
         return min(done, 1.0)

@@ -32,12 +32,12 @@ class PeakMemory:
     def _sample(self) -> None:
         while not self._stop.wait(0.02):
             now = self._resident()
-            if now is not None:
+            if now is not None and self._peak is not None:
                 self._peak = max(self._peak, now)
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        if self._start is not None:
+        if self._start is not None and self._peak is not None:
             self._thread.join()
             self._peak = max(self._peak, self._resident() or 0)  # what is still held at the end counts too
             self.growth_mib = (self._peak - self._start) / 2**20

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from .._defaults import DEFAULT_MEMBERS
 
 LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]]
 # The paper's design (lifted, Q = diag(I, 0)), and the design koopfast uses by default, tuned for
 # settling within 4 s under |u| <= 5 (linearised); the tuned lifted design for comparison.
-LQR_DESIGNS = {
+LQR_DESIGNS: dict[str, dict[str, Any]] = {
     "paper": {"Q": [1.0, 1.0], "u_max": None, "design": "lifted", "design_radius": None},
     "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "design_radius": None},
     "tuned, lifted": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "lifted", "design_radius": 0.995},

@@ -9,6 +9,7 @@ import platform
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from .settings import LQR_DESIGNS, LQR_STARTS, ReproduceConfig
 def versions() -> dict:
     import importlib.metadata as md
 
-    out = {
+    out: dict[str, str | None] = {
         "koopfast": __version__,
         "python": platform.python_version(),
         "machine": platform.machine(),
@@ -99,7 +100,7 @@ def lqr_study(
     x0 = np.asarray(starts, dtype=float)
     plant = closed_loop(model, ctrl, x0, n_steps, system=system, on_diverge="ignore")
     ref = np.zeros(model.n_states) if x_ref is None else np.asarray(x_ref, float)
-    out = {
+    out: dict[str, Any] = {
         "settling_time_s": [None if not np.isfinite(t) else float(t) for t in plant.settling_time],
         "final_abs_error": [float(v) for v in np.nanmax(np.abs(plant.states[:, -1] - ref), axis=1)],
         "max_abs_u": [float(v) for v in np.nanmax(np.abs(plant.inputs), axis=(1, 2))],
@@ -109,10 +110,9 @@ def lqr_study(
         "_plant": plant,
     }
     if on_model:
-        out["_model"] = closed_loop(model, ctrl, x0, n_steps, x_ref=x_ref, u_max=u_max, on_diverge="ignore")
-        out["on_model_settling_time_s"] = [
-            None if not np.isfinite(t) else float(t) for t in out["_model"].settling_time
-        ]
+        on_the_model = closed_loop(model, ctrl, x0, n_steps, x_ref=x_ref, u_max=u_max, on_diverge="ignore")
+        out["_model"] = on_the_model
+        out["on_model_settling_time_s"] = [None if not np.isfinite(t) else float(t) for t in on_the_model.settling_time]
     return out
 
 
@@ -279,7 +279,9 @@ def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float):
     log(f"evaluating on {cfg.test_starts} fresh test starts (10 s, noise-free truth)")
     test = fresh_trajectories(system, n_starts=cfg.test_starts, n_steps=1000, seed=2024, dt=dt)
     bounded = ~np.any(np.abs(test["truth"]["u=0"][..., 0]) > np.pi, axis=1)
-    accuracy, curves, predictions = {}, {}, {}
+    accuracy: dict = {}
+    curves: dict = {}
+    predictions: dict = {}
     for name, model in models.items():
         ev = evaluate(model, system, test)
         accuracy[name] = {

@@ -8,6 +8,7 @@ import importlib
 import itertools
 import json
 import os
+import sys
 from pathlib import Path
 
 from .._core import InvalidInputError
@@ -64,7 +65,10 @@ def load_spec(path: str | os.PathLike) -> dict:
         raise InvalidInputError(f"spec: no such file {str(path)!r}")
     text = path.read_text()
     if path.suffix == ".toml":
-        import tomllib
+        if sys.version_info >= (3, 11):
+            import tomllib
+        else:  # the ray extra installs tomli there
+            import tomli as tomllib  # type: ignore[import-not-found, unused-ignore]
 
         try:
             spec = tomllib.loads(text)

@@ -46,7 +46,7 @@ def run_trial(config: dict) -> None:
         validation = float(result.history[-1]["validation_rmse"])
     training_s = time.perf_counter() - t_start
     metrics = score(model, system, spec["evaluate"], threads=cpus)
-    path = Path(tune.get_context().get_trial_dir()) / "model.npz"
+    path = str(Path(tune.get_context().get_trial_dir()) / "model.npz")
     if isinstance(model, KoopmanModel):
         model.save(path)
     else:  # EDMDc on a Python dictionary has no model file
