@@ -121,15 +121,7 @@ def simulate(
 
 @final
 class LinearLaw:
-    def __new__(
-        cls,
-        model: NativeModel,
-        gain: _F64,
-        x_ref: list[float],
-        u_ref: list[float],
-        u_min: list[float] | None,
-        u_max: list[float] | None,
-    ) -> LinearLaw: ...
+    """Built by `NativeModel.linear_law`."""
 
 _Law = LinearLaw
 
@@ -193,6 +185,9 @@ class NativeModel:
     ) -> NativeModel: ...
     @property
     def n_lifted(self) -> int: ...
+    def linear_law(
+        self, gain: _F64, x_ref: list[float], u_ref: list[float], u_min: list[float] | None, u_max: list[float] | None
+    ) -> LinearLaw: ...
     def lift(self, x: _F64, threads: int | None) -> _F64: ...
     def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> RolloutArrays: ...
     def closed_loop_model(

@@ -66,8 +66,7 @@ class LQRController(Controller):
 
     def native_law(self, model: KoopmanModel, targets: Targets) -> _core.LinearLaw:
         u_max = targets.u_max
-        return _core.LinearLaw(
-            model.native(),
+        return model.native().linear_law(
             as_float_array("gain", self.gain),
             targets.x_ref.tolist(),
             targets.u_ref.tolist(),

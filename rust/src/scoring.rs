@@ -2,9 +2,9 @@
 
 use rayon::prelude::*;
 
+use crate::batch::Rollout;
 use crate::error::{check_shape, Error, Result};
 use crate::parallel;
-use crate::rollout::Rollout;
 
 /// How [`score`] rates a closed loop.
 #[derive(Debug, Clone, PartialEq)]

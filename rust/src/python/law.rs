@@ -1,46 +1,17 @@
 //! Feedback laws and scoring as Python objects: `LinearLaw` (the LQR law, built for one native
-//! model) and `Scoring` (how a closed loop is rated). The loops in `model` take any law through
+//! model by `NativeModel.linear_law`) and `Scoring` (how a closed loop is rated). The loops in `model` take any law through
 //! [`AnyLaw`] and dispatch once, outside the hot loop.
 
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 
-use super::convert::owned;
-use super::errors::to_py_err;
-use super::model::PyNativeModel;
 use crate::law::LinearFeedback;
 use crate::scoring::Scoring;
 
-/// u = clamp(u_ref − G (Φ(x) − Φ(x_ref)), u_min, u_max), built for `model`.
+/// u = clamp(u_ref − G (Φ(x) − Φ(x_ref)), u_min, u_max), built for one model by
+/// `NativeModel.linear_law`.
 #[pyclass(name = "LinearLaw", module = "koopfast._core", frozen)]
 pub struct PyLinearLaw(pub(crate) LinearFeedback);
-
-#[pymethods]
-impl PyLinearLaw {
-    #[new]
-    #[pyo3(signature = (model, gain, x_ref, u_ref, u_min, u_max))]
-    fn new(
-        model: &PyNativeModel,
-        gain: numpy::PyReadonlyArrayDyn<'_, f64>,
-        x_ref: Vec<f64>,
-        u_ref: Vec<f64>,
-        u_min: Option<Vec<f64>>,
-        u_max: Option<Vec<f64>>,
-    ) -> PyResult<Self> {
-        let gain = owned("gain", &gain)?;
-        LinearFeedback::new(
-            model.inner(),
-            &gain.data,
-            &gain.shape,
-            &x_ref,
-            &u_ref,
-            u_min.as_deref(),
-            u_max.as_deref(),
-        )
-        .map(Self)
-        .map_err(to_py_err)
-    }
-}
 
 /// How a closed loop is rated: state and input weights (C order), references, settling tolerance.
 #[pyclass(name = "Scoring", module = "koopfast._core", frozen)]

@@ -7,13 +7,13 @@ use pyo3::prelude::*;
 
 use super::convert::{into_array, owned, steps_array};
 use super::errors::{to_py_err, InvalidInputError};
-use super::law::{with_law, AnyLaw, PyScoring};
+use super::law::{with_law, AnyLaw, PyLinearLaw, PyScoring};
 use super::systems::any_system;
 use crate::control::{closed_loop_model, closed_loop_plant};
 use crate::dictionary::Dictionary;
 use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
-use crate::law::law_inputs;
+use crate::law::{law_inputs, LinearFeedback};
 use crate::layers::{Activation, Dense, Mlp};
 use crate::rollout::{self, Rollout, RolloutOptions};
 use crate::scoring::{score, Scores};
@@ -154,10 +154,6 @@ pub struct PyScores {
 pub struct PyNativeModel(KoopmanModel);
 
 impl PyNativeModel {
-    pub(crate) fn inner(&self) -> &KoopmanModel {
-        &self.0
-    }
-
     fn array<'py>(
         &self,
         py: Python<'py>,
@@ -407,6 +403,31 @@ impl PyNativeModel {
         }))
         .map_err(to_py_err)?;
         self.closed_loop_arrays(py, result, scores, false)
+    }
+
+    /// The LQR law u = clamp(u_ref − G (Φ(x) − Φ(x_ref)), u_min, u_max) for this model, from the
+    /// gain G `(n_inputs, n_lifted)`, the references and optional per-input bounds.
+    #[pyo3(signature = (gain, x_ref, u_ref, u_min, u_max))]
+    fn linear_law(
+        &self,
+        gain: PyReadonlyArrayDyn<'_, f64>,
+        x_ref: Vec<f64>,
+        u_ref: Vec<f64>,
+        u_min: Option<Vec<f64>>,
+        u_max: Option<Vec<f64>>,
+    ) -> PyResult<PyLinearLaw> {
+        let gain = owned("gain", &gain)?;
+        LinearFeedback::new(
+            &self.0,
+            &gain.data,
+            &gain.shape,
+            &x_ref,
+            &u_ref,
+            u_min.as_deref(),
+            u_max.as_deref(),
+        )
+        .map(PyLinearLaw)
+        .map_err(to_py_err)
     }
 
     /// Lifted dimension.

@@ -1,0 +1,227 @@
+//! The crate's loops through its public API: rollouts, closed loops on the plant, scoring and
+//! feedback laws (what sits on top of every module, so it lives outside them).
+
+use koopfast::{
+    closed_loop_plant, rollout, score, simulate, Activation, Dense, KoopmanModel, Lifting,
+    LinearFeedback, Mlp, Pendulum, PlantOptions, Rollout, RolloutOptions, Scoring,
+};
+
+fn linear(k: &[f64], b: &[f64]) -> KoopmanModel {
+    KoopmanModel::new(
+        Lifting::Linear,
+        k,
+        &[2, 2],
+        b,
+        &[2, 1],
+        &[0.0; 2],
+        &[0.0; 2],
+        &[1.0; 2],
+    )
+    .unwrap()
+}
+
+fn rldk() -> KoopmanModel {
+    let w1: Vec<f64> = (0..16).map(|i| (f64::from(i) * 0.7).sin()).collect();
+    let w2: Vec<f64> = (0..24).map(|i| (f64::from(i) * 0.3).cos() * 0.3).collect();
+    let psi = Mlp::new(
+        "encoder",
+        vec![
+            Dense::new("l0", &w1, &[8, 2], &[0.1; 8]).unwrap(),
+            Dense::new("l1", &w2, &[3, 8], &[0.0; 3]).unwrap(),
+        ],
+        Activation::Tanh,
+    )
+    .unwrap();
+    let p = 5;
+    let k: Vec<f64> = (0..p * p)
+        .map(|i| {
+            if i % (p + 1) == 0 {
+                0.98
+            } else {
+                0.01 * ((i as f64).sin())
+            }
+        })
+        .collect();
+    let b: Vec<f64> = (0..p).map(|i| 0.01 * (i as f64 + 1.0)).collect();
+    KoopmanModel::new(
+        Lifting::Rldk { psi: vec![psi] },
+        &k,
+        &[p, p],
+        &b,
+        &[p, 1],
+        &[0.0; 2],
+        &[0.0; 2],
+        &[1.0; 2],
+    )
+    .unwrap()
+}
+
+fn inputs(batch: usize, steps: usize) -> (Vec<f64>, Vec<f64>) {
+    let x0 = (0..batch * 2).map(|i| ((i as f64) * 0.37).sin()).collect();
+    let u = (0..batch * steps)
+        .map(|i| ((i as f64) * 0.11).cos())
+        .collect();
+    (x0, u)
+}
+
+#[test]
+fn a_linear_model_iterates_k_and_b() {
+    let model = linear(&[0.9, 0.1, -0.2, 0.95], &[0.0, 0.5]);
+    let (x0, u) = inputs(3, 20);
+    for correct in [false, true] {
+        let out = rollout(
+            &model,
+            &x0,
+            &[3, 2],
+            &u,
+            &[3, 20, 1],
+            &RolloutOptions {
+                correct,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for t in 0..3 {
+            let mut x = [x0[2 * t], x0[2 * t + 1]];
+            for k in 0..20 {
+                let uk = u[t * 20 + k];
+                x = [
+                    0.9 * x[0] + 0.1 * x[1],
+                    -0.2 * x[0] + 0.95 * x[1] + 0.5 * uk,
+                ];
+                let got = &out.states[(t * 21 + k + 1) * 2..][..2];
+                assert!((got[0] - x[0]).abs() < 1e-14 && (got[1] - x[1]).abs() < 1e-14);
+            }
+        }
+    }
+}
+
+#[test]
+fn results_do_not_depend_on_threads_or_blocks() {
+    let model = rldk();
+    let (x0, u) = inputs(70, 50);
+    let run = |batch: usize, threads| {
+        rollout(
+            &model,
+            &x0[..batch * 2],
+            &[batch, 2],
+            &u[..batch * 50],
+            &[batch, 50, 1],
+            &RolloutOptions {
+                correct: true,
+                return_lifted: true,
+                threads,
+            },
+        )
+        .unwrap()
+    };
+    let (one, two, small) = (run(70, Some(1)), run(70, Some(2)), run(5, None));
+    assert_eq!(one, two);
+    assert_eq!(&small.states[..], &one.states[..small.states.len()]);
+    assert_eq!(&small.lifted[..], &one.lifted[..small.lifted.len()]);
+}
+
+#[test]
+fn divergence_is_reported_per_trajectory() {
+    let model = linear(&[1e200, 0.0, 0.0, 0.5], &[0.0, 1.0]);
+    let mut x0 = vec![0.0; 80];
+    x0[10] = 1.0; // trajectory 5 overflows at step 2
+    let u = vec![0.0; 40 * 5];
+    let out = rollout(
+        &model,
+        &x0,
+        &[40, 2],
+        &u,
+        &[40, 5, 1],
+        &RolloutOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(out.diverged_step[5], Some(2));
+    assert!(out
+        .diverged_step
+        .iter()
+        .enumerate()
+        .all(|(i, d)| i == 5 || d.is_none()));
+    assert!(out.states[5 * 12 + 4..6 * 12].iter().all(|v| v.is_nan()));
+    assert!(out.states[..5 * 12].iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn zero_feedback_on_the_plant_is_the_plain_simulation() {
+    let model = rldk();
+    let sys = Pendulum::default();
+    let feedback =
+        LinearFeedback::new(&model, &[0.0; 5], &[1, 5], &[0.0; 2], &[0.0], None, None).unwrap();
+    let (x0, _) = inputs(40, 0);
+    let opts = PlantOptions {
+        dt: 0.01,
+        process_noise_var: vec![1e-4],
+        measurement_noise_var: vec![],
+        seed: 3,
+        threads: None,
+    };
+    let looped = closed_loop_plant(&model, &feedback, &sys, &x0, &[40, 2], 100, &opts).unwrap();
+    let plain = simulate(&sys, &x0, &[40, 2], &vec![0.0; 4000], &[40, 100, 1], &opts).unwrap();
+    assert_eq!(looped.states, plain.states);
+    assert!(looped.inputs.iter().all(|u| *u == 0.0));
+}
+
+#[test]
+fn scores_count_cost_and_settling() {
+    let result = Rollout {
+        states: vec![1.0, 0.0, 0.5, 0.0, 0.01, 0.0, 0.02, 0.0],
+        lifted: vec![],
+        inputs: vec![2.0, 1.0, 0.0],
+        diverged_step: vec![None],
+        batch: 1,
+        n_steps: 3,
+    };
+    let scoring = Scoring {
+        state_weight: vec![1.0, 0.0, 0.0, 1.0],
+        input_weight: vec![1.0],
+        x_ref: vec![0.0; 2],
+        u_ref: vec![0.0],
+        settle_tol: 0.05,
+    };
+    let s = score(&result, 2, 1, &scoring, None).unwrap();
+    assert_eq!(s.settled_step, vec![Some(2)]);
+    assert!((s.cost[0] - (1.0 + 0.25 + 0.0001 + 4.0 + 1.0)).abs() < 1e-15);
+    let bad = Scoring {
+        settle_tol: 0.0,
+        ..scoring
+    };
+    assert!(score(&result, 2, 1, &bad, None)
+        .unwrap_err()
+        .to_string()
+        .contains("settle_tol"));
+}
+
+#[test]
+fn bad_feedback_is_named() {
+    let model = rldk();
+    let err =
+        LinearFeedback::new(&model, &[0.0; 4], &[1, 4], &[0.0; 2], &[0.0], None, None).unwrap_err();
+    assert!(err.to_string().starts_with("gain: expected shape"), "{err}");
+    let err = LinearFeedback::new(
+        &model,
+        &[0.0; 5],
+        &[1, 5],
+        &[0.0; 2],
+        &[0.0],
+        Some(&[1.0]),
+        Some(&[-1.0]),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("exceeds u_max"), "{err}");
+    let err = LinearFeedback::new(
+        &model,
+        &[0.0; 5],
+        &[1, 5],
+        &[f64::NAN, 0.0],
+        &[0.0],
+        None,
+        None,
+    )
+    .unwrap_err();
+    assert!(err.to_string().starts_with("x_ref"), "{err}");
+}
