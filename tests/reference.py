@@ -42,7 +42,7 @@ def rk4(f, x0, u, dt):
     return x
 
 
-# --- Koopman models, written from the model-file format in the README -------------------------
+# --- Koopman models, written from the model-file format in docs/models.md -------------------
 def _act(name, x):
     if name == "tanh":
         return np.tanh(x)

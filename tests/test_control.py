@@ -198,3 +198,69 @@ def test_bad_closed_loop_arguments_are_named(kwargs, match):
     args = {"x0": STARTS, "n_steps": 10, "system": Pendulum(), **kwargs}
     with pytest.raises(InvalidInputError, match=match):
         koopfast.closed_loop(model, c, args.pop("x0"), args.pop("n_steps"), **args)
+
+
+class ConstantInput(koopfast.Controller):
+    """A second kind of controller, written the way a user would: u = u_ref whatever the state
+    (the linear law with a zero gain). It goes through the loops, Monte Carlo and the model file
+    with nothing in koopfast knowing it."""
+
+    kind = "test_constant"
+
+    def __init__(self, model, u_ref, u_max=None):
+        self.model, self.dt, self.R = model, model.dt, np.eye(model.n_inputs)
+        self.x_ref, self.u_ref, self.u_max = None, np.atleast_1d(np.asarray(u_ref, float)), u_max
+
+    def native_law(self, model, targets):
+        u_max = None if targets.u_max is None else targets.u_max.tolist()
+        return model.native().linear_law(
+            np.zeros((model.n_inputs, model.n_lifted)),
+            targets.x_ref.tolist(),
+            targets.u_ref.tolist(),
+            None if u_max is None else [-v for v in u_max],
+            u_max,
+        )
+
+    def to_file(self):
+        return {"u_ref": self.u_ref}, {}
+
+    @classmethod
+    def from_file(cls, model, arrays, meta):
+        return cls(model, arrays["u_ref"])
+
+
+def test_any_controller_kind_runs_in_the_loops_and_the_model_file(tmp_path):
+    from koopfast.feedback import KINDS, register
+    from koopfast.montecarlo import monte_carlo
+
+    model = pendulum_linearisation()
+    register(ConstantInput)
+    try:
+        push = ConstantInput(model, 0.3)
+        x0 = np.array([[0.2, 0.0], [-0.4, 0.1]])
+        np.testing.assert_array_equal(push(x0), [[0.3], [0.3]])
+        run = koopfast.closed_loop(model, push, x0, 50, system=Pendulum())
+        np.testing.assert_array_equal(run.inputs, 0.3)
+        np.testing.assert_allclose(run.states, koopfast.simulate(Pendulum(), x0, np.full((2, 50, 1), 0.3), 0.01))
+        capped = koopfast.closed_loop(model, push, x0, 5, u_max=0.1)  # the loop's bound overrides
+        np.testing.assert_array_equal(capped.inputs, 0.1)
+        mc = monte_carlo(model, push, Pendulum(), 50, x0=x0)
+        np.testing.assert_array_equal(mc.cost, run.cost)  # the same runs, rated the same way
+        back = koopfast.load_controller(model.save(tmp_path / "m.npz", controller=push))
+        assert isinstance(back, ConstantInput) and back.model.kind == "linear"
+        np.testing.assert_array_equal(back(x0), push(x0))
+    finally:
+        KINDS.pop(ConstantInput.kind)
+    with pytest.raises(koopfast.FileFormatError, match="controller kind 'test_constant'"):
+        koopfast.load_controller(tmp_path / "m.npz")
+
+
+def test_the_model_file_holds_no_controller_unless_given_one(tmp_path):
+    model = pendulum_linearisation()
+    path = model.save(tmp_path / "plain.npz")
+    assert koopfast.load_controller(path) is None and not hasattr(koopfast.load(path), "controller")
+    other = controllable_model()  # 5 lifted states: its gain does not fit the linear model
+    with pytest.raises(InvalidInputError, match="gain: expected shape"):
+        model.save(tmp_path / "wrong.npz", controller=koopfast.design_lqr(other))
+    with pytest.raises(InvalidInputError, match="controller: expected a koopfast controller"):
+        model.save(tmp_path / "wrong.npz", controller="lqr")

@@ -2,9 +2,12 @@
 
 Every ```python block runs, each file's blocks in order in one namespace, in a scratch folder.
 Every ```sh line that is a `koopfast` command runs through the command-line entry point in that
-folder. The other commands (set-up, benches, examples) take minutes and run in CI or by hand, so
-here each must name something that exists: a make target, a script, a cargo bench. Blocks in any
-other language fail the test, so no code block goes unchecked.
+folder. The other commands take minutes (set-up, benches, examples, the studies' sweeps run as
+`.venv/bin/koopfast`) and run in CI or by hand, so here each is checked as far as it can be without
+running it: a make target exists, a script or cargo bench exists, a `pip install` names extras
+pyproject.toml defines, and a `.venv/bin/koopfast` line parses with the command's own parser and
+names files that exist (a sweep's spec is read and checked). Blocks in any other language fail
+the test, so no code block goes unchecked.
 """
 
 import re
@@ -12,6 +15,7 @@ import shlex
 from pathlib import Path
 
 import pytest
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -56,11 +60,38 @@ def test_commands_run_or_exist(path, tmp_path, monkeypatch):
         elif argv[0] == "cargo":
             if "--bench" in argv:
                 assert (ROOT / "benches" / f"{argv[argv.index('--bench') + 1]}.rs").exists(), argv
-        elif argv[0] in ("pip", "bash"):
-            assert argv[0] == "pip" or (ROOT / argv[1]).exists(), argv
+        elif argv[0] == "pip":
+            _check_pip(argv)
+        elif argv[0] == "bash":
+            assert (ROOT / argv[1]).exists(), argv
+        elif argv[0] == ".venv/bin/koopfast":
+            _check_long_command(argv)
         elif argv[0] == "cd":  # `cd benches && ../.venv/bin/python bench_x.py`
             assert (ROOT / argv[1] / next(a for a in argv if a.endswith(".py"))).exists(), argv
         elif argv[0].endswith("/python"):  # a script run by the project's Python
             assert (ROOT / argv[1]).exists(), argv
         else:  # one of the project's own scripts
             assert (ROOT / argv[0]).is_file(), argv
+
+
+def _check_pip(argv: list[str]) -> None:
+    """`pip install ".[extra,...]"`: this project, with extras its pyproject.toml defines."""
+    assert argv[1] == "install" and len(argv) == 3, argv
+    match = re.fullmatch(r"\.(?:\[([\w,-]+)\])?", argv[2])
+    assert match, f"{argv}: expected the project itself, '.' or '.[extras]'"
+    extras = set((match.group(1) or "").split(",")) - {""}
+    defined = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert extras <= set(defined), f"{argv}: extras {extras - set(defined)} are not in pyproject.toml"
+
+
+def _check_long_command(argv: list[str]) -> None:
+    """A command too long for the tests: it parses, its input files exist, a sweep's spec is valid."""
+    from koopfast.cli import build_parser
+    from koopfast.sweep import load_spec
+
+    args = build_parser().parse_args(argv[1:])
+    if argv[1] == "sweep":
+        assert args.spec and args.out, argv
+        load_spec(ROOT / args.spec)
+    else:
+        assert argv[1] == "reproduce", f"{argv}: no check for this command"

@@ -1,6 +1,7 @@
 """Your own system and data: ragged trajectories, a plant in Python, models that know their
 system, the controller as a callable, python-control export, protocols, and bad input."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -382,3 +383,24 @@ def test_the_linearised_design_matches_references(pendulum_model, tmp_path):
         koopfast.design_lqr(rldk, Q=np.eye(3))
     with pytest.raises(InvalidInputError, match="Q: 6 rows weigh the lifted state"):
         koopfast.design_lqr(rldk, Q=np.eye(6))
+
+
+def test_a_protocol_separatrix_is_counted_for_any_plant(pendulum_model):
+    """The pendulum's separatrix is an option of its protocol: the same plant as a PythonSystem
+    with the option gets the counts, and without it none."""
+    from koopfast.evaluate import evaluate, fresh_trajectories
+
+    def rhs(x, u):
+        return np.stack([x[:, 1], -9.81 / 5.0 * np.sin(x[:, 0]) + u[:, 0]], axis=1)
+
+    box = {"x0_low": -3.0, "x0_high": 3.0, "u_low": -1.0, "u_high": 1.0}  # some starts go over the top
+    plain = koopfast.PythonSystem(rhs, 2, 1, name="my_pendulum", protocol=box)
+    separatrix = koopfast.systems.PROTOCOLS["pendulum"]["separatrix"]
+    marked = koopfast.PythonSystem(rhs, 2, 1, name="my_pendulum", protocol={**box, "separatrix": separatrix})
+    test = fresh_trajectories(marked, n_starts=30, n_steps=200, seed=3)
+    model = dataclasses.replace(pendulum_model, system=None)  # a model that records no plant
+    with_it = evaluate(model, marked, test, horizons_s=(2.0,))["inputs"]["u=0"]
+    without = evaluate(model, plain, test, horizons_s=(2.0,))["inputs"]["u=0"]
+    over = np.any(np.abs(test["truth"]["u=0"][..., 0]) > np.pi, axis=1)
+    assert with_it["n_over_the_top"] == over.sum() > 0 and without["n_over_the_top"] == 0
+    assert "separatrix_misses" in with_it["corrected"] and "separatrix_misses" not in without["corrected"]

@@ -1,6 +1,6 @@
 """Files under attack, writers killed mid-write, concurrent and forked callers, memory limits.
 
-The case counts here feed the fault table in the README."""
+The case counts here feed the fault table in docs/robustness.md."""
 
 import json
 import multiprocessing as mp
@@ -214,7 +214,8 @@ import sys, numpy as np
 sys.path.insert(0, {tests!r})
 from reference import random_model
 m = random_model("rldk", "tanh", hidden=(256, 256), n_observables=400)
-print("ready", flush=True)
+m.save({path!r})
+print("wrote", flush=True)
 while True:
     m.save({path!r})
 """
@@ -230,11 +231,11 @@ def test_a_killed_writer_leaves_the_old_file_intact(tmp_path):
         text=True,
     )
     try:
-        assert proc.stdout.readline().strip() == "ready"
+        assert proc.stdout.readline().strip() == "wrote"  # a new file replaced the old one
         kinds = set()
         for delay in np.linspace(0.001, 0.05, 25):
             time.sleep(delay)
-            kinds.add(koopfast.load(path).kind)  # always a complete file: the old one or a new one
+            kinds.add(koopfast.load(path).kind)  # while it is rewritten: always a complete file
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         kinds.add(koopfast.load(path).kind)
@@ -242,7 +243,7 @@ def test_a_killed_writer_leaves_the_old_file_intact(tmp_path):
         proc.kill()
         proc.wait(timeout=10)
         proc.stdout.close()
-    assert kinds <= {"linear", "rldk"}
+    assert kinds == {"rldk"}
     # SIGKILL cannot clean up: at most one hidden temporary file remains, never the target itself.
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "model.npz"]
     assert all(name.startswith(".model.npz.") and name.endswith(".tmp") for name in leftovers) and len(leftovers) <= 1

@@ -3,6 +3,7 @@ and one whose worker process is killed, and an interrupted sweep resumed."""
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -25,14 +26,14 @@ from koopfast.sweep import check_spec, grid_points, load_spec, make_plant, score
 ROOT = Path(__file__).resolve().parents[1]
 
 # Your own plant (a PythonSystem pendulum): `mode` makes its trial raise or kill its own worker,
-# tags from `slow_from` on make it slow, and every build of the plant is logged, so a test can
-# count how often each trial ran.
+# tags from `held_from` on wait until the file `gate` exists, and every build of the plant is
+# logged, so a test can count how often each trial ran.
 PLANT = """
 import os, signal, time
 import numpy as np
 import koopfast
 
-def make(tag=0, mode="ok", slow_from=None):
+def make(tag=0, mode="ok", held_from=None, gate=None):
     with open(os.environ["KOOPFAST_TEST_PLANT_LOG"], "a") as fh:
         fh.write(f"{tag}\\n")
     def rhs(x, u):
@@ -40,8 +41,8 @@ def make(tag=0, mode="ok", slow_from=None):
             raise RuntimeError("the plant failed on purpose")
         if mode == "kill":
             os.kill(os.getpid(), signal.SIGKILL)
-        if slow_from is not None and tag >= slow_from:
-            time.sleep(0.02)
+        while held_from is not None and tag >= held_from and not os.path.exists(gate):
+            time.sleep(0.05)
         return np.stack([x[:, 1], -9.81 / 5.0 * np.sin(x[:, 0]) + u[:, 0]], axis=1)
     protocol = {"x0_low": -2.0, "x0_high": 2.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 60, "dt": 0.01}
     return koopfast.PythonSystem(rhs, 2, 1, name="test_pendulum", protocol=protocol, metadata={"tag": tag})
@@ -61,18 +62,19 @@ def plant_log(tmp_path_factory):
     folder = tmp_path_factory.mktemp("plant")
     (folder / "sweep_test_plant.py").write_text(PLANT)
     log = folder / "builds.log"
-    # Ray's workers inherit this process's environment: they import the plant module from here.
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")])
-    os.environ["KOOPFAST_TEST_PLANT_LOG"] = str(log)
-    sys.path.insert(0, str(folder))
     import ray
 
-    ray.shutdown()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        start_ray("test", num_cpus=2)
-    yield log
-    ray.shutdown()
+    with pytest.MonkeyPatch.context() as patch:
+        # Ray's workers inherit this process's environment: they import the plant module from here.
+        patch.setenv("PYTHONPATH", os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")]))
+        patch.setenv("KOOPFAST_TEST_PLANT_LOG", str(log))
+        patch.syspath_prepend(str(folder))
+        ray.shutdown()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            start_ray("test", num_cpus=2)
+        yield log
+        ray.shutdown()
 
 
 def builds(log, tag) -> int:
@@ -206,8 +208,10 @@ def _finished_tags(out) -> set:
 @pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
 def test_an_interrupted_sweep_resumes_without_rerunning_finished_trials(plant_log, tmp_path):
     tags = [10, 11, 12, 13]
-    # The last two trials are slow, so the first ones finish while they still run.
-    spec = {"system": "sweep_test_plant:make", "system_parameters": {"slow_from": 12}, **TINY,
+    # The last two trials wait for the gate, so the interrupt lands while they run, whatever the
+    # machine's speed; the gate opens before the resume.
+    gate = tmp_path / "gate"
+    spec = {"system": "sweep_test_plant:make", "system_parameters": {"held_from": 12, "gate": str(gate)}, **TINY,
             "grid": {"system.tag": tags}, "evaluate": {**TINY["evaluate"], "lqr_starts": []}}  # fmt: skip
     (tmp_path / "spec.json").write_text(json.dumps(spec))
     out = tmp_path / "out"
@@ -217,18 +221,18 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_trials(plant_lo
     )  # fmt: skip
     finished: set = set()
     deadline = time.monotonic() + 600  # a guard against a hung child, not a timing assertion
-    while not finished and child.poll() is None and time.monotonic() < deadline:
+    while finished != {10, 11} and child.poll() is None and time.monotonic() < deadline:
         time.sleep(0.5)
         finished = _finished_tags(out)
-    assert finished and child.poll() is None, "no trial finished before the sweep ended"
+    assert finished == {10, 11} and child.poll() is None, f"trials {finished} finished; the sweep ended or hung"
     child.send_signal(signal.SIGINT)
     output = child.communicate(timeout=300)[0]
     assert child.returncode == 0 and "--resume" in output, output[-3000:]
-    assert {"ok", "unfinished"} <= {r["status"] for r in read_rows(out)}
-    finished = _finished_tags(out)
-    assert finished != set(tags), "every trial finished before the interrupt"
+    assert {r["status"] for r in read_rows(out)} == {"ok", "unfinished"}
+    assert _finished_tags(out) == {10, 11}
     with pytest.raises(InvalidInputError, match="already holds a sweep"):
         sweep(tmp_path / "spec.json", out)
+    gate.touch()
     rows = sweep(tmp_path / "spec.json", out, resume=True)
     assert sorted(r["system.tag"] for r in rows) == tags and {r["status"] for r in rows} == {"ok"}
     for tag in finished:
@@ -273,21 +277,24 @@ def test_the_example_and_the_studies_are_valid_specs(tmp_path, capsys):
     assert len(grid_points(example)) == 2
     studies = {p.stem: load_spec(p) for p in (ROOT / "benches" / "sweeps").glob("*.toml")}
     assert {"seed_spread", "noise_floor", "eight_trials"} <= set(studies)
-    counts = {name: len(grid_points(study)) for name, study in studies.items()}
-    assert counts["noise_floor"] == 80 and counts["seed_spread"] == 10 and counts["eight_trials"] == 8
+    for name, study in studies.items():  # every combination of the grid, each a valid trial
+        assert len(grid_points(study)) == math.prod(len(v) for v in study["grid"].values()), name
+    points = grid_points({**example, "grid": {"train.seed": [0, 1, 2], "model": [{"kind": "dmdc"}, {"kind": "rldk"}]}})
+    assert len(points) == 6 and {p["train.seed"] for p in points} == {0, 1, 2}
     assert main(["sweep", str(tmp_path / "example.toml")]) == 2
     assert "give a SPEC and --out" in capsys.readouterr().err
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
-def test_asha_and_merged_members(plant_log, tmp_path):
+def test_asha_stops_the_worse_trial_at_its_first_rung_and_members_merge(plant_log, tmp_path):
+    # One trial at a time (two CPUs each), in grid order: the noise-free data's trial sets the first
+    # rung (2 reports); the noisy data's validation error is far worse there and ASHA stops it.
     spec = {"system": "pendulum", **TINY, "model": {**TINY["model"], "members": 2},
-            "train": {**TINY["train"], "max_epochs": 4}, "grid": {"train.lr": [3e-3, 1e-9]}}  # fmt: skip
-    rows = sweep(spec, tmp_path, asha=True)
-    assert {r["status"] for r in rows} <= {"ok", "unfinished"} and "ok" in {r["status"] for r in rows}
-    for row in rows:
-        if row["status"] == "ok":
-            assert koopfast.load(row["model_file"]).members == 2
+            "train": {**TINY["train"], "max_epochs": 3}, "grid": {"data.process_noise_var": [0.0, 0.01]},
+            "search": {"cpus_per_trial": 2}}  # fmt: skip
+    rows = {float(r["data.process_noise_var"]): r for r in sweep(spec, tmp_path, asha=True)}
+    assert rows[0.0]["status"] == "ok" and koopfast.load(rows[0.0]["model_file"]).members == 2
+    assert rows[0.01]["status"] == "unfinished" and int(float(rows[0.01]["epoch"])) == 2
 
 
 def test_the_report_orders_numbers_by_value_and_the_rest_as_the_grid():

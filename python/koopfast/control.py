@@ -184,10 +184,8 @@ def design_lqr(
         the learned map the corrected rollout uses (`linearised_map`), a gain on the state alone.
         ``"lifted"`` (the paper; the default for an autoencoder): LQR on z⁺ = K z + B u, a gain on
         every lifted coordinate. The observable rows of K are least-squares fits that training
-        never makes predictive, and a lifted gain leans on them: over five training seeds of the
-        default pendulum RLDK the lifted design settled all six starts within 4 s in fewer seeds
-        than the linearised one (docs/control.md has the study), and on the planar quadrotor of
-        `examples/own_plant.py` it settled none of six starts against all six.
+        never makes predictive, and a lifted gain leans on them, so it depends on the training
+        run more than the linearised one does (docs/control.md has the study).
 
     Raises
     ------

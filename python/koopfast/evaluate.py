@@ -10,8 +10,8 @@ trajectories mapped one step ahead.
 A protocol may name a separatrix, ``{"state": s, "bound": b}`` (the pendulum's: |θ| = π, over the
 top). Trajectories whose truth ever has |x_s| > b are then reported apart from the bounded ones,
 ``separatrix_misses`` counts the bounded starts a model sends past it (per mode and input), and
-``rest`` is the RMSE over the whole trajectory of the bounded starts the model keeps bounded: over
-1000 pendulum starts, the few near the separatrix dominate the 10 s RMSE of the bounded ones.
+``rest`` is the RMSE over the whole trajectory of the bounded starts the model keeps bounded (the
+few starts near the separatrix can dominate the long-horizon RMSE of the bounded ones).
 """
 
 from __future__ import annotations

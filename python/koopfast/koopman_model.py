@@ -209,8 +209,8 @@ class KoopmanModel:
         arrays = {"K": self.K, "B": self.B, "x_eq": self.x_eq, "norm_mean": self.norm_mean, "norm_std": self.norm_std}
         controller_meta = None
         if controller is not None:
-            controller.native_law(self, controller.targets(self))  # refuses one designed for another model
             controller_arrays, controller_meta = controller_to_file(controller)
+            controller.native_law(self, controller.targets(self))  # refuses one designed for another model
             arrays.update(controller_arrays)
         layers: dict[str, list[dict]] = {}
         for part in ("encoder", "decoder"):

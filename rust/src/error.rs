@@ -1,6 +1,6 @@
 //! The one error type of the core. Every variant carries the numbers a user needs to find the
-//! problem; the Python bindings map shape/value errors to `InvalidInputError` (a `ValueError`), a
-//! request too large for memory to `MemoryError`, and a failed thread pool to `RuntimeError`.
+//! problem; the Python bindings map shape, value and too-large errors to `InvalidInputError` (a
+//! `ValueError`: the request names its size) and a failed thread pool to `RuntimeError`.
 //! Divergence is not an error here: a diverging trajectory is NaN from that step on and its step
 //! is reported, so the rest of the batch stands.
 

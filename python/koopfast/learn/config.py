@@ -11,10 +11,9 @@ class TrainConfig:
     """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
 
     # Why these defaults, on the noisy pendulum: the multi-step loss is floored by process noise, so
-    # big batches and an annealed rate matter most; over five seeds H = 60 with 2048 windows beat
-    # H = 30 with 4096 (same cost per batch) and H = 100 with 1536 at 10 s; validation RMSE over noisy
-    # trajectories is nearly flat (~0.284–0.286) and picks early epochs, so the final annealed
-    # weights are kept (keep="last"), not the validation-best.
+    # big batches and an annealed rate matter most (docs/training.md compares horizons and batch
+    # sizes); validation RMSE over noisy trajectories is nearly flat and picks early epochs, so the
+    # final annealed weights are kept (keep="last"), not the validation-best.
 
     horizon: int = 60
     batch_size: int = 2048
@@ -77,7 +76,7 @@ class TrainConfig:
 # Chosen by 60 s runs on the noisy pendulum, scored by the 2 s corrected error on 300 noise-free
 # validation starts (not the reproduction's test starts); docs/training.md has the table. Small
 # batches and many of them per validation matter most: with RLDK's shape (3 batches of 2048 windows
-# per epoch) the autoencoder made ~200 steps in 60 s and its 2 s error stayed at 1.3.
+# per epoch) the autoencoder makes too few steps in its budget.
 AUTOENCODER_DEFAULTS: dict = {
     "objective": "lusch",
     "operator": "lstsq",

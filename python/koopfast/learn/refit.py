@@ -22,9 +22,8 @@ def stable_radius(setting: float | str | None) -> float | None:
     """The spectral-radius bound of the final refit for `setting` (`TrainConfig.spectral_radius`).
 
     ``"auto"`` is 0.999: a learned K scatters eigenvalues of its observables just outside the unit
-    circle, pure lifted rollouts grow from them, and an LQR design spends its gain on them (on the
-    planar quadrotor of `examples/own_plant.py`, plain least squares gave ρ(K) = 1.004 and gains of
-    5000 that settled none of six starts; the bound, six of six). The refit moves only observable
+    circle, pure lifted rollouts grow from them, and an LQR design spends its gain on them
+    (docs/training.md shows it on the planar quadrotor of `examples/own_plant.py`). The refit moves only observable
     rows; where the kept state rows force a larger radius, `SpectralRadiusWarning` says by how much
     the bound was missed. The bound also pulls an unstable plant's growing mode inside the circle
     when the observables can cancel it (docs/training.md), so pure lifted rollouts of such a model
