@@ -9,7 +9,7 @@ OUT ?= runs/pendulum
 REPRODUCE_FLAGS ?=
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build test test-rust test-python lint reproduce bench bench-rust clean
+.PHONY: all venv build test test-rust test-python check lint reproduce bench bench-rust clean
 
 all: test
 
@@ -32,6 +32,11 @@ test-python: build
 	$(PY) -m pytest -q
 
 test: test-rust test-python
+
+# The fast lane for an edit-test loop: the Rust tests and the Python tests not marked slow or ray.
+check: build
+	cargo test --release
+	$(PY) -m pytest -q -m "not slow and not ray"
 
 # The lint gate: formatting, clippy with warnings as errors (the [lints] table in Cargo.toml), ruff,
 # mypy on the package ([tool.mypy] in pyproject.toml), and the type stub of the native module

@@ -22,6 +22,15 @@ FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```", flags=re.S | re.M)
 
 
+# Docs whose examples start a local Ray.
+RAY_DOCS = {"sweeps.md"}
+
+
+def with_blocks(language: str) -> list:
+    """The files with `language` blocks, those that start Ray marked `ray`."""
+    return [pytest.param(p, marks=pytest.mark.ray) if p.name in RAY_DOCS else p for p in FILES if blocks(p, language)]
+
+
 def blocks(path: Path, language: str) -> list[str]:
     return [body for lang, body in FENCE.findall(path.read_text()) if lang == language]
 
@@ -32,7 +41,7 @@ def test_code_blocks_are_python_or_commands(path):
     assert languages <= {"python", "sh"}, f"{path.name}: fences other than python and sh: {languages}"
 
 
-@pytest.mark.parametrize("path", [p for p in FILES if blocks(p, "python")], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", with_blocks("python"), ids=lambda p: p.name)
 def test_python_blocks_run(path, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
@@ -46,7 +55,7 @@ def _commands(path: Path) -> list[list[str]]:
     return [shlex.split(line) for line in lines if line]
 
 
-@pytest.mark.parametrize("path", [p for p in FILES if blocks(p, "sh")], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", with_blocks("sh"), ids=lambda p: p.name)
 def test_commands_run_or_exist(path, tmp_path, monkeypatch):
     from koopfast.cli import main
 

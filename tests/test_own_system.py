@@ -329,6 +329,7 @@ def test_the_cli_refuses_a_custom_system_it_cannot_simulate(tmp_path, capsys):
     assert "trained on the custom system 'rig'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", ["own_plant.py", "cartpole_upright.py"])
 def test_the_examples_run(script):
     pytest.importorskip("torch")
