@@ -215,6 +215,23 @@ def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
     assert "| [0.5, 0.0] |" in out and "on the model" in out and "on the pendulum" in out
     result = json.loads((tmp_path / "lqr.json").read_text())
     assert len(result["model"]["settling_time_s"]) == len(result["pendulum"]["settling_time_s"]) == 1
+    mpc_argv = [
+        "control",
+        str(model),
+        "--controller",
+        "mpc",
+        "--horizon",
+        "10",
+        "--seconds",
+        "3",
+        "--start",
+        "0.5",
+        "0",
+    ]
+    assert main([*mpc_argv, "--out", str(tmp_path / "mpc.json")]) == 0
+    assert "MPC (horizon 10, lifted predictor, Q = [40.0, 4.0] on the state, |u| <= 5.0)" in capsys.readouterr().out
+    result = json.loads((tmp_path / "mpc.json").read_text())
+    assert result["controller"] == "mpc" and max(result["pendulum"]["max_abs_u"]) <= 5.0
 
 
 @pytest.mark.parametrize(

@@ -28,6 +28,7 @@ from .feedback import Controller
 from .generate import generate_dataset
 from .koopman_model import KoopmanModel, load, load_controller
 from .loops import ClosedLoopResult, closed_loop
+from .mpc import MPCController, design_mpc
 from .simulate import diverged_steps, simulate
 from .systems import PythonSystem, make_system
 
@@ -46,6 +47,7 @@ __all__ = [
     "InvalidInputError",
     "KoopmanModel",
     "LQRController",
+    "MPCController",
     "NonFiniteWarning",
     "Pendulum",
     "PythonSystem",
@@ -56,6 +58,7 @@ __all__ = [
     "__version__",
     "closed_loop",
     "design_lqr",
+    "design_mpc",
     "diverged_steps",
     "generate_dataset",
     "load",

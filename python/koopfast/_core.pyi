@@ -17,6 +17,7 @@ __all__ = [
     "simulate",
     "NativeModel",
     "LinearLaw",
+    "MpcLaw",
     "Scoring",
     "RolloutArrays",
     "ClosedLoopArrays",
@@ -123,7 +124,11 @@ def simulate(
 class LinearLaw:
     """Built by `NativeModel.linear_law`."""
 
-_Law = LinearLaw
+@final
+class MpcLaw:
+    """Built by `NativeModel.mpc_law`."""
+
+_Law = LinearLaw | MpcLaw
 
 @final
 class Scoring:
@@ -188,6 +193,30 @@ class NativeModel:
     def linear_law(
         self, gain: _F64, x_ref: list[float], u_ref: list[float], u_min: list[float] | None, u_max: list[float] | None
     ) -> LinearLaw: ...
+    def mpc_law(
+        self,
+        lifted: bool,
+        a: _F64,
+        b: _F64,
+        c: list[float],
+        output: _F64,
+        output_offset: list[float],
+        horizon: int,
+        q: list[float],
+        r: list[float],
+        terminal: list[float],
+        u_ref: list[float],
+        u_min: list[float] | None,
+        u_max: list[float] | None,
+        du_max: list[float] | None,
+        y_min: list[float] | None,
+        y_max: list[float] | None,
+        slack_weight: float,
+        reference: list[float],
+        reference_rows: int,
+        u_start: list[float],
+        max_iterations: int,
+    ) -> MpcLaw: ...
     def lift(self, x: _F64, threads: int | None) -> _F64: ...
     def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> RolloutArrays: ...
     def closed_loop_model(

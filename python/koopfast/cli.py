@@ -125,9 +125,18 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(run=commands.evaluate)
 
     ct = sub.add_parser(
-        "control", help="design LQR on a model file and run it on the model and on the true system it was trained on"
+        "control",
+        help="design LQR (or MPC) on a model file and run it on the model and on the true system it was trained on",
     )
     ct.add_argument("model", help="model .npz file")
+    ct.add_argument(
+        "--controller",
+        choices=["lqr", "mpc"],
+        default="lqr",
+        help="LQR (default), or a constrained MPC (|u| <= --u-max, --horizon steps, --predictor)",
+    )
+    ct.add_argument("--horizon", type=int, default=20, help="mpc: steps looked ahead")
+    ct.add_argument("--predictor", choices=["lifted", "linearised"], default="lifted", help="mpc: the predictor")
     ct.add_argument(
         "--q",
         type=float,

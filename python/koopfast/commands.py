@@ -192,8 +192,10 @@ def control(args: argparse.Namespace) -> int:
 
     from .control import design_lqr
     from .errors import ControlDesignError
+    from .feedback import Controller
     from .koopman_model import load
     from .loops import closed_loop
+    from .mpc import design_mpc
     from .study.reproduce import LQR_DESIGNS, LQR_STARTS
     from .systems import protocol
 
@@ -216,12 +218,18 @@ def control(args: argparse.Namespace) -> int:
     if len(q) != n:
         raise InvalidInputError(f"--q: expected {n} state weights, got {len(q)}")
     try:
-        ctrl = design_lqr(
-            model, Q=q, u_max=u_max, design_radius=args.design_radius, method=args.method, design=args.design
-        )
+        ctrl: Controller
+        if args.controller == "mpc":
+            ctrl = design_mpc(model, Q=q, u_max=u_max, horizon=args.horizon, predictor=args.predictor)
+            design, title = args.predictor, f"MPC (horizon {args.horizon}, {args.predictor} predictor"
+        else:
+            lqr = design_lqr(
+                model, Q=q, u_max=u_max, design_radius=args.design_radius, method=args.method, design=args.design
+            )
+            ctrl, design = lqr, lqr.info["design"]
+            title = f"LQR ({args.method}, {design} design"
     except ControlDesignError as exc:
         raise InvalidInputError(str(exc)) from None
-    design = ctrl.info["design"]
     n_steps = int(round(args.seconds / model.dt))
     runs = {
         "model": closed_loop(model, ctrl, starts, n_steps, on_diverge="ignore"),
@@ -229,7 +237,7 @@ def control(args: argparse.Namespace) -> int:
     }
     settle = lambda t: f"{t:.2f} s" if np.isfinite(t) else "not settled"  # noqa: E731
     print(
-        f"LQR ({args.method}, {design} design, Q = {q} on the state, |u| <= "
+        f"{title}, Q = {q} on the state, |u| <= "
         f"{u_max if u_max is not None else 'inf'}) on the model and on the true {system.name}:"
     )
     print(f"| start | settled on the model | settled on the {system.name} | max |u| on the {system.name} |")
@@ -253,6 +261,7 @@ def control(args: argparse.Namespace) -> int:
                 "Q": q,
                 "u_max": u_max,
                 "design_radius": args.design_radius,
+                "controller": args.controller,
                 "method": args.method,
                 "design": design,
                 **{

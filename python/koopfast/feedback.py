@@ -67,11 +67,14 @@ def input_bound(name: str, value: Any, size: int) -> np.ndarray | None:
 
 @dataclass(frozen=True)
 class Targets:
-    """What one run regulates to: the reference state and input, and the input bound (None: none)."""
+    """What one run regulates to: the reference state and input, and the input bound (None: none).
+    A controller that looks ahead also gets the reference as a trajectory (`path`, rows of states
+    over the loop's time; x_ref is then its last row)."""
 
     x_ref: np.ndarray
     u_ref: np.ndarray
     u_max: np.ndarray | None
+    path: np.ndarray | None = None
 
 
 class Controller(abc.ABC):

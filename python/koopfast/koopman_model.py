@@ -276,14 +276,14 @@ def _read(path: PathLike) -> tuple[KoopmanModel, Controller | None]:
                     f"{path}: model format version {meta.get('format_version')!r}, this koopfast reads {FORMAT_VERSION}"
                 )
             arrays = {k: z[k] for k in z.files if k != "meta"}
-        # Finite float64 only; a saved controller's input bounds may be infinite (unbounded).
+        # Finite float64 only; a saved controller's bounds may be infinite (unbounded), never NaN.
         foreign = sorted(
             k
             for k, v in arrays.items()
             if not (
                 isinstance(v, np.ndarray)
                 and v.dtype == np.float64
-                and np.all(np.isfinite(v) | (k == "controller.u_max"))
+                and np.all(np.isfinite(v) | (k.startswith("controller.") & ~np.isnan(v)))
             )
         )
         if foreign:

@@ -31,12 +31,40 @@ pub struct Rollout {
     pub n_steps: usize,
 }
 
+/// Which trajectories a block holds: `lanes` of them from trajectory `first` on (lanes past
+/// `lanes`, up to the block width, are padding that repeats trajectory `first`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Block {
+    /// Index of the block's first trajectory.
+    pub first: usize,
+    /// Number of real trajectories in the block.
+    pub lanes: usize,
+}
+
+impl Block {
+    /// The trajectory lane `l` stands for (padding lanes repeat the first).
+    #[inline(always)]
+    pub fn trajectory(&self, l: usize) -> usize {
+        self.first + if l < self.lanes { l } else { 0 }
+    }
+}
+
 /// The output chunks of one block of trajectories.
 pub(crate) struct BlockOut<'a> {
     pub(crate) states: &'a mut [f64],
     pub(crate) lifted: &'a mut [f64],
     pub(crate) inputs: &'a mut [f64],
     pub(crate) diverged: &'a mut [Option<usize>],
+}
+
+impl BlockOut<'_> {
+    /// The trajectories of this block, the first being trajectory `first`.
+    pub(crate) fn block(&self, first: usize) -> Block {
+        Block {
+            first,
+            lanes: self.diverged.len(),
+        }
+    }
 }
 
 /// Sizes shared by every block of one call.

@@ -10,7 +10,7 @@ use crate::checks::noise_std;
 use crate::error::{Error, Result};
 use crate::integrate::{rk4_step, PlantOptions};
 use crate::koopman::KoopmanModel;
-use crate::law::{Block, FeedbackLaw};
+use crate::law::FeedbackLaw;
 use crate::parallel::{stream_rng, Stream};
 use crate::rollout::{ModelJob, RolloutOptions};
 use crate::systems::System;
@@ -61,10 +61,7 @@ impl<S: System, F: FeedbackLaw> BlockKernel for PlantJob<'_, S, F> {
     #[inline(always)]
     fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut) {
         let Layout { n, m, p, n_steps } = self.layout;
-        let block = Block {
-            first,
-            lanes: out.diverged.len(),
-        };
+        let block = out.block(first);
         let lanes = block.lanes;
         let width = self.model.buffer_width();
         let mut ws = self.model.workspace::<L>();

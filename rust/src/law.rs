@@ -7,29 +7,12 @@
 use rayon::prelude::*;
 
 use crate::batch::check_states;
+pub use crate::batch::Block;
 use crate::checks::check_len;
 use crate::error::{check_finite, check_shape, Error, Result};
 use crate::koopman::KoopmanModel;
 use crate::layers::{dense, Activation, Dense};
 use crate::parallel;
-
-/// Which trajectories a block holds: `lanes` of them from trajectory `first` on (lanes past
-/// `lanes`, up to the block width, are padding that repeats trajectory `first`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Block {
-    /// Index of the block's first trajectory.
-    pub first: usize,
-    /// Number of real trajectories in the block.
-    pub lanes: usize,
-}
-
-impl Block {
-    /// The trajectory lane `l` stands for (padding lanes repeat the first).
-    #[inline(always)]
-    pub fn trajectory(&self, l: usize) -> usize {
-        self.first + if l < self.lanes { l } else { 0 }
-    }
-}
 
 /// A feedback law on `L` trajectories stored lane-wise (`v[i][l]`: entry `i` of lane `l`).
 pub trait FeedbackLaw: Sync {

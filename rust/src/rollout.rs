@@ -9,7 +9,7 @@ use crate::batch::{run_batch, BlockKernel, BlockOut, Layout};
 use crate::checks::{check_len, check_x0_u};
 use crate::error::{check_finite, Result};
 use crate::koopman::KoopmanModel;
-use crate::law::{Block, FeedbackLaw, OpenLoop};
+use crate::law::{FeedbackLaw, OpenLoop};
 
 /// Options of [`rollout`] and [`closed_loop_model`](crate::closed_loop_model).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -35,10 +35,7 @@ impl<F: FeedbackLaw> BlockKernel for ModelJob<'_, F> {
     #[inline(always)]
     fn run<const L: usize, const FMA: bool>(&self, first: usize, out: &mut BlockOut) {
         let Layout { p, n_steps, .. } = self.layout;
-        let block = Block {
-            first,
-            lanes: out.diverged.len(),
-        };
+        let block = out.block(first);
         let lanes = block.lanes;
         let width = self.model.buffer_width();
         let mut ws = self.model.workspace::<L>();

@@ -1,17 +1,23 @@
-//! Feedback laws and scoring as Python objects: `LinearLaw` (the LQR law, built for one native
-//! model by `NativeModel.linear_law`) and `Scoring` (how a closed loop is rated). The loops in `model` take any law through
-//! [`AnyLaw`] and dispatch once, outside the hot loop.
+//! Feedback laws and scoring as Python objects: `LinearLaw` (the LQR law) and `MpcLaw` (model
+//! predictive control), each built for one native model by `NativeModel.linear_law` /
+//! `NativeModel.mpc_law`, and `Scoring` (how a closed loop is rated). The loops in `model` take
+//! any law through [`AnyLaw`] and dispatch once, outside the hot loop.
 
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 
 use crate::law::LinearFeedback;
+use crate::mpc::MpcLaw;
 use crate::scoring::Scoring;
 
 /// u = clamp(u_ref − G (Φ(x) − Φ(x_ref)), u_min, u_max), built for one model by
 /// `NativeModel.linear_law`.
 #[pyclass(name = "LinearLaw", module = "koopfast._core", frozen)]
 pub struct PyLinearLaw(pub(crate) LinearFeedback);
+
+/// A constrained MPC on a linear predictor, built for one model by `NativeModel.mpc_law`.
+#[pyclass(name = "MpcLaw", module = "koopfast._core", frozen)]
+pub struct PyMpcLaw(pub(crate) MpcLaw);
 
 /// How a closed loop is rated: state and input weights (C order), references, settling tolerance.
 #[pyclass(name = "Scoring", module = "koopfast._core", frozen)]
@@ -41,6 +47,7 @@ impl PyScoring {
 /// A law passed from Python, borrowed for one call.
 pub(crate) enum AnyLaw<'py> {
     Linear(Bound<'py, PyLinearLaw>),
+    Mpc(Bound<'py, PyMpcLaw>),
 }
 
 impl<'py> AnyLaw<'py> {
@@ -48,8 +55,11 @@ impl<'py> AnyLaw<'py> {
         if let Ok(l) = law.cast::<PyLinearLaw>() {
             return Ok(Self::Linear(l.clone()));
         }
+        if let Ok(l) = law.cast::<PyMpcLaw>() {
+            return Ok(Self::Mpc(l.clone()));
+        }
         Err(PyTypeError::new_err(format!(
-            "law: expected a koopfast._core law (LinearLaw), got {}",
+            "law: expected a koopfast._core law (LinearLaw, MpcLaw), got {}",
             law.get_type().name()?
         )))
     }
@@ -60,6 +70,10 @@ macro_rules! with_law {
     ($any:expr, $l:ident => $body:expr) => {
         match $any {
             $crate::python::law::AnyLaw::Linear(inner) => {
+                let $l = &inner.get().0;
+                $body
+            }
+            $crate::python::law::AnyLaw::Mpc(inner) => {
                 let $l = &inner.get().0;
                 $body
             }

@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 
 use super::convert::{into_array, owned, steps_array};
 use super::errors::{to_py_err, InvalidInputError};
-use super::law::{with_law, AnyLaw, PyLinearLaw, PyScoring};
+use super::law::{with_law, AnyLaw, PyLinearLaw, PyMpcLaw, PyScoring};
 use super::systems::any_system;
 use crate::control::{closed_loop_model, closed_loop_plant};
 use crate::dictionary::Dictionary;
@@ -15,6 +15,7 @@ use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
 use crate::law::{law_inputs, LinearFeedback};
 use crate::layers::{Activation, Dense, Mlp};
+use crate::mpc::{CondensedMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference};
 use crate::rollout::{self, Rollout, RolloutOptions};
 use crate::scoring::{score, Scores};
 use crate::with_system;
@@ -428,6 +429,82 @@ impl PyNativeModel {
         )
         .map(PyLinearLaw)
         .map_err(to_py_err)
+    }
+
+    /// A constrained MPC for this model on the predictor z⁺ = A z + B u + c, y = C z + y₀ (z₀ the
+    /// lifted state, `lifted=True`, or the measured one), condensed over `horizon` steps
+    /// (`koopfast.mpc` builds the arguments; `crate::mpc` has the problem). `reference` holds
+    /// `reference_rows` rows of outputs (1: a fixed reference).
+    #[pyo3(signature = (lifted, a, b, c, output, output_offset, horizon, q, r, terminal, u_ref, u_min, u_max, du_max, y_min, y_max, slack_weight, reference, reference_rows, u_start, max_iterations))]
+    #[allow(clippy::too_many_arguments)]
+    fn mpc_law(
+        &self,
+        lifted: bool,
+        a: PyReadonlyArrayDyn<'_, f64>,
+        b: PyReadonlyArrayDyn<'_, f64>,
+        c: Vec<f64>,
+        output: PyReadonlyArrayDyn<'_, f64>,
+        output_offset: Vec<f64>,
+        horizon: usize,
+        q: Vec<f64>,
+        r: Vec<f64>,
+        terminal: Vec<f64>,
+        u_ref: Vec<f64>,
+        u_min: Option<Vec<f64>>,
+        u_max: Option<Vec<f64>>,
+        du_max: Option<Vec<f64>>,
+        y_min: Option<Vec<f64>>,
+        y_max: Option<Vec<f64>>,
+        slack_weight: f64,
+        reference: Vec<f64>,
+        reference_rows: usize,
+        u_start: Vec<f64>,
+        max_iterations: usize,
+    ) -> PyResult<PyMpcLaw> {
+        let (a, b, output) = (owned("A", &a)?, owned("B", &b)?, owned("C", &output)?);
+        let dims = |m: &super::convert::Owned| {
+            (
+                m.shape.first().copied().unwrap_or(0),
+                m.shape.get(1).copied().unwrap_or(0),
+            )
+        };
+        let ((p, _), (_, m), (q_out, _)) = (dims(&a), dims(&b), dims(&output));
+        let predictor = Predictor {
+            a: a.data,
+            b: b.data,
+            c,
+            output: output.data,
+            output_offset,
+            sizes: (p, m, q_out),
+            state: if lifted {
+                PredictorState::Lifted
+            } else {
+                PredictorState::Measured
+            },
+        };
+        let settings = MpcSettings {
+            horizon,
+            q,
+            r,
+            terminal,
+            u_ref,
+            u_min,
+            u_max,
+            du_max,
+            y_min,
+            y_max,
+            slack_weight,
+            max_iterations,
+        };
+        let reference = if reference_rows == 1 {
+            Reference::Fixed(reference)
+        } else {
+            Reference::Trajectory(reference)
+        };
+        CondensedMpc::new(predictor, settings, reference)
+            .and_then(|mpc| MpcLaw::new(mpc, &self.0, u_start))
+            .map(PyMpcLaw)
+            .map_err(to_py_err)
     }
 
     /// Lifted dimension.

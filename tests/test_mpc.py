@@ -1,0 +1,83 @@
+"""Model predictive control on learned models: against the discrete LQR where the two must agree
+(no bounds, the Riccati terminal weight), bounds held in closed loop, the file round trip, thread
+invariance, and bad settings named."""
+
+import numpy as np
+import pytest
+from test_control import pendulum_linearisation
+
+import koopfast
+from koopfast import InvalidInputError, Pendulum
+from koopfast.mpc import design_mpc
+
+
+@pytest.fixture(scope="module")
+def linear():
+    return pendulum_linearisation()
+
+
+@pytest.mark.parametrize("predictor", ["lifted", "linearised"])
+@pytest.mark.parametrize("horizon", [1, 20])
+def test_without_bounds_the_first_input_is_the_discrete_lqr_input(linear, predictor, horizon):
+    lqr = koopfast.design_lqr(linear, Q=[10.0, 1.0], R=0.1, method="discrete", design="linearised")
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=horizon, predictor=predictor)
+    np.testing.assert_allclose(mpc.terminal, lqr.riccati, rtol=1e-12)
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, (6, 2))
+    np.testing.assert_allclose(mpc(x), lqr(x), rtol=1e-8, atol=1e-10)
+
+
+def test_bounds_hold_in_the_closed_loop_on_the_plant(linear):
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=20, u_max=0.4, du_max=0.02)
+    x0 = np.array([[1.0, 0.0], [-0.8, 0.3], [0.5, -0.5]])
+    run = koopfast.closed_loop(linear, mpc, x0, 1500, system=Pendulum(), check_system=False)
+    assert np.all(np.abs(run.inputs) <= 0.4)
+    assert np.all(np.abs(np.diff(run.inputs, axis=1)) <= 0.02 + 1e-12)
+    assert np.abs(run.inputs[:, 0] - mpc.targets(linear).u_ref).max() <= 0.02 + 1e-12  # from u_ref
+    assert np.abs(run.states[:, -1]).max() < 0.05
+
+
+def test_a_soft_state_bound_is_kept_where_an_lqr_runs_past_it(linear):
+    x0 = np.array([[-0.3, 0.0]])  # swings towards θ = 0 with θ̇ > 0
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=40, u_max=0.4, x_max=[np.inf, 0.2])
+    lqr = koopfast.design_lqr(linear, Q=[10.0, 1.0], R=0.1, method="discrete", u_max=0.4)
+    bounded = koopfast.closed_loop(linear, mpc, x0, 500, system=Pendulum(), check_system=False)
+    free = koopfast.closed_loop(linear, lqr, x0, 500, system=Pendulum(), check_system=False)
+    assert free.states[..., 1].max() > 0.3
+    assert bounded.states[..., 1].max() < 0.2 * 1.05
+
+
+def test_it_tracks_a_reference_trajectory(linear):
+    t = np.arange(801) * linear.dt
+    reference = np.stack([0.2 * np.sin(t), 0.2 * np.cos(t)], axis=1)
+    mpc = design_mpc(linear, Q=[100.0, 1.0], R=0.01, horizon=30, reference=reference, u_max=2.0)
+    run = koopfast.closed_loop(linear, mpc, reference[:1], 800, system=Pendulum(), check_system=False)
+    error = np.sqrt(np.mean((run.states[0, 1:, 0] - reference[1:, 0]) ** 2))
+    assert error < 0.1 * 0.2, error  # a tenth of the amplitude; u = 0 would miss it by about all of it
+
+
+def test_the_controller_round_trips_through_the_model_file_and_threads(linear, tmp_path):
+    mpc = design_mpc(linear, Q=[10.0, 1.0], horizon=15, u_max=0.5, x_min=[-1.0, -np.inf], x_max=[1.0, np.inf])
+    back = koopfast.load_controller(linear.save(tmp_path / "m.npz", controller=mpc))
+    assert type(back).__name__ == "MPCController" and back.horizon == 15
+    x0 = np.random.default_rng(1).uniform(-1, 1, (40, 2))  # more than one block of lanes
+    one = koopfast.closed_loop(linear, back, x0, 200, system=Pendulum(), check_system=False, threads=1)
+    two = koopfast.closed_loop(linear, mpc, x0, 200, system=Pendulum(), check_system=False, threads=2)
+    np.testing.assert_array_equal(one.states, two.states)
+    np.testing.assert_array_equal(back(x0[:3]), mpc(x0[:3]))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"u_max": 1.0, "u_min": 2.0}, "u_min: must not exceed u_max"),
+        ({"u_min": -1.0}, "u_min: give u_max too"),
+        ({"reference": np.zeros((5, 3))}, "reference: expected a state"),
+        ({"predictor": "nonlinear"}, "predictor: expected one of"),
+        ({"x_min": [1.0, 0.0], "x_max": [0.0, 1.0]}, "x_min: must not exceed x_max"),
+        ({"du_max": -1.0}, "du_max: expected values >= 0"),
+    ],
+)
+def test_bad_settings_are_named(linear, kwargs, message):
+    with pytest.raises(InvalidInputError, match=message):
+        design_mpc(linear, **kwargs)
