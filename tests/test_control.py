@@ -264,3 +264,19 @@ def test_the_model_file_holds_no_controller_unless_given_one(tmp_path):
         model.save(tmp_path / "wrong.npz", controller=koopfast.design_lqr(other))
     with pytest.raises(InvalidInputError, match="controller: expected a koopfast controller"):
         model.save(tmp_path / "wrong.npz", controller="lqr")
+
+
+def test_a_law_run_names_bad_trajectory_indices():
+    model = pendulum_linearisation()
+    native = model.native()
+    lqr = koopfast.design_lqr(model)
+    law = lqr.native_law(model, lqr.targets(model))
+    run = native.law_run(law, 2)
+    x = np.zeros((2, 2))
+    np.testing.assert_array_equal(native.law_run_inputs(law, run, x, [1, 0], 0, None), lqr(x))
+    for indices in ([0, 0], [0, 2], [0]):
+        with pytest.raises(InvalidInputError, match="trajectories"):
+            native.law_run_inputs(law, run, x, indices, 0, None)
+    other = koopfast.design_mpc(model)
+    with pytest.raises(InvalidInputError, match="run: built for another kind of law"):
+        native.law_run_inputs(other.native_law(model, other.targets(model)), run, x, [0, 1], 0, None)

@@ -81,3 +81,20 @@ def test_the_controller_round_trips_through_the_model_file_and_threads(linear, t
 def test_bad_settings_are_named(linear, kwargs, message):
     with pytest.raises(InvalidInputError, match=message):
         design_mpc(linear, **kwargs)
+
+
+def test_on_a_python_plant_it_runs_as_on_the_rust_plant(linear):
+    """The law keeps each trajectory's memory between the Python plant's steps: its warm start,
+    its last input (the rate bound) and the reference's time."""
+    from reference import pendulum_f
+
+    mine = koopfast.PythonSystem(pendulum_f, 2, 1, name="my_pendulum")
+    t = np.arange(301) * linear.dt
+    reference = np.stack([0.3 * np.sin(2 * t), 0.6 * np.cos(2 * t)], axis=1)
+    mpc = design_mpc(linear, Q=[100.0, 1.0], R=0.01, horizon=25, reference=reference, u_max=1.0, du_max=0.05)
+    x0 = np.array([[0.0, 0.0], [0.2, -0.1]])
+    rust = koopfast.closed_loop(linear, mpc, x0, 300, system=Pendulum(), check_system=False)
+    python = koopfast.closed_loop(linear, mpc, x0, 300, system=mine, check_system=False)
+    np.testing.assert_allclose(python.inputs, rust.inputs, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(python.states, rust.states, rtol=0, atol=1e-7)
+    assert np.abs(np.diff(python.inputs, axis=1)).max() <= 0.05 + 1e-12

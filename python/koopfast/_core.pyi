@@ -18,6 +18,7 @@ __all__ = [
     "NativeModel",
     "LinearLaw",
     "MpcLaw",
+    "LawRun",
     "Scoring",
     "RolloutArrays",
     "ClosedLoopArrays",
@@ -131,6 +132,10 @@ class MpcLaw:
 _Law = LinearLaw | MpcLaw
 
 @final
+class LawRun:
+    """Built by `NativeModel.law_run`."""
+
+@final
 class Scoring:
     def __new__(
         cls,
@@ -230,6 +235,10 @@ class NativeModel:
         threads: int | None,
     ) -> ClosedLoopArrays: ...
     def law_inputs(self, law: _Law, x: _F64, threads: int | None) -> _F64: ...
+    def law_run(self, law: _Law, batch: int) -> LawRun: ...
+    def law_run_inputs(
+        self, law: _Law, run: LawRun, x: _F64, trajectories: list[int], step: int, threads: int | None
+    ) -> _F64: ...
     def score(
         self, scoring: Scoring, states: _F64, inputs: _F64, diverged: list[int], threads: int | None
     ) -> Scores: ...

@@ -125,9 +125,10 @@ def _python_plant_loop(native, law, system, x0, n_steps, dt, process_noise_var, 
     measurement = noise_std("measurement_noise_var", as_variances("measurement_noise_var", measurement_noise_var), n)
     rng = np.random.default_rng(as_seed("seed", seed))
     threads = as_threads(threads)
+    run = native.law_run(law, len(x0))  # each trajectory's memory of the law, kept between steps
 
     def policy(k, idx, x):
         seen = x + rng.normal(size=x.shape) * measurement if measurement.any() else x
-        return native.law_inputs(law, np.ascontiguousarray(seen), threads)
+        return native.law_run_inputs(law, run, np.ascontiguousarray(seen), idx.tolist(), k, threads)
 
     return step_plant(system, x0, n_steps, dt, policy, process, rng)

@@ -18,7 +18,7 @@ use crate::parallel;
 pub trait FeedbackLaw: Sync {
     /// What the law keeps from one step to the next for one block (warm starts, the last input);
     /// `()` for a static law.
-    type Memory;
+    type Memory: Send;
 
     /// Sizes this law was built for: (states, lifted states, inputs).
     fn sizes(&self) -> (usize, usize, usize);
@@ -281,4 +281,93 @@ pub fn law_inputs<F: FeedbackLaw>(
             });
     })?;
     Ok(u)
+}
+
+/// A law stepped from outside, one step at a time, for a loop whose plant runs elsewhere (a plant
+/// in Python): each of the run's trajectories keeps its own memory between calls, as in the loops
+/// here, so a law with memory (an MPC's warm start, its last input, the reference's time) sees
+/// the same run it would see in [`crate::closed_loop_plant`].
+#[derive(Debug)]
+pub struct LawRun<F: FeedbackLaw> {
+    memory: Vec<F::Memory>,
+}
+
+impl<F: FeedbackLaw> LawRun<F> {
+    /// A run of `batch` trajectories, each before its first step.
+    pub fn new(law: &F, batch: usize) -> Self {
+        Self {
+            memory: (0..batch)
+                .map(|t| law.memory(Block { first: t, lanes: 1 }))
+                .collect(),
+        }
+    }
+
+    /// u `(len, n_inputs)` at step `step` for the run's trajectories `trajectories` at their
+    /// measured states x `(len, n_states)`.
+    ///
+    /// # Errors
+    /// As [`law_inputs`], and [`Error::Value`] naming `trajectories` for an index outside the run
+    /// or one given twice.
+    #[allow(clippy::too_many_arguments)]
+    pub fn inputs(
+        &mut self,
+        law: &F,
+        model: &KoopmanModel,
+        x: &[f64],
+        x_shape: &[usize],
+        trajectories: &[usize],
+        step: usize,
+        threads: Option<usize>,
+    ) -> Result<Vec<f64>> {
+        let batch = check_states("x", model, x, x_shape)?;
+        law.check(model)?;
+        if trajectories.len() != batch {
+            return Err(Error::value(
+                "trajectories",
+                format!(
+                    "expected one index per state ({batch}), got {}",
+                    trajectories.len()
+                ),
+            ));
+        }
+        let mut seen = vec![false; self.memory.len()];
+        for &t in trajectories {
+            if t >= seen.len() || std::mem::replace(&mut seen[t], true) {
+                return Err(Error::value(
+                    "trajectories",
+                    format!("{t} is outside the run of {} or given twice", seen.len()),
+                ));
+            }
+        }
+        let (n, m) = (model.n_states(), model.n_inputs());
+        // The memories of the trajectories asked for, in the order asked (each taken once).
+        let mut slots: Vec<Option<&mut F::Memory>> = self.memory.iter_mut().map(Some).collect();
+        let mut picked: Vec<(usize, &mut F::Memory)> = trajectories
+            .iter()
+            .map(|&t| (t, slots[t].take().expect("indices checked unique")))
+            .collect();
+        let mut u = vec![0.0; batch * m];
+        parallel::run(threads, || {
+            picked
+                .par_iter_mut()
+                .zip(u.par_chunks_mut(m))
+                .zip(x.par_chunks(n))
+                .for_each(|(((t, memory), u_row), x_row)| {
+                    let mut ws = model.workspace::<1>();
+                    let mut z = vec![[0.0; 1]; model.buffer_width()];
+                    let mut uu = vec![[0.0; 1]; model.buffer_width()];
+                    let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
+                    model.lift::<1, false>(&xl, &mut z, &mut ws);
+                    let block = Block {
+                        first: *t,
+                        lanes: 1,
+                    };
+                    law.apply::<1, false>(memory, block, step, &xl, &z, &mut uu);
+                    for (o, v) in u_row.iter_mut().zip(&uu) {
+                        *o = v[0];
+                    }
+                });
+        })?;
+        Ok(u)
+    }
 }

@@ -46,7 +46,7 @@ pub use dictionary::Dictionary;
 pub use error::{Error, Result};
 pub use integrate::{rk4_step, simulate, PlantOptions, Trajectories};
 pub use koopman::{KoopmanModel, Lifting};
-pub use law::{law_inputs, Block, FeedbackLaw, LinearFeedback, OpenLoop};
+pub use law::{law_inputs, Block, FeedbackLaw, LawRun, LinearFeedback, OpenLoop};
 pub use layers::{Activation, Dense, Mlp};
 pub use mpc::{CondensedMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference};
 pub use rollout::{lift, rollout, Rollout, RolloutOptions};

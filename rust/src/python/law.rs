@@ -6,7 +6,7 @@
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 
-use crate::law::LinearFeedback;
+use crate::law::{LawRun, LinearFeedback};
 use crate::mpc::MpcLaw;
 use crate::scoring::Scoring;
 
@@ -42,6 +42,17 @@ impl PyScoring {
             settle_tol,
         })
     }
+}
+
+/// A law stepped one step at a time by a loop whose plant runs in Python, with each trajectory's
+/// memory kept between steps; built by `NativeModel.law_run`.
+#[pyclass(name = "LawRun", module = "koopfast._core")]
+pub struct PyLawRun(pub(crate) AnyRun);
+
+/// The run of one kind of law.
+pub(crate) enum AnyRun {
+    Linear(LawRun<LinearFeedback>),
+    Mpc(LawRun<MpcLaw>),
 }
 
 /// A law passed from Python, borrowed for one call.

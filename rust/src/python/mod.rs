@@ -33,6 +33,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<model::PyNativeModel>()?;
     m.add_class::<law::PyLinearLaw>()?;
     m.add_class::<law::PyMpcLaw>()?;
+    m.add_class::<law::PyLawRun>()?;
     m.add_class::<law::PyScoring>()?;
     m.add_class::<model::PyRolloutArrays>()?;
     m.add_class::<model::PyClosedLoopArrays>()?;

@@ -7,13 +7,13 @@ use pyo3::prelude::*;
 
 use super::convert::{into_array, owned, steps_array};
 use super::errors::{to_py_err, InvalidInputError};
-use super::law::{with_law, AnyLaw, PyLinearLaw, PyMpcLaw, PyScoring};
+use super::law::{with_law, AnyLaw, AnyRun, PyLawRun, PyLinearLaw, PyMpcLaw, PyScoring};
 use super::systems::any_system;
 use crate::control::{closed_loop_model, closed_loop_plant};
 use crate::dictionary::Dictionary;
 use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
-use crate::law::{law_inputs, LinearFeedback};
+use crate::law::{law_inputs, LawRun, LinearFeedback};
 use crate::layers::{Activation, Dense, Mlp};
 use crate::mpc::{CondensedMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference};
 use crate::rollout::{self, Rollout, RolloutOptions};
@@ -319,6 +319,50 @@ impl PyNativeModel {
             u,
             &[x.shape.first().copied().unwrap_or(0), self.0.n_inputs()],
         )
+    }
+
+    /// A run of `batch` trajectories of `law`, stepped by `law_run_inputs`.
+    #[pyo3(signature = (law, batch))]
+    fn law_run(&self, law: &Bound<'_, PyAny>, batch: usize) -> PyResult<PyLawRun> {
+        Ok(PyLawRun(match AnyLaw::extract(law)? {
+            AnyLaw::Linear(l) => AnyRun::Linear(LawRun::new(&l.get().0, batch)),
+            AnyLaw::Mpc(l) => AnyRun::Mpc(LawRun::new(&l.get().0, batch)),
+        }))
+    }
+
+    /// u `(len, n_inputs)` of `law` at step `step` for trajectories `trajectories` of `run` at
+    /// their measured states x `(len, n_states)`; `run` keeps each trajectory's memory.
+    #[pyo3(signature = (law, run, x, trajectories, step, threads))]
+    #[allow(clippy::too_many_arguments)]
+    fn law_run_inputs<'py>(
+        &self,
+        py: Python<'py>,
+        law: &Bound<'py, PyAny>,
+        run: &mut PyLawRun,
+        x: PyReadonlyArrayDyn<'py, f64>,
+        trajectories: Vec<usize>,
+        step: usize,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let x = owned("x", &x)?;
+        let model = &self.0;
+        let u = match (AnyLaw::extract(law)?, &mut run.0) {
+            (AnyLaw::Linear(l), AnyRun::Linear(r)) => {
+                let l = &l.get().0;
+                py.detach(|| r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads))
+            }
+            (AnyLaw::Mpc(l), AnyRun::Mpc(r)) => {
+                let l = &l.get().0;
+                py.detach(|| r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads))
+            }
+            _ => {
+                return Err(InvalidInputError::new_err(
+                    "run: built for another kind of law than the one given",
+                ))
+            }
+        }
+        .map_err(to_py_err)?;
+        into_array(py, u, &[trajectories.len(), model.n_inputs()])
     }
 
     /// Cost and settling of a closed loop run elsewhere (a plant defined in Python): states
