@@ -4,6 +4,7 @@
 //! same weights and are checked to agree first.
 use std::hint::black_box;
 
+#[allow(dead_code)] // it uses the generator, not the shared model
 mod common;
 
 use common::Xorshift;

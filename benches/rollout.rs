@@ -6,63 +6,11 @@ use std::hint::black_box;
 
 mod common;
 
-use common::Xorshift;
+use common::{model, Xorshift};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use koopfast::{
-    closed_loop_plant, rollout, Activation, Dense, KoopmanModel, Lifting, LinearFeedback, Mlp,
-    Pendulum, PlantOptions, RolloutOptions,
+    closed_loop_plant, rollout, Activation, LinearFeedback, Pendulum, PlantOptions, RolloutOptions,
 };
-
-/// An RLDK of `members` random networks 2 → hidden → n_observables (each), with a pendulum-like K.
-fn model(
-    hidden: &[usize],
-    n_observables: usize,
-    activation: Activation,
-    members: usize,
-) -> KoopmanModel {
-    let mut rng = Xorshift(0x9E37_79B9_7F4A_7C15);
-    let mut sizes = vec![2];
-    sizes.extend_from_slice(hidden);
-    sizes.push(n_observables);
-    let psi: Vec<Mlp> = (0..members)
-        .map(|_| {
-            let layers = sizes
-                .windows(2)
-                .map(|w| {
-                    let weight: Vec<f64> = (0..w[0] * w[1])
-                        .map(|_| rng.next() / (w[0] as f64).sqrt())
-                        .collect();
-                    let bias: Vec<f64> = (0..w[1]).map(|_| 0.1 * rng.next()).collect();
-                    Dense::new("layer", &weight, &[w[1], w[0]], &bias).unwrap()
-                })
-                .collect();
-            Mlp::new("encoder", layers, activation).unwrap()
-        })
-        .collect();
-    let p = 2 + n_observables * members;
-    let mut k = vec![0.0; p * p];
-    for i in 0..p {
-        for j in 0..p {
-            k[i * p + j] = if i == j { 0.95 } else { 0.01 * rng.next() };
-        }
-    }
-    let (dt, g_over_l) = (0.01, 9.81 / 5.0);
-    k[..2].copy_from_slice(&[1.0, dt]);
-    k[p..p + 2].copy_from_slice(&[-g_over_l * dt, 1.0]);
-    let mut b = vec![0.0; p];
-    b[1] = dt;
-    KoopmanModel::new(
-        Lifting::Rldk { psi },
-        &k,
-        &[p, p],
-        &b,
-        &[p, 1],
-        &[0.0, 0.0],
-        &[0.0, 0.0],
-        &[1.0, 1.0],
-    )
-    .unwrap()
-}
 
 fn bench_rollouts(c: &mut Criterion) {
     let n_steps = 1000;

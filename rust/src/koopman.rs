@@ -205,6 +205,19 @@ impl KoopmanModel {
         self.width
     }
 
+    /// K `(p, p)` and B `(p, m)`, C order: the lifted dynamics z⁺ = K z + B u.
+    pub fn dynamics(&self) -> (Vec<f64>, Vec<f64>) {
+        let (p, m) = (self.n_lifted, self.n_inputs);
+        let w = &self.step.weight; // [K B], (p, p + m)
+        let k = (0..p)
+            .flat_map(|i| w[i * (p + m)..i * (p + m) + p].to_vec())
+            .collect();
+        let b = (0..p)
+            .flat_map(|i| w[i * (p + m) + p..(i + 1) * (p + m)].to_vec())
+            .collect();
+        (k, b)
+    }
+
     /// Scratch space for lifting and projecting `L` lanes through this model.
     pub(crate) fn workspace<const L: usize>(&self) -> Workspace<L> {
         Workspace::new(self.width)
