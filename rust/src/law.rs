@@ -252,35 +252,8 @@ pub fn law_inputs<F: FeedbackLaw>(
     threads: Option<usize>,
 ) -> Result<Vec<f64>> {
     let batch = check_states("x", model, x, x_shape)?;
-    law.check(model)?;
-    let (n, m) = (model.n_states(), model.n_inputs());
-    let mut u = vec![0.0; batch * m];
-    const CHUNK: usize = 64;
-    parallel::run(threads, || {
-        u.par_chunks_mut(m * CHUNK)
-            .zip(x.par_chunks(n * CHUNK))
-            .enumerate()
-            .for_each(|(c, (u_chunk, x_chunk))| {
-                let mut ws = model.workspace::<1>();
-                let mut z = vec![[0.0; 1]; model.buffer_width()];
-                let mut uu = vec![[0.0; 1]; model.buffer_width()];
-                for (i, (u_row, x_row)) in u_chunk.chunks_mut(m).zip(x_chunk.chunks(n)).enumerate()
-                {
-                    let block = Block {
-                        first: c * CHUNK + i,
-                        lanes: 1,
-                    };
-                    let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
-                    model.lift::<1, false>(&xl, &mut z, &mut ws);
-                    let mut memory = law.memory(block);
-                    law.apply::<1, false>(&mut memory, block, 0, &xl, &z, &mut uu);
-                    for (o, v) in u_row.iter_mut().zip(&uu) {
-                        *o = v[0];
-                    }
-                }
-            });
-    })?;
-    Ok(u)
+    let all: Vec<usize> = (0..batch).collect();
+    LawRun::new(law, batch).inputs(law, model, x, x_shape, &all, 0, threads)
 }
 
 /// A law stepped from outside, one step at a time, for a loop whose plant runs elsewhere (a plant

@@ -125,6 +125,8 @@ pub struct CondensedMpc {
     r_u_ref: DVector<f64>,
     constraints: DMatrix<f64>,
     rows: Vec<RowKind>,
+    /// Per row, the same row one horizon step earlier (None for step 0): the warm start's shift.
+    shift: Vec<Option<usize>>,
     u_min: Vec<f64>,
     u_max: Vec<f64>,
     reference: Reference,
@@ -355,6 +357,20 @@ impl CondensedMpc {
                 RowWhat::Slack { slack } => constraints[(row, n_u + slack)] = 1.0,
             }
         }
+        let shift = rows
+            .iter()
+            .enumerate()
+            .map(|(i, kind)| match kind.what {
+                RowWhat::Slack { .. } => Some(i), // the slacks' rows belong to no step
+                _ if kind.step == 0 => None,
+                what => rows.iter().position(|r| {
+                    *r == RowKind {
+                        step: kind.step - 1,
+                        what,
+                    }
+                }),
+            })
+            .collect();
         let settings = MpcSettings {
             y_min: Some(y_min),
             y_max: Some(y_max),
@@ -372,6 +388,7 @@ impl CondensedMpc {
             xi,
             constraints,
             rows,
+            shift,
             u_min,
             u_max,
             reference,
@@ -477,23 +494,7 @@ impl CondensedMpc {
     /// The previous plan's active rows moved one step earlier (rows of step 0 leave; the slacks'
     /// rows stay): the warm start of the next step.
     fn shifted(&self, active: &[usize]) -> Vec<usize> {
-        active
-            .iter()
-            .filter_map(|&row| {
-                let kind = self.rows[row];
-                if matches!(kind.what, RowWhat::Slack { .. }) {
-                    return Some(row);
-                }
-                if kind.step == 0 {
-                    return None;
-                }
-                let want = RowKind {
-                    step: kind.step - 1,
-                    what: kind.what,
-                };
-                self.rows.iter().position(|r| *r == want)
-            })
-            .collect()
+        active.iter().filter_map(|&row| self.shift[row]).collect()
     }
 
     /// The predicted outputs Y `(N q)` of a plan from `z0`.
