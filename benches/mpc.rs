@@ -34,6 +34,7 @@ fn mpc_law(model: &koopfast::KoopmanModel, horizon: usize) -> MpcLaw {
         r: vec![1.0],
         terminal: vec![400.0, 0.0, 0.0, 40.0],
         u_ref: vec![0.0],
+        u_path: None,
         u_min: Some(vec![-5.0]),
         u_max: Some(vec![5.0]),
         du_max: None,

@@ -16,7 +16,7 @@ def linear():
     return pendulum_linearisation()
 
 
-@pytest.mark.parametrize("predictor", ["lifted", "linearised"])
+@pytest.mark.parametrize("predictor", ["lifted", "linearised", "corrected"])
 @pytest.mark.parametrize("horizon", [1, 20])
 def test_without_bounds_the_first_input_is_the_discrete_lqr_input(linear, predictor, horizon):
     lqr = koopfast.design_lqr(linear, Q=[10.0, 1.0], R=0.1, method="discrete", design="linearised")
@@ -76,6 +76,10 @@ def test_the_controller_round_trips_through_the_model_file_and_threads(linear, t
         ({"predictor": "nonlinear"}, "predictor: expected one of"),
         ({"x_min": [1.0, 0.0], "x_max": [0.0, 1.0]}, "x_min: must not exceed x_max"),
         ({"du_max": -1.0}, "du_max: expected values >= 0"),
+        ({"predictor": "exact"}, "plant: the 'exact' predictor needs plant="),
+        ({"plant": Pendulum()}, "plant: the 'exact' predictor needs plant="),
+        ({"predictor": "exact", "plant": koopfast.CartPole()}, "plant: has 4 states"),
+        ({"reference": np.zeros((5, 2)), "u_ref": np.zeros((4, 1))}, "u_ref: expected"),
     ],
 )
 def test_bad_settings_are_named(linear, kwargs, message):
@@ -98,3 +102,79 @@ def test_on_a_python_plant_it_runs_as_on_the_rust_plant(linear):
     np.testing.assert_allclose(python.inputs, rust.inputs, rtol=0, atol=1e-7)
     np.testing.assert_allclose(python.states, rust.states, rtol=0, atol=1e-7)
     assert np.abs(np.diff(python.inputs, axis=1)).max() <= 0.05 + 1e-12
+
+
+def test_the_exact_predictor_at_the_equilibrium_is_the_plants_discrete_lqr(linear):
+    """The plant's RK4 step linearised at the origin is the exact discretisation `linear` to
+    O((ω dt)⁵): without bounds and near the origin the first input is that LQR's."""
+    lqr = koopfast.design_lqr(linear, Q=[10.0, 1.0], R=0.1, method="discrete", design="linearised")
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=20, predictor="exact", plant=Pendulum())
+    np.testing.assert_allclose(mpc.terminal, lqr.riccati, rtol=1e-6)
+    x = np.random.default_rng(0).uniform(-1e-3, 1e-3, (4, 2))
+    np.testing.assert_allclose(mpc(x), lqr(x), rtol=1e-5)
+
+
+def test_the_corrected_predictor_is_the_time_varying_linearisation_of_the_model():
+    """First input of the corrected predictor without bounds against the same LTV least squares
+    written in numpy: nominal states from `model.rollout` under the feed-forward inputs, Jacobians
+    of one rollout step by central differences, the quadratic cost minimised by `lstsq`."""
+    from reference import random_model
+
+    model = random_model("rldk", "tanh", n_observables=3)
+    n, N = model.n_states, 8
+    t = np.arange(40) * model.dt
+    reference = np.stack([0.3 * np.sin(3 * t), 0.9 * np.cos(3 * t)], axis=1) + model.x_eq
+    Q, R = np.diag([10.0, 1.0]), np.array([[0.1]])
+    mpc = design_mpc(model, Q=Q, R=R, horizon=N, reference=reference, terminal=Q, predictor="corrected")
+    x0 = reference[0] + np.array([0.05, -0.1])
+    step = lambda x, u: model.rollout(x[None], np.reshape(u, (1, 1, 1)), on_diverge="raise")[0, 1]  # noqa: E731
+    u_bar = mpc.feedforward(model, reference)[:N, 0]
+    x_bar, A, B = [x0], [], []
+    for k in range(N):
+        x, u, h = x_bar[-1], u_bar[k], 1e-6
+        A.append(np.stack([(step(x + e, u) - step(x - e, u)) / (2 * h) for e in np.eye(n) * h], axis=1))
+        B.append((step(x, u + h) - step(x, u - h)) / (2 * h))
+        x_bar.append(step(x, u))
+    theta = np.zeros((N * n, N))
+    for j in range(N):
+        block = B[j]
+        for k in range(j, N):
+            block = block if k == j else A[k] @ block
+            theta[k * n : (k + 1) * n, j] = block
+    free = np.concatenate(x_bar[1:]) - theta @ u_bar
+    rows = np.concatenate(reference[1 : N + 1])
+    sq = np.sqrt
+    lhs = np.vstack([np.kron(np.eye(N), sq(Q)) @ theta, sq(R[0, 0]) * np.eye(N)])
+    rhs = np.concatenate([np.kron(np.eye(N), sq(Q)) @ (rows - free), sq(R[0, 0]) * u_bar])
+    want = np.linalg.lstsq(lhs, rhs, rcond=None)[0][0]
+    np.testing.assert_allclose(mpc(x0[None])[0, 0], want, rtol=1e-6)
+
+
+def test_the_time_varying_predictors_round_trip_and_do_not_depend_on_threads(linear, tmp_path):
+    from reference import random_model
+
+    model = random_model("rldk", "tanh", n_observables=3)
+    t = np.arange(121) * model.dt
+    reference = np.stack([0.4 * np.sin(t), 0.4 * np.cos(t)], axis=1) + model.x_eq
+    x0 = model.x_eq + np.random.default_rng(2).uniform(-0.2, 0.2, (20, 2))
+    for design, plant in ((model, None), (linear, Pendulum())):
+        kind = "corrected" if plant is None else "exact"
+        mpc = design_mpc(design, Q=[10.0, 1.0], horizon=10, u_max=2.0, predictor=kind, plant=plant, reference=reference)
+        back = koopfast.load_controller(design.save(tmp_path / f"{kind}.npz", controller=mpc))
+        assert back.predictor == kind and (back.plant is None) == (plant is None)
+        one = koopfast.closed_loop(design, back, x0, 120, system=Pendulum(), check_system=False, threads=1)
+        two = koopfast.closed_loop(design, mpc, x0, 120, system=Pendulum(), check_system=False, threads=2)
+        np.testing.assert_array_equal(one.states, two.states)
+        assert np.all(np.abs(one.inputs) <= 2.0)
+
+
+def test_the_feed_forward_moves_the_map_along_the_reference(linear):
+    t = np.arange(50) * linear.dt
+    reference = np.stack([0.5 * np.sin(2 * t), np.cos(2 * t)], axis=1)
+    u = design_mpc(linear, reference=reference).feedforward(linear, reference)
+    B = linear.B[:2]
+    want = np.linalg.lstsq(B, (reference[1:] - reference[:-1] @ linear.K.T).T, rcond=None)[0].T
+    np.testing.assert_allclose(u[:-1], want, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(
+        u[-1], np.linalg.lstsq(B, reference[-1] - linear.K @ reference[-1], rcond=None)[0], atol=1e-9
+    )

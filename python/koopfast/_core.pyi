@@ -1,6 +1,6 @@
 """Type stubs of the native module (rust/src/python/); use the wrappers in `koopfast`."""
 
-from typing import final
+from typing import TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -131,6 +131,27 @@ class MpcLaw:
 
 _Law = LinearLaw | MpcLaw
 
+class _MpcSettings(TypedDict):
+    """What `NativeModel.mpc_law` / `ltv_mpc_law` read (`crate::mpc::_MpcSettings`, the reference
+    as `reference_rows` rows, `u_path` rows of input references)."""
+
+    horizon: int
+    q: list[float]
+    r: list[float]
+    terminal: list[float]
+    u_ref: list[float]
+    u_path: list[float] | None
+    u_min: list[float] | None
+    u_max: list[float] | None
+    du_max: list[float] | None
+    y_min: list[float] | None
+    y_max: list[float] | None
+    slack_weight: float
+    reference: list[float]
+    reference_rows: int
+    u_start: list[float]
+    max_iterations: int
+
 @final
 class LawRun:
     """Built by `NativeModel.law_run`."""
@@ -199,29 +220,10 @@ class NativeModel:
         self, gain: _F64, x_ref: list[float], u_ref: list[float], u_min: list[float] | None, u_max: list[float] | None
     ) -> LinearLaw: ...
     def mpc_law(
-        self,
-        lifted: bool,
-        a: _F64,
-        b: _F64,
-        c: list[float],
-        output: _F64,
-        output_offset: list[float],
-        horizon: int,
-        q: list[float],
-        r: list[float],
-        terminal: list[float],
-        u_ref: list[float],
-        u_min: list[float] | None,
-        u_max: list[float] | None,
-        du_max: list[float] | None,
-        y_min: list[float] | None,
-        y_max: list[float] | None,
-        slack_weight: float,
-        reference: list[float],
-        reference_rows: int,
-        u_start: list[float],
-        max_iterations: int,
+        self, lifted: bool, a: _F64, b: _F64, c: list[float], output: _F64, output_offset: list[float], settings: _MpcSettings
     ) -> MpcLaw: ...
+    def ltv_mpc_law(self, plant: _System | None, dt: float, settings: _MpcSettings) -> MpcLaw: ...
+    def lift_jacobian(self, x: list[float]) -> tuple[list[float], _F64]: ...
     def lift(self, x: _F64, threads: int | None) -> _F64: ...
     def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> RolloutArrays: ...
     def closed_loop_model(

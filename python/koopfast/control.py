@@ -126,16 +126,14 @@ DESIGNS = ("linearised", "lifted")
 
 def linearised_map(model: KoopmanModel, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The learned one-step map the corrected rollout uses, x⁺ = [K Φ(x) + B u]_state, linearised at
-    the state `x`: (A (n, n), B (n, m)). Φ's Jacobian by central differences (step 1e-6 relative)."""
+    the state `x`: (A (n, n), B (n, m)), with Φ's exact Jacobian from the Rust core."""
     if model.kind == "autoencoder":
         raise InvalidInputError(
             "design: 'linearised' needs a model whose lifted state begins with the state (RLDK or linear)"
         )
     n = model.n_states
     x = vector("x_ref", x, n)
-    h = 1e-6 * np.maximum(1.0, np.abs(x))
-    steps = np.diag(h)
-    jacobian = (model.lift(x + steps) - model.lift(x - steps)).T / (2 * h)  # (n_lifted, n)
+    jacobian = model.native().lift_jacobian(x.tolist())[1]  # (n_lifted, n)
     return model.K[:n] @ jacobian, model.B[:n].copy()
 
 

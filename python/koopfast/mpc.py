@@ -8,32 +8,42 @@ terminal weight, and applies the first input. Predictors:
 - ``"lifted"`` (Korda & Mezić 2018): z₀ = Φ(x) of the measured state, z⁺ = K z + B u, the state
   read as z[:n] + x_eq (RLDK, EDMDc and DMDc models);
 - ``"linearised"``: the learned corrected map x⁺ = [K Φ(x) + B u]_state + x_eq linearised at the
-  reference (`koopfast.control.linearised_map`), a plain linear MPC on the state.
+  reference (`koopfast.control.linearised_map`), a plain linear MPC on the state;
+- ``"corrected"``: the same corrected map linearised at every step along the previous plan shifted
+  by one step (linear time-varying MPC, one QP per step, the "real-time iteration"), with the exact
+  Jacobian of the lifting computed in Rust;
+- ``"exact"``: that time-varying MPC on one RK4 step of a built-in plant (``plant=``), the limit
+  of what any model can give.
 
 The cost is Σₖ (xₖ − rₖ)ᵀ Q (xₖ − rₖ) + (uₖ − u_ref)ᵀ R (uₖ − u_ref) over the horizon, with the
 terminal weight on the last predicted state (default: the Riccati matrix of the discrete LQR
 design on the linearised map, `design_lqr(..., method="discrete")`). The reference is a fixed
 state (n_states,) or a trajectory (n_steps + 1, n_states) over the loop's time; the controller
-looks `horizon` steps ahead in it. u_ref defaults to the input that holds the model at a fixed
-reference.
+looks `horizon` steps ahead in it. u_ref defaults to the model's feed-forward (`feedforward`): the
+input that holds it at a fixed reference, or per step the input that moves it from one row of a
+trajectory to the next.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import numpy as np
 
 from . import _core
 from ._core import InvalidInputError
-from ._types import ArrayLike
+from ._types import ArrayLike, System
 from ._validate import as_count, as_float_array, as_positive
 from .control import design_lqr, linearised_map
+from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel
+from .simulate import simulate
+from .systems import is_builtin, make_system, system_to_dict
 
-PREDICTORS = ("lifted", "linearised")
+PREDICTORS = ("lifted", "linearised", "corrected", "exact")
+TIME_VARYING = ("corrected", "exact")
 
 
 def _bound(name: str, value, size: int) -> np.ndarray | None:
@@ -71,6 +81,7 @@ class MPCController(Controller):
     x_max: np.ndarray | None = None
     slack_weight: float = 1e4
     max_iterations: int = 500
+    plant: System | None = None
 
     def targets(self, model: KoopmanModel, x_ref=None, u_ref=None, u_max=None) -> Targets:
         """The reference whole as `path` (the law looks ahead in it); x_ref, what a run is scored
@@ -78,9 +89,10 @@ class MPCController(Controller):
         reference = self.reference(model, x_ref)
         fixed = reference[-1]
         u = self.u_ref if u_ref is None else u_ref
+        u_last = self.feedforward(model, fixed[None])[-1] if u is None else np.atleast_2d(u)[-1]
         return Targets(
             fixed,
-            vector("u_ref", steady_input(model, fixed) if u is None else u, model.n_inputs),
+            vector("u_ref", u_last, model.n_inputs),
             input_bound("u_max", self.u_max if u_max is None else u_max, model.n_inputs),
             reference,
         )
@@ -98,11 +110,60 @@ class MPCController(Controller):
             )
         return ref
 
+    def step(self, model: KoopmanModel):
+        """The one-step map this controller's predictor is built from, x, u (batch, ·) → x⁺."""
+        plant = self.plant
+        if plant is not None:
+            return lambda x, u: simulate(plant, x, u[:, None], model.dt, on_diverge="ignore")[:, 1]
+        return lambda x, u: model.rollout(x, u[:, None], on_diverge="ignore")[:, 1]
+
+    def feedforward(self, model: KoopmanModel, reference: np.ndarray) -> np.ndarray:
+        """Per row of `reference`, the input that moves this controller's one-step map from it to
+        the next row (the last: holds it there), by least squares (Gauss–Newton, the input's
+        Jacobian by central differences): (rows, n_inputs)."""
+        return feedforward(self.step(model), reference, model.n_inputs)
+
+    def input_references(self, model: KoopmanModel, reference: np.ndarray, u_ref) -> np.ndarray:
+        """The input references as rows: the given u_ref ((n_inputs,) or one row per reference
+        row), else the feed-forward of `reference`."""
+        if u_ref is None:
+            return self.feedforward(model, reference)
+        u = np.atleast_2d(as_float_array("u_ref", u_ref))
+        if u.shape[1:] != (model.n_inputs,) or len(u) not in (1, len(reference)) or not np.all(np.isfinite(u)):
+            raise InvalidInputError(
+                f"u_ref: expected ({model.n_inputs},) or one row per reference row ({len(reference)}, "
+                f"{model.n_inputs}) of finite values, got shape {np.shape(u_ref)}"
+            )
+        return u
+
     def native_law(self, model: KoopmanModel, targets: Targets) -> _core.MpcLaw:
         n, m = model.n_states, model.n_inputs
         reference = self.reference(model) if targets.path is None else targets.path
         u_max = targets.u_max
         u_min = self.u_min if self.u_min is not None else (None if u_max is None else -u_max)
+        fixed = len(reference) == 1
+        u_rows = targets.u_ref[None] if fixed else self.input_references(model, reference, self.u_ref)
+        settings: _core._MpcSettings = {
+            "horizon": int(self.horizon),
+            "q": self.Q.ravel().tolist(),
+            "r": self.R.ravel().tolist(),
+            "terminal": self.terminal.ravel().tolist(),
+            "u_ref": u_rows[-1].tolist(),
+            "u_path": u_rows.ravel().tolist() if len(u_rows) > 1 else None,
+            "u_min": None if u_min is None else u_min.tolist(),
+            "u_max": None if u_max is None else u_max.tolist(),
+            "du_max": None if self.du_max is None else self.du_max.tolist(),
+            "y_min": None if self.x_min is None else self.x_min.tolist(),
+            "y_max": None if self.x_max is None else self.x_max.tolist(),
+            "slack_weight": float(self.slack_weight),
+            "reference": reference.ravel().tolist(),
+            "reference_rows": len(reference),
+            "u_start": u_rows[0].tolist(),
+            "max_iterations": int(self.max_iterations),
+        }
+        if self.predictor in TIME_VARYING:
+            plant = cast("_core.Pendulum | None", self.plant)  # design_mpc admits built-in plants only
+            return model.native().ltv_mpc_law(plant, float(model.dt), settings)
         if self.predictor == "lifted":
             A, B, c = model.K, model.B, np.zeros(model.n_lifted)
             C, y0 = np.eye(n, model.n_lifted), model.x_eq
@@ -119,21 +180,7 @@ class MPCController(Controller):
             np.ravel(c).tolist(),
             c_(C, dtype=np.float64),
             np.ravel(y0).tolist(),
-            int(self.horizon),
-            self.Q.ravel().tolist(),
-            self.R.ravel().tolist(),
-            self.terminal.ravel().tolist(),
-            targets.u_ref.tolist(),
-            None if u_min is None else u_min.tolist(),
-            None if u_max is None else u_max.tolist(),
-            None if self.du_max is None else self.du_max.tolist(),
-            None if self.x_min is None else self.x_min.tolist(),
-            None if self.x_max is None else self.x_max.tolist(),
-            float(self.slack_weight),
-            reference.ravel().tolist(),
-            len(reference),
-            targets.u_ref.tolist(),
-            int(self.max_iterations),
+            settings,
         )
 
     def to_file(self) -> tuple[dict[str, np.ndarray], dict]:
@@ -147,6 +194,7 @@ class MPCController(Controller):
             "dt": self.dt,
             "slack_weight": self.slack_weight,
             "max_iterations": self.max_iterations,
+            "plant": None if self.plant is None else system_to_dict(self.plant),
         }
         return arrays, meta
 
@@ -165,15 +213,47 @@ class MPCController(Controller):
             **{k: arrays.get(k) for k in ("x_ref", "u_ref", "u_max", "u_min", "du_max", "x_min", "x_max")},
             slack_weight=float(meta["slack_weight"]),
             max_iterations=int(meta["max_iterations"]),
+            plant=None if meta.get("plant") is None else make_system(meta["plant"]),
         )
 
 
-def steady_input(model: KoopmanModel, x: np.ndarray) -> np.ndarray:
-    """The input that best holds the model's corrected map at state `x`: least squares of
-    [K Φ(x) + B u]_state + x_eq = x over u."""
-    n = model.n_states
-    drift = model.rollout(x[None], np.zeros((1, 1, model.n_inputs)), on_diverge="raise")[0, 1]
-    return np.linalg.lstsq(model.B[:n], x - drift, rcond=None)[0]
+def feedforward(step, reference: np.ndarray, n_inputs: int, iterations: int = 3) -> np.ndarray:
+    """Per row k of `reference` (rows, n), the input u_k minimising ‖step(r_k, u_k) − r_{k+1}‖
+    (the last row: ‖step(r, u) − r‖), by `iterations` Gauss–Newton steps from u = 0 with the
+    input's Jacobian by central differences; exact in one step for a map affine in u (every
+    Koopman model's). `step` maps (batch, n), (batch, m) to (batch, n)."""
+    here = np.asarray(reference, dtype=np.float64)
+    target = np.concatenate([here[1:], here[-1:]])
+    u = np.zeros((len(here), n_inputs))
+    for _ in range(iterations):
+        residual = step(here, u) - target
+        jac = np.empty((len(here), here.shape[1], n_inputs))
+        for j in range(n_inputs):
+            h = 1e-6 * np.maximum(1.0, np.abs(u[:, j]))
+            du = np.zeros_like(u)
+            du[:, j] = h
+            jac[:, :, j] = (step(here, u + du) - step(here, u - du)) / (2 * h[:, None])
+        u = u - (np.linalg.pinv(jac) @ residual[..., None])[..., 0]
+    if not np.all(np.isfinite(u)):
+        raise InvalidInputError("reference: the model's feed-forward along it is not finite (a row off its data?)")
+    return u
+
+
+def _plant_riccati(step, x: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The discrete LQR's Riccati matrix of a one-step map linearised at (x, u) by central
+    differences."""
+    import control
+
+    def jacobian(f, v):
+        h = 1e-6 * np.maximum(1.0, np.abs(v))
+        return np.stack([(f(v + e)[0] - f(v - e)[0]) / (2 * hi) for e, hi in zip(np.diag(h), h)], axis=1)
+
+    A = jacobian(lambda v: step(v[None], u[None]), x)
+    B = jacobian(lambda v: step(x[None], v[None]), u)
+    try:
+        return np.asarray(control.dlqr(A, B, Q, R)[1], dtype=np.float64)
+    except Exception as exc:  # python-control raises several types for a failed Riccati solve
+        raise ControlDesignError(f"terminal: the plant's linearisation has no stabilising LQR ({exc})") from None
 
 
 def design_mpc(
@@ -191,6 +271,7 @@ def design_mpc(
     u_ref: ArrayLike | None = None,
     terminal: ArrayLike | None = None,
     predictor: str = "lifted",
+    plant: System | None = None,
     slack_weight: float = 1e4,
 ) -> MPCController:
     """An `MPCController` for `model` (see the module docstring).
@@ -199,7 +280,10 @@ def design_mpc(
     as in `design_lqr`; `u_max` bounds |u| (and `u_min`, default −u_max, the lower side), `du_max`
     |uₖ − uₖ₋₁|; `x_min`/`x_max` are soft state bounds (±inf: none); `reference` a state or a
     trajectory (n_steps + 1, n_states); `terminal` an (n_states, n_states) weight on the last
-    predicted state (default: the discrete linearised LQR's Riccati matrix at the reference).
+    predicted state (default: the discrete linearised LQR's Riccati matrix at the reference);
+    `u_ref` the input the R term is centred on, (n_inputs,) or one row per reference row (default:
+    the feed-forward of the predictor's map, `feedforward`); `plant` the built-in system whose RK4
+    step the ``"exact"`` predictor uses (with the model's dt).
 
     Raises `InvalidInputError` naming a bad setting (a horizon < 1, u_min > u_max, a reference of
     the wrong shape, an unknown predictor) and `ControlDesignError` if the default terminal weight's
@@ -207,12 +291,20 @@ def design_mpc(
     """
     if predictor not in PREDICTORS:
         raise InvalidInputError(f"predictor: expected one of {PREDICTORS}, got {predictor!r}")
-    if predictor == "lifted" and model.kind == "autoencoder":
+    if (predictor == "exact") != (plant is not None):
+        raise InvalidInputError("plant: the 'exact' predictor needs plant= (a built-in system), and only it takes one")
+    if plant is not None and not is_builtin(plant):
+        raise InvalidInputError(f"plant: expected a built-in system (Pendulum, …), got {type(plant).__name__}")
+    if predictor in ("lifted", "corrected") and model.kind == "autoencoder":
         raise InvalidInputError(
-            "predictor: 'lifted' reads the state from z[:n], which an autoencoder's latent is not; "
+            f"predictor: {predictor!r} reads the state from z[:n], which an autoencoder's latent is not; "
             "use predictor='linearised'"
         )
     n, m = model.n_states, model.n_inputs
+    if plant is not None and (plant.n_states, plant.n_inputs) != (n, m):
+        raise InvalidInputError(
+            f"plant: has {plant.n_states} states and {plant.n_inputs} inputs, the model {n} and {m}"
+        )
     horizon = as_count("horizon", horizon, minimum=1)
     Qm = weight("Q", Q, n, np.eye(n))
     Rm = weight("R", R, m, np.eye(m))
@@ -231,11 +323,15 @@ def design_mpc(
     draft = MPCController(
         predictor, horizon, Qm, Rm, np.zeros((n, n)), model.dt, model,
         None if reference is None else as_float_array("reference", reference),
-        None if u_ref is None else vector("u_ref", u_ref, m),
-        upper, lower, rate, lo, hi, as_positive("slack_weight", slack_weight),
+        None if u_ref is None else as_float_array("u_ref", u_ref),
+        upper, lower, rate, lo, hi, as_positive("slack_weight", slack_weight), plant=plant,
     )  # fmt: skip
-    fixed = draft.reference(model)[-1]
-    if terminal is None:
+    reference_rows = draft.reference(model)
+    draft.input_references(model, reference_rows, draft.u_ref)  # u_ref's shape checked here
+    fixed = reference_rows[-1]
+    if terminal is None and plant is not None:
+        draft.terminal = _plant_riccati(draft.step(model), fixed, draft.feedforward(model, fixed[None])[0], Qm, Rm)
+    elif terminal is None:
         draft.terminal = design_lqr(model, Qm, Rm, method="discrete", design="linearised", x_ref=fixed).riccati
     else:
         draft.terminal = weight("terminal", terminal, n, np.zeros((n, n)))

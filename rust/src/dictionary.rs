@@ -116,6 +116,37 @@ impl Dictionary {
     }
 }
 
+impl Dictionary {
+    /// ψ at one normalised input `x` and its derivative along `k` directions (`tangent`: n × k,
+    /// C order; the result k features × k directions), as [`crate::layers::Mlp::forward_tangent`].
+    pub(crate) fn forward_tangent(
+        &self,
+        x: &[f64],
+        tangent: &[f64],
+        k: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let xl: Vec<[f64; 1]> = x.iter().map(|v| [*v]).collect();
+        let mut out = vec![[0.0; 1]; self.n_out()];
+        self.forward::<1, false>(&xl, &mut out);
+        let psi: Vec<f64> = out.iter().map(|v| v[0]).collect();
+        let (pre, mut dt) = self.layer.forward_tangent(x, tangent, k);
+        for (j, row) in dt.chunks_mut(k).enumerate() {
+            match &self.map {
+                // d cos(s) = −sin(s) ds
+                FeatureMap::Cos => row.iter_mut().for_each(|d| *d *= -pre[j].sin()),
+                // d exp(s − h‖x‖²) = ψ (ds − 2h xᵀdx)
+                FeatureMap::Gaussian { half_inv_sq } => {
+                    for (c, d) in row.iter_mut().enumerate() {
+                        let x_dx: f64 = (0..x.len()).map(|i| x[i] * tangent[i * k + c]).sum();
+                        *d = psi[j] * (*d - 2.0 * half_inv_sq[j] * x_dx);
+                    }
+                }
+            }
+        }
+        (psi, dt)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

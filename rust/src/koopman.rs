@@ -346,6 +346,59 @@ impl KoopmanModel {
     }
 }
 
+impl KoopmanModel {
+    /// The equilibrium x_eq `(n,)`.
+    pub fn x_eq(&self) -> &[f64] {
+        &self.x_eq
+    }
+
+    /// Whether the state is read back as z[..n] + x_eq (every lifting but the autoencoder's).
+    pub fn reads_state(&self) -> bool {
+        !matches!(self.lifting, Lifting::Autoencoder { .. })
+    }
+
+    /// Φ(x) `(p,)` and its Jacobian dΦ/dx `(p, n)`, C order, propagated exactly through the
+    /// networks or the dictionary (forward mode), for linearising the model (not the hot loop).
+    ///
+    /// # Errors
+    /// [`Error::Shape`] if `x` does not have `n_states` entries.
+    pub fn lift_jacobian(&self, x: &[f64]) -> Result<(Vec<f64>, Vec<f64>)> {
+        let z = self.lift_one(x)?;
+        let n = self.n_states;
+        let x_norm: Vec<f64> = (0..n)
+            .map(|i| (x[i] - self.norm_mean[i]) / self.norm_std[i])
+            .collect();
+        // d x̃ / dx = diag(1/σ)
+        let mut d_norm = vec![0.0; n * n];
+        for i in 0..n {
+            d_norm[i * n + i] = 1.0 / self.norm_std[i];
+        }
+        let mut jac = Vec::with_capacity(self.n_lifted * n);
+        let identity = |jac: &mut Vec<f64>| {
+            for i in 0..n {
+                jac.extend((0..n).map(|j| if i == j { 1.0 } else { 0.0 }));
+            }
+        };
+        match &self.lifting {
+            Lifting::Linear => identity(&mut jac),
+            Lifting::Rldk { psi } => {
+                identity(&mut jac);
+                for net in psi {
+                    jac.extend(net.forward_tangent(&x_norm, &d_norm, n).1);
+                }
+            }
+            Lifting::Edmdc { features } => {
+                identity(&mut jac);
+                jac.extend(features.forward_tangent(&x_norm, &d_norm, n).1);
+            }
+            Lifting::Autoencoder { encoder, .. } => {
+                jac.extend(encoder.forward_tangent(&x_norm, &d_norm, n).1);
+            }
+        }
+        Ok((z, jac))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -536,5 +589,81 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("decoder"), "{err}");
+    }
+
+    /// dΦ/dx against central differences of Φ for every lifting kind and activation.
+    #[test]
+    fn the_lifting_jacobian_is_the_derivative_of_the_lifting() {
+        let centres = [0.7, -1.3, 2.1, 0.4, -0.2, 0.9];
+        let liftings = [
+            Lifting::Rldk {
+                psi: vec![
+                    Mlp::new(
+                        "a",
+                        vec![layer(6, 2, 0.9), layer(3, 6, 0.6)],
+                        Activation::Tanh,
+                    )
+                    .unwrap(),
+                    Mlp::new(
+                        "b",
+                        vec![layer(5, 2, -0.8), layer(3, 5, 1.1)],
+                        Activation::Selu,
+                    )
+                    .unwrap(),
+                ],
+            },
+            Lifting::Rldk {
+                psi: vec![Mlp::new(
+                    "c",
+                    vec![layer(7, 2, 0.9), layer(6, 7, 0.6)],
+                    Activation::Elu,
+                )
+                .unwrap()],
+            },
+            Lifting::Edmdc {
+                features: Dictionary::fourier(&centres, &[3, 2], &[0.3, 1.1, 2.9]).unwrap(),
+            },
+            Lifting::Edmdc {
+                features: Dictionary::gaussian(&centres, &[3, 2], &[0.5, 1.0, 2.5]).unwrap(),
+            },
+            Lifting::Linear,
+        ];
+        for lifting in liftings {
+            let p = match &lifting {
+                Lifting::Rldk { psi } => 2 + psi.iter().map(Mlp::n_out).sum::<usize>(),
+                Lifting::Edmdc { features } => 2 + features.n_out(),
+                _ => 2,
+            };
+            let model = KoopmanModel::new(
+                lifting,
+                &vec![0.1; p * p],
+                &[p, p],
+                &vec![0.5; p],
+                &[p, 1],
+                &[0.1, 0.2],
+                &[0.3, -0.1],
+                &[1.5, 0.7],
+            )
+            .unwrap();
+            for x in [[0.4, -1.2], [2.0, 0.3], [-0.7, 0.05]] {
+                let (z, jac) = model.lift_jacobian(&x).unwrap();
+                assert_eq!(z, model.lift_one(&x).unwrap());
+                for j in 0..2 {
+                    let h = 1e-6;
+                    let (mut hi, mut lo) = (x, x);
+                    hi[j] += h;
+                    lo[j] -= h;
+                    let (zh, zl) = (model.lift_one(&hi).unwrap(), model.lift_one(&lo).unwrap());
+                    for i in 0..p {
+                        let fd = (zh[i] - zl[i]) / (2.0 * h);
+                        assert!(
+                            (jac[i * 2 + j] - fd).abs() < 1e-7 * (1.0 + fd.abs()),
+                            "row {i}, x {x:?}: {} against {fd}",
+                            jac[i * 2 + j]
+                        );
+                    }
+                }
+            }
+        }
     }
 }

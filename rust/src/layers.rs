@@ -67,6 +67,35 @@ impl Activation {
         }
     }
 
+    /// dy/dx at x, given y = apply(x) (the one-sided slope at a kink: 1 for ReLU at 0).
+    pub(crate) fn slope(self, x: f64, y: f64) -> f64 {
+        match self {
+            Self::Identity => 1.0,
+            Self::Tanh => 1.0 - y * y,
+            Self::Relu => {
+                if x < 0.0 {
+                    0.0
+                } else {
+                    1.0
+                }
+            }
+            Self::Elu => {
+                if x > 0.0 {
+                    1.0
+                } else {
+                    y + 1.0
+                }
+            }
+            Self::Selu => {
+                if x > 0.0 {
+                    SELU_SCALE
+                } else {
+                    y + SELU_SCALE * SELU_ALPHA
+                }
+            }
+        }
+    }
+
     #[inline(always)]
     pub(crate) fn apply(self, x: f64) -> f64 {
         match self {
@@ -158,6 +187,24 @@ impl Dense {
     /// Output width.
     pub fn n_out(&self) -> usize {
         self.n_out
+    }
+}
+
+impl Dense {
+    /// W v + b and W T for one input `v` and tangents `t` (n_in × k, C order).
+    pub(crate) fn forward_tangent(&self, v: &[f64], t: &[f64], k: usize) -> (Vec<f64>, Vec<f64>) {
+        let mut out = self.bias.clone();
+        let mut dt = vec![0.0; self.n_out * k];
+        for o in 0..self.n_out {
+            let w = &self.weight[o * self.n_in..(o + 1) * self.n_in];
+            for (i, wi) in w.iter().enumerate() {
+                out[o] += wi * v[i];
+                for c in 0..k {
+                    dt[o * k + c] += wi * t[i * k + c];
+                }
+            }
+        }
+        (out, dt)
     }
 }
 
@@ -274,6 +321,32 @@ impl Mlp {
             .map(|l| l.n_out.max(l.n_in))
             .max()
             .unwrap_or(0)
+    }
+
+    /// The output at one input `v` and its derivative along `k` directions: `tangent` holds
+    /// dv (n_in × k, C order) and the result dy (n_out × k). For Jacobians, not the hot loop.
+    pub(crate) fn forward_tangent(
+        &self,
+        v: &[f64],
+        tangent: &[f64],
+        k: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let last = self.layers.len() - 1;
+        let (mut v, mut t) = (v.to_vec(), tangent.to_vec());
+        for (i, layer) in self.layers.iter().enumerate() {
+            let (pre, mut dt) = layer.forward_tangent(&v, &t, k);
+            if i < last {
+                v = pre.iter().map(|x| self.activation.apply(*x)).collect();
+                for (o, (x, y)) in pre.iter().zip(&v).enumerate() {
+                    let slope = self.activation.slope(*x, *y);
+                    dt[o * k..(o + 1) * k].iter_mut().for_each(|d| *d *= slope);
+                }
+            } else {
+                v = pre;
+            }
+            t = dt;
+        }
+        (v, t)
     }
 
     /// Forward pass from `ws.a[..n_in]`; the result is left in `ws.a[..n_out]`.

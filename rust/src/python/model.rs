@@ -15,10 +15,62 @@ use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
 use crate::law::{law_inputs, LawRun, LinearFeedback};
 use crate::layers::{Activation, Dense, Mlp};
-use crate::mpc::{CondensedMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference};
+use crate::mpc::{
+    CondensedMpc, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference, StepModel,
+};
 use crate::rollout::{self, Rollout, RolloutOptions};
 use crate::scoring::{score, Scores};
 use crate::with_system;
+
+/// An MPC's settings as the dict `koopfast.mpc` passes: `MpcSettings`' fields, the reference
+/// (`reference_rows` rows; 1: fixed), `u_path` rows of input references (or None) and `u_start`,
+/// the input before a run's first step.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+struct MpcArgs {
+    horizon: usize,
+    q: Vec<f64>,
+    r: Vec<f64>,
+    terminal: Vec<f64>,
+    u_ref: Vec<f64>,
+    u_path: Option<Vec<f64>>,
+    u_min: Option<Vec<f64>>,
+    u_max: Option<Vec<f64>>,
+    du_max: Option<Vec<f64>>,
+    y_min: Option<Vec<f64>>,
+    y_max: Option<Vec<f64>>,
+    slack_weight: f64,
+    reference: Vec<f64>,
+    reference_rows: usize,
+    u_start: Vec<f64>,
+    max_iterations: usize,
+}
+
+impl MpcArgs {
+    fn split(self) -> (MpcSettings, Reference, Vec<f64>) {
+        let reference = if self.reference_rows == 1 {
+            Reference::Fixed(self.reference)
+        } else {
+            Reference::Trajectory(self.reference)
+        };
+        let settings = MpcSettings {
+            horizon: self.horizon,
+            q: self.q,
+            r: self.r,
+            terminal: self.terminal,
+            u_ref: self.u_ref,
+            u_path: self.u_path,
+            u_min: self.u_min,
+            u_max: self.u_max,
+            du_max: self.du_max,
+            y_min: self.y_min,
+            y_max: self.y_max,
+            slack_weight: self.slack_weight,
+            max_iterations: self.max_iterations,
+        };
+        (settings, reference, self.u_start)
+    }
+}
 
 type Layers<'py> = Vec<(PyReadonlyArrayDyn<'py, f64>, PyReadonlyArrayDyn<'py, f64>)>;
 
@@ -476,10 +528,9 @@ impl PyNativeModel {
     }
 
     /// A constrained MPC for this model on the predictor z⁺ = A z + B u + c, y = C z + y₀ (z₀ the
-    /// lifted state, `lifted=True`, or the measured one), condensed over `horizon` steps
-    /// (`koopfast.mpc` builds the arguments; `crate::mpc` has the problem). `reference` holds
-    /// `reference_rows` rows of outputs (1: a fixed reference).
-    #[pyo3(signature = (lifted, a, b, c, output, output_offset, horizon, q, r, terminal, u_ref, u_min, u_max, du_max, y_min, y_max, slack_weight, reference, reference_rows, u_start, max_iterations))]
+    /// lifted state, `lifted=True`, or the measured one), condensed over the horizon
+    /// (`koopfast.mpc` builds the arguments; `crate::mpc` has the problem).
+    #[pyo3(signature = (lifted, a, b, c, output, output_offset, settings))]
     #[allow(clippy::too_many_arguments)]
     fn mpc_law(
         &self,
@@ -489,21 +540,7 @@ impl PyNativeModel {
         c: Vec<f64>,
         output: PyReadonlyArrayDyn<'_, f64>,
         output_offset: Vec<f64>,
-        horizon: usize,
-        q: Vec<f64>,
-        r: Vec<f64>,
-        terminal: Vec<f64>,
-        u_ref: Vec<f64>,
-        u_min: Option<Vec<f64>>,
-        u_max: Option<Vec<f64>>,
-        du_max: Option<Vec<f64>>,
-        y_min: Option<Vec<f64>>,
-        y_max: Option<Vec<f64>>,
-        slack_weight: f64,
-        reference: Vec<f64>,
-        reference_rows: usize,
-        u_start: Vec<f64>,
-        max_iterations: usize,
+        settings: MpcArgs,
     ) -> PyResult<PyMpcLaw> {
         let (a, b, output) = (owned("A", &a)?, owned("B", &b)?, owned("C", &output)?);
         let dims = |m: &super::convert::Owned| {
@@ -526,29 +563,44 @@ impl PyNativeModel {
                 PredictorState::Measured
             },
         };
-        let settings = MpcSettings {
-            horizon,
-            q,
-            r,
-            terminal,
-            u_ref,
-            u_min,
-            u_max,
-            du_max,
-            y_min,
-            y_max,
-            slack_weight,
-            max_iterations,
-        };
-        let reference = if reference_rows == 1 {
-            Reference::Fixed(reference)
-        } else {
-            Reference::Trajectory(reference)
-        };
+        let (settings, reference, u_start) = settings.split();
         CondensedMpc::new(predictor, settings, reference)
             .and_then(|mpc| MpcLaw::new(mpc, &self.0, u_start))
             .map(PyMpcLaw)
             .map_err(to_py_err)
+    }
+
+    /// A time-varying MPC on this model's corrected map (`plant=None`) or on one RK4 step of
+    /// length `dt` of a built-in plant (the exact model), linearised along the shifted previous
+    /// plan at every step (`crate::mpc::LtvMpc`).
+    #[pyo3(signature = (plant, dt, settings))]
+    fn ltv_mpc_law(
+        &self,
+        plant: Option<&Bound<'_, PyAny>>,
+        dt: f64,
+        settings: MpcArgs,
+    ) -> PyResult<PyMpcLaw> {
+        let step = match plant {
+            None => StepModel::corrected(&self.0),
+            Some(system) => StepModel::plant(any_system(system)?, dt),
+        }
+        .map_err(to_py_err)?;
+        let (settings, reference, u_start) = settings.split();
+        LtvMpc::new(step, settings, reference)
+            .and_then(|mpc| MpcLaw::time_varying(mpc, &self.0, u_start))
+            .map(PyMpcLaw)
+            .map_err(to_py_err)
+    }
+
+    /// Φ(x) `(p,)` and its Jacobian dΦ/dx `(p, n)` (`KoopmanModel::lift_jacobian`).
+    fn lift_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        x: Vec<f64>,
+    ) -> PyResult<(Vec<f64>, Bound<'py, PyArrayDyn<f64>>)> {
+        let (z, jac) = self.0.lift_jacobian(&x).map_err(to_py_err)?;
+        let shape = [z.len(), x.len()];
+        Ok((z, into_array(py, jac, &shape)?))
     }
 
     /// Lifted dimension.
