@@ -75,12 +75,15 @@ def _reference_features(model, features):
         xt = (x - model.norm_mean) / model.norm_std
         if features == "fourier":
             return np.cos(xt @ w.T + b)
-        return np.exp(-(((xt[..., None, :] - w) ** 2).sum(-1)) / (2 * b**2))
+        r2 = ((xt[..., None, :] - w) ** 2).sum(-1)
+        if features == "thinplate":
+            return np.where(r2 > 0, 0.5 * r2 * np.log(np.where(r2 > 0, r2, 1.0)), 0.0)
+        return np.exp(-r2 / (2 * b**2))
 
     return psi
 
 
-@pytest.mark.parametrize("features", ["fourier", "rbf"])
+@pytest.mark.parametrize("features", ["fourier", "rbf", "thinplate"])
 def test_random_dictionaries_match_a_plain_numpy_edmdc(clean_pendulum, features, tmp_path):
     model = fit_edmdc_features(clean_pendulum, features, n_features=30, length_scale=1.3, seed=5)
     assert model.kind == "edmdc" and model.n_lifted == 32

@@ -134,7 +134,9 @@ def fit_edmdc(
     return model
 
 
-FEATURES = ("fourier", "rbf")
+FEATURES = ("fourier", "rbf", "thinplate")
+# The model file's name of each dictionary.
+DICTIONARY_OF = {"fourier": "cos", "rbf": "gaussian", "thinplate": "thinplate"}
 
 
 def _dictionary_layer(dataset: Dataset, features: str, n_features: int, length_scale: float, rng) -> tuple:
@@ -145,10 +147,14 @@ def _dictionary_layer(dataset: Dataset, features: str, n_features: int, length_s
         # (Rahimi & Recht 2007).
         return rng.normal(0.0, 1.0 / length_scale, (n_features, n)), rng.uniform(0.0, 2 * np.pi, n_features)
     x = dataset.x_flat
-    chosen = rng.choice(len(x), n_features, replace=len(x) < n_features)
     std = x.std(axis=0)
-    centres = (x[chosen] - x.mean(axis=0)) / np.where(std > 0, std, 1.0)
-    return centres, np.full(n_features, float(length_scale))
+    standard = (x - x.mean(axis=0)) / np.where(std > 0, std, 1.0)
+    if features == "thinplate":
+        # Centres uniform in the data's box (Korda & Mezić 2018 draw theirs uniform in the state box).
+        centres = rng.uniform(standard.min(axis=0), standard.max(axis=0), (n_features, n))
+        return centres, np.zeros(n_features)
+    chosen = rng.choice(len(x), n_features, replace=len(x) < n_features)
+    return standard[chosen], np.full(n_features, float(length_scale))
 
 
 def fit_edmdc_features(
@@ -169,7 +175,9 @@ def fit_edmdc_features(
     - ``features="fourier"``: random Fourier features ψ_j = cos(w_j·x̃ + b_j), w_j ~ N(0, I/ℓ²),
       b_j ~ U[0, 2π);
     - ``features="rbf"``: Gaussian radial basis functions ψ_j = exp(−‖x̃ − c_j‖²/(2ℓ²)) centred on
-      `n_features` training states drawn at random,
+      `n_features` training states drawn at random;
+    - ``features="thinplate"``: thin-plate splines ψ_j = r_j² ln r_j, r_j = ‖x̃ − c_j‖, centred
+      uniformly in the training states' box (the lifting of Korda & Mezić 2018; no length scale),
 
     ℓ = `length_scale`, drawn from `seed`. [K B] by ridge least squares over every one-step pair
     (`ridge` relative to the Gram matrix's mean diagonal), accumulated over chunks of trajectories.
@@ -201,7 +209,7 @@ def _dictionary_model(dataset: Dataset, features, n_features, length_scale, seed
         np.zeros(n) if x_eq is None else np.asarray(x_eq, float),
         dataset.x_flat.mean(axis=0),
         np.where(std > 0, std, 1.0),
-        "cos" if features == "fourier" else "gaussian",
+        DICTIONARY_OF[features],
         [layer],
         info={
             "fit": "edmdc",
@@ -283,6 +291,7 @@ BASELINES = {
     "edmdc": ("degree", "dictionary", "ridge"),
     "fourier": ("n_features", "length_scale", "ridge", "seed"),
     "rbf": ("n_features", "length_scale", "ridge", "seed"),
+    "thinplate": ("n_features", "ridge", "seed"),
 }
 
 

@@ -7,7 +7,8 @@ A model is fully described by:
 - ``kind``: "rldk" (Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], project(z) = z[:n_states] + x_eq),
   "autoencoder" (Φ(x) = enc(x̃) − enc(x̃_eq), project(z) = dec(z)·σ + μ), "edmdc" (the RLDK form with
   a fixed dictionary ψ of one layer (W, b): ``activation`` "cos", ψ_j = cos(W_j·x̃ + b_j), random Fourier
-  features; or "gaussian", ψ_j = exp(−‖x̃ − W_j‖²/(2 b_j²)), radial basis functions) or "linear"
+  features; "gaussian", ψ_j = exp(−‖x̃ − W_j‖²/(2 b_j²)), radial basis functions; or "thinplate",
+  ψ_j = r² ln r with r = ‖x̃ − W_j‖, thin-plate splines, b unused) or "linear"
   (Φ(x) = x: DMDc);
 - x̃ = (x − μ)/σ with μ = ``norm_mean``, σ = ``norm_std``;
 - dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
@@ -42,7 +43,7 @@ if TYPE_CHECKING:
 FORMAT = "koopfast.model"
 FORMAT_VERSION = 1
 KINDS = ("rldk", "autoencoder", "edmdc", "linear")
-DICTIONARIES = ("cos", "gaussian")
+DICTIONARIES = ("cos", "gaussian", "thinplate")
 MAX_META_BYTES = 1 << 20  # a real model's metadata is a few kB; refuse to parse megabytes of JSON
 
 

@@ -1,11 +1,13 @@
 //! Fixed dictionaries of EDMDc models: ψ(x̃) of a normalised state, evaluated on `L` lanes.
 //!
 //! - [`Dictionary::fourier`]: random Fourier features ψ_j = cos(w_j · x̃ + b_j);
-//! - [`Dictionary::gaussian`]: Gaussian radial basis functions ψ_j = exp(−‖x̃ − c_j‖² / (2 ℓ_j²)).
+//! - [`Dictionary::gaussian`]: Gaussian radial basis functions ψ_j = exp(−‖x̃ − c_j‖² / (2 ℓ_j²));
+//! - [`Dictionary::thin_plate`]: thin-plate splines ψ_j = r_j² ln r_j, r_j = ‖x̃ − c_j‖ (the
+//!   lifting of Korda & Mezić 2018).
 //!
-//! Both are one dense layer followed by an element-wise map, so they share the MLP kernels: the
+//! Each is one dense layer followed by an element-wise map, so they share the MLP kernels: the
 //! Gaussian is written as exp(c_j·x̃/ℓ_j² − ‖c_j‖²/(2ℓ_j²) − ‖x̃‖²/(2ℓ_j²)), a dense layer minus a
-//! per-lane term.
+//! per-lane term, and the thin plate's r_j² as −2c_j·x̃ + ‖c_j‖² + ‖x̃‖².
 
 use crate::error::{Error, Result};
 use crate::fastmath;
@@ -19,6 +21,20 @@ enum FeatureMap {
     Gaussian {
         half_inv_sq: Vec<f64>,
     },
+    /// ½ s ln s of s = r², the layer giving s − ‖x̃‖².
+    ThinPlate,
+}
+
+/// ‖x‖² per lane.
+#[inline(always)]
+fn squared_norm<const L: usize>(x: &[[f64; L]]) -> [f64; L] {
+    let mut norm = [0.0; L];
+    for xi in x {
+        for l in 0..L {
+            norm[l] += xi[l] * xi[l];
+        }
+    }
+    norm
 }
 
 /// A fixed dictionary ψ: n_states → n_features.
@@ -69,6 +85,28 @@ impl Dictionary {
         })
     }
 
+    /// ψ_j(x̃) = r_j² ln r_j, r_j = ‖x̃ − c_j‖ (0 at r_j = 0), with centres `centres` `(k, n)`.
+    ///
+    /// # Errors
+    /// As [`Dense::new`], naming `encoder`.
+    pub fn thin_plate(centres: &[f64], shape: &[usize]) -> Result<Self> {
+        let probe = Dense::new(
+            "encoder",
+            centres,
+            shape,
+            &vec![0.0; shape.first().copied().unwrap_or(0)],
+        )?;
+        let (k, n) = (probe.n_out(), probe.n_in());
+        let weight: Vec<f64> = centres.iter().map(|c| -2.0 * c).collect();
+        let bias: Vec<f64> = (0..k)
+            .map(|j| centres[j * n..(j + 1) * n].iter().map(|v| v * v).sum())
+            .collect();
+        Ok(Self {
+            layer: Dense::new("encoder", &weight, shape, &bias)?,
+            map: FeatureMap::ThinPlate,
+        })
+    }
+
     /// Input width n.
     pub fn n_in(&self) -> usize {
         self.layer.n_in()
@@ -97,12 +135,7 @@ impl Dictionary {
                 }
             }
             FeatureMap::Gaussian { half_inv_sq } => {
-                let mut norm = [0.0; L];
-                for xi in &x[..self.n_in()] {
-                    for l in 0..L {
-                        norm[l] += xi[l] * xi[l];
-                    }
-                }
+                let norm = squared_norm(&x[..self.n_in()]);
                 for (v, h) in out.iter_mut().zip(half_inv_sq) {
                     for l in 0..L {
                         // ≤ 0 exactly; the clamp only removes rounding above 0 (NaN passes through).
@@ -112,33 +145,59 @@ impl Dictionary {
                     }
                 }
             }
+            FeatureMap::ThinPlate => {
+                let norm = squared_norm(&x[..self.n_in()]);
+                for v in out.iter_mut() {
+                    for l in 0..L {
+                        v[l] = thin_plate(v[l] + norm[l]);
+                    }
+                }
+            }
         }
     }
 }
 
+/// ½ s ln s of a squared distance s (0 for s <= 0, where rounding put a coincident point).
+#[inline(always)]
+fn thin_plate(s: f64) -> f64 {
+    if s > 0.0 {
+        0.5 * s * s.ln()
+    } else {
+        0.0
+    }
+}
+
 impl Dictionary {
-    /// ψ at one normalised input `x` and its derivative along `k` directions (`tangent`: n × k,
-    /// C order; the result k features × k directions), as [`crate::layers::Mlp::forward_tangent`].
-    pub(crate) fn forward_tangent(
-        &self,
-        x: &[f64],
-        tangent: &[f64],
-        k: usize,
-    ) -> (Vec<f64>, Vec<f64>) {
+    /// ψ at one normalised input `x` and its derivatives along the directions `t` (each n long;
+    /// the results k features long), as [`crate::layers::Mlp::forward_tangent`].
+    pub(crate) fn forward_tangent(&self, x: &[f64], t: &[Vec<f64>]) -> (Vec<f64>, Vec<Vec<f64>>) {
         let xl: Vec<[f64; 1]> = x.iter().map(|v| [*v]).collect();
         let mut out = vec![[0.0; 1]; self.n_out()];
         self.forward::<1, false>(&xl, &mut out);
         let psi: Vec<f64> = out.iter().map(|v| v[0]).collect();
-        let (pre, mut dt) = self.layer.forward_tangent(x, tangent, k);
-        for (j, row) in dt.chunks_mut(k).enumerate() {
+        let (pre, mut dt) = self.layer.forward_tangent(x, t);
+        for (d, dir) in dt.iter_mut().zip(t) {
             match &self.map {
                 // d cos(s) = −sin(s) ds
-                FeatureMap::Cos => row.iter_mut().for_each(|d| *d *= -pre[j].sin()),
+                FeatureMap::Cos => d.iter_mut().zip(&pre).for_each(|(d, s)| *d *= -s.sin()),
                 // d exp(s − h‖x‖²) = ψ (ds − 2h xᵀdx)
                 FeatureMap::Gaussian { half_inv_sq } => {
-                    for (c, d) in row.iter_mut().enumerate() {
-                        let x_dx: f64 = (0..x.len()).map(|i| x[i] * tangent[i * k + c]).sum();
+                    let x_dx: f64 = x.iter().zip(dir).map(|(a, b)| a * b).sum();
+                    for (j, d) in d.iter_mut().enumerate() {
                         *d = psi[j] * (*d - 2.0 * half_inv_sq[j] * x_dx);
+                    }
+                }
+                // d(½ s ln s) = ½(ln s + 1) ds, ds = (−2c + 2x)·dx
+                FeatureMap::ThinPlate => {
+                    let norm: f64 = x.iter().map(|v| v * v).sum();
+                    let x_dx: f64 = x.iter().zip(dir).map(|(a, b)| a * b).sum();
+                    for (j, d) in d.iter_mut().enumerate() {
+                        let s = pre[j] + norm;
+                        *d = if s > 0.0 {
+                            0.5 * (s.ln() + 1.0) * (*d + 2.0 * x_dx)
+                        } else {
+                            0.0
+                        };
                     }
                 }
             }
@@ -176,6 +235,13 @@ mod tests {
             assert!((got - want).abs() < 1e-14, "{got} vs {want}");
         }
         assert_eq!(features(&gaussian, &[0.7, -1.3])[0], 1.0);
+        let plate = Dictionary::thin_plate(&w, &[3, 2]).unwrap();
+        for (j, got) in features(&plate, &x).iter().enumerate() {
+            let r = ((x[0] - w[2 * j]).powi(2) + (x[1] - w[2 * j + 1]).powi(2)).sqrt();
+            let want = r * r * r.ln();
+            assert!((got - want).abs() < 1e-13, "{got} vs {want}");
+        }
+        assert_eq!(features(&plate, &[0.7, -1.3])[0], 0.0);
         let err = Dictionary::gaussian(&w, &[3, 2], &[1.0, 0.0, 1.0]).unwrap_err();
         assert!(err.to_string().contains("widths"), "{err}");
     }

@@ -363,38 +363,57 @@ impl KoopmanModel {
     /// # Errors
     /// [`Error::Shape`] if `x` does not have `n_states` entries.
     pub fn lift_jacobian(&self, x: &[f64]) -> Result<(Vec<f64>, Vec<f64>)> {
-        let z = self.lift_one(x)?;
         let n = self.n_states;
+        check_shape("x", &[x.len()], &[Some(n)], &["n_states"])?;
         let x_norm: Vec<f64> = (0..n)
             .map(|i| (x[i] - self.norm_mean[i]) / self.norm_std[i])
             .collect();
-        // d x̃ / dx = diag(1/σ)
-        let mut d_norm = vec![0.0; n * n];
-        for i in 0..n {
-            d_norm[i * n + i] = 1.0 / self.norm_std[i];
-        }
-        let mut jac = Vec::with_capacity(self.n_lifted * n);
-        let identity = |jac: &mut Vec<f64>| {
-            for i in 0..n {
-                jac.extend((0..n).map(|j| if i == j { 1.0 } else { 0.0 }));
+        // d x̃ / dxⱼ = eⱼ/σⱼ
+        let directions: Vec<Vec<f64>> = (0..n)
+            .map(|j| {
+                (0..n)
+                    .map(|i| if i == j { 1.0 / self.norm_std[i] } else { 0.0 })
+                    .collect()
+            })
+            .collect();
+        // Rows of Φ and, per input direction j, the column dΦ/dxⱼ.
+        let (mut z, mut columns): (Vec<f64>, Vec<Vec<f64>>) = match &self.lifting {
+            Lifting::Autoencoder { .. } => (vec![], vec![vec![]; n]),
+            lifting => (
+                match lifting {
+                    Lifting::Linear => x.to_vec(),
+                    _ => (0..n).map(|i| x[i] - self.x_eq[i]).collect(),
+                },
+                (0..n)
+                    .map(|j| (0..n).map(|i| if i == j { 1.0 } else { 0.0 }).collect())
+                    .collect(),
+            ),
+        };
+        let mut append = |(value, tangents): (Vec<f64>, Vec<Vec<f64>>)| {
+            z.extend(value);
+            for (column, t) in columns.iter_mut().zip(tangents) {
+                column.extend(t);
             }
         };
         match &self.lifting {
-            Lifting::Linear => identity(&mut jac),
+            Lifting::Linear => {}
             Lifting::Rldk { psi } => {
-                identity(&mut jac);
                 for net in psi {
-                    jac.extend(net.forward_tangent(&x_norm, &d_norm, n).1);
+                    append(net.forward_tangent(&x_norm, &directions));
                 }
             }
-            Lifting::Edmdc { features } => {
-                identity(&mut jac);
-                jac.extend(features.forward_tangent(&x_norm, &d_norm, n).1);
-            }
+            Lifting::Edmdc { features } => append(features.forward_tangent(&x_norm, &directions)),
             Lifting::Autoencoder { encoder, .. } => {
-                jac.extend(encoder.forward_tangent(&x_norm, &d_norm, n).1);
+                append(encoder.forward_tangent(&x_norm, &directions));
             }
         }
+        let shift = if self.reads_state() { n } else { 0 };
+        for (v, e) in z[shift..].iter_mut().zip(&self.encoded_eq) {
+            *v -= e;
+        }
+        let jac = (0..self.n_lifted)
+            .flat_map(|i| columns.iter().map(move |c| c[i]))
+            .collect::<Vec<f64>>();
         Ok((z, jac))
     }
 }
@@ -626,6 +645,9 @@ mod tests {
             Lifting::Edmdc {
                 features: Dictionary::gaussian(&centres, &[3, 2], &[0.5, 1.0, 2.5]).unwrap(),
             },
+            Lifting::Edmdc {
+                features: Dictionary::thin_plate(&centres, &[3, 2]).unwrap(),
+            },
             Lifting::Linear,
         ];
         for lifting in liftings {
@@ -647,7 +669,9 @@ mod tests {
             .unwrap();
             for x in [[0.4, -1.2], [2.0, 0.3], [-0.7, 0.05]] {
                 let (z, jac) = model.lift_jacobian(&x).unwrap();
-                assert_eq!(z, model.lift_one(&x).unwrap());
+                for (a, b) in z.iter().zip(model.lift_one(&x).unwrap()) {
+                    assert!((a - b).abs() < 1e-12, "{z:?}");
+                }
                 for j in 0..2 {
                     let h = 1e-6;
                     let (mut hi, mut lo) = (x, x);

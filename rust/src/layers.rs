@@ -191,20 +191,24 @@ impl Dense {
 }
 
 impl Dense {
-    /// W v + b and W T for one input `v` and tangents `t` (n_in × k, C order).
-    pub(crate) fn forward_tangent(&self, v: &[f64], t: &[f64], k: usize) -> (Vec<f64>, Vec<f64>) {
-        let mut out = self.bias.clone();
-        let mut dt = vec![0.0; self.n_out * k];
-        for o in 0..self.n_out {
-            let w = &self.weight[o * self.n_in..(o + 1) * self.n_in];
-            for (i, wi) in w.iter().enumerate() {
-                out[o] += wi * v[i];
-                for c in 0..k {
-                    dt[o * k + c] += wi * t[i * k + c];
+    /// W v + b and W tⱼ for one input `v` and directions `t` (each n_in long): sums of the
+    /// weight's columns, which vectorise over the outputs.
+    pub(crate) fn forward_tangent(&self, v: &[f64], t: &[Vec<f64>]) -> (Vec<f64>, Vec<Vec<f64>>) {
+        let product = |x: &[f64], start: &[f64]| {
+            let mut out = start.to_vec();
+            for (i, xi) in x.iter().enumerate() {
+                let column = &self.weight_t[i * self.n_out..(i + 1) * self.n_out];
+                for (o, w) in out.iter_mut().zip(column) {
+                    *o += w * xi;
                 }
             }
-        }
-        (out, dt)
+            out
+        };
+        let zero = vec![0.0; self.n_out];
+        (
+            product(v, &self.bias),
+            t.iter().map(|d| product(d, &zero)).collect(),
+        )
     }
 }
 
@@ -323,23 +327,22 @@ impl Mlp {
             .unwrap_or(0)
     }
 
-    /// The output at one input `v` and its derivative along `k` directions: `tangent` holds
-    /// dv (n_in × k, C order) and the result dy (n_out × k). For Jacobians, not the hot loop.
-    pub(crate) fn forward_tangent(
-        &self,
-        v: &[f64],
-        tangent: &[f64],
-        k: usize,
-    ) -> (Vec<f64>, Vec<f64>) {
+    /// The output at one input `v` and its derivatives along the directions `t` (each n_in
+    /// long; the results n_out long): forward mode, for Jacobians rather than the hot loop.
+    pub(crate) fn forward_tangent(&self, v: &[f64], t: &[Vec<f64>]) -> (Vec<f64>, Vec<Vec<f64>>) {
         let last = self.layers.len() - 1;
-        let (mut v, mut t) = (v.to_vec(), tangent.to_vec());
+        let (mut v, mut t) = (v.to_vec(), t.to_vec());
         for (i, layer) in self.layers.iter().enumerate() {
-            let (pre, mut dt) = layer.forward_tangent(&v, &t, k);
+            let (pre, mut dt) = layer.forward_tangent(&v, &t);
             if i < last {
                 v = pre.iter().map(|x| self.activation.apply(*x)).collect();
-                for (o, (x, y)) in pre.iter().zip(&v).enumerate() {
-                    let slope = self.activation.slope(*x, *y);
-                    dt[o * k..(o + 1) * k].iter_mut().for_each(|d| *d *= slope);
+                let slopes: Vec<f64> = pre
+                    .iter()
+                    .zip(&v)
+                    .map(|(x, y)| self.activation.slope(*x, *y))
+                    .collect();
+                for d in &mut dt {
+                    d.iter_mut().zip(&slopes).for_each(|(d, s)| *d *= s);
                 }
             } else {
                 v = pre;

@@ -384,7 +384,14 @@ impl Problem {
     /// [`Error::Value`] if the Hessian is not positive definite (it is whenever R is).
     fn condense(&self, psi: DMatrix<f64>, theta: DMatrix<f64>, xi: DVector<f64>) -> Result<Qp> {
         let (n_u, n_vars, q) = (self.n_u(), self.n_vars(), self.q);
-        let theta_t_q = theta.transpose() * &self.q_bar;
+        // ΘᵀQ̄ block by block: Q̄ is block diagonal.
+        let mut theta_t_q = DMatrix::zeros(n_u, theta.nrows());
+        for k in 0..self.settings.horizon {
+            let block = self.q_bar.view((k * q, k * q), (q, q));
+            theta_t_q
+                .view_mut((0, k * q), (n_u, q))
+                .copy_from(&(theta.rows(k * q, q).transpose() * block));
+        }
         let theta_t_q_psi = &theta_t_q * &psi;
         let mut hessian = DMatrix::zeros(n_vars, n_vars);
         hessian

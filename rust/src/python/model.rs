@@ -127,7 +127,8 @@ fn mlp_lifting(
 }
 
 /// The dictionary of an `edmdc` model: one layer, `activation` "cos" (random Fourier features:
-/// frequencies and phases) or "gaussian" (radial basis functions: centres and widths).
+/// frequencies and phases), "gaussian" (radial basis functions: centres and widths) or
+/// "thinplate" (thin-plate splines: centres; the bias is not used).
 fn dictionary(activation: &str, encoder: Vec<Layers<'_>>) -> PyResult<Dictionary> {
     let [layers] = <[Layers<'_>; 1]>::try_from(encoder).map_err(|e| {
         InvalidInputError::new_err(format!(
@@ -145,9 +146,10 @@ fn dictionary(activation: &str, encoder: Vec<Layers<'_>>) -> PyResult<Dictionary
     match activation {
         "cos" => Dictionary::fourier(&layer.weight, &shape, &layer.bias),
         "gaussian" => Dictionary::gaussian(&layer.weight, &shape, &layer.bias),
+        "thinplate" => Dictionary::thin_plate(&layer.weight, &shape),
         other => {
             return Err(InvalidInputError::new_err(format!(
-                "activation: an EDMDc dictionary is 'cos' or 'gaussian', got {other:?}"
+                "activation: an EDMDc dictionary is 'cos', 'gaussian' or 'thinplate', got {other:?}"
             )))
         }
     }

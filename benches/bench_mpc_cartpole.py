@@ -1,0 +1,107 @@
+"""T2 of the MPC study: the cart-pole held upright with the cart kept near home, |p| <= 0.4 m (soft),
+|u| <= 20 N, from the eight starts of `examples/cartpole_upright.py` (0.1–0.3 rad off vertical).
+
+Data as in that example (`generate_dataset(CartPole())`, 4000 half-second trajectories under
+random forces), the contenders of `mpc_tasks` with its training (horizon 25, batches of 1024).
+Every controller regulates to the origin with Q = diag(10, 1, 10, 1) on (p, ṗ, θ, θ̇), R = 0.1:
+
+- "LQR": `design_lqr` (the default linearised design) with |u| <= 20 — no position bound at all;
+- "MPC, …": `design_mpc` with horizon 50, |u| <= 20 and the soft bound |p| <= 0.4 on each model
+  and predictor, and on the cart-pole's own RK4 step (the limit).
+
+Reported per controller, closed on the true cart-pole for 5 s: starts settled within 5 s
+(every state within 0.05 of upright and home), the largest |p| over all starts and steps, the
+median settling time and wall time per trajectory step on one thread.
+
+    .venv/bin/python benches/bench_mpc_cartpole.py [--seeds 0 1 2 3 4] [--budget 60] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+from mpc_tasks import contenders, run_loop, spread, table
+
+import koopfast
+
+OFFSETS = [0.1, -0.1, 0.15, -0.15, 0.2, -0.2, 0.3, -0.3]
+Q, R, U_MAX, P_MAX, HORIZON, SECONDS = [10.0, 1.0, 10.0, 1.0], 0.1, 20.0, 0.4, 50, 5.0
+TRAIN = {"horizon": 25, "batch_size": 1024, "batches_per_epoch": 5}
+
+
+def regulate(model, controller, starts, n_steps, plant) -> dict:
+    run, us = run_loop(model, controller, starts, n_steps, plant)
+    t = run.settling_time
+    return {
+        "settled": int(np.isfinite(t).sum()),
+        "max_p": float(np.nanmax(np.abs(run.states[:, :, 0]))) if np.all(run.diverged < 0) else float("inf"),
+        "median_settle": float(np.nanmedian(t)) if np.isfinite(t).any() else float("nan"),
+        "us_per_step": us,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--budget", type=float, default=60.0, help="training seconds per RLDK")
+    ap.add_argument("--threads", type=int, default=None, help="training threads")
+    ap.add_argument("--quick", action="store_true", help="smoke run: small data, 3 epochs")
+    ap.add_argument("--json", default=None, help="write the numbers here")
+    args = ap.parse_args()
+    plant = koopfast.CartPole()
+    data = koopfast.generate_dataset(plant, n_trajectories=400 if args.quick else 4000, seed=0)
+    models = contenders(plant, data, args.seeds, args.budget, args.threads, args.quick, TRAIN)
+    starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
+    n_steps = int(SECONDS / data.dt)
+    bound = {"x_min": [-P_MAX, -np.inf, -np.inf, -np.inf], "x_max": [P_MAX, np.inf, np.inf, np.inf]}
+    mpc = lambda model, **kw: koopfast.design_mpc(model, Q, R, horizon=HORIZON, u_max=U_MAX, **bound, **kw)  # noqa: E731
+
+    rows: dict[str, list[dict]] = {}
+
+    def add(label, model, controller):
+        try:
+            rows.setdefault(label, []).append(regulate(model, controller(), starts, n_steps, plant))
+        except koopfast.ControlDesignError as exc:  # a learned model whose design fails is a failed start set
+            print(f"{label}: {exc}")
+            rows.setdefault(label, []).append({"settled": 0, "max_p": float("inf"), "median_settle": float("nan"),
+                                               "us_per_step": float("nan")})  # fmt: skip
+
+    dmdc, rff = models["DMDc"], models["RFF"]
+    add("MPC, exact model", dmdc, lambda: mpc(dmdc, predictor="exact", plant=plant))
+    add("LQR, DMDc", dmdc, lambda: koopfast.design_lqr(dmdc, Q, R, u_max=U_MAX))
+    add("MPC, DMDc", dmdc, lambda: mpc(dmdc, predictor="lifted"))
+    add("MPC, RFF lifted", rff, lambda: mpc(rff, predictor="lifted"))
+    add("MPC, RFF corrected", rff, lambda: mpc(rff, predictor="corrected"))
+    for model in models["RLDK"]:
+        add("LQR, RLDK (linearised)", model, lambda: koopfast.design_lqr(model, Q, R, u_max=U_MAX))  # noqa: B023
+        for predictor in ("lifted", "linearised", "corrected"):
+            add(f"MPC, RLDK {predictor}", model, lambda: mpc(model, predictor=predictor))  # noqa: B023
+    summary = {
+        label: {
+            "settled": [r["settled"] for r in row],
+            "max_p": [r["max_p"] for r in row],
+            "median_settle": [r["median_settle"] for r in row],
+            "us_per_step": float(np.nanmedian([r["us_per_step"] for r in row])),
+        }
+        for label, row in rows.items()
+    }
+    print(f"\n## T2: cart-pole, |p| <= {P_MAX} m soft, |u| <= {U_MAX:g}, {len(starts)} starts, "
+          f"{len(models['RLDK'])} RLDK seeds\n")  # fmt: skip
+    print(
+        table(
+            ["controller", f"starts settled in {SECONDS:g} s", "max |p| (m)", "median settling (s)", "µs / step"],
+            [
+                [label, spread(v["settled"]), spread(v["max_p"]), spread(v["median_settle"]), f"{v['us_per_step']:.0f}"]
+                for label, v in summary.items()
+            ],
+        )
+    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": summary, "seeds": args.seeds}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

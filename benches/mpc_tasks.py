@@ -1,0 +1,82 @@
+"""What the MPC benches share: training the contenders on one dataset, and scoring a tracking run.
+
+The contenders of every task: RLDK (the default `ModelConfig`, one per training seed), DMDc, and
+EDMDc on random Fourier features tuned on noise-free validation starts (the reproduction's grid),
+each fitted on the same training split.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+import koopfast
+from koopfast._defaults import DEFAULT_MEMBERS
+from koopfast.baselines import fit_dmdc, tune_edmdc_features
+from koopfast.learn import ModelConfig
+from koopfast.study.settings import ReproduceConfig
+from koopfast.study.stages import train_network, validation_starts
+
+
+def quick_training() -> dict:
+    """Training overrides for a smoke run: a few small epochs, no time budget."""
+    return {"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 3}
+
+
+def contenders(
+    system, data, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None, **model
+) -> dict:
+    """{"DMDc": model, "RFF": model, "RLDK": [model per seed]} fitted on `data`'s training split;
+    `train` overrides `TrainConfig`'s defaults, `model` `ModelConfig`'s. With a `cache` folder,
+    each RLDK is saved there and loaded instead of trained when its file exists."""
+    split = data.split(seed=0)
+    cfg = ReproduceConfig.quick_run() if quick else ReproduceConfig()
+    validation = validation_starts(system, cfg.dictionary_validation_starts, data.dt)
+    rff, _ = tune_edmdc_features(
+        split.train, validation, "fourier", cfg.dictionary_features, cfg.dictionary_length_scales,
+        cfg.dictionary_ridges, seed=0, threads=threads,
+    )  # fmt: skip
+    overrides = {**(train or {}), **(quick_training() if quick else {})}
+    rldk = []
+    for seed in seeds:
+        path = None if cache is None else Path(cache) / f"rldk_seed{seed}.npz"
+        if path is not None and path.exists():
+            rldk.append(koopfast.load(path))
+            continue
+        t0 = time.perf_counter()
+        model, _ = train_network(
+            ModelConfig(n_states=system.n_states, n_inputs=system.n_inputs, **model), split.train, split.validation,
+            None if quick else budget_s, threads, seed, overrides, members=DEFAULT_MEMBERS,
+        )  # fmt: skip
+        print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            model.save(path)
+        rldk.append(model)
+    return {"DMDc": fit_dmdc(split.train), "RFF": rff, "RLDK": rldk}
+
+
+def run_loop(model, controller, x0, n_steps, plant, threads: int = 1) -> tuple[object, float]:
+    """The closed loop on `plant` and its wall time per trajectory step (µs; controller and plant
+    together, one thread unless told)."""
+    t0 = time.perf_counter()
+    run = koopfast.closed_loop(
+        model, controller, x0, n_steps, system=plant, check_system=False, threads=threads, on_diverge="ignore"
+    )
+    return run, (time.perf_counter() - t0) / (len(x0) * n_steps) * 1e6
+
+
+def table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def spread(values) -> str:
+    """Median [min, max] of a list."""
+    v = np.asarray(values, dtype=float)
+    if len(v) == 1:
+        return f"{v[0]:.4g}"
+    return f"{np.median(v):.4g} [{v.min():.4g}, {v.max():.4g}]"
