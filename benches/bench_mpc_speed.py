@@ -146,7 +146,9 @@ def main() -> None:
         result = monte_carlo(model, mpc, plant, n_steps, n_starts=10_000, runner=runner, chunk_size=1250)
         wall = time.perf_counter() - t0
         label = "one process (Rust threads)" if runner == "local" else "local Ray (one task per CPU)"
-        print(f"| {label} | {wall:.0f} | {wall / (10_000 * n_steps) * 1e6:.2f} |  (settled {result.settled_fraction:.3f})")
+        print(
+            f"| {label} | {wall:.0f} | {wall / (10_000 * n_steps) * 1e6:.2f} |  (settled {result.settled_fraction:.3f})"
+        )
 
 
 if __name__ == "__main__":

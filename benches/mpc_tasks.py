@@ -26,10 +26,10 @@ def quick_training() -> dict:
 
 
 def contenders(
-    system, data, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None, **model
+    system, data, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None, **architecture
 ) -> dict:
     """{"DMDc": model, "RFF": model, "RLDK": [model per seed]} fitted on `data`'s training split;
-    `train` overrides `TrainConfig`'s defaults, `model` `ModelConfig`'s. With a `cache` folder,
+    `train` overrides `TrainConfig`'s defaults, `architecture` `ModelConfig`'s. With a `cache` folder,
     each RLDK is saved there and loaded instead of trained when its file exists."""
     split = data.split(seed=0)
     cfg = ReproduceConfig.quick_run() if quick else ReproduceConfig()
@@ -47,7 +47,7 @@ def contenders(
             continue
         t0 = time.perf_counter()
         model, _ = train_network(
-            ModelConfig(n_states=system.n_states, n_inputs=system.n_inputs, **model), split.train, split.validation,
+            ModelConfig(n_states=system.n_states, n_inputs=system.n_inputs, **architecture), split.train, split.validation,
             None if quick else budget_s, threads, seed, overrides, members=DEFAULT_MEMBERS,
         )  # fmt: skip
         print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)

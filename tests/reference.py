@@ -25,7 +25,26 @@ def cart_pole_f(x, u, gravity=9.81, cart_mass=1.0, pole_mass=0.1, pole_length=0.
     return np.stack([x[..., 1], p_acc, om, th_acc], axis=-1)
 
 
-REFERENCE_F = {"pendulum": pendulum_f, "van_der_pol": van_der_pol_f, "duffing": duffing_f, "cart_pole": cart_pole_f}
+def dc_motor_f(
+    x, u, current_decay, current_coupling, current_drive, speed_decay, speed_coupling, load
+):  # fmt: skip
+    """Korda & Mezić's scaled DC motor (`dyn_motor_scaled.m`)."""
+    return np.stack(
+        [
+            current_drive - current_decay * x[..., 0] - current_coupling * x[..., 1] * u[..., 0],
+            -load - speed_decay * x[..., 1] + speed_coupling * x[..., 0] * u[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+REFERENCE_F = {
+    "pendulum": pendulum_f,
+    "van_der_pol": van_der_pol_f,
+    "duffing": duffing_f,
+    "cart_pole": cart_pole_f,
+    "dc_motor": dc_motor_f,
+}
 
 
 def rk4(f, x0, u, dt):

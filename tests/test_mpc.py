@@ -76,8 +76,9 @@ def test_the_controller_round_trips_through_the_model_file_and_threads(linear, t
         ({"predictor": "nonlinear"}, "predictor: expected one of"),
         ({"x_min": [1.0, 0.0], "x_max": [0.0, 1.0]}, "x_min: must not exceed x_max"),
         ({"du_max": -1.0}, "du_max: expected values >= 0"),
-        ({"predictor": "exact"}, "plant: the 'exact' predictor needs plant="),
-        ({"plant": Pendulum()}, "plant: the 'exact' predictor needs plant="),
+        ({"predictor": "exact"}, "plant: the .* predictors need plant="),
+        ({"predictor": "local"}, "plant: the .* predictors need plant="),
+        ({"plant": Pendulum()}, "plant: the .* predictors need plant="),
         ({"predictor": "exact", "plant": koopfast.CartPole()}, "plant: has 4 states"),
         ({"reference": np.zeros((5, 2)), "u_ref": np.zeros((4, 1))}, "u_ref: expected"),
     ],
@@ -104,11 +105,12 @@ def test_on_a_python_plant_it_runs_as_on_the_rust_plant(linear):
     assert np.abs(np.diff(python.inputs, axis=1)).max() <= 0.05 + 1e-12
 
 
-def test_the_exact_predictor_at_the_equilibrium_is_the_plants_discrete_lqr(linear):
+@pytest.mark.parametrize("predictor", ["exact", "local"])
+def test_the_plant_predictors_at_the_equilibrium_are_the_plants_discrete_lqr(linear, predictor):
     """The plant's RK4 step linearised at the origin is the exact discretisation `linear` to
     O((ω dt)⁵): without bounds and near the origin the first input is that LQR's."""
     lqr = koopfast.design_lqr(linear, Q=[10.0, 1.0], R=0.1, method="discrete", design="linearised")
-    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=20, predictor="exact", plant=Pendulum())
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=20, predictor=predictor, plant=Pendulum())
     np.testing.assert_allclose(mpc.terminal, lqr.riccati, rtol=1e-6)
     x = np.random.default_rng(0).uniform(-1e-3, 1e-3, (4, 2))
     np.testing.assert_allclose(mpc(x), lqr(x), rtol=1e-5)

@@ -7,9 +7,18 @@ from reference import REFERENCE_F, pendulum_f, rk4
 from scipy.integrate import solve_ivp
 
 import koopfast
-from koopfast import CartPole, DivergenceError, Duffing, InvalidInputError, NonFiniteWarning, Pendulum, VanDerPol
+from koopfast import (
+    CartPole,
+    DcMotor,
+    DivergenceError,
+    Duffing,
+    InvalidInputError,
+    NonFiniteWarning,
+    Pendulum,
+    VanDerPol,
+)
 
-SYSTEMS = [Pendulum(), Pendulum(g=9.0, length=1.3, damping=0.2), VanDerPol(mu=1.5), Duffing(), CartPole()]
+SYSTEMS = [Pendulum(), Pendulum(g=9.0, length=1.3, damping=0.2), VanDerPol(mu=1.5), Duffing(), CartPole(), DcMotor()]
 
 
 def random_inputs(system, batch, n_steps, seed=0, scale=1.0):
@@ -21,7 +30,7 @@ def random_inputs(system, batch, n_steps, seed=0, scale=1.0):
 
 @pytest.mark.parametrize("system", SYSTEMS, ids=repr)
 def test_matches_numpy_rk4(system):
-    x0, u = random_inputs(system, 37, 300, scale=0.5 if system.name == "cart_pole" else 1.0)
+    x0, u = random_inputs(system, 37, 300, scale=0.5 if system.name in ("cart_pole", "dc_motor") else 1.0)
     got = koopfast.simulate(system, x0, u, 0.01)
     ref_f = REFERENCE_F[system.name]
     expected = rk4(lambda x, v: ref_f(x, v, **system.parameters()), x0, u, 0.01)

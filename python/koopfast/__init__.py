@@ -9,9 +9,10 @@ Array conventions: float64, C order, batch-major — x0 ``(batch, n_states)``,
 u ``(batch, n_steps, n_inputs)``, trajectories ``(batch, n_steps + 1, n_states)`` with index 0 = x0.
 """
 
-from ._core import CartPole, Duffing, Pendulum, VanDerPol, __version__
+from ._core import CartPole, DcMotor, Duffing, Pendulum, VanDerPol, __version__
 from .control import LQRController, design_lqr
 from .data import Dataset, DatasetSplit, load_dataset
+from .delays import DelayLoopResult, delay_closed_loop, delay_dataset
 from .errors import (
     BudgetWarning,
     CheckpointError,
@@ -39,6 +40,8 @@ __all__ = [
     "ClosedLoopResult",
     "Controller",
     "ControlDesignError",
+    "DcMotor",
+    "DelayLoopResult",
     "Dataset",
     "DatasetSplit",
     "DivergenceError",
@@ -58,6 +61,8 @@ __all__ = [
     "__version__",
     "closed_loop",
     "design_lqr",
+    "delay_closed_loop",
+    "delay_dataset",
     "design_mpc",
     "diverged_steps",
     "generate_dataset",

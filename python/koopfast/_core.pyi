@@ -13,6 +13,7 @@ __all__ = [
     "VanDerPol",
     "Duffing",
     "CartPole",
+    "DcMotor",
     "Trajectories",
     "simulate",
     "NativeModel",
@@ -101,7 +102,38 @@ class CartPole:
     def n_inputs(self) -> int: ...
     def parameters(self) -> dict[str, float]: ...
 
-_System = Pendulum | VanDerPol | Duffing | CartPole
+@final
+class DcMotor:
+    def __new__(
+        cls,
+        current_decay: float = ...,
+        current_coupling: float = ...,
+        current_drive: float = ...,
+        speed_decay: float = ...,
+        speed_coupling: float = ...,
+        load: float = ...,
+    ) -> DcMotor: ...
+    @property
+    def current_decay(self) -> float: ...
+    @property
+    def current_coupling(self) -> float: ...
+    @property
+    def current_drive(self) -> float: ...
+    @property
+    def speed_decay(self) -> float: ...
+    @property
+    def speed_coupling(self) -> float: ...
+    @property
+    def load(self) -> float: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def n_states(self) -> int: ...
+    @property
+    def n_inputs(self) -> int: ...
+    def parameters(self) -> dict[str, float]: ...
+
+_System = Pendulum | VanDerPol | Duffing | CartPole | DcMotor
 
 @final
 class Trajectories:
@@ -220,9 +252,16 @@ class NativeModel:
         self, gain: _F64, x_ref: list[float], u_ref: list[float], u_min: list[float] | None, u_max: list[float] | None
     ) -> LinearLaw: ...
     def mpc_law(
-        self, lifted: bool, a: _F64, b: _F64, c: list[float], output: _F64, output_offset: list[float], settings: _MpcSettings
+        self,
+        lifted: bool,
+        a: _F64,
+        b: _F64,
+        c: list[float],
+        output: _F64,
+        output_offset: list[float],
+        settings: _MpcSettings,
     ) -> MpcLaw: ...
-    def ltv_mpc_law(self, plant: _System | None, dt: float, settings: _MpcSettings) -> MpcLaw: ...
+    def ltv_mpc_law(self, plant: _System | None, dt: float, local: bool, settings: _MpcSettings) -> MpcLaw: ...
     def lift_jacobian(self, x: list[float]) -> tuple[list[float], _F64]: ...
     def lift(self, x: _F64, threads: int | None) -> _F64: ...
     def rollout(self, x0: _F64, u: _F64, correct: bool, return_lifted: bool, threads: int | None) -> RolloutArrays: ...

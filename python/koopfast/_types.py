@@ -9,13 +9,13 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from ._core import CartPole, Duffing, Pendulum, VanDerPol
+from ._core import CartPole, DcMotor, Duffing, Pendulum, VanDerPol
 from .systems import PythonSystem, RecordedSystem
 
 ArrayLike = npt.ArrayLike
 PathLike = str | os.PathLike
 Variance = float | npt.ArrayLike  # one variance for every state, or one per state
-System = Pendulum | VanDerPol | Duffing | CartPole | PythonSystem | RecordedSystem
+System = Pendulum | VanDerPol | Duffing | CartPole | DcMotor | PythonSystem | RecordedSystem
 Dictionary = Callable[[np.ndarray], np.ndarray]
 
 

@@ -13,7 +13,10 @@ terminal weight, and applies the first input. Predictors:
   by one step (linear time-varying MPC, one QP per step, the "real-time iteration"), with the exact
   Jacobian of the lifting computed in Rust;
 - ``"exact"``: that time-varying MPC on one RK4 step of a built-in plant (``plant=``), the limit
-  of what any model can give.
+  of what any model can give;
+- ``"local"``: the plant's RK4 step linearised once per step at the measured state and the last
+  input and held over the horizon (``plant=``): the local-linearisation MPC Korda & Mezić compare
+  against.
 
 The cost is Σₖ (xₖ − rₖ)ᵀ Q (xₖ − rₖ) + (uₖ − u_ref)ᵀ R (uₖ − u_ref) over the horizon, with the
 terminal weight on the last predicted state (default: the Riccati matrix of the discrete LQR
@@ -42,8 +45,9 @@ from .koopman_model import KoopmanModel
 from .simulate import simulate
 from .systems import is_builtin, make_system, system_to_dict
 
-PREDICTORS = ("lifted", "linearised", "corrected", "exact")
-TIME_VARYING = ("corrected", "exact")
+PREDICTORS = ("lifted", "linearised", "corrected", "exact", "local")
+TIME_VARYING = ("corrected", "exact", "local")
+ON_PLANT = ("exact", "local")
 
 
 def _bound(name: str, value, size: int) -> np.ndarray | None:
@@ -163,7 +167,7 @@ class MPCController(Controller):
         }
         if self.predictor in TIME_VARYING:
             plant = cast("_core.Pendulum | None", self.plant)  # design_mpc admits built-in plants only
-            return model.native().ltv_mpc_law(plant, float(model.dt), settings)
+            return model.native().ltv_mpc_law(plant, float(model.dt), self.predictor == "local", settings)
         if self.predictor == "lifted":
             A, B, c = model.K, model.B, np.zeros(model.n_lifted)
             C, y0 = np.eye(n, model.n_lifted), model.x_eq
@@ -283,7 +287,7 @@ def design_mpc(
     predicted state (default: the discrete linearised LQR's Riccati matrix at the reference);
     `u_ref` the input the R term is centred on, (n_inputs,) or one row per reference row (default:
     the feed-forward of the predictor's map, `feedforward`); `plant` the built-in system whose RK4
-    step the ``"exact"`` predictor uses (with the model's dt).
+    step the ``"exact"`` and ``"local"`` predictors use (with the model's dt).
 
     Raises `InvalidInputError` naming a bad setting (a horizon < 1, u_min > u_max, a reference of
     the wrong shape, an unknown predictor) and `ControlDesignError` if the default terminal weight's
@@ -291,8 +295,10 @@ def design_mpc(
     """
     if predictor not in PREDICTORS:
         raise InvalidInputError(f"predictor: expected one of {PREDICTORS}, got {predictor!r}")
-    if (predictor == "exact") != (plant is not None):
-        raise InvalidInputError("plant: the 'exact' predictor needs plant= (a built-in system), and only it takes one")
+    if (predictor in ON_PLANT) != (plant is not None):
+        raise InvalidInputError(
+            f"plant: the {ON_PLANT} predictors need plant= (a built-in system), and only they take one"
+        )
     if plant is not None and not is_builtin(plant):
         raise InvalidInputError(f"plant: expected a built-in system (Pendulum, …), got {type(plant).__name__}")
     if predictor in ("lifted", "corrected") and model.kind == "autoencoder":

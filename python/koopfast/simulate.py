@@ -53,7 +53,7 @@ def simulate(
 
     Parameters
     ----------
-    system : Pendulum, VanDerPol, Duffing, CartPole or a `PythonSystem`
+    system : Pendulum, VanDerPol, Duffing, CartPole, DcMotor or a `PythonSystem`
         The plant. A `PythonSystem` is stepped in numpy with the same RK4 (its right-hand side is
         called four times per step for the whole batch); its noise is drawn from one numpy
         generator seeded with `seed`, so it is reproducible but not the built-ins' streams.

@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._core import CartPole, Duffing, InvalidInputError, Pendulum, VanDerPol
+from ._core import CartPole, DcMotor, Duffing, InvalidInputError, Pendulum, VanDerPol
 
 if TYPE_CHECKING:
     from ._types import System
 
-SYSTEMS = {cls().name: cls for cls in (Pendulum, VanDerPol, Duffing, CartPole)}
+SYSTEMS = {cls().name: cls for cls in (Pendulum, VanDerPol, Duffing, CartPole, DcMotor)}
 
 # State and input names of the built-in systems (files, evaluation reports, the CLI).
 NAMES = {
@@ -23,6 +23,7 @@ NAMES = {
     "van_der_pol": (["x", "x_dot"], ["force"]),
     "duffing": (["x", "x_dot"], ["force"]),
     "cart_pole": (["p", "p_dot", "theta", "theta_dot"], ["force"]),
+    "dc_motor": (["current", "speed"], ["control"]),
 }
 
 # Data protocols: where `generate_dataset` draws starts and inputs, and for how long. The pendulum's
@@ -51,6 +52,8 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
         "n_steps": 50,
         "dt": 0.01,
     },
+    # Korda & Mezić's motor data: starts and inputs uniform in the scaled box, 10 s trajectories.
+    "dc_motor": {"x0_low": -1.0, "x0_high": 1.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 1000, "dt": 0.01},
 }
 GENERIC_PROTOCOL = {"x0_low": -1.0, "x0_high": 1.0, "u_low": -1.0, "u_high": 1.0, "n_steps": 200, "dt": 0.01}
 

@@ -49,8 +49,9 @@ pub use koopman::{KoopmanModel, Lifting};
 pub use law::{law_inputs, Block, FeedbackLaw, LawRun, LinearFeedback, OpenLoop};
 pub use layers::{Activation, Dense, Mlp};
 pub use mpc::{
-    CondensedMpc, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference, StepModel,
+    CondensedMpc, Linearisation, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference,
+    StepModel,
 };
 pub use rollout::{lift, rollout, Rollout, RolloutOptions};
 pub use scoring::{score, Scores, Scoring};
-pub use systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};
+pub use systems::{AnySystem, CartPole, DcMotor, Duffing, Pendulum, System, VanDerPol};

@@ -732,14 +732,27 @@ impl StepModel {
     }
 }
 
-/// MPC on the linearisation of a [`StepModel`] along the previous plan, shifted by one step
-/// (linear time-varying MPC, one QP per step: the real-time iteration). From the measured x₀ and
-/// the nominal inputs ū, the nominal states x̄ₖ₊₁ = f(x̄ₖ, ūₖ) and Aₖ, Bₖ at (x̄ₖ, ūₖ) give
-/// xₖ ≈ x̄ₖ + Σⱼ Aₖ₋₁⋯Aⱼ₊₁ Bⱼ (uⱼ − ūⱼ); the outputs are the states.
+/// Where an [`LtvMpc`] linearises its model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Linearisation {
+    /// Along the previous plan shifted by one step: linear time-varying MPC, one QP per step
+    /// (the real-time iteration).
+    AlongPlan,
+    /// Once, at the measured state and the last input, held over the horizon (the "local
+    /// linearisation" MPC Korda & Mezić compare against).
+    AtCurrent,
+}
+
+/// MPC on the linearisation of a [`StepModel`]. From the measured x₀ and the nominal inputs ū
+/// (the shifted previous plan, or the last input held), the nominal states x̄ₖ₊₁ = f(x̄ₖ, ūₖ) and
+/// Aₖ, Bₖ at (x̄ₖ, ūₖ) give xₖ ≈ x̄ₖ + Σⱼ Aₖ₋₁⋯Aⱼ₊₁ Bⱼ (uⱼ − ūⱼ) ([`Linearisation::AlongPlan`]);
+/// with [`Linearisation::AtCurrent`] every Aₖ, Bₖ is the one at (x₀, u₋₁) and x̄ follows that
+/// affine map. The outputs are the states.
 #[derive(Debug, Clone)]
 pub struct LtvMpc {
     model: StepModel,
     problem: Problem,
+    linearisation: Linearisation,
 }
 
 impl LtvMpc {
@@ -747,10 +760,19 @@ impl LtvMpc {
     ///
     /// # Errors
     /// As [`CondensedMpc::new`].
-    pub fn new(model: StepModel, settings: MpcSettings, reference: Reference) -> Result<Self> {
+    pub fn new(
+        model: StepModel,
+        settings: MpcSettings,
+        reference: Reference,
+        linearisation: Linearisation,
+    ) -> Result<Self> {
         let (n, m) = model.sizes();
         let problem = Problem::new(settings, reference, m, n)?;
-        Ok(Self { model, problem })
+        Ok(Self {
+            model,
+            problem,
+            linearisation,
+        })
     }
 
     /// (states, inputs).
@@ -778,8 +800,20 @@ impl LtvMpc {
         let mut x_bar = DVector::zeros(n_steps * n);
         let mut jacobians = Vec::with_capacity(n_steps);
         let mut x = x0.to_vec();
+        let held = match self.linearisation {
+            Linearisation::AtCurrent => Some(self.model.linearise(x0, u_prev)),
+            Linearisation::AlongPlan => None,
+        };
         for k in 0..n_steps {
-            let (next, a, b) = self.model.linearise(&x, &nominal[k * m..(k + 1) * m]);
+            let (next, a, b) = match &held {
+                // x̄ₖ₊₁ = f(x₀, u₋₁) + A (x̄ₖ − x₀), the nominal inputs being u₋₁.
+                Some((f0, a, b)) => (
+                    f0 + a * (DVector::from_column_slice(&x) - DVector::from_column_slice(x0)),
+                    a.clone(),
+                    b.clone(),
+                ),
+                None => self.model.linearise(&x, &nominal[k * m..(k + 1) * m]),
+            };
             if next.iter().any(|v| !v.is_finite()) {
                 return None;
             }
@@ -797,7 +831,11 @@ impl LtvMpc {
                 theta.view_mut((k * n, j * m), (n, m)).copy_from(&block);
             }
         }
-        let xi = &x_bar - &theta * DVector::from_column_slice(nominal);
+        let nominal = match self.linearisation {
+            Linearisation::AtCurrent => DVector::from_fn(n_steps * m, |i, _| u_prev[i % m]),
+            Linearisation::AlongPlan => DVector::from_column_slice(nominal),
+        };
+        let xi = &x_bar - &theta * nominal;
         let qp = self
             .problem
             .condense(DMatrix::zeros(n_steps * n, 0), theta, xi)
@@ -1198,13 +1236,28 @@ mod tests {
         let reference = Reference::Trajectory(vec![0.5, 0.0, 0.0, 0.8, 0.1, 0.0]);
         let fixed = CondensedMpc::new(pr.clone(), s.clone(), reference.clone()).unwrap();
         let model = linear_model(&pr);
-        let ltv = LtvMpc::new(StepModel::corrected(&model).unwrap(), s, reference).unwrap();
+        let ltv = LtvMpc::new(
+            StepModel::corrected(&model).unwrap(),
+            s.clone(),
+            reference.clone(),
+            Linearisation::AlongPlan,
+        )
+        .unwrap();
         let z0 = [0.4, -0.3, 0.2];
         let (want, active) = fixed.plan(&z0, 1, &[0.05], &[]).unwrap();
         assert!(!active.is_empty(), "the bounds should bind");
         // Any nominal: the linearisation of a linear map is the map.
         let nominal: Vec<f64> = (0..12_u32).map(|k| f64::from(k).sin() * 0.2).collect();
         let (got, _) = ltv.plan(&z0, 1, &[0.05], &nominal, &[]).unwrap();
+        assert!((&got - &want).amax() < 1e-9, "{got} against {want}");
+        let local = LtvMpc::new(
+            StepModel::corrected(&model).unwrap(),
+            s,
+            reference,
+            Linearisation::AtCurrent,
+        )
+        .unwrap();
+        let (got, _) = local.plan(&z0, 1, &[0.05], &nominal, &[]).unwrap();
         assert!((&got - &want).amax() < 1e-9, "{got} against {want}");
     }
 

@@ -299,6 +299,80 @@ impl System for CartPole {
     }
 }
 
+/// The bilinear DC motor of Korda & Mezić (2018, their `dyn_motor_scaled.m`), scaled so that the box
+/// [−1, 1] covers its operating range: x₁ = i/10 (armature current, A), x₂ = ω/100 (speed, rad/s),
+/// u = v/4 (the control, |u| <= 1):
+///
+/// ẋ₁ = −a₁ x₁ − b₁ x₂ u + c₁,  ẋ₂ = −a₂ x₂ + b₂ x₁ u − c₂,
+///
+/// with a₁ = R/L, b₁ = 40 k/L, c₁ = V/(10 L), a₂ = b/J, b₂ = 0.4 k/J, c₂ = τ/(100 J) of the motor of
+/// Daniel-Berhe & Unbehauen (1998); the defaults are the coefficients as printed there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DcMotor {
+    /// a₁ = R/L.
+    pub current_decay: f64,
+    /// b₁ = 40 k/L.
+    pub current_coupling: f64,
+    /// c₁ = V/(10 L).
+    pub current_drive: f64,
+    /// a₂ = b/J.
+    pub speed_decay: f64,
+    /// b₂ = 0.4 k/J.
+    pub speed_coupling: f64,
+    /// c₂ = τ/(100 J).
+    pub load: f64,
+}
+
+impl DcMotor {
+    /// # Errors
+    /// All coefficients must be finite.
+    pub fn new(
+        current_decay: f64,
+        current_coupling: f64,
+        current_drive: f64,
+        speed_decay: f64,
+        speed_coupling: f64,
+        load: f64,
+    ) -> Result<Self> {
+        Ok(Self {
+            current_decay: finite("current_decay", current_decay)?,
+            current_coupling: finite("current_coupling", current_coupling)?,
+            current_drive: finite("current_drive", current_drive)?,
+            speed_decay: finite("speed_decay", speed_decay)?,
+            speed_coupling: finite("speed_coupling", speed_coupling)?,
+            load: finite("load", load)?,
+        })
+    }
+}
+
+impl System for DcMotor {
+    fn name(&self) -> &'static str {
+        "dc_motor"
+    }
+    fn n_states(&self) -> usize {
+        2
+    }
+    fn n_inputs(&self) -> usize {
+        1
+    }
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("current_decay", self.current_decay),
+            ("current_coupling", self.current_coupling),
+            ("current_drive", self.current_drive),
+            ("speed_decay", self.speed_decay),
+            ("speed_coupling", self.speed_coupling),
+            ("load", self.load),
+        ]
+    }
+    #[inline(always)]
+    fn deriv(&self, x: &[f64], u: &[f64], dx: &mut [f64]) {
+        dx[0] =
+            self.current_drive - self.current_decay * x[0] - self.current_coupling * x[1] * u[0];
+        dx[1] = -self.load - self.speed_decay * x[1] + self.speed_coupling * x[0] * u[0];
+    }
+}
+
 /// Any of the built-in systems, for callers that pick one at run time (the Python bindings).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AnySystem {
@@ -310,6 +384,8 @@ pub enum AnySystem {
     Duffing(Duffing),
     /// See [`CartPole`].
     CartPole(CartPole),
+    /// See [`DcMotor`].
+    DcMotor(DcMotor),
 }
 
 /// Runs `$body` with `$s` bound to the concrete system inside an [`AnySystem`], so generic kernels
@@ -322,6 +398,7 @@ macro_rules! with_system {
             $crate::systems::AnySystem::VanDerPol($s) => $body,
             $crate::systems::AnySystem::Duffing($s) => $body,
             $crate::systems::AnySystem::CartPole($s) => $body,
+            $crate::systems::AnySystem::DcMotor($s) => $body,
         }
     };
 }

@@ -28,6 +28,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<systems::PyVanDerPol>()?;
     m.add_class::<systems::PyDuffing>()?;
     m.add_class::<systems::PyCartPole>()?;
+    m.add_class::<systems::PyDcMotor>()?;
     m.add_class::<systems::PyTrajectories>()?;
     m.add_function(wrap_pyfunction!(systems::simulate, m)?)?;
     m.add_class::<model::PyNativeModel>()?;

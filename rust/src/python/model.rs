@@ -16,7 +16,8 @@ use crate::koopman::{KoopmanModel, Lifting};
 use crate::law::{law_inputs, LawRun, LinearFeedback};
 use crate::layers::{Activation, Dense, Mlp};
 use crate::mpc::{
-    CondensedMpc, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference, StepModel,
+    CondensedMpc, Linearisation, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference,
+    StepModel,
 };
 use crate::rollout::{self, Rollout, RolloutOptions};
 use crate::scoring::{score, Scores};
@@ -575,11 +576,13 @@ impl PyNativeModel {
     /// A time-varying MPC on this model's corrected map (`plant=None`) or on one RK4 step of
     /// length `dt` of a built-in plant (the exact model), linearised along the shifted previous
     /// plan at every step (`crate::mpc::LtvMpc`).
-    #[pyo3(signature = (plant, dt, settings))]
+    /// `local=True` linearises once per step at the measured state and the last input instead.
+    #[pyo3(signature = (plant, dt, local, settings))]
     fn ltv_mpc_law(
         &self,
         plant: Option<&Bound<'_, PyAny>>,
         dt: f64,
+        local: bool,
         settings: MpcArgs,
     ) -> PyResult<PyMpcLaw> {
         let step = match plant {
@@ -588,7 +591,12 @@ impl PyNativeModel {
         }
         .map_err(to_py_err)?;
         let (settings, reference, u_start) = settings.split();
-        LtvMpc::new(step, settings, reference)
+        let linearisation = if local {
+            Linearisation::AtCurrent
+        } else {
+            Linearisation::AlongPlan
+        };
+        LtvMpc::new(step, settings, reference, linearisation)
             .and_then(|mpc| MpcLaw::time_varying(mpc, &self.0, u_start))
             .map(PyMpcLaw)
             .map_err(to_py_err)

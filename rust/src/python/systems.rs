@@ -9,7 +9,7 @@ use pyo3::types::{PyDict, PyTuple};
 use super::convert::{into_array, owned, steps_array};
 use super::errors::to_py_err;
 use crate::integrate::{simulate as simulate_core, PlantOptions};
-use crate::systems::{AnySystem, CartPole, Duffing, Pendulum, System, VanDerPol};
+use crate::systems::{AnySystem, CartPole, DcMotor, Duffing, Pendulum, System, VanDerPol};
 use crate::with_system;
 
 macro_rules! py_system {
@@ -100,10 +100,27 @@ py_system!(
     ),
     "Frictionless cart-pole, θ = 0 upright, input a force on the cart. State [p, ṗ, θ, θ̇]."
 );
+py_system!(
+    PyDcMotor,
+    "DcMotor",
+    DcMotor,
+    (
+        current_decay = 39.3153,
+        current_coupling = 32.2293,
+        current_drive = 19.10828025,
+        speed_decay = 1.6599,
+        speed_coupling = 22.9478,
+        load = 3.333333333
+    ),
+    "Bilinear DC motor of Korda & Mezić (2018), scaled (x₁ = current/10, x₂ = speed/100, u = control/4, |u| <= 1): ẋ₁ = −a₁x₁ − b₁x₂u + c₁, ẋ₂ = −a₂x₂ + b₂x₁u − c₂. State [x₁, x₂]."
+);
 
 pub fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
     if let Ok(s) = obj.cast::<PyPendulum>() {
         return Ok(AnySystem::Pendulum(s.get().0));
+    }
+    if let Ok(s) = obj.cast::<PyDcMotor>() {
+        return Ok(AnySystem::DcMotor(s.get().0));
     }
     if let Ok(s) = obj.cast::<PyVanDerPol>() {
         return Ok(AnySystem::VanDerPol(s.get().0));
@@ -115,7 +132,7 @@ pub fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
         return Ok(AnySystem::CartPole(s.get().0));
     }
     Err(PyTypeError::new_err(format!(
-        "system: expected a koopfast system (Pendulum, VanDerPol, Duffing, CartPole), got {}",
+        "system: expected a koopfast system (Pendulum, VanDerPol, Duffing, CartPole, DcMotor), got {}",
         obj.get_type().name()?
     )))
 }
