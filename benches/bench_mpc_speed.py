@@ -67,7 +67,7 @@ class PythonMPC:
     def input(self, x: np.ndarray, step: int) -> float:
         import quadprog
 
-        n, N = self.model.n_states, self.N
+        N = self.N
         z0 = self.model.lift(x[None])[0]
         rows = np.minimum(np.arange(step + 1, step + N + 1), len(self.ref) - 1)
         u_ref = self.u_rows[np.minimum(np.arange(step, step + N), len(self.ref) - 1)]
@@ -139,7 +139,7 @@ def main() -> None:
     if args.skip_scale:
         return
     mpc = koopfast.design_mpc(model, Q, R, horizon=20, u_max=U_MAX, reference=ref, predictor="lifted")
-    print("\n| 10,000 trajectories × {} steps, horizon 20 | wall (s) | µs per trajectory step |".format(n_steps))
+    print(f"\n| 10,000 trajectories × {n_steps} steps, horizon 20 | wall (s) | µs per trajectory step |")
     print("|---|---|---|")
     for runner in ("local", "ray"):
         t0 = time.perf_counter()

@@ -66,8 +66,12 @@ def delay_dataset(
         needs d past samples); one with no step left is refused.
     """
     delays = as_count("delays", delays, minimum=0)
-    ys = [as_float_array("y", t) for t in (list(y) if not isinstance(y, np.ndarray) or y.ndim == 3 else [y])]
-    us = [as_float_array("u", t) for t in (list(u) if not isinstance(u, np.ndarray) or u.ndim == 3 else [u])]
+
+    def trajectories(name: str, value) -> list[np.ndarray]:
+        single = isinstance(value, np.ndarray) and value.ndim == 2
+        return [as_float_array(name, t) for t in ([value] if single else list(value))]
+
+    ys, us = trajectories("y", y), trajectories("u", u)
     if len(ys) != len(us) or not ys:
         raise InvalidInputError(f"y, u: expected the same number of trajectories (>= 1), got {len(ys)} and {len(us)}")
     zetas, inputs = [], []
