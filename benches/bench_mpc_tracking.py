@@ -17,8 +17,9 @@ starts the loop first runs at the input bound to catch the reference, a transien
 shares; the whole run's RMSE is reported beside it. First a screen of references (exact-model MPC
 against DMDc's on the six paper starts), since a task only counts where the limit beats the linear
 baseline by >= 1.3×; then every contender on each screened task that counts and on the issue's own
-task. Also reported: steps at which |u| exceeds the bound, and wall time per trajectory step of
-the closed loop on one thread (the controller and the Rust plant together).
+task. Also reported: steps at which |u| exceeds the bound, and the closed loop's time per
+trajectory step (the controller and the Rust plant together; wall time × 2 threads, so
+`bench_mpc_speed.py` is the one to read for one thread alone).
 
     .venv/bin/python benches/bench_mpc_tracking.py [--seeds 0 1 2 3 4] [--budget 60] [--random-starts 100] [--json out.json]
 """
@@ -44,6 +45,7 @@ REFERENCES = {
 }
 ISSUE_TASK = "1.2 sin 0.5t, |u| <= 2.5"
 HORIZON, SECONDS, SETTLE_S, SEPARATION = 50, 12.0, 3.0, 1.3
+THREADS = 2  # the loops' Rust threads; µs / step is wall time × THREADS per trajectory step
 WEIGHTS = {"Q": [10.0, 0.1], "R": 0.1}
 
 
@@ -63,7 +65,8 @@ def track(model, x0, ref, u_max, system, **design) -> dict:
     """One controller (`design_mpc(model, **design)`) closed on `system` along `ref`."""
     n_steps = len(ref) - HORIZON - 1
     mpc = koopfast.design_mpc(model, **WEIGHTS, u_max=u_max, reference=ref, **design)
-    run, us = run_loop(model, mpc, x0, n_steps, system)
+    run, us = run_loop(model, mpc, x0, n_steps, system, threads=THREADS)
+    us *= THREADS
     return {
         "rmse": rmse(run, ref, int(round(min(SETTLE_S, n_steps * model.dt / 2) / model.dt))),
         "rmse_whole": rmse(run, ref),

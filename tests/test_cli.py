@@ -29,6 +29,7 @@ FIGURES = [
     "noise_sweep.png",
     "training_efficiency.png",
     "upright_stabilisation.png",
+    "mpc_tracking.png",
 ]
 MODELS = [
     "RLDK",
@@ -80,6 +81,7 @@ def test_quick_reproduction_writes_every_file(quick_run):
         "## Training efficiency on the clock",
         "## Noise sweep",
         "## Upright",
+        "## MPC tracking",
         "## Timings",
     ):
         assert heading in report
@@ -103,6 +105,7 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         "efficiency",
         "noise_sweep",
         "upright",
+        "mpc_tracking",
         "figures",
     ):
         assert key in results, key
@@ -136,6 +139,11 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
         results["accuracy"]["RLDK"]["summary"]["corrected_10s_u0"]
         < results["accuracy"]["DMDc"]["summary"]["corrected_10s_u0"]
     )
+    mpc = results["mpc_tracking"]["rows"]
+    assert set(mpc) >= {"MPC, exact model", "MPC, DMDc", "MPC, RLDK lifted", "MPC, RLDK corrected"}
+    for label, row in mpc.items():
+        assert row["violations"] == 0 and row["max_abs_u"] <= 2.5 + 1e-12, label
+        assert 0 < row["rmse"] < 3 and 0 < row["rmse_whole"] < 3, label
     tuned = results["lqr"]["designs"]["tuned"]["models"]
     for name, st in tuned.items():
         assert len(st["settling_time_s"]) == 6 and max(st["max_abs_u"]) <= 5.0 + 1e-12, name

@@ -187,7 +187,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="training seconds per network (default 60; --quick trains to epoch caps instead)",
     )
-    rp.add_argument("--skip", nargs="+", choices=["control_seeds", "sweep", "upright"], help="stages to leave out")
+    rp.add_argument(
+        "--skip",
+        nargs="+",
+        choices=["control_seeds", "dataset_seeds", "efficiency", "sweep", "upright", "mpc_tracking"],
+        help="stages to leave out",
+    )
     rp.add_argument(
         "--members",
         type=int,

@@ -225,6 +225,27 @@ def upright_stabilisation(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
+def mpc_tracking(plt, results: dict, art: dict, shown: _Shown):
+    stage = art.get("mpc_tracking")
+    if not stage:
+        return None
+    runs, reference = stage["runs"], stage["reference"]
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig.suptitle("MPC tracking θ_ref = 1.2 sin 0.5t, |u| <= 2.5, true pendulum, start (1, 0)")
+    start = 1  # LQR_STARTS[1] = (1.0, 0.0)
+    first = next(iter(runs.values()))
+    t = first.t
+    axes[0].plot(t, reference[: len(t), 0], "k--", lw=1.5, label="reference")
+    for i, (label, run) in enumerate(runs.items()):
+        axes[0].plot(t, run.states[start, :, 0], color=f"C{i}", lw=1.1, label=label)
+        axes[1].plot(t[:-1], run.inputs[start, :, 0], color=f"C{i}", lw=1.0)
+    axes[0].set_ylabel("θ (rad)")
+    axes[1].set_ylabel("u")
+    axes[1].set_xlabel("t (s)")
+    axes[0].legend(fontsize=7, ncol=2)
+    return fig
+
+
 FIGURES = {
     "one_step_prediction.png": one_step_prediction,
     "prediction_10s.png": prediction_10s,
@@ -238,6 +259,7 @@ FIGURES = {
     "noise_sweep.png": noise_sweep,
     "training_efficiency.png": training_efficiency,
     "upright_stabilisation.png": upright_stabilisation,
+    "mpc_tracking.png": mpc_tracking,
 }
 
 

@@ -156,6 +156,19 @@ def _upright(up: dict) -> list[str]:
     return lines + _table(["offset from vertical (rad)", "held", "settling time", "max abs u"], rows)
 
 
+def _mpc_tracking(mt: dict) -> list[str]:
+    lines = [
+        f"\n## MPC tracking θ_ref = {mt['amplitude']} sin {mt['omega']}t (|u| <= {mt['u_max']}, horizon "
+        f"{mt['horizon']}, Q = diag{tuple(mt['Q'])}, R = {mt['R']}, six starts, {mt['seconds']:g} s, true pendulum)\n"
+    ]
+    rows = [
+        [label, _fmt(r["rmse"], ".4f"), _fmt(r["rmse_whole"], ".4f"), r["violations"], _fmt(r["us_per_step"], ".0f")]
+        for label, r in mt["rows"].items()
+    ]
+    header = ["controller", f"θ RMSE after {mt['settle_s']:g} s", "θ RMSE, whole run", "bound violations", "µs / step"]
+    return lines + _table(header, rows)
+
+
 def render_report(results: dict) -> str:
     """The tables of ``results.json`` as Markdown, one section per stage that ran."""
     ds, versions = results["dataset"], results["versions"]
@@ -168,7 +181,7 @@ def render_report(results: dict) -> str:
     ]
     sections = {"training_speed": _training_speed, "lqr": _lqr, "control_seeds": _control_seeds,
                 "dataset_seeds": _dataset_seeds, "efficiency": _efficiency, "noise_sweep": _noise_sweep,
-                "upright": _upright}  # fmt: skip
+                "upright": _upright, "mpc_tracking": _mpc_tracking}  # fmt: skip
     for key, section in sections.items():
         if results.get(key):
             lines += section(results[key])

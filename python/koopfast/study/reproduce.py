@@ -17,7 +17,9 @@ Stages (each timed, written into ``results.json``):
 7. training efficiency on the clock: test error against wall-clock time and epochs for RLDK and
    the autoencoder at their own defaults, over training seeds, with time per epoch and peak memory;
 8. a process-noise sweep, and upright stabilisation (a model trained around θ = π, LQR with
-   saturation on the true plant).
+   saturation on the true plant);
+9. MPC tracking θ_ref = 1.2 sin 0.5t under |u| <= 2.5 from the six starts: MPC on the exact RK4
+   model, on DMDc, on the tuned Fourier features and on RLDK with each predictor, and the LQR.
 
 Each stage is one function of `koopfast.study.stages`; `run` returns a `Reproduction`.
 
@@ -60,6 +62,7 @@ class Reproduction:
     efficiency: dict | None = None
     noise_sweep: dict | None = None
     upright: dict | None = None
+    mpc_tracking: dict | None = None
     figures: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -109,6 +112,9 @@ def run(out_dir, config: ReproduceConfig | None = None) -> Reproduction:
     if "upright" in cfg.stages:
         res.upright, arrays["upright"] = stages.upright_stage(cfg, system)
         timed("upright")
+    if "mpc_tracking" in cfg.stages:
+        res.mpc_tracking, arrays["mpc_tracking"] = stages.mpc_tracking_stage(cfg, system, models)
+        timed("mpc_tracking")
 
     stages.log("figures and report")
     res.figures = write_figures(out, res.to_dict(), arrays)

@@ -15,6 +15,19 @@ LQR_DESIGNS: dict[str, dict[str, Any]] = {
     "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "design_radius": None},
     "tuned, lifted": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "lifted", "design_radius": 0.995},
 }
+# T1 of the MPC study (benches/bench_mpc_tracking.py): θ_ref = a sin(ω t) under |u| <= u_max, every
+# controller with these weights on (θ − θ_ref, θ̇ − θ̇_ref) and u − u_ff, horizon 0.5 s.
+MPC_TRACKING: dict[str, Any] = {"amplitude": 1.2, "omega": 0.5, "u_max": 2.5, "Q": [10.0, 0.1], "R": 0.1, "horizon": 50}
+# The contenders of the tracking stage: (label, model, design_mpc arguments); "plant" marks the exact model.
+MPC_CONTENDERS = [
+    ("MPC, exact model", "DMDc", {"predictor": "exact", "plant": True}),
+    ("MPC, DMDc", "DMDc", {"predictor": "lifted"}),
+    ("MPC, RFF lifted", "EDMDc (Fourier features)", {"predictor": "lifted"}),
+    ("LQR (RLDK, linearised, feed-forward)", "RLDK", {"predictor": "linearised", "horizon": 1}),
+    ("MPC, RLDK lifted", "RLDK", {"predictor": "lifted"}),
+    ("MPC, RLDK linearised", "RLDK", {"predictor": "linearised"}),
+    ("MPC, RLDK corrected", "RLDK", {"predictor": "corrected"}),
+]
 
 
 @dataclass
@@ -27,6 +40,10 @@ class ReproduceConfig:
     test_starts: int = 1000
     edmd_degree: int = 5
     lqr_seconds: float = 20.0
+    # The MPC tracking stage: seconds on the true pendulum, and the first seconds left out of its
+    # error (the catch-up at the input bound every model shares).
+    mpc_seconds: float = 12.0
+    mpc_settle_s: float = 3.0
     sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
     sweep_trajectories: int = 2000
     sweep_budget_s: float | None = 15.0
@@ -56,7 +73,15 @@ class ReproduceConfig:
     # Training seeds of the training-efficiency study (RLDK as one network and the autoencoder).
     efficiency_seeds: tuple = (0, 1, 2)
     stages: list = field(
-        default_factory=lambda: ["paper", "control_seeds", "dataset_seeds", "efficiency", "sweep", "upright"]
+        default_factory=lambda: [
+            "paper",
+            "control_seeds",
+            "dataset_seeds",
+            "efficiency",
+            "sweep",
+            "upright",
+            "mpc_tracking",
+        ]  # fmt: skip
     )
 
     @classmethod
@@ -68,6 +93,8 @@ class ReproduceConfig:
             test_starts=30,
             edmd_degree=3,
             lqr_seconds=10.0,
+            mpc_seconds=3.0,
+            mpc_settle_s=1.0,
             sweep_trajectories=300,
             sweep_budget_s=None,
             upright_trajectories=600,

@@ -21,8 +21,9 @@ from ..errors import ControlDesignError
 from ..evaluate import capped, evaluate, fresh_trajectories
 from ..generate import generate_dataset
 from ..loops import closed_loop
+from ..mpc import design_mpc
 from .memory import PeakMemory
-from .settings import LQR_DESIGNS, LQR_STARTS, ReproduceConfig
+from .settings import LQR_DESIGNS, LQR_STARTS, MPC_CONTENDERS, MPC_TRACKING, ReproduceConfig
 
 
 def versions() -> dict:
@@ -577,3 +578,51 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
             }
     return {"seeds": list(cfg.efficiency_seeds), "budget": limit(cfg.budget_s, cfg.train), "levels": levels,
             "test_starts": int(bounded.sum()), "runs": runs}  # fmt: skip
+
+
+def tracking_reference(amplitude: float, omega: float, dt: float, n_steps: int) -> np.ndarray:
+    """θ_ref = a sin(ω t) and its rate as a reference trajectory (n_steps + 1, 2)."""
+    t = np.arange(n_steps + 1) * dt
+    return np.stack([amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t)], axis=1)
+
+
+def mpc_track(model, system, x0, reference, n_steps: int, settle_steps: int, u_max: float, **design):
+    """`design_mpc(model, reference=reference, u_max=u_max, **design)` closed on `system` from `x0`
+    for `n_steps` steps on one thread: θ's RMSE after `settle_steps` and over the whole run (inf if
+    a run diverged), the largest |u| and bound violations, µs per trajectory step; and the run."""
+    mpc = design_mpc(model, reference=reference, u_max=u_max, **design)
+    t0 = time.perf_counter()
+    run = closed_loop(model, mpc, x0, n_steps, system=system, check_system=False, threads=1, on_diverge="ignore")
+    us = (time.perf_counter() - t0) / (len(x0) * n_steps) * 1e6
+
+    def rmse(first: int) -> float:
+        err = run.states[:, first:, 0] - reference[first : n_steps + 1, 0]
+        return float(np.sqrt(np.mean(err**2))) if np.all(np.isfinite(err)) else float("inf")
+
+    return {
+        "rmse": rmse(settle_steps),
+        "rmse_whole": rmse(0),
+        "max_abs_u": float(np.nanmax(np.abs(run.inputs))),
+        "violations": int(np.sum(np.abs(run.inputs) > u_max + 1e-9)),
+        "us_per_step": us,
+    }, run
+
+
+def mpc_tracking_stage(cfg: ReproduceConfig, system, models: dict) -> tuple[dict, dict]:
+    """T1 of the MPC study on the reproduction's models from the six starts: θ_ref = 1.2 sin 0.5t
+    under |u| <= 2.5 (`MPC_TRACKING`) for each of `MPC_CONTENDERS`; returns the table and the runs."""
+    spec = MPC_TRACKING
+    log(f"MPC tracking θ_ref = {spec['amplitude']} sin {spec['omega']}t, |u| <= {spec['u_max']}, six starts")
+    dt = models["RLDK"].dt
+    n_steps = int(round(cfg.mpc_seconds / dt))
+    reference = tracking_reference(spec["amplitude"], spec["omega"], dt, n_steps + spec["horizon"])
+    settle = int(round(cfg.mpc_settle_s / dt))
+    weights = {"Q": spec["Q"], "R": spec["R"], "horizon": spec["horizon"]}
+    rows, runs = {}, {}
+    for label, name, design in MPC_CONTENDERS:
+        design = {**weights, **design, **({"plant": system} if design.get("plant") else {})}
+        rows[label], runs[label] = mpc_track(
+            models[name], system, np.asarray(LQR_STARTS), reference, n_steps, settle, spec["u_max"], **design
+        )
+    table = {**spec, "seconds": cfg.mpc_seconds, "settle_s": cfg.mpc_settle_s, "starts": LQR_STARTS, "rows": rows}
+    return table, {"runs": runs, "reference": reference}
