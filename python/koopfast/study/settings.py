@@ -19,7 +19,7 @@ LQR_DESIGNS: dict[str, dict[str, Any]] = {
 # controller with these weights on (θ − θ_ref, θ̇ − θ̇_ref) and u − u_ff, horizon 0.5 s.
 MPC_TRACKING: dict[str, Any] = {"amplitude": 1.2, "omega": 0.5, "u_max": 2.5, "Q": [10.0, 0.1], "R": 0.1, "horizon": 50}
 # The contenders of the tracking stage: (label, model, design_mpc arguments); "plant" marks the exact model.
-MPC_CONTENDERS = [
+MPC_CONTENDERS: list[tuple[str, str, dict[str, Any]]] = [
     ("MPC, exact model", "DMDc", {"predictor": "exact", "plant": True}),
     ("MPC, DMDc", "DMDc", {"predictor": "lifted"}),
     ("MPC, RFF lifted", "EDMDc (Fourier features)", {"predictor": "lifted"}),
