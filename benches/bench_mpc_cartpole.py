@@ -18,11 +18,10 @@ median settling time and wall time per trajectory step on one thread.
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
-from mpc_tasks import contenders, run_loop, spread, table
+from mpc_tasks import arguments, contenders, run_loop, spread, table
 
 import koopfast
 
@@ -43,16 +42,11 @@ def regulate(model, controller, starts, n_steps, plant) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    ap.add_argument("--budget", type=float, default=60.0, help="training seconds per RLDK")
-    ap.add_argument("--threads", type=int, default=None, help="training threads")
-    ap.add_argument("--quick", action="store_true", help="smoke run: small data, 3 epochs")
-    ap.add_argument("--json", default=None, help="write the numbers here")
+    ap = arguments(__doc__, "smoke run: small data, 3 epochs")
     args = ap.parse_args()
     plant = koopfast.CartPole()
     data = koopfast.generate_dataset(plant, n_trajectories=400 if args.quick else 4000, seed=0)
-    models = contenders(plant, data, args.seeds, args.budget, args.threads, args.quick, TRAIN)
+    models = contenders(plant, data, args.seeds, args.budget, args.threads, args.quick, TRAIN, cache=args.cache)
     starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
     n_steps = int(SECONDS / data.dt)
     bound = {"x_min": [-P_MAX, -np.inf, -np.inf, -np.inf], "x_max": [P_MAX, np.inf, np.inf, np.inf]}

@@ -29,18 +29,15 @@ the reference itself, the largest violation of |y| <= 0.4 in % of the bound, and
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
-from mpc_tasks import quick_training, spread, table
+from mpc_tasks import arguments, spread, table, trained_rldk
 
 import koopfast
 from koopfast.baselines import fit_dmdc, fit_edmdc_features, tune_edmdc_features
 from koopfast.delays import delay_closed_loop, delay_dataset
-from koopfast.learn import ModelConfig
-from koopfast.study.stages import train_network
 
 DT, N_SIM, HORIZON, Y_MAX, R = 0.01, 300, 100, 0.4, 0.01
 
@@ -57,12 +54,7 @@ def motor_rhs(x, u):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    ap.add_argument("--budget", type=float, default=60.0, help="training seconds per RLDK")
-    ap.add_argument("--threads", type=int, default=None, help="training threads")
-    ap.add_argument("--quick", action="store_true", help="smoke run: 40 trajectories, 3 epochs")
-    ap.add_argument("--json", default=None, help="write the numbers here")
+    ap = arguments(__doc__, "smoke run: 40 trajectories, 3 epochs")
     args = ap.parse_args()
     plant = koopfast.PythonSystem(motor_rhs, 2, 1, name="korda_mezic_motor")
     builtin = koopfast.DcMotor()
@@ -83,13 +75,7 @@ def main() -> None:
     rff, _ = tune_edmdc_features(split.train, split.validation, "fourier", seed=0)
     zeta_models["MPC, RFF (tuned)"] = [rff]
     print(f"least-squares models fitted and tuned in {time.perf_counter() - t0:.0f} s")
-    rldk = []
-    for seed in args.seeds:
-        net, _ = train_network(
-            ModelConfig(n_states=3, n_inputs=1), split.train, split.validation, None if args.quick else args.budget,
-            args.threads, seed, quick_training() if args.quick else {},
-        )  # fmt: skip
-        rldk.append(net)
+    rldk = trained_rldk(split, args.seeds, args.budget, args.threads, args.quick, cache=args.cache)
     k = np.arange(N_SIM + HORIZON + 1)
     y_ref = 0.5 * np.cos(2 * np.pi * k / N_SIM)
     reachable = np.clip(y_ref, -Y_MAX, Y_MAX)[1 : N_SIM + 1]

@@ -26,11 +26,10 @@ trajectory step (the controller and the Rust plant together; wall time × 2 thre
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
-from mpc_tasks import contenders, run_loop, spread, table
+from mpc_tasks import arguments, contenders, run_loop, spread, table
 
 import koopfast
 from koopfast.study.settings import LQR_STARTS
@@ -77,14 +76,8 @@ def track(model, x0, ref, u_max, system, **design) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    ap.add_argument("--budget", type=float, default=60.0, help="training seconds per RLDK")
+    ap = arguments(__doc__, "smoke run: small data, 3 epochs, 2 s loops")
     ap.add_argument("--random-starts", type=int, default=100)
-    ap.add_argument("--threads", type=int, default=None, help="training threads")
-    ap.add_argument("--quick", action="store_true", help="smoke run: small data, 3 epochs, 2 s loops")
-    ap.add_argument("--json", default=None, help="write the numbers here")
-    ap.add_argument("--cache", default=None, help="a folder to keep the trained RLDK models in (and reuse)")
     args = ap.parse_args()
     plant = koopfast.Pendulum()
     data = koopfast.generate_dataset(plant, n_trajectories=1000 if args.quick else 8000, seed=0)

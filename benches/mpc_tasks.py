@@ -7,6 +7,7 @@ each fitted on the same training split.
 
 from __future__ import annotations
 
+import argparse
 import time
 from pathlib import Path
 
@@ -20,17 +21,53 @@ from koopfast.study.settings import ReproduceConfig
 from koopfast.study.stages import train_network, validation_starts
 
 
+def arguments(doc: str, quick_help: str) -> argparse.ArgumentParser:
+    """The options every MPC task bench takes (it may add its own)."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--budget", type=float, default=60.0, help="training seconds per RLDK")
+    ap.add_argument("--threads", type=int, default=None, help="training threads")
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--json", default=None, help="write the numbers here")
+    ap.add_argument("--cache", default=None, help="a folder to keep the trained RLDK models in (and reuse)")
+    return ap
+
+
 def quick_training() -> dict:
     """Training overrides for a smoke run: a few small epochs, no time budget."""
     return {"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 3}
 
 
-def contenders(
-    system, data, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None, **architecture
-) -> dict:
-    """{"DMDc": model, "RFF": model, "RLDK": [model per seed]} fitted on `data`'s training split;
-    `train` overrides `TrainConfig`'s defaults, `architecture` `ModelConfig`'s. With a `cache` folder,
-    each RLDK is saved there and loaded instead of trained when its file exists."""
+def trained_rldk(
+    split, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None, **architecture
+) -> list:
+    """One RLDK per seed trained on `split` (`train` overrides `TrainConfig`'s defaults,
+    `architecture` `ModelConfig`'s); with a `cache` folder each is saved there and loaded instead
+    of trained when its file exists."""
+    n, m = split.train.n_states, split.train.n_inputs
+    overrides = {**(train or {}), **(quick_training() if quick else {})}
+    models = []
+    for seed in seeds:
+        path = None if cache is None else Path(cache) / f"rldk_seed{seed}.npz"
+        if path is not None and path.exists():
+            models.append(koopfast.load(path))
+            continue
+        t0 = time.perf_counter()
+        model, _ = train_network(
+            ModelConfig(n_states=n, n_inputs=m, **architecture), split.train, split.validation,
+            None if quick else budget_s, threads, seed, overrides, members=DEFAULT_MEMBERS,
+        )  # fmt: skip
+        print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            model.save(path)
+        models.append(model)
+    return models
+
+
+def contenders(system, data, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None) -> dict:
+    """{"DMDc": model, "RFF": model, "RLDK": [model per seed]} fitted on `data`'s training split
+    (the RLDK models by `trained_rldk`)."""
     split = data.split(seed=0)
     cfg = ReproduceConfig.quick_run() if quick else ReproduceConfig()
     validation = validation_starts(system, cfg.dictionary_validation_starts, data.dt)
@@ -38,23 +75,7 @@ def contenders(
         split.train, validation, "fourier", cfg.dictionary_features, cfg.dictionary_length_scales,
         cfg.dictionary_ridges, seed=0, threads=threads,
     )  # fmt: skip
-    overrides = {**(train or {}), **(quick_training() if quick else {})}
-    rldk = []
-    for seed in seeds:
-        path = None if cache is None else Path(cache) / f"rldk_seed{seed}.npz"
-        if path is not None and path.exists():
-            rldk.append(koopfast.load(path))
-            continue
-        t0 = time.perf_counter()
-        model, _ = train_network(
-            ModelConfig(n_states=system.n_states, n_inputs=system.n_inputs, **architecture), split.train, split.validation,
-            None if quick else budget_s, threads, seed, overrides, members=DEFAULT_MEMBERS,
-        )  # fmt: skip
-        print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            model.save(path)
-        rldk.append(model)
+    rldk = trained_rldk(split, seeds, budget_s, threads, quick, train, cache)
     return {"DMDc": fit_dmdc(split.train), "RFF": rff, "RLDK": rldk}
 
 

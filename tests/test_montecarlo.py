@@ -108,3 +108,16 @@ def test_ray_tasks_give_the_in_process_result(loop, local_ray):
     np.testing.assert_array_equal(local.settling_time, on_ray.settling_time)
     assert on_ray.runner == "ray"
     assert json.dumps({**on_ray.summary(), "runner": "local"}) == json.dumps(local.summary())
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_an_mpc_on_ray_gives_the_in_process_result(loop, local_ray):
+    """An `MPCController` (here the time-varying corrected one) crosses to the Ray tasks and back."""
+    model, _ = loop
+    mpc = koopfast.design_mpc(model, Q=[40.0, 4.0], horizon=10, u_max=5.0, predictor="corrected")
+    local, on_ray = (
+        run((model, mpc), n_starts=40, chunk_size=20),
+        run((model, mpc), n_starts=40, chunk_size=20, runner="ray"),
+    )
+    np.testing.assert_array_equal(local.cost, on_ray.cost)
+    assert 0 < local.settled_fraction

@@ -19,7 +19,7 @@ from ._core import InvalidInputError
 from ._ray import start_ray
 from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_float_array, as_seed
-from .control import LQRController
+from .feedback import Controller
 from .koopman_model import KoopmanModel
 from .loops import closed_loop
 from .systems import protocol
@@ -93,7 +93,7 @@ def _quantiles(values: np.ndarray) -> dict[str, float]:
 
 def monte_carlo(
     model: KoopmanModel,
-    controller: LQRController,
+    controller: Controller,
     system: System,
     n_steps: int,
     *,
