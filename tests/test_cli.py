@@ -240,6 +240,8 @@ def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
     assert "MPC (horizon 10, lifted predictor, Q = [40.0, 4.0] on the state, |u| <= 5.0)" in capsys.readouterr().out
     result = json.loads((tmp_path / "mpc.json").read_text())
     assert result["controller"] == "mpc" and max(result["pendulum"]["max_abs_u"]) <= 5.0
+    assert main([*mpc_argv, "--predictor", "exact"]) == 0  # on the pendulum's own RK4 step
+    assert "MPC (horizon 10, exact predictor" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(

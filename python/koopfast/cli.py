@@ -136,7 +136,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="LQR (default), or a constrained MPC (|u| <= --u-max, --horizon steps, --predictor)",
     )
     ct.add_argument("--horizon", type=int, default=20, help="mpc: steps looked ahead")
-    ct.add_argument("--predictor", choices=["lifted", "linearised"], default="lifted", help="mpc: the predictor")
+    ct.add_argument(
+        "--predictor",
+        choices=["lifted", "linearised", "corrected", "exact", "local"],
+        default="lifted",
+        help="mpc: the predictor (exact, local: on the plant's own RK4 step, a built-in system)",
+    )
     ct.add_argument(
         "--q",
         type=float,

@@ -220,7 +220,8 @@ def control(args: argparse.Namespace) -> int:
     try:
         ctrl: Controller
         if args.controller == "mpc":
-            ctrl = design_mpc(model, Q=q, u_max=u_max, horizon=args.horizon, predictor=args.predictor)
+            on_plant = {"plant": system} if args.predictor in ("exact", "local") else {}
+            ctrl = design_mpc(model, Q=q, u_max=u_max, horizon=args.horizon, predictor=args.predictor, **on_plant)
             design, title = args.predictor, f"MPC (horizon {args.horizon}, {args.predictor} predictor"
         else:
             lqr = design_lqr(
