@@ -30,7 +30,13 @@ def arguments(doc: str, quick_help: str) -> argparse.ArgumentParser:
     ap.add_argument("--quick", action="store_true", help=quick_help)
     ap.add_argument("--json", default=None, help="write the numbers here")
     ap.add_argument("--cache", default=None, help="a folder to keep the trained RLDK models in (and reuse)")
+    ap.add_argument("--lifted-weight", type=float, default=None, help="TrainConfig.lifted_weight of the RLDK models")
     return ap
+
+
+def with_lifted_weight(train: dict | None, lifted_weight: float | None) -> dict:
+    """`train` with `lifted_weight` set (if given)."""
+    return {**(train or {}), **({} if lifted_weight is None else {"lifted_weight": lifted_weight})}
 
 
 def quick_training() -> dict:

@@ -6,6 +6,7 @@
 
 use crate::error::{check_shape, Error, Result};
 use crate::fastmath;
+use crate::simd::simd_dispatch;
 
 /// Element-wise nonlinearity between dense layers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -68,6 +69,7 @@ impl Activation {
     }
 
     /// dy/dx at x, given y = apply(x) (the one-sided slope at a kink: 1 for ReLU at 0).
+    #[inline(always)]
     pub(crate) fn slope(self, x: f64, y: f64) -> f64 {
         match self {
             Self::Identity => 1.0,
@@ -328,28 +330,29 @@ impl Mlp {
     }
 
     /// The output at one input `v` and its derivatives along the directions `t` (each n_in
-    /// long; the results n_out long): forward mode, for Jacobians rather than the hot loop.
+    /// long; the results n_out long): forward mode, for Jacobians rather than the hot loop. The
+    /// value and each direction go through the one-lane kernel (sums of weight columns, vectorised
+    /// over the outputs); the directions drop the bias it adds.
     pub(crate) fn forward_tangent(&self, v: &[f64], t: &[Vec<f64>]) -> (Vec<f64>, Vec<Vec<f64>>) {
-        let last = self.layers.len() - 1;
-        let (mut v, mut t) = (v.to_vec(), t.to_vec());
-        for (i, layer) in self.layers.iter().enumerate() {
-            let (pre, mut dt) = layer.forward_tangent(&v, &t);
-            if i < last {
-                v = pre.iter().map(|x| self.activation.apply(*x)).collect();
-                let slopes: Vec<f64> = pre
-                    .iter()
-                    .zip(&v)
-                    .map(|(x, y)| self.activation.slope(*x, *y))
-                    .collect();
-                for d in &mut dt {
-                    d.iter_mut().zip(&slopes).for_each(|(d, s)| *d *= s);
+        let width = self.max_width();
+        let mut vectors: Vec<Workspace<1>> = std::iter::once(v)
+            .chain(t.iter().map(Vec::as_slice))
+            .map(|x| {
+                let mut ws = Workspace::<1>::new(width);
+                for (slot, xi) in ws.a.iter_mut().zip(x) {
+                    slot[0] = *xi;
                 }
-            } else {
-                v = pre;
-            }
-            t = dt;
-        }
-        (v, t)
+                ws
+            })
+            .collect();
+        tangent_pass::<1>(self, &mut vectors);
+        let read = |ws: &Workspace<1>| {
+            ws.a[..self.n_out()]
+                .iter()
+                .map(|x| x[0])
+                .collect::<Vec<f64>>()
+        };
+        (read(&vectors[0]), vectors[1..].iter().map(read).collect())
     }
 
     /// Forward pass from `ws.a[..n_in]`; the result is left in `ws.a[..n_out]`.
@@ -367,6 +370,43 @@ impl Mlp {
         }
     }
 }
+
+/// One forward-mode pass of `mlp`: `vectors[0].a` holds the value, the others directions (see
+/// [`Mlp::forward_tangent`]); the results are left in each `a`.
+#[inline(always)]
+fn tangent_kernel<const L: usize, const WIDE: bool>(mlp: &Mlp, vectors: &mut [Workspace<L>]) {
+    let last = mlp.layers.len() - 1;
+    for (i, layer) in mlp.layers.iter().enumerate() {
+        for (j, ws) in vectors.iter_mut().enumerate() {
+            dense::<L, WIDE>(layer, Activation::Identity, &ws.a, &mut ws.b);
+            if j > 0 {
+                for (d, bias) in ws.b[..layer.n_out].iter_mut().zip(&layer.bias) {
+                    d.iter_mut().for_each(|v| *v -= bias);
+                }
+            }
+        }
+        if i < last {
+            let (value, directions) = vectors.split_first_mut().expect("the value comes first");
+            for o in 0..layer.n_out {
+                for l in 0..L {
+                    let x = value.b[o][l];
+                    let y = mlp.activation.apply(x);
+                    let slope = mlp.activation.slope(x, y);
+                    value.b[o][l] = y;
+                    for ws in directions.iter_mut() {
+                        ws.b[o][l] *= slope;
+                    }
+                }
+            }
+        }
+        for ws in vectors.iter_mut() {
+            std::mem::swap(&mut ws.a, &mut ws.b);
+        }
+    }
+}
+
+// `L` is 1 at the one call: the dispatch macro wants a generic parameter to pass on.
+simd_dispatch!(tangent_pass, [const L: usize], [L], (mlp: &Mlp, vectors: &mut [Workspace<L>]), tangent_kernel);
 
 /// Scratch space for one block: two ping-pong layer buffers.
 pub(crate) struct Workspace<const L: usize> {
