@@ -135,7 +135,7 @@ def main() -> None:
         python_us = float(np.median([r[1] for r in runs]))
         rust_inputs = koopfast.closed_loop(model, mpc, few, n_steps, system=plant, threads=1).inputs[..., 0]
         gap = float(np.abs(rust_inputs - runs[0][0]).max())
-        print(f"| {horizon} | {rust_us:.1f} | {python_us:.0f} | {python_us / rust_us:.0f}× | {gap:.1e} |", flush=True)
+        print(f"| {horizon} | {rust_us:.1f} | {python_us:.0f} | {python_us / rust_us:.1f}× | {gap:.1e} |", flush=True)
     if args.skip_scale:
         return
     mpc = koopfast.design_mpc(model, Q, R, horizon=20, u_max=U_MAX, reference=ref, predictor="lifted")

@@ -205,10 +205,12 @@ pub fn solve(
     };
     // x = −G⁻¹ g = −J₀ J₀ᵀ g.
     let mut x = -(&set.j * (set.j.transpose() * g));
+    // The rows as contiguous columns: every pass over the constraints reads them.
+    let rows = a.transpose();
     let scale: Vec<f64> = (0..a.nrows())
-        .map(|i| 1.0 + b[i].abs() + a.row(i).amax())
+        .map(|i| 1.0 + b[i].abs() + rows.column(i).amax())
         .collect();
-    let slack = |x: &DVector<f64>, i: usize| a.row(i).tr_dot(x) - b[i];
+    let slack = |x: &DVector<f64>, i: usize| rows.column(i).dot(x) - b[i];
     let violated = |x: &DVector<f64>, i: usize| slack(x, i) < -1e-12 * scale[i];
     let mut iterations = 0;
     loop {
@@ -236,7 +238,7 @@ pub fn solve(
                 iterations,
             }));
         };
-        let normal = a.row(p).transpose();
+        let normal = rows.column(p).into_owned();
         let mut u_new = 0.0;
         loop {
             iterations += 1;
