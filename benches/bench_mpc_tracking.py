@@ -29,10 +29,11 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from mpc_tasks import arguments, contenders, run_loop, spread, table
+from mpc_tasks import arguments, contenders, spread, table
 
 import koopfast
 from koopfast.study.settings import LQR_STARTS
+from koopfast.study.stages import mpc_track, tracking_reference
 
 # name: (amplitude a (rad), angular frequency ω (rad/s), u_max)
 REFERENCES = {
@@ -49,30 +50,15 @@ WEIGHTS = {"Q": [10.0, 0.1], "R": 0.1}
 
 
 def reference(a: float, w: float, dt: float, n_steps: int) -> np.ndarray:
-    t = np.arange(n_steps + HORIZON + 1) * dt
-    return np.stack([a * np.sin(w * t), a * w * np.cos(w * t)], axis=1)
-
-
-def rmse(run, ref: np.ndarray, first: int = 0) -> float:
-    """θ's RMSE from step `first` on (inf if any run diverged)."""
-    n = run.states.shape[1]
-    err = run.states[:, first:, 0] - ref[first:n, 0]
-    return float(np.sqrt(np.mean(err**2))) if np.all(np.isfinite(err)) else float("inf")
+    return tracking_reference(a, w, dt, n_steps + HORIZON)
 
 
 def track(model, x0, ref, u_max, system, **design) -> dict:
     """One controller (`design_mpc(model, **design)`) closed on `system` along `ref`."""
     n_steps = len(ref) - HORIZON - 1
-    mpc = koopfast.design_mpc(model, **WEIGHTS, u_max=u_max, reference=ref, **design)
-    run, us = run_loop(model, mpc, x0, n_steps, system, threads=THREADS)
-    us *= THREADS
-    return {
-        "rmse": rmse(run, ref, int(round(min(SETTLE_S, n_steps * model.dt / 2) / model.dt))),
-        "rmse_whole": rmse(run, ref),
-        "violations": int(np.sum(np.abs(run.inputs) > u_max + 1e-9)),
-        "diverged": int(np.sum(run.diverged >= 0)),
-        "us_per_step": us,
-    }
+    settle = int(round(min(SETTLE_S, n_steps * model.dt / 2) / model.dt))
+    design = {"horizon": HORIZON, **WEIGHTS, **design}
+    return mpc_track(model, system, x0, ref, n_steps, settle, u_max, threads=THREADS, **design)[0]
 
 
 def main() -> None:
@@ -117,7 +103,6 @@ def main() -> None:
                 ("MPC, RLDK linearised", {"predictor": "linearised"}),
                 ("MPC, RLDK corrected", {"predictor": "corrected"}),
             ):
-                design.setdefault("horizon", HORIZON)
                 rows.setdefault(label, []).append(track(model, x0, ref, u_max, plant, **design))
             print(f"{name}: RLDK seed done", flush=True)
         exact, linear = rows["MPC, exact model"][0]["rmse"], rows["MPC, DMDc"][0]["rmse"]

@@ -586,14 +586,15 @@ def tracking_reference(amplitude: float, omega: float, dt: float, n_steps: int) 
     return np.stack([amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t)], axis=1)
 
 
-def mpc_track(model, system, x0, reference, n_steps: int, settle_steps: int, u_max: float, **design):
+def mpc_track(model, system, x0, reference, n_steps: int, settle_steps: int, u_max: float, threads: int = 1, **design):
     """`design_mpc(model, reference=reference, u_max=u_max, **design)` closed on `system` from `x0`
-    for `n_steps` steps on one thread: θ's RMSE after `settle_steps` and over the whole run (inf if
-    a run diverged), the largest |u| and bound violations, µs per trajectory step; and the run."""
+    for `n_steps` steps on `threads` Rust threads: θ's RMSE after `settle_steps` and over the whole
+    run (inf if a run diverged), the largest |u|, bound violations, diverged runs and µs per
+    trajectory step (wall time × threads); and the run."""
     mpc = design_mpc(model, reference=reference, u_max=u_max, **design)
     t0 = time.perf_counter()
-    run = closed_loop(model, mpc, x0, n_steps, system=system, check_system=False, threads=1, on_diverge="ignore")
-    us = (time.perf_counter() - t0) / (len(x0) * n_steps) * 1e6
+    run = closed_loop(model, mpc, x0, n_steps, system=system, check_system=False, threads=threads, on_diverge="ignore")
+    us = (time.perf_counter() - t0) / (len(x0) * n_steps) * 1e6 * threads
 
     def rmse(first: int) -> float:
         err = run.states[:, first:, 0] - reference[first : n_steps + 1, 0]
@@ -604,6 +605,7 @@ def mpc_track(model, system, x0, reference, n_steps: int, settle_steps: int, u_m
         "rmse_whole": rmse(0),
         "max_abs_u": float(np.nanmax(np.abs(run.inputs))),
         "violations": int(np.sum(np.abs(run.inputs) > u_max + 1e-9)),
+        "diverged": int(np.sum(run.diverged >= 0)),
         "us_per_step": us,
     }, run
 
