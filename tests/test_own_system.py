@@ -215,26 +215,80 @@ def test_protocols_come_from_the_system():
     assert (pend.config["x0_low"], pend.config["x0_high"], pend.n_steps, pend.dt) == (-2.0, 2.0, 200, 0.01)
 
 
-def test_training_on_ragged_data_uses_every_long_enough_trajectory():
+def test_training_on_ragged_data_uses_every_trajectory():
     torch = pytest.importorskip("torch")  # noqa: F841
-    from koopfast.errors import ShortTrajectoryWarning
     from koopfast.learn import ModelConfig, TrainConfig, build_model, train
 
     xs, us, lengths = ragged(60, seed=2)
     split = Dataset.from_trajectories(xs, us, 0.01).split(seed=0)
     cfg = TrainConfig(horizon=40, batch_size=64, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False)
-    short = int(np.sum(split.train.lengths < 40))
-    assert short > 0
-    with pytest.warns(
-        ShortTrajectoryWarning,
-        match=f"{short} of {len(split.train)} training trajectories are shorter than the horizon",
-    ):
-        result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
+    assert np.sum(split.train.lengths < 40) > 0
+    result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
     assert len(result.history) == 2 and np.isfinite(result.history[-1]["validation_rmse"])
+    assert result.horizon == min(40, int(np.median(split.train.lengths)))
     with pytest.raises(
         InvalidInputError, match=r"model_config: built for 4 states and 1 inputs, train_set has 2 and 1"
     ):
         train(build_model(ModelConfig(n_states=4, hidden=[8], n_observables=2)), split.train, split.validation, cfg)
+
+
+def test_the_default_horizon_follows_short_trajectories():
+    torch = pytest.importorskip("torch")  # noqa: F841
+    from koopfast.learn import ModelConfig, TrainConfig, build_model, train
+
+    # Unstable plants give short episodes: here 5 to 40 steps, shorter than the default horizon of 60.
+    xs, us, _ = ragged(80, seed=5)
+    rng = np.random.default_rng(0)
+    cut = rng.integers(5, 41, len(xs))
+    data = Dataset.from_trajectories([x[: c + 1] for x, c in zip(xs, cut)], [u[:c] for u, c in zip(us, cut)], 0.01)
+    split = data.split(seed=0)
+    cfg = TrainConfig(batch_size=64, batches_per_epoch=2, max_epochs=2, time_budget_s=None, progress=False)
+    result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
+    assert result.horizon == int(np.median(split.train.lengths)) < 40
+    assert np.isfinite(result.history[-1]["validation_rmse"])
+
+
+def test_short_windows_are_drawn_from_every_trajectory_and_masked_past_their_end():
+    torch = pytest.importorskip("torch")
+    from koopfast.learn import ModelConfig, TrainConfig, build_model
+    from koopfast.learn.trainer import Trainer
+
+    xs, us, _ = ragged(40, seed=3)
+    xs[:5], us[:5] = [x[:4] for x in xs[:5]], [u[:3] for u in us[:5]]  # five trajectories of 3 steps
+    data = Dataset.from_trajectories(xs, us, 0.01)
+    net = build_model(ModelConfig(hidden=[8], n_observables=2))
+    trainer = Trainer(net, data, data, TrainConfig(horizon=30, batch_size=4000, progress=False), final_refit=False)
+    assert trainer.horizon == 30 and trainer.masked
+    # Rebuild each window from the data: its valid steps are the trajectory's, in order.
+    xw, uw, valid = trainer._windows()
+    seen = set()
+    for i in range(len(xw)):
+        steps = int(valid[i].sum())
+        match = [
+            j
+            for j in range(len(data))
+            if len(data.trajectory(j)[1]) >= steps
+            and any(np.array_equal(data.trajectory(j)[0][s : s + steps + 1], xw[i, : steps + 1].numpy())
+                    for s in range(len(data.trajectory(j)[1]) - steps + 1))
+        ]
+        assert match and steps == min(30, min(data.lengths[j] for j in match))
+        seen.update(match)
+    assert seen == set(range(len(data)))
+
+    # The loss ignores what lies past a window's end: windows whose data end after 8 steps, padded
+    # with noise, give the loss of 8-step windows.
+    full = Trainer(net, data, data, TrainConfig(horizon=20, batch_size=64, progress=False), final_refit=False)
+    xw, uw, _ = full._windows()
+    padded_x, padded_u = xw.clone(), uw.clone()
+    padded_x[:, 9:] += torch.randn_like(padded_x[:, 9:])
+    padded_u[:, 8:] += torch.randn_like(padded_u[:, 8:])
+    valid = torch.zeros(uw.shape[:2], dtype=torch.bool)
+    valid[:, :8] = True
+    short = Trainer(net, data, data, TrainConfig(horizon=8, batch_size=64, progress=False), final_refit=False)
+    with torch.no_grad():
+        masked = full._loss(padded_x, padded_u, valid)
+        reference = short._loss(xw[:, :9], uw[:, :8])
+    assert masked.item() == pytest.approx(reference.item(), rel=1e-12)
 
 
 NAN_CHILD = """

@@ -550,8 +550,8 @@ def test_lstsq_propagates_non_finite_data():
 
 def test_bad_training_arguments(small_data):
     net = build_model(ModelConfig(hidden=[8], n_observables=2))
-    with pytest.raises(ValueError, match="horizon"):
-        train(net, small_data.train, small_data.validation, TrainConfig(horizon=1000, progress=False))
+    with pytest.raises(ValueError, match="horizon: expected an integer >= 1, got 0"):
+        train(net, small_data.train, small_data.validation, TrainConfig(horizon=0, progress=False))
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA"):
             train(net, small_data.train, small_data.validation, TrainConfig(device="cuda", progress=False))
@@ -588,7 +588,8 @@ def test_the_lusch_objective_trains_an_autoencoder(small_data, operator):
     trainer = Trainer(net, small_data.train, small_data.validation, cfg)
     # During the warm-up the loss is the reconstruction error alone (an independent computation),
     # over the current horizon's window (horizon_start = 2 steps, so 3 states).
-    xw, uw = trainer._windows()
+    xw, uw, valid = trainer._windows()
+    assert valid is None  # every trajectory is longer than the horizon
     assert xw.shape[1] == 11
     window = xw[:, :3]
     recon = net.project(net.lift(window.reshape(-1, 2))).reshape(window.shape)

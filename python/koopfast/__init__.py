@@ -21,7 +21,6 @@ from .errors import (
     FileFormatError,
     InvalidInputError,
     NonFiniteWarning,
-    ShortTrajectoryWarning,
     SpectralRadiusWarning,
     TrainingDivergedError,
 )
@@ -54,7 +53,6 @@ __all__ = [
     "NonFiniteWarning",
     "Pendulum",
     "PythonSystem",
-    "ShortTrajectoryWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
     "VanDerPol",

@@ -27,10 +27,6 @@ class NonFiniteWarning(RuntimeWarning):
     """Some trajectories left the finite range; their rows are NaN from that step on."""
 
 
-class ShortTrajectoryWarning(UserWarning):
-    """Some training trajectories are shorter than the horizon; training windows skip them."""
-
-
 class BudgetWarning(UserWarning):
     """A time budget was too small for what was asked (e.g. fewer ensemble members were trained)."""
 
@@ -47,7 +43,6 @@ __all__ = [
     "FileFormatError",
     "InvalidInputError",
     "NonFiniteWarning",
-    "ShortTrajectoryWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
 ]

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import warnings
-
-import numpy as np
 import torch
 
 from .._core import InvalidInputError
 from ..data import Dataset
-from ..errors import ShortTrajectoryWarning
 from .config import TrainConfig
 from .networks import KoopmanNet, ModelConfig
 
@@ -48,18 +44,8 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
         raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
     check_data(model.config, train_set, "train_set")
     check_data(model.config, validation_set, "validation_set")
-    if cfg.horizon < 1 or cfg.horizon > train_set.n_steps:
-        raise ValueError(
-            f"horizon: expected 1 <= horizon <= the longest trajectory's {train_set.n_steps} steps, got {cfg.horizon}"
-        )
-    short = int(np.sum(train_set.lengths < cfg.horizon))
-    if short:
-        warnings.warn(
-            f"{short} of {len(train_set)} training trajectories are shorter than the horizon of {cfg.horizon} steps: "
-            "no windows are drawn from them (their pairs still enter the final refit)",
-            ShortTrajectoryWarning,
-            stacklevel=4,
-        )
+    if isinstance(cfg.horizon, bool) or not isinstance(cfg.horizon, int) or cfg.horizon < 1:
+        raise ValueError(f"horizon: expected an integer >= 1, got {cfg.horizon!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
     if cfg.threads is not None and (

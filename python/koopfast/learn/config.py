@@ -15,6 +15,8 @@ class TrainConfig:
     # sizes); validation RMSE over noisy trajectories is nearly flat and picks early epochs, so the
     # final annealed weights are kept (keep="last"), not the validation-best.
 
+    # The longest training window; on data whose median trajectory is shorter, that median length
+    # (`TrainResult.horizon` says which), and shorter trajectories are windows of their own length.
     horizon: int = 60
     batch_size: int = 2048
     batches_per_epoch: int = 3
@@ -110,3 +112,4 @@ class TrainResult:
     condition_number: float = math.nan
     spectral_radius: float = math.nan
     refit_s: float = math.nan
+    horizon: int = 0  # the training horizon used (see `TrainConfig.horizon`)

@@ -67,11 +67,46 @@ from .refit import refit, stable_radius, warn_if_radius_missed
 from .threads import TorchThreads
 
 
-def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor):
-    """Lifted one-step pairs of windows x (b, T+1, n), u (b, T, m)."""
+def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, valid: torch.Tensor | None = None):
+    """Lifted one-step pairs of windows x (b, T+1, n), u (b, T, m); with `valid` (b, T), only the
+    pairs it marks."""
     n, m = x.shape[-1], u.shape[-1]
     z = model.lift(x.reshape(-1, n)).reshape(x.shape[0], x.shape[1], -1)
-    return z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1]), z
+    pairs = z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1])
+    if valid is not None:
+        keep = valid.reshape(-1)
+        pairs = tuple(v[keep] for v in pairs)
+    return (*pairs, z)
+
+
+def data_horizon(horizon: int, lengths: np.ndarray) -> int:
+    """The training horizon on trajectories of these lengths: `horizon`, or the median length
+    where that is shorter, so most windows are whole."""
+    return int(max(1, min(horizon, np.median(lengths))))
+
+
+def step_means(sq: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Per-step means of squared errors `sq` (b, h, n) over the windows `valid` (b, h) marks, and
+    which steps any window reaches (None: every window has every step)."""
+    if valid is None:
+        return sq.mean(dim=(0, 2)), None
+    counts = valid.sum(dim=0)
+    sums = torch.where(valid[..., None], sq, torch.zeros((), dtype=sq.dtype, device=sq.device)).sum(dim=(0, 2))
+    return sums / (counts.clamp(min=1) * sq.shape[-1]), counts > 0
+
+
+def _window_states(valid: torch.Tensor | None) -> torch.Tensor | None:
+    """Which of a window's H + 1 states are data, from which of its H steps are (b, H)."""
+    return None if valid is None else torch.cat([torch.ones_like(valid[:, :1]), valid], dim=1)
+
+
+def _masked_mean(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
+    """The mean of `sq` (b, h, ...) over the windows' steps that `valid` (b, h) marks."""
+    if valid is None:
+        return sq.mean()
+    per_step = sq.reshape(*sq.shape[:2], -1)
+    zero = torch.zeros((), dtype=sq.dtype, device=sq.device)
+    return torch.where(valid[..., None], per_step, zero).sum() / (valid.sum() * per_step.shape[-1])
 
 
 def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
@@ -115,8 +150,11 @@ class Trainer:
         self.device, self.dtype = torch.device(cfg.device), getattr(torch, cfg.dtype)
         model.to(device=self.device, dtype=self.dtype)
         model.set_normalisation(train_set.x_flat.mean(axis=0), train_set.x_flat.std(axis=0))
+        # Trajectories shorter than the horizon give one window each, its missing steps masked.
+        self.horizon = data_horizon(cfg.horizon, train_set.lengths)
+        self.result = TrainResult(horizon=self.horizon)
         self._prepare_data(validation_set)
-        H = cfg.horizon
+        H = self.horizon
         weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=self.dtype, device=self.device)
         self.step_weights = weights / weights.sum()
         parameters = list(model.parameters())
@@ -136,7 +174,6 @@ class Trainer:
         # schedule follows the batch count alone, so a run the budget does not cut is independent of timing.
         self.time_binds = False
         self.schedule = torch.optim.lr_scheduler.LambdaLR(self.optimiser, self._lr_factor)
-        self.result = TrainResult()
         self.best_state = copy.deepcopy(model.state_dict())
         self.last_state = self.best_state
         self.epoch = 0  # the next epoch to train
@@ -144,9 +181,11 @@ class Trainer:
 
     def _prepare_data(self, validation_set: Dataset) -> None:
         cfg, data, device, dtype = self.config, self.train_set, self.device, self.dtype
-        # Windows of H steps come from every trajectory that has them, all windows equally likely.
-        self.windows = np.maximum(data.lengths - cfg.horizon + 1, 0)
+        # Every window of H steps is equally likely; a shorter trajectory is one window of its length.
+        self.windows = np.where(data.lengths >= self.horizon, data.lengths - self.horizon + 1, data.lengths > 0)
         self.cumulative = np.cumsum(self.windows)
+        self.masked = bool(np.any(data.lengths < self.horizon))
+        self.lengths = torch.as_tensor(data.lengths, device=device)
         starts = data.window_starts(np.arange(len(data)))
         self.x_start, self.u_start = (torch.as_tensor(v, device=device) for v in starts)
         self.x_train = torch.as_tensor(data.x_flat, device=device, dtype=dtype)
@@ -221,14 +260,16 @@ class Trainer:
         """The horizon of the next batch (growing from ``horizon_start`` if set)."""
         cfg = self.config
         if cfg.horizon_start is None:
-            return cfg.horizon
+            return self.horizon
+        start = min(cfg.horizon_start, self.horizon)
         grown = min(1.0, 2.0 * self._progress(self.schedule.last_epoch))
-        return int(round(cfg.horizon_start + (cfg.horizon - cfg.horizon_start) * grown))
+        return int(round(start + (self.horizon - start) * grown))
 
     def _windows(self):
-        """A batch of training windows: x (b, H+1, n), u (b, H, m)."""
-        cfg, data, rng, H = self.config, self.train_set, self.rng, self.config.horizon
-        if data.equal_lengths:
+        """A batch of training windows: x (b, H+1, n), u (b, H, m), and which of their H steps are
+        data (b, H), None where every window is whole."""
+        cfg, data, rng, H = self.config, self.train_set, self.rng, self.horizon
+        if data.equal_lengths and not self.masked:
             traj = rng.integers(0, len(data), cfg.batch_size)
             start = rng.integers(0, data.n_steps - H + 1, cfg.batch_size)
         else:
@@ -237,9 +278,17 @@ class Trainer:
             start = window - (self.cumulative[traj] - self.windows[traj])
         traj, start = torch.as_tensor(traj, device=self.device), torch.as_tensor(start, device=self.device)
         steps = start[:, None] + torch.arange(H + 1, device=self.device)[None, :]
-        return self.x_train[self.x_start[traj][:, None] + steps], self.u_train[
-            self.u_start[traj][:, None] + steps[:, :H]
-        ]
+        valid = None
+        if self.masked:  # a short window repeats its last state and input past its end
+            end = self.lengths[traj][:, None]
+            valid = steps[:, :H] < end
+            steps = torch.minimum(steps, end)
+        u_steps = steps[:, :H] if valid is None else torch.minimum(steps[:, :H], steps[:, -1:] - 1)
+        return (
+            self.x_train[self.x_start[traj][:, None] + steps],
+            self.u_train[self.u_start[traj][:, None] + u_steps],
+            valid,
+        )
 
     def _operator(self, z, uu, z_next) -> tuple[torch.Tensor, torch.Tensor, KoopmanFit | None]:
         """K, B for a batch: the trained parameters, or the least-squares fit on its pairs."""
@@ -251,37 +300,44 @@ class Trainer:
     def _stability(self, K: torch.Tensor) -> torch.Tensor:
         return self.config.stability_weight * (torch.relu(torch.linalg.eigvals(K).abs() - 1.0) ** 2).sum()
 
-    def _loss(self, xw: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
-        """The loss of one batch (see the module docstring)."""
+    def _loss(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+        """The loss of one batch (see the module docstring); `valid` (b, H) marks the steps of
+        short windows that are data."""
         h = self._horizon()
         xw, uw = xw[:, : h + 1], uw[:, :h]
+        valid = None if valid is None else valid[:, :h]
         if self.config.objective == "lusch":
-            return self._lusch_loss(xw, uw)
-        cfg, model, w = self.config, self.model, self.step_weights[:h] / self.step_weights[:h].sum()
-        scaled_error = lambda pred: (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean(dim=(0, 2))  # noqa: E731
-        z, uu, z_next, z_all = _pairs(model, xw, uw)
+            return self._lusch_loss(xw, uw, valid)
+        cfg, model = self.config, self.model
+
+        def weighted(pred: torch.Tensor) -> torch.Tensor:
+            """The step-weighted mean of the normalised squared state error of a rollout."""
+            means, reached = step_means(((pred - xw[:, 1:]) / model.norm_std) ** 2, valid)
+            w = self.step_weights[:h] if reached is None else self.step_weights[:h] * reached
+            return (w / w.sum() * means).sum()
+
+        z, uu, z_next, z_all = _pairs(model, xw, uw, valid)
         K, B, fit = self._operator(z, uu, z_next)
-        loss = (w * scaled_error(model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:])).sum()
+        loss = weighted(model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:])
         if cfg.lifted_weight:
-            lifted = model.rollout(xw[:, 0], uw, correct=False, K=K, B=B)[:, 1:]
-            loss = loss + cfg.lifted_weight * (w * scaled_error(lifted)).sum()
+            loss = loss + cfg.lifted_weight * weighted(model.rollout(xw[:, 0], uw, correct=False, K=K, B=B)[:, 1:])
         if cfg.linearity_weight:
             loss = loss + cfg.linearity_weight * ((model.step(z, uu, K, B) - z_next) ** 2).mean()
         if hasattr(model, "decoder") and cfg.reconstruction_weight:
-            recon = model.project(z_all.reshape(-1, z_all.shape[-1]))
-            target = xw.reshape(-1, xw.shape[-1])
-            loss = loss + cfg.reconstruction_weight * (((recon - target) / model.norm_std) ** 2).mean()
+            states = _window_states(valid)
+            recon = model.project(z_all)
+            loss = loss + cfg.reconstruction_weight * _masked_mean(((recon - xw) / model.norm_std) ** 2, states)
         if cfg.stability_weight:
             loss = loss + self._stability(K if fit is None else fit.K)
         return loss
 
-    def _lusch_loss(self, xw: torch.Tensor, uw: torch.Tensor) -> torch.Tensor:
+    def _lusch_loss(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
         """The deep-Koopman loss of Lusch et al. with control (see the module docstring)."""
         cfg, model = self.config, self.model
         scaled = lambda pred, target: (pred - target) / model.norm_std  # noqa: E731
-        z, uu, z_next, z_all = _pairs(model, xw, uw)
+        z, uu, z_next, z_all = _pairs(model, xw, uw, valid)
         recon = scaled(model.project(z_all), xw)
-        loss = cfg.reconstruction_weight * (recon**2).mean()
+        loss = cfg.reconstruction_weight * _masked_mean(recon**2, _window_states(valid))
         if self.epoch < cfg.warmup_epochs:
             return loss
         K, B, fit = self._operator(z, uu, z_next)
@@ -291,13 +347,13 @@ class Trainer:
             zs.append(zk)
         lifted = torch.stack(zs, dim=1)
         prediction = scaled(model.project(lifted), xw[:, 1:])
-        loss = loss + cfg.prediction_weight * (prediction**2).mean()
-        loss = loss + cfg.linearity_weight * ((lifted - z_all[:, 1:]) ** 2).mean()
+        loss = loss + cfg.prediction_weight * _masked_mean(prediction**2, valid)
+        loss = loss + cfg.linearity_weight * _masked_mean((lifted - z_all[:, 1:]) ** 2, valid)
         if cfg.infinity_weight:
             loss = loss + cfg.infinity_weight * (recon[:, 0].abs().max() + prediction[:, 0].abs().max())
         if cfg.corrected_weight:
             corrected = model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:]
-            loss = loss + cfg.corrected_weight * (scaled(corrected, xw[:, 1:]) ** 2).mean()
+            loss = loss + cfg.corrected_weight * _masked_mean(scaled(corrected, xw[:, 1:]) ** 2, valid)
         if cfg.stability_weight:
             loss = loss + self._stability(K if fit is None else fit.K)
         return loss
