@@ -28,13 +28,51 @@ def controllable_model(kind="rldk", activation="tanh"):
     return model
 
 
+def test_the_default_method_keeps_the_continuous_design_where_dt_is_small():
+    from koopfast.baselines import fit_dmdc
+
+    model = fit_dmdc(koopfast.generate_dataset(n_trajectories=100, n_steps=100, seed=0))
+    for Q in ([1.0, 1.0], [40.0, 4.0]):
+        auto, cont = koopfast.design_lqr(model, Q=Q), koopfast.design_lqr(model, Q=Q, method="continuous")
+        assert auto.method == "continuous" and auto.info["method"].startswith("auto: continuous")
+        np.testing.assert_array_equal(auto.gain, cont.gain)
+        assert np.abs(auto.closed_loop_eigenvalues - 1).max() <= koopfast.control.EULER_REACH
+
+
+def test_the_default_method_never_returns_an_unstable_sampled_loop():
+    # An inverted pendulum (unstable mode at 5 rad/s) sampled at dt = 0.05 s: a fast continuous
+    # design is unstable when sampled, the discrete design of the same weights is not.
+    model = pendulum_linearisation(dt=0.05, g_over_l=-25.0)
+    K, B = model.K, model.B
+    switched = 0
+    for q in (0.1, 1.0, 10.0, 100.0, 1000.0):
+        for r in (1e-3, 1e-2, 0.1, 1.0, 10.0):
+            Q, R = np.diag([q, q / 10]), np.array([[r]])
+            lqr = koopfast.design_lqr(model, Q=[q, q / 10], R=r)
+            assert np.abs(lqr.closed_loop_eigenvalues).max() < 1, (q, r, lqr.info)
+            try:
+                cont = koopfast.design_lqr(model, Q=[q, q / 10], R=r, method="continuous")
+                kept = np.abs(cont.closed_loop_eigenvalues - 1).max() <= koopfast.control.EULER_REACH
+            except ControlDesignError:
+                kept = False
+            assert lqr.method == ("continuous" if kept else "discrete"), (q, r, lqr.info)
+            if lqr.method == "discrete":
+                switched += 1
+                P = solve_discrete_are(K, B, Q, R)
+                expected = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ K)
+                np.testing.assert_allclose(lqr.gain, expected, rtol=1e-6, atol=1e-9)
+    assert switched >= 5  # the grid reaches fast designs the continuous method cannot sample
+    with pytest.raises(ControlDesignError, match="continuous design is not stable"):
+        koopfast.design_lqr(model, Q=[1000.0, 100.0], R=1e-3, method="continuous")
+
+
 @pytest.mark.parametrize("kind", ["rldk", "autoencoder", "linear"])
 def test_gains_match_scipy_riccati(kind):
     model = controllable_model(kind)
     p, dt = model.n_lifted, model.dt
     Q = np.diag(np.r_[np.ones(model.n_states), np.zeros(p - model.n_states)]) if kind != "autoencoder" else np.eye(p)
     R = np.array([[0.5]])
-    cont = koopfast.design_lqr(model, Q=Q, R=R, design="lifted")
+    cont = koopfast.design_lqr(model, Q=Q, R=R, design="lifted", method="continuous")
     A, Bc = (model.K - np.eye(p)) / dt, model.B / dt
     P = solve_continuous_are(A, Bc, Q, R)
     np.testing.assert_allclose(cont.gain, np.linalg.solve(R, Bc.T @ P), rtol=1e-6, atol=1e-8)

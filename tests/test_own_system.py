@@ -268,8 +268,10 @@ def test_short_windows_are_drawn_from_every_trajectory_and_masked_past_their_end
             j
             for j in range(len(data))
             if len(data.trajectory(j)[1]) >= steps
-            and any(np.array_equal(data.trajectory(j)[0][s : s + steps + 1], xw[i, : steps + 1].numpy())
-                    for s in range(len(data.trajectory(j)[1]) - steps + 1))
+            and any(
+                np.array_equal(data.trajectory(j)[0][s : s + steps + 1], xw[i, : steps + 1].numpy())
+                for s in range(len(data.trajectory(j)[1]) - steps + 1)
+            )
         ]
         assert match and steps == min(30, min(data.lengths[j] for j in match))
         seen.update(match)

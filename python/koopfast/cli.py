@@ -155,7 +155,12 @@ def build_parser() -> argparse.ArgumentParser:
     ct.add_argument(
         "--design-radius", type=_positive_float, default=None, help="cap on |eig K| for the design copy (default: none)"
     )
-    ct.add_argument("--method", choices=["continuous", "discrete"], default="continuous")
+    ct.add_argument(
+        "--method",
+        choices=["auto", "continuous", "discrete"],
+        default="auto",
+        help="LQR design: continuous where dt is small enough for it, else discrete (default auto)",
+    )
     ct.add_argument(
         "--design",
         choices=["linearised", "lifted"],

@@ -228,7 +228,7 @@ def control(args: argparse.Namespace) -> int:
                 model, Q=q, u_max=u_max, design_radius=args.design_radius, method=args.method, design=args.design
             )
             ctrl, design = lqr, lqr.info["design"]
-            title = f"LQR ({args.method}, {design} design"
+            title = f"LQR ({lqr.method}, {design} design"
     except ControlDesignError as exc:
         raise InvalidInputError(str(exc)) from None
     n_steps = int(round(args.seconds / model.dt))
@@ -263,7 +263,7 @@ def control(args: argparse.Namespace) -> int:
                 "u_max": u_max,
                 "design_radius": args.design_radius,
                 "controller": args.controller,
-                "method": args.method,
+                "method": getattr(ctrl, "method", None),
                 "design": design,
                 **{
                     on: {

@@ -12,7 +12,9 @@ and with either
 
 
 - ``method="continuous"`` (the paper): A = (K − I)/Δt, B_c = B/Δt, ``control.lqr(A, B_c, Q, R)``;
-- ``method="discrete"``: ``control.dlqr(K, B, Q, R)`` (K, B: the chosen model's matrices).
+- ``method="discrete"``: ``control.dlqr(K, B, Q, R)`` (K, B: the chosen model's matrices);
+- ``method="auto"`` (the default): the continuous design where Δt is small enough for it (its sampled
+  loop stable, every mode within `EULER_REACH` of 1), the discrete one otherwise.
 
 Either way the controller is u = u_ref − G (Φ(x) − Φ(x_ref)), sampled every Δt with a zero-order
 hold: an `LQRController`, one kind of `koopfast.feedback.Controller`. Q defaults to the state block
@@ -39,7 +41,11 @@ from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel
 
-METHODS = ("continuous", "discrete")
+METHODS = ("auto", "continuous", "discrete")
+# method="auto" keeps the continuous design where every mode of its sampled loop has |λ − 1| <= this,
+# i.e. |s|·Δt <= 0.5 for the continuous poles s = (λ − 1)/Δt it was designed with, where Euler's
+# 1 + sΔt stays within 0.11 of the sampled pole exp(sΔt) the design means; else the discrete design.
+EULER_REACH = 0.5
 
 
 @register
@@ -151,7 +157,7 @@ def design_lqr(
     model: KoopmanModel,
     Q: ArrayLike | None = None,
     R: ArrayLike | None = None,
-    method: str = "continuous",
+    method: str = "auto",
     *,
     x_ref: ArrayLike | None = None,
     u_ref: ArrayLike | None = None,
@@ -168,7 +174,11 @@ def design_lqr(
         design); default diag(I_n, 0). With ``design="linearised"``: a state weight (n_states).
     R : scalar, (n_inputs,) or (n_inputs, n_inputs), optional
         Input weight; default I.
-    method : {"continuous", "discrete"}
+    method : {"auto", "continuous", "discrete"}
+        ``"auto"`` (default): the continuous design (the paper's) where its sampled loop is stable
+        with every mode within `EULER_REACH` of 1, which holds when Δt is small against the
+        closed loop's time scales; the discrete design otherwise. ``method`` of the result says
+        which was used, ``info["method"]`` why.
     x_ref, u_ref : reference state and input the controller regulates to (default x_eq and 0).
     u_max : per-input saturation used when the controller is simulated (default none).
     design_radius : float, optional
@@ -191,8 +201,6 @@ def design_lqr(
         An uncontrollable mode is unstable or marginal, Q/R are not semidefinite/definite, the
         Riccati solve fails, or the sampled closed loop is not stable.
     """
-    import control
-
     if method not in METHODS:
         raise InvalidInputError(f"method: expected one of {METHODS}, got {method!r}")
     if design is None:
@@ -216,7 +224,46 @@ def design_lqr(
         raise ControlDesignError("Q: must be positive semidefinite")
     if np.linalg.eigvalsh(R).min() <= 0:
         raise ControlDesignError("R: must be positive definite")
-    dt = model.dt
+    if method == "auto":
+        try:
+            gain, S, eig = _lqr_gain("continuous", K_design, B, K_real, Q, R, model.dt, design_radius)
+            largest = float(np.abs(eig - 1).max())
+            accepted = largest <= EULER_REACH
+            why = f"the continuous design's sampled loop has max |λ − 1| = {largest:.3g}"
+            why += f" {'<=' if accepted else '>'} {EULER_REACH}"
+        except ControlDesignError as exc:
+            accepted, why = False, f"the continuous design failed: {exc}"
+        method = "continuous" if accepted else "discrete"
+        info = {"method": f"auto: {method} ({why})"}
+        if not accepted:
+            gain, S, eig = _lqr_gain("discrete", K_design, B, K_real, Q, R, model.dt, design_radius)
+    else:
+        gain, S, eig = _lqr_gain(method, K_design, B, K_real, Q, R, model.dt, design_radius)
+        info = {}
+    if size < p:  # a state gain acts on z[:n] = x − x_eq, the observables get none
+        gain = np.hstack([gain, np.zeros((m, p - size))])
+    as_vec = lambda name, v, size: None if v is None else vector(name, v, size)  # noqa: E731
+    return LQRController(
+        gain,
+        method,
+        Q,
+        R,
+        model.dt,
+        S,
+        eig,
+        model,
+        as_vec("x_ref", x_ref, n),
+        as_vec("u_ref", u_ref, m),
+        input_bound("u_max", u_max, m),
+        info={"design_radius": design_radius, "design": design, **info},
+    )
+
+
+def _lqr_gain(method: str, K_design, B, K_real, Q, R, dt: float, design_radius):
+    """(gain, Riccati matrix, eigenvalues of the sampled loop K − B·gain) of the `method` design."""
+    import control
+
+    size = K_design.shape[0]
     A, Bd = ((K_design - np.eye(size)) / dt, B / dt) if method == "continuous" else (K_design, B)
     unstable = (lambda lam: lam.real >= -1e-9) if method == "continuous" else (lambda lam: abs(lam) >= 1 - 1e-9)
     bad = [(lam, s) for lam, s in uncontrollable_modes(A, Bd) if unstable(lam)]
@@ -234,24 +281,9 @@ def design_lqr(
     eig = np.linalg.eigvals(K_real - B @ gain)
     design_eig = eig if design_radius is None else np.linalg.eigvals(K_design - B @ gain)
     if not np.all(np.abs(design_eig) < 1):
+        hint = "; try method='discrete' or a smaller dt" if method == "continuous" else ""
         raise ControlDesignError(
-            "the sampled closed loop K − B·G is not stable (max |λ| = "
-            f"{np.abs(design_eig).max():.6g}); try method='discrete' or a smaller dt"
+            f"the sampled closed loop K − B·G of the {method} design is not stable "
+            f"(max |λ| = {np.abs(design_eig).max():.6g}){hint}"
         )
-    if size < p:  # a state gain acts on z[:n] = x − x_eq, the observables get none
-        gain = np.hstack([gain, np.zeros((m, p - size))])
-    as_vec = lambda name, v, size: None if v is None else vector(name, v, size)  # noqa: E731
-    return LQRController(
-        gain,
-        method,
-        Q,
-        R,
-        dt,
-        np.asarray(S, dtype=np.float64),
-        eig,
-        model,
-        as_vec("x_ref", x_ref, n),
-        as_vec("u_ref", u_ref, m),
-        input_bound("u_max", u_max, m),
-        info={"design_radius": design_radius, "design": design},
-    )
+    return gain, np.asarray(S, dtype=np.float64), eig

@@ -95,7 +95,10 @@ def lqr_study(
     """LQR on `model` (Q on the state), run on the true plant (and on the model) from `starts`."""
     n_steps = int(round(seconds / model.dt))
     try:
-        ctrl = design_lqr(model, Q=Q, x_ref=x_ref, u_max=u_max, design=design, design_radius=design_radius)
+        # The paper's continuous design throughout, so a design that fails it is reported as failed.
+        ctrl = design_lqr(
+            model, Q=Q, x_ref=x_ref, u_max=u_max, design=design, design_radius=design_radius, method="continuous"
+        )
     except ControlDesignError as exc:
         return {"error": str(exc)}
     x0 = np.asarray(starts, dtype=float)
@@ -345,7 +348,12 @@ def control_seeds_stage(cfg: ReproduceConfig, system, split, models: dict) -> di
     def score(model, spec) -> dict:
         try:
             lqr = design_lqr(
-                model, Q=spec["Q"], u_max=spec["u_max"], design=spec["design"], design_radius=spec["design_radius"]
+                model,
+                Q=spec["Q"],
+                u_max=spec["u_max"],
+                design=spec["design"],
+                design_radius=spec["design_radius"],
+                method="continuous",
             )
         except ControlDesignError as exc:
             return {"error": str(exc)}
