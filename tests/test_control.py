@@ -318,3 +318,28 @@ def test_a_law_run_names_bad_trajectory_indices():
     other = koopfast.design_mpc(model)
     with pytest.raises(InvalidInputError, match="run: built for another kind of law"):
         native.law_run_inputs(other.native_law(model, other.targets(model)), run, x, [0, 1], 0, None)
+
+
+def test_the_plant_linearisation_is_the_exact_discretisation():
+    # The pendulum at rest: RK4 over 0.01 s agrees with the exact discretisation to O(dt⁵).
+    lin = koopfast.plant_linearisation(Pendulum(), 0.01)
+    exact = pendulum_linearisation(0.01)
+    np.testing.assert_allclose(lin.K, exact.K, atol=1e-8)
+    np.testing.assert_allclose(lin.B, exact.B, atol=1e-8)
+    assert lin.system["name"] == "pendulum" and lin.kind == "linear"
+    # A linear plant in Python, about an off-origin equilibrium with a held input: RK4's matrix is
+    # the degree-4 Taylor polynomial of exp(A dt), exactly.
+    A, Bc, dt = np.array([[0.0, 1.0], [4.0, -0.5]]), np.array([[0.0], [2.0]]), 0.05
+    x_eq, u_eq = np.array([0.5, 0.0]), np.array([-1.0])
+    plant = koopfast.PythonSystem(lambda x, u: (x - x_eq) @ A.T + (u - u_eq) @ Bc.T, 2, 1, name="affine")
+    lin = koopfast.plant_linearisation(plant, dt, x_eq, u_eq)
+    M = np.block([[A, Bc], [np.zeros((1, 3))]]) * dt
+    taylor = sum(np.linalg.matrix_power(M, k) / np.prod(np.arange(1, k + 1)) for k in range(5))
+    np.testing.assert_allclose(lin.K, taylor[:2, :2], atol=1e-8)
+    np.testing.assert_allclose(lin.B, taylor[:2, 2:], atol=1e-8)
+    np.testing.assert_array_equal(lin.x_eq, x_eq)
+    lqr = koopfast.design_lqr(lin, Q=[10.0, 1.0], u_ref=u_eq)
+    run = koopfast.closed_loop(lin, lqr, [[0.8, 0.0]], 200, system=plant)
+    assert np.isfinite(run.settling_time[0])
+    with pytest.raises(InvalidInputError, match=r"x: .* is not an equilibrium of affine: one step moves it"):
+        koopfast.plant_linearisation(plant, dt, [0.0, 0.3])

@@ -10,7 +10,7 @@ u ``(batch, n_steps, n_inputs)``, trajectories ``(batch, n_steps + 1, n_states)`
 """
 
 from ._core import CartPole, DcMotor, Duffing, Pendulum, VanDerPol, __version__
-from .control import LQRController, design_lqr
+from .control import LQRController, design_lqr, plant_linearisation
 from .data import Dataset, DatasetSplit, load_dataset
 from .delays import DelayLoopResult, delay_closed_loop, delay_dataset
 from .errors import (
@@ -68,5 +68,6 @@ __all__ = [
     "load_controller",
     "load_dataset",
     "make_system",
+    "plant_linearisation",
     "simulate",
 ]

@@ -35,7 +35,7 @@ import numpy as np
 
 from . import _core
 from ._core import InvalidInputError
-from ._types import ArrayLike
+from ._types import ArrayLike, System
 from ._validate import as_float_array, as_positive
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
@@ -141,6 +141,59 @@ def linearised_map(model: KoopmanModel, x: ArrayLike) -> tuple[np.ndarray, np.nd
     x = vector("x_ref", x, n)
     jacobian = model.native().lift_jacobian(x.tolist())[1]  # (n_lifted, n)
     return model.K[:n] @ jacobian, model.B[:n].copy()
+
+
+def step_jacobians(step, x: np.ndarray, u: np.ndarray, step_size: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """(∂F/∂x, ∂F/∂u) of a one-step map F at (x, u) by central differences, every perturbation in
+    one batch; `step` maps (batch, n), (batch, m) to (batch, n)."""
+    n, m = len(x), len(u)
+    hx, hu = step_size * np.maximum(1.0, np.abs(x)), step_size * np.maximum(1.0, np.abs(u))
+    dx = np.concatenate([np.diag(hx), -np.diag(hx), np.zeros((2 * m, n))])
+    du = np.concatenate([np.zeros((2 * n, m)), np.diag(hu), -np.diag(hu)])
+    out = step(x + dx, u + du)
+    A = (out[:n] - out[n : 2 * n]).T / (2 * hx)
+    B = (out[2 * n : 2 * n + m] - out[2 * n + m :]).T / (2 * hu)
+    return A, B
+
+
+def plant_linearisation(
+    system: System, dt: float, x: ArrayLike | None = None, u: ArrayLike | None = None, *, step_size: float = 1e-6
+) -> KoopmanModel:
+    """The plant's one-step map x⁺ = F(x, u) over `dt` (RK4, or a `PythonSystem`'s own step)
+    linearised at the equilibrium (x, u) (default the origin and u = 0) by central differences: a
+    linear `KoopmanModel` with z = x − x_eq, K = ∂F/∂x and B = ∂F/∂u. It is the model an LQR on the
+    plant's exact linearisation is designed on (``design_lqr(linear, Q, R, u_ref=u)``), the
+    reference any learned linear design is measured against. `InvalidInputError` if F moves x."""
+    from .simulate import simulate
+    from .systems import system_to_dict
+
+    dt = as_positive("dt", dt)
+    n, m = system.n_states, system.n_inputs
+    x_eq = np.zeros(n) if x is None else vector("x", x, n)
+    u_eq = np.zeros(m) if u is None else vector("u", u, m)
+    one_step = lambda xs, us: simulate(system, xs, us[:, None, :], dt)[:, 1]  # noqa: E731
+    drift = np.abs(one_step(x_eq[None], u_eq[None])[0] - x_eq).max()
+    if not drift <= 1e-9 * max(1.0, np.abs(x_eq).max()):
+        raise InvalidInputError(
+            f"x: ({x_eq.tolist()}, u = {u_eq.tolist()}) is not an equilibrium of "
+            f"{system.name}: one step moves it by {drift:.3g}"
+        )
+    A, B = step_jacobians(one_step, x_eq, u_eq, step_size)
+    return KoopmanModel(
+        "linear",
+        n,
+        m,
+        dt,
+        A,
+        B,
+        x_eq,
+        np.zeros(n),
+        np.ones(n),
+        info={"fit": "plant linearisation", "u_eq": u_eq.tolist(), "step_size": step_size},
+        system=system_to_dict(system),
+        state_names=list(getattr(system, "state_names", [])),
+        input_names=list(getattr(system, "input_names", [])),
+    )
 
 
 def _design_pair(model: KoopmanModel, design: str, x_lin, design_radius):

@@ -38,7 +38,7 @@ from . import _core
 from ._core import InvalidInputError
 from ._types import ArrayLike, System
 from ._validate import as_count, as_float_array, as_positive
-from .control import design_lqr, linearised_map
+from .control import design_lqr, linearised_map, step_jacobians
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel
@@ -248,12 +248,7 @@ def _plant_riccati(step, x: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndar
     differences."""
     import control
 
-    def jacobian(f, v):
-        h = 1e-6 * np.maximum(1.0, np.abs(v))
-        return np.stack([(f(v + e)[0] - f(v - e)[0]) / (2 * hi) for e, hi in zip(np.diag(h), h)], axis=1)
-
-    A = jacobian(lambda v: step(v[None], u[None]), x)
-    B = jacobian(lambda v: step(x[None], v[None]), u)
+    A, B = step_jacobians(step, x, u)
     try:
         return np.asarray(control.dlqr(A, B, Q, R)[1], dtype=np.float64)
     except Exception as exc:  # python-control raises several types for a failed Riccati solve
