@@ -341,5 +341,9 @@ def test_the_plant_linearisation_is_the_exact_discretisation():
     lqr = koopfast.design_lqr(lin, Q=[10.0, 1.0], u_ref=u_eq)
     run = koopfast.closed_loop(lin, lqr, [[0.8, 0.0]], 200, system=plant)
     assert np.isfinite(run.settling_time[0])
-    with pytest.raises(InvalidInputError, match=r"x: .* is not an equilibrium of affine: one step moves it"):
-        koopfast.plant_linearisation(plant, dt, [0.0, 0.3])
+    assert np.abs(lin.info["drift"]).max() < 1e-15
+    off = koopfast.plant_linearisation(plant, dt, [0.0, 0.3], u_eq)
+    np.testing.assert_allclose(off.K, lin.K, atol=1e-8)  # the same matrices: the plant is affine
+    expected = koopfast.simulate(plant, [[0.0, 0.3]], [[u_eq]], dt)[0, 1] - [0.0, 0.3]
+    np.testing.assert_allclose(off.info["drift"], expected, rtol=1e-12)
+    assert np.abs(expected).max() > 0.01

@@ -160,10 +160,11 @@ def plant_linearisation(
     system: System, dt: float, x: ArrayLike | None = None, u: ArrayLike | None = None, *, step_size: float = 1e-6
 ) -> KoopmanModel:
     """The plant's one-step map x⁺ = F(x, u) over `dt` (RK4, or a `PythonSystem`'s own step)
-    linearised at the equilibrium (x, u) (default the origin and u = 0) by central differences: a
-    linear `KoopmanModel` with z = x − x_eq, K = ∂F/∂x and B = ∂F/∂u. It is the model an LQR on the
+    linearised at (x, u) (default the origin and u = 0) by central differences: a linear
+    `KoopmanModel` with z = x − x_eq, K = ∂F/∂x and B = ∂F/∂u. It is the model an LQR on the
     plant's exact linearisation is designed on (``design_lqr(linear, Q, R, u_ref=u)``), the
-    reference any learned linear design is measured against. `InvalidInputError` if F moves x."""
+    reference any learned linear design is measured against. (x, u) is meant to be an
+    equilibrium; ``info["drift"]``, F(x, u) − x, is what the linear model leaves out where it is not."""
     from .simulate import simulate
     from .systems import system_to_dict
 
@@ -172,12 +173,7 @@ def plant_linearisation(
     x_eq = np.zeros(n) if x is None else vector("x", x, n)
     u_eq = np.zeros(m) if u is None else vector("u", u, m)
     one_step = lambda xs, us: simulate(system, xs, us[:, None, :], dt)[:, 1]  # noqa: E731
-    drift = np.abs(one_step(x_eq[None], u_eq[None])[0] - x_eq).max()
-    if not drift <= 1e-9 * max(1.0, np.abs(x_eq).max()):
-        raise InvalidInputError(
-            f"x: ({x_eq.tolist()}, u = {u_eq.tolist()}) is not an equilibrium of "
-            f"{system.name}: one step moves it by {drift:.3g}"
-        )
+    drift = one_step(x_eq[None], u_eq[None])[0] - x_eq
     A, B = step_jacobians(one_step, x_eq, u_eq, step_size)
     return KoopmanModel(
         "linear",
@@ -189,7 +185,7 @@ def plant_linearisation(
         x_eq,
         np.zeros(n),
         np.ones(n),
-        info={"fit": "plant linearisation", "u_eq": u_eq.tolist(), "step_size": step_size},
+        info={"fit": "plant linearisation", "u_eq": u_eq.tolist(), "drift": drift.tolist(), "step_size": step_size},
         system=system_to_dict(system),
         state_names=list(getattr(system, "state_names", [])),
         input_names=list(getattr(system, "input_names", [])),

@@ -144,6 +144,7 @@ def train_ensemble(
         condition_number=condition,
         spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()),
         refit_s=refit_s,
+        horizon=results[0].horizon,
     )
     warn_if_radius_missed(result.spectral_radius, cfg.spectral_radius)
     return model, result

@@ -1,0 +1,90 @@
+"""MuJoCo's InvertedPendulum-v5 as a koopfast plant: collect episodes → train RLDK → LQR → the
+closed loop on the MuJoCo simulator, against an LQR on the simulator's exact linearisation and on DMDc.
+
+The plant: a cart on a rail (slider) carrying a hinged pole, 4 states [slider, hinge, their rates],
+one input (the cart's force, |u| <= 3), dt = 0.04 s; an episode ends when the pole leans more than
+0.2 rad. The data: episodes from the environment's own resets under inputs uniform on the action
+box, so they are short (the pole falls within a few steps). Everything uses the defaults:
+`koopfast.gym.collect`, `TrainConfig()` (its horizon follows the short episodes), the default
+ensemble of two networks, and `design_lqr`'s default design and method.
+
+    .venv/bin/python examples/gym_inverted_pendulum.py            # 3000 episodes, 60 s of training
+    .venv/bin/python examples/gym_inverted_pendulum.py --quick    # a smoke run (the test suite runs this)
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import koopfast
+import koopfast.gym
+from koopfast.baselines import fit_dmdc
+
+ENV = "InvertedPendulum-v5"
+Q, R = [1.0, 10.0, 0.1, 0.1], 1.0
+PREDICTION_S, LOOP_S = 0.5, 5.0
+# Starts wider than the environment's resets (±0.01 on every state, already within the settling
+# band) but inside what the data visits: slider, hinge (rad), their rates.
+START_BOX = np.array([0.3, 0.1, 0.3, 0.3])
+
+
+def prediction_rmse(model, test, steps: int) -> float:
+    """RMSE of corrected rollouts over the first `steps` steps of the test episodes that have them."""
+    errors = []
+    for i in range(len(test)):
+        x, u = test.trajectory(i)
+        if len(u) >= steps:
+            errors.append(model.rollout(x[None, 0], u[None, :steps], correct=True)[0, 1:] - x[1 : steps + 1])
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer episodes and three epochs")
+    args = parser.parse_args()
+    from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
+
+    plant = koopfast.gym.plant(ENV)
+    data = koopfast.gym.collect(ENV, 300 if args.quick else 3000, seed=0)
+    print(data.summary().splitlines()[0], f"(median {int(np.median(data.lengths))} steps)")
+    split = data.split(seed=0)
+    cfg = TrainConfig(progress=False, **({"max_epochs": 3, "time_budget_s": None} if args.quick else {}))
+    net, result = train_model(ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=2)
+    print(f"RLDK: {len(result.history)} epochs, horizon {result.horizon} steps, {result.stop_reason}")
+    model = to_koopman_model(net, data.dt, data=split.train)
+    dmdc = fit_dmdc(split.train)
+
+    steps = int(round(PREDICTION_S / data.dt))
+    rldk_err, dmdc_err = prediction_rmse(model, split.test, steps), prediction_rmse(dmdc, split.test, steps)
+    print(
+        f"{steps * data.dt:.2f} s corrected prediction RMSE on the test episodes of >= {steps} steps: "
+        f"RLDK {rldk_err:.4f}, DMDc {dmdc_err:.4f} (ratio {rldk_err / dmdc_err:.2f})"
+    )
+
+    # The reference: an LQR on the simulator's own linearisation at upright (finite differences of
+    # its step). The pole's geometry tilts it by a milliradian, so upright drifts slightly.
+    exact = koopfast.plant_linearisation(plant, data.dt)
+    resets = koopfast.gym.reset_states(ENV, 10 if args.quick else 40, seed=10_000)  # starts unseen in the data
+    wide = np.random.default_rng(1).uniform(-START_BOX, START_BOX, (10 if args.quick else 40, 4))
+    n_steps = int(round(LOOP_S / data.dt))
+    for label, starts in (("the reset box", resets), (f"the box ±{START_BOX.tolist()}", wide)):
+        print(f"LQR, Q = {Q}, R = {R}, |u| <= 3, {LOOP_S:g} s on MuJoCo from {len(starts)} starts in {label}:")
+        print("| model | method | settled | median settling time | median cost / exact's |")
+        print("|---|---|---|---|---|")
+        reference = None
+        for name, linear in (("exact linearisation", exact), ("RLDK", model), ("DMDc", dmdc)):
+            lqr = koopfast.design_lqr(linear, Q=Q, R=R, u_max=plant.u_max)
+            run = koopfast.closed_loop(linear, lqr, starts, n_steps, system=plant, on_diverge="ignore")
+            reference = run.cost if reference is None else reference
+            settled = np.isfinite(run.settling_time)
+            median_t = np.median(np.where(settled, run.settling_time, np.inf))
+            print(
+                f"| {name} | {lqr.method} | {settled.sum()}/{len(starts)} | {median_t:.2f} s | "
+                f"{np.median(run.cost / reference):.3f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
