@@ -3,12 +3,13 @@ closed loop on the MuJoCo simulator, against an LQR on the simulator's exact lin
 
 The plant: a cart on a rail (slider) carrying a hinged pole, 4 states [slider, hinge, their rates],
 one input (the cart's force, |u| <= 3), dt = 0.04 s; an episode ends when the pole leans more than
-0.2 rad. The data: episodes from the environment's own resets under inputs uniform on the action
-box, so they are short (the pole falls within a few steps). Everything uses the defaults:
-`koopfast.gym.collect`, `TrainConfig()` (its horizon follows the short episodes), the default
-ensemble of two networks, and `design_lqr`'s default design and method.
+0.2 rad. The data, the usual way to excite an unstable plant: episodes from the environment's own
+resets under inputs uniform on the action box (the pole falls within a few steps), then episodes
+of up to 4 s under a stabilising feedback plus noise (an LQR on DMDc fitted to the first batch).
+The model and the controllers use the defaults: `TrainConfig()`, the default ensemble of two
+networks, and `design_lqr`'s default design and method.
 
-    .venv/bin/python examples/gym_inverted_pendulum.py            # 3000 episodes, 60 s of training
+    .venv/bin/python examples/gym_inverted_pendulum.py            # 2 × 1000 episodes, 60 s of training
     .venv/bin/python examples/gym_inverted_pendulum.py --quick    # a smoke run (the test suite runs this)
 """
 
@@ -47,8 +48,19 @@ def main() -> None:
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
     plant = koopfast.gym.plant(ENV)
-    data = koopfast.gym.collect(ENV, 300 if args.quick else 3000, seed=0)
-    print(data.summary().splitlines()[0], f"(median {int(np.median(data.lengths))} steps)")
+    n = 150 if args.quick else 1000
+    falling = koopfast.gym.collect(ENV, n, seed=0)
+    feedback = koopfast.design_lqr(fit_dmdc(falling), Q=Q, R=R, u_max=plant.u_max)
+    held = koopfast.gym.collect(ENV, n, policy=feedback, noise=0.5, max_steps=100, seed=n)
+    episodes = [d.trajectory(i) for d in (falling, held) for i in range(len(d))]
+    data = koopfast.Dataset.from_trajectories(
+        [x for x, _ in episodes], [u for _, u in episodes], plant.env_dt,
+        state_names=plant.state_names, input_names=plant.input_names, system=plant,
+    )  # fmt: skip
+    print(
+        f"{len(data)} episodes: {len(falling)} under random inputs (median {int(np.median(falling.lengths))} steps), "
+        f"{len(held)} under feedback and noise (median {int(np.median(held.lengths))} steps)"
+    )
     split = data.split(seed=0)
     cfg = TrainConfig(progress=False, **({"max_epochs": 3, "time_budget_s": None} if args.quick else {}))
     net, result = train_model(ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=2)

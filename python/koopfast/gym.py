@@ -97,7 +97,10 @@ class _State:
             model = raw.model
             self.nq, self.nv, self.na = model.nq, model.nv, model.na
             self.n = self.nq + self.nv + self.na
-        elif isinstance(getattr(raw, "state", None), np.ndarray | tuple | list):
+            return
+        if getattr(raw, "state", None) is None:
+            env.reset(seed=0)  # classic control creates its state at the first reset
+        if isinstance(getattr(raw, "state", None), np.ndarray | tuple | list):
             self.n = int(np.size(raw.state))
         else:
             raise InvalidInputError(

@@ -123,7 +123,9 @@ def train_ensemble(
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
     condition = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
     refit_s = clock.now() - t_refit
-    x_val, u_val = validation_windows(validation_set, cfg.validation_trajectories, "cpu", torch.float64)
+    x_val, u_val = validation_windows(
+        validation_set, cfg.validation_trajectories, "cpu", torch.float64, results[0].horizon
+    )
     val = validation_rmse(model, x_val, u_val, model.K, model.B)
 
     history, offset = [], 0.0

@@ -116,9 +116,13 @@ def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -
         return float(torch.sqrt(err.mean()))
 
 
-def validation_windows(dataset: Dataset, count: int, device, dtype):
-    """The first `count` validation trajectories as (b, T+1, n) and (b, T, m) tensors, each cut to
-    the shortest of them (whole trajectories when all have the same length)."""
+def validation_windows(dataset: Dataset, count: int, device, dtype, horizon: int = 1):
+    """The first `count` validation trajectories with at least `horizon` steps (all of them where
+    none has) as (b, T+1, n) and (b, T, m) tensors, each cut to the shortest of them (whole
+    trajectories when all have the same length)."""
+    long_enough = np.flatnonzero(dataset.lengths >= horizon)
+    if 0 < len(long_enough) < len(dataset):
+        dataset = dataset.subset(long_enough)
     xs, us = dataset.leading_windows(count)
     return torch.as_tensor(xs, device=device, dtype=dtype), torch.as_tensor(us, device=device, dtype=dtype)
 
@@ -190,7 +194,9 @@ class Trainer:
         self.x_start, self.u_start = (torch.as_tensor(v, device=device) for v in starts)
         self.x_train = torch.as_tensor(data.x_flat, device=device, dtype=dtype)
         self.u_train = torch.as_tensor(data.u_flat, device=device, dtype=dtype)
-        self.x_val, self.u_val = validation_windows(validation_set, cfg.validation_trajectories, device, dtype)
+        self.x_val, self.u_val = validation_windows(
+            validation_set, cfg.validation_trajectories, device, dtype, self.horizon
+        )
         chosen = self.rng.choice(len(data), min(cfg.refit_trajectories, len(data)), replace=False)
         self.refit_part = data.subset(np.sort(chosen))
         self.s_idx, self.k_idx = (torch.as_tensor(v, device=device) for v in self.refit_part.pair_indices())
