@@ -218,16 +218,17 @@ def plant(env) -> GymPlant:
     return GymPlant(env)
 
 
-def reset_states(env, n: int, seed: int = 0) -> np.ndarray:
+def reset_states(env, n: int, seed: int = 0, reset_options: dict | None = None) -> np.ndarray:
     """`n` physical states (n, n_states) as the environment's own reset draws them
-    (``env.reset(seed=seed + i)``): starts from the box an episode of `collect` starts in."""
+    (``env.reset(seed=seed + i, options=reset_options)``): starts from the box an episode of
+    `collect` starts in."""
     env = _make(env)
     state = _State(env)
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
         raise InvalidInputError(f"n: expected an integer >= 1, got {n!r}")
     out = []
     for i in range(int(n)):
-        env.reset(seed=seed + i)
+        env.reset(seed=seed + i, options=reset_options)
         out.append(state.read())
     return np.array(out)
 
@@ -240,11 +241,13 @@ def collect(
     noise: float | None = None,
     max_steps: int | None = None,
     seed: int = 0,
+    reset_options: dict | None = None,
 ) -> Dataset:
     """`n_trajectories` episodes of `env` (an environment or its id) as a ragged `Dataset`.
 
-    Each episode starts from ``env.reset(seed=seed + i)`` (the environment's own start
-    distribution) and runs ``env.step`` until it terminates, is truncated or has `max_steps`
+    Each episode starts from ``env.reset(seed=seed + i, options=reset_options)`` (the
+    environment's own start distribution; Pendulum-v1, for one, takes ``{"x_init": θ_max,
+    "y_init": θ̇_max}``) and runs ``env.step`` until it terminates, is truncated or has `max_steps`
     steps; the dataset holds the physical state (as `plant` reads it) and the input applied, with
     the plant's names and identity. The input at every step is ``policy(x)`` (a koopfast
     controller, say; without one, the centre of the action box) plus noise uniform in ±`noise` ×
@@ -271,7 +274,7 @@ def collect(
     centre, half = (high + low) / 2, (high - low) / 2
     xs, us = [], []
     for i in range(int(n_trajectories)):
-        env.reset(seed=seed + i)
+        env.reset(seed=seed + i, options=reset_options)
         x, u = [state.read()], []
         for _ in range(limit):
             action = centre if policy is None else np.asarray(policy(x[-1]), dtype=np.float64).reshape(len(low))
