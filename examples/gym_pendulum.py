@@ -4,13 +4,15 @@ environment's exact linearisation and on DMDc.
 
 The plant: [θ, θ̇] with θ = 0 upright, θ̈ = 3g/(2l)·sin θ + 3/(ml²)·u (g = 10, m = l = 1), |u| <= 2,
 |θ̇| clipped at 8, a semi-implicit Euler step of dt = 0.05 s. Upright is unstable (a mode at
-3.9 rad/s), and with |u| <= 2 gravity wins beyond about 0.42 rad. The data: 100-step episodes
-from resets near upright (θ in ±0.5 rad, θ̇ in ±1 rad/s, through the environment's reset options)
-under inputs uniform on ±2: the pendulum falls and swings, so the model sees upright and the
-swing. The task: 20 starts within ±0.3 rad and ±1 rad/s, each held upright (within 0.05 of it
-in both states, to the end) within 3 s.
+3.9 rad/s), and with |u| <= 2 gravity wins beyond about 0.42 rad. The data: 2 s episodes (40
+steps) from resets near upright (θ in ±0.5 rad, θ̇ in ±1 rad/s, through the environment's reset
+options) under inputs uniform on ±2: the pendulum falls and swings. Longer episodes spin it
+through many turns; θ is not wrapped, so the data would then spread over ±25 rad, with 6 % of it
+near upright, and a 60 s training does not learn the periodic dynamics there. The task: 20
+starts within ±0.3 rad and ±1 rad/s, each held upright (within 0.05 of it in both states, to the
+end) within 3 s.
 
-    .venv/bin/python examples/gym_pendulum.py            # 1000 episodes, 60 s of training
+    .venv/bin/python examples/gym_pendulum.py            # 2000 episodes, 60 s of training
     .venv/bin/python examples/gym_pendulum.py --quick    # a smoke run (the test suite runs this)
 """
 
@@ -37,7 +39,7 @@ def main() -> None:
 
     plant = koopfast.gym.plant(ENV)
     near_upright = {"x_init": 0.5, "y_init": 1.0}
-    data = koopfast.gym.collect(ENV, 200 if args.quick else 1000, max_steps=100, seed=0, reset_options=near_upright)
+    data = koopfast.gym.collect(ENV, 200 if args.quick else 2000, max_steps=40, seed=0, reset_options=near_upright)
     print(data.summary().splitlines()[0])
     split = data.split(seed=0)
     cfg = TrainConfig(progress=False, **({"max_epochs": 3, "time_budget_s": None} if args.quick else {}))

@@ -43,6 +43,8 @@ def test_code_blocks_are_python_or_commands(path):
 
 @pytest.mark.parametrize("path", with_blocks("python"), ids=lambda p: p.name)
 def test_python_blocks_run(path, tmp_path, monkeypatch, capsys):
+    if path.name == "gym.md":
+        pytest.importorskip("gymnasium")  # the optional `gym` extra
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     for block in blocks(path, "python"):

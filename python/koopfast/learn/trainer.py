@@ -72,11 +72,11 @@ def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, valid: torch.Ten
     pairs it marks."""
     n, m = x.shape[-1], u.shape[-1]
     z = model.lift(x.reshape(-1, n)).reshape(x.shape[0], x.shape[1], -1)
-    pairs = z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1])
+    z_k, u_k, z_next = z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1])
     if valid is not None:
         keep = valid.reshape(-1)
-        pairs = tuple(v[keep] for v in pairs)
-    return (*pairs, z)
+        z_k, u_k, z_next = z_k[keep], u_k[keep], z_next[keep]
+    return z_k, u_k, z_next, z
 
 
 def data_horizon(horizon: int, lengths: np.ndarray) -> int:
