@@ -21,7 +21,7 @@ import numpy as np
 
 import koopfast
 import koopfast.gym
-from koopfast.baselines import fit_dmdc
+from koopfast.baselines import fit_dmdc, tune_edmdc_features
 
 ENV = "InvertedPendulum-v5"
 Q, R = [1.0, 10.0, 0.1, 0.1], 1.0
@@ -68,16 +68,24 @@ def main() -> None:
     model = to_koopman_model(net, data.dt, data=split.train)
     dmdc = fit_dmdc(split.train)
 
-    steps = int(round(PREDICTION_S / data.dt))
-    rldk_err, dmdc_err = prediction_rmse(model, split.test, steps), prediction_rmse(dmdc, split.test, steps)
-    print(
-        f"{steps * data.dt:.2f} s corrected prediction RMSE on the test episodes of >= {steps} steps: "
-        f"RLDK {rldk_err:.4f}, DMDc {dmdc_err:.4f} (ratio {rldk_err / dmdc_err:.2f})"
-    )
-
-    # The reference: an LQR on the simulator's own linearisation at upright (finite differences of
-    # its step). The pole's geometry tilts it by a milliradian, so upright drifts slightly.
+    # The reference: the simulator's own linearisation at upright (finite differences of its step).
+    # The pole's geometry tilts it by a milliradian, so upright drifts slightly.
     exact = koopfast.plant_linearisation(plant, data.dt)
+    rff, _ = tune_edmdc_features(split.train, split.validation)
+    steps = int(round(PREDICTION_S / data.dt))
+    fresh = koopfast.gym.collect(ENV, 300 if args.quick else 3000, seed=50_000)  # random inputs, unseen starts
+    print(f"{steps * data.dt:.2f} s corrected prediction RMSE over the episodes of >= {steps} steps:")
+    print("| model | test episodes | / DMDc's | fresh random-input episodes | / DMDc's |")
+    print("|---|---|---|---|---|")
+    errors = {
+        name: (prediction_rmse(m, split.test, steps), prediction_rmse(m, fresh, steps))
+        for name, m in (("DMDc", dmdc), ("exact linearisation", exact), ("EDMDc, Fourier features (tuned)", rff),
+                        ("RLDK", model))
+    }  # fmt: skip
+    for name, (test_err, fresh_err) in errors.items():
+        base = errors["DMDc"]
+        print(f"| {name} | {test_err:.4f} | {test_err / base[0]:.2f} | {fresh_err:.4f} | {fresh_err / base[1]:.2f} |")
+
     resets = koopfast.gym.reset_states(ENV, 10 if args.quick else 40, seed=10_000)  # starts unseen in the data
     wide = np.random.default_rng(1).uniform(-START_BOX, START_BOX, (10 if args.quick else 40, 4))
     n_steps = int(round(LOOP_S / data.dt))
