@@ -41,6 +41,23 @@ def prediction_rmse(model, test, steps: int) -> float:
     return float(np.sqrt(np.mean(np.square(errors))))
 
 
+def collect_data(plant, n: int) -> koopfast.Dataset:
+    """`n` episodes under random inputs and `n` of up to 100 steps under an LQR on DMDc of the
+    first ones plus noise, as one dataset."""
+    falling = koopfast.gym.collect(ENV, n, seed=0)
+    feedback = koopfast.design_lqr(fit_dmdc(falling), Q=Q, R=R, u_max=plant.u_max)
+    held = koopfast.gym.collect(ENV, n, policy=feedback, noise=0.5, max_steps=100, seed=n)
+    episodes = [d.trajectory(i) for d in (falling, held) for i in range(len(d))]
+    print(
+        f"{2 * n} episodes: {n} under random inputs (median {int(np.median(falling.lengths))} steps), "
+        f"{n} under feedback and noise (median {int(np.median(held.lengths))} steps)"
+    )
+    return koopfast.Dataset.from_trajectories(
+        [x for x, _ in episodes], [u for _, u in episodes], plant.env_dt,
+        state_names=plant.state_names, input_names=plant.input_names, system=plant,
+    )  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes and three epochs")
@@ -48,19 +65,7 @@ def main() -> None:
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
     plant = koopfast.gym.plant(ENV)
-    n = 150 if args.quick else 1000
-    falling = koopfast.gym.collect(ENV, n, seed=0)
-    feedback = koopfast.design_lqr(fit_dmdc(falling), Q=Q, R=R, u_max=plant.u_max)
-    held = koopfast.gym.collect(ENV, n, policy=feedback, noise=0.5, max_steps=100, seed=n)
-    episodes = [d.trajectory(i) for d in (falling, held) for i in range(len(d))]
-    data = koopfast.Dataset.from_trajectories(
-        [x for x, _ in episodes], [u for _, u in episodes], plant.env_dt,
-        state_names=plant.state_names, input_names=plant.input_names, system=plant,
-    )  # fmt: skip
-    print(
-        f"{len(data)} episodes: {len(falling)} under random inputs (median {int(np.median(falling.lengths))} steps), "
-        f"{len(held)} under feedback and noise (median {int(np.median(held.lengths))} steps)"
-    )
+    data = collect_data(plant, 150 if args.quick else 1000)
     split = data.split(seed=0)
     cfg = TrainConfig(progress=False, **({"max_epochs": 3, "time_budget_s": None} if args.quick else {}))
     net, result = train_model(ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=2)

@@ -225,7 +225,7 @@ def test_training_on_ragged_data_uses_every_trajectory():
     assert np.sum(split.train.lengths < 40) > 0
     result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg)
     assert len(result.history) == 2 and np.isfinite(result.history[-1]["validation_rmse"])
-    assert result.horizon == min(40, int(np.median(split.train.lengths)))
+    assert result.horizon == 40  # as asked, with the shorter trajectories' windows masked
     with pytest.raises(
         InvalidInputError, match=r"model_config: built for 4 states and 1 inputs, train_set has 2 and 1"
     ):

@@ -550,7 +550,7 @@ def test_lstsq_propagates_non_finite_data():
 
 def test_bad_training_arguments(small_data):
     net = build_model(ModelConfig(hidden=[8], n_observables=2))
-    with pytest.raises(ValueError, match="horizon: expected an integer >= 1, got 0"):
+    with pytest.raises(ValueError, match=r"horizon: expected None \(from the data\) or an integer >= 1, got 0"):
         train(net, small_data.train, small_data.validation, TrainConfig(horizon=0, progress=False))
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA"):

@@ -36,7 +36,7 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
     ):
         if value not in allowed:
             raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
-    if cfg.horizon_start is not None and not 1 <= cfg.horizon_start <= cfg.horizon:
+    if cfg.horizon_start is not None and not 1 <= cfg.horizon_start <= (cfg.horizon or cfg.horizon_start):
         raise ValueError(f"horizon_start: expected None or 1 <= horizon_start <= horizon, got {cfg.horizon_start}")
     if cfg.warmup_epochs < 0:
         raise ValueError(f"warmup_epochs: expected >= 0, got {cfg.warmup_epochs}")
@@ -44,8 +44,10 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
         raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
     check_data(model.config, train_set, "train_set")
     check_data(model.config, validation_set, "validation_set")
-    if isinstance(cfg.horizon, bool) or not isinstance(cfg.horizon, int) or cfg.horizon < 1:
-        raise ValueError(f"horizon: expected an integer >= 1, got {cfg.horizon!r}")
+    if cfg.horizon is not None and (
+        isinstance(cfg.horizon, bool) or not isinstance(cfg.horizon, int) or cfg.horizon < 1
+    ):
+        raise ValueError(f"horizon: expected None (from the data) or an integer >= 1, got {cfg.horizon!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
     if cfg.threads is not None and (

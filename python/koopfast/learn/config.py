@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+DEFAULT_HORIZON = 60
+
 
 @dataclass
 class TrainConfig:
@@ -15,9 +17,10 @@ class TrainConfig:
     # sizes); validation RMSE over noisy trajectories is nearly flat and picks early epochs, so the
     # final annealed weights are kept (keep="last"), not the validation-best.
 
-    # The longest training window; on data whose median trajectory is shorter, that median length
-    # (`TrainResult.horizon` says which), and shorter trajectories are windows of their own length.
-    horizon: int = 60
+    # Steps of the multi-step loss. None: DEFAULT_HORIZON, or the median trajectory length where
+    # that is shorter (`TrainResult.horizon` says which). Trajectories shorter than the horizon are
+    # windows of their own length.
+    horizon: int | None = None
     batch_size: int = 2048
     batches_per_epoch: int = 3
     max_epochs: int = 400

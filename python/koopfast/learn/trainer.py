@@ -60,7 +60,7 @@ from ..errors import TrainingDivergedError
 from . import clock
 from .checkpoint import read_state, write_model_file, write_state
 from .checks import check_config
-from .config import TrainConfig, TrainResult
+from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import KoopmanNet
 from .refit import refit, stable_radius, warn_if_radius_missed
@@ -79,10 +79,10 @@ def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, valid: torch.Ten
     return z_k, u_k, z_next, z
 
 
-def data_horizon(horizon: int, lengths: np.ndarray) -> int:
-    """The training horizon on trajectories of these lengths: `horizon`, or the median length
-    where that is shorter, so most windows are whole."""
-    return int(max(1, min(horizon, np.median(lengths))))
+def data_horizon(horizon: int | None, lengths: np.ndarray) -> int:
+    """The training horizon on trajectories of these lengths: `horizon` if given, else
+    `DEFAULT_HORIZON` or the median length where that is shorter, so most windows are whole."""
+    return horizon if horizon is not None else int(max(1, min(DEFAULT_HORIZON, np.median(lengths))))
 
 
 def step_means(sq: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
