@@ -67,6 +67,12 @@ def test_pendulum_episodes_are_the_environment_s_own():
     np.testing.assert_allclose(u[:, 0], np.clip(-5.0 * x[:-1, 0], -2, 2), rtol=1e-12)
     starts = kgym.reset_states(env, 3, seed=3)
     np.testing.assert_array_equal(starts, data.x_flat[data.window_starts(np.arange(3))[0]])
+    # The environment's reset options set the start box.
+    near = {"x_init": 0.5, "y_init": 1.0}
+    starts = kgym.reset_states(env, 200, seed=0, reset_options=near)
+    assert np.all(np.abs(starts) <= [0.5, 1.0]) and np.abs(starts[:, 0]).max() > 0.45
+    first = kgym.collect(env, 5, max_steps=3, seed=0, reset_options=near)
+    np.testing.assert_array_equal(first.x_flat[first.window_starts(np.arange(5))[0]], starts[:5])
 
 
 def test_a_model_file_records_the_environment_and_runs_on_it(tmp_path):
