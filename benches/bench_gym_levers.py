@@ -1,21 +1,28 @@
 """Levers on RLDK's 0.48 s prediction on MuJoCo's InvertedPendulum-v5, against DMDc.
 
-The data and the two test sets are those of `examples/gym_inverted_pendulum.py`:
+``--data example`` (the default): the data and the two test sets of
+`examples/gym_inverted_pendulum.py`:
 - the test split of the example's episodes (random inputs, and feedback plus noise);
 - 3000 fresh episodes under random inputs from unseen resets.
 
-Each lever trains the default ensemble (two networks) once and changes one thing:
-- the default: 60 s, with the horizon from the data (the median episode);
+``--data random --noise A``: 3000 episodes under random inputs uniform in ±A × the action box
+(A = 0.3: the pole falls more slowly, median 10 steps), and 3000 fresh episodes of the same kind.
+
+Each lever trains RLDK once and changes one thing:
+- the default ensemble of two networks: 60 s, with the horizon from the data (the median episode);
 - a horizon of 40 or 60 steps, where the shorter episodes' windows are masked;
-- three times the budget, 180 s.
+- three times the budget, 180 s;
+- one network for the whole 60 s.
 
-Prints a markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
+The tuned random Fourier features are the reference for what a nonlinear model can gain. Prints a
+markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
 
-Run:  .venv/bin/python benches/bench_gym_levers.py
+Run:  .venv/bin/python benches/bench_gym_levers.py [--data random --noise 0.3] [--levers NAME ...]
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -25,34 +32,49 @@ import gym_inverted_pendulum as example  # noqa: E402
 
 import koopfast  # noqa: E402
 import koopfast.gym  # noqa: E402
-from koopfast.baselines import fit_dmdc  # noqa: E402
+from koopfast.baselines import fit_dmdc, tune_edmdc_features  # noqa: E402
 
+# name: (TrainConfig overrides, ensemble members)
 LEVERS = {
-    "default (60 s, horizon from the data)": {},
-    "horizon 40": {"horizon": 40},
-    "horizon 60": {"horizon": 60},
-    "180 s": {"time_budget_s": 180.0},
+    "default": ({}, 2),
+    "horizon 40": ({"horizon": 40}, 2),
+    "horizon 60": ({"horizon": 60}, 2),
+    "180 s": ({"time_budget_s": 180.0}, 2),
+    "one network": ({}, 1),
 }
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", choices=["example", "random"], default="example")
+    parser.add_argument("--noise", type=float, default=0.3, help="--data random: input amplitude, of the box")
+    parser.add_argument("--levers", nargs="+", choices=list(LEVERS), default=list(LEVERS))
+    args = parser.parse_args()
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
     plant = koopfast.gym.plant(example.ENV)
-    split = example.collect_data(plant, 1000).split(seed=0)
-    fresh = koopfast.gym.collect(example.ENV, 3000, seed=50_000)
+    if args.data == "example":
+        data = example.collect_data(plant, 1000)
+        fresh = koopfast.gym.collect(example.ENV, 3000, seed=50_000)
+    else:
+        data = koopfast.gym.collect(example.ENV, 3000, noise=args.noise, seed=0)
+        fresh = koopfast.gym.collect(example.ENV, 3000, noise=args.noise, seed=50_000)
+    split = data.split(seed=0)
     steps = int(round(example.PREDICTION_S / plant.env_dt))
-    dmdc = fit_dmdc(split.train)
-    base = example.prediction_rmse(dmdc, split.test, steps), example.prediction_rmse(dmdc, fresh, steps)
-    rows = [("DMDc", "", base)]
-    for name, overrides in LEVERS.items():
+    score = lambda m: (example.prediction_rmse(m, split.test, steps), example.prediction_rmse(m, fresh, steps))  # noqa: E731
+    rows = [("DMDc", "", score(fit_dmdc(split.train)))]
+    rows.append(("EDMDc, Fourier features (tuned)", "", score(tune_edmdc_features(split.train, split.validation)[0])))
+    for name in args.levers:
+        overrides, members = LEVERS[name]
         cfg = TrainConfig(progress=False, **overrides)
-        net, result = train_model(ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=2)
+        net, result = train_model(
+            ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=members
+        )
         model = to_koopman_model(net, plant.env_dt, data=split.train)
-        errors = example.prediction_rmse(model, split.test, steps), example.prediction_rmse(model, fresh, steps)
-        rows.append((f"RLDK, {name}", f"{len(result.history)} epochs, horizon {result.horizon}", errors))
+        rows.append((f"RLDK, {name}", f"{len(result.history)} epochs, horizon {result.horizon}", score(model)))
         print(rows[-1], flush=True)
-    print("| model | training | test episodes | / DMDc's | fresh random-input episodes | / DMDc's |")
+    base = rows[0][2]
+    print("| model | training | test episodes | / DMDc's | fresh episodes | / DMDc's |")
     print("|---|---|---|---|---|---|")
     for name, training, (test_err, fresh_err) in rows:
         print(
