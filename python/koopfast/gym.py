@@ -165,9 +165,7 @@ class GymPlant(PythonSystem):
         env = _make(env)
         self.u_low, self.u_high = _box(env)
         self.env_dt = float(env.unwrapped.dt)
-        self.env = env if env.spec is None else _gymnasium().make(env.spec)
-        if env.spec is None:
-            self.env = copy.deepcopy(env)
+        self.env = copy.deepcopy(env) if env.spec is None else _gymnasium().make(env.spec)
         self.env.reset(seed=0)
         self._state = _State(self.env)
         name, meta = _identity(env)
@@ -211,8 +209,8 @@ def _input_names(env, m: int) -> list[str]:
 
 def plant(env) -> GymPlant:
     """A gymnasium environment (or its id, e.g. ``"InvertedPendulum-v5"``) as a koopfast plant:
-    `simulate`, `closed_loop`, `koopfast.plant_linearisation` and MPC run on it as on any
-    `PythonSystem`. It steps its own copy of the environment (made again from its spec), so `env`
+    `simulate`, `closed_loop` (with any controller) and `koopfast.plant_linearisation` run on it as
+    on any `PythonSystem`. It steps its own copy of the environment (made again from its spec), so `env`
     itself is left alone. `InvalidInputError` (naming `env`) where the actions are not a continuous
     box or the state cannot be set."""
     return GymPlant(env)
