@@ -42,6 +42,9 @@ from koopfast.evaluate import capped, fresh_trajectories
 
 LEVERS: dict[str, dict] = {
     "default (one network)": {},
+    "float64 network (the previous default)": {"dtype": "float64"},
+    "512 windows in the least squares": {"lstsq_windows": 512},
+    "1024 windows in the least squares": {"lstsq_windows": 1024},
     "horizon 10": {"horizon": 10},
     "horizon 120": {"horizon": 120, "batch_size": 1024},
     "4 observables": {"n_observables": 4},
@@ -66,7 +69,7 @@ REFERENCES = {
     "exact structure, least squares (the noise floor)": None,
 }
 MODEL_KEYS = ("hidden", "activation", "n_observables")
-TRAIN_KEYS = ("horizon", "batch_size", "ridge")
+TRAIN_KEYS = ("horizon", "batch_size", "ridge", "dtype", "lstsq_windows")
 
 
 def run(lever: str, seed: int, epochs: int | None = None) -> dict:
@@ -96,9 +99,9 @@ def run(lever: str, seed: int, epochs: int | None = None) -> dict:
         def n_lifted(self) -> int:
             return self.config.n_states + self.n_observables + self.k_fixed
 
-        def lift(self, x: torch.Tensor) -> torch.Tensor:
+        def lift(self, x: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
             features = lambda v: torch.cos(self.normalise(v) @ self.W.T + self.b)  # noqa: E731
-            return torch.cat([super().lift(x), features(x) - features(self.x_eq[None, :])], dim=-1)
+            return torch.cat([super().lift(x, offset), features(x) - features(self.x_eq[None, :])], dim=-1)
 
     system = Pendulum()
     data = generate_dataset(

@@ -3,16 +3,29 @@ batches of 2048 windows of 60 steps on the paper's pendulum protocol (8000 traje
 
 Each step is split into the parts the trainer runs, timed one after the other:
 - drawing the windows (`Trainer._windows`);
-- lifting the windows' true states (`_pairs`);
+- lifting the true states of the least squares' windows (`_pairs`);
 - the per-batch least squares (`fit_koopman`);
 - the corrected rollout, 60 steps, each of which re-lifts its prediction;
 - the loss's backward pass;
 - the Adam step.
 
 The end-of-epoch validation (a fit on the refit sample, then a rollout over the validation
-trajectories) is timed too; it is counted once per 3 batches, as an epoch has. The step is timed
-in float64 and in float32, with the torch thread count given. Medians over `--steps` steps after
-two warm-up steps. The machine should be otherwise idle; report the ratios, not the seconds.
+trajectories) is timed too; it is counted once per 3 batches, as an epoch has.
+
+The step is timed under five settings, each adding one lever to the one before:
+- the previous default: a float64 network, ψ(x_eq) evaluated again at each re-lift (what `lift`
+  did before `lift_offset`), the least squares' states lifted as one tensor, and validation as a
+  torch rollout;
+- a float32 network (the least squares stays float64);
+- ψ(x_eq) once per rollout;
+- the states lifted `LIFT_CHUNK` at a time;
+- validation in the Rust engine: today's default.
+A last column adds the least squares on 1024 of the 2048 windows (`TrainConfig(lstsq_windows=1024)`,
+not the default: it costs accuracy per step, docs/training.md).
+
+The settings take turns step by step, so a change in the machine's load falls on all of them.
+Medians over `--steps` steps after two warm-up steps, with the torch thread count given. The
+machine should be otherwise idle; report the ratios, not the seconds.
 
 Run:  .venv/bin/python benches/bench_step_cost.py [--steps 10] [--threads 2]
 """
@@ -27,10 +40,19 @@ import torch
 
 import koopfast
 from koopfast.learn import ModelConfig, TrainConfig, build_model
+from koopfast.learn import trainer as trainer_module
 from koopfast.learn.lstsq import fit_koopman
 from koopfast.learn.trainer import Trainer, _pairs
 
-PARTS = ["windows", "lift the data", "least squares", "corrected rollout", "backward", "Adam", "validation / 3"]
+PARTS = [
+    "windows",
+    "lift the least squares' windows",
+    "least squares",
+    "corrected rollout",
+    "backward",
+    "Adam",
+    "validation / 3",
+]
 
 
 def time_step(trainer: Trainer) -> dict[str, float]:
@@ -45,8 +67,8 @@ def time_step(trainer: Trainer) -> dict[str, float]:
     t = time.perf_counter()
     xw, uw, valid = trainer._windows()
     t = lap("windows", t)
-    z, uu, z_next, _ = _pairs(model, xw, uw, valid)
-    t = lap("lift the data", t)
+    z, uu, z_next, _ = _pairs(model, *trainer._fit_windows(xw, uw, valid))
+    t = lap("lift the least squares' windows", t)
     fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
     K, B = fit.K.to(trainer.dtype), fit.B.to(trainer.dtype)
     t = lap("least squares", t)
@@ -65,6 +87,29 @@ def time_step(trainer: Trainer) -> dict[str, float]:
     return out
 
 
+# name: (TrainConfig settings, the previous code's parts still in use)
+SETTINGS = {
+    "previous default": ({"dtype": "float64"}, {"offset per lift", "one tensor", "torch validation"}),
+    "+ float32": ({}, {"offset per lift", "one tensor", "torch validation"}),
+    "+ ψ(x_eq) once": ({}, {"one tensor", "torch validation"}),
+    "+ lift in pieces": ({}, {"torch validation"}),
+    "+ Rust validation (default)": ({}, set()),
+    "+ 1024 windows in the least squares": ({"lstsq_windows": 1024}, set()),
+}
+DEFAULT = "+ Rust validation (default)"
+
+
+def trainer_for(split, settings: dict, previous: set[str], threads: int) -> tuple[Trainer, int]:
+    """A trainer of the setting, and the number of states it lifts at a time."""
+    net = build_model(ModelConfig(), seed=0)
+    if "offset per lift" in previous:  # the lifting before `lift_offset`: ψ(x_eq) at every call
+        net.lift = lambda x, offset=None: type(net).lift(net, x)  # type: ignore[method-assign]
+    trainer = Trainer(net, split.train, split.validation, TrainConfig(progress=False, threads=threads, **settings))
+    if "torch validation" in previous:
+        trainer._engine_form = lambda: None  # type: ignore[method-assign]
+    return trainer, 10**9 if "one tensor" in previous else trainer_module.LIFT_CHUNK
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=10)
@@ -72,21 +117,28 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     split = koopfast.generate_dataset(seed=0).split(seed=0)
-    rows = {}
-    for dtype in ("float64", "float32"):
-        net = build_model(ModelConfig(), seed=0)
-        cfg = TrainConfig(progress=False, dtype=dtype, threads=args.threads)
-        trainer = Trainer(net, split.train, split.validation, cfg)
-        laps = [time_step(trainer) for _ in range(args.steps + 2)][2:]
-        rows[dtype] = {part: float(np.median([lap[part] for lap in laps])) for part in PARTS}
-        rows[dtype]["step"] = float(np.median([sum(lap.values()) for lap in laps]))
+    trainers = {name: trainer_for(split, *spec, args.threads) for name, spec in SETTINGS.items()}
+    laps: dict[str, list] = {name: [] for name in SETTINGS}
+    for step in range(args.steps + 2):
+        for name, (trainer, chunk) in trainers.items():
+            trainer_module.LIFT_CHUNK = chunk
+            lap = time_step(trainer)
+            if step >= 2:
+                laps[name].append(lap)
+    rows = {
+        name: {
+            **{part: float(np.median([lap[part] for lap in got])) for part in PARTS},
+            "step": float(np.median([sum(lap.values()) for lap in got])),
+        }
+        for name, got in laps.items()
+    }
+    names, first = list(SETTINGS), rows["previous default"]
     print(f"torch {torch.__version__}, {args.threads} threads, medians over {args.steps} steps (ms)")
-    print("| part | float64 | share | float32 | float64 / float32 |")
-    print("|---|---|---|---|---|")
+    print("| part | " + " | ".join(names) + " | previous / default |")
+    print("|---|" + "---|" * (len(names) + 1))
     for part in [*PARTS, "step"]:
-        a, b = rows["float64"][part], rows["float32"][part]
-        share = a / rows["float64"]["step"]
-        print(f"| {part} | {1e3 * a:.1f} | {100 * share:.0f} % | {1e3 * b:.1f} | {a / b:.2f} |")
+        cells = [f"{1e3 * rows[name][part]:.1f}" for name in names]
+        print(f"| {part} | " + " | ".join(cells) + f" | {first[part] / rows[DEFAULT][part]:.2f} |")
 
 
 if __name__ == "__main__":

@@ -257,7 +257,9 @@ def test_short_windows_are_drawn_from_every_trajectory_and_masked_past_their_end
     xs[:5], us[:5] = [x[:4] for x in xs[:5]], [u[:3] for u in us[:5]]  # five trajectories of 3 steps
     data = Dataset.from_trajectories(xs, us, 0.01)
     net = build_model(ModelConfig(hidden=[8], n_observables=2))
-    trainer = Trainer(net, data, data, TrainConfig(horizon=30, batch_size=4000, progress=False), final_refit=False)
+    trainer = Trainer(
+        net, data, data, TrainConfig(horizon=30, batch_size=4000, dtype="float64", progress=False), final_refit=False
+    )
     assert trainer.horizon == 30 and trainer.masked
     # Rebuild each window from the data: its valid steps are the trajectory's, in order.
     xw, uw, valid = trainer._windows()

@@ -478,7 +478,8 @@ OTHER_SETTINGS = {
     "patience": 3,
     "seed": 6,
     "keep": "best",
-    "dtype": "float32",
+    "dtype": "float64",
+    "lstsq_windows": 3,
     "objective": "lusch",
     "operator": "trained",
     "prediction_weight": 0.5,
@@ -610,6 +611,26 @@ def test_the_lusch_objective_trains_an_autoencoder(small_data, operator):
         assert not torch.allclose(net.K, kept, atol=1e-6)
     else:
         assert np.isfinite(result.refit_s)
+
+
+def test_the_least_squares_fits_the_first_lstsq_windows_windows(small_data):
+    from koopfast.learn.trainer import Trainer
+
+    cfg = TrainConfig(
+        horizon=5, batch_size=16, lstsq_windows=4, stability_weight=0.0, dtype="float64",
+        time_budget_s=None, progress=False, threads=1,
+    )  # fmt: skip
+    net = build_model(ModelConfig(hidden=[8], n_observables=2))
+    trainer = Trainer(net, small_data.train, small_data.validation, cfg)
+    xw, uw, valid = trainer._windows()
+    z = net.lift(xw[:4].reshape(-1, 2)).reshape(4, 6, -1)
+    flat = lambda a: a.reshape(-1, a.shape[-1])  # noqa: E731
+    fit = fit_koopman(flat(z[:, :-1]), flat(uw[:4]), flat(z[:, 1:]), ridge=cfg.ridge)
+    pred = net.rollout(xw[:, 0], uw, correct=True, K=fit.K, B=fit.B)[:, 1:]
+    expected = (((pred - xw[:, 1:]) / net.norm_std) ** 2).mean()
+    assert torch.allclose(trainer._loss(xw, uw, valid), expected, rtol=1e-12, atol=0)
+    trainer.config.lstsq_windows = None  # a fit on all 16 windows gives another loss
+    assert not torch.allclose(trainer._loss(xw, uw, valid), expected, rtol=1e-6, atol=0)
 
 
 def test_float32_training_returns_a_float64_model(small_data):

@@ -44,15 +44,14 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
         raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
     check_data(model.config, train_set, "train_set")
     check_data(model.config, validation_set, "validation_set")
-    if cfg.horizon is not None and (
-        isinstance(cfg.horizon, bool) or not isinstance(cfg.horizon, int) or cfg.horizon < 1
-    ):
-        raise ValueError(f"horizon: expected None (from the data) or an integer >= 1, got {cfg.horizon!r}")
+    _check_optional_count("horizon", cfg.horizon, "from the data")
+    _check_optional_count("lstsq_windows", cfg.lstsq_windows, "every window")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
-    if cfg.threads is not None and (
-        isinstance(cfg.threads, bool) or not isinstance(cfg.threads, int) or cfg.threads < 1
-    ):
-        raise ValueError(
-            f"threads: expected None (chosen from the machine's load) or an integer >= 1, got {cfg.threads!r}"
-        )
+    _check_optional_count("threads", cfg.threads, "chosen from the machine's load")
+
+
+def _check_optional_count(name: str, value, none_means: str) -> None:
+    """`value` must be None or an integer >= 1 (not a bool)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"{name}: expected None ({none_means}) or an integer >= 1, got {value!r}")

@@ -29,6 +29,9 @@ class TrainConfig:
     lr_final_fraction: float = 0.01
     weight_decay: float = 0.0
     ridge: float = 1e-9
+    # Windows of each batch whose one-step pairs fit [K B] (the first drawn; None: all of them). The
+    # loss still rolls out every window. Fewer make a step cheaper and less accurate (docs/training.md).
+    lstsq_windows: int | None = None
     horizon_decay: float = 1.0
     linearity_weight: float = 0.0
     lifted_weight: float = 0.0
@@ -45,7 +48,8 @@ class TrainConfig:
     progress: bool = True
     checkpoint: str | None = None
     keep: str = "last"
-    dtype: str = "float64"
+    # The network's precision in training; the least squares, the final refit and the model are float64.
+    dtype: str = "float32"
     # The loss: "corrected" (RLDK's recursive multi-step loss with re-lifting) or "lusch" (the
     # deep-Koopman terms of Lusch et al. 2018: reconstruction, multi-step prediction and latent
     # linearity of the pure lifted rollout, an L∞ term; see `koopfast.learn.trainer`).

@@ -16,9 +16,9 @@ from ..data import Dataset
 from ..errors import BudgetWarning
 from . import clock
 from .config import TrainConfig, TrainResult
-from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members
+from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
 from .refit import refit, stable_radius, warn_if_radius_missed
-from .trainer import train, validation_rmse, validation_windows
+from .trainer import engine_rmse, train, validation_windows
 
 
 def train_model(
@@ -123,10 +123,8 @@ def train_ensemble(
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
     condition = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
     refit_s = clock.now() - t_refit
-    x_val, u_val = validation_windows(
-        validation_set, cfg.validation_trajectories, "cpu", torch.float64, results[0].horizon
-    )
-    val = validation_rmse(model, x_val, u_val, model.K, model.B)
+    val_windows = validation_windows(validation_set, cfg.validation_trajectories, results[0].horizon)
+    val = engine_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())
 
     history, offset = [], 0.0
     for i, res in enumerate(results):

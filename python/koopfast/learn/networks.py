@@ -120,7 +120,13 @@ class KoopmanNet(nn.Module):
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.norm_mean) / self.norm_std
 
-    def lift(self, x: torch.Tensor) -> torch.Tensor:
+    def lift(self, x: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+        """Φ(x) for x (batch, n_states); `offset` is `lift_offset()` where the caller holds it."""
+        raise NotImplementedError
+
+    def lift_offset(self) -> torch.Tensor:
+        """The network's output at x_eq, which `lift` subtracts so that Φ(x_eq) = 0. A rollout
+        computes it once rather than at each of its re-lifts (a tenth of a training step)."""
         raise NotImplementedError
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
@@ -133,14 +139,14 @@ class KoopmanNet(nn.Module):
 
     def rollout(self, x0: torch.Tensor, u: torch.Tensor, correct: bool = True, K=None, B=None) -> torch.Tensor:
         """States (batch, n_steps + 1, n_states): per-step correction (re-lift) or pure lifted."""
-        xs = [x0]
-        z = self.lift(x0)
+        xs, offset = [x0], self.lift_offset()
+        z = self.lift(x0, offset)
         for k in range(u.shape[1]):
             z = self.step(z, u[:, k], K, B)
             x = self.project(z)
             xs.append(x)
             if correct:
-                z = self.lift(x)
+                z = self.lift(x, offset)
         return torch.stack(xs, dim=1)
 
 
@@ -179,8 +185,11 @@ class RLDK(KoopmanNet):
     def n_read_by_correction(self) -> int:
         return self.config.n_states
 
-    def lift(self, x: torch.Tensor) -> torch.Tensor:
-        psi = self.psi(self.normalise(x)) - self.psi(self.normalise(self.x_eq[None, :]))
+    def lift_offset(self) -> torch.Tensor:
+        return self.psi(self.normalise(self.x_eq[None, :]))
+
+    def lift(self, x: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+        psi = self.psi(self.normalise(x)) - (self.lift_offset() if offset is None else offset)
         return torch.cat([x - self.x_eq, psi], dim=-1)
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
@@ -209,8 +218,11 @@ class DeepKoopmanAE(KoopmanNet):
     def n_read_by_correction(self) -> int:
         return 0
 
-    def lift(self, x: torch.Tensor) -> torch.Tensor:
-        return self.encoder(self.normalise(x)) - self.encoder(self.normalise(self.x_eq[None, :]))
+    def lift_offset(self) -> torch.Tensor:
+        return self.encoder(self.normalise(self.x_eq[None, :]))
+
+    def lift(self, x: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
+        return self.encoder(self.normalise(x)) - (self.lift_offset() if offset is None else offset)
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
         return self.decoder(z) * self.norm_std + self.norm_mean

@@ -32,8 +32,10 @@ rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts
 corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
 `TrainingDivergedError` after restoring the best model.
 
-``dtype="float32"`` runs the network (lifting, rollouts, gradients) in float32, about 1.7× faster
-per step on CPU; the least-squares fits, the final refit and the returned model stay float64.
+The network (lifting, rollouts, gradients) runs in float32 by default (``dtype``), 2.3× faster per
+step than float64 on CPU at the same accuracy per step; the least-squares fits, the validation (in
+the Rust engine where the model has an engine form), the final refit and the returned model are
+float64. ``lstsq_windows`` fits each batch's [K B] on fewer of its windows (cheaper, less accurate).
 
 A `Trainer` is one run as an object whose state is its checkpoint: ``state_dict()`` holds the
 weights, the best weights, Adam and schedule state, the batch sampler's random state and the
@@ -57,26 +59,44 @@ from torch import nn
 
 from ..data import Dataset
 from ..errors import TrainingDivergedError
+from ..koopman_model import KoopmanModel
 from . import clock
 from .checkpoint import read_state, write_model_file, write_state
 from .checks import check_config
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
-from .networks import KoopmanNet
+from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
 from .refit import refit, stable_radius, warn_if_radius_missed
 from .threads import TorchThreads
+
+# States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
+# 32 MB block, which malloc maps from the system and page-faults on at every use; pieces this size
+# reuse the heap (docs/performance.md: a quarter off the lift and its backward pass).
+LIFT_CHUNK = 16384
+
+
+def lift_states(model: KoopmanNet, x: torch.Tensor) -> torch.Tensor:
+    """Φ of states x (..., n), lifted `LIFT_CHUNK` states at a time; returns (..., p)."""
+    flat = x.reshape(-1, x.shape[-1])
+    return torch.cat([model.lift(part) for part in flat.split(LIFT_CHUNK)]).reshape(*x.shape[:-1], -1)
 
 
 def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, valid: torch.Tensor | None = None):
     """Lifted one-step pairs of windows x (b, T+1, n), u (b, T, m); with `valid` (b, T), only the
-    pairs it marks."""
-    n, m = x.shape[-1], u.shape[-1]
-    z = model.lift(x.reshape(-1, n)).reshape(x.shape[0], x.shape[1], -1)
-    z_k, u_k, z_next = z[:, :-1].reshape(-1, z.shape[-1]), u.reshape(-1, m), z[:, 1:].reshape(-1, z.shape[-1])
+    pairs it marks. Also returns the lifted windows (b, T+1, p)."""
+    z = lift_states(model, x)
+    return (*_flat_pairs(z, u, valid), z)
+
+
+def _flat_pairs(z: torch.Tensor, u: torch.Tensor, valid: torch.Tensor | None):
+    """The one-step pairs (z_k, u_k, z_{k+1}) of lifted windows z (b, T+1, p), u (b, T, m), each
+    (N, ·); with `valid` (b, T), only the pairs it marks."""
+    p, m = z.shape[-1], u.shape[-1]
+    z_k, u_k, z_next = z[:, :-1].reshape(-1, p), u.reshape(-1, m), z[:, 1:].reshape(-1, p)
     if valid is not None:
         keep = valid.reshape(-1)
         z_k, u_k, z_next = z_k[keep], u_k[keep], z_next[keep]
-    return z_k, u_k, z_next, z
+    return z_k, u_k, z_next
 
 
 def data_horizon(horizon: int | None, lengths: np.ndarray) -> int:
@@ -110,21 +130,27 @@ def _masked_mean(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
 
 
 def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
+    """RMSE (states scaled by σ) of the torch corrected rollout over whole trajectories x (b, T+1, n)."""
     with torch.no_grad():
         pred = model.rollout(x[:, 0], u, correct=True, K=K, B=B)
         err = ((pred - x) / model.norm_std) ** 2
         return float(torch.sqrt(err.mean()))
 
 
-def validation_windows(dataset: Dataset, count: int, device, dtype, horizon: int = 1):
+def engine_rmse(model: KoopmanModel, x: np.ndarray, u: np.ndarray, threads: int) -> float:
+    """`validation_rmse` of a numpy model, its rollout run by the Rust engine in float64."""
+    pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
+    return float(np.sqrt(np.mean(((pred - x) / model.norm_std) ** 2)))
+
+
+def validation_windows(dataset: Dataset, count: int, horizon: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """The first `count` validation trajectories with at least `horizon` steps (all of them where
-    none has) as (b, T+1, n) and (b, T, m) tensors, each cut to the shortest of them (whole
+    none has) as (b, T+1, n) and (b, T, m) arrays, each cut to the shortest of them (whole
     trajectories when all have the same length)."""
     long_enough = np.flatnonzero(dataset.lengths >= horizon)
     if 0 < len(long_enough) < len(dataset):
         dataset = dataset.subset(long_enough)
-    xs, us = dataset.leading_windows(count)
-    return torch.as_tensor(xs, device=device, dtype=dtype), torch.as_tensor(us, device=device, dtype=dtype)
+    return dataset.leading_windows(count)
 
 
 class Trainer:
@@ -194,9 +220,8 @@ class Trainer:
         self.x_start, self.u_start = (torch.as_tensor(v, device=device) for v in starts)
         self.x_train = torch.as_tensor(data.x_flat, device=device, dtype=dtype)
         self.u_train = torch.as_tensor(data.u_flat, device=device, dtype=dtype)
-        self.x_val, self.u_val = validation_windows(
-            validation_set, cfg.validation_trajectories, device, dtype, self.horizon
-        )
+        self.val_windows = validation_windows(validation_set, cfg.validation_trajectories, self.horizon)
+        self.x_val, self.u_val = (torch.as_tensor(v, device=device, dtype=dtype) for v in self.val_windows)
         chosen = self.rng.choice(len(data), min(cfg.refit_trajectories, len(data)), replace=False)
         self.refit_part = data.subset(np.sort(chosen))
         self.s_idx, self.k_idx = (torch.as_tensor(v, device=device) for v in self.refit_part.pair_indices())
@@ -243,23 +268,39 @@ class Trainer:
         self.load_state_dict(read_state(path, self.model.config.to_dict(), self.config.to_dict(), self.model.K.device))
 
     # --- one batch, one validation -----------------------------------------------------------------
-    def _refit_sample_fit(self) -> KoopmanFit:
-        """K, B fitted (no gradient) on the refit sample's pairs."""
+    def _engine_form(self) -> KoopmanModel | None:
+        """The model as the Rust engine runs it (its weights in float64), for validation; None for a
+        model the engine has no form of (a subclass with its own lifting) or one on a GPU."""
+        if type(self.model) not in (RLDK, DeepKoopmanAE) or self.device.type != "cpu":
+            return None
+        return to_koopman_model(self.model, self.train_set.dt)
+
+    def _refit_sample_fit(self, engine: KoopmanModel | None = None) -> KoopmanFit:
+        """K, B fitted (no gradient) on the refit sample's pairs, lifted by `engine` if given."""
+        part = self.refit_part
         with torch.no_grad():
-            z_all = self.model.lift(self.x_refit)
-            return fit_koopman(
-                z_all[self.s_idx], self.u_refit[self.k_idx], z_all[self.s_idx + 1], ridge=self.config.ridge
-            )
+            if engine is None:
+                z_all, u = lift_states(self.model, self.x_refit), self.u_refit
+            else:
+                z_all = torch.from_numpy(engine.lift(part.x_flat, threads=torch.get_num_threads()))
+                u = torch.from_numpy(part.u_flat)
+            return fit_koopman(z_all[self.s_idx], u[self.k_idx], z_all[self.s_idx + 1], ridge=self.config.ridge)
 
     def _validate(self):
         """K, B (fitted on the refit sample, or the trained ones), the validation RMSE with them,
-        and the seconds a fit on the refit sample took."""
+        and the seconds a fit on the refit sample took. Where the model has an engine form, the
+        lifting and the rollout run in the Rust engine (float64, half the time of torch float32)."""
         model, t = self.model, clock.now()
-        fit = self._refit_sample_fit()
+        engine = self._engine_form()
+        fit = self._refit_sample_fit(engine)
         t_fit = clock.now() - t
         if self.operator is not None:
             fit = KoopmanFit(self.operator[0].detach().double(), self.operator[1].detach().double(), fit.condition)
-        rmse = validation_rmse(model, self.x_val, self.u_val, fit.K.to(self.dtype), fit.B.to(self.dtype))
+        if engine is None:
+            rmse = validation_rmse(model, self.x_val, self.u_val, fit.K.to(self.dtype), fit.B.to(self.dtype))
+        else:
+            engine.K, engine.B = fit.K.cpu().numpy(), fit.B.cpu().numpy()
+            rmse = engine_rmse(engine, *self.val_windows, torch.get_num_threads())
         return fit, rmse, t_fit
 
     def _horizon(self) -> int:
@@ -296,6 +337,12 @@ class Trainer:
             valid,
         )
 
+    def _fit_windows(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None):
+        """The batch's first `lstsq_windows` windows (all if None): the ones the least squares fits
+        [K B] on. Windows are drawn independently, so the first ones are a random sample."""
+        n = self.config.lstsq_windows
+        return xw[:n], uw[:n], None if valid is None else valid[:n]
+
     def _operator(self, z, uu, z_next) -> tuple[torch.Tensor, torch.Tensor, KoopmanFit | None]:
         """K, B for a batch: the trained parameters, or the least-squares fit on its pairs."""
         if self.operator is not None:
@@ -322,7 +369,9 @@ class Trainer:
             w = self.step_weights[:h] if reached is None else self.step_weights[:h] * reached
             return (w / w.sum() * means).sum()
 
-        z, uu, z_next, z_all = _pairs(model, xw, uw, valid)
+        # Only the fit's windows are lifted for the least squares (and the one-step terms).
+        fw, fu, fv = self._fit_windows(xw, uw, valid)
+        z, uu, z_next, z_all = _pairs(model, fw, fu, fv)
         K, B, fit = self._operator(z, uu, z_next)
         loss = weighted(model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:])
         if cfg.lifted_weight:
@@ -330,9 +379,9 @@ class Trainer:
         if cfg.linearity_weight:
             loss = loss + cfg.linearity_weight * ((model.step(z, uu, K, B) - z_next) ** 2).mean()
         if hasattr(model, "decoder") and cfg.reconstruction_weight:
-            states = _window_states(valid)
+            states = _window_states(fv)
             recon = model.project(z_all)
-            loss = loss + cfg.reconstruction_weight * _masked_mean(((recon - xw) / model.norm_std) ** 2, states)
+            loss = loss + cfg.reconstruction_weight * _masked_mean(((recon - fw) / model.norm_std) ** 2, states)
         if cfg.stability_weight:
             loss = loss + self._stability(K if fit is None else fit.K)
         return loss
@@ -341,12 +390,13 @@ class Trainer:
         """The deep-Koopman loss of Lusch et al. with control (see the module docstring)."""
         cfg, model = self.config, self.model
         scaled = lambda pred, target: (pred - target) / model.norm_std  # noqa: E731
-        z, uu, z_next, z_all = _pairs(model, xw, uw, valid)
+        z_all = lift_states(model, xw)
         recon = scaled(model.project(z_all), xw)
         loss = cfg.reconstruction_weight * _masked_mean(recon**2, _window_states(valid))
         if self.epoch < cfg.warmup_epochs:
             return loss
-        K, B, fit = self._operator(z, uu, z_next)
+        n_fit = len(self._fit_windows(xw, uw, valid)[0])
+        K, B, fit = self._operator(*_flat_pairs(z_all[:n_fit], uw[:n_fit], None if valid is None else valid[:n_fit]))
         zs, zk = [], z_all[:, 0]
         for k in range(uw.shape[1]):
             zk = model.step(zk, uw[:, k], K, B)

@@ -1,0 +1,142 @@
+"""Which score from a user's own data ranks trained models the way the held-out test does?
+
+Models of different sizes, epoch counts and seeds (`MODELS`) are trained on one dataset of the
+paper's protocol (8000 noisy pendulum trajectories, dataset seed 0, the train split; one torch
+thread each, epochs rather than seconds, so a row does not depend on the machine's load) and kept
+in runs/bench_validation_score/ (a rerun trains only the missing ones). Each is then scored twice:
+
+- the held-out test of the reproduction: 1000 fresh noise-free starts (seed 2024), the corrected
+  rollout's RMSE over 2 s and over 10 s, u = 0 and random u, bounded starts
+  (`koopfast.evaluate`);
+- candidate scores computed from the validation split alone (800 noisy trajectories of 2 s, what
+  a user has), the corrected rollout of the trained model, states scaled by their σ:
+  - "whole trajectories": from each trajectory's first state to its end (the score the trainer
+    used to report, there on 400 trajectories);
+  - "h steps from every 10th state": rollouts of h steps started at every tenth state of every
+    trajectory, the mean squared error over the h steps, for several h.
+
+Process noise adds the same error to every model's score, so only a score's ranking matters: the
+table gives the Spearman rank correlation of each score with each test metric over all models.
+
+Run:  .venv/bin/python benches/bench_validation_score.py [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path("runs/bench_validation_score")
+# name: (ModelConfig settings, TrainConfig settings)
+MODELS: dict[str, tuple[dict, dict]] = {
+    "default, 44 epochs, seed 0": ({}, {"max_epochs": 44, "seed": 0}),
+    "default, 44 epochs, seed 1": ({}, {"max_epochs": 44, "seed": 1}),
+    "default, 44 epochs, seed 2": ({}, {"max_epochs": 44, "seed": 2}),
+    "default, 3 epochs": ({}, {"max_epochs": 3}),
+    "default, 12 epochs": ({}, {"max_epochs": 12}),
+    "default, 120 epochs": ({}, {"max_epochs": 120}),
+    "paper size, 90 epochs": ({"hidden": [6] * 8, "activation": "selu", "n_observables": 2}, {"max_epochs": 90}),
+    "paper size, 10 epochs": ({"hidden": [6] * 8, "activation": "selu", "n_observables": 2}, {"max_epochs": 10}),
+    "4 observables, 44 epochs": ({"n_observables": 4}, {"max_epochs": 44}),
+    "32-32 tanh, 44 epochs": ({"hidden": [32, 32]}, {"max_epochs": 44}),
+    "horizon 10, 44 epochs": ({}, {"max_epochs": 44, "horizon": 10}),
+    "horizon 20, 20 epochs": ({}, {"max_epochs": 20, "horizon": 20}),
+}
+HORIZONS = (10, 25, 50, 100, 200)  # steps of the every-10th-state score
+TESTS = ("2s_u0", "10s_u0", "10s_urand")
+
+
+def _data():
+    from koopfast import Pendulum, generate_dataset
+
+    return generate_dataset(Pendulum(), n_trajectories=8000, seed=0, threads=1).split(seed=0)
+
+
+def _file(name: str) -> Path:
+    return OUT / (name.replace(" ", "_").replace(",", "") + ".npz")
+
+
+def train_one(name: str) -> str:
+    import torch
+
+    from koopfast.learn import ModelConfig, TrainConfig, build_model, to_koopman_model, train
+
+    torch.set_num_threads(1)
+    split = _data()
+    model_settings, train_settings = MODELS[name]
+    net = build_model(ModelConfig(**model_settings), seed=train_settings.get("seed", 0))
+    cfg = TrainConfig(time_budget_s=None, threads=1, progress=False, **train_settings)
+    train(net, split.train, split.validation, cfg)
+    OUT.mkdir(parents=True, exist_ok=True)
+    to_koopman_model(net, split.train.dt, data=split.train).save(_file(name))
+    return name
+
+
+def window_score(model, x: np.ndarray, u: np.ndarray, h: int | None, every: int = 10) -> float:
+    """Mean squared σ-scaled error of corrected rollouts of h steps (None: the whole trajectory from
+    its first state) from every `every`-th state of trajectories x (N, T+1, n), u (N, T, m)."""
+    from koopfast.evaluate import capped
+
+    T = u.shape[1]
+    starts = [0] if h is None else range(0, T - h + 1, every)
+    h = T if h is None else h
+    x0 = np.concatenate([x[:, k] for k in starts])
+    uu = np.concatenate([u[:, k : k + h] for k in starts])
+    truth = np.concatenate([x[:, k + 1 : k + h + 1] for k in starts])
+    pred = model.rollout(x0, uu, threads=1, on_diverge="ignore")[:, 1:]
+    return float(np.mean(capped((pred - truth) / model.norm_std) ** 2))
+
+
+def score(name: str, split, test) -> dict:
+    from koopfast import Pendulum
+    from koopfast.evaluate import evaluate
+    from koopfast.koopman_model import load
+
+    model = load(_file(name))
+    ev = evaluate(model, Pendulum(), test)
+    row = {"model": name}
+    for label, key in (("u=0", "u0"), ("u~U(-1,1)", "urand")):
+        for h in ("2s", "10s"):
+            row[f"{h}_{key}"] = ev["inputs"][label]["corrected"]["bounded"][h]["pooled"]
+    val = split.validation
+    row["whole trajectories"] = window_score(model, val.x, val.u, None)
+    for h in HORIZONS:
+        row[f"{h} steps from every 10th state"] = window_score(model, val.x, val.u, h)
+    return row
+
+
+def main() -> None:
+    from scipy.stats import spearmanr
+
+    from koopfast import Pendulum
+    from koopfast.evaluate import fresh_trajectories
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--jobs", type=int, default=2, help="trainings at a time (one torch thread each)")
+    args = parser.parse_args()
+    missing = [name for name in MODELS if not _file(name).exists()]
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        for done in pool.imap_unordered(train_one, missing):
+            print(f"trained {done}", flush=True)
+    split = _data()
+    test = fresh_trajectories(Pendulum(), n_starts=1000, dt=split.train.dt, seed=2024)
+    rows = [score(name, split, test) for name in MODELS]
+    scores = ["whole trajectories", *[f"{h} steps from every 10th state" for h in HORIZONS]]
+    print("| model | " + " | ".join(TESTS) + " | " + " | ".join(scores) + " |")
+    print("|---|" + "---|" * (len(TESTS) + len(scores)))
+    for r in rows:
+        cells = [f"{r[k]:.4g}" for k in (*TESTS, *scores)]
+        print(f"| {r['model']} | " + " | ".join(cells) + " |")
+    print(f"\nSpearman rank correlation over {len(rows)} models:")
+    print("| score | " + " | ".join(TESTS) + " |")
+    print("|---|" + "---|" * len(TESTS))
+    for s in scores:
+        rhos = [spearmanr([r[s] for r in rows], [r[t] for r in rows]).statistic for t in TESTS]
+        print(f"| {s} | " + " | ".join(f"{rho:.2f}" for rho in rhos) + " |")
+
+
+if __name__ == "__main__":
+    main()
