@@ -9,11 +9,12 @@ in runs/bench_validation_score/ (a rerun trains only the missing ones). Each is 
   rollout's RMSE over 2 s and over 10 s, u = 0 and random u, bounded starts
   (`koopfast.evaluate`);
 - candidate scores computed from the validation split alone (800 noisy trajectories of 2 s, what
-  a user has), the corrected rollout of the trained model, states scaled by their σ:
-  - "whole trajectories": from each trajectory's first state to its end (the score the trainer
-    used to report, there on 400 trajectories);
-  - "h steps from every 10th state": rollouts of h steps started at every tenth state of every
-    trajectory, the mean squared error over the h steps, for several h.
+  a user has), the corrected rollout of the trained model, states scaled by their σ (`SCORES`):
+  - "whole trajectories": from each trajectory's first state to its end (the trainer's score
+    before `TrainConfig.validation_horizon`, there on 400 trajectories);
+  - "h steps from every k-th state": rollouts of h steps started at every k-th state of every
+    trajectory, the mean squared error over the h steps, or at the h-th step alone; among them
+    the trainer's default (10 steps from every 5th state of the first 400 trajectories).
 
 Process noise adds the same error to every model's score, so only a score's ranking matters: the
 table gives the Spearman rank correlation of each score with each test metric over all models.
@@ -45,7 +46,14 @@ MODELS: dict[str, tuple[dict, dict]] = {
     "horizon 10, 44 epochs": ({}, {"max_epochs": 44, "horizon": 10}),
     "horizon 20, 20 epochs": ({}, {"max_epochs": 20, "horizon": 20}),
 }
-HORIZONS = (10, 25, 50, 100, 200)  # steps of the every-10th-state score
+# name: (steps, every k-th start (None: whole trajectories), trajectories, the last step alone)
+SCORES: dict[str, tuple[int | None, int, int, bool]] = {
+    "whole trajectories": (None, 1, 800, False),
+    **{f"{h} steps from every 10th state": (h, 10, 800, False) for h in (10, 25, 50, 100)},
+    **{f"{h} steps from every state": (h, 1, 800, False) for h in (10, 25, 50)},
+    **{f"step {h} alone, from every state": (h, 1, 800, True) for h in (10, 25, 50)},
+    "10 steps from every 5th state of 400 (the trainer's)": (10, 5, 400, False),
+}
 TESTS = ("2s_u0", "10s_u0", "10s_urand")
 
 
@@ -75,9 +83,10 @@ def train_one(name: str) -> str:
     return name
 
 
-def window_score(model, x: np.ndarray, u: np.ndarray, h: int | None, every: int = 10) -> float:
+def window_score(model, x: np.ndarray, u: np.ndarray, h: int | None, every: int = 10, last: bool = False) -> float:
     """Mean squared σ-scaled error of corrected rollouts of h steps (None: the whole trajectory from
-    its first state) from every `every`-th state of trajectories x (N, T+1, n), u (N, T, m)."""
+    its first state) from every `every`-th state of trajectories x (N, T+1, n), u (N, T, m); over
+    the h steps, or with `last` at the h-th step only."""
     from koopfast.evaluate import capped
 
     T = u.shape[1]
@@ -86,8 +95,9 @@ def window_score(model, x: np.ndarray, u: np.ndarray, h: int | None, every: int 
     x0 = np.concatenate([x[:, k] for k in starts])
     uu = np.concatenate([u[:, k : k + h] for k in starts])
     truth = np.concatenate([x[:, k + 1 : k + h + 1] for k in starts])
-    pred = model.rollout(x0, uu, threads=1, on_diverge="ignore")[:, 1:]
-    return float(np.mean(capped((pred - truth) / model.norm_std) ** 2))
+    pred = model.rollout(x0, uu, threads=2, on_diverge="ignore")[:, 1:]
+    err = capped((pred - truth) / model.norm_std) ** 2
+    return float(np.mean(err[:, -1] if last else err))
 
 
 def score(name: str, split, test) -> dict:
@@ -102,9 +112,8 @@ def score(name: str, split, test) -> dict:
         for h in ("2s", "10s"):
             row[f"{h}_{key}"] = ev["inputs"][label]["corrected"]["bounded"][h]["pooled"]
     val = split.validation
-    row["whole trajectories"] = window_score(model, val.x, val.u, None)
-    for h in HORIZONS:
-        row[f"{h} steps from every 10th state"] = window_score(model, val.x, val.u, h)
+    for key, (h, every, count, last) in SCORES.items():
+        row[key] = window_score(model, val.x[:count], val.u[:count], h, every, last)
     return row
 
 
@@ -124,7 +133,7 @@ def main() -> None:
     split = _data()
     test = fresh_trajectories(Pendulum(), n_starts=1000, dt=split.train.dt, seed=2024)
     rows = [score(name, split, test) for name in MODELS]
-    scores = ["whole trajectories", *[f"{h} steps from every 10th state" for h in HORIZONS]]
+    scores = list(SCORES)
     print("| model | " + " | ".join(TESTS) + " | " + " | ".join(scores) + " |")
     print("|---|" + "---|" * (len(TESTS) + len(scores)))
     for r in rows:
@@ -133,7 +142,7 @@ def main() -> None:
     print(f"\nSpearman rank correlation over {len(rows)} models:")
     print("| score | " + " | ".join(TESTS) + " |")
     print("|---|" + "---|" * len(TESTS))
-    for s in scores:
+    for s in [*scores, *TESTS]:
         rhos = [spearmanr([r[s] for r in rows], [r[t] for r in rows]).statistic for t in TESTS]
         print(f"| {s} | " + " | ".join(f"{rho:.2f}" for rho in rhos) + " |")
 

@@ -474,6 +474,7 @@ OTHER_SETTINGS = {
     "stability_weight": 0.5,
     "spectral_radius": None,
     "validation_trajectories": 10,
+    "validation_horizon": 3,
     "refit_trajectories": 10,
     "patience": 3,
     "seed": 6,
@@ -631,6 +632,30 @@ def test_the_least_squares_fits_the_first_lstsq_windows_windows(small_data):
     assert torch.allclose(trainer._loss(xw, uw, valid), expected, rtol=1e-12, atol=0)
     trainer.config.lstsq_windows = None  # a fit on all 16 windows gives another loss
     assert not torch.allclose(trainer._loss(xw, uw, valid), expected, rtol=1e-6, atol=0)
+
+
+def test_the_validation_score_is_the_rmse_of_short_rollouts_from_every_fifth_state(small_data):
+    from koopfast.learn.networks import to_koopman_model
+    from koopfast.learn.trainer import Trainer
+
+    cfg = TrainConfig(
+        horizon=5, batch_size=16, validation_horizon=7, validation_trajectories=6, dtype="float64",
+        time_budget_s=None, progress=False, threads=1,
+    )  # fmt: skip
+    net = build_model(ModelConfig(hidden=[8], n_observables=2))
+    trainer = Trainer(net, small_data.train, small_data.validation, cfg)
+    fit, score, _ = trainer._validate()
+    model = to_koopman_model(net, small_data.train.dt)
+    model.K, model.B = fit.K.numpy(), fit.B.numpy()
+    x, u = small_data.validation.leading_windows(6)
+    errors = []
+    for k in range(0, u.shape[1] - 7 + 1, 5):  # 7-step rollouts from states 0, 5, …, 90
+        pred = model.rollout(x[:, k], u[:, k : k + 7])
+        errors.append(((pred[:, 1:] - x[:, k + 1 : k + 8]) / model.norm_std) ** 2)
+    assert len(errors) == 19
+    assert score == pytest.approx(float(np.sqrt(np.mean(errors))), rel=1e-12)
+    trainer._engine_form = lambda: None  # the torch path, for models the engine has no form of
+    assert trainer._validate()[1] == pytest.approx(score, rel=1e-10)
 
 
 def test_float32_training_returns_a_float64_model(small_data):

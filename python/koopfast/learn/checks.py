@@ -46,6 +46,7 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
     check_data(model.config, validation_set, "validation_set")
     _check_optional_count("horizon", cfg.horizon, "from the data")
     _check_optional_count("lstsq_windows", cfg.lstsq_windows, "every window")
+    _check_optional_count("validation_horizon", cfg.validation_horizon, "whole trajectories")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
     _check_optional_count("threads", cfg.threads, "chosen from the machine's load")

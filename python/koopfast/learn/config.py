@@ -40,6 +40,11 @@ class TrainConfig:
     # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999 (see `stable_radius`).
     spectral_radius: float | str | None = "auto"
     validation_trajectories: int = 400
+    # The validation score (early stopping, keep="best", sweeps): the RMSE of corrected rollouts of
+    # this many steps from every 5th state of the validation trajectories; None: whole trajectories
+    # from their first states. Short windows rank models by their 2 s test error where whole noisy
+    # trajectories cannot (docs/training.md, "The validation score").
+    validation_horizon: int | None = 10
     refit_trajectories: int = 800
     patience: int = 60
     seed: int = 0

@@ -123,7 +123,9 @@ def train_ensemble(
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
     condition = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
     refit_s = clock.now() - t_refit
-    val_windows = validation_windows(validation_set, cfg.validation_trajectories, results[0].horizon)
+    val_windows = validation_windows(
+        validation_set, cfg.validation_trajectories, results[0].horizon, cfg.validation_horizon
+    )
     val = engine_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())
 
     history, offset = [], 0.0

@@ -129,28 +129,43 @@ def _masked_mean(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
     return torch.where(valid[..., None], per_step, zero).sum() / (valid.sum() * per_step.shape[-1])
 
 
+# Validation rollouts start at every VALIDATION_STRIDE-th state of the validation trajectories.
+VALIDATION_STRIDE = 5
+
+
 def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
-    """RMSE (states scaled by σ) of the torch corrected rollout over whole trajectories x (b, T+1, n)."""
+    """RMSE (states scaled by σ) of the torch corrected rollouts of windows x (b, h+1, n), u (b, h, m)
+    from their first states, over their h steps."""
     with torch.no_grad():
         pred = model.rollout(x[:, 0], u, correct=True, K=K, B=B)
-        err = ((pred - x) / model.norm_std) ** 2
+        err = ((pred[:, 1:] - x[:, 1:]) / model.norm_std) ** 2
         return float(torch.sqrt(err.mean()))
 
 
 def engine_rmse(model: KoopmanModel, x: np.ndarray, u: np.ndarray, threads: int) -> float:
     """`validation_rmse` of a numpy model, its rollout run by the Rust engine in float64."""
     pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
-    return float(np.sqrt(np.mean(((pred - x) / model.norm_std) ** 2)))
+    return float(np.sqrt(np.mean(((pred[:, 1:] - x[:, 1:]) / model.norm_std) ** 2)))
 
 
-def validation_windows(dataset: Dataset, count: int, horizon: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """The first `count` validation trajectories with at least `horizon` steps (all of them where
-    none has) as (b, T+1, n) and (b, T, m) arrays, each cut to the shortest of them (whole
-    trajectories when all have the same length)."""
+def validation_windows(
+    dataset: Dataset, count: int, horizon: int = 1, steps: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The windows the validation score rolls out: of `steps` steps from every `VALIDATION_STRIDE`-th
+    state (None: one window per trajectory, from its first state to its end) of the first `count`
+    validation trajectories with at least `horizon` steps (all of them where none has), those cut to
+    the shortest of them. Arrays (b, h+1, n) and (b, h, m); h is at most that shortest length."""
     long_enough = np.flatnonzero(dataset.lengths >= horizon)
     if 0 < len(long_enough) < len(dataset):
         dataset = dataset.subset(long_enough)
-    return dataset.leading_windows(count)
+    x, u = dataset.leading_windows(count)
+    T = u.shape[1]
+    if steps is None or steps >= T:
+        return x, u
+    starts = range(0, T - steps + 1, VALIDATION_STRIDE)
+    return np.concatenate([x[:, k : k + steps + 1] for k in starts]), np.concatenate(
+        [u[:, k : k + steps] for k in starts]
+    )
 
 
 class Trainer:
@@ -220,7 +235,9 @@ class Trainer:
         self.x_start, self.u_start = (torch.as_tensor(v, device=device) for v in starts)
         self.x_train = torch.as_tensor(data.x_flat, device=device, dtype=dtype)
         self.u_train = torch.as_tensor(data.u_flat, device=device, dtype=dtype)
-        self.val_windows = validation_windows(validation_set, cfg.validation_trajectories, self.horizon)
+        self.val_windows = validation_windows(
+            validation_set, cfg.validation_trajectories, self.horizon, cfg.validation_horizon
+        )
         self.x_val, self.u_val = (torch.as_tensor(v, device=device, dtype=dtype) for v in self.val_windows)
         chosen = self.rng.choice(len(data), min(cfg.refit_trajectories, len(data)), replace=False)
         self.refit_part = data.subset(np.sort(chosen))
