@@ -614,15 +614,20 @@ def test_the_lusch_objective_trains_an_autoencoder(small_data, operator):
         assert np.isfinite(result.refit_s)
 
 
-def test_the_least_squares_fits_the_first_lstsq_windows_windows(small_data):
+def _small_trainer(data, **settings):
+    """A float64 Trainer of a small RLDK on `data`, batches of 16 windows of 5 steps."""
     from koopfast.learn.trainer import Trainer
 
     cfg = TrainConfig(
-        horizon=5, batch_size=16, lstsq_windows=4, stability_weight=0.0, dtype="float64",
-        time_budget_s=None, progress=False, threads=1,
-    )  # fmt: skip
+        horizon=5, batch_size=16, dtype="float64", time_budget_s=None, progress=False, threads=1, **settings
+    )
     net = build_model(ModelConfig(hidden=[8], n_observables=2))
-    trainer = Trainer(net, small_data.train, small_data.validation, cfg)
+    return net, Trainer(net, data.train, data.validation, cfg)
+
+
+def test_the_least_squares_fits_the_first_lstsq_windows_windows(small_data):
+    net, trainer = _small_trainer(small_data, lstsq_windows=4, stability_weight=0.0)
+    cfg = trainer.config
     xw, uw, valid = trainer._windows()
     z = net.lift(xw[:4].reshape(-1, 2)).reshape(4, 6, -1)
     flat = lambda a: a.reshape(-1, a.shape[-1])  # noqa: E731
@@ -636,14 +641,8 @@ def test_the_least_squares_fits_the_first_lstsq_windows_windows(small_data):
 
 def test_the_validation_score_is_the_rmse_of_short_rollouts_from_every_fifth_state(small_data):
     from koopfast.learn.networks import to_koopman_model
-    from koopfast.learn.trainer import Trainer
 
-    cfg = TrainConfig(
-        horizon=5, batch_size=16, validation_horizon=7, validation_trajectories=6, dtype="float64",
-        time_budget_s=None, progress=False, threads=1,
-    )  # fmt: skip
-    net = build_model(ModelConfig(hidden=[8], n_observables=2))
-    trainer = Trainer(net, small_data.train, small_data.validation, cfg)
+    net, trainer = _small_trainer(small_data, validation_horizon=7, validation_trajectories=6)
     fit, score, _ = trainer._validate()
     model = to_koopman_model(net, small_data.train.dt)
     model.K, model.B = fit.K.numpy(), fit.B.numpy()
