@@ -19,7 +19,14 @@ in runs/bench_validation_score/ (a rerun trains only the missing ones). Each is 
 Process noise adds the same error to every model's score, so only a score's ranking matters: the
 table gives the Spearman rank correlation of each score with each test metric over all models.
 
-Run:  .venv/bin/python benches/bench_validation_score.py [--jobs 2]
+``--dictionaries`` instead tunes the random Fourier features of EDMDc over the reproduction's grid
+(50/100/200 features, length scales 0.5/1/2, ridges 1e-8/1e-5) on the same train split, choosing
+by each of three validation sets and scores: the noisy validation split with the whole-trajectory
+score, the same split with the short-window score (`baselines.validation_error`'s default), and
+the reproduction's 300 noise-free 10 s validation starts (whole trajectories). It prints each
+pick and its test errors.
+
+Run:  .venv/bin/python benches/bench_validation_score.py [--jobs 2] [--dictionaries]
 """
 
 from __future__ import annotations
@@ -117,6 +124,38 @@ def score(name: str, split, test) -> dict:
     return row
 
 
+def dictionaries() -> None:
+    """The Fourier-feature EDMDc picked by each validation set and score, and its test errors."""
+    from koopfast import Pendulum
+    from koopfast.baselines import tune_edmdc_features
+    from koopfast.evaluate import evaluate, fresh_trajectories
+    from koopfast.study.settings import ReproduceConfig
+    from koopfast.study.stages import accuracy_summary, validation_starts
+
+    split, cfg, system = _data(), ReproduceConfig(), Pendulum()
+    test = fresh_trajectories(system, n_starts=1000, dt=split.train.dt, seed=2024)
+    grid = (cfg.dictionary_features, cfg.dictionary_length_scales, cfg.dictionary_ridges)
+    choices = {
+        "noisy validation split, whole trajectories": (split.validation, None),
+        "noisy validation split, 10 steps from every 5th state": (split.validation, 10),
+        "300 noise-free validation starts, whole 10 s trajectories": (validation_starts(system, 300, split.train.dt), None),
+    }  # fmt: skip
+    print(
+        "| chosen on | pick (features, length scale, ridge) | validation scores of the grid | test 2 s, u = 0 | test 10 s, u = 0 |"
+    )
+    print("|---|---|---|---|---|")
+    for name, (validation, steps) in choices.items():
+        model, rows = tune_edmdc_features(split.train, validation, "fourier", *grid, seed=0, threads=2, steps=steps)
+        summary = accuracy_summary(evaluate(model, system, test))
+        scores = [r["validation_rmse"] for r in rows]
+        pick = f"{model.info['n_features']}, {model.info['length_scale']:g}, {model.info['ridge']:g}"
+        print(
+            f"| {name} | {pick} | {min(scores):.4g} to {max(scores):.4g} | "
+            f"{summary['corrected_2s_u0']:.4f} | {summary['corrected_10s_u0']:.3f} |",
+            flush=True,
+        )
+
+
 def main() -> None:
     from scipy.stats import spearmanr
 
@@ -125,7 +164,11 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--jobs", type=int, default=2, help="trainings at a time (one torch thread each)")
+    parser.add_argument("--dictionaries", action="store_true", help="the EDMDc tuning on each score instead")
     args = parser.parse_args()
+    if args.dictionaries:
+        dictionaries()
+        return
     missing = [name for name in MODELS if not _file(name).exists()]
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         for done in pool.imap_unordered(train_one, missing):

@@ -16,6 +16,7 @@ from ._validate import as_threads
 from .data import Dataset
 from .errors import InvalidInputError
 from .koopman_model import KoopmanModel, describe_data
+from .validation import VALIDATION_STEPS, validation_windows, window_rmse
 
 
 def fit_dmdc(dataset: Dataset, ridge: float = 0.0) -> KoopmanModel:
@@ -247,13 +248,18 @@ def _solve(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray, ridge: floa
     model.info["ridge"] = ridge
 
 
-def validation_error(model: KoopmanModel, validation: Dataset, count: int = 400, threads: int | None = None) -> float:
-    """RMSE of the corrected rollout over the first `count` trajectories of `validation` (cut to the
-    shortest), each state scaled by the model's σ: the score RLDK's training validates on."""
-    x, u = validation.leading_windows(count)
-    pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
-    err = ((pred - x) / model.norm_std) ** 2
-    return float(np.sqrt(err.mean())) if np.all(np.isfinite(err)) else float("inf")
+def validation_error(
+    model: KoopmanModel,
+    validation: Dataset,
+    count: int = 400,
+    threads: int | None = None,
+    steps: int | None = VALIDATION_STEPS,
+) -> float:
+    """The validation score RLDK's training uses (`koopfast.validation`): the RMSE of corrected
+    rollouts of `steps` steps from every 5th state of the first `count` trajectories of `validation`
+    (cut to the shortest; None: whole trajectories from their first states), each state scaled by
+    the model's σ; inf if a rollout diverged."""
+    return window_rmse(model, *validation_windows(validation, count, steps=steps), threads)
 
 
 def tune_edmdc_features(
@@ -265,9 +271,11 @@ def tune_edmdc_features(
     ridges: tuple[float, ...] = (1e-8, 1e-5),
     seed: int = 0,
     threads: int | None = None,
+    steps: int | None = VALIDATION_STEPS,
 ) -> tuple[KoopmanModel, list[dict]]:
     """`fit_edmdc_features` over the grid n_features × length_scales × ridges, each scored by
-    `validation_error` on `validation`; returns the best model and one row per configuration."""
+    `validation_error` on `validation` (rollouts of `steps` steps; None: whole trajectories);
+    returns the best model and one row per configuration."""
     rows, best = [], None
     for size in n_features:
         for scale in length_scales:
@@ -275,7 +283,7 @@ def tune_edmdc_features(
             gram, cross = _normal_equations(model, train, threads)
             for ridge in ridges:
                 _solve(model, gram, cross, ridge)
-                score = validation_error(model, validation, threads=threads)
+                score = validation_error(model, validation, threads=threads, steps=steps)
                 rows.append({"n_features": size, "length_scale": scale, "ridge": ridge, "validation_rmse": score})
                 if best is None or score < best[0]:
                     best = (score, copy.deepcopy(model))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+from ..validation import VALIDATION_STEPS
+
 DEFAULT_HORIZON = 60
 
 
@@ -44,7 +46,7 @@ class TrainConfig:
     # this many steps from every 5th state of the validation trajectories; None: whole trajectories
     # from their first states. Short windows rank models by their 2 s test error where whole noisy
     # trajectories cannot (docs/training.md, "The validation score").
-    validation_horizon: int | None = 10
+    validation_horizon: int | None = VALIDATION_STEPS
     refit_trajectories: int = 800
     patience: int = 60
     seed: int = 0

@@ -14,11 +14,12 @@ import torch
 from .._defaults import DEFAULT_MEMBERS
 from ..data import Dataset
 from ..errors import BudgetWarning
+from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
 from .refit import refit, stable_radius, warn_if_radius_missed
-from .trainer import engine_rmse, train, validation_windows
+from .trainer import train
 
 
 def train_model(
@@ -126,7 +127,7 @@ def train_ensemble(
     val_windows = validation_windows(
         validation_set, cfg.validation_trajectories, results[0].horizon, cfg.validation_horizon
     )
-    val = engine_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())
+    val = window_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())
 
     history, offset = [], 0.0
     for i, res in enumerate(results):

@@ -60,6 +60,7 @@ from torch import nn
 from ..data import Dataset
 from ..errors import TrainingDivergedError
 from ..koopman_model import KoopmanModel
+from ..validation import validation_windows, window_rmse
 from . import clock
 from .checkpoint import read_state, write_model_file, write_state
 from .checks import check_config
@@ -129,10 +130,6 @@ def _masked_mean(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
     return torch.where(valid[..., None], per_step, zero).sum() / (valid.sum() * per_step.shape[-1])
 
 
-# Validation rollouts start at every VALIDATION_STRIDE-th state of the validation trajectories.
-VALIDATION_STRIDE = 5
-
-
 def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
     """RMSE (states scaled by σ) of the torch corrected rollouts of windows x (b, h+1, n), u (b, h, m)
     from their first states, over their h steps."""
@@ -140,32 +137,6 @@ def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -
         pred = model.rollout(x[:, 0], u, correct=True, K=K, B=B)
         err = ((pred[:, 1:] - x[:, 1:]) / model.norm_std) ** 2
         return float(torch.sqrt(err.mean()))
-
-
-def engine_rmse(model: KoopmanModel, x: np.ndarray, u: np.ndarray, threads: int) -> float:
-    """`validation_rmse` of a numpy model, its rollout run by the Rust engine in float64."""
-    pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
-    return float(np.sqrt(np.mean(((pred[:, 1:] - x[:, 1:]) / model.norm_std) ** 2)))
-
-
-def validation_windows(
-    dataset: Dataset, count: int, horizon: int = 1, steps: int | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """The windows the validation score rolls out: of `steps` steps from every `VALIDATION_STRIDE`-th
-    state (None: one window per trajectory, from its first state to its end) of the first `count`
-    validation trajectories with at least `horizon` steps (all of them where none has), those cut to
-    the shortest of them. Arrays (b, h+1, n) and (b, h, m); h is at most that shortest length."""
-    long_enough = np.flatnonzero(dataset.lengths >= horizon)
-    if 0 < len(long_enough) < len(dataset):
-        dataset = dataset.subset(long_enough)
-    x, u = dataset.leading_windows(count)
-    T = u.shape[1]
-    if steps is None or steps >= T:
-        return x, u
-    starts = range(0, T - steps + 1, VALIDATION_STRIDE)
-    return np.concatenate([x[:, k : k + steps + 1] for k in starts]), np.concatenate(
-        [u[:, k : k + steps] for k in starts]
-    )
 
 
 class Trainer:
@@ -317,7 +288,7 @@ class Trainer:
             rmse = validation_rmse(model, self.x_val, self.u_val, fit.K.to(self.dtype), fit.B.to(self.dtype))
         else:
             engine.K, engine.B = fit.K.cpu().numpy(), fit.B.cpu().numpy()
-            rmse = engine_rmse(engine, *self.val_windows, torch.get_num_threads())
+            rmse = window_rmse(engine, *self.val_windows, torch.get_num_threads())
         return fit, rmse, t_fit
 
     def _horizon(self) -> int:

@@ -180,8 +180,9 @@ DICTIONARIES = {"EDMDc (Fourier features)": "fourier", "EDMDc (RBF)": "rbf"}
 def validation_starts(system, n_starts: int, dt: float, seed: int = 2023) -> Dataset:
     """Noise-free 10 s trajectories from fresh starts under random inputs (the protocol's box and
     input range, like the test starts but drawn from another seed): what the dictionaries'
-    hyper-parameters are chosen on. The noisy validation split cannot choose them: its multi-step
-    error is the process noise's (every configuration scores 0.284–0.287 there)."""
+    hyper-parameters are chosen on, by their whole 10 s rollouts. On the noisy validation split
+    whole trajectories cannot choose them (every configuration scores 0.285–0.288 there, the process
+    noise's share); its short windows can (docs/models.md)."""
     tr = fresh_trajectories(system, n_starts=n_starts, n_steps=1000, dt=dt, seed=seed)
     label = next(k for k in tr["u"] if k != "u=0")
     return Dataset(tr["truth"][label], tr["u"][label], dt, system)
@@ -196,7 +197,7 @@ def tuned_dictionaries(cfg: ReproduceConfig, system, train_set) -> tuple[dict, d
         log(f"tuning {name} on {len(validation)} validation starts")
         models[name], grids[name] = tune_edmdc_features(
             train_set, validation, features, cfg.dictionary_features, cfg.dictionary_length_scales,
-            cfg.dictionary_ridges, seed=cfg.seed, threads=cfg.threads,
+            cfg.dictionary_ridges, seed=cfg.seed, threads=cfg.threads, steps=None,
         )  # fmt: skip
     return models, grids
 
