@@ -126,7 +126,7 @@ class KoopmanNet(nn.Module):
 
     def lift_offset(self) -> torch.Tensor:
         """The network's output at x_eq, which `lift` subtracts so that Φ(x_eq) = 0. A rollout
-        computes it once rather than at each of its re-lifts (a tenth of a training step)."""
+        computes it once rather than at each of its re-lifts."""
         raise NotImplementedError
 
     def project(self, z: torch.Tensor) -> torch.Tensor:

@@ -72,7 +72,7 @@ from .threads import TorchThreads
 
 # States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
 # 32 MB block, which malloc maps from the system and page-faults on at every use; pieces this size
-# reuse the heap (docs/performance.md: a quarter off the lift and its backward pass).
+# reuse the heap (docs/performance.md: about a fifth off the lift, a tenth off the backward pass).
 LIFT_CHUNK = 16384
 
 
@@ -277,7 +277,7 @@ class Trainer:
     def _validate(self):
         """K, B (fitted on the refit sample, or the trained ones), the validation RMSE with them,
         and the seconds a fit on the refit sample took. Where the model has an engine form, the
-        lifting and the rollout run in the Rust engine (float64, half the time of torch float32)."""
+        lifting and the rollout run in the Rust engine (float64, about 30 % faster than torch float32)."""
         model, t = self.model, clock.now()
         engine = self._engine_form()
         fit = self._refit_sample_fit(engine)
@@ -326,8 +326,9 @@ class Trainer:
         )
 
     def _fit_windows(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None):
-        """The batch's first `lstsq_windows` windows (all if None): the ones the least squares fits
-        [K B] on. Windows are drawn independently, so the first ones are a random sample."""
+        """The batch's first `lstsq_windows` windows (all if None) of states (or lifted states) xw,
+        inputs uw and mask `valid`: the ones the least squares fits [K B] on. Windows are drawn
+        independently, so the first ones are a random sample."""
         n = self.config.lstsq_windows
         return xw[:n], uw[:n], None if valid is None else valid[:n]
 
@@ -383,8 +384,7 @@ class Trainer:
         loss = cfg.reconstruction_weight * _masked_mean(recon**2, _window_states(valid))
         if self.epoch < cfg.warmup_epochs:
             return loss
-        n_fit = len(self._fit_windows(xw, uw, valid)[0])
-        K, B, fit = self._operator(*_flat_pairs(z_all[:n_fit], uw[:n_fit], None if valid is None else valid[:n_fit]))
+        K, B, fit = self._operator(*_flat_pairs(*self._fit_windows(z_all, uw, valid)))
         zs, zk = [], z_all[:, 0]
         for k in range(uw.shape[1]):
             zk = model.step(zk, uw[:, k], K, B)
