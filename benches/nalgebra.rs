@@ -59,7 +59,7 @@ fn koopfast_model(w: &Weights) -> KoopmanModel {
     let psi = vec![Mlp::new("encoder", layers, Activation::Tanh).unwrap()];
     let (k, b, p) = (&w.k, &w.b, w.p);
     KoopmanModel::new(
-        Lifting::Rldk { psi },
+        Lifting::Rldk { psi, fixed: None },
         k,
         &[p, p],
         b,

@@ -3,6 +3,8 @@ machine and beside another CPU-bound process; tests of thread choice set threads
 that start Ray are marked `ray` (the markers are in pyproject.toml; `make check` leaves out `slow`
 and `ray`)."""
 
+import warnings
+
 import pytest
 
 try:
@@ -25,3 +27,16 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.ray)
         if SLOW_FIXTURES & used:
             item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray of two CPUs for the module's tests, shut down after them."""
+    pytest.importorskip("ray")
+    from koopfast._ray import start_ray
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ray = start_ray("test", num_cpus=2)
+    yield ray
+    ray.shutdown()

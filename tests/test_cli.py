@@ -261,6 +261,14 @@ def test_stage_subcommands_on_a_small_problem(tmp_path, capsys):
             ["train", "--data", "DATASET", "--out", "m.npz", "--kind", "autoencoder", "--members", "2"],
             "single-member RLDK",
         ),
+        (
+            ["train", "--data", "DATASET", "--out", "m.npz", "--architectures", "frobnicate"],
+            "architectures: expected names among",
+        ),
+        (
+            ["train", "--data", "DATASET", "--out", "m.npz", "--architectures", "auto", "--members", "2"],
+            "--architectures: chooses among RLDK candidates",
+        ),
     ],
 )
 def test_bad_files_and_arguments_exit_2_with_a_message(tmp_path, capsys, argv, message):

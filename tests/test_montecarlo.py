@@ -2,14 +2,12 @@
 
 import json
 import sys
-import warnings
 
 import numpy as np
 import pytest
 
 import koopfast
 from koopfast import InvalidInputError, closed_loop, design_lqr
-from koopfast._ray import start_ray
 from koopfast.baselines import fit_edmdc_features
 from koopfast.montecarlo import monte_carlo
 
@@ -89,16 +87,6 @@ def test_without_ray_the_ray_runner_says_how_to_install_it(loop, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
     with pytest.raises(InvalidInputError, match=r"runner: this needs Ray.*pip install 'koopfast\[ray\]'"):
         run(loop, runner="ray")
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    pytest.importorskip("ray")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ray = start_ray("test", num_cpus=2)
-    yield ray
-    ray.shutdown()
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")

@@ -55,7 +55,7 @@ pub fn model(
     let mut b = vec![0.0; p];
     b[1] = dt;
     KoopmanModel::new(
-        Lifting::Rldk { psi },
+        Lifting::Rldk { psi, fixed: None },
         &k,
         &[p, p],
         &b,

@@ -245,6 +245,8 @@ class NativeModel:
         activation: str,
         encoder: list[_Layers],
         decoder: _Layers,
+        fixed_activation: str = "cos",
+        fixed: _Layers | None = None,
     ) -> NativeModel: ...
     @property
     def n_lifted(self) -> int: ...

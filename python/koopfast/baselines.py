@@ -140,13 +140,17 @@ FEATURES = ("fourier", "rbf", "thinplate")
 DICTIONARY_OF = {"fourier": "cos", "rbf": "gaussian", "thinplate": "thinplate"}
 
 
+def fourier_layer(n_states: int, n_features: int, length_scale: float, rng: np.random.Generator) -> tuple:
+    """(W, b) of random Fourier features cos(w·x̃ + b), w ~ N(0, I/ℓ²), b ~ U[0, 2π): features of a
+    Gaussian kernel of width ℓ (Rahimi & Recht 2007), in standardised state units."""
+    return rng.normal(0.0, 1.0 / length_scale, (n_features, n_states)), rng.uniform(0.0, 2 * np.pi, n_features)
+
+
 def _dictionary_layer(dataset: Dataset, features: str, n_features: int, length_scale: float, rng) -> tuple:
     """The (W, b) layer of a `KoopmanModel` "edmdc" dictionary, in standardised state units."""
     n = dataset.n_states
     if features == "fourier":
-        # cos(w·x̃ + b) with w ~ N(0, I/ℓ²), b ~ U[0, 2π): features of a Gaussian kernel of width ℓ
-        # (Rahimi & Recht 2007).
-        return rng.normal(0.0, 1.0 / length_scale, (n_features, n)), rng.uniform(0.0, 2 * np.pi, n_features)
+        return fourier_layer(n, n_features, length_scale, rng)
     x = dataset.x_flat
     std = x.std(axis=0)
     standard = (x - x.mean(axis=0)) / np.where(std > 0, std, 1.0)

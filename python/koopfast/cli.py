@@ -98,6 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="RLDK networks trained in turn on shares of the budget and merged into "
         f"one (default: {DEFAULT_MEMBERS} for RLDK, 1 for the autoencoder)",
     )
+    tr.add_argument(
+        "--architectures",
+        nargs="+",
+        metavar="NAME",
+        help="RLDK: train these candidates on shares of the budget and keep the best by the validation "
+        "score ('auto': all of ensemble, single, paper, fourier; koopfast.learn.ARCHITECTURES)",
+    )
     tr.add_argument("--device", default="cpu", help="cpu or cuda")
     tr.add_argument(
         "--threads",

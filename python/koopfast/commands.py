@@ -137,10 +137,15 @@ def train(args: argparse.Namespace) -> int:
         checkpoint=str(out.with_suffix(".checkpoint.npz")),
     )
     members = args.members if args.members is not None else (DEFAULT_MEMBERS if mcfg.kind == "rldk" else 1)
-    net, result = train_model(mcfg, split.train, split.validation, cfg, members=members)
-    path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), "dataset": str(args.data)}, data=data).save(
-        out
-    )
+    architectures = None
+    if args.architectures:
+        if args.members is not None or mcfg.kind != "rldk":
+            raise InvalidInputError("--architectures: chooses among RLDK candidates; leave out --members and --kind")
+        architectures = "auto" if args.architectures == ["auto"] else args.architectures
+    net, result = train_model(mcfg, split.train, split.validation, cfg, members=members, architectures=architectures)
+    search = {"architectures": result.architectures, "architecture": result.architecture} if architectures else {}
+    info = {"train_config": cfg.to_dict(), "dataset": str(args.data), **search}
+    path = to_koopman_model(net, data.dt, info, data=data).save(out)
     _write_json(
         out.with_suffix(".history.json"),
         {
@@ -148,13 +153,20 @@ def train(args: argparse.Namespace) -> int:
             "stop_reason": result.stop_reason,
             "wall_time_s": result.wall_time_s,
             "best_epoch": result.best_epoch,
+            **search,
         },
     )
+    for row in result.architectures:
+        print(
+            f"  {row['name']}: validation score {row['validation_score']:.4g} "
+            f"({row['epochs']} epochs, {row['wall_time_s']:.1f} s)"
+        )
     merged = net.config.members  # fewer than asked when the budget ran out first
+    asked = f" ({merged} of {members} networks merged)" if members > 1 and not architectures else ""
+    chosen = f" '{result.architecture}', chosen by the validation score," if architectures else ""
     print(
-        f"trained {mcfg.kind}{f' ({merged} of {members} networks merged)' if members > 1 else ''} "
-        f"for {result.wall_time_s:.1f} s ({len(result.history)} epochs, {result.stop_reason}); "
-        f"best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}"
+        f"trained {mcfg.kind}{chosen}{asked} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, "
+        f"{result.stop_reason}); best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}"
     )
     return 0
 

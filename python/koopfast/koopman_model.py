@@ -14,6 +14,9 @@ A model is fully described by:
 - dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
   ``activation`` between layers and none after the last;
 - the discrete lifted dynamics z⁺ = K z + B u with time step ``dt``;
+- ``fixed`` (RLDK, optional): one dictionary layer f of the EDMDc kinds (``fixed_activation``, e.g. "cos":
+  random Fourier features) after the learned observables, Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq);
+  f(x̃) − f(x̃_eq)]; its weights stay as drawn while ψ trains;
 - ``members`` (RLDK): ψ is that many networks side by side. The file stores their layers as one
   dense MLP (the first layers stacked, later ones block-diagonal), so any reader can evaluate it;
   the Rust engine evaluates each member on its own, at M times one network's cost rather than M².
@@ -89,6 +92,9 @@ class KoopmanModel:
     system: dict | None = None
     state_names: list[str] = field(default_factory=list)  # empty: x0, x1, …
     input_names: list[str] = field(default_factory=list)  # empty: u0, u1, …
+    # RLDK: fixed features after the learned ones, [] or one (W, b) layer of a dictionary kind.
+    fixed: list = field(default_factory=list)
+    fixed_activation: str = "cos"
 
     def __post_init__(self) -> None:
         self.state_names = list(self.state_names or [f"x{i}" for i in range(self.n_states)])
@@ -139,8 +145,8 @@ class KoopmanModel:
         """Identity, address, shape and sum of every array the engine copies: cheap next to a
         rebuild, and it changes with any assignment or in-place edit of them."""
         arrays = [self.K, self.B, self.x_eq, self.norm_mean, self.norm_std]
-        arrays += [a for part in (self.encoder, self.decoder) for layer in part for a in layer]
-        return (self.kind, self.activation, self.members) + tuple(
+        arrays += [a for part in (self.encoder, self.decoder, self.fixed) for layer in part for a in layer]
+        return (self.kind, self.activation, self.members, self.fixed_activation) + tuple(
             (id(a), np.asarray(a).__array_interface__["data"][0], np.shape(a), float(np.sum(a))) for a in arrays
         )
 
@@ -166,6 +172,8 @@ class KoopmanModel:
             self.activation,
             [layers(member) for member in self.member_layers()] if self.encoder else [],
             layers(self.decoder),
+            self.fixed_activation,
+            layers(self.fixed),
         )
         self.__dict__["_native"] = (key, native)
         return native
@@ -214,7 +222,7 @@ class KoopmanModel:
             controller.native_law(self, controller.targets(self))  # refuses one designed for another model
             arrays.update(controller_arrays)
         layers: dict[str, list[dict]] = {}
-        for part in ("encoder", "decoder"):
+        for part in ("encoder", "decoder", "fixed"):
             layers[part] = []
             for i, (w, b) in enumerate(getattr(self, part)):
                 arrays[f"{part}.{i}.weight"], arrays[f"{part}.{i}.bias"] = w, b
@@ -233,6 +241,7 @@ class KoopmanModel:
             "activation": self.activation,
             "layers": layers,
             "members": self.members,
+            "fixed_activation": self.fixed_activation,
             "info": self.info,
             "system": self.system,
             "state_names": self.state_names,
@@ -303,7 +312,7 @@ def _read(path: PathLike) -> tuple[KoopmanModel, Controller | None]:
             raise ValueError(f"unknown activation {meta['activation']!r}")
         parts = {
             part: [(arrays[layer["weight"]], arrays[layer["bias"]]) for layer in meta["layers"].get(part, [])]
-            for part in ("encoder", "decoder")
+            for part in ("encoder", "decoder", "fixed")
         }
         model = KoopmanModel(
             kind,
@@ -323,6 +332,8 @@ def _read(path: PathLike) -> tuple[KoopmanModel, Controller | None]:
             meta.get("system"),
             meta.get("state_names") or [],
             meta.get("input_names") or [],
+            parts["fixed"],
+            meta.get("fixed_activation", "cos"),
         )
         _check_shapes(model, meta)
         split_blocks(model.encoder, model.members)
@@ -376,12 +387,16 @@ def _check_shapes(model: KoopmanModel, meta: dict) -> None:
         arr = getattr(model, name)
         if arr.shape != shape or arr.dtype != np.float64 or not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} has shape {arr.shape} and dtype {arr.dtype}, expected finite float64 {shape}")
-    for part in ("encoder", "decoder"):
+    for part in ("encoder", "decoder", "fixed"):
         for i, ((w, b), spec) in enumerate(zip(getattr(model, part), meta["layers"].get(part, []))):
             if list(w.shape) != spec["shape"] or b.shape != (w.shape[0],) or w.dtype != np.float64:
                 raise ValueError(f"{part}.{i}: weight {w.shape}, bias {b.shape}, expected {spec['shape']}")
     if model.kind == "edmdc" and (len(model.encoder) != 1 or model.members != 1):
         raise ValueError("an EDMDc dictionary is one layer")
+    if model.fixed and (model.kind != "rldk" or len(model.fixed) != 1 or model.fixed[0][0].shape[1] != n):
+        raise ValueError("fixed features are one dictionary layer of n_states inputs, in an RLDK model")
+    if model.fixed_activation not in DICTIONARIES:
+        raise ValueError(f"unknown fixed_activation {model.fixed_activation!r}")
     if model.kind in ("rldk", "autoencoder", "edmdc"):
         enc = model.encoder
         if (
@@ -390,7 +405,7 @@ def _check_shapes(model: KoopmanModel, meta: dict) -> None:
             or any(enc[i + 1][0].shape[1] != enc[i][0].shape[0] for i in range(len(enc) - 1))
         ):
             raise ValueError("encoder layer sizes do not chain")
-        out = enc[-1][0].shape[0]
+        out = enc[-1][0].shape[0] + sum(w.shape[0] for w, _ in model.fixed)
         if (model.kind in ("rldk", "edmdc") and n + out != p) or (model.kind == "autoencoder" and out != p):
             raise ValueError(f"encoder output {out} does not match n_lifted {p}")
     if model.kind == "autoencoder":

@@ -1,7 +1,8 @@
 //! Learned lifted linear models z⁺ = K z + B u and their liftings, evaluated in blocks of lanes.
 //!
 //! A [`KoopmanModel`] holds exactly what a koopfast model file holds (docs/models.md):
-//! - `Rldk`: Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], x = z[..n] + x_eq;
+//! - `Rldk`: Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq); f(x̃) − f(x̃_eq)], x = z[..n] + x_eq, with f a
+//!   fixed [`Dictionary`] beside the learned ψ where the model has one;
 //! - `Autoencoder`: Φ(x) = enc(x̃) − enc(x̃_eq), x = dec(z)·σ + μ;
 //! - `Linear`: Φ(x) = x (DMDc);
 //! - `Edmdc`: Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)] with a fixed [`Dictionary`] ψ, x = z[..n] + x_eq,
@@ -22,12 +23,14 @@ use crate::layers::{dense, Activation, Dense, Mlp, Workspace};
 pub enum Lifting {
     /// Φ(x) = x.
     Linear,
-    /// Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], no decoder.
+    /// Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq); f(x̃) − f(x̃_eq)], no decoder.
     Rldk {
         /// ψ = [ψ_1; …; ψ_M]: members evaluated one after another on the same input, their outputs
-        /// side by side (n_states → n_lifted − n_states in all). An ensemble of M networks costs M
-        /// times one network, where one dense block-diagonal MLP would cost M² times.
+        /// side by side. An ensemble of M networks costs M times one network, where one dense
+        /// block-diagonal MLP would cost M² times.
         psi: Vec<Mlp>,
+        /// f: fixed features after the learned ones (e.g. random Fourier features), or none.
+        fixed: Option<Dictionary>,
     },
     /// Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)] with a fixed dictionary ψ (EDMDc), no decoder.
     Edmdc {
@@ -118,16 +121,21 @@ impl KoopmanModel {
         };
         match &lifting {
             Lifting::Linear => expect("K", p, n)?,
-            Lifting::Rldk { psi } => {
+            Lifting::Rldk { psi, fixed } => {
                 if psi.is_empty() {
                     return Err(Error::value("encoder", "needs at least one member network"));
                 }
                 for net in psi {
                     expect("encoder input", net.n_in(), n)?;
                 }
+                if let Some(features) = fixed {
+                    expect("fixed features input", features.n_in(), n)?;
+                }
                 expect(
                     "encoder output (n_lifted - n_states)",
-                    psi.iter().map(Mlp::n_out).sum::<usize>() + n,
+                    psi.iter().map(Mlp::n_out).sum::<usize>()
+                        + fixed.as_ref().map_or(0, Dictionary::n_out)
+                        + n,
                     p,
                 )?;
             }
@@ -157,7 +165,12 @@ impl KoopmanModel {
         })?;
         let width = match &lifting {
             Lifting::Linear => 0,
-            Lifting::Rldk { psi } => psi.iter().map(Mlp::max_width).max().unwrap_or(0),
+            Lifting::Rldk { psi, fixed } => psi
+                .iter()
+                .map(Mlp::max_width)
+                .max()
+                .unwrap_or(0)
+                .max(fixed.as_ref().map_or(0, Dictionary::n_out)),
             Lifting::Edmdc { features } => features.n_out(),
             Lifting::Autoencoder { encoder, decoder } => {
                 encoder.max_width().max(decoder.max_width())
@@ -238,15 +251,11 @@ impl KoopmanModel {
                 }
             }
         };
-        let nets = match &self.lifting {
+        let (nets, fixed) = match &self.lifting {
             Lifting::Linear => return,
-            Lifting::Edmdc { features } => {
-                normalise(ws);
-                features.forward::<L, FMA>(&ws.a, out);
-                return;
-            }
-            Lifting::Rldk { psi } => psi.as_slice(),
-            Lifting::Autoencoder { encoder, .. } => std::slice::from_ref(encoder),
+            Lifting::Edmdc { features } => (&[][..], Some(features)),
+            Lifting::Rldk { psi, fixed } => (psi.as_slice(), fixed.as_ref()),
+            Lifting::Autoencoder { encoder, .. } => (std::slice::from_ref(encoder), None),
         };
         let mut offset = 0;
         for net in nets {
@@ -255,6 +264,10 @@ impl KoopmanModel {
             let k = net.n_out();
             out[offset..offset + k].copy_from_slice(&ws.a[..k]);
             offset += k;
+        }
+        if let Some(features) = fixed {
+            normalise(ws);
+            features.forward::<L, FMA>(&ws.a, &mut out[offset..]);
         }
     }
 
@@ -397,9 +410,12 @@ impl KoopmanModel {
         };
         match &self.lifting {
             Lifting::Linear => {}
-            Lifting::Rldk { psi } => {
+            Lifting::Rldk { psi, fixed } => {
                 for net in psi {
                     append(net.forward_tangent(&x_norm, &directions));
+                }
+                if let Some(features) = fixed {
+                    append(features.forward_tangent(&x_norm, &directions));
                 }
             }
             Lifting::Edmdc { features } => append(features.forward_tangent(&x_norm, &directions)),
@@ -525,7 +541,7 @@ mod tests {
         let k: Vec<f64> = (0..p * p).map(|i| (i as f64 * 0.1).sin()).collect();
         let build = |psi| {
             KoopmanModel::new(
-                Lifting::Rldk { psi },
+                Lifting::Rldk { psi, fixed: None },
                 &k,
                 &[p, p],
                 &[0.5; 8],
@@ -547,7 +563,10 @@ mod tests {
             }
         }
         let err = KoopmanModel::new(
-            Lifting::Rldk { psi: vec![] },
+            Lifting::Rldk {
+                psi: vec![],
+                fixed: None,
+            },
             &k,
             &[p, p],
             &[0.5; 8],
@@ -574,6 +593,7 @@ mod tests {
         let model = KoopmanModel::new(
             Lifting::Rldk {
                 psi: vec![psi.clone()],
+                fixed: None,
             },
             &k,
             &[5, 5],
@@ -586,7 +606,10 @@ mod tests {
         .unwrap();
         assert!(model.lift_one(&x_eq).unwrap().iter().all(|v| *v == 0.0));
         let err = KoopmanModel::new(
-            Lifting::Rldk { psi: vec![psi] },
+            Lifting::Rldk {
+                psi: vec![psi],
+                fixed: None,
+            },
             &k[..16],
             &[4, 4],
             &b[..4],
@@ -630,6 +653,7 @@ mod tests {
                     )
                     .unwrap(),
                 ],
+                fixed: Some(Dictionary::fourier(&centres, &[3, 2], &[0.3, 1.1, 2.9]).unwrap()),
             },
             Lifting::Rldk {
                 psi: vec![Mlp::new(
@@ -638,6 +662,7 @@ mod tests {
                     Activation::Elu,
                 )
                 .unwrap()],
+                fixed: None,
             },
             Lifting::Edmdc {
                 features: Dictionary::fourier(&centres, &[3, 2], &[0.3, 1.1, 2.9]).unwrap(),
@@ -652,7 +677,10 @@ mod tests {
         ];
         for lifting in liftings {
             let p = match &lifting {
-                Lifting::Rldk { psi } => 2 + psi.iter().map(Mlp::n_out).sum::<usize>(),
+                Lifting::Rldk { psi, fixed } => {
+                    2 + psi.iter().map(Mlp::n_out).sum::<usize>()
+                        + fixed.as_ref().map_or(0, Dictionary::n_out)
+                }
                 Lifting::Edmdc { features } => 2 + features.n_out(),
                 _ => 2,
             };
@@ -688,6 +716,60 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// An RLDK with fixed features lifts to its learned part followed by the features' part, each
+    /// as the RLDK and the EDMDc model of the same layers lift it.
+    #[test]
+    fn fixed_features_follow_the_learned_observables() {
+        let psi = Mlp::new(
+            "a",
+            vec![layer(6, 2, 0.9), layer(3, 6, 0.6)],
+            Activation::Tanh,
+        )
+        .unwrap();
+        let features = Dictionary::fourier(
+            &[0.7, -1.3, 2.1, 0.4, -0.2, 0.9, 1.5, -0.6],
+            &[4, 2],
+            &[0.3, 1.1, 2.9, 5.0],
+        )
+        .unwrap();
+        let build = |lifting, p: usize| {
+            KoopmanModel::new(
+                lifting,
+                &vec![0.1; p * p],
+                &[p, p],
+                &vec![0.5; p],
+                &[p, 1],
+                &[0.1, 0.2],
+                &[0.3, -0.1],
+                &[1.5, 0.7],
+            )
+            .unwrap()
+        };
+        let both = build(
+            Lifting::Rldk {
+                psi: vec![psi.clone()],
+                fixed: Some(features.clone()),
+            },
+            9,
+        );
+        let learned = build(
+            Lifting::Rldk {
+                psi: vec![psi],
+                fixed: None,
+            },
+            5,
+        );
+        let fixed = build(Lifting::Edmdc { features }, 6);
+        for x in [[0.4, -1.2], [2.0, 0.3], [0.1, 0.2]] {
+            let want = [
+                learned.lift_one(&x).unwrap(),
+                fixed.lift_one(&x).unwrap()[2..].to_vec(),
+            ]
+            .concat();
+            assert_eq!(both.lift_one(&x).unwrap(), want);
         }
     }
 }

@@ -1288,7 +1288,10 @@ mod tests {
             .map(|i| 0.3 * (f64::from(i) * 0.7).sin())
             .collect();
         let model = KoopmanModel::new(
-            Lifting::Rldk { psi: vec![net] },
+            Lifting::Rldk {
+                psi: vec![net],
+                fixed: None,
+            },
             &k,
             &[4, 4],
             &[0.0, 0.1, 0.2, -0.1],

@@ -44,7 +44,10 @@ fn rldk() -> KoopmanModel {
         .collect();
     let b: Vec<f64> = (0..p).map(|i| 0.01 * (i as f64 + 1.0)).collect();
     KoopmanModel::new(
-        Lifting::Rldk { psi: vec![psi] },
+        Lifting::Rldk {
+            psi: vec![psi],
+            fixed: None,
+        },
         &k,
         &[p, p],
         &b,

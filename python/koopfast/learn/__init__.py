@@ -17,9 +17,12 @@ from .networks import (
     to_koopman_model,
 )
 from .refit import refit, stable_radius
+from .search import ARCHITECTURES, Architecture, train_architectures
 from .trainer import Trainer, train
 
 __all__ = [
+    "ARCHITECTURES",
+    "Architecture",
     "DEFAULT_MEMBERS",
     "KoopmanFit",
     "DeepKoopmanAE",
@@ -38,6 +41,7 @@ __all__ = [
     "stable_radius",
     "to_koopman_model",
     "train",
+    "train_architectures",
     "train_ensemble",
     "train_model",
 ]

@@ -127,3 +127,6 @@ class TrainResult:
     spectral_radius: float = math.nan
     refit_s: float = math.nan
     horizon: int = 0  # the training horizon used (see `TrainConfig.horizon`)
+    # `train_architectures`: every candidate tried (name, overrides, score, epochs, seconds) and the one kept.
+    architectures: list[dict] = field(default_factory=list)
+    architecture: str = ""

@@ -4,9 +4,10 @@ RLDK, and `train_model`, which builds and trains a model from its config."""
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -21,6 +22,9 @@ from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members,
 from .refit import refit, stable_radius, warn_if_radius_missed
 from .trainer import train
 
+if TYPE_CHECKING:
+    from .search import Architecture
+
 
 def train_model(
     model_config: ModelConfig,
@@ -29,10 +33,17 @@ def train_model(
     config: TrainConfig | None = None,
     members: int = 1,
     on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+    architectures: str | Sequence[str | Architecture] | None = None,
 ) -> tuple[KoopmanNet, TrainResult]:
     """Build and train a model from its config: one network by `train` (weights seeded with
     ``config.seed``, default settings `TrainConfig.for_kind`), or with ``members > 1`` an RLDK of
-    that many by `train_ensemble`; `on_epoch` as theirs."""
+    that many by `train_ensemble`; `on_epoch` as theirs. With `architectures` ("auto" or a list of
+    candidates), `train_architectures` on `model_config` chooses by the validation score instead
+    (each candidate brings its own member count)."""
+    if architectures is not None:
+        from .search import train_architectures
+
+        return train_architectures(model_config, train_set, validation_set, config, architectures, on_epoch=on_epoch)
     cfg = config or TrainConfig.for_kind(model_config.kind)
     if members > 1:
         return train_ensemble(model_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)

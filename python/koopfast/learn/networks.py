@@ -1,4 +1,5 @@
-"""Torch models: RLDK (Φ(x) = [x; ψ(x) − ψ(x_eq)], no decoder) and the deep-Koopman autoencoder
+"""Torch models: RLDK (Φ(x) = [x; ψ(x) − ψ(x_eq)], no decoder; optionally fixed random Fourier
+features after ψ) and the deep-Koopman autoencoder
 baseline. Both expose the same interface — `lift(x)`, `project(z)`, buffers `K`, `B` — so training,
 rollouts and evaluation treat them alike.
 
@@ -20,6 +21,7 @@ from scipy.linalg import block_diag
 from torch import nn
 
 from .._types import ArrayLike
+from ..baselines import fourier_layer
 
 if TYPE_CHECKING:
     from ..data import Dataset
@@ -48,6 +50,10 @@ class ModelConfig:
     observables (RLDK: Φ has n_states + n_observables entries; autoencoder: the latent size).
     members (RLDK): ψ is that many such MLPs side by side, ψ = [ψ_1; …; ψ_M], each trained on its
     own by `train_ensemble`; hidden and n_observables are per member.
+    fourier_features (RLDK, one member): that many fixed random Fourier features cos(w·x̃ + b) after
+    ψ, w ~ N(0, I/ℓ²) with ℓ = fourier_length_scale, b ~ U[0, 2π), drawn from fourier_seed; they do
+    not train. Next to learned observables they are the strongest lever measured on the noisy
+    pendulum (docs/results.md, "Levers").
     """
 
     n_states: int = 2
@@ -59,6 +65,9 @@ class ModelConfig:
     n_observables: int = 16
     x_eq: list[float] | None = None
     members: int = 1
+    fourier_features: int = 0
+    fourier_length_scale: float = 1.0
+    fourier_seed: int = 0
 
     @classmethod
     def paper(cls, **overrides) -> ModelConfig:
@@ -162,14 +171,32 @@ class MemberStack(nn.Module):
 
 
 class RLDK(KoopmanNet):
-    """Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq)], x̃ the normalised state, ψ an MLP (the paper's Φ for
-    x_eq = 0); project(z) = z[:, :n_states] + x_eq."""
+    """Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq); f(x̃) − f(x̃_eq)], x̃ the normalised state, ψ an MLP (the
+    paper's Φ for x_eq = 0), f the fixed Fourier features if any; project(z) = z[:, :n_states] + x_eq."""
+
+    fourier_weight: torch.Tensor
+    fourier_bias: torch.Tensor
 
     def __init__(self, config: ModelConfig):
         if config.members < 1:
             raise ValueError(f"members: expected >= 1, got {config.members}")
+        if config.fourier_features < 0:
+            raise ValueError(f"fourier_features: expected >= 0, got {config.fourier_features}")
+        if config.fourier_features and config.members != 1:
+            raise ValueError("fourier_features: fixed features go with one network (members=1)")
+        if not config.fourier_length_scale > 0:
+            raise ValueError(f"fourier_length_scale: expected > 0, got {config.fourier_length_scale}")
         self.n_observables = config.n_observables * config.members
         super().__init__(config)
+        if config.fourier_features:
+            w, b = fourier_layer(
+                config.n_states,
+                config.fourier_features,
+                config.fourier_length_scale,
+                np.random.default_rng(config.fourier_seed),
+            )
+            self.register_buffer("fourier_weight", torch.from_numpy(w))
+            self.register_buffer("fourier_bias", torch.from_numpy(b))
         sizes = [config.n_states, *config.widths, config.n_observables]
         self.psi: nn.Module = (
             mlp(sizes, config.activation)
@@ -179,18 +206,25 @@ class RLDK(KoopmanNet):
 
     @property
     def n_lifted(self) -> int:
-        return self.config.n_states + self.n_observables
+        return self.config.n_states + self.n_observables + self.config.fourier_features
 
     @property
     def n_read_by_correction(self) -> int:
         return self.config.n_states
 
+    def _observables(self, x_normalised: torch.Tensor) -> torch.Tensor:
+        """[ψ(x̃); f(x̃)] without the equilibrium shift."""
+        psi = self.psi(x_normalised)
+        if not self.config.fourier_features:
+            return psi
+        return torch.cat([psi, torch.cos(x_normalised @ self.fourier_weight.T + self.fourier_bias)], dim=-1)
+
     def lift_offset(self) -> torch.Tensor:
-        return self.psi(self.normalise(self.x_eq[None, :]))
+        return self._observables(self.normalise(self.x_eq[None, :]))
 
     def lift(self, x: torch.Tensor, offset: torch.Tensor | None = None) -> torch.Tensor:
-        psi = self.psi(self.normalise(x)) - (self.lift_offset() if offset is None else offset)
-        return torch.cat([x - self.x_eq, psi], dim=-1)
+        observables = self._observables(self.normalise(x)) - (self.lift_offset() if offset is None else offset)
+        return torch.cat([x - self.x_eq, observables], dim=-1)
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
         return z[..., : self.config.n_states] + self.x_eq
@@ -205,6 +239,8 @@ class DeepKoopmanAE(KoopmanNet):
     def __init__(self, config: ModelConfig):
         if config.members != 1:
             raise ValueError(f"members: the autoencoder has one network, got members={config.members}")
+        if config.fourier_features:
+            raise ValueError("fourier_features: fixed features are an RLDK option, not the autoencoder's")
         self.latent = config.n_observables
         super().__init__(config)
         self.encoder = mlp([config.n_states, *config.widths, config.n_observables], config.activation)
@@ -294,10 +330,13 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
 
     cfg = net.config
     as_np = lambda t: t.detach().cpu().numpy().copy()  # noqa: E731
+    fixed = []
     if isinstance(net, DeepKoopmanAE):
         kind, encoder, decoder = "autoencoder", _layers(net.encoder), _layers(net.decoder)
     elif isinstance(net, RLDK):
         kind, encoder, decoder = "rldk", _layers(net.psi), []
+        if cfg.fourier_features:
+            fixed = [(as_np(net.fourier_weight).astype(np.float64), as_np(net.fourier_bias).astype(np.float64))]
     else:
         raise TypeError(f"net: expected an RLDK or DeepKoopmanAE, got {type(net).__name__}")
     return KoopmanModel(
@@ -315,6 +354,7 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
         decoder=decoder,
         info={"model_config": cfg.to_dict(), **(info or {})},
         members=cfg.members,
+        fixed=fixed,
         **(describe_data(data) if data is not None else {}),
     )
 
@@ -333,7 +373,10 @@ def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
         n_observables=nets[0][-1][0].shape[0],
         x_eq=model.x_eq.tolist(),
         members=model.members,
+        fourier_features=sum(w.shape[0] for w, _ in model.fixed),
     )
+    if model.fixed and model.fixed_activation != "cos":
+        raise ValueError(f"fixed: only Fourier features ('cos') have a torch form, got {model.fixed_activation!r}")
     net = build_model(cfg)
     parts: list[tuple[nn.Module, list]]
     if isinstance(net, DeepKoopmanAE):
@@ -349,4 +392,8 @@ def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
                 lin.bias.copy_(torch.from_numpy(b))
         for name in ("K", "B", "norm_mean", "norm_std"):
             getattr(net, name).copy_(torch.from_numpy(getattr(model, name)))
+        if model.fixed:
+            assert isinstance(net, RLDK)
+            net.fourier_weight.copy_(torch.from_numpy(model.fixed[0][0]))
+            net.fourier_bias.copy_(torch.from_numpy(model.fixed[0][1]))
     return net

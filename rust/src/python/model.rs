@@ -107,7 +107,10 @@ fn mlp_lifting(
         .collect::<PyResult<Vec<_>>>()?;
     Ok(match kind {
         "linear" => Lifting::Linear,
-        "rldk" => Lifting::Rldk { psi: nets },
+        "rldk" => Lifting::Rldk {
+            psi: nets,
+            fixed: None,
+        },
         "autoencoder" if nets.len() == 1 => Lifting::Autoencoder {
             encoder: nets.remove(0),
             decoder: Mlp::new("decoder", dense_layers("decoder", decoder)?, activation)
@@ -247,7 +250,7 @@ impl PyNativeModel {
 #[pymethods]
 impl PyNativeModel {
     #[new]
-    #[pyo3(signature = (kind, k, b, x_eq, norm_mean, norm_std, activation, encoder, decoder))]
+    #[pyo3(signature = (kind, k, b, x_eq, norm_mean, norm_std, activation, encoder, decoder, fixed_activation="cos", fixed=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kind: &str,
@@ -259,14 +262,24 @@ impl PyNativeModel {
         activation: &str,
         encoder: Vec<Layers<'_>>,
         decoder: Layers<'_>,
+        fixed_activation: &str,
+        fixed: Option<Layers<'_>>,
     ) -> PyResult<Self> {
-        let lifting = if kind == "edmdc" {
+        let mut lifting = if kind == "edmdc" {
             Lifting::Edmdc {
                 features: dictionary(activation, encoder)?,
             }
         } else {
             mlp_lifting(kind, activation, encoder, decoder)?
         };
+        if let Some(fixed) = fixed.filter(|layers| !layers.is_empty()) {
+            let Lifting::Rldk { fixed: slot, .. } = &mut lifting else {
+                return Err(InvalidInputError::new_err(format!(
+                    "fixed: only an 'rldk' model has fixed features beside its learned ones, got kind {kind:?}"
+                )));
+            };
+            *slot = Some(dictionary(fixed_activation, vec![fixed])?);
+        }
         let (k, b) = (owned("K", &k)?, owned("B", &b)?);
         KoopmanModel::new(
             lifting, &k.data, &k.shape, &b.data, &b.shape, &x_eq, &norm_mean, &norm_std,
