@@ -28,7 +28,14 @@ import numpy as np
 def run(seed: int, budget: float) -> dict:
     from koopfast import Pendulum, generate_dataset
     from koopfast.evaluate import evaluate, fresh_trajectories
-    from koopfast.learn import DEFAULT_MEMBERS, ModelConfig, TrainConfig, to_koopman_model, train_architectures, train_model
+    from koopfast.learn import (
+        DEFAULT_MEMBERS,
+        ModelConfig,
+        TrainConfig,
+        to_koopman_model,
+        train_architectures,
+        train_model,
+    )
     from koopfast.study.stages import accuracy_summary
 
     system = Pendulum()
@@ -90,7 +97,9 @@ def main() -> None:
                 f"{c['test_2s']:.4f} | {c['test_10s']:.3f} |"
             )
         d = r["default"]
-        print(f"| {r['seed']} | default alone, whole budget | | {d['epochs']} | {d['test_2s']:.4f} | {d['test_10s']:.3f} |")
+        print(
+            f"| {r['seed']} | default alone, whole budget | | {d['epochs']} | {d['test_2s']:.4f} | {d['test_10s']:.3f} |"
+        )
     for key in ("test_2s", "test_10s"):
         kept = np.median([r["candidates"][r["chosen"]][key] for r in rows])
         default = np.median([r["default"][key] for r in rows])
