@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from mpc_tasks import arguments, contenders, run_loop, spread, table, with_lifted_weight
+from mpc_tasks import arguments, contenders, run_loop, spread, table
 
 import koopfast
 
@@ -46,8 +46,7 @@ def main() -> None:
     args = ap.parse_args()
     plant = koopfast.CartPole()
     data = koopfast.generate_dataset(plant, n_trajectories=400 if args.quick else 4000, seed=0)
-    train = with_lifted_weight(TRAIN, args.lifted_weight)
-    models = contenders(plant, data, args.seeds, args.budget, args.threads, args.quick, train, cache=args.cache)
+    models = contenders(plant, data, args, TRAIN)
     starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
     n_steps = int(SECONDS / data.dt)
     bound = {"x_min": [-P_MAX, -np.inf, -np.inf, -np.inf], "x_max": [P_MAX, np.inf, np.inf, np.inf]}

@@ -33,7 +33,7 @@ import json
 import time
 
 import numpy as np
-from mpc_tasks import arguments, spread, table, trained_rldk, with_lifted_weight
+from mpc_tasks import arguments, spread, table, trained_rldk
 
 import koopfast
 from koopfast.baselines import fit_dmdc, fit_edmdc_features, tune_edmdc_features
@@ -75,8 +75,7 @@ def main() -> None:
     rff, _ = tune_edmdc_features(split.train, split.validation, "fourier", seed=0)
     zeta_models["MPC, RFF (tuned)"] = [rff]
     print(f"least-squares models fitted and tuned in {time.perf_counter() - t0:.0f} s")
-    train = with_lifted_weight(None, args.lifted_weight)
-    rldk = trained_rldk(split, args.seeds, args.budget, args.threads, args.quick, train, cache=args.cache)
+    rldk = trained_rldk(split, args)
     k = np.arange(N_SIM + HORIZON + 1)
     y_ref = 0.5 * np.cos(2 * np.pi * k / N_SIM)
     reachable = np.clip(y_ref, -Y_MAX, Y_MAX)[1 : N_SIM + 1]

@@ -72,7 +72,7 @@ def main() -> None:
     rng = np.random.default_rng(7)
     x0 = np.vstack([LQR_STARTS, rng.uniform(-2, 2, (args.random_starts, 2))])
     six = np.array(LQR_STARTS)
-    models = contenders(plant, data, args.seeds, args.budget, args.threads, args.quick, cache=args.cache)
+    models = contenders(plant, data, args)
     dmdc, rff = models["DMDc"], models["RFF"]
 
     screen = {}

@@ -1,8 +1,9 @@
 """What the MPC benches share: training the contenders on one dataset, and scoring a tracking run.
 
-The contenders of every task: RLDK (the default `ModelConfig`, one per training seed), DMDc, and
-EDMDc on random Fourier features tuned on noise-free validation starts (the reproduction's grid),
-each fitted on the same training split.
+The contenders of every task: RLDK (koopfast's default network unless `--architecture` names
+another of `koopfast.learn.ARCHITECTURES`, one per training seed), DMDc, and
+EDMDc on random Fourier features tuned on noise-free validation starts as the reproduction tunes
+them (its grid, whole-trajectory rollouts), each fitted on the same training split.
 """
 
 from __future__ import annotations
@@ -14,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 import koopfast
-from koopfast._defaults import DEFAULT_MEMBERS
 from koopfast.baselines import fit_dmdc, tune_edmdc_features
-from koopfast.learn import ModelConfig
+from koopfast.learn import ARCHITECTURES, ModelConfig
 from koopfast.study.settings import ReproduceConfig
 from koopfast.study.stages import train_network, validation_starts
 
@@ -31,12 +31,11 @@ def arguments(doc: str, quick_help: str) -> argparse.ArgumentParser:
     ap.add_argument("--json", default=None, help="write the numbers here")
     ap.add_argument("--cache", default=None, help="a folder to keep the trained RLDK models in (and reuse)")
     ap.add_argument("--lifted-weight", type=float, default=None, help="TrainConfig.lifted_weight of the RLDK models")
+    ap.add_argument(
+        "--architecture", default="ensemble", choices=sorted(ARCHITECTURES),
+        help="the RLDK network (a candidate of koopfast.learn.ARCHITECTURES; default: koopfast's default ensemble)",
+    )  # fmt: skip
     return ap
-
-
-def with_lifted_weight(train: dict | None, lifted_weight: float | None) -> dict:
-    """`train` with `lifted_weight` set (if given)."""
-    return {**(train or {}), **({} if lifted_weight is None else {"lifted_weight": lifted_weight})}
 
 
 def quick_training() -> dict:
@@ -44,24 +43,25 @@ def quick_training() -> dict:
     return {"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 3}
 
 
-def trained_rldk(
-    split, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None, **architecture
-) -> list:
-    """One RLDK per seed trained on `split` (`train` overrides `TrainConfig`'s defaults,
-    `architecture` `ModelConfig`'s); with a `cache` folder each is saved there and loaded instead
-    of trained when its file exists."""
+def trained_rldk(split, args: argparse.Namespace, train: dict | None = None) -> list:
+    """One RLDK per seed of `args` (the options of `arguments`) trained on `split`: the network,
+    member count and training overrides of the architecture `args` names, then `train`'s and
+    `args`' overrides of `TrainConfig`; with `args.cache` each is saved there and loaded instead of
+    trained when its file exists."""
     n, m = split.train.n_states, split.train.n_inputs
-    overrides = {**(train or {}), **(quick_training() if quick else {})}
+    arch = ARCHITECTURES[args.architecture]
+    lifted = {} if args.lifted_weight is None else {"lifted_weight": args.lifted_weight}
+    overrides = {**arch.train, **(train or {}), **lifted, **(quick_training() if args.quick else {})}
     models = []
-    for seed in seeds:
-        path = None if cache is None else Path(cache) / f"rldk_seed{seed}.npz"
+    for seed in args.seeds:
+        path = None if args.cache is None else Path(args.cache) / f"rldk_{args.architecture}_seed{seed}.npz"
         if path is not None and path.exists():
             models.append(koopfast.load(path))
             continue
         t0 = time.perf_counter()
         model, _ = train_network(
-            ModelConfig(n_states=n, n_inputs=m, **architecture), split.train, split.validation,
-            None if quick else budget_s, threads, seed, overrides, members=DEFAULT_MEMBERS,
+            ModelConfig(n_states=n, n_inputs=m, **arch.model), split.train, split.validation,
+            None if args.quick else args.budget, args.threads, seed, overrides, members=arch.members,
         )  # fmt: skip
         print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
         if path is not None:
@@ -71,17 +71,17 @@ def trained_rldk(
     return models
 
 
-def contenders(system, data, seeds, budget_s, threads, quick: bool, train: dict | None = None, cache=None) -> dict:
+def contenders(system, data, args: argparse.Namespace, train: dict | None = None) -> dict:
     """{"DMDc": model, "RFF": model, "RLDK": [model per seed]} fitted on `data`'s training split
     (the RLDK models by `trained_rldk`)."""
     split = data.split(seed=0)
-    cfg = ReproduceConfig.quick_run() if quick else ReproduceConfig()
+    cfg = ReproduceConfig.quick_run() if args.quick else ReproduceConfig()
     validation = validation_starts(system, cfg.dictionary_validation_starts, data.dt)
     rff, _ = tune_edmdc_features(
         split.train, validation, "fourier", cfg.dictionary_features, cfg.dictionary_length_scales,
-        cfg.dictionary_ridges, seed=0, threads=threads,
+        cfg.dictionary_ridges, seed=0, threads=args.threads, steps=None,
     )  # fmt: skip
-    rldk = trained_rldk(split, seeds, budget_s, threads, quick, train, cache)
+    rldk = trained_rldk(split, args, train)
     return {"DMDc": fit_dmdc(split.train), "RFF": rff, "RLDK": rldk}
 
 
