@@ -12,7 +12,10 @@ Each lever trains RLDK once and changes one thing:
 - the default ensemble of two networks: 60 s, with the horizon from the data (the median episode);
 - a horizon of 40 or 60 steps, where the shorter episodes' windows are masked;
 - three times the budget, 180 s;
-- one network for the whole 60 s.
+- one network for the whole 60 s;
+- one network with 100 fixed random Fourier features beside its learned observables (the
+  architecture search's `fourier` candidate);
+- the architecture search (`train_architectures`, its "auto" candidates) on the same 60 s.
 
 The tuned random Fourier features are the reference for what a nonlinear model can gain. Prints a
 markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
@@ -33,14 +37,19 @@ import gym_inverted_pendulum as example  # noqa: E402
 import koopfast  # noqa: E402
 import koopfast.gym  # noqa: E402
 from koopfast.baselines import fit_dmdc, tune_edmdc_features  # noqa: E402
+from koopfast.learn import ARCHITECTURES, Architecture  # noqa: E402
 
-# name: (TrainConfig overrides, ensemble members)
-LEVERS = {
-    "default": ({}, 2),
-    "horizon 40": ({"horizon": 40}, 2),
-    "horizon 60": ({"horizon": 60}, 2),
-    "180 s": ({"time_budget_s": 180.0}, 2),
-    "one network": ({}, 1),
+# name: the candidate trained (`koopfast.learn.Architecture`), or "search" for `train_architectures`
+# over the "auto" candidates on the same budget
+_DEFAULT = ARCHITECTURES["ensemble"]
+LEVERS: dict[str, Architecture | str] = {
+    "default": _DEFAULT,
+    "horizon 40": replace(_DEFAULT, train={"horizon": 40}),
+    "horizon 60": replace(_DEFAULT, train={"horizon": 60}),
+    "180 s": replace(_DEFAULT, train={"time_budget_s": 180.0}),
+    "one network": ARCHITECTURES["single"],
+    "fixed Fourier features": ARCHITECTURES["fourier"],
+    "architecture search": "search",
 }
 
 
@@ -50,7 +59,7 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.3, help="--data random: input amplitude, of the box")
     parser.add_argument("--levers", nargs="+", choices=list(LEVERS), default=list(LEVERS))
     args = parser.parse_args()
-    from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
+    from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_architectures, train_model
 
     plant = koopfast.gym.plant(example.ENV)
     if args.data == "example":
@@ -65,13 +74,18 @@ def main() -> None:
     rows = [("DMDc", "", score(fit_dmdc(split.train)))]
     rows.append(("EDMDc, Fourier features (tuned)", "", score(tune_edmdc_features(split.train, split.validation)[0])))
     for name in args.levers:
-        overrides, members = LEVERS[name]
-        cfg = TrainConfig(progress=False, **overrides)
-        net, result = train_model(
-            ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=members
-        )
+        lever, base_config = LEVERS[name], ModelConfig(n_states=4, n_inputs=1)
+        if lever == "search":
+            net, result = train_architectures(base_config, split.train, split.validation, TrainConfig(progress=False))
+            training = f"kept {result.architecture}, {len(result.history)} epochs, horizon {result.horizon}"
+        else:
+            cfg = TrainConfig(progress=False, **lever.train)
+            net, result = train_model(
+                replace(base_config, **lever.model), split.train, split.validation, cfg, members=lever.members
+            )
+            training = f"{len(result.history)} epochs, horizon {result.horizon}"
         model = to_koopman_model(net, plant.env_dt, data=split.train)
-        rows.append((f"RLDK, {name}", f"{len(result.history)} epochs, horizon {result.horizon}", score(model)))
+        rows.append((f"RLDK, {name}", training, score(model)))
         print(rows[-1], flush=True)
     base = rows[0][2]
     print("| model | training | test episodes | / DMDc's | fresh episodes | / DMDc's |")
