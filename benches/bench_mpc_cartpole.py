@@ -2,7 +2,11 @@
 |u| <= 20 N, from the eight starts of `examples/cartpole_upright.py` (0.1–0.3 rad off vertical).
 
 Data as in that example (`generate_dataset(CartPole())`, 4000 half-second trajectories under
-random forces), the contenders of `mpc_tasks` with its training (horizon 25, batches of 1024).
+random forces); with ``--data feedback`` also 1000 episodes of 3 s closed on the cart-pole by an
+LQR on DMDc of those data (|u| <= 20), from starts in ±(0.3 m, 0.5 m/s, 0.35 rad, 0.5 rad/s), the
+controller seeing the state through noise of variance 1e-3 (which excites the input) and process
+noise as in the random-force data: the region the controllers then work in. The contenders of
+`mpc_tasks` are fitted on those data with its training (horizon 25, batches of 1024).
 Every controller regulates to the origin with Q = diag(10, 1, 10, 1) on (p, ṗ, θ, θ̇), R = 0.1:
 
 - "LQR": `design_lqr` (the default linearised design) with |u| <= 20 — no position bound at all;
@@ -24,10 +28,28 @@ import numpy as np
 from mpc_tasks import arguments, contenders, run_loop, spread, table
 
 import koopfast
+from koopfast.baselines import fit_dmdc
 
 OFFSETS = [0.1, -0.1, 0.15, -0.15, 0.2, -0.2, 0.3, -0.3]
 Q, R, U_MAX, P_MAX, HORIZON, SECONDS = [10.0, 1.0, 10.0, 1.0], 0.1, 20.0, 0.4, 50, 5.0
 TRAIN = {"horizon": 25, "batch_size": 1024, "batches_per_epoch": 5}
+FEEDBACK_BOX, FEEDBACK_S, FEEDBACK_NOISE_VAR = np.array([0.3, 0.5, 0.35, 0.5]), 3.0, 1e-3
+
+
+def with_feedback_episodes(plant, data, n_episodes: int):
+    """`data` and `n_episodes` closed-loop episodes under an LQR on DMDc of `data` (the module's
+    docstring), those that stay finite."""
+    dmdc = fit_dmdc(data)
+    starts = np.random.default_rng(1).uniform(-FEEDBACK_BOX, FEEDBACK_BOX, (n_episodes, 4))
+    run = koopfast.closed_loop(
+        dmdc, koopfast.design_lqr(dmdc, Q, R), starts, int(round(FEEDBACK_S / data.dt)), system=plant,
+        u_max=U_MAX, measurement_noise_var=FEEDBACK_NOISE_VAR, process_noise_var=1e-3, seed=1,
+        check_system=False, on_diverge="ignore",
+    )  # fmt: skip
+    kept = run.diverged < 0
+    x, u = list(data.x) + list(run.states[kept]), list(data.u) + list(run.inputs[kept])
+    print(f"feedback episodes: {kept.sum()} of {n_episodes} kept", flush=True)
+    return koopfast.Dataset.from_trajectories(x, u, data.dt, system=plant)
 
 
 def regulate(model, controller, starts, n_steps, plant) -> dict:
@@ -43,9 +65,12 @@ def regulate(model, controller, starts, n_steps, plant) -> dict:
 
 def main() -> None:
     ap = arguments(__doc__, "smoke run: small data, 3 epochs")
+    ap.add_argument("--data", choices=["random", "feedback"], default="random", help="the training data (above)")
     args = ap.parse_args()
     plant = koopfast.CartPole()
     data = koopfast.generate_dataset(plant, n_trajectories=400 if args.quick else 4000, seed=0)
+    if args.data == "feedback":
+        data = with_feedback_episodes(plant, data, 100 if args.quick else 1000)
     models = contenders(plant, data, args, TRAIN)
     starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
     n_steps = int(SECONDS / data.dt)

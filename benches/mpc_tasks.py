@@ -31,6 +31,7 @@ def arguments(doc: str, quick_help: str) -> argparse.ArgumentParser:
     ap.add_argument("--json", default=None, help="write the numbers here")
     ap.add_argument("--cache", default=None, help="a folder to keep the trained RLDK models in (and reuse)")
     ap.add_argument("--lifted-weight", type=float, default=None, help="TrainConfig.lifted_weight of the RLDK models")
+    ap.add_argument("--horizon", type=int, default=None, help="TrainConfig.horizon of the RLDK models")
     ap.add_argument(
         "--architecture", default="ensemble", choices=sorted(ARCHITECTURES),
         help="the RLDK network (a candidate of koopfast.learn.ARCHITECTURES; default: koopfast's default ensemble)",
@@ -50,8 +51,9 @@ def trained_rldk(split, args: argparse.Namespace, train: dict | None = None) -> 
     trained when its file exists."""
     n, m = split.train.n_states, split.train.n_inputs
     arch = ARCHITECTURES[args.architecture]
-    lifted = {} if args.lifted_weight is None else {"lifted_weight": args.lifted_weight}
-    overrides = {**arch.train, **(train or {}), **lifted, **(quick_training() if args.quick else {})}
+    given = {"lifted_weight": args.lifted_weight, "horizon": args.horizon}
+    given = {name: value for name, value in given.items() if value is not None}
+    overrides = {**arch.train, **(train or {}), **given, **(quick_training() if args.quick else {})}
     models = []
     for seed in args.seeds:
         path = None if args.cache is None else Path(args.cache) / f"rldk_{args.architecture}_seed{seed}.npz"
