@@ -29,7 +29,11 @@ def arguments(doc: str, quick_help: str) -> argparse.ArgumentParser:
     ap.add_argument("--threads", type=int, default=None, help="training threads")
     ap.add_argument("--quick", action="store_true", help=quick_help)
     ap.add_argument("--json", default=None, help="write the numbers here")
-    ap.add_argument("--cache", default=None, help="a folder to keep the trained RLDK models in (and reuse)")
+    ap.add_argument(
+        "--cache", default=None,
+        help="a folder to keep the trained RLDK models in (and reuse); its files are named by architecture and "
+        "seed only, so use one folder per data and training setting",
+    )  # fmt: skip
     ap.add_argument("--lifted-weight", type=float, default=None, help="TrainConfig.lifted_weight of the RLDK models")
     ap.add_argument("--horizon", type=int, default=None, help="TrainConfig.horizon of the RLDK models")
     ap.add_argument(
