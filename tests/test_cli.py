@@ -47,7 +47,7 @@ MODELS = [
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "pendulum", "--quick", "--out", str(out), "--threads", "2"]) == 0
+    assert main(["reproduce", "pendulum", "--quick", "--out", str(out), "--threads", "1"]) == 0
     return out, json.loads((out / "results.json").read_text())
 
 

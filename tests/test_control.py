@@ -1,11 +1,12 @@
-"""LQR design against scipy's Riccati solvers, stabilisability checks, and the Rust closed loops
-(true plant and model) against plain numpy loops."""
+"""LQR design against python-control's `lqr`/`dlqr` and the Riccati equation in numpy,
+stabilisability checks, and the Rust closed loops (true plant and model) against plain numpy
+loops."""
 
+import control
 import numpy as np
 import pytest
 from reference import closed_loop as numpy_closed_loop
 from reference import pendulum_f, random_model
-from scipy.linalg import solve_continuous_are, solve_discrete_are
 
 import koopfast
 from koopfast import ControlDesignError, InvalidInputError, KoopmanModel, Pendulum
@@ -58,28 +59,27 @@ def test_the_default_method_never_returns_an_unstable_sampled_loop():
             assert lqr.method == ("continuous" if kept else "discrete"), (q, r, lqr.info)
             if lqr.method == "discrete":
                 switched += 1
-                P = solve_discrete_are(K, B, Q, R)
-                expected = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ K)
-                np.testing.assert_allclose(lqr.gain, expected, rtol=1e-6, atol=1e-9)
+                np.testing.assert_allclose(lqr.gain, control.dlqr(K, B, Q, R)[0], rtol=1e-6, atol=1e-9)
     assert switched >= 5  # the grid reaches fast designs the continuous method cannot sample
     with pytest.raises(ControlDesignError, match="continuous design is not stable"):
         koopfast.design_lqr(model, Q=[1000.0, 100.0], R=1e-3, method="continuous")
 
 
 @pytest.mark.parametrize("kind", ["rldk", "autoencoder", "linear"])
-def test_gains_match_scipy_riccati(kind):
+def test_gains_match_python_control(kind):
     model = controllable_model(kind)
     p, dt = model.n_lifted, model.dt
     Q = np.diag(np.r_[np.ones(model.n_states), np.zeros(p - model.n_states)]) if kind != "autoencoder" else np.eye(p)
     R = np.array([[0.5]])
     cont = koopfast.design_lqr(model, Q=Q, R=R, design="lifted", method="continuous")
     A, Bc = (model.K - np.eye(p)) / dt, model.B / dt
-    P = solve_continuous_are(A, Bc, Q, R)
-    np.testing.assert_allclose(cont.gain, np.linalg.solve(R, Bc.T @ P), rtol=1e-6, atol=1e-8)
+    gain, P, _ = control.lqr(A, Bc, Q, R)
+    np.testing.assert_allclose(cont.gain, gain, rtol=1e-6, atol=1e-8)
+    # The Riccati equation itself, in plain numpy: AᵀP + PA − P B R⁻¹ Bᵀ P + Q = 0.
+    residual = A.T @ cont.riccati + cont.riccati @ A - cont.riccati @ Bc @ np.linalg.solve(R, Bc.T @ cont.riccati) + Q
+    np.testing.assert_allclose(residual, 0.0, atol=1e-8 * np.abs(cont.riccati).max())
     disc = koopfast.design_lqr(model, Q=Q, R=R, method="discrete", design="lifted")
-    P = solve_discrete_are(model.K, model.B, Q, R)
-    G = np.linalg.solve(R + model.B.T @ P @ model.B, model.B.T @ P @ model.K)
-    np.testing.assert_allclose(disc.gain, G, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(disc.gain, control.dlqr(model.K, model.B, Q, R)[0], rtol=1e-6, atol=1e-8)
     for c in (cont, disc):
         assert np.all(np.abs(np.linalg.eigvals(model.K - model.B @ c.gain)) < 1)
         np.testing.assert_allclose(

@@ -261,22 +261,22 @@ def test_short_windows_are_drawn_from_every_trajectory_and_masked_past_their_end
         net, data, data, TrainConfig(horizon=30, batch_size=4000, dtype="float64", progress=False), final_refit=False
     )
     assert trainer.horizon == 30 and trainer.masked
-    # Rebuild each window from the data: its valid steps are the trajectory's, in order.
+    # Rebuild each window from the data: its first state (simulated states are distinct floats)
+    # names the trajectory and step it starts at; its valid steps are the trajectory's, in order.
     xw, uw, valid = trainer._windows()
+    start = {}
+    for j in range(len(data)):
+        x = data.trajectory(j)[0]
+        start.update({x[s].tobytes(): (j, s) for s in range(len(x) - 1)})
     seen = set()
     for i in range(len(xw)):
         steps = int(valid[i].sum())
-        match = [
-            j
-            for j in range(len(data))
-            if len(data.trajectory(j)[1]) >= steps
-            and any(
-                np.array_equal(data.trajectory(j)[0][s : s + steps + 1], xw[i, : steps + 1].numpy())
-                for s in range(len(data.trajectory(j)[1]) - steps + 1)
-            )
-        ]
-        assert match and steps == min(30, min(data.lengths[j] for j in match))
-        seen.update(match)
+        j, s = start[xw[i, 0].numpy().tobytes()]
+        x, u = data.trajectory(j)
+        assert steps == min(30, data.lengths[j])
+        np.testing.assert_array_equal(xw[i, : steps + 1].numpy(), x[s : s + steps + 1])
+        np.testing.assert_array_equal(uw[i, :steps].numpy(), u[s : s + steps])
+        seen.add(j)
     assert seen == set(range(len(data)))
 
     # The loss ignores what lies past a window's end: windows whose data end after 8 steps, padded

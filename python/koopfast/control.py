@@ -1,6 +1,6 @@
 """LQR on a learned lifted model, and closed loops on the true plant or on the model itself.
 
-Design (python-control), on one of two linear models of the plant:
+Design (`lqr_riccati`: scipy's Riccati solvers), on one of two linear models of the plant:
 
 - ``design="linearised"`` (the default where the lifted state begins with the state: RLDK and
   DMDc): the learned map the corrected rollout uses, x⁺ = [K Φ(x) + B u]_state, linearised at the
@@ -11,8 +11,8 @@ Design (python-control), on one of two linear models of the plant:
 and with either
 
 
-- ``method="continuous"`` (the paper): A = (K − I)/Δt, B_c = B/Δt, ``control.lqr(A, B_c, Q, R)``;
-- ``method="discrete"``: ``control.dlqr(K, B, Q, R)`` (K, B: the chosen model's matrices);
+- ``method="continuous"`` (the paper): A = (K − I)/Δt, B_c = B/Δt, the continuous LQR of (A, B_c);
+- ``method="discrete"``: the discrete LQR of (K, B) (the chosen model's matrices);
 - ``method="auto"`` (the default): the continuous design where Δt is small enough for it (its sampled
   loop stable, every mode within `EULER_REACH` of 1), the discrete one otherwise.
 
@@ -308,10 +308,24 @@ def design_lqr(
     )
 
 
+def lqr_riccati(method: str, A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """(gain G, Riccati matrix S) of the infinite-horizon LQR on ẋ = A x + B u (``"continuous"``)
+    or x⁺ = A x + B u (``"discrete"``), u = −G x, by scipy's Schur-method Riccati solvers (what
+    python-control's `lqr`/`dlqr` call without slycot; importing python-control costs seconds).
+    Raises `numpy.linalg.LinAlgError` or `ValueError` where no stabilising solution is found."""
+    from scipy.linalg import solve_continuous_are, solve_discrete_are
+
+    if method == "continuous":
+        S = solve_continuous_are(A, B, Q, R)
+        gain = np.linalg.solve(R, B.T @ S)
+    else:
+        S = solve_discrete_are(A, B, Q, R)
+        gain = np.linalg.solve(B.T @ S @ B + R, B.T @ S @ A)
+    return np.ascontiguousarray(gain, dtype=np.float64), np.asarray(S, dtype=np.float64)
+
+
 def _lqr_gain(method: str, K_design, B, K_real, Q, R, dt: float, design_radius):
     """(gain, Riccati matrix, eigenvalues of the sampled loop K − B·gain) of the `method` design."""
-    import control
-
     size = K_design.shape[0]
     A, Bd = ((K_design - np.eye(size)) / dt, B / dt) if method == "continuous" else (K_design, B)
     unstable = (lambda lam: lam.real >= -1e-9) if method == "continuous" else (lambda lam: abs(lam) >= 1 - 1e-9)
@@ -321,12 +335,11 @@ def _lqr_gain(method: str, K_design, B, K_real, Q, R, dt: float, design_radius):
         kind = "Re λ >= 0" if method == "continuous" else "|λ| >= 1"
         raise ControlDesignError(f"(K, B) is not stabilisable: {len(bad)} uncontrollable mode(s) with {kind}: {shown}")
     try:
-        gain, S, _ = control.lqr(A, Bd, Q, R) if method == "continuous" else control.dlqr(A, Bd, Q, R)
-    except Exception as exc:  # python-control raises several types for a failed Riccati solve
+        gain, S = lqr_riccati(method, A, Bd, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
         raise ControlDesignError(
             f"Riccati solve failed ({type(exc).__name__}: {exc}); check for unobservable marginal modes in Q"
         ) from None
-    gain = np.ascontiguousarray(gain, dtype=np.float64)
     eig = np.linalg.eigvals(K_real - B @ gain)
     design_eig = eig if design_radius is None else np.linalg.eigvals(K_design - B @ gain)
     if not np.all(np.abs(design_eig) < 1):

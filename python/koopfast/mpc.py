@@ -38,7 +38,7 @@ from . import _core
 from ._core import InvalidInputError
 from ._types import ArrayLike, System
 from ._validate import as_count, as_float_array, as_positive
-from .control import design_lqr, linearised_map, step_jacobians
+from .control import design_lqr, linearised_map, lqr_riccati, step_jacobians
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel
@@ -246,12 +246,10 @@ def feedforward(step, reference: np.ndarray, n_inputs: int, iterations: int = 3)
 def _plant_riccati(step, x: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """The discrete LQR's Riccati matrix of a one-step map linearised at (x, u) by central
     differences."""
-    import control
-
     A, B = step_jacobians(step, x, u)
     try:
-        return np.asarray(control.dlqr(A, B, Q, R)[1], dtype=np.float64)
-    except Exception as exc:  # python-control raises several types for a failed Riccati solve
+        return lqr_riccati("discrete", A, B, Q, R)[1]
+    except (np.linalg.LinAlgError, ValueError) as exc:
         raise ControlDesignError(f"terminal: the plant's linearisation has no stabilising LQR ({exc})") from None
 
 

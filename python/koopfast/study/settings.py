@@ -108,7 +108,7 @@ class ReproduceConfig:
             dictionary_validation_starts=30,
             dataset_seeds=(1,),
             efficiency_seeds=(0,),
-            train={"batch_size": 512, "batches_per_epoch": 10, "max_epochs": 3},
+            train={"batch_size": 512, "batches_per_epoch": 4, "max_epochs": 3},
             sweep_train={"batch_size": 256, "batches_per_epoch": 5, "max_epochs": 2},
         )
         return cls(**{**base, **overrides})
