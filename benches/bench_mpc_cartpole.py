@@ -2,7 +2,7 @@
 |u| <= 20 N, from the eight starts of `examples/cartpole_upright.py` (0.1–0.3 rad off vertical).
 
 Data as in that example (`generate_dataset(CartPole())`, 4000 half-second trajectories under
-random forces); with ``--data feedback`` also 1000 episodes of 3 s closed on the cart-pole by an
+random forces); with ``--data feedback`` also 1000 (``--feedback-episodes``) episodes of 3 s closed on the cart-pole by an
 LQR on DMDc of those data (|u| <= 20), from starts in ±(0.3 m, 0.5 m/s, 0.35 rad, 0.5 rad/s), the
 controller seeing the state through noise of variance 1e-3 (which excites the input) and process
 noise as in the random-force data: the region the controllers then work in. The contenders of
@@ -66,11 +66,12 @@ def regulate(model, controller, starts, n_steps, plant) -> dict:
 def main() -> None:
     ap = arguments(__doc__, "smoke run: small data, 3 epochs")
     ap.add_argument("--data", choices=["random", "feedback"], default="random", help="the training data (above)")
+    ap.add_argument("--feedback-episodes", type=int, default=1000, help="closed-loop episodes with --data feedback")
     args = ap.parse_args()
     plant = koopfast.CartPole()
     data = koopfast.generate_dataset(plant, n_trajectories=400 if args.quick else 4000, seed=0)
     if args.data == "feedback":
-        data = with_feedback_episodes(plant, data, 100 if args.quick else 1000)
+        data = with_feedback_episodes(plant, data, 100 if args.quick else args.feedback_episodes)
     models = contenders(plant, data, args, TRAIN)
     starts = np.array([[0.0, 0.0, th, 0.0] for th in OFFSETS])
     n_steps = int(SECONDS / data.dt)
