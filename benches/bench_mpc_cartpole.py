@@ -9,7 +9,8 @@ noise as in the random-force data: the region the controllers then work in. The 
 `mpc_tasks` are fitted on those data with its training (horizon 25, batches of 1024).
 Every controller regulates to the origin with Q = diag(10, 1, 10, 1) on (p, ṗ, θ, θ̇), R = 0.1:
 
-- "LQR": `design_lqr` (the default linearised design) with |u| <= 20 — no position bound at all;
+- "LQR": `design_lqr` (the default linearised design; on RLDK also the paper's lifted one) with
+  |u| <= 20 — no position bound at all;
 - "MPC, …": `design_mpc` with horizon 50, |u| <= 20 and the soft bound |p| <= 0.4 on each model
   and predictor, and on the cart-pole's own RK4 step (the limit).
 
@@ -96,6 +97,8 @@ def main() -> None:
     add("MPC, RFF corrected", rff, lambda: mpc(rff, predictor="corrected"))
     for model in models["RLDK"]:
         add("LQR, RLDK (linearised)", model, lambda: koopfast.design_lqr(model, Q, R, u_max=U_MAX))  # noqa: B023
+        lifted_lqr = lambda: koopfast.design_lqr(model, Q, R, u_max=U_MAX, design="lifted")  # noqa: B023, E731
+        add("LQR, RLDK (lifted)", model, lifted_lqr)
         for predictor in ("lifted", "linearised", "corrected"):
             add(f"MPC, RLDK {predictor}", model, lambda: mpc(model, predictor=predictor))  # noqa: B023
     summary = {

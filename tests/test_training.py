@@ -27,6 +27,7 @@ from koopfast.learn import (
     train_ensemble,
 )
 from koopfast.learn.lstsq import fit_koopman, fit_stable_rows
+from koopfast.learn.refit import linear_growth
 
 
 def test_lstsq_layer_passes_gradcheck():
@@ -247,6 +248,70 @@ def test_stable_refit_keeps_corrected_rollouts_and_bounds_lifted_ones(small_data
     np.testing.assert_array_equal(after.rollout(x0, u), before.rollout(x0, u))
     lifted = after.rollout(x0, u, correct=False)
     assert np.all(np.isfinite(lifted)) and np.abs(lifted).max() < 10 * np.abs(x0).max()
+
+
+def _normal_equations(z, u, z_next):
+    w = np.hstack([z, u])
+    return torch.tensor(w.T @ w / len(w)), torch.tensor(w.T @ z_next / len(w))
+
+
+@pytest.mark.parametrize("saddle", [1.05, 0.9])
+def test_linear_growth_is_the_largest_real_eigenvalue_of_the_linear_fit(saddle):
+    # A real mode `saddle` beside an oscillating pair of modulus 1.01, in random coordinates; one
+    # lifted entry beyond the state (ignored by the linear fit), a little noise.
+    rng = np.random.default_rng(5)
+    c, s_ = 1.01 * np.cos(0.3), 1.01 * np.sin(0.3)
+    T = rng.normal(size=(3, 3))
+    A = T @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, saddle]]) @ np.linalg.inv(T)
+    B = rng.normal(size=(3, 1))
+    x, u = rng.normal(size=(400, 3)), rng.normal(size=(400, 1))
+    x_next = x @ A.T + u @ B.T + 1e-3 * rng.normal(size=(400, 3))
+    lift = lambda v: np.hstack([v, np.tanh(v[:, :1])])  # noqa: E731
+    gram, rhs = _normal_equations(lift(x), u, lift(x_next))
+    # Reference: numpy's least squares on [x u] -> x+, its real eigenvalues.
+    A_ls = np.linalg.lstsq(np.hstack([x, u]), x_next, rcond=None)[0].T[:, :3]
+    eig = np.linalg.eigvals(A_ls)
+    expected = eig.real[eig.imag == 0].max()
+    assert abs(expected - saddle) < 1e-2
+    assert linear_growth(gram, rhs, n_states=3, n_lifted=4) == pytest.approx(expected, abs=1e-10)
+    assert stable_radius("auto", expected) == (expected if saddle > 1 else 0.999)
+
+
+def test_the_auto_bound_is_0999_on_the_pendulum(small_data, trained):
+    # The undamped pendulum's linear fit has an oscillating pair just outside the circle, no real
+    # growing mode: "auto" refits as 0.999 does.
+    auto, bounded = copy.deepcopy(trained[0]), copy.deepcopy(trained[0])
+    refit(auto, small_data.train, radius="auto")
+    refit(bounded, small_data.train, radius=0.999)
+    assert torch.equal(auto.K, bounded.K) and torch.equal(auto.B, bounded.B)
+
+
+@pytest.fixture(scope="module")
+def cartpole_net():
+    """A small RLDK briefly trained on the cart-pole near upright (a saddle: 1.037 per step), not refitted."""
+    data = generate_dataset(koopfast.CartPole(), n_trajectories=400, seed=0).split(seed=0)
+    net = build_model(ModelConfig(n_states=4, n_inputs=1, hidden=[16], n_observables=4))
+    cfg = TrainConfig(horizon=10, batch_size=128, batches_per_epoch=5, max_epochs=3, time_budget_s=None, progress=False)
+    train(net, data.train, data.validation, cfg, final_refit=False)
+    return net, data
+
+
+def test_the_auto_bound_keeps_an_unstable_plants_growth(cartpole_net):
+    net, data = cartpole_net
+    bounded, auto = copy.deepcopy(net), copy.deepcopy(net)
+    refit(bounded, data.train, radius=0.999)
+    refit(auto, data.train, radius="auto")
+    rho = lambda n: float(torch.linalg.eigvals(n.K).abs().max())  # noqa: E731
+    # DMDc of these data grows by 1.037 per step; the auto bound sits at the linear fit's growth.
+    assert rho(bounded) <= 0.999 < 1.02 < rho(auto) < 1.05
+    # The corrected map is the same; the pure lifted rollout of the auto bound predicts the fall better.
+    x, u = data.validation.leading_windows(len(data.validation))
+    err = {}
+    for name, n in (("bounded", bounded), ("auto", auto)):
+        model = to_koopman_model(n, data.train.dt)
+        err[name] = np.sqrt(np.mean(((model.rollout(x[:, 0], u, correct=False) - x) / model.norm_std) ** 2))
+    np.testing.assert_array_equal(bounded.K[:4].numpy(), auto.K[:4].numpy())
+    assert err["auto"] < 0.9 * err["bounded"], err
 
 
 def test_ensemble_averages_its_members_one_step_maps(small_data, tmp_path):
@@ -748,6 +813,7 @@ def test_an_unreachable_spectral_radius_is_reported(small_data):
         result = train(net, small_data.train, small_data.validation, cfg)
     assert result.spectral_radius > 0.1
     assert stable_radius("auto") == 0.999 and stable_radius(0.9) == 0.9 and stable_radius(None) is None
+    assert stable_radius("auto", 0.9995) == 0.999 and stable_radius("auto", 1.03) == 1.03
 
 
 @pytest.mark.parametrize("keep", ["last", "best"])

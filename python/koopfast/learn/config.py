@@ -39,7 +39,8 @@ class TrainConfig:
     lifted_weight: float = 0.0
     reconstruction_weight: float = 1.0
     stability_weight: float = 1.0
-    # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999 (see `stable_radius`).
+    # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999, or the growth of
+    # the linear fit's real mode where that is above 1 (an unstable equilibrium; see `stable_radius`).
     spectral_radius: float | str | None = "auto"
     validation_trajectories: int = 400
     # The validation score (early stopping, keep="best", sweeps): the RMSE of corrected rollouts of

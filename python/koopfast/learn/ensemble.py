@@ -19,7 +19,7 @@ from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
-from .refit import refit, stable_radius, warn_if_radius_missed
+from .refit import refit
 from .trainer import train
 
 if TYPE_CHECKING:
@@ -133,7 +133,7 @@ def train_ensemble(
     t_refit = clock.now()
     # What is left of the budget, less about a second for the merged model's validation rollout.
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
-    condition = refit(model, train_set, ridge=cfg.ridge, radius=stable_radius(cfg.spectral_radius), time_limit_s=left)
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left)
     refit_s = clock.now() - t_refit
     val_windows = validation_windows(
         validation_set, cfg.validation_trajectories, results[0].horizon, cfg.validation_horizon
@@ -160,5 +160,4 @@ def train_ensemble(
         refit_s=refit_s,
         horizon=results[0].horizon,
     )
-    warn_if_radius_missed(result.spectral_radius, cfg.spectral_radius)
     return model, result

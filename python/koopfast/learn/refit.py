@@ -18,26 +18,41 @@ from .networks import KoopmanNet, to_koopman_model
 AUTO_RADIUS = 0.999
 
 
-def stable_radius(setting: float | str | None) -> float | None:
+def stable_radius(setting: float | str | None, linear_growth: float | None = None) -> float | None:
     """The spectral-radius bound of the final refit for `setting` (`TrainConfig.spectral_radius`).
 
-    ``"auto"`` is 0.999: a learned K scatters eigenvalues of its observables just outside the unit
-    circle, pure lifted rollouts grow from them, and an LQR design spends its gain on them
-    (docs/training.md shows it on the planar quadrotor of `examples/own_plant.py`). The refit moves only observable
-    rows; where the kept state rows force a larger radius, `SpectralRadiusWarning` says by how much
-    the bound was missed. The bound also pulls an unstable plant's growing mode inside the circle
-    when the observables can cancel it (docs/training.md), so pure lifted rollouts of such a model
-    under-predict its growth; `None` keeps plain least squares.
+    ``"auto"`` is 0.999, or `linear_growth` where that is above 1: the largest real eigenvalue of
+    the plain linear least-squares fit x⁺ = A x + B u on the same pairs (DMDc; `refit` computes it
+    with `linear_growth`). A learned K scatters eigenvalues of its observables just outside the unit
+    circle, pure lifted rollouts grow from them, and a lifted LQR design spends its gain on them, so
+    the refit moves only observable rows to keep them within the bound. A plant that diverges from
+    its equilibrium (a real eigenvalue above 1: the cart-pole upright, 1.037 per step) keeps that
+    growth: a bound of 0.999 there let the observables cancel the growing mode, and pure lifted
+    rollouts under-predicted the fall (docs/training.md). An oscillating pair just outside the circle
+    (the undamped pendulum's linear fit: 1.0003) is a fitting artefact, and the bound stays 0.999.
+    A chain of integrators can also show as a real eigenvalue above 1 (the planar quadrotor of
+    `examples/own_plant.py`: 1.010) and loosen the bound. `None` keeps plain least squares.
     """
     if setting == "auto":
-        return AUTO_RADIUS
+        return linear_growth if linear_growth is not None and linear_growth > 1.0 else AUTO_RADIUS
     return None if setting is None else float(setting)
 
 
-def warn_if_radius_missed(spectral_radius: float, setting: float | str | None) -> None:
-    """`SpectralRadiusWarning` if ρ(K) = `spectral_radius` is above the bound `setting` asks for."""
-    bound = stable_radius(setting)
-    if bound is not None and spectral_radius > bound:
+def linear_growth(gram: torch.Tensor, rhs: torch.Tensor, n_states: int, n_lifted: int) -> float:
+    """The largest real eigenvalue (0 if none is positive) of A in the linear least-squares fit
+    x⁺ = A x + B u from the normal equations of [z; u] → z (`gram`, `rhs`) of a lifting whose first
+    `n_states` entries are the state."""
+    idx = torch.cat([torch.arange(n_states), torch.arange(n_lifted, gram.shape[0])]).to(gram.device)
+    theta = torch.linalg.solve(gram[idx][:, idx], rhs[idx, :n_states])
+    eig = torch.linalg.eigvals(theta.T[:, :n_states])
+    # LAPACK returns a real matrix's real eigenvalues with an imaginary part of exactly zero.
+    real = eig.real[eig.imag == 0]
+    return float(real.max().clamp(min=0.0)) if len(real) else 0.0
+
+
+def _warn_if_missed(spectral_radius: float, bound: float) -> None:
+    """`SpectralRadiusWarning` if ρ(K) = `spectral_radius` is above `bound`."""
+    if spectral_radius > bound:
         warnings.warn(
             f"the refit missed its spectral-radius bound: rho(K) = {spectral_radius:.6g} > {bound:g} "
             f"(by {spectral_radius - bound:.2g}); pure lifted rollouts may grow",
@@ -51,14 +66,17 @@ def refit(
     dataset: Dataset,
     ridge: float = 1e-9,
     chunk: int = 1000,
-    radius: float | None = None,
+    radius: float | str | None = None,
     time_limit_s: float | None = None,
 ) -> float:
     """Refit model.K, model.B on every one-step pair of `dataset` in float64; returns cond(G).
 
     Works on accumulated normal equations, chunk by chunk, so memory stays bounded. With `radius`,
     ρ(K) ≤ radius is enforced by `fit_stable_rows`, moving only the rows a corrected rollout does
-    not read (RLDK: the observable rows; the autoencoder decodes all of z, so all its rows move).
+    not read (RLDK: the observable rows; the autoencoder decodes all of z, so all its rows move);
+    ``radius="auto"`` is resolved by `stable_radius` with this data's linear fit (RLDK; 0.999 for
+    the autoencoder, whose z does not hold the state). Where the result misses the bound (the kept
+    state rows force a larger radius), `SpectralRadiusWarning` says by how much.
     An RLDK of several members (`train_ensemble`) gets as state rows the average of the members'
     own least-squares fits, each on its block of observables, and each member's observable rows
     fitted on that member's block alone (zero elsewhere), as it would fit them alone.
@@ -85,6 +103,10 @@ def refit(
             count += w.shape[0]
         gram = gram / count + ridge * torch.eye(p + m, dtype=torch.float64, device=device)
         n_fixed, rhs = model.n_read_by_correction, rhs / count
+        if radius == "auto":
+            rldk = model.config.kind == "rldk"
+            radius = stable_radius("auto", linear_growth(gram, rhs, model.config.n_states, p) if rldk else None)
+        radius = stable_radius(radius)
         blocks = _member_blocks(model, gram.shape[0])
         limit = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
         if blocks is None and radius is None:
@@ -112,6 +134,8 @@ def refit(
         eig = torch.linalg.eigvalsh(gram)
         model.K.copy_(theta.T[:, :p])
         model.B.copy_(theta.T[:, p:])
+    if radius is not None:
+        _warn_if_missed(float(torch.linalg.eigvals(model.K).abs().max()), radius)
     return float(eig[-1] / eig[0])
 
 

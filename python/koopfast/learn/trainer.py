@@ -23,14 +23,14 @@ the first half of training. ``operator="trained"`` makes K and B
 parameters optimised with the networks (Lusch's choice) instead of the per-batch least squares.
 
 Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
-the corrected rollout over whole validation trajectories; its RMSE drives early stopping and the
-best model (a copy) is kept; with ``keep="last"`` the final weights are kept instead (unless
-training was interrupted). After training, K and B are refitted once on all training pairs in
-float64; with ``spectral_radius`` (default "auto", 0.999, see `stable_radius`) that refit keeps ρ(K)
-within it by moving only the
-rows corrected rollouts do not read (`fit_stable_rows`), so pure lifted rollouts stay bounded while
-corrected ones are unchanged. Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with
-`TrainingDivergedError` after restoring the best model.
+the validation score (`koopfast.validation`: corrected rollouts of ``validation_horizon`` steps); it
+drives early stopping and the best model (a copy) is kept; with ``keep="last"`` the final weights
+are kept instead (unless training was interrupted). After training, K and B are refitted once on all training pairs in
+float64; with ``spectral_radius`` (default "auto": 0.999, or a linear fit's growth above 1; see
+`stable_radius`) that refit keeps ρ(K) within it by moving only the rows corrected rollouts do not
+read (`fit_stable_rows`), so pure lifted rollouts stay bounded while corrected ones are unchanged.
+Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with `TrainingDivergedError`
+after restoring the best model.
 
 The network (lifting, rollouts, gradients) runs in float32 by default (``dtype``), 2.3× faster per
 step than float64 on CPU at the same accuracy per step; the least-squares fits, the validation (in
@@ -67,7 +67,7 @@ from .checks import check_config
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
-from .refit import refit, stable_radius, warn_if_radius_missed
+from .refit import refit
 from .threads import TorchThreads
 
 # States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
@@ -568,11 +568,11 @@ class Trainer:
         if self.refits:
             t_refit = clock.now()
             left = None if budget is None else budget - (clock.now() - self.t_start)
-            radius = stable_radius(cfg.spectral_radius)
-            result.condition_number = refit(model, self.train_set, ridge=cfg.ridge, radius=radius, time_limit_s=left)
+            result.condition_number = refit(
+                model, self.train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left
+            )
             result.refit_s = clock.now() - t_refit
             result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
-            warn_if_radius_missed(result.spectral_radius, cfg.spectral_radius)
         result.wall_time_s = clock.now() - self.t_start
         return result
 
