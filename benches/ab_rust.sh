@@ -23,7 +23,7 @@ for round in $(seq "$rounds"); do
     for side in old new; do
         [ "$side" = old ] && bins=("${old[@]}") || bins=("${new[@]}")
         echo "=== round $round $side"
-        "${bins[0]}" --bench "$rollout_filter" --warm-up-time 1 --measurement-time 3 --noplot 2>&1 | grep -E '^[a-z_0-9]+/|time:   \[[0-9]'
-        "${bins[1]}" --bench "$simulate_filter" --warm-up-time 1 --measurement-time 3 --noplot 2>&1 | grep -E '^[a-z_0-9/]+$|time:   \[[0-9]'
+        "${bins[0]}" --bench "$rollout_filter" --warm-up-time 1 --measurement-time 3 --noplot 2>&1 | { grep -E '^[a-z_0-9]+/|time:   \[[0-9]' || true; }
+        "${bins[1]}" --bench "$simulate_filter" --warm-up-time 1 --measurement-time 3 --noplot 2>&1 | { grep -E '^[a-z_0-9/]+$|time:   \[[0-9]' || true; }
     done
 done

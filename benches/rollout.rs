@@ -1,4 +1,5 @@
-//! Criterion benches of the rollout engine: rollout with per-step correction and the LQR-style
+//! Criterion benches of the rollout engine: the lifting of a batch of states (a Fourier dictionary
+//! and the default RLDK), and rollout with per-step correction and the LQR-style
 //! closed loop on the true pendulum, 1000 steps, batch 1 (per-step latency) and 10,000, for the
 //! paper-size network (2→6×8 SELU→2) and a 64-wide one (2→64→64→30, tanh). Fixed pseudo-random
 //! weights: speed does not depend on what they learned.
@@ -9,7 +10,8 @@ mod common;
 use common::{model, Xorshift};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use koopfast::{
-    closed_loop_plant, rollout, Activation, LinearFeedback, Pendulum, PlantOptions, RolloutOptions,
+    closed_loop_plant, lift, rollout, Activation, Dictionary, KoopmanModel, Lifting,
+    LinearFeedback, Pendulum, PlantOptions, RolloutOptions,
 };
 
 fn bench_rollouts(c: &mut Criterion) {
@@ -100,5 +102,45 @@ fn bench_rollouts(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench_rollouts);
+/// Φ of 10,000 states on one thread: the fitting of every fixed dictionary lifts each training state
+/// this way, so its cost is that of the least-squares baselines' normal equations.
+fn bench_lift(c: &mut Criterion) {
+    let batch = 10_000;
+    let mut rng = Xorshift(7);
+    let x: Vec<f64> = (0..batch * 2).map(|_| 2.0 * rng.next()).collect();
+    let mut group = c.benchmark_group("lift_10000_states");
+    group.sample_size(20);
+    group.throughput(Throughput::Elements(batch as u64));
+    for n_features in [50usize, 200] {
+        let weight: Vec<f64> = (0..n_features * 2).map(|_| rng.next()).collect();
+        let phase: Vec<f64> = (0..n_features).map(|_| 3.0 * rng.next()).collect();
+        let features = Dictionary::fourier(&weight, &[n_features, 2], &phase).unwrap();
+        let p = 2 + n_features;
+        let mut k = vec![0.0; p * p];
+        (0..p).for_each(|i| k[i * p + i] = 1.0);
+        let model = KoopmanModel::new(
+            Lifting::Edmdc { features },
+            &k,
+            &[p, p],
+            &vec![0.0; p],
+            &[p, 1],
+            &[0.0, 0.0],
+            &[0.0, 0.0],
+            &[1.0, 1.0],
+        )
+        .unwrap();
+        group.bench_with_input(
+            BenchmarkId::new("fourier", n_features),
+            &n_features,
+            |bench, _| bench.iter(|| lift(&model, black_box(&x), &[batch, 2], Some(1)).unwrap()),
+        );
+    }
+    let rldk = model(&[64, 64], 16, Activation::Tanh, 2);
+    group.bench_function("default_two_members", |bench| {
+        bench.iter(|| lift(&rldk, black_box(&x), &[batch, 2], Some(1)).unwrap());
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_rollouts, bench_lift);
 criterion_main!(benches);

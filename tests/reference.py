@@ -152,3 +152,10 @@ def closed_loop(model, gain, x0, n_steps, f=None, dt=None, x_ref=None, u_ref=Non
                 z = lift(model, x)
         xs.append(x)
     return np.stack(xs, 1), np.stack(us, 1)
+
+
+def pair_normal_equations(model, dataset):
+    """E[w wᵀ] and E[w Φ(x⁺)ᵀ], w = [Φ(x); u], from the one-step pairs copied out (`Dataset.pairs`)."""
+    xs, us, xn = dataset.pairs()
+    w = np.concatenate([model.lift(xs), us], axis=1)
+    return w.T @ w / len(w), w.T @ model.lift(xn) / len(w)

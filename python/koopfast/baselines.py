@@ -229,17 +229,29 @@ def _dictionary_model(dataset: Dataset, features, n_features, length_scale, seed
 
 
 def _normal_equations(model: KoopmanModel, dataset: Dataset, threads: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """E[w wᵀ] and E[w Φ(x⁺)ᵀ] over the one-step pairs of `dataset`, w = [Φ(x); u], in chunks."""
+    """E[w wᵀ] and E[w Φ(x⁺)ᵀ] over the one-step pairs of `dataset`, w = [Φ(x); u], in chunks.
+
+    Without copying the pairs: the products run over a chunk's contiguous lifted states Z, and the
+    terms that are not pairs (each trajectory's last state, and a last state beside the next
+    trajectory's first) are subtracted; the inputs sit in an array aligned with Z, zero at last states.
+    """
     p, m = model.n_lifted, model.n_inputs
     gram, cross = np.zeros((p + m, p + m)), np.zeros((p + m, p))
-    native, chunk = model.native(), max(1, 200_000 // (int(dataset.lengths.mean()) + 1))
+    native, chunk = model.native(), max(1, 50_000 // (int(dataset.lengths.mean()) + 1))
     for start in range(0, len(dataset), chunk):
         part = dataset.subset(np.arange(start, min(start + chunk, len(dataset))))
         z = native.lift(part.x_flat, as_threads(threads))
         s, k = part.pair_indices()
-        w = np.concatenate([z[s], part.u_flat[k]], axis=1)
-        gram += w.T @ w
-        cross += w.T @ z[s + 1]
+        last = np.cumsum(part.lengths + 1) - 1
+        u = np.zeros((len(z), m))
+        u[s] = part.u_flat[k]
+        z_last = z[last]
+        gram[:p, :p] += z.T @ z - z_last.T @ z_last
+        gram[:p, p:] += z.T @ u
+        gram[p:, p:] += u.T @ u
+        cross[:p] += z[:-1].T @ z[1:] - z_last[:-1].T @ z[last[:-1] + 1]
+        cross[p:] += u[:-1].T @ z[1:]
+    gram[p:, :p] = gram[:p, p:].T
     pairs = int(dataset.lengths.sum())
     return gram / pairs, cross / pairs
 

@@ -130,8 +130,9 @@ impl Dictionary {
             FeatureMap::Cos => {
                 for v in out.iter_mut() {
                     for a in v.iter_mut() {
-                        *a = fastmath::sin(*a + std::f64::consts::FRAC_PI_2);
+                        *a += std::f64::consts::FRAC_PI_2;
                     }
+                    *v = fastmath::sin_lanes(v);
                 }
             }
             FeatureMap::Gaussian { half_inv_sq } => {

@@ -83,18 +83,19 @@ fn sin_libm(x: f64) -> f64 {
 }
 
 /// sin of every lane; the fast path runs as one vector loop, the rare fallback lane by lane.
+/// (A per-lane [`sin`] in a loop stays scalar: its branch keeps LLVM from vectorising it.)
 #[inline(always)]
-pub fn sin_lanes(x: &Lanes) -> Lanes {
-    let mut out = [0.0; LANES];
-    for l in 0..LANES {
+pub fn sin_lanes<const L: usize>(x: &[f64; L]) -> [f64; L] {
+    let mut out = [0.0; L];
+    for l in 0..L {
         out[l] = sin_reduced(x[l]);
     }
     let mut any_slow = false;
-    for l in 0..LANES {
+    for l in 0..L {
         any_slow |= !(x[l].abs() < SIN_FAST_LIMIT);
     }
     if any_slow {
-        for l in 0..LANES {
+        for l in 0..L {
             if !(x[l].abs() < SIN_FAST_LIMIT) {
                 out[l] = sin_libm(x[l]);
             }

@@ -5,11 +5,16 @@
 //! [`crate::control`], the block machinery in [`crate::batch`].
 
 pub use crate::batch::Rollout;
-use crate::batch::{run_batch, BlockKernel, BlockOut, Layout};
-use crate::checks::{check_len, check_x0_u};
+use rayon::prelude::*;
+
+use crate::batch::{check_states, run_batch, BlockKernel, BlockOut, Layout};
+use crate::checks::{check_len, check_memory, check_x0_u, output_len};
 use crate::error::{check_finite, Result};
+use crate::fastmath::LANES;
 use crate::koopman::KoopmanModel;
 use crate::law::{FeedbackLaw, OpenLoop};
+use crate::parallel;
+use crate::simd::simd_dispatch;
 
 /// Options of [`rollout`] and [`closed_loop_model`](crate::closed_loop_model).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -112,22 +117,71 @@ pub fn rollout(
     run_batch(&job, batch, layout, opts.return_lifted, false, opts.threads)
 }
 
-/// Φ(x) `(batch, n_lifted)` of states `x` `(batch, n_states)`, batched like a rollout (a zero-step
-/// rollout's lifted state, so it is the same bits as the lifting inside every rollout).
+/// Φ(x) `(batch, n_lifted)` of states `x` `(batch, n_states)`, in the rollouts' blocks (`LANES`
+/// states at a time for batches of at least `LANES`, else one by one) through the same
+/// [`KoopmanModel::lift`], so it is the same bits as the lifting inside every rollout. Its own loop
+/// rather than a zero-step rollout, which would also NaN-fill the output and record the states.
 ///
 /// # Errors
-/// As [`rollout`].
+/// [`Error::Shape`] for `x` not `(batch, n_states)`, [`Error::NonFinite`] for NaN/inf in it,
+/// [`Error::Value`] for `threads == Some(0)` or an output too large to allocate.
 pub fn lift(
     model: &KoopmanModel,
     x: &[f64],
     x_shape: &[usize],
     threads: Option<usize>,
 ) -> Result<Vec<f64>> {
-    let batch = x_shape.first().copied().unwrap_or(0);
-    let opts = RolloutOptions {
-        correct: true,
-        return_lifted: true,
-        threads,
-    };
-    Ok(rollout(model, x, x_shape, &[], &[batch, 0, model.n_inputs()], &opts)?.lifted)
+    let batch = check_states("x", model, x, x_shape)?;
+    let p = model.n_lifted();
+    check_memory(batch as u128 * p as u128, || {
+        format!("{batch} lifted states of {p}")
+    })?;
+    let mut z = vec![0.0; output_len(&[batch, p])?];
+    if batch == 0 || p == 0 {
+        return Ok(z);
+    }
+    let lanes = if batch >= LANES { LANES } else { 1 };
+    parallel::run(threads, || {
+        z.par_chunks_mut(lanes * p)
+            .enumerate()
+            .for_each(|(b, rows)| {
+                if lanes == LANES {
+                    lift_block::<LANES>(model, x, b * lanes, rows);
+                } else {
+                    lift_block::<1>(model, x, b * lanes, rows);
+                }
+            });
+    })?;
+    Ok(z)
 }
+
+/// Rows `rows` `(lanes, p)` of Φ of the states from `first` on, `L` at a time (padding lanes repeat
+/// state `first` and are not written).
+#[inline(always)]
+fn lift_rows<const L: usize, const FMA: bool>(
+    model: &KoopmanModel,
+    x: &[f64],
+    first: usize,
+    rows: &mut [f64],
+) {
+    let (n, p) = (model.n_states(), model.n_lifted());
+    let lanes = rows.len() / p;
+    let width = model.buffer_width();
+    let mut xl = vec![[0.0; L]; width];
+    let mut zl = vec![[0.0; L]; width];
+    let mut ws = model.workspace::<L>();
+    for l in 0..L {
+        let t = first + if l < lanes { l } else { 0 };
+        for s in 0..n {
+            xl[s][l] = x[t * n + s];
+        }
+    }
+    model.lift::<L, FMA>(&xl, &mut zl, &mut ws);
+    for (l, row) in rows.chunks_exact_mut(p).enumerate() {
+        for (i, r) in row.iter_mut().enumerate() {
+            *r = zl[i][l];
+        }
+    }
+}
+
+simd_dispatch!(lift_block, [const L: usize], [L], (model: &KoopmanModel, x: &[f64], first: usize, rows: &mut [f64]), lift_rows);

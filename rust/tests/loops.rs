@@ -2,8 +2,8 @@
 //! feedback laws (what sits on top of every module, so it lives outside them).
 
 use koopfast::{
-    closed_loop_plant, rollout, score, simulate, Activation, Dense, KoopmanModel, Lifting,
-    LinearFeedback, Mlp, Pendulum, PlantOptions, Rollout, RolloutOptions, Scoring,
+    closed_loop_plant, lift, rollout, score, simulate, Activation, Dense, Dictionary, KoopmanModel,
+    Lifting, LinearFeedback, Mlp, Pendulum, PlantOptions, Rollout, RolloutOptions, Scoring,
 };
 
 fn linear(k: &[f64], b: &[f64]) -> KoopmanModel {
@@ -227,4 +227,62 @@ fn bad_feedback_is_named() {
     )
     .unwrap_err();
     assert!(err.to_string().starts_with("x_ref"), "{err}");
+}
+
+/// An EDMDc model on three random Fourier features, one of whose frequencies puts some states
+/// beyond the fast sine's range (so a block mixes the vector path and libm's fallback).
+fn fourier_edmdc() -> KoopmanModel {
+    let features = Dictionary::fourier(
+        &[0.7, -1.3, 2.0e6, 0.5, 0.4, 0.9],
+        &[3, 2],
+        &[0.3, 1.1, 2.9],
+    )
+    .unwrap();
+    let p = 5;
+    let k: Vec<f64> = (0..p * p)
+        .map(|i| if i % (p + 1) == 0 { 0.99 } else { 0.0 })
+        .collect();
+    KoopmanModel::new(
+        Lifting::Edmdc { features },
+        &k,
+        &[p, p],
+        &[0.01; 5],
+        &[p, 1],
+        &[0.0; 2],
+        &[0.0; 2],
+        &[1.0; 2],
+    )
+    .unwrap()
+}
+
+#[test]
+fn lift_is_the_rollouts_first_lifted_state_for_any_batch_and_threads() {
+    for model in [fourier_edmdc(), rldk()] {
+        let p = model.n_lifted();
+        for batch in [3usize, 45] {
+            let x: Vec<f64> = (0..batch * 2)
+                .map(|i| (i as f64 * 0.37).sin() * 2.0)
+                .collect();
+            let opts = RolloutOptions {
+                correct: true,
+                return_lifted: true,
+                threads: Some(1),
+            };
+            let first = rollout(&model, &x, &[batch, 2], &[], &[batch, 0, 1], &opts).unwrap();
+            for threads in [Some(1), Some(2)] {
+                let z = lift(&model, &x, &[batch, 2], threads).unwrap();
+                assert_eq!(z, first.lifted, "batch {batch}, threads {threads:?}");
+            }
+            // The same bits as each state lifted alone (one-by-one path).
+            let z = lift(&model, &x, &[batch, 2], None).unwrap();
+            for t in 0..batch {
+                let alone = lift(&model, &x[2 * t..2 * t + 2], &[1, 2], None).unwrap();
+                assert_eq!(alone, z[t * p..(t + 1) * p], "state {t}");
+            }
+        }
+    }
+    let err = lift(&rldk(), &[0.0, f64::NAN], &[1, 2], None).unwrap_err();
+    assert!(err.to_string().contains('x'), "{err}");
+    assert!(lift(&rldk(), &[0.0; 3], &[1, 3], None).is_err());
+    assert!(lift(&rldk(), &[], &[0, 2], None).unwrap().is_empty());
 }
