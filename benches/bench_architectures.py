@@ -28,6 +28,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from bench_rows import append_row, load_rows
 
 
 def run(seed: int, budget: float, n_trajectories: int, candidate_names, with_default: bool) -> dict:
@@ -101,16 +102,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/bench_architectures.jsonl"))
     args = parser.parse_args()
     tried = "auto" if args.candidates == ["auto"] else args.candidates
-    done = {}
-    if args.out.exists():
-        done = {key(r): r for r in map(json.loads, args.out.read_text().splitlines())}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    done = {key(r): r for r in load_rows(args.out)}
     wanted = {s: (s, args.budget, args.n_trajectories, json.dumps(tried), not args.no_default) for s in args.seeds}
     for seed, k in wanted.items():
         if k not in done:
             row = run(seed, args.budget, args.n_trajectories, tried, not args.no_default)
-            with args.out.open("a") as f:
-                f.write(json.dumps(row) + "\n")
+            append_row(args.out, row)
             done[k] = row
             print(f"seed {seed} done: kept {row['chosen']}", flush=True)
     rows = [done[wanted[s]] for s in args.seeds]

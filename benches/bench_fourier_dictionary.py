@@ -22,10 +22,10 @@ Run:  .venv/bin/python benches/bench_fourier_dictionary.py [--seeds 0 1 2 3 4] [
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
+from bench_rows import append_row, load_rows
 
 
 def run(seed: int, epochs: int, observables: list[int]) -> dict:
@@ -81,17 +81,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/bench_fourier_dictionary.jsonl"))
     args = parser.parse_args()
     key = lambda r: (r["seed"], r["epochs"], tuple(r["observables"]))  # noqa: E731
-    done = {}
-    if args.out.exists():
-        done = {key(r): r for r in map(json.loads, args.out.read_text().splitlines())}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    done = {key(r): r for r in load_rows(args.out)}
     results = []
     for seed in args.seeds:
         k = (seed, args.epochs, tuple(args.observables))
         if k not in done:
             done[k] = run(seed, args.epochs, args.observables)
-            with args.out.open("a") as f:
-                f.write(json.dumps(done[k]) + "\n")
+            append_row(args.out, done[k])
             print(f"seed {seed} done", flush=True)
         results.append(done[k])
     print(f"\n{args.epochs} RLDK epochs; test: 1000 starts, corrected RMSE, u = 0")

@@ -31,12 +31,12 @@ Run:  .venv/bin/python benches/bench_levers.py [--levers NAME …] [--seeds 0 1 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import multiprocessing
 from pathlib import Path
 
 import numpy as np
+from bench_rows import append_row, load_rows
 
 from koopfast.evaluate import capped, fresh_trajectories
 
@@ -287,14 +287,12 @@ def main() -> None:
                     r = lifted(lever, seed)
                     print(f"| {lever} | {seed} | {r['corrected_10s_u0']:.3f} | {r['lifted_10s_u0']:.3g} | {r['spectral_radius']:.4f} |", flush=True)  # fmt: skip
         return
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    done = [json.loads(line) for line in args.out.read_text().splitlines()] if args.out.exists() else []
+    done = load_rows(args.out)
     seen = {(r["lever"], r["seed"]) for r in done}
     jobs = [(lever, seed, args.epochs) for lever in args.levers for seed in args.seeds if (lever, seed) not in seen]
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         for row in pool.imap_unordered(_run, jobs):
-            with args.out.open("a") as fh:
-                fh.write(json.dumps(row) + "\n")
+            append_row(args.out, row)
             done.append(row)
             print(f"{row['lever']}, seed {row['seed']}: 10 s u = 0 {row['10s_u0']:.3f}", flush=True)
     print(table([r for r in done if r["seed"] in args.seeds], args.levers))
