@@ -1,9 +1,12 @@
 """Time the normal equations of a fixed-dictionary EDMDc fit (`koopfast.baselines._normal_equations`,
 which every `fit_edmdc_features` and each configuration of `tune_edmdc_features` forms) against the
 plain products over the copied-out one-step pairs (`tests/reference.py`), side by side in one run
-(round-robin, medians), on the paper's pendulum data with random Fourier features. Run:
+(round-robin, medians), on the paper's pendulum data with random Fourier features. With `--tune`,
+also the time of `tune_edmdc_features` over its default grid on the noisy train/validation split of
+8000 trajectories (what a user tuning on their own data runs; 18 configurations, 9 normal equations).
+Run:
 
-    .venv/bin/python benches/bench_normal_equations.py [--trajectories 2000] [--features 50 200] [--repeats 3]
+    .venv/bin/python benches/bench_normal_equations.py [--trajectories 2000] [--features 50 200] [--repeats 3] [--tune]
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import koopfast
-from koopfast.baselines import _dictionary_model, _normal_equations
+from koopfast.baselines import _dictionary_model, _normal_equations, tune_edmdc_features
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference import pair_normal_equations  # noqa: E402  (the plain numpy implementation)
@@ -29,6 +32,7 @@ def main() -> None:
     parser.add_argument("--features", type=int, nargs="+", default=[50, 200])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--tune", action="store_true", help="also time the tuning on 8000 trajectories")
     args = parser.parse_args()
     data = koopfast.generate_dataset(n_trajectories=args.trajectories, seed=0)
     pairs = int(data.lengths.sum())
@@ -48,6 +52,15 @@ def main() -> None:
         ours_s, plain_s = (statistics.median(times[k]) for k in ("koopfast", "plain"))
         gap = max(float(np.abs(a - b).max()) for a, b in zip(ours, plain))
         print(f"| {n_features} | {ours_s:.2f} | {plain_s:.2f} | {plain_s / ours_s:.2f}× | {gap:.1e} |")
+    if args.tune:
+        split = koopfast.generate_dataset(n_trajectories=8000, seed=0).split(seed=0)
+        start = time.perf_counter()
+        model, rows = tune_edmdc_features(split.train, split.validation, threads=args.threads)
+        info = model.info
+        print(
+            f"tune_edmdc_features, {len(rows)} configurations over {int(split.train.lengths.sum())} pairs: "
+            f"{time.perf_counter() - start:.1f} s, picked ({info['n_features']}, {info['length_scale']}, {info['ridge']:g})"
+        )
 
 
 if __name__ == "__main__":
