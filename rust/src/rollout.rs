@@ -137,9 +137,6 @@ pub fn lift(
         format!("{batch} lifted states of {p}")
     })?;
     let mut z = vec![0.0; output_len(&[batch, p])?];
-    if batch == 0 || p == 0 {
-        return Ok(z);
-    }
     let lanes = if batch >= LANES { LANES } else { 1 };
     parallel::run(threads, || {
         z.par_chunks_mut(lanes * p)
@@ -164,18 +161,19 @@ fn lift_rows<const L: usize, const FMA: bool>(
     first: usize,
     rows: &mut [f64],
 ) {
-    let (n, p) = (model.n_states(), model.n_lifted());
+    let layout = Layout {
+        n: model.n_states(),
+        m: model.n_inputs(),
+        p: model.n_lifted(),
+        n_steps: 0,
+    };
+    let p = layout.p;
     let lanes = rows.len() / p;
     let width = model.buffer_width();
     let mut xl = vec![[0.0; L]; width];
     let mut zl = vec![[0.0; L]; width];
     let mut ws = model.workspace::<L>();
-    for l in 0..L {
-        let t = first + if l < lanes { l } else { 0 };
-        for s in 0..n {
-            xl[s][l] = x[t * n + s];
-        }
-    }
+    layout.load_x0(x, first, lanes, &mut xl);
     model.lift::<L, FMA>(&xl, &mut zl, &mut ws);
     for (l, row) in rows.chunks_exact_mut(p).enumerate() {
         for (i, r) in row.iter_mut().enumerate() {
