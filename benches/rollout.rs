@@ -1,5 +1,5 @@
 //! Criterion benches of the rollout engine: the lifting of a batch of states (a Fourier dictionary
-//! and the default RLDK), and rollout with per-step correction and the LQR-style
+//! and the default RLDK), corrected rollouts of Fourier dictionaries, and rollout with per-step correction and the LQR-style
 //! closed loop on the true pendulum, 1000 steps, batch 1 (per-step latency) and 10,000, for the
 //! paper-size network (2→6×8 SELU→2) and a 64-wide one (2→64→64→30, tanh). Fixed pseudo-random
 //! weights: speed does not depend on what they learned.
@@ -102,6 +102,27 @@ fn bench_rollouts(c: &mut Criterion) {
     }
 }
 
+/// An EDMDc model on `n_features` random Fourier features of the state, K = I.
+fn fourier_edmdc(n_features: usize, rng: &mut Xorshift) -> KoopmanModel {
+    let weight: Vec<f64> = (0..n_features * 2).map(|_| rng.next()).collect();
+    let phase: Vec<f64> = (0..n_features).map(|_| 3.0 * rng.next()).collect();
+    let features = Dictionary::fourier(&weight, &[n_features, 2], &phase).unwrap();
+    let p = 2 + n_features;
+    let mut k = vec![0.0; p * p];
+    (0..p).for_each(|i| k[i * p + i] = 1.0);
+    KoopmanModel::new(
+        Lifting::Edmdc { features },
+        &k,
+        &[p, p],
+        &vec![0.0; p],
+        &[p, 1],
+        &[0.0, 0.0],
+        &[0.0, 0.0],
+        &[1.0, 1.0],
+    )
+    .unwrap()
+}
+
 /// Φ of 10,000 states on one thread: the fitting of every fixed dictionary lifts each training state
 /// this way, so its cost is that of the least-squares baselines' normal equations.
 fn bench_lift(c: &mut Criterion) {
@@ -112,23 +133,7 @@ fn bench_lift(c: &mut Criterion) {
     group.sample_size(20);
     group.throughput(Throughput::Elements(batch as u64));
     for n_features in [50usize, 200] {
-        let weight: Vec<f64> = (0..n_features * 2).map(|_| rng.next()).collect();
-        let phase: Vec<f64> = (0..n_features).map(|_| 3.0 * rng.next()).collect();
-        let features = Dictionary::fourier(&weight, &[n_features, 2], &phase).unwrap();
-        let p = 2 + n_features;
-        let mut k = vec![0.0; p * p];
-        (0..p).for_each(|i| k[i * p + i] = 1.0);
-        let model = KoopmanModel::new(
-            Lifting::Edmdc { features },
-            &k,
-            &[p, p],
-            &vec![0.0; p],
-            &[p, 1],
-            &[0.0, 0.0],
-            &[0.0, 0.0],
-            &[1.0, 1.0],
-        )
-        .unwrap();
+        let model = fourier_edmdc(n_features, &mut rng);
         group.bench_with_input(
             BenchmarkId::new("fourier", n_features),
             &n_features,
@@ -142,5 +147,41 @@ fn bench_lift(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_rollouts, bench_lift);
+/// Corrected rollouts of wide fixed dictionaries, 256 starts x 200 steps on one thread: what the
+/// evaluation of every tuned EDMDc runs on its test starts.
+fn bench_dictionary_rollouts(c: &mut Criterion) {
+    let (batch, n_steps) = (256usize, 200usize);
+    let mut rng = Xorshift(11);
+    let x0: Vec<f64> = (0..batch * 2).map(|_| 2.0 * rng.next()).collect();
+    let u: Vec<f64> = (0..batch * n_steps).map(|_| rng.next()).collect();
+    let mut group = c.benchmark_group("fourier_256x200_steps");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements((batch * n_steps) as u64));
+    let opts = RolloutOptions {
+        correct: true,
+        return_lifted: false,
+        threads: Some(1),
+    };
+    for n_features in [50usize, 200] {
+        let model = fourier_edmdc(n_features, &mut rng);
+        group.bench_with_input(
+            BenchmarkId::new("rollout_corrected", n_features),
+            &n_features,
+            |bench, _| {
+                bench.iter(|| {
+                    let (x0, u) = (black_box(&x0), black_box(&u));
+                    rollout(&model, x0, &[batch, 2], u, &[batch, n_steps, 1], &opts).unwrap()
+                });
+            },
+        );
+    }
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_rollouts,
+    bench_lift,
+    bench_dictionary_rollouts
+);
 criterion_main!(benches);
