@@ -12,14 +12,16 @@ Each step is split into the parts the trainer runs, timed one after the other:
 The end-of-epoch validation (a fit on the refit sample, then a rollout over the validation
 trajectories) is timed too; it is counted once per 3 batches, as an epoch has.
 
-The step is timed under five settings, each adding one lever to the one before:
+The step is timed under six settings, each adding one lever to the one before:
 - the previous default: a float64 network, ψ(x_eq) evaluated again at each re-lift (what `lift`
   did before `lift_offset`), the least squares' states lifted as one tensor, and validation as a
   torch rollout;
 - a float32 network (the least squares stays float64);
 - ψ(x_eq) once per rollout;
 - the states lifted `LIFT_CHUNK` at a time;
-- validation in the Rust engine: today's default.
+- validation in the Rust engine;
+- the corrected rollout computing only the state rows of K z + B u (the re-lift discards the
+  others): today's default.
 A last column adds the least squares on 1024 of the 2048 windows (`TrainConfig(lstsq_windows=1024)`,
 not the default: it costs accuracy per step, docs/training.md).
 
@@ -27,7 +29,10 @@ The settings take turns step by step, so a change in the machine's load falls on
 Medians over `--steps` steps after two warm-up steps, with the torch thread count given. The
 machine should be otherwise idle; report the ratios, not the seconds.
 
-Run:  .venv/bin/python benches/bench_step_cost.py [--steps 10] [--threads 2]
+`--architecture fourier` times the candidate with fixed Fourier features beside the learned
+observables (`koopfast.learn.ARCHITECTURES`) instead of the default network.
+
+Run:  .venv/bin/python benches/bench_step_cost.py [--steps 10] [--threads 2] [--architecture single]
 """
 
 from __future__ import annotations
@@ -39,9 +44,10 @@ import numpy as np
 import torch
 
 import koopfast
-from koopfast.learn import ModelConfig, TrainConfig, build_model
+from koopfast.learn import ARCHITECTURES, ModelConfig, TrainConfig, build_model
 from koopfast.learn import trainer as trainer_module
 from koopfast.learn.lstsq import fit_koopman
+from koopfast.learn.networks import RLDK
 from koopfast.learn.trainer import Trainer, _pairs
 
 PARTS = [
@@ -89,22 +95,35 @@ def time_step(trainer: Trainer) -> dict[str, float]:
 
 # name: (TrainConfig settings, the previous code's parts still in use)
 SETTINGS = {
-    "previous default": ({"dtype": "float64"}, {"offset per lift", "one tensor", "torch validation"}),
-    "+ float32": ({}, {"offset per lift", "one tensor", "torch validation"}),
-    "+ ψ(x_eq) once": ({}, {"one tensor", "torch validation"}),
-    "+ lift in pieces": ({}, {"torch validation"}),
-    "+ Rust validation (default)": ({}, set()),
+    "previous default": ({"dtype": "float64"}, {"offset per lift", "one tensor", "torch validation", "all of K"}),
+    "+ float32": ({}, {"offset per lift", "one tensor", "torch validation", "all of K"}),
+    "+ ψ(x_eq) once": ({}, {"one tensor", "torch validation", "all of K"}),
+    "+ lift in pieces": ({}, {"torch validation", "all of K"}),
+    "+ Rust validation": ({}, {"all of K"}),
+    "+ K's state rows (default)": ({}, set()),
     "+ 1024 windows in the least squares": ({"lstsq_windows": 1024}, set()),
 }
-DEFAULT = "+ Rust validation (default)"
+DEFAULT = "+ K's state rows (default)"
 
 
-def trainer_for(split, settings: dict, previous: set[str], threads: int) -> tuple[Trainer, int]:
+class AllOfK(RLDK):
+    """The rollout before it advanced only K's state rows: every row of K z + B u at each step."""
+
+    @property
+    def n_projected(self) -> int:
+        return self.n_lifted
+
+
+def trainer_for(split, settings: dict, previous: set[str], threads: int, architecture: str) -> tuple[Trainer, int]:
     """A trainer of the setting, and the number of states it lifts at a time."""
-    net = build_model(ModelConfig(), seed=0)
+    candidate = ARCHITECTURES[architecture]
+    net = build_model(ModelConfig(**candidate.model), seed=0)
+    if "all of K" in previous:
+        net.__class__ = AllOfK
     if "offset per lift" in previous:  # the lifting before `lift_offset`: ψ(x_eq) at every call
         net.lift = lambda x, offset=None: type(net).lift(net, x)  # type: ignore[method-assign]
-    trainer = Trainer(net, split.train, split.validation, TrainConfig(progress=False, threads=threads, **settings))
+    config = TrainConfig(progress=False, threads=threads, **candidate.train, **settings)
+    trainer = Trainer(net, split.train, split.validation, config)
     if "torch validation" in previous:
         trainer._engine_form = lambda: None  # type: ignore[method-assign]
     return trainer, 10**9 if "one tensor" in previous else trainer_module.LIFT_CHUNK
@@ -114,10 +133,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--architecture",
+        default="single",
+        choices=[name for name, a in ARCHITECTURES.items() if a.members == 1],
+        help="the network: a one-network candidate of koopfast.learn.ARCHITECTURES (default: the default network)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     split = koopfast.generate_dataset(seed=0).split(seed=0)
-    trainers = {name: trainer_for(split, *spec, args.threads) for name, spec in SETTINGS.items()}
+    trainers = {name: trainer_for(split, *spec, args.threads, args.architecture) for name, spec in SETTINGS.items()}
     laps: dict[str, list] = {name: [] for name in SETTINGS}
     for step in range(args.steps + 2):
         for name, (trainer, chunk) in trainers.items():
@@ -133,7 +158,9 @@ def main() -> None:
         for name, got in laps.items()
     }
     names, first = list(SETTINGS), rows["previous default"]
-    print(f"torch {torch.__version__}, {args.threads} threads, medians over {args.steps} steps (ms)")
+    print(
+        f"{args.architecture}: torch {torch.__version__}, {args.threads} threads, medians over {args.steps} steps (ms)"
+    )
     print("| part | " + " | ".join(names) + " | previous / default |")
     print("|---|" + "---|" * (len(names) + 1))
     for part in [*PARTS, "step"]:

@@ -949,6 +949,29 @@ def test_evaluation_report_has_every_number(small_data):
     assert 1e-6 < res["one_step"]["theta_dot"] < 0.05
 
 
+def test_evaluation_of_chosen_rollouts_and_given_predictions_is_that_of_the_full_report(small_data):
+    system = koopfast.Pendulum()
+    model = copy.deepcopy(fit_dmdc(small_data.train))
+    model.K = model.K * 1.002  # so that misses and the two modes differ
+    test = fresh_trajectories(system, n_starts=30, n_steps=300, seed=1)
+    full = evaluate(model, system, test, horizons_s=(1.0, 3.0))
+    chosen = [("u~U(-1,1)", "corrected"), ("u=0", "lifted")]
+    part = evaluate(model, system, test, horizons_s=(1.0, 3.0), rollouts=chosen, one_step=False)
+    assert "one_step" not in part and set(part["inputs"]) == {"u=0", "u~U(-1,1)"}
+    for label, mode in chosen:
+        assert set(part["inputs"][label]) == {"n_bounded", "n_over_the_top", mode}
+        same = (json.dumps(d["inputs"][label][mode], sort_keys=True) for d in (part, full))
+        assert next(same) == next(same)  # NaN (no over-the-top starts) compares equal as text
+    # Predictions handed in are scored as they are: the truth itself scores zero.
+    truth = {("u=0", "corrected"): test["truth"]["u=0"]}
+    given = evaluate(model, system, test, horizons_s=(3.0,), rollouts=list(truth), one_step=False, predictions=truth)
+    assert given["inputs"]["u=0"]["corrected"]["all"]["3s"]["pooled"] == 0.0
+    assert full["inputs"]["u=0"]["corrected"]["all"]["3s"]["pooled"] > 0.01
+    for bad in ([("u=1", "corrected")], [("u=0", "pure")], ["u=0"]):
+        with pytest.raises(koopfast.InvalidInputError, match="rollouts: expected"):
+            evaluate(model, system, test, rollouts=bad)
+
+
 SIGINT_CHILD = """
 import sys
 from koopfast import generate_dataset

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._core import InvalidInputError
 from ._types import ArrayLike, RolloutModel, System
 from .koopman_model import KoopmanModel
 from .simulate import simulate
@@ -67,14 +68,35 @@ def _outside(x: np.ndarray, separatrix: dict | None) -> np.ndarray:
     return np.any(~(np.abs(x[..., int(separatrix["state"])]) <= float(separatrix["bound"])), axis=1)
 
 
+MODES = {"corrected": True, "lifted": False}
+
+
 def evaluate(
-    model: RolloutModel, system: System, trajectories: dict | None = None, horizons_s=(1.0, 2.0, 5.0, 10.0)
+    model: RolloutModel,
+    system: System,
+    trajectories: dict | None = None,
+    horizons_s=(1.0, 2.0, 5.0, 10.0),
+    rollouts=None,
+    one_step: bool = True,
+    predictions: dict | None = None,
 ) -> dict:
-    """Accuracy of `model` on `trajectories` (default: `fresh_trajectories(system)` at the model's dt)."""
+    """Accuracy of `model` on `trajectories` (default: `fresh_trajectories(system)` at the model's dt).
+
+    `rollouts`: the (input name, mode) pairs to score, mode "corrected" or "lifted" (default: every
+    input in both modes). `one_step`: also the one-step RMSE on the random-input trajectories.
+    `predictions`: {(input name, mode): states} of this model, scored instead of rolled out again."""
     if isinstance(model, KoopmanModel):  # it records its plant; a numpy EDMDc model does not
         model.check_plant(system)
     separatrix = protocol(system).get("separatrix")
     tr = trajectories or fresh_trajectories(system, dt=model.dt)
+    pairs = [(label, mode) for label in tr["u"] for mode in MODES] if rollouts is None else list(map(tuple, rollouts))
+    bad = [pair for pair in pairs if len(pair) != 2 or pair[0] not in tr["u"] or pair[1] not in MODES]
+    if bad:
+        raise InvalidInputError(
+            f"rollouts: expected (input, mode) pairs with an input among {list(tr['u'])} and a mode among "
+            f"{list(MODES)}, got {bad}"
+        )
+    predictions = {} if predictions is None else predictions
     # The names the model records with its system, else the system's own.
     names = (
         model.state_names
@@ -82,33 +104,34 @@ def evaluate(
         else default_names(system, system.n_states, system.n_inputs)[0]
     )
     result: dict = {"inputs": {}}
-    for label, u in tr["u"].items():
+    for label, mode in pairs:
         truth = tr["truth"][label]
         over = _outside(truth, separatrix)
-        entry: dict = {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())}
-        for mode, correct in (("corrected", True), ("lifted", False)):
-            pred = model.rollout(tr["x0"], u, correct=correct, on_diverge="ignore")
-            err = pred - truth
-            entry[mode] = {}
-            for subset, mask in (("bounded", ~over), ("over_the_top", over), ("all", np.ones_like(over))):
-                rows = {}
-                for h in horizons_s:
-                    k = int(round(h / model.dt))
-                    e = err[mask, 1 : k + 1]
-                    rows[f"{h:g}s"] = _rmse(capped(e), names)
-                entry[mode][subset] = rows
-            if separatrix is not None:
-                missed = ~over & _outside(pred, separatrix)
-                entry[mode]["separatrix_misses"] = int(missed.sum())
-                entry[mode]["rest"] = _rmse(capped(err[~over & ~missed, 1:]), names)
-        result["inputs"][label] = entry
-    random_u = next(k for k in tr["u"] if k != "u=0")
-    truth, u = tr["truth"][random_u], tr["u"][random_u]
-    bounded = ~_outside(truth, separatrix)
-    xk = truth[bounded, :-1].reshape(-1, system.n_states)
-    uk = u[bounded].reshape(-1, 1, system.n_inputs)
-    one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(
-        -1, system.n_states
-    )
-    result["one_step"] = _rmse(capped(one), names)
+        entry = result["inputs"].setdefault(label, {"n_bounded": int((~over).sum()), "n_over_the_top": int(over.sum())})
+        pred = predictions.get((label, mode))
+        if pred is None:
+            pred = model.rollout(tr["x0"], tr["u"][label], correct=MODES[mode], on_diverge="ignore")
+        err = pred - truth
+        entry[mode] = {}
+        for subset, mask in (("bounded", ~over), ("over_the_top", over), ("all", np.ones_like(over))):
+            rows = {}
+            for h in horizons_s:
+                k = int(round(h / model.dt))
+                e = err[mask, 1 : k + 1]
+                rows[f"{h:g}s"] = _rmse(capped(e), names)
+            entry[mode][subset] = rows
+        if separatrix is not None:
+            missed = ~over & _outside(pred, separatrix)
+            entry[mode]["separatrix_misses"] = int(missed.sum())
+            entry[mode]["rest"] = _rmse(capped(err[~over & ~missed, 1:]), names)
+    if one_step:
+        random_u = next(k for k in tr["u"] if k != "u=0")
+        truth, u = tr["truth"][random_u], tr["u"][random_u]
+        bounded = ~_outside(truth, separatrix)
+        xk = truth[bounded, :-1].reshape(-1, system.n_states)
+        uk = u[bounded].reshape(-1, 1, system.n_inputs)
+        one = model.rollout(xk, uk, correct=True, on_diverge="ignore")[:, 1] - truth[bounded, 1:].reshape(
+            -1, system.n_states
+        )
+        result["one_step"] = _rmse(capped(one), names)
     return result

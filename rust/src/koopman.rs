@@ -16,7 +16,7 @@
 use crate::checks::check_len;
 use crate::dictionary::Dictionary;
 use crate::error::{check_shape, Error, Result};
-use crate::layers::{dense, Activation, Dense, Mlp, Workspace};
+use crate::layers::{dense_rows, Activation, Dense, Mlp, Workspace};
 
 /// How states are lifted and read back.
 #[derive(Debug, Clone, PartialEq)]
@@ -335,14 +335,16 @@ impl KoopmanModel {
         }
     }
 
-    /// z_next[..p] = K zu[..p] + B zu[p..p + m].
+    /// z_next[..rows] = the first `rows` rows of K zu[..p] + B zu[p..p + m] (all p for the whole
+    /// lifted state; n where only the state is read back from it).
     #[inline(always)]
     pub(crate) fn advance<const L: usize, const FMA: bool>(
         &self,
         zu: &[[f64; L]],
         z_next: &mut [[f64; L]],
+        rows: usize,
     ) {
-        dense::<L, FMA>(&self.step, Activation::Identity, zu, z_next);
+        dense_rows::<L, FMA>(&self.step, Activation::Identity, zu, z_next, rows);
     }
 
     /// Φ(x) of one state, for setting up references and gains.

@@ -231,7 +231,20 @@ pub(crate) fn dense<const L: usize, const FMA: bool>(
     input: &[[f64; L]],
     out: &mut [[f64; L]],
 ) {
-    let (n_in, n_out) = (layer.n_in, layer.n_out);
+    dense_rows::<L, FMA>(layer, act, input, out, layer.n_out);
+}
+
+/// The first `rows` outputs of [`dense`], with the same bits: each output row sums its inputs in
+/// the same order whichever rows are computed.
+#[inline(always)]
+pub(crate) fn dense_rows<const L: usize, const FMA: bool>(
+    layer: &Dense,
+    act: Activation,
+    input: &[[f64; L]],
+    out: &mut [[f64; L]],
+    rows: usize,
+) {
+    let (n_in, n_out) = (layer.n_in, rows.min(layer.n_out));
     let input = &input[..n_in];
     let out = &mut out[..n_out];
     if L == 1 {
@@ -239,7 +252,7 @@ pub(crate) fn dense<const L: usize, const FMA: bool>(
             o[0] = *b;
         }
         for (i, x) in input.iter().enumerate() {
-            let column = &layer.weight_t[i * n_out..(i + 1) * n_out];
+            let column = &layer.weight_t[i * layer.n_out..][..n_out];
             for (o, w) in out.iter_mut().zip(column) {
                 o[0] = madd::<FMA>(*w, x[0], o[0]);
             }

@@ -48,6 +48,14 @@ impl<F: FeedbackLaw> BlockKernel for ModelJob<'_, F> {
         let mut zu = vec![[0.0; L]; width];
         let mut z_next = vec![[0.0; L]; width];
         let mut memory = self.law.memory(block);
+        // A corrected rollout re-lifts from the predicted state, so where the state is z[..n] and no
+        // lifted state is recorded, K's other rows are never read: advancing n rows of p is the
+        // same prediction (same bits) for a fraction of the multiply.
+        let advanced_rows = if self.correct && out.lifted.is_empty() && self.model.reads_state() {
+            self.layout.n
+        } else {
+            p
+        };
         self.layout.load_x0(self.x0, first, lanes, &mut x);
         self.model.lift::<L, FMA>(&x, &mut zu, &mut ws);
         let mut live = 0;
@@ -62,7 +70,8 @@ impl<F: FeedbackLaw> BlockKernel for ModelJob<'_, F> {
             let (z, u) = zu.split_at_mut(p);
             self.law.apply::<L, FMA>(&mut memory, block, k, &x, z, u);
             self.layout.record_inputs(out, lanes, k, u);
-            self.model.advance::<L, FMA>(&zu, &mut z_next);
+            self.model
+                .advance::<L, FMA>(&zu, &mut z_next, advanced_rows);
             self.layout.record_lifted(out, lanes, k + 1, &z_next);
             self.model.project::<L, FMA>(&z_next, &mut x, &mut ws);
             live = 0;

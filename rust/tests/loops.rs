@@ -286,3 +286,26 @@ fn lift_is_the_rollouts_first_lifted_state_for_any_batch_and_threads() {
     assert!(lift(&rldk(), &[0.0; 3], &[1, 3], None).is_err());
     assert!(lift(&rldk(), &[], &[0, 2], None).unwrap().is_empty());
 }
+
+#[test]
+fn a_corrected_rollout_predicts_the_same_bits_whether_or_not_it_returns_the_lifted_states() {
+    // Without the lifted states a corrected rollout advances only K's state rows; with them, all
+    // of K. The states must not tell the two apart.
+    for model in [fourier_edmdc(), rldk()] {
+        for batch in [3usize, 45] {
+            let (x0, u) = inputs(batch, 30);
+            let run = |return_lifted| {
+                let opts = RolloutOptions {
+                    correct: true,
+                    return_lifted,
+                    threads: Some(1),
+                };
+                rollout(&model, &x0, &[batch, 2], &u, &[batch, 30, 1], &opts).unwrap()
+            };
+            let (with, without) = (run(true), run(false));
+            assert!(without.lifted.is_empty());
+            assert_eq!(with.states, without.states, "batch {batch}");
+            assert_eq!(with.diverged_step, without.diverged_step, "batch {batch}");
+        }
+    }
+}

@@ -122,6 +122,11 @@ class KoopmanNet(nn.Module):
         """Leading rows of z⁺ = K z + B u that a corrected rollout reads (it re-lifts the rest away)."""
         raise NotImplementedError
 
+    @property
+    def n_projected(self) -> int:
+        """Leading rows of z that `project` reads the state from."""
+        raise NotImplementedError
+
     def set_normalisation(self, mean: ArrayLike, std: ArrayLike) -> None:
         self.norm_mean.copy_(torch.as_tensor(mean, dtype=torch.float64))
         self.norm_std.copy_(torch.as_tensor(std, dtype=torch.float64).clamp_min(1e-12))
@@ -150,6 +155,9 @@ class KoopmanNet(nn.Module):
         """States (batch, n_steps + 1, n_states): per-step correction (re-lift) or pure lifted."""
         xs, offset = [x0], self.lift_offset()
         z = self.lift(x0, offset)
+        if correct:  # the re-lift discards the other rows of K z + B u: do not compute them
+            rows = self.n_projected
+            K, B = (self.K if K is None else K)[:rows], (self.B if B is None else B)[:rows]
         for k in range(u.shape[1]):
             z = self.step(z, u[:, k], K, B)
             x = self.project(z)
@@ -212,6 +220,10 @@ class RLDK(KoopmanNet):
     def n_read_by_correction(self) -> int:
         return self.config.n_states
 
+    @property
+    def n_projected(self) -> int:
+        return self.config.n_states
+
     def _observables(self, x_normalised: torch.Tensor) -> torch.Tensor:
         """[ψ(x̃); f(x̃)] without the equilibrium shift."""
         psi = self.psi(x_normalised)
@@ -253,6 +265,10 @@ class DeepKoopmanAE(KoopmanNet):
     @property
     def n_read_by_correction(self) -> int:
         return 0
+
+    @property
+    def n_projected(self) -> int:
+        return self.latent
 
     def lift_offset(self) -> torch.Tensor:
         return self.encoder(self.normalise(self.x_eq[None, :]))

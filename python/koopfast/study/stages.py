@@ -140,21 +140,34 @@ def training_speed(training: dict) -> dict:
     return out
 
 
+RANDOM_U = "u~U(-1,1)"  # the name of the pendulum's random-input test trajectories
+# The headline numbers: name -> (input, mode, horizon) of a bounded pooled RMSE.
+SUMMARY_RMSE = {
+    "corrected_10s_u0": ("u=0", "corrected", "10s"),
+    "corrected_10s_urand": (RANDOM_U, "corrected", "10s"),
+    "lifted_10s_u0": ("u=0", "lifted", "10s"),
+    "lifted_10s_urand": (RANDOM_U, "lifted", "10s"),
+    "corrected_2s_u0": ("u=0", "corrected", "2s"),
+}
+
+
 def accuracy_summary(ev: dict) -> dict:
-    """The headline numbers of `evaluate` (bounded trajectories, pooled RMSE)."""
-    get = lambda inp, mode, h: ev["inputs"][inp][mode]["bounded"][h]["pooled"]  # noqa: E731
-    return {
-        "corrected_10s_u0": get("u=0", "corrected", "10s"),
-        "corrected_10s_urand": get("u~U(-1,1)", "corrected", "10s"),
-        "lifted_10s_u0": get("u=0", "lifted", "10s"),
-        "lifted_10s_urand": get("u~U(-1,1)", "lifted", "10s"),
-        "corrected_2s_u0": get("u=0", "corrected", "2s"),
-        "one_step_theta": ev["one_step"]["theta"],
-        "one_step_theta_dot": ev["one_step"]["theta_dot"],
-        # Bounded test starts the corrected rollout sends over the top (u = 0), and the 10 s RMSE of the rest.
-        "separatrix_misses_u0": ev["inputs"]["u=0"]["corrected"]["separatrix_misses"],
-        "corrected_10s_u0_rest": ev["inputs"]["u=0"]["corrected"]["rest"]["pooled"],
+    """The headline numbers of `evaluate` (bounded trajectories, pooled RMSE), those of the
+    rollouts it scored."""
+    scored = lambda inp, mode: mode in ev["inputs"].get(inp, {})  # noqa: E731
+    out = {
+        key: ev["inputs"][inp][mode]["bounded"][h]["pooled"]
+        for key, (inp, mode, h) in SUMMARY_RMSE.items()
+        if scored(inp, mode) and h in ev["inputs"][inp][mode]["bounded"]
     }
+    if "one_step" in ev:
+        out.update(one_step_theta=ev["one_step"]["theta"], one_step_theta_dot=ev["one_step"]["theta_dot"])
+    if scored("u=0", "corrected"):
+        # Bounded test starts the corrected rollout sends over the top (u = 0), and the 10 s RMSE of the rest.
+        corrected = ev["inputs"]["u=0"]["corrected"]
+        out["separatrix_misses_u0"] = corrected["separatrix_misses"]
+        out["corrected_10s_u0_rest"] = corrected["rest"]["pooled"]
+    return out
 
 
 def dataset_stage(cfg: ReproduceConfig, system, out: Path):
@@ -288,18 +301,18 @@ def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float):
     curves: dict = {}
     predictions: dict = {}
     for name, model in models.items():
-        ev = evaluate(model, system, test)
+        curves[name], u0 = {}, {}
+        for mode, correct in (("corrected", True), ("lifted", False)):
+            with np.errstate(all="ignore"):
+                pred = model.rollout(test["x0"], test["u"]["u=0"], correct=correct, on_diverge="ignore")
+            predictions[(name, mode)] = u0[("u=0", mode)] = pred
+            curves[name][mode] = pointwise_rmse(pred, test["truth"]["u=0"], bounded).tolist()
+        ev = evaluate(model, system, test, predictions=u0)
         accuracy[name] = {
             "summary": accuracy_summary(ev),
             "full": ev,
             "max_abs_eig_K": float(np.abs(np.linalg.eigvals(model.K)).max()),
         }
-        curves[name] = {}
-        for mode, correct in (("corrected", True), ("lifted", False)):
-            with np.errstate(all="ignore"):
-                pred = model.rollout(test["x0"], test["u"]["u=0"], correct=correct, on_diverge="ignore")
-            predictions[(name, mode)] = pred
-            curves[name][mode] = pointwise_rmse(pred, test["truth"]["u=0"], bounded).tolist()
     horizon = {"t_s": (np.arange(1001) * dt).tolist(), "rmse": curves}
     return accuracy, horizon, {"test": test, "bounded": bounded, "predictions": predictions}
 
@@ -414,8 +427,10 @@ def noise_sweep_stage(cfg: ReproduceConfig, system, models: dict) -> dict:
             }
             | {name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES}
         )
+        scored = {"rollouts": [("u=0", "corrected")], "horizons_s": (10.0,), "one_step": False}
         rows[f"{var:g}"] = {
-            name: accuracy_summary(evaluate(m, system, test))["corrected_10s_u0"] for name, m in fitted.items()
+            name: accuracy_summary(evaluate(m, system, test, **scored))["corrected_10s_u0"]
+            for name, m in fitted.items()
         }
     return {
         "variances": list(cfg.sweep_noise),
@@ -476,6 +491,12 @@ def _corrected_errors(model, test: dict, bounded: np.ndarray) -> dict:
 SEED_KEYS = (
     "corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0", "separatrix_misses_u0", "corrected_10s_u0_rest"
 )  # fmt: skip
+# The rollouts those need.
+SEED_EVALUATION = {
+    "rollouts": [("u=0", "corrected"), ("u=0", "lifted"), (RANDOM_U, "corrected")],
+    "horizons_s": (10.0,),
+    "one_step": False,
+}
 
 
 def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict) -> dict:
@@ -508,7 +529,7 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict
                 "DMDc": fit_baseline("dmdc", split.train),
             }
         for name, model in fitted.items():
-            summary = accuracy_summary(evaluate(model, system, test))
+            summary = accuracy_summary(evaluate(model, system, test, **SEED_EVALUATION))
             rows[name][str(seed)] = {key: summary[key] for key in SEED_KEYS}
     spread = {
         name: {
