@@ -119,7 +119,9 @@ class KoopmanNet(nn.Module):
 
     @property
     def n_read_by_correction(self) -> int:
-        """Leading rows of z⁺ = K z + B u that a corrected rollout reads (it re-lifts the rest away)."""
+        """Leading rows of K that the stable refit leaves to plain least squares: the state rows a
+        corrected rollout reads as they are (it re-lifts the rest away); none for the autoencoder,
+        whose decoder reads every row."""
         raise NotImplementedError
 
     @property
