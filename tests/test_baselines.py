@@ -60,7 +60,9 @@ def test_polynomial_edmdc_matches_a_plain_numpy_fit(clean_pendulum):
         xt = x / scale
         return np.concatenate([x] + [(xt[..., :1] ** a) * (xt[..., 1:] ** b) for a, b in powers], axis=-1)
 
-    w = np.concatenate([lift(data.x[:, :-1].reshape(-1, 2)), data.u.reshape(-1, 1)], axis=1)
+    states = data.x[:, :-1].reshape(-1, 2)
+    np.testing.assert_allclose(model.lift(states), lift(states), rtol=1e-14, atol=0)  # products against pow
+    w = np.concatenate([lift(states), data.u.reshape(-1, 1)], axis=1)
     theta = np.linalg.lstsq(w, lift(data.x[:, 1:].reshape(-1, 2)), rcond=None)[0]
     x0, u = data.x[:5, 0], data.u[:5, :50]
     expected = [x0]

@@ -81,9 +81,14 @@ class EDMDcModel:
         e = x - self.x_eq
         if self.dictionary:
             return np.concatenate([e, self.dictionary(x) - self.dictionary(self.x_eq)], axis=-1)
-        xt = e / self.scale
-        monomials = [np.prod(xt ** np.array(p), axis=-1) for p in self.powers]  # zero at x_eq (degree >= 2)
-        return np.concatenate([e, np.stack(monomials, axis=-1)], axis=-1) if monomials else e
+        if not self.powers:
+            return e
+        # Each state's powers 0..degree once, by repeated products (several times cheaper than pow),
+        # then every monomial as the product of its factors (zero at x_eq: degree >= 2).
+        xt = (e / self.scale)[..., None]
+        table = np.cumprod(np.concatenate([np.ones_like(xt), np.repeat(xt, self.degree, -1)], -1), -1)
+        monomials = np.prod(table[..., np.arange(self.n_states), np.array(self.powers)], axis=-1)
+        return np.concatenate([e, monomials], axis=-1)
 
     def project(self, z: np.ndarray) -> np.ndarray:
         return z[..., : self.n_states] + self.x_eq
@@ -93,9 +98,11 @@ class EDMDcModel:
         xs = np.empty((len(x0), u.shape[1] + 1, self.n_states))
         xs[:, 0] = x0
         z = self.lift(x0)
+        # A corrected rollout re-lifts from the state rows alone; the other rows need not be computed.
+        K, B = (self.K[: self.n_states], self.B[: self.n_states]) if correct else (self.K, self.B)
         with np.errstate(over="ignore", invalid="ignore"):
             for k in range(u.shape[1]):
-                z = z @ self.K.T + u[:, k] @ self.B.T
+                z = z @ K.T + u[:, k] @ B.T
                 xs[:, k + 1] = self.project(z)
                 if correct:
                     z = self.lift(xs[:, k + 1])
@@ -124,9 +131,10 @@ def fit_edmdc(
     x_eq = np.zeros(n) if x_eq is None else np.asarray(x_eq, float)
     scale = dataset.x_flat.std(axis=0)
     model = EDMDcModel(degree, x_eq, np.where(scale > 0, scale, 1.0), dataset.dt, dictionary=dictionary)
-    x, u, x_next = dataset.pairs()
-    z, z_next = model.lift(x), model.lift(x_next)
-    w = np.concatenate([z, u], axis=1)
+    s, k = dataset.pair_indices()
+    lifted = model.lift(dataset.x_flat)  # each state once, though most start one pair and end another
+    z, z_next = lifted[s], lifted[s + 1]
+    w = np.concatenate([z, dataset.u_flat[k]], axis=1)
     gram = w.T @ w / len(w)
     gram += ridge * np.trace(gram) / len(gram) * np.eye(len(gram))
     theta = np.linalg.solve(gram, w.T @ z_next / len(w))

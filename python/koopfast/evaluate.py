@@ -111,19 +111,18 @@ def evaluate(
         pred = predictions.get((label, mode))
         if pred is None:
             pred = model.rollout(tr["x0"], tr["u"][label], correct=MODES[mode], on_diverge="ignore")
-        err = pred - truth
+        err = capped(pred - truth)
         entry[mode] = {}
         for subset, mask in (("bounded", ~over), ("over_the_top", over), ("all", np.ones_like(over))):
             rows = {}
             for h in horizons_s:
                 k = int(round(h / model.dt))
-                e = err[mask, 1 : k + 1]
-                rows[f"{h:g}s"] = _rmse(capped(e), names)
+                rows[f"{h:g}s"] = _rmse(err[mask, 1 : k + 1], names)
             entry[mode][subset] = rows
         if separatrix is not None:
             missed = ~over & _outside(pred, separatrix)
             entry[mode]["separatrix_misses"] = int(missed.sum())
-            entry[mode]["rest"] = _rmse(capped(err[~over & ~missed, 1:]), names)
+            entry[mode]["rest"] = _rmse(err[~over & ~missed, 1:], names)
     if one_step:
         random_u = next(k for k in tr["u"] if k != "u=0")
         truth, u = tr["truth"][random_u], tr["u"][random_u]
