@@ -15,7 +15,9 @@ Each lever trains RLDK once and changes one thing:
 - one network for the whole 60 s;
 - one network with 100 fixed random Fourier features beside its learned observables (the
   architecture search's `fourier` candidate);
-- the architecture search (`train_architectures`, its "auto" candidates) on the same 60 s.
+- the architecture search (`train_architectures`, its "auto" candidates) on the same 60 s;
+- one network whose [K B] is trained with it on the multi-step loss (`operator="trained"`)
+  instead of fitted per batch by one-step least squares.
 
 The tuned random Fourier features are the reference for what a nonlinear model can gain. Prints a
 markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
@@ -49,6 +51,7 @@ LEVERS: dict[str, Architecture | str] = {
     "180 s": replace(_DEFAULT, train={"time_budget_s": 180.0}),
     "one network": ARCHITECTURES["single"],
     "fixed Fourier features": ARCHITECTURES["fourier"],
+    "trained operator": replace(ARCHITECTURES["single"], train={"operator": "trained"}),
     "architecture search": "search",
 }
 
