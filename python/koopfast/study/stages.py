@@ -427,7 +427,7 @@ def noise_sweep_stage(cfg: ReproduceConfig, system, models: dict) -> dict:
             }
             | {name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES}
         )
-        scored = {"rollouts": [("u=0", "corrected")], "horizons_s": (10.0,), "one_step": False}
+        scored: dict[str, Any] = {"rollouts": [("u=0", "corrected")], "horizons_s": (10.0,), "one_step": False}
         rows[f"{var:g}"] = {
             name: accuracy_summary(evaluate(m, system, test, **scored))["corrected_10s_u0"]
             for name, m in fitted.items()
@@ -492,7 +492,7 @@ SEED_KEYS = (
     "corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0", "separatrix_misses_u0", "corrected_10s_u0_rest"
 )  # fmt: skip
 # The rollouts those need.
-SEED_EVALUATION = {
+SEED_EVALUATION: dict[str, Any] = {
     "rollouts": [("u=0", "corrected"), ("u=0", "lifted"), (RANDOM_U, "corrected")],
     "horizons_s": (10.0,),
     "one_step": False,
