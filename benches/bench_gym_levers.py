@@ -17,7 +17,9 @@ Each lever trains RLDK once and changes one thing:
   architecture search's `fourier` candidate);
 - the architecture search (`train_architectures`, its "auto" candidates) on the same 60 s;
 - one network whose [K B] is trained with it on the multi-step loss (`operator="trained"`)
-  instead of fitted per batch by one-step least squares.
+  instead of fitted per batch by one-step least squares;
+- the default ensemble with the final rollout fit of its state rows (`rollout_fit_iterations=30`:
+  [K B]'s state rows refitted on 8000 corrected rollouts of the training horizon).
 
 The tuned random Fourier features are the reference for what a nonlinear model can gain. Prints a
 markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
@@ -52,6 +54,7 @@ LEVERS: dict[str, Architecture | str] = {
     "one network": ARCHITECTURES["single"],
     "fixed Fourier features": ARCHITECTURES["fourier"],
     "trained operator": replace(ARCHITECTURES["single"], train={"operator": "trained"}),
+    "rollout fit": replace(_DEFAULT, train={"rollout_fit_iterations": 30}),
     "architecture search": "search",
 }
 

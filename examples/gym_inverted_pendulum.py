@@ -11,6 +11,7 @@ networks, and `design_lqr`'s default design and method.
 
     .venv/bin/python examples/gym_inverted_pendulum.py            # 2 × 1000 episodes, 60 s of training
     .venv/bin/python examples/gym_inverted_pendulum.py --quick    # a smoke run (the test suite runs this)
+    .venv/bin/python examples/gym_inverted_pendulum.py --rollout-fit 30   # the state rows refitted on rollouts
 """
 
 from __future__ import annotations
@@ -61,15 +62,22 @@ def collect_data(plant, n: int) -> koopfast.Dataset:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes and three epochs")
+    parser.add_argument(
+        "--rollout-fit", type=int, default=0, metavar="ITERATIONS",
+        help="refit RLDK's state rows on multi-step rollouts (TrainConfig.rollout_fit_iterations; default off)",
+    )  # fmt: skip
     args = parser.parse_args()
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
     plant = koopfast.gym.plant(ENV)
     data = collect_data(plant, 150 if args.quick else 1000)
     split = data.split(seed=0)
-    cfg = TrainConfig(progress=False, **({"max_epochs": 3, "time_budget_s": None} if args.quick else {}))
+    quick = {"max_epochs": 3, "time_budget_s": None, "rollout_fit_windows": 500} if args.quick else {}
+    cfg = TrainConfig(progress=False, rollout_fit_iterations=args.rollout_fit, **quick)
     net, result = train_model(ModelConfig(n_states=4, n_inputs=1), split.train, split.validation, cfg, members=2)
     print(f"RLDK: {len(result.history)} epochs, horizon {result.horizon} steps, {result.stop_reason}")
+    if result.rollout_fit:
+        print(f"rollout fit: {result.rollout_fit}")
     model = to_koopman_model(net, data.dt, data=split.train)
     dmdc = fit_dmdc(split.train)
 

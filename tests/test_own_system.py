@@ -260,7 +260,7 @@ def test_short_windows_are_drawn_from_every_trajectory_and_masked_past_their_end
     trainer = Trainer(
         net, data, data, TrainConfig(horizon=30, batch_size=4000, dtype="float64", progress=False), final_refit=False
     )
-    assert trainer.horizon == 30 and trainer.masked
+    assert trainer.horizon == 30 and trainer.sampler.masked
     # Rebuild each window from the data: its first state (simulated states are distinct floats)
     # names the trajectory and step it starts at; its valid steps are the trajectory's, in order.
     xw, uw, valid = trainer._windows()

@@ -47,9 +47,28 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
     _check_optional_count("horizon", cfg.horizon, "from the data")
     _check_optional_count("lstsq_windows", cfg.lstsq_windows, "every window")
     _check_optional_count("validation_horizon", cfg.validation_horizon, "whole trajectories")
+    _check_rollout_fit(model, cfg)
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError("device: CUDA was asked for but is not available")
     _check_optional_count("threads", cfg.threads, "chosen from the machine's load")
+
+
+def _check_rollout_fit(model: KoopmanNet, cfg: TrainConfig) -> None:
+    iterations, windows = cfg.rollout_fit_iterations, cfg.rollout_fit_windows
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"rollout_fit_iterations: expected an integer >= 0 (0: no rollout fit), got {iterations!r}")
+    if isinstance(windows, bool) or not isinstance(windows, int) or windows < 1:
+        raise ValueError(f"rollout_fit_windows: expected an integer >= 1, got {windows!r}")
+    if iterations and model.config.kind != "rldk":
+        raise ValueError(
+            "rollout_fit_iterations: the rollout fit refits the state rows an RLDK's corrected rollout reads; "
+            f"a model of kind {model.config.kind!r} has none (use 0)"
+        )
+    if iterations and cfg.operator != "lstsq":
+        raise ValueError(
+            f"rollout_fit_iterations: the rollout fit follows the least-squares refit, which operator={cfg.operator!r} "
+            "does not make (use 0)"
+        )
 
 
 def _check_optional_count(name: str, value, none_means: str) -> None:

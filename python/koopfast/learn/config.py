@@ -42,6 +42,13 @@ class TrainConfig:
     # A bound on ρ(K) for the final refit, None for plain least squares; "auto": 0.999, or the growth of
     # the linear fit's real mode where that is above 1 (an unstable equilibrium; see `stable_radius`).
     spectral_radius: float | str | None = "auto"
+    # L-BFGS iterations of a final fit of the state rows of [K B] (all a corrected rollout reads) on
+    # the corrected rollouts of `rollout_fit_windows` training windows of the training horizon, after
+    # the least-squares refit; kept only where it lowers the validation score (RLDK; 0: off). It
+    # halves the error on noise-free simulator data and doubles the 10 s error on the noisy
+    # pendulum, where the validation score hardly tells (docs/training.md, "A rollout fit of the state rows").
+    rollout_fit_iterations: int = 0
+    rollout_fit_windows: int = 8000
     validation_trajectories: int = 400
     # The validation score (early stopping, keep="best", sweeps): the RMSE of corrected rollouts of
     # this many steps from every 5th state of the validation trajectories; None: whole trajectories
@@ -128,6 +135,9 @@ class TrainResult:
     spectral_radius: float = math.nan
     refit_s: float = math.nan
     horizon: int = 0  # the training horizon used (see `TrainConfig.horizon`)
+    # `TrainConfig.rollout_fit_iterations`: whether the fit was kept, the validation scores before and
+    # after, the iterations run, its windows and steps, and its seconds (empty where none ran).
+    rollout_fit: dict = field(default_factory=dict)
     # `train_architectures`: every candidate tried (name, overrides, score, epochs, seconds) and the one kept.
     architectures: list[dict] = field(default_factory=list)
     architecture: str = ""

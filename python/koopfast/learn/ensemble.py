@@ -20,7 +20,10 @@ from . import clock
 from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
 from .refit import refit
-from .trainer import train
+from .rollout_fit import RolloutFit
+from .rollout_fit import seconds as rollout_fit_seconds
+from .trainer import data_horizon, train
+from .windows import WindowSampler
 
 if TYPE_CHECKING:
     from .search import Architecture
@@ -51,17 +54,21 @@ def train_model(
     return net, train(net, train_set, validation_set, cfg, on_epoch=on_epoch)
 
 
-def _merge_seconds(model_config: ModelConfig, train_set: Dataset, members: int) -> float:
+def _merge_seconds(
+    model_config: ModelConfig, train_set: Dataset, members: int, rollout: RolloutFit | None
+) -> tuple[float, float]:
     """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
     `members` untrained members (which cost what trained ones do) on 100 trajectories, scaled to
-    the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second) and
-    the merged model's validation rollout; with a 50 % margin."""
+    the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second), the
+    merged model's validation rollout and the `rollout` fit if any; with a 50 % margin. Also
+    returns the rollout fit's expected seconds alone (without the margin)."""
     sample = train_set.subset(np.arange(min(100, len(train_set))))
     probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
     t = clock.now()
     refit(probe, sample)
     refit_all = (clock.now() - t) * len(train_set) / len(sample)
-    return 1.5 * (refit_all + 1.0 + 0.15 * members)
+    rollout_s = 0.0 if rollout is None else rollout_fit_seconds(probe, rollout)
+    return 1.5 * (refit_all + 1.0 + 0.15 * members + rollout_s), rollout_s
 
 
 def train_ensemble(
@@ -96,11 +103,19 @@ def train_ensemble(
         )
     t_start = clock.now()
     # At most half the budget is kept back, so that a short budget still trains members.
-    reserve = (
-        min(_merge_seconds(model_config, train_set, members), 0.5 * cfg.time_budget_s)
-        if cfg.time_budget_s is not None
-        else 0.0
-    )
+    horizon = data_horizon(cfg.horizon, train_set.lengths)
+    val_windows = validation_windows(validation_set, cfg.validation_trajectories, horizon, cfg.validation_horizon)
+    rollout = None
+    if cfg.rollout_fit_iterations:
+        sampler = WindowSampler(train_set, horizon, torch.device(cfg.device), torch.float64)
+        rng = np.random.default_rng(cfg.seed)
+        rollout = RolloutFit.sample(
+            sampler, cfg.rollout_fit_windows, rng, val_windows, cfg.rollout_fit_iterations, train_set.dt
+        )
+    reserve = rollout_s = 0.0
+    if cfg.time_budget_s is not None:
+        merge_s, rollout_s = _merge_seconds(model_config, train_set, members, rollout)
+        reserve = min(merge_s, 0.5 * cfg.time_budget_s)
     nets: list[KoopmanNet] = []
     results: list[TrainResult] = []
     for i in range(members):
@@ -133,11 +148,11 @@ def train_ensemble(
     t_refit = clock.now()
     # What is left of the budget, less about a second for the merged model's validation rollout.
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
-    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left)
+    if rollout is not None and left is not None:
+        # The rollout fit stops in time for the rest of the merge (its expected share of the reserve).
+        rollout.time_limit_s = left * rollout_s / max(reserve / 1.5, 1e-9)
+    condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left, rollout=rollout)
     refit_s = clock.now() - t_refit
-    val_windows = validation_windows(
-        validation_set, cfg.validation_trajectories, results[0].horizon, cfg.validation_horizon
-    )
     val = window_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())
 
     history, offset = [], 0.0
@@ -159,5 +174,6 @@ def train_ensemble(
         spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()),
         refit_s=refit_s,
         horizon=results[0].horizon,
+        rollout_fit={} if rollout is None else rollout.outcome,
     )
     return model, result

@@ -14,6 +14,7 @@ from ..errors import SpectralRadiusWarning
 from . import clock
 from .lstsq import fit_stable_rows
 from .networks import KoopmanNet, to_koopman_model
+from .rollout_fit import RolloutFit, fit_state_rows
 
 AUTO_RADIUS = 0.999
 
@@ -68,6 +69,7 @@ def refit(
     chunk: int = 1000,
     radius: float | str | None = None,
     time_limit_s: float | None = None,
+    rollout: RolloutFit | None = None,
 ) -> float:
     """Refit model.K, model.B on every one-step pair of `dataset` in float64; returns cond(G).
 
@@ -81,6 +83,9 @@ def refit(
     own least-squares fits, each on its block of observables, and each member's observable rows
     fitted on that member's block alone (zero elsewhere), as it would fit them alone.
     `time_limit_s` bounds the whole refit's stable-rows solve (see `fit_stable_rows`).
+    With `rollout` (an RLDK), the state rows are then refitted on multi-step corrected rollouts
+    (`rollout_fit.fit_state_rows`, kept only where that lowers the validation score) and the
+    observable rows fitted around them as above.
     """
     t_start = clock.now()
     device = model.K.device
@@ -108,18 +113,25 @@ def refit(
             radius = stable_radius("auto", linear_growth(gram, rhs, model.config.n_states, p) if rldk else None)
         radius = stable_radius(radius)
         blocks = _member_blocks(model, gram.shape[0])
-        limit = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
-        if blocks is None and radius is None:
+        fixed = None
+        if blocks is not None:  # each member's state rows as it would fit them alone, averaged
+            blocks = [b.to(device) for b in blocks]
+            fixed = torch.zeros(gram.shape[0], n_fixed, dtype=torch.float64, device=device)
+            for b in blocks:
+                fixed[b] += torch.linalg.solve(gram[b][:, b], rhs[b, :n_fixed]) / len(blocks)
+    if rollout is not None:
+        fixed = _rollout_state_rows(model, gram, rhs, fixed, rollout)
+    limit = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
+    with torch.no_grad():
+        if radius is None and blocks is None:
             theta = torch.linalg.solve(gram, rhs)
+            if fixed is not None:
+                theta[:, :n_fixed] = fixed
         elif blocks is None:
             assert radius is not None
-            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, time_limit_s=limit)
+            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, fixed=fixed, time_limit_s=limit)
         else:
-            # Each member's rows as it would fit them alone; the state rows averaged over members.
-            blocks = [b.to(device) for b in blocks]
-            full = torch.zeros(gram.shape[0], n_fixed, dtype=torch.float64, device=device)
-            for b in blocks:
-                full[b] += torch.linalg.solve(gram[b][:, b], rhs[b, :n_fixed]) / len(blocks)
+            # Each member's observable rows fitted on its own block.
             k = model.config.n_observables
             groups = [(n_fixed + i * k + torch.arange(k, device=device), b) for i, b in enumerate(blocks)]
             theta = fit_stable_rows(
@@ -127,7 +139,7 @@ def refit(
                 rhs,
                 n_fixed=n_fixed,
                 radius=math.inf if radius is None else radius,
-                fixed=full,
+                fixed=fixed,
                 groups=groups,
                 time_limit_s=limit,
             )
@@ -137,6 +149,19 @@ def refit(
     if radius is not None:
         _warn_if_missed(float(torch.linalg.eigvals(model.K).abs().max()), radius)
     return float(eig[-1] / eig[0])
+
+
+def _rollout_state_rows(
+    model: KoopmanNet, gram: torch.Tensor, rhs: torch.Tensor, fixed: torch.Tensor | None, rollout: RolloutFit
+) -> torch.Tensor | None:
+    """The state rows as Θ columns (p + m, n) after the rollout fit starting from the least-squares
+    ones (`fixed`, or the plain solution), or `fixed` where the fit is not kept."""
+    n, p = model.n_read_by_correction, model.n_lifted
+    start = torch.linalg.solve(gram, rhs[:, :n]) if fixed is None else fixed
+    with torch.no_grad():
+        model.K[:n], model.B[:n] = start.T[:, :p], start.T[:, p:]
+    rows = fit_state_rows(model, rollout)
+    return fixed if rows is None else rows.T.contiguous()
 
 
 def _member_blocks(model: KoopmanNet, size: int) -> list[torch.Tensor] | None:

@@ -68,7 +68,10 @@ from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
 from .refit import refit
+from .rollout_fit import RolloutFit
+from .rollout_fit import seconds as rollout_fit_seconds
 from .threads import TorchThreads
+from .windows import WindowSampler, masked_mean
 
 # States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
 # 32 MB block, which malloc maps from the system and page-faults on at every use; pieces this size
@@ -119,15 +122,6 @@ def step_means(sq: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tens
 def _window_states(valid: torch.Tensor | None) -> torch.Tensor | None:
     """Which of a window's H + 1 states are data, from which of its H steps are (b, H)."""
     return None if valid is None else torch.cat([torch.ones_like(valid[:, :1]), valid], dim=1)
-
-
-def _masked_mean(sq: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
-    """The mean of `sq` (b, h, ...) over the windows' steps that `valid` (b, h) marks."""
-    if valid is None:
-        return sq.mean()
-    per_step = sq.reshape(*sq.shape[:2], -1)
-    zero = torch.zeros((), dtype=sq.dtype, device=sq.device)
-    return torch.where(valid[..., None], per_step, zero).sum() / (valid.sum() * per_step.shape[-1])
 
 
 def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
@@ -186,6 +180,17 @@ class Trainer:
         # Measured costs that a time budget must leave room for: one batch, the end of an epoch
         # (validation), and the final refit (the validation fit's time scaled to the whole training set).
         self.t_batch = self.t_epoch_end = self.refit_estimate = 0.0
+        self.rollout_fit: RolloutFit | None = None
+        self.rollout_estimate = 0.0
+        if self.refits and cfg.rollout_fit_iterations:
+            self.rollout_fit = RolloutFit.sample(
+                WindowSampler(train_set, self.horizon, self.device, torch.float64),
+                cfg.rollout_fit_windows,
+                np.random.default_rng(cfg.seed),  # its own draws: the training batches stay as they are
+                self.val_windows,
+                cfg.rollout_fit_iterations,
+                train_set.dt,
+            )
         # Set once the time budget is projected to end training before max_epochs; until then the
         # schedule follows the batch count alone, so a run the budget does not cut is independent of timing.
         self.time_binds = False
@@ -197,15 +202,7 @@ class Trainer:
 
     def _prepare_data(self, validation_set: Dataset) -> None:
         cfg, data, device, dtype = self.config, self.train_set, self.device, self.dtype
-        # Every window of H steps is equally likely; a shorter trajectory is one window of its length.
-        self.windows = np.where(data.lengths >= self.horizon, data.lengths - self.horizon + 1, data.lengths > 0)
-        self.cumulative = np.cumsum(self.windows)
-        self.masked = bool(np.any(data.lengths < self.horizon))
-        self.lengths = torch.as_tensor(data.lengths, device=device)
-        starts = data.window_starts(np.arange(len(data)))
-        self.x_start, self.u_start = (torch.as_tensor(v, device=device) for v in starts)
-        self.x_train = torch.as_tensor(data.x_flat, device=device, dtype=dtype)
-        self.u_train = torch.as_tensor(data.u_flat, device=device, dtype=dtype)
+        self.sampler = WindowSampler(data, self.horizon, device, dtype)
         self.val_windows = validation_windows(
             validation_set, cfg.validation_trajectories, self.horizon, cfg.validation_horizon
         )
@@ -291,6 +288,11 @@ class Trainer:
             rmse = window_rmse(engine, *self.val_windows, torch.get_num_threads())
         return fit, rmse, t_fit
 
+    def _refit_seconds(self, t_fit: float) -> float:
+        """The final refit's expected time from `t_fit`, that of a fit on the refit sample: scaled
+        to the whole training set, plus the rollout fit's if one is asked for."""
+        return t_fit * len(self.train_set) / len(self.refit_part) + self.rollout_estimate
+
     def _horizon(self) -> int:
         """The horizon of the next batch (growing from ``horizon_start`` if set)."""
         cfg = self.config
@@ -303,27 +305,7 @@ class Trainer:
     def _windows(self):
         """A batch of training windows: x (b, H+1, n), u (b, H, m), and which of their H steps are
         data (b, H), None where every window is whole."""
-        cfg, data, rng, H = self.config, self.train_set, self.rng, self.horizon
-        if data.equal_lengths and not self.masked:
-            traj = rng.integers(0, len(data), cfg.batch_size)
-            start = rng.integers(0, data.n_steps - H + 1, cfg.batch_size)
-        else:
-            window = rng.integers(0, self.cumulative[-1], cfg.batch_size)
-            traj = np.searchsorted(self.cumulative, window, side="right")
-            start = window - (self.cumulative[traj] - self.windows[traj])
-        traj, start = torch.as_tensor(traj, device=self.device), torch.as_tensor(start, device=self.device)
-        steps = start[:, None] + torch.arange(H + 1, device=self.device)[None, :]
-        valid = None
-        if self.masked:  # a short window repeats its last state and input past its end
-            end = self.lengths[traj][:, None]
-            valid = steps[:, :H] < end
-            steps = torch.minimum(steps, end)
-        u_steps = steps[:, :H] if valid is None else torch.minimum(steps[:, :H], steps[:, -1:] - 1)
-        return (
-            self.x_train[self.x_start[traj][:, None] + steps],
-            self.u_train[self.u_start[traj][:, None] + u_steps],
-            valid,
-        )
+        return self.sampler.sample(self.config.batch_size, self.rng)
 
     def _fit_windows(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None):
         """The batch's first `lstsq_windows` windows (all if None) of states (or lifted states) xw,
@@ -370,7 +352,7 @@ class Trainer:
         if hasattr(model, "decoder") and cfg.reconstruction_weight:
             states = _window_states(fv)
             recon = model.project(z_all)
-            loss = loss + cfg.reconstruction_weight * _masked_mean(((recon - fw) / model.norm_std) ** 2, states)
+            loss = loss + cfg.reconstruction_weight * masked_mean(((recon - fw) / model.norm_std) ** 2, states)
         if cfg.stability_weight:
             loss = loss + self._stability(K if fit is None else fit.K)
         return loss
@@ -381,7 +363,7 @@ class Trainer:
         scaled = lambda pred, target: (pred - target) / model.norm_std  # noqa: E731
         z_all = lift_states(model, xw)
         recon = scaled(model.project(z_all), xw)
-        loss = cfg.reconstruction_weight * _masked_mean(recon**2, _window_states(valid))
+        loss = cfg.reconstruction_weight * masked_mean(recon**2, _window_states(valid))
         if self.epoch < cfg.warmup_epochs:
             return loss
         K, B, fit = self._operator(*_flat_pairs(*self._fit_windows(z_all, uw, valid)))
@@ -391,13 +373,13 @@ class Trainer:
             zs.append(zk)
         lifted = torch.stack(zs, dim=1)
         prediction = scaled(model.project(lifted), xw[:, 1:])
-        loss = loss + cfg.prediction_weight * _masked_mean(prediction**2, valid)
-        loss = loss + cfg.linearity_weight * _masked_mean((lifted - z_all[:, 1:]) ** 2, valid)
+        loss = loss + cfg.prediction_weight * masked_mean(prediction**2, valid)
+        loss = loss + cfg.linearity_weight * masked_mean((lifted - z_all[:, 1:]) ** 2, valid)
         if cfg.infinity_weight:
             loss = loss + cfg.infinity_weight * (recon[:, 0].abs().max() + prediction[:, 0].abs().max())
         if cfg.corrected_weight:
             corrected = model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:]
-            loss = loss + cfg.corrected_weight * _masked_mean(scaled(corrected, xw[:, 1:]) ** 2, valid)
+            loss = loss + cfg.corrected_weight * masked_mean(scaled(corrected, xw[:, 1:]) ** 2, valid)
         if cfg.stability_weight:
             loss = loss + self._stability(K if fit is None else fit.K)
         return loss
@@ -472,7 +454,7 @@ class Trainer:
                 model.K.copy_(self.operator[0])
                 model.B.copy_(self.operator[1])
         if self.refits:
-            self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part)
+            self.refit_estimate = self._refit_seconds(t_fit)
         result.history.append(
             {
                 "epoch": self.epoch,
@@ -531,7 +513,9 @@ class Trainer:
             t = clock.now()
             _, _, t_fit = self._validate()
             self.t_epoch_end = clock.now() - t
-            self.refit_estimate = t_fit * len(self.train_set) / len(self.refit_part) if self.refits else 0.0
+            if self.rollout_fit is not None:
+                self.rollout_estimate = rollout_fit_seconds(model, self.rollout_fit)
+            self.refit_estimate = self._refit_seconds(t_fit) if self.refits else 0.0
         out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
         bar = None
         if cfg.progress:
@@ -568,9 +552,18 @@ class Trainer:
         if self.refits:
             t_refit = clock.now()
             left = None if budget is None else budget - (clock.now() - self.t_start)
+            if self.rollout_fit is not None and left is not None:
+                self.rollout_fit.time_limit_s = left - (self.refit_estimate - self.rollout_estimate)
             result.condition_number = refit(
-                model, self.train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left
+                model,
+                self.train_set,
+                ridge=cfg.ridge,
+                radius=cfg.spectral_radius,
+                time_limit_s=left,
+                rollout=self.rollout_fit,
             )
+            if self.rollout_fit is not None:
+                result.rollout_fit = self.rollout_fit.outcome
             result.refit_s = clock.now() - t_refit
             result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
         result.wall_time_s = clock.now() - self.t_start

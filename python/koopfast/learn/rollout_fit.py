@@ -1,0 +1,125 @@
+"""The final fit of an RLDK's state rows of [K B] on multi-step corrected rollouts
+(`TrainConfig.rollout_fit_iterations`).
+
+The per-batch and final least squares fit [K B] on one-step pairs. A corrected rollout reads only
+K's and B's state rows (it re-lifts the rest away), so those rows can instead be fitted on what the
+model is scored on: the error of corrected rollouts over the training horizon, with the lifting
+held fixed. On noise-free data (a simulator) that halves the 0.5 s error of MuJoCo's
+InvertedPendulum-v5 against one-step least squares; on the noisy pendulum the same fit doubles the
+10 s error, while the validation score barely moves (docs/training.md, "A rollout fit of the state
+rows"). It is kept only where it lowers the validation score.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..validation import window_rmse
+from . import clock
+from .networks import KoopmanNet, to_koopman_model
+from .windows import WindowSampler, masked_mean
+
+# L-BFGS iterations per call of its `step`; the time limit is checked between calls.
+_CHUNK = 5
+
+
+@dataclass
+class RolloutFit:
+    """What the rollout fit is asked to do, and (`outcome`) what it did.
+
+    `windows`: training windows (x, u, valid) as `WindowSampler.sample` returns them; `validation`:
+    the validation windows (x, u) of `window_rmse`, which decide whether the fit is kept;
+    `time_limit_s`: no L-BFGS call starts after that many seconds (the first always runs)."""
+
+    windows: tuple
+    validation: tuple[np.ndarray, np.ndarray]
+    iterations: int
+    dt: float
+    time_limit_s: float | None = None
+    outcome: dict = field(default_factory=dict)
+
+    @classmethod
+    def sample(
+        cls, sampler: WindowSampler, count: int, rng: np.random.Generator, validation, iterations: int, dt: float
+    ) -> RolloutFit:
+        """A fit on `count` windows drawn from `sampler` (float64) by `rng`."""
+        return cls(sampler.sample(count, rng), validation, iterations, dt)
+
+
+def _loss(model: KoopmanNet, windows: tuple, K: torch.Tensor, B: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+    """Mean squared error (states scaled by σ) of the corrected rollouts of `windows` under state rows K, B."""
+    x, u, valid = windows
+    xk, predicted = x[:, 0], []
+    for k in range(u.shape[1]):
+        xk = model.project(model.lift(xk, offset) @ K.T + u[:, k] @ B.T)
+        predicted.append(xk)
+    return masked_mean(((torch.stack(predicted, dim=1) - x[:, 1:]) / model.norm_std) ** 2, valid)
+
+
+def seconds(model: KoopmanNet, fit: RolloutFit) -> float:
+    """The time `fit_state_rows` would take, measured on this machine: one loss and gradient on the
+    fit's windows, times the evaluations of its iterations (about 1.2 each, one more per L-BFGS call)."""
+    model = copy.deepcopy(model).double()  # the fit runs in float64, whatever the training precision
+    n = model.n_read_by_correction
+    K = model.K[:n].detach().clone().requires_grad_(True)
+    t = clock.now()
+    _loss(model, fit.windows, K, model.B[:n], model.lift_offset().detach()).backward()
+    evaluations = 1.2 * fit.iterations + fit.iterations / _CHUNK + 2
+    return (clock.now() - t) * evaluations
+
+
+def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:
+    """The state rows of [K B] (n, p + m) refitted from the model's on `fit`'s windows, or None
+    where they do not lower the validation score; the network is not changed, and `fit.outcome`
+    records the scores, the iterations run and the seconds."""
+    t_start = clock.now()
+    n = model.n_read_by_correction
+    engine = to_koopman_model(model, fit.dt)
+    before = window_rmse(engine, *fit.validation, torch.get_num_threads())
+    trainable = [parameter.requires_grad for parameter in model.parameters()]
+    for parameter in model.parameters():
+        parameter.requires_grad_(False)
+    K = model.K[:n].detach().clone().requires_grad_(True)
+    B = model.B[:n].detach().clone().requires_grad_(True)
+    offset = model.lift_offset().detach()
+    optimiser = torch.optim.LBFGS([K, B], max_iter=_CHUNK, line_search_fn="strong_wolfe")
+
+    def closure():
+        optimiser.zero_grad()
+        loss = _loss(model, fit.windows, K, B, offset)
+        loss.backward()
+        return loss
+
+    try:
+        start = float(closure().detach())
+        done = 0
+        while done < fit.iterations and (
+            fit.time_limit_s is None or done == 0 or clock.now() - t_start < fit.time_limit_s
+        ):
+            optimiser.step(closure)
+            done += _CHUNK
+    finally:
+        for parameter, grad in zip(model.parameters(), trainable):
+            parameter.requires_grad_(grad)
+    rows = torch.cat([K.detach(), B.detach()], dim=1)
+    K_all, B_all = engine.K.copy(), engine.B.copy()
+    K_all[:n], B_all[:n] = K.detach().numpy(), B.detach().numpy()
+    engine.K, engine.B = K_all, B_all
+    after = window_rmse(engine, *fit.validation, torch.get_num_threads())
+    kept = bool(after < before)
+    fit.outcome = {
+        "kept": kept,
+        "validation_before": before,
+        "validation_after": after,
+        "loss_before": start,
+        "loss_after": float(_loss(model, fit.windows, K.detach(), B.detach(), offset).detach()),
+        "iterations": min(done, fit.iterations),
+        "steps": int(fit.windows[1].shape[1]),
+        "windows": int(fit.windows[0].shape[0]),
+        "seconds": clock.now() - t_start,
+    }
+    return rows if kept else None
