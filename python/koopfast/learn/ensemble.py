@@ -112,7 +112,7 @@ def train_ensemble(
         rollout = RolloutFit.sample(
             sampler, cfg.rollout_fit_windows, rng, val_windows, cfg.rollout_fit_iterations, train_set.dt
         )
-    reserve = rollout_s = 0.0
+    reserve = merge_s = rollout_s = 0.0
     if cfg.time_budget_s is not None:
         merge_s, rollout_s = _merge_seconds(model_config, train_set, members, rollout)
         reserve = min(merge_s, 0.5 * cfg.time_budget_s)
@@ -149,8 +149,8 @@ def train_ensemble(
     # What is left of the budget, less about a second for the merged model's validation rollout.
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
     if rollout is not None and left is not None:
-        # The rollout fit stops in time for the rest of the merge (its expected share of the reserve).
-        rollout.time_limit_s = left * rollout_s / max(reserve / 1.5, 1e-9)
+        # The rollout fit stops in time for the rest of the merge (its expected seconds).
+        rollout.time_limit_s = max(left - (merge_s / 1.5 - rollout_s), 0.0)
     condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left, rollout=rollout)
     refit_s = clock.now() - t_refit
     val = window_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())
