@@ -45,8 +45,8 @@ class TrainConfig:
     # L-BFGS iterations of a final fit of the state rows of [K B] (all a corrected rollout reads) on
     # the corrected rollouts of `rollout_fit_windows` training windows of the training horizon, after
     # the least-squares refit; kept only where it lowers the validation score (RLDK; 0: off). It
-    # halves the error on noise-free simulator data and doubles the 10 s error on the noisy
-    # pendulum, where the validation score hardly tells (docs/training.md, "A rollout fit of the state rows").
+    # helps on noise-free simulator data; on the noisy pendulum it is not kept, and the time it
+    # needs comes out of the training (docs/training.md, "A rollout fit of the state rows").
     rollout_fit_iterations: int = 0
     rollout_fit_windows: int = 8000
     validation_trajectories: int = 400
