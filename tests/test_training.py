@@ -538,6 +538,8 @@ OTHER_SETTINGS = {
     "reconstruction_weight": 0.5,
     "stability_weight": 0.5,
     "spectral_radius": None,
+    "rollout_fit_iterations": 3,
+    "rollout_fit_windows": 7,
     "validation_trajectories": 10,
     "validation_horizon": 3,
     "refit_trajectories": 10,
