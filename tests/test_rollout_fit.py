@@ -69,13 +69,15 @@ def test_a_rollout_fit_that_does_not_lower_the_validation_score_leaves_the_least
         assert torch.equal(value, net.state_dict()[key]), key
 
 
-def test_the_rollout_fit_stops_at_its_time_limit_after_one_call(noise_free):
+def test_the_rollout_fit_starts_no_call_its_time_limit_has_no_room_for(noise_free):
     net, _ = _train(noise_free)
     sampler = WindowSampler(noise_free.train, 10, torch.device("cpu"), torch.float64)
     fit = RolloutFit.sample(sampler, 100, np.random.default_rng(0), _validation_windows(noise_free), 50, 0.01)
     fit.time_limit_s = 0.0
-    fit_state_rows(net, fit)
-    assert fit.outcome["iterations"] == 5 and fit.outcome["windows"] == 100 and fit.outcome["steps"] == 10
+    assert fit_state_rows(net, fit) is None
+    out = fit.outcome
+    assert out["iterations"] == 0 and not out["kept"] and out["windows"] == 100 and out["steps"] == 10
+    assert out["loss_after"] == out["loss_before"] and out["validation_after"] == out["validation_before"]
 
 
 def test_a_merged_ensemble_gets_the_rollout_fit(noise_free):

@@ -23,7 +23,7 @@ from . import clock
 from .networks import KoopmanNet, to_koopman_model
 from .windows import WindowSampler, masked_mean
 
-# L-BFGS iterations per call of its `step`; the time limit is checked between calls.
+# L-BFGS iterations per call of its `step`; the time limit is checked before each call.
 _CHUNK = 5
 
 
@@ -33,7 +33,7 @@ class RolloutFit:
 
     `windows`: training windows (x, u, valid) as `WindowSampler.sample` returns them; `validation`:
     the validation windows (x, u) of `window_rmse`, which decide whether the fit is kept;
-    `time_limit_s`: no L-BFGS call starts after that many seconds (the first always runs)."""
+    `time_limit_s`: an L-BFGS call starts only where it is expected to end within that many seconds."""
 
     windows: tuple
     validation: tuple[np.ndarray, np.ndarray]
@@ -95,10 +95,13 @@ def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:
         return loss
 
     try:
+        t = clock.now()
         start = float(closure().detach())
+        # An L-BFGS call of _CHUNK iterations takes about 1.2 evaluations each, and one more to start.
+        call_s = (clock.now() - t) * (1.2 * _CHUNK + 1)
         done = 0
         while done < fit.iterations and (
-            fit.time_limit_s is None or done == 0 or clock.now() - t_start < fit.time_limit_s
+            fit.time_limit_s is None or clock.now() - t_start + call_s <= fit.time_limit_s
         ):
             optimiser.step(closure)
             done += _CHUNK
