@@ -23,7 +23,6 @@ from .refit import refit
 from .rollout_fit import RolloutFit
 from .rollout_fit import seconds as rollout_fit_seconds
 from .trainer import data_horizon, train
-from .windows import WindowSampler
 
 if TYPE_CHECKING:
     from .search import Architecture
@@ -102,16 +101,10 @@ def train_ensemble(
             "model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here"
         )
     t_start = clock.now()
-    # At most half the budget is kept back, so that a short budget still trains members.
     horizon = data_horizon(cfg.horizon, train_set.lengths)
     val_windows = validation_windows(validation_set, cfg.validation_trajectories, horizon, cfg.validation_horizon)
-    rollout = None
-    if cfg.rollout_fit_iterations:
-        sampler = WindowSampler(train_set, horizon, torch.device(cfg.device), torch.float64)
-        rng = np.random.default_rng(cfg.seed)
-        rollout = RolloutFit.sample(
-            sampler, cfg.rollout_fit_windows, rng, val_windows, cfg.rollout_fit_iterations, train_set.dt
-        )
+    rollout = RolloutFit.for_training(cfg, train_set, horizon, val_windows)
+    # At most half the budget is kept back, so that a short budget still trains members.
     reserve = merge_s = rollout_s = 0.0
     if cfg.time_budget_s is not None:
         merge_s, rollout_s = _merge_seconds(model_config, train_set, members, rollout)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..data import Dataset
 from ..validation import window_rmse
 from . import clock
 from .networks import KoopmanNet, to_koopman_model
@@ -48,6 +49,17 @@ class RolloutFit:
     ) -> RolloutFit:
         """A fit on `count` windows drawn from `sampler` (float64) by `rng`."""
         return cls(sampler.sample(count, rng), validation, iterations, dt)
+
+    @classmethod
+    def for_training(cls, cfg, train_set: Dataset, horizon: int, validation) -> RolloutFit | None:
+        """The fit `cfg` (a `TrainConfig`) asks for after training on `train_set` with `horizon`, None
+        if none. Its windows are float64 and have their own draws (seeded by ``cfg.seed``), so the
+        training batches are the same with or without it."""
+        if not cfg.rollout_fit_iterations:
+            return None
+        sampler = WindowSampler(train_set, horizon, torch.device(cfg.device), torch.float64)
+        rng = np.random.default_rng(cfg.seed)
+        return cls.sample(sampler, cfg.rollout_fit_windows, rng, validation, cfg.rollout_fit_iterations, train_set.dt)
 
 
 def _loss(model: KoopmanNet, windows: tuple, K: torch.Tensor, B: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:

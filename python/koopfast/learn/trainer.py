@@ -180,17 +180,10 @@ class Trainer:
         # Measured costs that a time budget must leave room for: one batch, the end of an epoch
         # (validation), and the final refit (the validation fit's time scaled to the whole training set).
         self.t_batch = self.t_epoch_end = self.refit_estimate = 0.0
-        self.rollout_fit: RolloutFit | None = None
+        self.rollout_fit = (
+            RolloutFit.for_training(cfg, train_set, self.horizon, self.val_windows) if self.refits else None
+        )
         self.rollout_estimate = 0.0
-        if self.refits and cfg.rollout_fit_iterations:
-            self.rollout_fit = RolloutFit.sample(
-                WindowSampler(train_set, self.horizon, self.device, torch.float64),
-                cfg.rollout_fit_windows,
-                np.random.default_rng(cfg.seed),  # its own draws: the training batches stay as they are
-                self.val_windows,
-                cfg.rollout_fit_iterations,
-                train_set.dt,
-            )
         # Set once the time budget is projected to end training before max_epochs; until then the
         # schedule follows the batch count alone, so a run the budget does not cut is independent of timing.
         self.time_binds = False
