@@ -34,8 +34,8 @@ def _config(**overrides) -> TrainConfig:
     return TrainConfig(**{**base, **overrides})
 
 
-def _train(data, **overrides):
-    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+def _train(data, model_config=None, **overrides):
+    net = build_model(model_config or ModelConfig(hidden=[16], n_observables=4))
     result = train(net, data.train, data.validation, _config(**overrides))
     return net, result
 
@@ -59,7 +59,7 @@ def _validation_windows(data):
 
 
 def test_a_rollout_fit_that_does_not_lower_the_validation_score_leaves_the_least_squares_model(noise_free, monkeypatch):
-    plain, _ = _train(noise_free)
+    plain, _ = _train(noise_free, rollout_fit_iterations=0)
     scores = iter([1.0, 2.0])  # the validation score before and after the fit: worse after
     monkeypatch.setattr(rollout_fit_module, "window_rmse", lambda *args: next(scores))
     net, result = _train(noise_free, rollout_fit_iterations=5, rollout_fit_windows=100)
@@ -98,7 +98,7 @@ def test_a_merged_ensemble_gets_the_rollout_fit(noise_free):
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        ({"rollout_fit_iterations": -1}, "rollout_fit_iterations: expected an integer >= 0"),
+        ({"rollout_fit_iterations": -1}, "rollout_fit_iterations: expected 'auto' or an integer >= 0"),
         ({"rollout_fit_iterations": 5, "rollout_fit_windows": 0}, "rollout_fit_windows: expected an integer >= 1"),
         ({"rollout_fit_iterations": 5, "operator": "trained"}, "rollout_fit_iterations: the rollout fit follows"),
     ],
@@ -112,3 +112,70 @@ def test_the_autoencoder_has_no_rollout_fit(noise_free):
     net = build_model(ModelConfig(kind="autoencoder", hidden=[16], n_observables=4))
     with pytest.raises(ValueError, match="rollout_fit_iterations: the rollout fit refits the state rows"):
         train(net, noise_free.train, noise_free.validation, _config(rollout_fit_iterations=5))
+
+
+def _scripted_scores(monkeypatch, scores):
+    """The validation scores the probe and the fit see, in the order they ask for them."""
+    scores = iter(scores)
+    monkeypatch.setattr(rollout_fit_module, "window_rmse", lambda *args: next(scores))
+
+
+def test_auto_runs_the_fit_where_its_probe_lowers_the_validation_score(noise_free, monkeypatch):
+    _scripted_scores(monkeypatch, [1.0, 0.97, 1.0, 0.8])  # the probe: -3 %; the fit: -20 %
+    _, result = _train(noise_free, rollout_fit_windows=100)
+    out = result.rollout_fit
+    assert out["probe"]["validation_before"] == 1.0 and out["probe"]["validation_after"] == 0.97
+    assert out["ran"] and out["kept"] and out["iterations"] == rollout_fit_module.AUTO_ITERATIONS
+    assert out["windows"] == 100 and out["steps"] == 15
+
+
+def test_auto_leaves_the_model_as_without_the_fit_where_its_probe_gains_too_little(noise_free, monkeypatch):
+    plain, _ = _train(noise_free, rollout_fit_iterations=0)
+    _scripted_scores(monkeypatch, [1.0, 0.99])  # -1 %, short of PROBE_GAIN
+    net, result = _train(noise_free, rollout_fit_windows=100)
+    out = result.rollout_fit
+    assert out["probe"]["validation_after"] == 0.99 and out["ran"] is False and out["iterations"] == 0
+    for key, value in plain.state_dict().items():  # K and B among them
+        assert torch.equal(value, net.state_dict()[key]), key
+
+
+def test_auto_probes_half_way_through_a_time_budget_and_keeps_the_budget(noise_free, monkeypatch):
+    from koopfast.learn import trainer as trainer_module
+
+    from test_training import SimulatedClock
+
+    clock = SimulatedClock(0.002)
+    monkeypatch.setattr("koopfast.learn.clock.now", clock)
+    probed_at, probe = [], trainer_module.probe_rollout_fit
+    monkeypatch.setattr(trainer_module, "probe_rollout_fit", lambda *a: probed_at.append(clock.now) or probe(*a))
+    _scripted_scores(monkeypatch, [1.0, 0.5, 1.0, 0.8])
+    budget = 4.0
+    _, result = _train(noise_free, max_epochs=10**6, time_budget_s=budget, rollout_fit_windows=100)
+    epochs_after = [h for h in result.history if h["time_s"] > probed_at[0]]
+    assert len(probed_at) == 1 and 0.4 * budget <= probed_at[0] <= 0.7 * budget and epochs_after
+    assert result.rollout_fit["ran"] and result.stop_reason.startswith("time budget")
+    assert result.wall_time_s <= 1.05 * budget
+
+
+def test_auto_probes_an_ensemble_on_its_first_member(noise_free, monkeypatch):
+    from koopfast.learn import ensemble as ensemble_module
+
+    events, probe = [], ensemble_module.probe_rollout_fit
+    monkeypatch.setattr(ensemble_module, "probe_rollout_fit", lambda *a: events.append("probe") or probe(*a))
+    _scripted_scores(monkeypatch, [1.0, 0.5, 1.0, 0.8])
+    _, result = train_ensemble(
+        ModelConfig(hidden=[16], n_observables=4),
+        noise_free.train,
+        noise_free.validation,
+        _config(max_epochs=2, rollout_fit_windows=100),
+        members=2,
+        on_epoch=lambda model, _: events.append(id(model)),
+    )
+    first, second = events[0], events[-1]
+    assert events == [first, first, "probe", second, second] and first != second
+    assert result.rollout_fit["ran"] and result.rollout_fit["kept"]
+
+
+def test_auto_has_no_rollout_fit_for_the_autoencoder(noise_free):
+    _, result = _train(noise_free, ModelConfig(kind="autoencoder", hidden=[16], n_observables=4), objective="lusch")
+    assert result.rollout_fit == {}

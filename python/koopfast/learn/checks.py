@@ -55,8 +55,12 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
 
 def _check_rollout_fit(model: KoopmanNet, cfg: TrainConfig) -> None:
     iterations, windows = cfg.rollout_fit_iterations, cfg.rollout_fit_windows
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-        raise ValueError(f"rollout_fit_iterations: expected an integer >= 0 (0: no rollout fit), got {iterations!r}")
+    if iterations == "auto":  # where the fit applies; the checks below are for a fit asked for by count
+        iterations = 0
+    elif isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(
+            f"rollout_fit_iterations: expected 'auto' or an integer >= 0 (0: no rollout fit), got {iterations!r}"
+        )
     if isinstance(windows, bool) or not isinstance(windows, int) or windows < 1:
         raise ValueError(f"rollout_fit_windows: expected an integer >= 1, got {windows!r}")
     if iterations and model.config.kind != "rldk":

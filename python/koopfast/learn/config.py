@@ -44,10 +44,11 @@ class TrainConfig:
     spectral_radius: float | str | None = "auto"
     # L-BFGS iterations of a final fit of the state rows of [K B] (all a corrected rollout reads) on
     # the corrected rollouts of `rollout_fit_windows` training windows of the training horizon, after
-    # the least-squares refit; kept only where it lowers the validation score (RLDK; 0: off). It
-    # helps on noise-free simulator data; on the noisy pendulum it is not kept, and the time it
-    # needs comes out of the training (docs/training.md, "A rollout fit of the state rows").
-    rollout_fit_iterations: int = 0
+    # the least-squares refit; kept only where it lowers the validation score (RLDK; 0: off).
+    # "auto": 30 where a short probe half-way through training lowers the validation score by 2 %
+    # (noise-free simulator data: InvertedPendulum-v5), none where it does not (the noisy pendulum),
+    # with at most a quarter of the time budget (docs/training.md, "A rollout fit of the state rows").
+    rollout_fit_iterations: int | str = "auto"
     rollout_fit_windows: int = 8000
     validation_trajectories: int = 400
     # The validation score (early stopping, keep="best", sweeps): the RMSE of corrected rollouts of

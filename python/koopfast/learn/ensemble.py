@@ -19,8 +19,8 @@ from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
-from .refit import refit
-from .rollout_fit import RolloutFit
+from .refit import probe_rollout_fit, refit
+from .rollout_fit import AUTO_SHARE, RolloutFit
 from .rollout_fit import seconds as rollout_fit_seconds
 from .trainer import data_horizon, train
 
@@ -59,14 +59,15 @@ def _merge_seconds(
     """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
     `members` untrained members (which cost what trained ones do) on 100 trajectories, scaled to
     the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second), the
-    merged model's validation rollout and the `rollout` fit if any; with a 50 % margin. Also
-    returns the rollout fit's expected seconds alone (without the margin)."""
+    merged model's validation rollout and the `rollout` fit if any (not yet where its "auto" probe
+    is to decide); with a 50 % margin. Also returns the rollout fit's expected seconds alone
+    (without the margin)."""
     sample = train_set.subset(np.arange(min(100, len(train_set))))
     probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
     t = clock.now()
     refit(probe, sample)
     refit_all = (clock.now() - t) * len(train_set) / len(sample)
-    rollout_s = 0.0 if rollout is None else rollout_fit_seconds(probe, rollout)
+    rollout_s = 0.0 if rollout is None or rollout.probe is not None else rollout_fit_seconds(probe, rollout)
     return 1.5 * (refit_all + 1.0 + 0.15 * members + rollout_s), rollout_s
 
 
@@ -91,7 +92,9 @@ def train_ensemble(
     (entries carry ``"member"``), ending with the merged model's validation RMSE. With
     ``config.checkpoint``, member i writes its own (``name.member{i}.npz``); resuming is per member
     with `train`. Ctrl-C ends training at the current member, which keeps its best weights, and
-    merges the members trained so far.
+    merges the members trained so far. Under ``rollout_fit_iterations="auto"`` the probe runs on
+    member 0 once it is trained; where it turns the fit on, the fit's time (at most `AUTO_SHARE` of
+    the budget) comes out of the other members' shares.
     """
     cfg = config or TrainConfig()
     if members < 1:
@@ -103,7 +106,8 @@ def train_ensemble(
     t_start = clock.now()
     horizon = data_horizon(cfg.horizon, train_set.lengths)
     val_windows = validation_windows(validation_set, cfg.validation_trajectories, horizon, cfg.validation_horizon)
-    rollout = RolloutFit.for_training(cfg, train_set, horizon, val_windows)
+    rollout = RolloutFit.for_training(cfg, "rldk", train_set, horizon, val_windows)
+    declined: dict = {}  # the probe's record where it turns the fit down
     # At most half the budget is kept back, so that a short budget still trains members.
     reserve = merge_s = rollout_s = 0.0
     if cfg.time_budget_s is not None:
@@ -127,6 +131,13 @@ def train_ensemble(
         res = train(net, train_set, validation_set, member_cfg, on_epoch=on_epoch, final_refit=False)
         nets.append(net)
         results.append(res)
+        if rollout is not None and rollout.probe is not None:
+            if not probe_rollout_fit(net, rollout):
+                declined, rollout = rollout.outcome, None
+            elif cfg.time_budget_s is not None:
+                rollout_s = min(rollout_fit_seconds(stack_members([net] * members), rollout), AUTO_SHARE * cfg.time_budget_s)
+                merge_s += 1.5 * rollout_s
+                reserve = min(merge_s, 0.5 * cfg.time_budget_s)
         if res.stop_reason.startswith("interrupted"):
             break
 
@@ -167,6 +178,6 @@ def train_ensemble(
         spectral_radius=float(torch.linalg.eigvals(model.K).abs().max()),
         refit_s=refit_s,
         horizon=results[0].horizon,
-        rollout_fit={} if rollout is None else rollout.outcome,
+        rollout_fit=declined if rollout is None else rollout.outcome,
     )
     return model, result

@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -14,7 +16,7 @@ from ..errors import SpectralRadiusWarning
 from . import clock
 from .lstsq import fit_stable_rows
 from .networks import KoopmanNet, to_koopman_model
-from .rollout_fit import RolloutFit, fit_state_rows
+from .rollout_fit import PROBE_GAIN, PROBE_ITERATIONS, RolloutFit, fit_state_rows
 
 AUTO_RADIUS = 0.999
 
@@ -149,6 +151,27 @@ def refit(
     if radius is not None:
         _warn_if_missed(float(torch.linalg.eigvals(model.K).abs().max()), radius)
     return float(eig[-1] / eig[0])
+
+
+def probe_rollout_fit(model: KoopmanNet, rollout: RolloutFit) -> bool:
+    """Under ``rollout_fit_iterations="auto"``, whether `rollout` is to run after training `model`
+    (part-way trained): a short fit of the state rows of a copy of it, its rows fitted by least
+    squares on the probe's trajectories, must lower the validation score by `PROBE_GAIN`. The
+    probe's scores and seconds go into ``rollout.outcome["probe"]``; a fit turned down gets
+    `RolloutFit.decline`."""
+    assert rollout.probe is not None  # probed once, under "auto"
+    t = clock.now()
+    probe, trial = rollout.probe, copy.deepcopy(model).double()
+    refit(trial, probe.refit_sample, ridge=probe.ridge)
+    short = replace(rollout, windows=probe.windows, iterations=PROBE_ITERATIONS, time_limit_s=None, probe=None, outcome={})
+    fit_state_rows(trial, short)
+    before, after = short.outcome["validation_before"], short.outcome["validation_after"]
+    outcome = {"validation_before": before, "validation_after": after, "seconds": clock.now() - t}
+    if after <= (1 - PROBE_GAIN) * before:
+        rollout.probe, rollout.outcome = None, {"probe": outcome}
+        return True
+    rollout.decline(outcome)
+    return False
 
 
 def _rollout_state_rows(

@@ -8,6 +8,12 @@ held fixed. It is kept only where it lowers the validation score. On noise-free 
 simulator: MuJoCo's InvertedPendulum-v5) it nearly halves the 0.48 s error of one-step least
 squares; on the noisy pendulum it barely moves the loss and is not kept (docs/training.md, "A
 rollout fit of the state rows").
+
+``rollout_fit_iterations="auto"`` (the default) decides by a probe half-way through training: a
+short fit (`PROBE_ITERATIONS` on `PROBE_WINDOWS` windows of at most `PROBE_STEPS` steps) of the
+model's least-squares rows. Only where it lowers the validation score by `PROBE_GAIN` or more does
+the fit run, with `AUTO_ITERATIONS` and at most `AUTO_SHARE` of the time budget. On the noisy
+pendulum the probe moves the score by +0.1 %, on InvertedPendulum-v5 by −18 %.
 """
 
 from __future__ import annotations
@@ -26,6 +32,21 @@ from .windows import WindowSampler, masked_mean
 
 # L-BFGS iterations per call of its `step`; the time limit is checked before each call.
 _CHUNK = 5
+# rollout_fit_iterations="auto": the probe, the gain that turns the fit on, and the fit it turns on.
+PROBE_WINDOWS, PROBE_STEPS, PROBE_ITERATIONS, PROBE_GAIN = 500, 10, 5, 0.02
+AUTO_ITERATIONS = 30
+# The most of a time budget "auto" keeps back for the fit once the probe turns it on.
+AUTO_SHARE = 0.25
+
+
+@dataclass
+class Probe:
+    """What `refit.probe_rollout_fit` needs: short training windows (x, u, valid) and the trajectories
+    (with the ridge) on which the model's least-squares rows are fitted for it."""
+
+    windows: tuple
+    refit_sample: Dataset
+    ridge: float
 
 
 @dataclass
@@ -34,7 +55,8 @@ class RolloutFit:
 
     `windows`: training windows (x, u, valid) as `WindowSampler.sample` returns them; `validation`:
     the validation windows (x, u) of `window_rmse`, which decide whether the fit is kept;
-    `time_limit_s`: an L-BFGS call starts only where it is expected to end within that many seconds."""
+    `time_limit_s`: an L-BFGS call starts only where it is expected to end within that many seconds;
+    `probe`: "auto", whose probe has yet to decide whether the fit runs (`refit.probe_rollout_fit`)."""
 
     windows: tuple
     validation: tuple[np.ndarray, np.ndarray]
@@ -42,6 +64,7 @@ class RolloutFit:
     dt: float
     time_limit_s: float | None = None
     outcome: dict = field(default_factory=dict)
+    probe: Probe | None = None
 
     @classmethod
     def sample(
@@ -51,15 +74,31 @@ class RolloutFit:
         return cls(sampler.sample(count, rng), validation, iterations, dt)
 
     @classmethod
-    def for_training(cls, cfg, train_set: Dataset, horizon: int, validation) -> RolloutFit | None:
-        """The fit `cfg` (a `TrainConfig`) asks for after training on `train_set` with `horizon`, None
-        if none. Its windows are float64 and have their own draws (seeded by ``cfg.seed``), so the
-        training batches are the same with or without it."""
+    def for_training(cls, cfg, kind: str, train_set: Dataset, horizon: int, validation) -> RolloutFit | None:
+        """The fit `cfg` (a `TrainConfig`) asks for after training a model of `kind` on `train_set`
+        with `horizon`, None if none ("auto": none where the fit does not apply, a model other than an
+        RLDK with a least-squares refit).
+        Its windows are float64 and have their own draws (seeded by ``cfg.seed``), so the training
+        batches are the same with or without it."""
+        auto = cfg.rollout_fit_iterations == "auto"
+        if auto and (kind != "rldk" or cfg.operator != "lstsq"):
+            return None
         if not cfg.rollout_fit_iterations:
             return None
-        sampler = WindowSampler(train_set, horizon, torch.device(cfg.device), torch.float64)
-        rng = np.random.default_rng(cfg.seed)
-        return cls.sample(sampler, cfg.rollout_fit_windows, rng, validation, cfg.rollout_fit_iterations, train_set.dt)
+        device, rng = torch.device(cfg.device), np.random.default_rng(cfg.seed)
+        sampler = WindowSampler(train_set, horizon, device, torch.float64)
+        iterations = AUTO_ITERATIONS if auto else cfg.rollout_fit_iterations
+        fit = cls.sample(sampler, cfg.rollout_fit_windows, rng, validation, iterations, train_set.dt)
+        if auto:
+            short = WindowSampler(train_set, min(PROBE_STEPS, horizon), device, torch.float64)
+            refit_sample = train_set.subset(np.arange(min(cfg.refit_trajectories, len(train_set))))
+            fit.probe = Probe(short.sample(PROBE_WINDOWS, rng), refit_sample, cfg.ridge)
+        return fit
+
+    def decline(self, probe_outcome: dict) -> None:
+        """Records that the probe turned the fit down."""
+        self.probe = None
+        self.outcome = {"probe": probe_outcome, "ran": False, "kept": False, "iterations": 0}
 
 
 def _loss(model: KoopmanNet, windows: tuple, K: torch.Tensor, B: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
@@ -127,6 +166,8 @@ def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:
     after = window_rmse(engine, *fit.validation, torch.get_num_threads())
     kept = bool(after < before)
     fit.outcome = {
+        **fit.outcome,  # the probe's, under "auto"
+        "ran": True,
         "kept": kept,
         "validation_before": before,
         "validation_after": after,

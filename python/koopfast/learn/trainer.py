@@ -67,8 +67,8 @@ from .checks import check_config
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
-from .refit import refit
-from .rollout_fit import RolloutFit
+from .refit import probe_rollout_fit, refit
+from .rollout_fit import AUTO_SHARE, RolloutFit
 from .rollout_fit import seconds as rollout_fit_seconds
 from .threads import TorchThreads
 from .windows import WindowSampler, masked_mean
@@ -181,7 +181,9 @@ class Trainer:
         # (validation), and the final refit (the validation fit's time scaled to the whole training set).
         self.t_batch = self.t_epoch_end = self.refit_estimate = 0.0
         self.rollout_fit = (
-            RolloutFit.for_training(cfg, train_set, self.horizon, self.val_windows) if self.refits else None
+            RolloutFit.for_training(cfg, model.config.kind, train_set, self.horizon, self.val_windows)
+            if self.refits
+            else None
         )
         self.rollout_estimate = 0.0
         # Set once the time budget is projected to end training before max_epochs; until then the
@@ -285,6 +287,22 @@ class Trainer:
         """The final refit's expected time from `t_fit`, that of a fit on the refit sample: scaled
         to the whole training set, plus the rollout fit's if one is asked for."""
         return t_fit * len(self.train_set) / len(self.refit_part) + self.rollout_estimate
+
+    def _probe_rollout_fit(self) -> None:
+        """``rollout_fit_iterations="auto"``, once: half-way through a time budget, or at the end of
+        training, the probe (`probe_rollout_fit`) decides whether the rollout fit runs. Where it does
+        under a budget, its expected seconds, at most `AUTO_SHARE` of the budget, are kept back from
+        the rest of training."""
+        fit = self.rollout_fit
+        if fit is None or fit.probe is None:
+            return
+        runs = probe_rollout_fit(self.model, fit)
+        self.result.rollout_fit = fit.outcome
+        if not runs:
+            self.rollout_fit = None
+        elif self.config.time_budget_s is not None:
+            self.rollout_estimate = min(rollout_fit_seconds(self.model, fit), AUTO_SHARE * self.config.time_budget_s)
+            self.refit_estimate += self.rollout_estimate
 
     def _horizon(self) -> int:
         """The horizon of the next batch (growing from ``horizon_start`` if set)."""
@@ -506,7 +524,7 @@ class Trainer:
             t = clock.now()
             _, _, t_fit = self._validate()
             self.t_epoch_end = clock.now() - t
-            if self.rollout_fit is not None:
+            if self.rollout_fit is not None and self.rollout_fit.probe is None:
                 self.rollout_estimate = rollout_fit_seconds(model, self.rollout_fit)
             self.refit_estimate = self._refit_seconds(t_fit) if self.refits else 0.0
         out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
@@ -526,6 +544,8 @@ class Trainer:
                 self._end_epoch(losses, t_epoch, bar)
                 if on_epoch is not None:
                     on_epoch(model, result)
+                if budget is not None and clock.now() - self.t_start >= 0.5 * (budget - self.t_epoch_end):
+                    self._probe_rollout_fit()
                 if self.epoch - 1 - result.best_epoch >= cfg.patience:
                     result.stop_reason = f"early stop: no validation improvement for {cfg.patience} epochs"
                     break
@@ -542,6 +562,7 @@ class Trainer:
                 bar.close()
         model.to(torch.float64)
         model.load_state_dict(self.best_state if cfg.keep == "best" else self.last_state)
+        self._probe_rollout_fit()
         if self.refits:
             t_refit = clock.now()
             left = None if budget is None else budget - (clock.now() - self.t_start)
