@@ -9,7 +9,8 @@
 (A = 0.3: the pole falls more slowly, median 10 steps), and 3000 fresh episodes of the same kind.
 
 Each lever trains RLDK once and changes one thing:
-- the default ensemble of two networks: 60 s, with the horizon from the data (the median episode);
+- the default ensemble of two networks: 60 s, with the horizon from the data (the median episode),
+  and its rollout fit "auto" (the probe decides);
 - a horizon of 40 or 60 steps, where the shorter episodes' windows are masked;
 - three times the budget, 180 s;
 - one network for the whole 60 s;
@@ -18,8 +19,8 @@ Each lever trains RLDK once and changes one thing:
 - the architecture search (`train_architectures`, its "auto" candidates) on the same 60 s;
 - one network whose [K B] is trained with it on the multi-step loss (`operator="trained"`)
   instead of fitted per batch by one-step least squares;
-- the default ensemble with the final rollout fit of its state rows (`rollout_fit_iterations=30`:
-  [K B]'s state rows refitted on 8000 corrected rollouts of the training horizon).
+- the default ensemble with the final rollout fit of its state rows asked for (`rollout_fit_iterations=30`:
+  [K B]'s state rows refitted on 8000 corrected rollouts of the training horizon), or turned off (0).
 
 The tuned random Fourier features are the reference for what a nonlinear model can gain. Prints a
 markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
@@ -55,6 +56,7 @@ LEVERS: dict[str, Architecture | str] = {
     "fixed Fourier features": ARCHITECTURES["fourier"],
     "trained operator": replace(ARCHITECTURES["single"], train={"operator": "trained"}),
     "rollout fit": replace(_DEFAULT, train={"rollout_fit_iterations": 30}),
+    "no rollout fit": replace(_DEFAULT, train={"rollout_fit_iterations": 0}),
     "architecture search": "search",
 }
 
@@ -92,7 +94,7 @@ def main() -> None:
             training = f"{len(result.history)} epochs, horizon {result.horizon}"
         model = to_koopman_model(net, plant.env_dt, data=split.train)
         rows.append((f"RLDK, {name}", training, score(model)))
-        print(rows[-1], flush=True)
+        print(rows[-1], result.rollout_fit, flush=True)
     base = rows[0][2]
     print("| model | training | test episodes | / DMDc's | fresh episodes | / DMDc's |")
     print("|---|---|---|---|---|---|")

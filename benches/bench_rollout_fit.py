@@ -1,6 +1,7 @@
 """The rollout fit of RLDK's state rows (`TrainConfig.rollout_fit_iterations`) on the paper's noisy
 pendulum: the default ensemble trained on the reproduction's dataset (8000 trajectories, seed 0)
-with the paper's 30 s budget, without and with the fit, scored on 300 fresh noise-free test starts
+with the paper's 30 s budget, without the fit, with it asked for, and with the default ("auto": its
+probe decides), scored on 300 fresh noise-free test starts
 (seed 2024; corrected rollouts, bounded starts) at 2 s and 10 s, with u = 0 and random u. Prints
 each run's rollout-fit record (validation score before and after, whether it was kept) and a
 markdown table. The same fit on noise-free simulator data: benches/bench_gym_levers.py, "rollout fit".
@@ -28,7 +29,7 @@ def main() -> None:
     split = koopfast.generate_dataset(system, n_trajectories=8000, seed=0).split(seed=0)
     test = fresh_trajectories(system, n_starts=300, n_steps=1000, seed=2024, dt=split.train.dt)
     rows = []
-    for iterations in (0, args.iterations):
+    for iterations in (0, args.iterations, "auto"):
         cfg = TrainConfig(progress=False, time_budget_s=args.budget, rollout_fit_iterations=iterations)
         net, result = train_model(ModelConfig(n_states=2, n_inputs=1), split.train, split.validation, cfg, members=2)
         print(f"rollout_fit_iterations={iterations}: {result.wall_time_s:.1f} s, {result.rollout_fit}", flush=True)

@@ -11,7 +11,7 @@ networks, and `design_lqr`'s default design and method.
 
     .venv/bin/python examples/gym_inverted_pendulum.py            # 2 × 1000 episodes, 60 s of training
     .venv/bin/python examples/gym_inverted_pendulum.py --quick    # a smoke run (the test suite runs this)
-    .venv/bin/python examples/gym_inverted_pendulum.py --rollout-fit 30   # the state rows refitted on rollouts
+    .venv/bin/python examples/gym_inverted_pendulum.py --rollout-fit 0    # without the rollout fit
 """
 
 from __future__ import annotations
@@ -63,8 +63,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes and three epochs")
     parser.add_argument(
-        "--rollout-fit", type=int, default=0, metavar="ITERATIONS",
-        help="refit RLDK's state rows on multi-step rollouts (TrainConfig.rollout_fit_iterations; default off)",
+        "--rollout-fit", type=lambda v: v if v == "auto" else int(v), default="auto", metavar="ITERATIONS",
+        help="L-BFGS iterations of the refit of RLDK's state rows on multi-step rollouts, 0 for none "
+        "(TrainConfig.rollout_fit_iterations; default: auto, a probe decides)",
     )  # fmt: skip
     args = parser.parse_args()
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model

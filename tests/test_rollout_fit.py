@@ -140,9 +140,9 @@ def test_auto_leaves_the_model_as_without_the_fit_where_its_probe_gains_too_litt
 
 
 def test_auto_probes_half_way_through_a_time_budget_and_keeps_the_budget(noise_free, monkeypatch):
-    from koopfast.learn import trainer as trainer_module
-
     from test_training import SimulatedClock
+
+    from koopfast.learn import trainer as trainer_module
 
     clock = SimulatedClock(0.002)
     monkeypatch.setattr("koopfast.learn.clock.now", clock)

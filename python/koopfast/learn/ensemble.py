@@ -113,6 +113,7 @@ def train_ensemble(
     if cfg.time_budget_s is not None:
         merge_s, rollout_s = _merge_seconds(model_config, train_set, members, rollout)
         reserve = min(merge_s, 0.5 * cfg.time_budget_s)
+    merge_rest = merge_s / 1.5 - rollout_s  # the merge's expected seconds besides the rollout fit
     nets: list[KoopmanNet] = []
     results: list[TrainResult] = []
     for i in range(members):
@@ -134,9 +135,10 @@ def train_ensemble(
         if rollout is not None and rollout.probe is not None:
             if not probe_rollout_fit(net, rollout):
                 declined, rollout = rollout.outcome, None
-            elif cfg.time_budget_s is not None:
-                rollout_s = min(rollout_fit_seconds(stack_members([net] * members), rollout), AUTO_SHARE * cfg.time_budget_s)
-                merge_s += 1.5 * rollout_s
+            elif cfg.time_budget_s is not None:  # the fit's own time limit bounds it: no margin
+                rollout.max_seconds = AUTO_SHARE * cfg.time_budget_s
+                rollout_s = min(rollout_fit_seconds(stack_members([net] * members), rollout), rollout.max_seconds)
+                merge_s += rollout_s
                 reserve = min(merge_s, 0.5 * cfg.time_budget_s)
         if res.stop_reason.startswith("interrupted"):
             break
@@ -154,7 +156,7 @@ def train_ensemble(
     left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
     if rollout is not None and left is not None:
         # The rollout fit stops in time for the rest of the merge (its expected seconds).
-        rollout.time_limit_s = max(left - (merge_s / 1.5 - rollout_s), 0.0)
+        rollout.limit(left - merge_rest)
     condition = refit(model, train_set, ridge=cfg.ridge, radius=cfg.spectral_radius, time_limit_s=left, rollout=rollout)
     refit_s = clock.now() - t_refit
     val = window_rmse(to_koopman_model(model, train_set.dt), *val_windows, torch.get_num_threads())

@@ -163,7 +163,9 @@ def probe_rollout_fit(model: KoopmanNet, rollout: RolloutFit) -> bool:
     t = clock.now()
     probe, trial = rollout.probe, copy.deepcopy(model).double()
     refit(trial, probe.refit_sample, ridge=probe.ridge)
-    short = replace(rollout, windows=probe.windows, iterations=PROBE_ITERATIONS, time_limit_s=None, probe=None, outcome={})
+    short = replace(
+        rollout, windows=probe.windows, iterations=PROBE_ITERATIONS, time_limit_s=None, probe=None, outcome={}
+    )
     fit_state_rows(trial, short)
     before, after = short.outcome["validation_before"], short.outcome["validation_after"]
     outcome = {"validation_before": before, "validation_after": after, "seconds": clock.now() - t}

@@ -19,6 +19,7 @@ pendulum the probe moves the score by +0.1 %, on InvertedPendulum-v5 by −18 %.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,7 +57,8 @@ class RolloutFit:
     `windows`: training windows (x, u, valid) as `WindowSampler.sample` returns them; `validation`:
     the validation windows (x, u) of `window_rmse`, which decide whether the fit is kept;
     `time_limit_s`: an L-BFGS call starts only where it is expected to end within that many seconds;
-    `probe`: "auto", whose probe has yet to decide whether the fit runs (`refit.probe_rollout_fit`)."""
+    `probe`: "auto", whose probe has yet to decide whether the fit runs (`refit.probe_rollout_fit`);
+    `max_seconds`: a bound on `time_limit_s` (`limit`), "auto"'s share of a time budget."""
 
     windows: tuple
     validation: tuple[np.ndarray, np.ndarray]
@@ -65,6 +67,11 @@ class RolloutFit:
     time_limit_s: float | None = None
     outcome: dict = field(default_factory=dict)
     probe: Probe | None = None
+    max_seconds: float | None = None
+
+    def limit(self, seconds: float) -> None:
+        """Sets the time limit to `seconds` (at least 0), within `max_seconds`."""
+        self.time_limit_s = max(min(seconds, math.inf if self.max_seconds is None else self.max_seconds), 0.0)
 
     @classmethod
     def sample(

@@ -301,7 +301,8 @@ class Trainer:
         if not runs:
             self.rollout_fit = None
         elif self.config.time_budget_s is not None:
-            self.rollout_estimate = min(rollout_fit_seconds(self.model, fit), AUTO_SHARE * self.config.time_budget_s)
+            fit.max_seconds = AUTO_SHARE * self.config.time_budget_s
+            self.rollout_estimate = min(rollout_fit_seconds(self.model, fit), fit.max_seconds)
             self.refit_estimate += self.rollout_estimate
 
     def _horizon(self) -> int:
@@ -567,7 +568,7 @@ class Trainer:
             t_refit = clock.now()
             left = None if budget is None else budget - (clock.now() - self.t_start)
             if self.rollout_fit is not None and left is not None:
-                self.rollout_fit.time_limit_s = left - (self.refit_estimate - self.rollout_estimate)
+                self.rollout_fit.limit(left - (self.refit_estimate - self.rollout_estimate))
             result.condition_number = refit(
                 model,
                 self.train_set,
