@@ -158,10 +158,10 @@ def test_auto_probes_half_way_through_a_time_budget_and_keeps_the_budget(noise_f
 
 
 def test_auto_probes_an_ensemble_on_its_first_member(noise_free, monkeypatch):
-    from koopfast.learn import ensemble as ensemble_module
+    from koopfast.learn import trainer as trainer_module
 
-    events, probe = [], ensemble_module.probe_rollout_fit
-    monkeypatch.setattr(ensemble_module, "probe_rollout_fit", lambda *a: events.append("probe") or probe(*a))
+    events, probe = [], trainer_module.probe_rollout_fit
+    monkeypatch.setattr(trainer_module, "probe_rollout_fit", lambda *a: events.append("probe") or probe(*a))
     _scripted_scores(monkeypatch, [1.0, 0.5, 1.0, 0.8])
     _, result = train_ensemble(
         ModelConfig(hidden=[16], n_observables=4),
@@ -179,3 +179,28 @@ def test_auto_probes_an_ensemble_on_its_first_member(noise_free, monkeypatch):
 def test_auto_has_no_rollout_fit_for_the_autoencoder(noise_free):
     _, result = _train(noise_free, ModelConfig(kind="autoencoder", hidden=[16], n_observables=4), objective="lusch")
     assert result.rollout_fit == {}
+
+
+def test_auto_takes_the_ensembles_rollout_fit_time_from_every_member_alike(noise_free, monkeypatch):
+    from test_training import SimulatedClock
+
+    from koopfast.learn import ensemble as ensemble_module
+    from koopfast.learn import trainer as trainer_module
+
+    monkeypatch.setattr("koopfast.learn.clock.now", SimulatedClock(0.002))
+    _scripted_scores(monkeypatch, [1.0, 0.5, 1.0, 0.8])
+    # The fit's expected seconds: 2 s for the merged pair (a quarter of the budget), 1 s a member.
+    monkeypatch.setattr(trainer_module, "rollout_fit_seconds", lambda *args: 1.0)
+    monkeypatch.setattr(ensemble_module, "rollout_fit_seconds", lambda *args: 2.0)
+    budget = 8.0
+    _, result = train_ensemble(
+        ModelConfig(hidden=[16], n_observables=4),
+        noise_free.train,
+        noise_free.validation,
+        _config(max_epochs=10**6, time_budget_s=budget, rollout_fit_windows=100),
+        members=2,
+    )
+    epochs = [sum(1 for h in result.history if h.get("member") == i) for i in (0, 1)]
+    assert result.rollout_fit["ran"] and "probe" in result.rollout_fit
+    assert min(epochs) >= 0.7 * max(epochs), epochs
+    assert result.wall_time_s <= 1.05 * budget

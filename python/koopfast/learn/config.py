@@ -47,7 +47,7 @@ class TrainConfig:
     # the least-squares refit; kept only where it lowers the validation score (RLDK; 0: off).
     # "auto": 30 where a short probe half-way through training lowers the validation score by 2 %
     # (noise-free simulator data: InvertedPendulum-v5), none where it does not (the noisy pendulum),
-    # with at most a quarter of the time budget (docs/training.md, "A rollout fit of the state rows").
+    # with at most 40 % of the time budget (docs/training.md, "A rollout fit of the state rows").
     rollout_fit_iterations: int | str = "auto"
     rollout_fit_windows: int = 8000
     validation_trajectories: int = 400

@@ -19,10 +19,10 @@ from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
-from .refit import probe_rollout_fit, refit
+from .refit import refit
 from .rollout_fit import AUTO_SHARE, RolloutFit
 from .rollout_fit import seconds as rollout_fit_seconds
-from .trainer import data_horizon, train
+from .trainer import Trainer, data_horizon, train
 
 if TYPE_CHECKING:
     from .search import Architecture
@@ -93,8 +93,8 @@ def train_ensemble(
     ``config.checkpoint``, member i writes its own (``name.member{i}.npz``); resuming is per member
     with `train`. Ctrl-C ends training at the current member, which keeps its best weights, and
     merges the members trained so far. Under ``rollout_fit_iterations="auto"`` the probe runs on
-    member 0 once it is trained; where it turns the fit on, the fit's time (at most `AUTO_SHARE` of
-    the budget) comes out of the other members' shares.
+    member 0 half-way through its share (`Trainer`); where it turns the fit on, the fit's time (at
+    most `AUTO_SHARE` of the budget) comes out of every member's share alike.
     """
     cfg = config or TrainConfig()
     if members < 1:
@@ -129,16 +129,21 @@ def train_ensemble(
             checkpoint = str(path.with_name(f"{path.stem}.member{i}{path.suffix}"))
         member_cfg = replace(cfg, seed=cfg.seed + i, time_budget_s=budget, checkpoint=checkpoint)
         net = build_model(model_config, seed=cfg.seed + i)
-        res = train(net, train_set, validation_set, member_cfg, on_epoch=on_epoch, final_refit=False)
+        probing = rollout is not None and rollout.probe is not None
+        trainer = Trainer(
+            net, train_set, validation_set, member_cfg, final_refit=False, rollout_probe=rollout if probing else None
+        )
+        res = trainer.fit(on_epoch)
         nets.append(net)
         results.append(res)
-        if rollout is not None and rollout.probe is not None:
-            if not probe_rollout_fit(net, rollout):
+        if probing and rollout is not None:
+            if rollout.declined:
                 declined, rollout = rollout.outcome, None
-            elif cfg.time_budget_s is not None:  # the fit's own time limit bounds it: no margin
+            elif cfg.time_budget_s is not None:
+                # Member 0 kept back its share of the fit's time; the later members keep back the rest.
                 rollout.max_seconds = AUTO_SHARE * cfg.time_budget_s
                 rollout_s = min(rollout_fit_seconds(stack_members([net] * members), rollout), rollout.max_seconds)
-                merge_s += rollout_s
+                merge_s += rollout_s  # the fit's own time limit bounds it: no margin
                 reserve = min(merge_s, 0.5 * cfg.time_budget_s)
         if res.stop_reason.startswith("interrupted"):
             break

@@ -37,7 +37,7 @@ _CHUNK = 5
 PROBE_WINDOWS, PROBE_STEPS, PROBE_ITERATIONS, PROBE_GAIN = 500, 10, 5, 0.02
 AUTO_ITERATIONS = 30
 # The most of a time budget "auto" keeps back for the fit once the probe turns it on.
-AUTO_SHARE = 0.25
+AUTO_SHARE = 0.4
 
 
 @dataclass
@@ -101,6 +101,11 @@ class RolloutFit:
             refit_sample = train_set.subset(np.arange(min(cfg.refit_trajectories, len(train_set))))
             fit.probe = Probe(short.sample(PROBE_WINDOWS, rng), refit_sample, cfg.ridge)
         return fit
+
+    @property
+    def declined(self) -> bool:
+        """Whether the "auto" probe turned the fit down."""
+        return self.outcome.get("ran") is False
 
     def decline(self, probe_outcome: dict) -> None:
         """Records that the probe turned the fit down."""

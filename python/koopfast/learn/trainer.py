@@ -139,7 +139,8 @@ class Trainer:
     it atomically and `resume` reads it back, so a resumed run continues the same optimisation.
 
     ``final_refit=False`` leaves K, B as the last validation fit (for `train_ensemble`, which refits
-    the merged model).
+    the merged model); `rollout_probe`, a pending "auto" rollout fit (`RolloutFit.probe`) whose
+    probe this run makes for `train_ensemble` (its first member) without running the fit.
     """
 
     def __init__(
@@ -150,6 +151,7 @@ class Trainer:
         config: TrainConfig | None = None,
         *,
         final_refit: bool = True,
+        rollout_probe: RolloutFit | None = None,
     ):
         self.t_start = clock.now()
         cfg = config or TrainConfig.for_kind(model.config.kind)
@@ -183,7 +185,7 @@ class Trainer:
         self.rollout_fit = (
             RolloutFit.for_training(cfg, model.config.kind, train_set, self.horizon, self.val_windows)
             if self.refits
-            else None
+            else rollout_probe
         )
         self.rollout_estimate = 0.0
         # Set once the time budget is projected to end training before max_epochs; until then the
