@@ -25,7 +25,7 @@ Each lever trains RLDK once and changes one thing:
 The tuned random Fourier features are the reference for what a nonlinear model can gain. Prints a
 markdown table of the 12-step RMSE and its ratio to DMDc's on both sets.
 
-Run:  .venv/bin/python benches/bench_gym_levers.py [--data random --noise 0.3] [--levers NAME ...]
+Run:  .venv/bin/python benches/bench_gym_levers.py [--data random --noise 0.3] [--levers NAME ...] [--rollout-fit N]
 """
 
 from __future__ import annotations
@@ -66,6 +66,10 @@ def main() -> None:
     parser.add_argument("--data", choices=["example", "random"], default="example")
     parser.add_argument("--noise", type=float, default=0.3, help="--data random: input amplitude, of the box")
     parser.add_argument("--levers", nargs="+", choices=list(LEVERS), default=list(LEVERS))
+    parser.add_argument(
+        "--rollout-fit", type=int, default=None, metavar="ITERATIONS",
+        help="rollout_fit_iterations for every lever that does not set its own (default: the default, auto)",
+    )  # fmt: skip
     args = parser.parse_args()
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_architectures, train_model
 
@@ -83,11 +87,14 @@ def main() -> None:
     rows.append(("EDMDc, Fourier features (tuned)", "", score(tune_edmdc_features(split.train, split.validation)[0])))
     for name in args.levers:
         lever, base_config = LEVERS[name], ModelConfig(n_states=4, n_inputs=1)
+        common = {"progress": False} | (
+            {} if args.rollout_fit is None else {"rollout_fit_iterations": args.rollout_fit}
+        )
         if lever == "search":
-            net, result = train_architectures(base_config, split.train, split.validation, TrainConfig(progress=False))
+            net, result = train_architectures(base_config, split.train, split.validation, TrainConfig(**common))
             training = f"kept {result.architecture}, {len(result.history)} epochs, horizon {result.horizon}"
         else:
-            cfg = TrainConfig(progress=False, **lever.train)
+            cfg = TrainConfig(**{**common, **lever.train})
             net, result = train_model(
                 replace(base_config, **lever.model), split.train, split.validation, cfg, members=lever.members
             )
