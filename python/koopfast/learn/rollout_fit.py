@@ -13,7 +13,8 @@ rollout fit of the state rows").
 short fit (`PROBE_ITERATIONS` on `PROBE_WINDOWS` windows of at most `PROBE_STEPS` steps) of the
 model's least-squares rows. Only where it lowers the validation score by `PROBE_GAIN` or more does
 the fit run, with `AUTO_ITERATIONS` and at most `AUTO_SHARE` of the time budget. On the noisy
-pendulum the probe moves the score by +0.1 %, on InvertedPendulum-v5 by −18 %.
+pendulum the probe moved the score by +0.4 % (`benches/bench_rollout_fit.py`), on
+InvertedPendulum-v5 by −11 % to −13 % (`benches/bench_gym_levers.py`, the gym example).
 """
 
 from __future__ import annotations
