@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -134,6 +134,13 @@ def seconds(model: KoopmanNet, fit: RolloutFit) -> float:
     _loss(model, fit.windows, K, model.B[:n], model.lift_offset().detach()).backward()
     evaluations = 1.2 * fit.iterations + fit.iterations / _CHUNK + 2
     return (clock.now() - t) * evaluations
+
+
+def probe_seconds(model: KoopmanNet, fit: RolloutFit) -> float:
+    """The time of the "auto" probe's L-BFGS run on `fit`'s probe windows (`seconds`); its
+    least-squares fit and its two validation scores come on top."""
+    assert fit.probe is not None  # only a pending probe is timed
+    return seconds(model, replace(fit, windows=fit.probe.windows, iterations=PROBE_ITERATIONS, probe=None))
 
 
 def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:

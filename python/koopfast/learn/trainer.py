@@ -68,7 +68,7 @@ from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
 from .refit import probe_rollout_fit, refit
-from .rollout_fit import AUTO_SHARE, RolloutFit
+from .rollout_fit import AUTO_SHARE, RolloutFit, probe_seconds
 from .rollout_fit import seconds as rollout_fit_seconds
 from .threads import TorchThreads
 from .windows import WindowSampler, masked_mean
@@ -294,18 +294,20 @@ class Trainer:
         """``rollout_fit_iterations="auto"``, once: half-way through a time budget, or at the end of
         training, the probe (`probe_rollout_fit`) decides whether the rollout fit runs. Where it does
         under a budget, its expected seconds, at most `AUTO_SHARE` of the budget, are kept back from
-        the rest of training."""
+        the rest of training in place of the probe's own."""
         fit = self.rollout_fit
         if fit is None or fit.probe is None:
             return
-        runs = probe_rollout_fit(self.model, fit)
+        runs, kept_back = probe_rollout_fit(self.model, fit), self.rollout_estimate
         self.result.rollout_fit = fit.outcome
         if not runs:
+            # What was kept back for the probe stays kept back: a margin for the refit, whose
+            # estimate leaves out its stable-rows solve.
             self.rollout_fit = None
         elif self.config.time_budget_s is not None:
             fit.max_seconds = AUTO_SHARE * self.config.time_budget_s
             self.rollout_estimate = min(rollout_fit_seconds(self.model, fit), fit.max_seconds)
-            self.refit_estimate += self.rollout_estimate
+            self.refit_estimate += self.rollout_estimate - kept_back
 
     def _horizon(self) -> int:
         """The horizon of the next batch (growing from ``horizon_start`` if set)."""
@@ -527,8 +529,11 @@ class Trainer:
             t = clock.now()
             _, _, t_fit = self._validate()
             self.t_epoch_end = clock.now() - t
-            if self.rollout_fit is not None and self.rollout_fit.probe is None:
-                self.rollout_estimate = rollout_fit_seconds(model, self.rollout_fit)
+            fit = self.rollout_fit
+            if fit is not None and fit.probe is None:
+                self.rollout_estimate = rollout_fit_seconds(model, fit)
+            elif fit is not None:  # the probe: its L-BFGS run, its least squares and two validation scores
+                self.rollout_estimate = probe_seconds(model, fit) + t_fit + 2 * self.t_epoch_end
             self.refit_estimate = self._refit_seconds(t_fit) if self.refits else 0.0
         out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
         bar = None
@@ -547,7 +552,7 @@ class Trainer:
                 self._end_epoch(losses, t_epoch, bar)
                 if on_epoch is not None:
                     on_epoch(model, result)
-                if budget is not None and clock.now() - self.t_start >= 0.5 * (budget - self.t_epoch_end):
+                if budget is not None and result.history[-1]["time_s"] >= 0.5 * (budget - self.t_epoch_end):
                     self._probe_rollout_fit()
                 if self.epoch - 1 - result.best_epoch >= cfg.patience:
                     result.stop_reason = f"early stop: no validation improvement for {cfg.patience} epochs"
