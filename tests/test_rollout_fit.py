@@ -204,3 +204,29 @@ def test_auto_takes_the_ensembles_rollout_fit_time_from_every_member_alike(noise
     assert result.rollout_fit["ran"] and "probe" in result.rollout_fit
     assert min(epochs) >= 0.7 * max(epochs), epochs
     assert result.wall_time_s <= 1.05 * budget
+
+
+def test_a_rollout_fit_that_makes_the_refit_miss_its_spectral_radius_bound_is_not_kept(noise_free, monkeypatch):
+    import importlib
+    import warnings
+
+    from koopfast.errors import SpectralRadiusWarning
+
+    refit_module = importlib.import_module("koopfast.learn.refit")  # the package exports `refit`, the function
+
+    plain, _ = _train(noise_free, rollout_fit_iterations=0)
+
+    def explosive_rows(model, fit):  # state rows of a "fit" that doubles the state every step
+        n = model.n_read_by_correction
+        rows = torch.cat([model.K[:n], model.B[:n]], dim=1).clone()
+        rows[:, :n] = 2.0 * torch.eye(n, dtype=rows.dtype)
+        fit.outcome = {"ran": True, "kept": True}
+        return rows
+
+    monkeypatch.setattr(refit_module, "fit_state_rows", explosive_rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SpectralRadiusWarning)
+        net, result = _train(noise_free, rollout_fit_iterations=5, rollout_fit_windows=100)
+    out = result.rollout_fit
+    assert out["kept"] is False and out["spectral_radius"] > 1.5 and out["reason"].startswith("rho(K)")
+    assert torch.equal(net.K, plain.K) and torch.equal(net.B, plain.B)  # the least-squares refit's

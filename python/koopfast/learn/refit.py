@@ -87,7 +87,8 @@ def refit(
     `time_limit_s` bounds the whole refit's stable-rows solve (see `fit_stable_rows`).
     With `rollout` (an RLDK), the state rows are then refitted on multi-step corrected rollouts
     (`rollout_fit.fit_state_rows`, kept only where that lowers the validation score) and the
-    observable rows fitted around them as above.
+    observable rows fitted around them as above; where ρ(K) then misses `radius` and the
+    least-squares state rows meet it, those are kept instead (``rollout.outcome["reason"]``).
     """
     t_start = clock.now()
     device = model.K.device
@@ -121,30 +122,38 @@ def refit(
             fixed = torch.zeros(gram.shape[0], n_fixed, dtype=torch.float64, device=device)
             for b in blocks:
                 fixed[b] += torch.linalg.solve(gram[b][:, b], rhs[b, :n_fixed]) / len(blocks)
+    least_squares_rows = fixed
     if rollout is not None:
         fixed = _rollout_state_rows(model, gram, rhs, fixed, rollout)
-    limit = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
-    with torch.no_grad():
+
+    def solve(state_rows: torch.Tensor | None) -> torch.Tensor:
+        """Θ (p + m, p) with `state_rows` (None: fitted too), the other rows within the bound."""
         if radius is None and blocks is None:
             theta = torch.linalg.solve(gram, rhs)
-            if fixed is not None:
-                theta[:, :n_fixed] = fixed
-        elif blocks is None:
+            if state_rows is not None:
+                theta[:, :n_fixed] = state_rows
+            return theta
+        left = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
+        if blocks is None:
             assert radius is not None
-            theta = fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, fixed=fixed, time_limit_s=limit)
-        else:
-            # Each member's observable rows fitted on its own block.
-            k = model.config.n_observables
-            groups = [(n_fixed + i * k + torch.arange(k, device=device), b) for i, b in enumerate(blocks)]
-            theta = fit_stable_rows(
-                gram,
-                rhs,
-                n_fixed=n_fixed,
-                radius=math.inf if radius is None else radius,
-                fixed=fixed,
-                groups=groups,
-                time_limit_s=limit,
-            )
+            return fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, fixed=state_rows, time_limit_s=left)
+        # Each member's observable rows fitted on its own block.
+        k = model.config.n_observables
+        groups = [(n_fixed + i * k + torch.arange(k, device=device), b) for i, b in enumerate(blocks)]
+        return fit_stable_rows(
+            gram,
+            rhs,
+            n_fixed=n_fixed,
+            radius=math.inf if radius is None else radius,
+            fixed=state_rows,
+            groups=groups,
+            time_limit_s=left,
+        )
+
+    with torch.no_grad():
+        theta = solve(fixed)
+        if rollout is not None and rollout.outcome.get("kept") and radius is not None:
+            theta = _within_the_bound(theta, p, radius, lambda: solve(least_squares_rows), rollout)
         eig = torch.linalg.eigvalsh(gram)
         model.K.copy_(theta.T[:, :p])
         model.B.copy_(theta.T[:, p:])
@@ -174,6 +183,20 @@ def probe_rollout_fit(model: KoopmanNet, rollout: RolloutFit) -> bool:
         return True
     rollout.decline(outcome)
     return False
+
+
+def _within_the_bound(theta: torch.Tensor, p: int, radius: float, least_squares, rollout: RolloutFit) -> torch.Tensor:
+    """`theta` (with the rollout fit's state rows), or `least_squares()` (the least-squares rows)
+    where the fit's rows make ρ(K) miss `radius` and those meet it; the fit is then not kept."""
+    fitted = float(torch.linalg.eigvals(theta.T[:, :p]).abs().max())
+    if fitted <= radius:
+        return theta
+    fallback = least_squares()
+    plain = float(torch.linalg.eigvals(fallback.T[:, :p]).abs().max())
+    if plain > radius:
+        return theta
+    rollout.outcome.update(kept=False, spectral_radius=fitted, reason=f"rho(K) = {fitted:.4g} > {radius:g}")
+    return fallback
 
 
 def _rollout_state_rows(
