@@ -14,6 +14,7 @@ end) within 3 s.
 
     .venv/bin/python examples/gym_pendulum.py            # 2000 episodes, 60 s of training
     .venv/bin/python examples/gym_pendulum.py --quick    # a smoke run (the test suite runs this)
+    .venv/bin/python examples/gym_pendulum.py --rollout-fit 0    # without the rollout fit
 """
 
 from __future__ import annotations
@@ -34,6 +35,11 @@ LOOP_S, HOLD_BY_S = 5.0, 3.0
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer episodes and three epochs")
+    parser.add_argument(
+        "--rollout-fit", type=lambda v: v if v == "auto" else int(v), default="auto", metavar="ITERATIONS",
+        help="L-BFGS iterations of the refit of RLDK's state rows on multi-step rollouts, 0 for none "
+        "(TrainConfig.rollout_fit_iterations; default: auto, a probe decides)",
+    )  # fmt: skip
     args = parser.parse_args()
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
@@ -42,9 +48,12 @@ def main() -> None:
     data = koopfast.gym.collect(ENV, 200 if args.quick else 2000, max_steps=40, seed=0, reset_options=near_upright)
     print(data.summary().splitlines()[0])
     split = data.split(seed=0)
-    cfg = TrainConfig(progress=False, **({"max_epochs": 3, "time_budget_s": None} if args.quick else {}))
+    quick = {"max_epochs": 3, "time_budget_s": None} if args.quick else {}
+    cfg = TrainConfig(progress=False, rollout_fit_iterations=args.rollout_fit, **quick)
     net, result = train_model(ModelConfig(), split.train, split.validation, cfg, members=2)
     print(f"RLDK: {len(result.history)} epochs, horizon {result.horizon} steps, {result.stop_reason}")
+    if result.rollout_fit:
+        print(f"rollout fit: {result.rollout_fit}")
     model = to_koopman_model(net, data.dt, data=split.train)
     dmdc = fit_dmdc(split.train)
 

@@ -149,12 +149,11 @@ def test_import_koopfast_does_not_import_gymnasium():
 @pytest.mark.parametrize("script", ["gym_inverted_pendulum.py", "gym_pendulum.py"])
 def test_the_gym_examples_run(script):
     pytest.importorskip("torch")
-    mujoco = script == "gym_inverted_pendulum.py"
-    if mujoco:
+    if script == "gym_inverted_pendulum.py":
         pytest.importorskip("mujoco")
     command = [sys.executable, str(ROOT / "examples" / script), "--quick"]
     run = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
-    # The MuJoCo example prints what the default rollout fit's probe decided.
-    assert ("rollout fit: {'probe': {'validation_before'" in run.stdout) == mujoco
+    # The examples print what the default rollout fit's probe decided.
+    assert "rollout fit: {'probe': {'validation_before'" in run.stdout
     assert "| RLDK |" in run.stdout and "| exact linearisation |" in run.stdout and "| DMDc |" in run.stdout

@@ -206,7 +206,7 @@ def test_auto_takes_the_ensembles_rollout_fit_time_from_every_member_alike(noise
     assert result.wall_time_s <= 1.05 * budget
 
 
-def test_a_rollout_fit_that_makes_the_refit_miss_its_spectral_radius_bound_is_not_kept(noise_free, monkeypatch):
+def test_a_rollout_fit_that_pushes_rho_past_the_spectral_radius_bound_is_not_kept(noise_free, monkeypatch):
     import importlib
     import warnings
 

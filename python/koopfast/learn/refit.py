@@ -87,8 +87,8 @@ def refit(
     `time_limit_s` bounds the whole refit's stable-rows solve (see `fit_stable_rows`).
     With `rollout` (an RLDK), the state rows are then refitted on multi-step corrected rollouts
     (`rollout_fit.fit_state_rows`, kept only where that lowers the validation score) and the
-    observable rows fitted around them as above; where ρ(K) then misses `radius` and the
-    least-squares state rows meet it, those are kept instead (``rollout.outcome["reason"]``).
+    observable rows fitted around them as above; where ρ(K) then misses `radius` by more than
+    with the least-squares state rows, those are kept instead (``rollout.outcome["reason"]``).
     """
     t_start = clock.now()
     device = model.K.device
@@ -186,14 +186,15 @@ def probe_rollout_fit(model: KoopmanNet, rollout: RolloutFit) -> bool:
 
 
 def _within_the_bound(theta: torch.Tensor, p: int, radius: float, least_squares, rollout: RolloutFit) -> torch.Tensor:
-    """`theta` (with the rollout fit's state rows), or `least_squares()` (the least-squares rows)
-    where the fit's rows make ρ(K) miss `radius` and those meet it; the fit is then not kept."""
+    """`theta` (with the rollout fit's state rows), or `least_squares()` (with the least-squares
+    rows) where the fit's rows make ρ(K) miss `radius` by more than those do; the fit is then not
+    kept."""
     fitted = float(torch.linalg.eigvals(theta.T[:, :p]).abs().max())
     if fitted <= radius:
         return theta
     fallback = least_squares()
     plain = float(torch.linalg.eigvals(fallback.T[:, :p]).abs().max())
-    if plain > radius:
+    if plain >= fitted:
         return theta
     rollout.outcome.update(kept=False, spectral_radius=fitted, reason=f"rho(K) = {fitted:.4g} > {radius:g}")
     return fallback

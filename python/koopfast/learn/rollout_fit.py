@@ -4,7 +4,8 @@
 The per-batch and final least squares fit [K B] on one-step pairs. A corrected rollout reads only
 K's and B's state rows (it re-lifts the rest away), so those rows can instead be fitted on what the
 model is scored on: the error of corrected rollouts over the training horizon, with the lifting
-held fixed. It is kept only where it lowers the validation score. On noise-free data (a
+held fixed. It is kept only where it lowers the validation score, and (`refit`) where it does not
+push ρ(K) further past the spectral-radius bound than the least-squares rows. On noise-free data (a
 simulator: MuJoCo's InvertedPendulum-v5) it nearly halves the 0.48 s error of one-step least
 squares; on the noisy pendulum it barely moves the loss and is not kept (docs/training.md, "A
 rollout fit of the state rows").
