@@ -4,9 +4,10 @@ with the paper's 30 s budget, without the fit, with it asked for, and with the d
 probe decides), scored on 300 fresh noise-free test starts
 (seed 2024; corrected rollouts, bounded starts) at 2 s and 10 s, with u = 0 and random u. Prints
 each run's rollout-fit record (validation score before and after, whether it was kept) and a
-markdown table. The same fit on noise-free simulator data: benches/bench_gym_levers.py, "rollout fit".
+markdown table. `--noise-var 0`: the same pendulum without process noise (the noise sweep's first
+point). The same fit on a simulator's data: benches/bench_gym_levers.py, "rollout fit".
 
-Run:  .venv/bin/python benches/bench_rollout_fit.py [--iterations 30] [--budget 30]
+Run:  .venv/bin/python benches/bench_rollout_fit.py [--iterations 30] [--budget 30] [--noise-var 0]
 """
 
 from __future__ import annotations
@@ -22,11 +23,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--iterations", type=int, default=30)
     parser.add_argument("--budget", type=float, default=30.0)
+    parser.add_argument(
+        "--noise-var", type=float, default=1e-3, help="process noise variance of the data (the paper's)"
+    )
     args = parser.parse_args()
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_model
 
     system = koopfast.Pendulum()
-    split = koopfast.generate_dataset(system, n_trajectories=8000, seed=0).split(seed=0)
+    split = koopfast.generate_dataset(system, n_trajectories=8000, seed=0, process_noise_var=args.noise_var).split(
+        seed=0
+    )
     test = fresh_trajectories(system, n_starts=300, n_steps=1000, seed=2024, dt=split.train.dt)
     rows = []
     for iterations in (0, args.iterations, "auto"):
