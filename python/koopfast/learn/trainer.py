@@ -532,8 +532,8 @@ class Trainer:
             fit = self.rollout_fit
             if fit is not None and fit.probe is None:
                 self.rollout_estimate = rollout_fit_seconds(model, fit)
-            elif fit is not None:  # the probe: its L-BFGS run, its least squares and two validation scores
-                self.rollout_estimate = probe_seconds(model, fit) + t_fit + 2 * self.t_epoch_end
+            elif fit is not None:  # the probe: its L-BFGS run, and a least-squares fit and a score twice over
+                self.rollout_estimate = probe_seconds(model, fit) + 2 * self.t_epoch_end
             self.refit_estimate = self._refit_seconds(t_fit) if self.refits else 0.0
         out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
         bar = None
