@@ -21,7 +21,10 @@ The step is timed under six settings, each adding one lever to the one before:
 - the states lifted `LIFT_CHUNK` at a time;
 - validation in the Rust engine;
 - the corrected rollout computing only the state rows of K z + B u (the re-lift discards the
-  others): today's default.
+  others);
+- ψ's last layer folded into K's state rows in the corrected rollout (`RLDK.rollout`);
+- validation's rollouts in torch (float32) rather than in the engine, the refit sample still lifted
+  in the engine: today's default.
 A last column adds the least squares on 1024 of the 2048 windows (`TrainConfig(lstsq_windows=1024)`,
 not the default: it costs accuracy per step, docs/training.md).
 
@@ -47,7 +50,7 @@ import koopfast
 from koopfast.learn import ARCHITECTURES, ModelConfig, TrainConfig, build_model
 from koopfast.learn import trainer as trainer_module
 from koopfast.learn.lstsq import fit_koopman
-from koopfast.learn.networks import RLDK
+from koopfast.learn.networks import RLDK, KoopmanNet, to_koopman_model
 from koopfast.learn.trainer import Trainer, _pairs
 
 PARTS = [
@@ -93,25 +96,55 @@ def time_step(trainer: Trainer) -> dict[str, float]:
     return out
 
 
+PREVIOUS = [
+    "offset per lift",
+    "one tensor",
+    "torch validation",
+    "all of K",
+    "lifted rollout",
+    "engine rollouts",
+]
 # name: (TrainConfig settings, the previous code's parts still in use)
 SETTINGS = {
-    "previous default": ({"dtype": "float64"}, {"offset per lift", "one tensor", "torch validation", "all of K"}),
-    "+ float32": ({}, {"offset per lift", "one tensor", "torch validation", "all of K"}),
-    "+ ψ(x_eq) once": ({}, {"one tensor", "torch validation", "all of K"}),
-    "+ lift in pieces": ({}, {"torch validation", "all of K"}),
-    "+ Rust validation": ({}, {"all of K"}),
-    "+ K's state rows (default)": ({}, set()),
+    "previous default": ({"dtype": "float64"}, set(PREVIOUS)),
+    "+ float32": ({}, set(PREVIOUS)),
+    "+ ψ(x_eq) once": ({}, set(PREVIOUS[1:])),
+    "+ lift in pieces": ({}, set(PREVIOUS[2:])),
+    "+ Rust validation": ({}, set(PREVIOUS[3:])),
+    "+ K's state rows": ({}, set(PREVIOUS[4:])),
+    "+ ψ's last layer folded": ({}, set(PREVIOUS[5:])),
+    "+ validation rollouts in torch (default)": ({}, set()),
     "+ 1024 windows in the least squares": ({"lstsq_windows": 1024}, set()),
 }
-DEFAULT = "+ K's state rows (default)"
+DEFAULT = "+ validation rollouts in torch (default)"
 
 
-class AllOfK(RLDK):
+class LiftedRollout(RLDK):
+    """The corrected rollout before `RLDK.rollout`: it formed each step's lifted state."""
+
+    rollout = KoopmanNet.rollout
+
+
+class AllOfK(LiftedRollout):
     """The rollout before it advanced only K's state rows: every row of K z + B u at each step."""
 
     @property
     def n_projected(self) -> int:
         return self.n_lifted
+
+
+def with_engine_rollouts(trainer: Trainer) -> None:
+    """Validation as before it rolled a float32 network out in torch: in the engine, as for float64."""
+    validate = trainer._validate
+
+    def validate_in_the_engine():
+        trainer.dtype = torch.float64
+        try:
+            return validate()
+        finally:
+            trainer.dtype = torch.float32
+
+    trainer._validate = validate_in_the_engine  # type: ignore[method-assign]
 
 
 def trainer_for(split, settings: dict, previous: set[str], threads: int, architecture: str) -> tuple[Trainer, int]:
@@ -120,12 +153,18 @@ def trainer_for(split, settings: dict, previous: set[str], threads: int, archite
     net = build_model(ModelConfig(**candidate.model), seed=0)
     if "all of K" in previous:
         net.__class__ = AllOfK
+    elif "lifted rollout" in previous:
+        net.__class__ = LiftedRollout
     if "offset per lift" in previous:  # the lifting before `lift_offset`: ψ(x_eq) at every call
         net.lift = lambda x, offset=None: type(net).lift(net, x)  # type: ignore[method-assign]
     config = TrainConfig(progress=False, threads=threads, **candidate.train, **settings)
     trainer = Trainer(net, split.train, split.validation, config)
     if "torch validation" in previous:
         trainer._engine_form = lambda: None  # type: ignore[method-assign]
+    else:  # the trainer runs only RLDK itself in the engine, not the subclasses above
+        trainer._engine_form = lambda: to_koopman_model(net, split.train.dt)  # type: ignore[method-assign]
+    if "engine rollouts" in previous and "torch validation" not in previous and config.dtype == "float32":
+        with_engine_rollouts(trainer)
     return trainer, 10**9 if "one tensor" in previous else trainer_module.LIFT_CHUNK
 
 

@@ -27,6 +27,7 @@ from koopfast.learn import (
     train_ensemble,
 )
 from koopfast.learn.lstsq import fit_koopman, fit_stable_rows
+from koopfast.learn.networks import KoopmanNet
 from koopfast.learn.refit import linear_growth
 
 
@@ -60,6 +61,33 @@ def test_lstsq_float64_even_for_float32_inputs():
     fit = fit_koopman(z, torch.randn(100, 1), z)
     assert fit.K.dtype == torch.float64
     np.testing.assert_allclose(fit.K.numpy(), np.eye(3), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        ModelConfig(),
+        ModelConfig(members=2, x_eq=[0.3, -0.2]),
+        ModelConfig(hidden=[8], fourier_features=7),
+        ModelConfig(hidden=[]),
+    ],
+    ids=["default", "two members", "fourier", "no hidden layer"],
+)
+def test_the_folded_corrected_rollout_is_the_lifted_one(config):
+    """`RLDK.rollout` folds ψ's last layer into K's state rows; the lifted-state form
+    (`KoopmanNet.rollout`: K z + B u, project, re-lift) is the reference, float64, with gradients."""
+    net = build_model(config, seed=1)
+    net.set_normalisation([0.1, 0.2], [1.5, 0.7])
+    g = torch.Generator().manual_seed(0)
+    K = (0.3 * torch.randn(net.n_lifted, net.n_lifted, dtype=torch.float64, generator=g)).requires_grad_()
+    B = torch.randn(net.n_lifted, 1, dtype=torch.float64, generator=g)
+    x0 = torch.randn(30, 2, dtype=torch.float64, generator=g)
+    u = torch.randn(30, 12, 1, dtype=torch.float64, generator=g)
+    folded, lifted = net.rollout(x0, u, True, K, B), KoopmanNet.rollout(net, x0, u, True, K, B)
+    assert float((folded - lifted).detach().abs().max()) <= 1e-12 * float(lifted.detach().abs().max())
+    leaves = [K, *net.parameters()]
+    for a, e in zip(torch.autograd.grad(folded.sum(), leaves), torch.autograd.grad(lifted.sum(), leaves)):
+        assert float((a - e).abs().max()) <= 1e-10 * max(float(e.abs().max()), 1.0)
 
 
 @pytest.mark.parametrize("kind", ["rldk", "autoencoder"])

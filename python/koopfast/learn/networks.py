@@ -243,6 +243,40 @@ class RLDK(KoopmanNet):
     def project(self, z: torch.Tensor) -> torch.Tensor:
         return z[..., : self.config.n_states] + self.x_eq
 
+    def rollout(self, x0: torch.Tensor, u: torch.Tensor, correct: bool = True, K=None, B=None) -> torch.Tensor:
+        """`KoopmanNet.rollout`; the corrected one without forming the lifted state. A step is
+        x⁺ = x_eq + K_x (x − x_eq) + K_ψ (ψ(x̃) − ψ(x̃_eq)) + K_f (f(x̃) − f(x̃_eq)) + B_x u with K_x, K_ψ,
+        K_f, B_x the state rows of K, B. ψ's last layer W h + b enters only as K_ψ W h + K_ψ b, so it is
+        folded into K_ψ W (n_states rows instead of n_observables): the same map, a smaller product."""
+        if not correct:
+            return super().rollout(x0, u, correct=False, K=K, B=B)
+        n = self.config.n_states
+        K = (self.K if K is None else K)[:n]
+        B = (self.B if B is None else B)[:n]
+        k_x, k_obs = K[:, :n], K[:, n:]
+        # Everything that does not depend on x: the equilibrium, the offset, the last layers' biases.
+        constant = self.x_eq - self.x_eq @ k_x.T - self.lift_offset()[0] @ k_obs.T
+        heads, start = [], 0
+        for member in _member_networks(self):
+            last = member[-1]
+            assert isinstance(last, nn.Linear)  # `mlp` ends every member with one
+            width = last.out_features
+            k_member = k_obs[:, start : start + width]
+            heads.append((member[:-1], k_member @ last.weight))
+            constant = constant + k_member @ last.bias
+            start += width
+        k_fourier = k_obs[:, start:]
+        x, xs = x0, [x0]
+        for k in range(u.shape[1]):
+            xn = self.normalise(x)
+            x = x @ k_x.T + u[:, k] @ B.T + constant
+            for body, weight in heads:
+                x = x + body(xn) @ weight.T
+            if self.config.fourier_features:
+                x = x + torch.cos(xn @ self.fourier_weight.T + self.fourier_bias) @ k_fourier.T
+            xs.append(x)
+        return torch.stack(xs, dim=1)
+
 
 class DeepKoopmanAE(KoopmanNet):
     """Autoencoder baseline (Lusch et al. style, with control): z = enc(x̃), x = dec(z) (de-normalised).
@@ -305,9 +339,10 @@ def stack_members(nets: Sequence[KoopmanNet]) -> RLDK:
     return merged
 
 
-def _member_networks(net: RLDK) -> list[nn.Module]:
+def _member_networks(net: RLDK) -> list[nn.Sequential]:
     """The member MLPs of an RLDK's ψ (one unless it stacks several)."""
-    return list(net.psi.members) if isinstance(net.psi, MemberStack) else [net.psi]
+    members = net.psi.members if isinstance(net.psi, MemberStack) else [net.psi]
+    return [m for m in members if isinstance(m, nn.Sequential)]
 
 
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:

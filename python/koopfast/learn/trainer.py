@@ -271,14 +271,16 @@ class Trainer:
     def _validate(self):
         """K, B (fitted on the refit sample, or the trained ones), the validation RMSE with them,
         and the seconds a fit on the refit sample took. Where the model has an engine form, the
-        lifting and the rollout run in the Rust engine (float64, about 30 % faster than torch float32)."""
+        refit sample is lifted in the Rust engine (float64, as the final refit lifts every state, so
+        its time predicts that refit's); the rollouts run in the engine too unless the network trains
+        in float32, where torch's are faster (docs/performance.md, "Where a training step goes")."""
         model, t = self.model, clock.now()
         engine = self._engine_form()
         fit = self._refit_sample_fit(engine)
         t_fit = clock.now() - t
         if self.operator is not None:
             fit = KoopmanFit(self.operator[0].detach().double(), self.operator[1].detach().double(), fit.condition)
-        if engine is None:
+        if engine is None or self.dtype == torch.float32:
             rmse = validation_rmse(model, self.x_val, self.u_val, fit.K.to(self.dtype), fit.B.to(self.dtype))
         else:
             engine.K, engine.B = fit.K.cpu().numpy(), fit.B.cpu().numpy()
