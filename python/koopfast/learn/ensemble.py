@@ -53,16 +53,21 @@ def train_model(
     return net, train(net, train_set, validation_set, cfg, on_epoch=on_epoch)
 
 
+# Trajectories the merge's cost is measured on. On 100, the refit's fixed costs made the estimate
+# 1.7× the refit of 6400; from 400 on, its time grows in proportion (docs/performance.md).
+MERGE_SAMPLE = 400
+
+
 def _merge_seconds(
     model_config: ModelConfig, train_set: Dataset, members: int, rollout: RolloutFit | None
 ) -> tuple[float, float]:
     """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
-    `members` untrained members (which cost what trained ones do) on 100 trajectories, scaled to
-    the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second), the
+    `members` untrained members (which cost what trained ones do) on `MERGE_SAMPLE` trajectories,
+    scaled to the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second), the
     merged model's validation rollout and the `rollout` fit if any (not yet where its "auto" probe
     is to decide); with a 50 % margin. Also returns the rollout fit's expected seconds alone
     (without the margin)."""
-    sample = train_set.subset(np.arange(min(100, len(train_set))))
+    sample = train_set.subset(np.arange(min(MERGE_SAMPLE, len(train_set))))
     probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
     t = clock.now()
     refit(probe, sample)

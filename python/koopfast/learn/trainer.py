@@ -35,7 +35,8 @@ after restoring the best model.
 The network (lifting, rollouts, gradients) runs in float32 by default (``dtype``), 2.3× faster per
 step than float64 on CPU at the same accuracy per step; the least-squares fits, the validation's
 fit (on states lifted in the Rust engine where the model has an engine form), the final refit and
-the returned model are float64. ``lstsq_windows`` fits each batch's [K B] on fewer of its windows (cheaper, less accurate).
+the returned model are float64. ``lstsq_windows`` fits each batch's [K B] on fewer of its windows
+(cheaper, less accurate).
 
 A `Trainer` is one run as an object whose state is its checkpoint: ``state_dict()`` holds the
 weights, the best weights, Adam and schedule state, the batch sampler's random state and the
