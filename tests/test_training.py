@@ -90,6 +90,20 @@ def test_the_folded_corrected_rollout_is_the_lifted_one(config):
         assert float((a - e).abs().max()) <= 1e-10 * max(float(e.abs().max()), 1.0)
 
 
+def test_a_replaced_psi_rolls_out_in_the_lifted_form():
+    """The fold needs ψ to be `mlp`s; a ψ of another shape gets the lifted-state rollout."""
+
+    class Squares(torch.nn.Module):
+        def forward(self, x):
+            return torch.cat([x**2, x[:, :1] * x[:, 1:]], dim=1)
+
+    net = build_model(ModelConfig(hidden=[8], n_observables=3), seed=0)
+    net.psi = Squares()
+    K, B = 0.3 * torch.randn(5, 5, dtype=torch.float64), torch.randn(5, 1, dtype=torch.float64)
+    x0, u = torch.randn(4, 2, dtype=torch.float64), torch.randn(4, 6, 1, dtype=torch.float64)
+    assert torch.equal(net.rollout(x0, u, True, K, B), KoopmanNet.rollout(net, x0, u, True, K, B))
+
+
 @pytest.mark.parametrize("kind", ["rldk", "autoencoder"])
 def test_equilibrium_lifts_to_zero(kind):
     net = build_model(ModelConfig(kind=kind, hidden=[8], n_observables=4, x_eq=[0.3, -0.1]))

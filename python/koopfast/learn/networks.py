@@ -248,8 +248,9 @@ class RLDK(KoopmanNet):
         x⁺ = x_eq + K_x (x − x_eq) + K_ψ (ψ(x̃) − ψ(x̃_eq)) + K_f (f(x̃) − f(x̃_eq)) + B_x u with K_x, K_ψ,
         K_f, B_x the state rows of K, B. ψ's last layer W h + b enters only as K_ψ W h + K_ψ b, so it is
         folded into K_ψ W (n_states rows instead of n_observables): the same map, a smaller product."""
-        if not correct:
-            return super().rollout(x0, u, correct=False, K=K, B=B)
+        layers = _last_layers(self)
+        if not correct or layers is None:
+            return super().rollout(x0, u, correct=correct, K=K, B=B)  # pure lifted, or a ψ of another shape
         n = self.config.n_states
         K = (self.K if K is None else K)[:n]
         B = (self.B if B is None else B)[:n]
@@ -257,12 +258,10 @@ class RLDK(KoopmanNet):
         # Everything that does not depend on x: the equilibrium, the offset, the last layers' biases.
         constant = self.x_eq - self.x_eq @ k_x.T - self.lift_offset()[0] @ k_obs.T
         heads, start = [], 0
-        for member in _member_networks(self):
-            last = member[-1]
-            assert isinstance(last, nn.Linear)  # `mlp` ends every member with one
+        for body, last in layers:
             width = last.out_features
             k_member = k_obs[:, start : start + width]
-            heads.append((member[:-1], k_member @ last.weight))
+            heads.append((body, k_member @ last.weight))
             constant = constant + k_member @ last.bias
             start += width
         k_fourier = k_obs[:, start:]
@@ -339,10 +338,21 @@ def stack_members(nets: Sequence[KoopmanNet]) -> RLDK:
     return merged
 
 
-def _member_networks(net: RLDK) -> list[nn.Sequential]:
+def _member_networks(net: RLDK) -> list[nn.Module]:
     """The member MLPs of an RLDK's ψ (one unless it stacks several)."""
-    members = net.psi.members if isinstance(net.psi, MemberStack) else [net.psi]
-    return [m for m in members if isinstance(m, nn.Sequential)]
+    return list(net.psi.members) if isinstance(net.psi, MemberStack) else [net.psi]
+
+
+def _last_layers(net: RLDK) -> list[tuple[nn.Module, nn.Linear]] | None:
+    """Each member of ψ as the layers before its last and that last linear layer; None where a
+    member is not an `mlp` (a ψ someone replaced)."""
+    split: list[tuple[nn.Module, nn.Linear]] = []
+    for member in _member_networks(net):
+        last = member[-1] if isinstance(member, nn.Sequential) and len(member) else None
+        if not isinstance(last, nn.Linear) or not isinstance(member, nn.Sequential):
+            return None
+        split.append((member[:-1], last))
+    return split
 
 
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
