@@ -12,7 +12,7 @@ Each step is split into the parts the trainer runs, timed one after the other:
 The end-of-epoch validation (a fit on the refit sample, then a rollout over the validation
 trajectories) is timed too; it is counted once per 3 batches, as an epoch has.
 
-The step is timed under six settings, each adding one lever to the one before:
+The step is timed under eight settings, each adding one lever to the one before:
 - the previous default: a float64 network, ψ(x_eq) evaluated again at each re-lift (what `lift`
   did before `lift_offset`), the least squares' states lifted as one tensor, and validation as a
   torch rollout;

@@ -63,9 +63,9 @@ def _merge_seconds(
 ) -> tuple[float, float]:
     """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
     `members` untrained members (which cost what trained ones do) on `MERGE_SAMPLE` trajectories,
-    scaled to the whole training set, plus the stable-rows solve (its first L-BFGS run, about a second), the
-    merged model's validation rollout and the `rollout` fit if any (not yet where its "auto" probe
-    is to decide); with a 50 % margin. Also returns the rollout fit's expected seconds alone
+    scaled to the whole training set, plus the stable-rows solve (its first L-BFGS run, about a
+    second), the merged model's validation rollout and the `rollout` fit if any (not yet where its
+    "auto" probe is to decide); with a 50 % margin. Also returns the rollout fit's expected seconds alone
     (without the margin)."""
     sample = train_set.subset(np.arange(min(MERGE_SAMPLE, len(train_set))))
     probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
