@@ -11,7 +11,7 @@ torch = pytest.importorskip("torch")  # the training tests need the `train` extr
 import koopfast
 from koopfast import FileFormatError, generate_dataset
 from koopfast.baselines import fit_dmdc
-from koopfast.errors import TrainingDivergedError
+from koopfast.errors import SpectralRadiusWarning, TrainingDivergedError
 from koopfast.evaluate import evaluate, fresh_trajectories
 from koopfast.koopman_model import load
 from koopfast.learn import (
@@ -19,6 +19,7 @@ from koopfast.learn import (
     TrainConfig,
     build_model,
     from_koopman_model,
+    lstsq,
     refit,
     stable_radius,
     stack_members,
@@ -28,7 +29,7 @@ from koopfast.learn import (
 )
 from koopfast.learn.lstsq import fit_koopman, fit_stable_rows
 from koopfast.learn.networks import KoopmanNet
-from koopfast.learn.refit import linear_growth
+from koopfast.learn.refit import _warn_if_missed, linear_growth
 
 
 def test_lstsq_layer_passes_gradcheck():
@@ -223,14 +224,57 @@ def test_stable_rows_always_meet_the_bound(seed):
     assert np.abs(np.linalg.eigvals(theta.T[:, :p])).max() <= radius
 
 
-def test_stable_rows_stop_at_their_time_limit():
-    # Seed 0 needs the Lyapunov route; with no time left only the first eigenvalue-penalty run happens.
+def test_stable_rows_stop_at_their_time_limit_and_still_meet_the_bound(monkeypatch):
+    # Seed 0 needs the Lyapunov route; with no time left only the first eigenvalue-penalty run
+    # happens, which ends outside the bound, and the Riccati projection brings it in.
     gram, theta_ls = _unstable_problem(0)
     args = (torch.tensor(gram), torch.tensor(gram @ theta_ls))
     rho = lambda t: np.abs(np.linalg.eigvals(t.numpy().T[:, :4])).max()  # noqa: E731
-    assert rho(fit_stable_rows(*args, n_fixed=2, radius=0.95)) <= 0.95
+    full = fit_stable_rows(*args, n_fixed=2, radius=0.95)
     cut = fit_stable_rows(*args, n_fixed=2, radius=0.95, time_limit_s=0.0)
-    assert 0.95 < rho(cut) < rho(torch.tensor(theta_ls))
+    assert rho(full) <= 0.95 and rho(cut) <= 0.95
+    np.testing.assert_array_equal(cut[:, :2].numpy(), full[:, :2].numpy())
+    monkeypatch.setattr(lstsq, "_into_the_bound", lambda *_: None)
+    assert 0.95 < rho(fit_stable_rows(*args, n_fixed=2, radius=0.95, time_limit_s=0.0)) < rho(torch.tensor(theta_ls))
+
+
+@pytest.mark.parametrize("members", [1, 2, 3])
+def test_the_riccati_projection_meets_the_bound_and_keeps_the_structure(members):
+    # From the plain least-squares fit (ρ up to about 2), on random problems shaped as an RLDK
+    # ensemble's: the fixed state rows, each member's observable rows reading only x, themselves and u.
+    n, k, m, misses = 2, 5, 1, 0
+    p = n + members * k
+    for seed in range(25):
+        rng = np.random.default_rng(seed)
+        theta = rng.normal(size=(p + m, p)) * rng.uniform(0.05, 0.5)
+        theta[:p] += np.eye(p) * rng.uniform(0.8, 1.1)
+        groups = []
+        for i in range(members):
+            rows, inputs = n + i * k + np.arange(k), np.r_[0:n, n + i * k + np.arange(k), p : p + m]
+            theta[np.setdiff1d(np.arange(p + m), inputs)[:, None], rows] = 0.0
+            groups.append((torch.tensor(rows), torch.tensor(inputs)))
+        radius = float(rng.uniform(0.9, 1.0))
+        rho = lambda t: np.abs(np.linalg.eigvals(t[:p].T)).max()  # noqa: E731
+        if rho(theta) <= radius:
+            continue
+        misses += 1
+        out = lstsq._into_the_bound(torch.tensor(theta), n, radius, groups).numpy()
+        assert rho(out) <= radius
+        np.testing.assert_array_equal(out[:, :n], theta[:, :n])  # state rows: a corrected rollout's map
+        np.testing.assert_array_equal(out[p:], theta[p:])  # B untouched
+        np.testing.assert_array_equal(out == 0, theta == 0)  # no member reads another's observables
+    assert misses >= 20
+
+
+def test_a_mode_the_free_rows_cannot_move_is_left_and_said():
+    # The state rows read no observable (K_xψ = 0): K is block triangular and K_xx's 1.05 stays.
+    K = np.array([[1.05, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.3, 0.2, 1.2, 0.1], [0.1, 0.0, 0.4, 0.9]])
+    theta = torch.tensor(np.vstack([K.T, np.ones((1, 4))]))
+    assert lstsq._into_the_bound(theta, 2, 0.999, [(torch.arange(2, 4), torch.arange(5))]) is None
+    out = fit_stable_rows(torch.eye(5, dtype=torch.float64), theta, n_fixed=2, radius=0.999)
+    assert np.abs(np.linalg.eigvals(out[:4].T.numpy())).max() == pytest.approx(1.05)
+    with pytest.warns(SpectralRadiusWarning, match="hold a mode outside the bound that no choice of the observable"):
+        _warn_if_missed(1.05, 0.999)
 
 
 def test_stable_rows_match_a_constrained_scipy_solve():

@@ -106,10 +106,13 @@ def fit_stable_rows(
     from the discrete Lyapunov equation of the current K, penalise the singular values of
     P^½ K P^-½ (a smooth penalty; ||P^½ K P^-½||₂ bounds ρ(K)), for growing μ as in the first
     route, updating P up to six times until a result is feasible. The feasible result with the
-    smallest excess is returned (float64, off the gradient path); should
-    neither route get inside the bound, the closest result found (check ρ of what comes back;
-    `train` reports it as ``TrainResult.spectral_radius``). ``time_limit_s``: no new L-BFGS run is
-    started after that many seconds (the first always runs), so a time budget holds.
+    smallest excess is returned (float64, off the gradient path). Should neither route get inside
+    the bound, the closest result found is moved into it along the segment to a point known to meet
+    it, built from the discrete Riccati equation (`_into_the_bound`); that always exists unless the
+    fixed rows hold a mode outside the bound that the free rows cannot move (a left eigenvector with
+    no weight on the free rows), and only then does ρ of the result exceed ``radius`` (`train`
+    reports it as ``TrainResult.spectral_radius``). ``time_limit_s``: no new L-BFGS run is started
+    after that many seconds (the first always runs), so a time budget holds.
     """
     p = rhs.shape[1]
     if not 0 <= n_fixed < p:
@@ -238,6 +241,75 @@ def fit_stable_rows(
                 if candidates or not ran:
                     break
     if not candidates:
-        # Rare (eigenvalues stalled on the bound in both routes): the caller sees ρ in the result.
-        return min(tried, key=spectral_radius, default=theta)
+        # Eigenvalues stalled on the bound in both routes (or no time was left for them).
+        closest = min(tried, key=spectral_radius, default=theta)
+        projected = _into_the_bound(closest, n_fixed, radius, groups)
+        return closest if projected is None else projected
     return min(candidates, key=excess)
+
+
+def _into_the_bound(
+    theta: torch.Tensor, n_fixed: int, radius: float, groups: list[tuple[torch.Tensor, torch.Tensor]]
+) -> torch.Tensor | None:
+    """Θ on the segment from a point known to be within ρ ≤ `radius` to `theta`, as near `theta`
+    as bisection finds; None where no such point can be built (a mode of the fixed rows that the
+    free rows cannot move, or groups not shaped as an RLDK ensemble's).
+
+    The known point moves only free rows' K entries. The first group's rows (with the fixed rows:
+    a subsystem whose free rows read only it) get the discrete LQR gain of the scaled subsystem
+    (K/s, rows/s) with a tiny state weight: the minimum-energy stabilisation, which reflects each
+    mode outside s into it, so ρ < s. Every other group's rows keep only their own block, scaled
+    within s, so K is block triangular and its spectrum that of the blocks.
+    """
+    from scipy.linalg import solve_discrete_are
+
+    p = theta.shape[1]
+    k = theta.T[:, :p].cpu().numpy()
+    feasible = k.copy()
+    aim = radius * (1 - 1e-6)  # eigvals' rounding must not put the result back outside
+    scale = aim * (1 - 1e-3)
+    first_rows, first_inputs = groups[0]
+    subsystem = np.union1d(np.arange(n_fixed), first_rows.cpu().numpy())
+    if not np.array_equal(np.intersect1d(first_inputs.cpu().numpy(), np.arange(p)), subsystem):
+        return None
+    sub = k[np.ix_(subsystem, subsystem)]
+    select = np.zeros((len(subsystem), len(first_rows)))
+    select[np.searchsorted(subsystem, first_rows.cpu().numpy()), np.arange(len(first_rows))] = 1.0
+    a, b = sub / scale, select / scale
+    # A larger state weight moves less gently but keeps the Riccati pencil's eigenvalues off the
+    # unit circle, where a mode sits near the scaled bound.
+    for weight in (1e-8, 1e-4, 1e-2, 1.0):
+        try:
+            solution = solve_discrete_are(a, b, weight * np.eye(len(subsystem)), np.eye(len(first_rows)))
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        gain = np.linalg.solve(np.eye(len(first_rows)) + b.T @ solution @ b, b.T @ solution @ a)
+        candidate = sub - select @ gain
+        if np.abs(np.linalg.eigvals(candidate)).max() <= aim:
+            break
+    else:
+        return None  # not stabilisable within the bound
+    feasible[np.ix_(subsystem, subsystem)] = candidate
+    for rows, inputs in groups[1:]:
+        own = rows.cpu().numpy()
+        if not np.isin(own, inputs.cpu().numpy()).all():
+            return None
+        block = k[np.ix_(own, own)]
+        feasible[own] = 0.0
+        feasible[np.ix_(own, own)] = block * min(1.0, scale / max(np.abs(np.linalg.eigvals(block)).max(), 1e-300))
+    if np.abs(np.linalg.eigvals(feasible)).max() > aim:
+        return None  # rounding in the block-triangular spectrum
+
+    def at(t: float) -> np.ndarray:
+        return feasible + t * (k - feasible)
+
+    low, high = 0.0, 1.0  # at(low) is within the bound, at(high) is not
+    for _ in range(40):
+        mid = 0.5 * (low + high)
+        if np.abs(np.linalg.eigvals(at(mid))).max() <= aim:
+            low = mid
+        else:
+            high = mid
+    result = theta.clone()
+    result[:p] = torch.as_tensor(at(low).T, dtype=theta.dtype, device=theta.device)
+    return result

@@ -57,8 +57,10 @@ def _warn_if_missed(spectral_radius: float, bound: float) -> None:
     """`SpectralRadiusWarning` if ρ(K) = `spectral_radius` is above `bound`."""
     if spectral_radius > bound:
         warnings.warn(
-            f"the refit missed its spectral-radius bound: rho(K) = {spectral_radius:.6g} > {bound:g} "
-            f"(by {spectral_radius - bound:.2g}); pure lifted rollouts may grow",
+            f"the refit cannot meet its spectral-radius bound: rho(K) = {spectral_radius:.6g} > {bound:g} "
+            f"(by {spectral_radius - bound:.2g}) because the state rows it keeps (all a corrected rollout "
+            "reads) hold a mode outside the bound that no choice of the observable rows moves; pure "
+            "lifted rollouts may grow",
             SpectralRadiusWarning,
             stacklevel=3,
         )
@@ -79,8 +81,9 @@ def refit(
     ρ(K) ≤ radius is enforced by `fit_stable_rows`, moving only the rows a corrected rollout does
     not read (RLDK: the observable rows; the autoencoder decodes all of z, so all its rows move);
     ``radius="auto"`` is resolved by `stable_radius` with this data's linear fit (RLDK; 0.999 for
-    the autoencoder, whose z does not hold the state). Where the result misses the bound (the kept
-    state rows force a larger radius), `SpectralRadiusWarning` says by how much.
+    the autoencoder, whose z does not hold the state). The result meets the bound unless the kept
+    state rows hold a mode outside it that the observable rows cannot move (`fit_stable_rows`);
+    then `SpectralRadiusWarning` says so and by how much.
     An RLDK of several members (`train_ensemble`) gets as state rows the average of the members'
     own least-squares fits, each on its block of observables, and each member's observable rows
     fitted on that member's block alone (zero elsewhere), as it would fit them alone.
