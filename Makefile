@@ -9,7 +9,7 @@ OUT ?= runs/pendulum
 REPRODUCE_FLAGS ?=
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build test test-rust test-python check lint reproduce bench bench-rust clean
+.PHONY: all venv build test test-rust test-python test-kernels check lint reproduce bench bench-rust clean
 
 all: test
 
@@ -32,6 +32,21 @@ test-python: build
 	$(PY) -m pytest -q
 
 test: test-rust test-python
+
+# The tests whose outcome rests on float32 training (the docs' examples, training, the rollout fit,
+# the search, the own-plant and gym examples, the quick reproduction) again under each of torch's
+# other CPU kernels (ATEN_CPU_CAPABILITY: avx2, default; the one this CPU takes anyway is skipped),
+# so a result that holds only on one CPU's arithmetic fails here, not on a user's machine.
+KERNEL_TESTS := tests/test_docs.py tests/test_training.py tests/test_rollout_fit.py tests/test_search.py \
+	tests/test_own_system.py tests/test_gym.py tests/test_cli.py
+test-kernels: build
+	@native=$$($(PY) -c 'import torch; print(torch.backends.cpu.get_cpu_capability().lower())'); \
+	$(PY) -c 'import torch; print("torch", torch.__version__, "- this CPU takes its", torch.backends.cpu.get_cpu_capability(), "kernels")'; \
+	for kernels in avx2 default; do \
+		if [ "$$kernels" = "$$native" ]; then echo "ATEN_CPU_CAPABILITY=$$kernels: the native run covers it"; continue; fi; \
+		echo "ATEN_CPU_CAPABILITY=$$kernels"; \
+		ATEN_CPU_CAPABILITY=$$kernels $(PY) -m pytest -q -m "not ray" -p no:cacheprovider $(KERNEL_TESTS) || exit 1; \
+	done
 
 # The fast lane for an edit-test loop: the Rust tests and the Python tests not marked slow or ray.
 check: build

@@ -41,7 +41,8 @@ def _train(data, model_config=None, **overrides):
 
 
 def test_a_kept_rollout_fit_lowers_the_loss_and_the_validation_score_and_is_what_the_model_rolls_out(noise_free):
-    net, result = _train(noise_free, rollout_fit_iterations=10, rollout_fit_windows=300)
+    # In float64: the fit lowers the score by 0.4 %, which float32 weights from another CPU's kernels could undo.
+    net, result = _train(noise_free, rollout_fit_iterations=10, rollout_fit_windows=300, dtype="float64")
     out = result.rollout_fit
     assert out["kept"] and out["iterations"] == 10 and out["windows"] == 300 and out["steps"] == 15
     assert out["loss_after"] < out["loss_before"] and out["validation_after"] < out["validation_before"]
@@ -217,9 +218,10 @@ def test_a_rollout_fit_that_pushes_rho_past_the_spectral_radius_bound_is_not_kep
     plain, _ = _train(noise_free, rollout_fit_iterations=0)
 
     def explosive_rows(model, fit):  # state rows of a "fit" that doubles the state every step
-        n = model.n_read_by_correction
+        n, p = model.n_read_by_correction, model.n_lifted
         rows = torch.cat([model.K[:n], model.B[:n]], dim=1).clone()
         rows[:, :n] = 2.0 * torch.eye(n, dtype=rows.dtype)
+        rows[:, n:p] = 0.0  # reading no observable, no observable rows can bring that growth within the bound
         fit.outcome = {"ran": True, "kept": True}
         return rows
 

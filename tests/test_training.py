@@ -374,10 +374,20 @@ def test_the_auto_bound_is_0999_on_the_pendulum(small_data, trained):
 
 @pytest.fixture(scope="module")
 def cartpole_net():
-    """A small RLDK briefly trained on the cart-pole near upright (a saddle: 1.037 per step), not refitted."""
+    """A small RLDK briefly trained on the cart-pole near upright (a saddle: 1.037 per step), not refitted.
+    In float64: float32 training took other weights under each of torch's CPU kernels, and the
+    bounded refit's pure lifted error moved by 15 % with them (0.52–0.61; 0.60 ± 0.01 in float64)."""
     data = generate_dataset(koopfast.CartPole(), n_trajectories=400, seed=0).split(seed=0)
     net = build_model(ModelConfig(n_states=4, n_inputs=1, hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=10, batch_size=128, batches_per_epoch=5, max_epochs=3, time_budget_s=None, progress=False)
+    cfg = TrainConfig(
+        horizon=10,
+        batch_size=128,
+        batches_per_epoch=5,
+        max_epochs=3,
+        time_budget_s=None,
+        progress=False,
+        dtype="float64",
+    )
     train(net, data.train, data.validation, cfg, final_refit=False)
     return net, data
 
@@ -882,7 +892,9 @@ def test_a_budget_too_small_for_the_ensemble_says_so(small_data, monkeypatch):
     assert model.config.members == 1 and result.stop_reason.startswith("1 members merged")
 
 
-def test_an_unreachable_spectral_radius_is_reported(small_data):
+def test_a_spectral_radius_bound_is_met_or_reported(small_data, monkeypatch):
+    import importlib
+
     from koopfast.errors import SpectralRadiusWarning
 
     net = build_model(ModelConfig(hidden=[8], n_observables=2))
@@ -895,8 +907,13 @@ def test_an_unreachable_spectral_radius_is_reported(small_data):
         progress=False,
         spectral_radius=0.1,
     )
-    # The state rows stay at their least-squares values, which keeps ρ(K) far above 0.1 (0.91 here;
-    # a bound of 0.5 was reached on one machine's arithmetic and not on another's).
+    # The state rows stay at their least-squares values (ρ of their own block 0.9 or more), yet the
+    # observable rows they read can move every mode: the bound is met.
+    reached = train(copy.deepcopy(net), small_data.train, small_data.validation, cfg)
+    assert reached.spectral_radius <= 0.1
+    # Where no choice of the observable rows meets it, the refit says so and the result reports ρ.
+    refit_module = importlib.import_module("koopfast.learn.refit")  # the package exports `refit`, the function
+    monkeypatch.setattr(refit_module, "fit_stable_rows", lambda gram, rhs, **_: torch.linalg.solve(gram, rhs))
     with pytest.warns(SpectralRadiusWarning, match=r"rho\(K\) = .* > 0.1"):
         result = train(net, small_data.train, small_data.validation, cfg)
     assert result.spectral_radius > 0.1
