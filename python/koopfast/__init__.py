@@ -12,7 +12,7 @@ u ``(batch, n_steps, n_inputs)``, trajectories ``(batch, n_steps + 1, n_states)`
 from ._core import CartPole, DcMotor, Duffing, Pendulum, VanDerPol, __version__
 from .control import LQRController, design_lqr, plant_linearisation
 from .data import Dataset, DatasetSplit, load_dataset
-from .delays import DelayLoopResult, delay_closed_loop, delay_dataset
+from .delays import DelayLoopResult, DelaySession, delay_closed_loop, delay_dataset, delay_session
 from .errors import (
     BudgetWarning,
     CheckpointError,
@@ -21,10 +21,12 @@ from .errors import (
     FileFormatError,
     InvalidInputError,
     NonFiniteWarning,
+    SolverError,
+    SolverWarning,
     SpectralRadiusWarning,
     TrainingDivergedError,
 )
-from .feedback import Controller
+from .feedback import Controller, ControllerSession
 from .generate import generate_dataset
 from .koopman_model import KoopmanModel, load, load_controller
 from .loops import ClosedLoopResult, closed_loop
@@ -38,9 +40,11 @@ __all__ = [
     "CheckpointError",
     "ClosedLoopResult",
     "Controller",
+    "ControllerSession",
     "ControlDesignError",
     "DcMotor",
     "DelayLoopResult",
+    "DelaySession",
     "Dataset",
     "DatasetSplit",
     "DivergenceError",
@@ -53,6 +57,8 @@ __all__ = [
     "NonFiniteWarning",
     "Pendulum",
     "PythonSystem",
+    "SolverError",
+    "SolverWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
     "VanDerPol",
@@ -61,6 +67,7 @@ __all__ = [
     "design_lqr",
     "delay_closed_loop",
     "delay_dataset",
+    "delay_session",
     "design_mpc",
     "diverged_steps",
     "generate_dataset",

@@ -31,6 +31,15 @@ class BudgetWarning(UserWarning):
     """A time budget was too small for what was asked (e.g. fewer ensemble members were trained)."""
 
 
+class SolverWarning(RuntimeWarning):
+    """A controller's solve did not reach its optimum at some steps (an MPC's QP at its iteration
+    limit, infeasible, unfactorisable or non-finite); the controller held its last input there."""
+
+
+class SolverError(RuntimeError):
+    """As `SolverWarning`, raised instead under ``on_failure="raise"``."""
+
+
 class SpectralRadiusWarning(UserWarning):
     """The final refit did not reach its spectral-radius bound; the message says by how much."""
 
@@ -43,6 +52,8 @@ __all__ = [
     "FileFormatError",
     "InvalidInputError",
     "NonFiniteWarning",
+    "SolverError",
+    "SolverWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
 ]

@@ -9,11 +9,16 @@ way. How a finished run is rated â€” the quadratic cost and the settling time â€
 
 References and bounds given to a loop override the controller's own; either defaults to the
 model's equilibrium, a zero input and no bound (`Targets`).
+
+`ControllerSession` (``controller.session()``) is a controller stepped by the caller's own loop:
+it keeps what a controller with memory needs between steps (an MPC's last input, warm start and
+place in a reference trajectory), as koopfast's loops do, and counts the steps whose solve failed.
 """
 
 from __future__ import annotations
 
 import abc
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -22,7 +27,8 @@ import numpy as np
 from . import _core
 from ._core import InvalidInputError
 from ._types import ArrayLike
-from ._validate import as_float_array, as_positive, as_threads
+from ._validate import as_count, as_float_array, as_positive, as_threads
+from .errors import SolverError, SolverWarning
 
 if TYPE_CHECKING:
     from .koopman_model import KoopmanModel
@@ -124,7 +130,43 @@ class Controller(abc.ABC):
         # The cached law holds the Rust engine's objects, which do not pickle; it is rebuilt on use.
         return {k: v for k, v in self.__dict__.items() if k != "_cached_law"}
 
+    def session(
+        self,
+        batch: int = 1,
+        *,
+        x_ref: ArrayLike | None = None,
+        u_ref: ArrayLike | None = None,
+        u_max: ArrayLike | None = None,
+        threads: int | None = None,
+        on_failure: str = "warn",
+    ) -> ControllerSession:
+        """This controller stepped by your own loop, for `batch` trajectories at once.
+
+        Parameters
+        ----------
+        batch : int
+            Trajectories stepped together (default one); each keeps its own memory.
+        x_ref, u_ref, u_max : array_like, optional
+            As `koopfast.closed_loop`'s: they override the controller's own.
+        threads : int, optional
+            Rust threads for a batch (None: all cores; one state is always one thread).
+        on_failure : {"warn", "raise", "ignore"}
+            What a step whose solve failed does: `SolverWarning`, `SolverError`, or nothing (the
+            counts are kept either way).
+
+        Returns
+        -------
+        ControllerSession
+            ``session(x)`` gives the input at the measured state(s) and advances one step.
+        """
+        return ControllerSession(
+            self, batch, x_ref=x_ref, u_ref=u_ref, u_max=u_max, threads=threads, on_failure=on_failure
+        )
+
     def __call__(self, x: ArrayLike, *, threads: int | None = None) -> np.ndarray:
+        """The input at `x` as the first step of a run of its own: memoryless, so a controller
+        with memory (an MPC's last input and warm start, a reference trajectory's time) starts
+        afresh at every call. A loop of your own takes `session` instead."""
         model = self.model
         x = as_float_array("x", x)
         if x.ndim not in (1, 2):
@@ -138,6 +180,159 @@ class Controller(abc.ABC):
             self.__dict__["_cached_law"] = cached
         u = native.law_inputs(cached[1], np.atleast_2d(x), as_threads(threads))
         return u[0] if x.ndim == 1 else u
+
+
+ON_FAILURE = ("warn", "raise", "ignore")
+FAILURE_KINDS = ("iteration_limit", "infeasible", "factorisation", "non_finite")
+
+
+def check_on_failure(on_failure: str) -> None:
+    """`InvalidInputError` unless `on_failure` is one of `ON_FAILURE`."""
+    if on_failure not in ON_FAILURE:
+        raise InvalidInputError(f"on_failure: expected one of {ON_FAILURE}, got {on_failure!r}")
+
+
+def report_solver_failures(failures: np.ndarray, on_failure: str, stacklevel: int = 3) -> None:
+    """Warn or raise, per `on_failure`, about trajectories with steps whose solve failed
+    (`failures`: a count per trajectory)."""
+    bad = np.flatnonzero(failures > 0)
+    if bad.size and on_failure != "ignore":
+        shown = ", ".join(f"{i} ({int(failures[i])} steps)" for i in bad[:5])
+        more = f" and {bad.size - 5} more" if bad.size > 5 else ""
+        message = (
+            f"the controller's solve failed in {bad.size} of {len(failures)} trajectories: {shown}{more}; "
+            "it held the last input at those steps"
+        )
+        if on_failure == "raise":
+            raise SolverError(message)
+        warnings.warn(message, SolverWarning, stacklevel=stacklevel)
+
+
+class ControllerSession:
+    """A controller stepped by your own loop (a robot, a simulator you step, a gym loop): built by
+    `Controller.session`.
+
+    ``session(x)`` gives the input at the measured state x (n_states,), or at one state per
+    trajectory (batch, n_states), and advances the session one step. Between calls it keeps what
+    koopfast's own loops keep: the last applied input (rate bounds), the step index into a
+    reference trajectory, and the QP's warm start, per trajectory. Given the states a loop of
+    `koopfast.closed_loop` saw, it returns the inputs that loop applied.
+
+    Attributes
+    ----------
+    step : int
+        Steps taken since the start or the last `reset`.
+    failures : dict of str to ndarray
+        Per kind of failure (`FAILURE_KINDS`), the steps of each trajectory whose solve failed.
+        At such a step the controller held its last input within the input bounds (at the
+        first step, the input reference).
+    failed_steps : ndarray
+        Per trajectory, those steps of any kind.
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        batch: int = 1,
+        *,
+        x_ref: ArrayLike | None = None,
+        u_ref: ArrayLike | None = None,
+        u_max: ArrayLike | None = None,
+        threads: int | None = None,
+        on_failure: str = "warn",
+    ) -> None:
+        model = controller.model
+        check_on_failure(on_failure)
+        self.controller = controller
+        self.batch = as_count("batch", batch, minimum=1)
+        self.on_failure = on_failure
+        self._native = model.native()
+        self._law = controller.native_law(model, controller.targets(model, x_ref, u_ref, u_max))
+        self._threads = as_threads(threads)
+        self._shape = (model.n_states,)
+        self._m = model.n_inputs
+        self._everyone = list(range(self.batch))
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the first step: every trajectory's memory afresh, the counts at zero."""
+        self._run = self._native.law_run(self._law, self.batch)
+        self._failed = 0
+        self.step = 0
+
+    def __call__(self, x: ArrayLike, trajectories: ArrayLike | None = None) -> np.ndarray:
+        """The input(s) at the measured state(s) `x`; advances one step.
+
+        Parameters
+        ----------
+        x : array_like
+            (n_states,) for a session of one trajectory, else (batch, n_states), or one row per
+            index in `trajectories`.
+        trajectories : array_like of int, optional
+            Which of the session's trajectories the rows of `x` are (default all, in order): a
+            loop whose trajectories end at different steps steps only those still running.
+
+        Returns
+        -------
+        ndarray
+            (n_inputs,) for one state, else (rows, n_inputs).
+
+        Raises
+        ------
+        InvalidInputError
+            `x` of the wrong shape or not finite, `trajectories` outside the session.
+        SolverError
+            Under ``on_failure="raise"``, a step whose solve failed.
+        """
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        one = x.shape == self._shape
+        rows = x[None] if one else x
+        if rows.ndim != 2 or rows.shape[1:] != self._shape:
+            raise InvalidInputError(
+                f"x: expected one state {self._shape} or a batch (rows, {self._shape[0]}), got shape {x.shape}"
+            )
+        which = self._everyone if trajectories is None else [int(t) for t in np.ravel(trajectories)]
+        u = self._native.law_run_inputs(self._law, self._run, rows, which, self.step, self._threads)
+        self.step += 1
+        if self.controller.kind == "mpc":
+            self._check_failures()
+        return u[0] if one else u
+
+    def applied(self, u: ArrayLike, trajectories: ArrayLike | None = None) -> None:
+        """Tell the session the input actually applied at the last step (a plant that
+        saturated, an operator's override), where it differs from the one given: an MPC's rate
+        bound and warm start then start from it.
+
+        Parameters
+        ----------
+        u : array_like
+            (n_inputs,) for a session of one trajectory, else one row per trajectory.
+        trajectories : array_like of int, optional
+            Which trajectories the rows of `u` are (default all, in order).
+        """
+        rows = np.atleast_2d(as_float_array("u", u))
+        which = self._everyone if trajectories is None else [int(t) for t in np.ravel(trajectories)]
+        if rows.shape != (len(which), self._m):
+            raise InvalidInputError(f"u: expected ({len(which)}, {self._m}) inputs, got shape {np.shape(u)}")
+        for t, row in zip(which, rows):
+            self._native.law_run_applied(self._law, self._run, t, row.tolist())
+
+    @property
+    def failures(self) -> dict[str, np.ndarray]:
+        counts = self._native.law_run_failures(self._law, self._run).astype(np.int64)
+        return {kind: counts[:, i] for i, kind in enumerate(FAILURE_KINDS)}
+
+    @property
+    def failed_steps(self) -> np.ndarray:
+        """Per trajectory, the steps whose solve failed, of any kind."""
+        return self._native.law_run_failures(self._law, self._run).sum(axis=1).astype(np.int64)
+
+    def _check_failures(self) -> None:
+        counts = self.failed_steps
+        total = int(counts.sum())
+        if total > self._failed:
+            self._failed = total
+            report_solver_failures(counts, self.on_failure, stacklevel=4)
 
 
 def scoring(

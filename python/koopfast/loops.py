@@ -13,7 +13,7 @@ import numpy as np
 from ._core import InvalidInputError
 from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_float_array, as_seed, as_threads, as_variances
-from .feedback import Controller, scoring
+from .feedback import Controller, ControllerSession, check_on_failure, report_solver_failures, scoring
 from .koopman_model import KoopmanModel
 from .simulate import check_on_diverge, noise_std, report_divergence, step_plant
 
@@ -22,8 +22,9 @@ from .simulate import check_on_diverge, noise_std, report_divergence, step_plant
 class ClosedLoopResult:
     """A closed-loop run: states (batch, n_steps + 1, n), inputs (batch, n_steps, m), per trajectory the
     quadratic cost Σ [(x − x_ref)ᵀ W (x − x_ref) + (u − u_ref)ᵀ R (u − u_ref)]·Δt (+inf if diverged), the
-    settling time (s; NaN if the state does not stay within ``settle_tol`` of x_ref until the end)
-    and the divergence step (−1: none)."""
+    settling time (s; NaN if the state does not stay within ``settle_tol`` of x_ref until the end),
+    the divergence step (−1: none) and the steps whose controller's solve failed (an MPC's QP: the
+    controller held its last input there)."""
 
     states: np.ndarray
     inputs: np.ndarray
@@ -32,6 +33,7 @@ class ClosedLoopResult:
     diverged: np.ndarray
     dt: float
     on: str
+    solver_failures: np.ndarray
 
     @property
     def t(self) -> np.ndarray:
@@ -56,6 +58,7 @@ def closed_loop(
     state_weight: ArrayLike | None = None,
     threads: int | None = None,
     on_diverge: str = "warn",
+    on_failure: str = "warn",
     check_system: bool = True,
 ) -> ClosedLoopResult:
     """Run `controller` (e.g. an `LQRController`) from x0 (batch, n_states) for `n_steps` steps of Δt.
@@ -69,11 +72,15 @@ def closed_loop(
     (the paper's plot) or, with ``correct=True``, re-lifted every step.
     x_ref / u_ref / u_max default to the controller's (then x_eq, 0, unbounded).
     ``state_weight`` (n × n, default I) weighs the state error in the reported cost.
+    A step whose controller's solve failed (an MPC's QP at its iteration limit, infeasible,
+    unfactorisable or non-finite) holds the last input; the counts per trajectory are in the
+    result, and ``on_failure`` ("warn", "raise" or "ignore") says whether they raise a
+    `SolverWarning` or a `SolverError` after the run.
     """
     check_on_diverge(on_diverge)
+    check_on_failure(on_failure)
     n_steps = as_count("n_steps", n_steps)
     targets = controller.targets(model, x_ref, u_ref, u_max)
-    law = controller.native_law(model, targets)
     rating = scoring(model, controller, targets, state_weight, settle_tol)
     x0 = as_float_array("x0", x0)
     native = model.native()
@@ -86,12 +93,17 @@ def closed_loop(
     if system is not None and check_system:
         model.check_plant(system)
     if isinstance(system, PythonSystem):
+        session = ControllerSession(
+            controller, len(x0), x_ref=x_ref, u_ref=u_ref, u_max=u_max, threads=threads, on_failure="ignore"
+        )
         states, inputs, diverged = _python_plant_loop(
-            native, law, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed, threads
+            session, system, x0, n_steps, model.dt, process_noise_var, measurement_noise_var, seed
         )
         scores = native.score(rating, states, inputs, diverged.tolist(), as_threads(threads))
         cost, settled, on = scores.cost, scores.settled, system.name
+        failures = session.failed_steps
     else:
+        law = controller.native_law(model, targets)
         if system is None:
             out = native.closed_loop_model(law, rating, x0, n_steps, bool(correct), False, as_threads(threads))
         else:
@@ -109,26 +121,26 @@ def closed_loop(
             )
         states, inputs, diverged, cost, settled = out.states, out.inputs, out.diverged, out.cost, out.settled
         on = "model" if system is None else system.name
+        failures = out.solver_failures.astype(np.int64)
     report_divergence(diverged, on_diverge)
+    report_solver_failures(failures, on_failure)
     settle = np.where(settled >= 0, settled * model.dt, np.nan)
-    return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on)
+    return ClosedLoopResult(states, inputs, cost * model.dt, settle, diverged, model.dt, on, failures)
 
 
-def _python_plant_loop(native, law, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed, threads):
-    """The closed loop on a `PythonSystem`: u from the Rust law at the measured state (the state
-    plus measurement noise), the plant stepped in numpy. Returns states, inputs and the divergence
-    step (−1: none) per trajectory."""
+def _python_plant_loop(session, system, x0, n_steps, dt, process_noise_var, measurement_noise_var, seed):
+    """The closed loop on a `PythonSystem`: u from the controller's `session` at the measured
+    state (the state plus measurement noise), the plant stepped in numpy. Returns states, inputs
+    and the divergence step (−1: none) per trajectory."""
     n = system.n_states
     if x0.ndim != 2 or x0.shape[1] != n or not np.all(np.isfinite(x0)):
         raise InvalidInputError(f"x0: expected finite states of shape (batch, {n}), got {x0.shape}")
     process = noise_std("process_noise_var", as_variances("process_noise_var", process_noise_var), n)
     measurement = noise_std("measurement_noise_var", as_variances("measurement_noise_var", measurement_noise_var), n)
     rng = np.random.default_rng(as_seed("seed", seed))
-    threads = as_threads(threads)
-    run = native.law_run(law, len(x0))  # each trajectory's memory of the law, kept between steps
 
     def policy(k, idx, x):
         seen = x + rng.normal(size=x.shape) * measurement if measurement.any() else x
-        return native.law_run_inputs(law, run, np.ascontiguousarray(seen), idx.tolist(), k, threads)
+        return session(np.ascontiguousarray(seen), idx)
 
     return step_plant(system, x0, n_steps, dt, policy, process, rng)

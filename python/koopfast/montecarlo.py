@@ -19,7 +19,7 @@ from ._core import InvalidInputError
 from ._ray import start_ray
 from ._types import ArrayLike, System, Variance
 from ._validate import as_count, as_float_array, as_seed
-from .feedback import Controller
+from .feedback import Controller, check_on_failure, report_solver_failures
 from .koopman_model import KoopmanModel
 from .loops import closed_loop
 from .systems import protocol
@@ -47,10 +47,13 @@ class MonteCarloResult:
     x0: np.ndarray = field(repr=False)
     cost: np.ndarray = field(repr=False)
     settling_time: np.ndarray = field(repr=False)
+    solver_failures: np.ndarray = field(repr=False)
+    solver_failed_fraction: float = 0.0
 
     def summary(self) -> dict:
         """Everything but the per-run arrays, JSON-ready."""
-        return {k: v for k, v in self.__dict__.items() if k not in ("x0", "cost", "settling_time")}
+        arrays = ("x0", "cost", "settling_time", "solver_failures")
+        return {k: v for k, v in self.__dict__.items() if k not in arrays}
 
 
 def _starts(x0, n_starts, x0_low, x0_high, system: System, seed: int) -> np.ndarray:
@@ -69,13 +72,13 @@ def _starts(x0, n_starts, x0_low, x0_high, system: System, seed: int) -> np.ndar
     return np.random.default_rng(seed).uniform(lo, hi, (as_count("n_starts", n_starts, minimum=1), system.n_states))
 
 
-def _chunk(job: dict, model, controller, system) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One chunk's closed loop: (cost, settling time, diverged step) per trajectory."""
+def _chunk(job: dict, model, controller, system) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One chunk's closed loop: (cost, settling time, diverged step, failed solves) per trajectory."""
     res = closed_loop(
         model, controller, job["x0"], job["n_steps"], system=system, seed=job["seed"], on_diverge="ignore",
-        threads=job["threads"], **job["options"],
+        on_failure="ignore", threads=job["threads"], **job["options"],
     )  # fmt: skip
-    return res.cost, res.settling_time, res.diverged
+    return res.cost, res.settling_time, res.diverged, res.solver_failures
 
 
 def _run_on_ray(jobs: list[dict], shared: tuple, address: str | None) -> list:
@@ -111,11 +114,15 @@ def monte_carlo(
     runner: str = "local",
     address: str | None = None,
     threads: int | None = None,
+    on_failure: str = "warn",
 ) -> MonteCarloResult:
     """`controller` on the plant `system` from `x0`, or from `n_starts` starts uniform in
     [x0_low, x0_high] (default: the system's protocol box) drawn from `seed`, for `n_steps` steps,
     with the given noise; see the module docstring for `runner`, `address` and the chunks.
-    `threads` is the Rust core's per chunk with ``runner="local"`` (with Ray each task has one)."""
+    `threads` is the Rust core's per chunk with ``runner="local"`` (with Ray each task has one).
+    Runs with steps whose controller's solve failed are counted (`solver_failures`,
+    `solver_failed_fraction`) and, per ``on_failure``, warned of or raised after the run."""
+    check_on_failure(on_failure)
     if runner not in RUNNERS:
         raise InvalidInputError(f"runner: expected one of {RUNNERS}, got {runner!r}")
     n_steps, chunk_size = as_count("n_steps", n_steps, minimum=1), as_count("chunk_size", chunk_size, minimum=1)
@@ -135,7 +142,8 @@ def monte_carlo(
     # Bad options fail here, in this process, before any chunk runs elsewhere.
     _chunk({**jobs[0], "x0": starts[:1], "n_steps": 1, "threads": 1}, *shared)
     parts = [_chunk(job, *shared) for job in jobs] if runner == "local" else _run_on_ray(jobs, shared, address)
-    cost, settle, diverged = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    cost, settle, diverged, failures = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    report_solver_failures(failures, on_failure)
     finite, settled = np.isfinite(cost), np.isfinite(settle)
     # Diverged runs first, then by cost, highest first.
     order = np.lexsort((-cost, diverged < 0))[: as_count("n_worst", n_worst, minimum=0)]
@@ -157,4 +165,6 @@ def monte_carlo(
         x0=starts,
         cost=cost,
         settling_time=settle,
+        solver_failures=failures,
+        solver_failed_fraction=float((failures > 0).mean()),
     )

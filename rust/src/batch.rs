@@ -25,6 +25,8 @@ pub struct Rollout {
     pub inputs: Vec<f64>,
     /// Per trajectory, the first step whose state was non-finite, if any.
     pub diverged_step: Vec<Option<usize>>,
+    /// Per trajectory, the closed loop's steps whose law's solve failed (all zero elsewhere).
+    pub solver_failures: Vec<u64>,
     /// Number of trajectories.
     pub batch: usize,
     /// Number of steps.
@@ -55,6 +57,7 @@ pub(crate) struct BlockOut<'a> {
     pub(crate) lifted: &'a mut [f64],
     pub(crate) inputs: &'a mut [f64],
     pub(crate) diverged: &'a mut [Option<usize>],
+    pub(crate) solver_failures: &'a mut [u64],
 }
 
 impl BlockOut<'_> {
@@ -225,6 +228,7 @@ pub(crate) fn run_batch<J: BlockKernel>(
     let mut lifted_out = alloc(lifted, &[batch, n_steps + 1, p])?;
     let mut inputs_out = alloc(inputs, &[batch, n_steps, m])?;
     let mut diverged_step = vec![None; batch];
+    let mut solver_failures = vec![0; batch];
     let lanes = if batch >= LANES { LANES } else { 1 };
     let n_blocks = batch.div_ceil(lanes);
     let per = |w: usize| lanes * w;
@@ -233,12 +237,16 @@ pub(crate) fn run_batch<J: BlockKernel>(
         .zip(chunks(&mut lifted_out, per((n_steps + 1) * p), n_blocks))
         .zip(chunks(&mut inputs_out, per(n_steps * m), n_blocks))
         .zip(diverged_step.chunks_mut(lanes))
-        .map(|(((states, lifted), inputs), diverged)| BlockOut {
-            states,
-            lifted,
-            inputs,
-            diverged,
-        })
+        .zip(solver_failures.chunks_mut(lanes))
+        .map(
+            |((((states, lifted), inputs), diverged), solver_failures)| BlockOut {
+                states,
+                lifted,
+                inputs,
+                diverged,
+                solver_failures,
+            },
+        )
         .collect();
     parallel::run(threads, || {
         blocks.into_par_iter().enumerate().for_each(|(b, mut out)| {
@@ -254,6 +262,7 @@ pub(crate) fn run_batch<J: BlockKernel>(
         lifted: lifted_out,
         inputs: inputs_out,
         diverged_step,
+        solver_failures,
         batch,
         n_steps,
     })

@@ -15,6 +15,13 @@ use crate::parallel::{stream_rng, Stream};
 use crate::rollout::{ModelJob, RolloutOptions};
 use crate::systems::System;
 
+/// Writes each real lane's count of failed solves into `out` at the end of a block's run.
+pub(crate) fn record_failures<F: FeedbackLaw>(law: &F, memory: &F::Memory, out: &mut BlockOut) {
+    for (l, count) in out.solver_failures.iter_mut().enumerate() {
+        *count = law.failures(memory, l).total();
+    }
+}
+
 /// Runs `law` in a loop on the model itself for `n_steps` from `x0` `(batch, n_states)`.
 ///
 /// # Errors
@@ -122,6 +129,7 @@ impl<S: System, F: FeedbackLaw> BlockKernel for PlantJob<'_, S, F> {
                 live += usize::from(self.layout.record_state(out, l, k + 1, &x));
             }
         }
+        record_failures(self.law, &memory, out);
     }
 }
 

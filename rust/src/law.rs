@@ -14,6 +14,51 @@ use crate::koopman::KoopmanModel;
 use crate::layers::{dense, Activation, Dense};
 use crate::parallel;
 
+/// Why a law's solve at one step did not reach its optimum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolverFailure {
+    /// The QP solver stopped at its iteration limit.
+    IterationLimit,
+    /// The QP's constraints admit no point (hard input and rate bounds that contradict each other,
+    /// e.g. after an applied input outside the input bounds).
+    Infeasible,
+    /// The time-varying QP's Hessian could not be factorised (not positive definite, not finite).
+    Factorisation,
+    /// The prediction or the solution was not finite (a measured state off the model's data, a
+    /// nominal plan that diverged).
+    NonFinite,
+}
+
+/// Counts of the steps whose solve failed, by why ([`SolverFailure`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SolverFailures {
+    /// Steps that stopped at the QP's iteration limit.
+    pub iteration_limit: u64,
+    /// Steps whose QP was infeasible.
+    pub infeasible: u64,
+    /// Steps whose QP's Hessian could not be factorised.
+    pub factorisation: u64,
+    /// Steps with a non-finite prediction or solution.
+    pub non_finite: u64,
+}
+
+impl SolverFailures {
+    /// Counts `failure` once.
+    pub fn count(&mut self, failure: SolverFailure) {
+        match failure {
+            SolverFailure::IterationLimit => self.iteration_limit += 1,
+            SolverFailure::Infeasible => self.infeasible += 1,
+            SolverFailure::Factorisation => self.factorisation += 1,
+            SolverFailure::NonFinite => self.non_finite += 1,
+        }
+    }
+
+    /// All failed steps.
+    pub fn total(&self) -> u64 {
+        self.iteration_limit + self.infeasible + self.factorisation + self.non_finite
+    }
+}
+
 /// A feedback law on `L` trajectories stored lane-wise (`v[i][l]`: entry `i` of lane `l`).
 pub trait FeedbackLaw: Sync {
     /// What the law keeps from one step to the next for one block (warm starts, the last input);
@@ -37,6 +82,16 @@ pub trait FeedbackLaw: Sync {
         z: &[[f64; L]],
         u: &mut [[f64; L]],
     );
+
+    /// Tells lane `lane` of `memory` that the input actually applied after its last step was
+    /// `u[..m]` (a plant that saturated, an operator's override): a law that remembers its last
+    /// input (rate bounds) takes this one instead. A static law ignores it.
+    fn applied(&self, _memory: &mut Self::Memory, _lane: usize, _u: &[f64]) {}
+
+    /// The steps of lane `lane` so far whose solve failed; none for a law that solves nothing.
+    fn failures(&self, _memory: &Self::Memory, _lane: usize) -> SolverFailures {
+        SolverFailures::default()
+    }
 
     /// [`Error::Value`] naming `law` if it was built for a model of other sizes.
     fn check(&self, model: &KoopmanModel) -> Result<()> {
@@ -275,6 +330,41 @@ impl<F: FeedbackLaw> LawRun<F> {
         }
     }
 
+    /// Number of trajectories.
+    pub fn len(&self) -> usize {
+        self.memory.len()
+    }
+
+    /// Whether the run has no trajectory.
+    pub fn is_empty(&self) -> bool {
+        self.memory.is_empty()
+    }
+
+    /// Tells trajectory `trajectory` that the input applied after its last step was `u`
+    /// ([`FeedbackLaw::applied`]).
+    ///
+    /// # Errors
+    /// [`Error::Value`] naming `trajectory` outside the run, `u` of another size than the law's
+    /// inputs or not finite.
+    pub fn applied(&mut self, law: &F, trajectory: usize, u: &[f64]) -> Result<()> {
+        let m = law.sizes().2;
+        if trajectory >= self.memory.len() {
+            return Err(Error::value(
+                "trajectory",
+                format!("{trajectory} is outside the run of {}", self.memory.len()),
+            ));
+        }
+        check_shape("u", &[u.len()], &[Some(m)], &["n_inputs"])?;
+        check_finite("u", u, &[m])?;
+        law.applied(&mut self.memory[trajectory], 0, u);
+        Ok(())
+    }
+
+    /// Per trajectory, its failed solves so far ([`FeedbackLaw::failures`]).
+    pub fn failures(&self, law: &F) -> Vec<SolverFailures> {
+        self.memory.iter().map(|m| law.failures(m, 0)).collect()
+    }
+
     /// u `(len, n_inputs)` at step `step` for the run's trajectories `trajectories` at their
     /// measured states x `(len, n_states)`.
     ///
@@ -320,27 +410,37 @@ impl<F: FeedbackLaw> LawRun<F> {
             .map(|&t| (t, slots[t].take().expect("indices checked unique")))
             .collect();
         let mut u = vec![0.0; batch * m];
-        parallel::run(threads, || {
-            picked
-                .par_iter_mut()
-                .zip(u.par_chunks_mut(m))
-                .zip(x.par_chunks(n))
-                .for_each(|(((t, memory), u_row), x_row)| {
-                    let mut ws = model.workspace::<1>();
-                    let mut z = vec![[0.0; 1]; model.buffer_width()];
-                    let mut uu = vec![[0.0; 1]; model.buffer_width()];
-                    let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
-                    model.lift::<1, false>(&xl, &mut z, &mut ws);
-                    let block = Block {
-                        first: *t,
-                        lanes: 1,
-                    };
-                    law.apply::<1, false>(memory, block, step, &xl, &z, &mut uu);
-                    for (o, v) in u_row.iter_mut().zip(&uu) {
-                        *o = v[0];
-                    }
-                });
-        })?;
+        let one = |t: usize, memory: &mut F::Memory, u_row: &mut [f64], x_row: &[f64]| {
+            let mut ws = model.workspace::<1>();
+            let mut z = vec![[0.0; 1]; model.buffer_width()];
+            let mut uu = vec![[0.0; 1]; model.buffer_width()];
+            let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
+            model.lift::<1, false>(&xl, &mut z, &mut ws);
+            let block = Block { first: t, lanes: 1 };
+            law.apply::<1, false>(memory, block, step, &xl, &z, &mut uu);
+            for (o, v) in u_row.iter_mut().zip(&uu) {
+                *o = v[0];
+            }
+        };
+        if batch == 1 {
+            // One state (a session's usual call): no hand-off to a thread pool.
+            if threads == Some(0) {
+                return Err(Error::value(
+                    "threads",
+                    "must be >= 1 (or None for all cores)",
+                ));
+            }
+            let (t, memory) = &mut picked[0];
+            one(*t, memory, &mut u, x);
+        } else {
+            parallel::run(threads, || {
+                picked
+                    .par_iter_mut()
+                    .zip(u.par_chunks_mut(m))
+                    .zip(x.par_chunks(n))
+                    .for_each(|(((t, memory), u_row), x_row)| one(*t, memory, u_row, x_row));
+            })?;
+        }
         Ok(u)
     }
 }

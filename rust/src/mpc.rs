@@ -19,8 +19,8 @@ use nalgebra::{DMatrix, DVector};
 use crate::error::{Error, Result};
 use crate::integrate::rk4_step;
 use crate::koopman::KoopmanModel;
-use crate::law::{input_bounds, Block, FeedbackLaw};
-use crate::qp::{solve, QpFactor};
+use crate::law::{input_bounds, Block, FeedbackLaw, SolverFailure, SolverFailures};
+use crate::qp::{solve, QpFactor, QpFailure};
 use crate::systems::AnySystem;
 
 /// Where the predictor's initial state comes from at each step.
@@ -441,7 +441,7 @@ impl Problem {
 
     /// The plan of `qp` from predictor state `z0` at loop step `step` after input `u_prev`: the
     /// inputs U `(N m)` and the QP's active rows, warm-started from `warm` (rows of the previous
-    /// step's plan). `None` if the QP failed (the iteration limit).
+    /// step's plan), or why the QP gave none.
     fn plan(
         &self,
         qp: &Qp,
@@ -449,7 +449,7 @@ impl Problem {
         step: usize,
         u_prev: &[f64],
         warm: &[usize],
-    ) -> Option<(DVector<f64>, Vec<usize>)> {
+    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
         let (n_u, q) = (self.n_u(), self.q);
         let z0 = DVector::from_column_slice(z0);
         let free = &qp.psi * &z0 + &qp.xi; // outputs under U = 0
@@ -497,6 +497,10 @@ impl Problem {
                 RowWhat::Slack { .. } => 0.0,
             }),
         );
+        if g.iter().any(|v| !v.is_finite()) || b.iter().any(|v| v.is_nan() || *v == f64::INFINITY) {
+            // A prediction that overflowed (b's −inf rows are unbounded sides, not overflow).
+            return Err(SolverFailure::NonFinite);
+        }
         let solution = solve(
             &qp.factor,
             &g,
@@ -505,9 +509,17 @@ impl Problem {
             warm,
             self.settings.max_iterations,
         )
-        .ok()?
-        .ok()?;
-        Some((solution.x.rows(0, n_u).into_owned(), solution.active))
+        // The problem builds g, A and b for its own factor: a size mismatch would be this code's.
+        .expect("the QP's sizes are the problem's own")
+        .map_err(|failure| match failure {
+            QpFailure::IterationLimit => SolverFailure::IterationLimit,
+            QpFailure::Infeasible => SolverFailure::Infeasible,
+        })?;
+        let plan = solution.x.rows(0, n_u).into_owned();
+        if plan.iter().any(|v| !v.is_finite()) {
+            return Err(SolverFailure::NonFinite);
+        }
+        Ok((plan, solution.active))
     }
 
     /// The previous plan's active rows moved one step earlier (rows of step 0 leave; the slacks'
@@ -584,14 +596,14 @@ impl CondensedMpc {
 
     /// The plan from predictor state `z0` at loop step `step` after input `u_prev`: the inputs
     /// U `(N m)` and the QP's active rows, warm-started from `warm` (rows of the previous step's
-    /// plan). `None` if the QP failed (the iteration limit).
+    /// plan), or why the QP gave none.
     pub fn plan(
         &self,
         z0: &[f64],
         step: usize,
         u_prev: &[f64],
         warm: &[usize],
-    ) -> Option<(DVector<f64>, Vec<usize>)> {
+    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
         self.problem.plan(&self.qp, z0, step, u_prev, warm)
     }
 
@@ -786,7 +798,7 @@ impl LtvMpc {
     }
 
     /// The plan from the measured `x0` at loop step `step` after input `u_prev`, linearised along
-    /// `nominal` (N m): the inputs U, the QP's active rows. `None` if the QP failed.
+    /// `nominal` (N m): the inputs U, the QP's active rows, or why there is no plan.
     pub fn plan(
         &self,
         x0: &[f64],
@@ -794,7 +806,7 @@ impl LtvMpc {
         u_prev: &[f64],
         nominal: &[f64],
         warm: &[usize],
-    ) -> Option<(DVector<f64>, Vec<usize>)> {
+    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
         let (n, m) = self.model.sizes();
         let n_steps = self.problem.settings.horizon;
         let mut x_bar = DVector::zeros(n_steps * n);
@@ -815,7 +827,7 @@ impl LtvMpc {
                 None => self.model.linearise(&x, &nominal[k * m..(k + 1) * m]),
             };
             if next.iter().any(|v| !v.is_finite()) {
-                return None;
+                return Err(SolverFailure::NonFinite);
             }
             x_bar.rows_mut(k * n, n).copy_from(&next);
             x = next.as_slice().to_vec();
@@ -839,7 +851,7 @@ impl LtvMpc {
         let qp = self
             .problem
             .condense(DMatrix::zeros(n_steps * n, 0), theta, xi)
-            .ok()?;
+            .map_err(|_| SolverFailure::Factorisation)?;
         self.problem.plan(&qp, &[], step, u_prev, warm)
     }
 }
@@ -851,6 +863,8 @@ pub struct MpcMemory {
     u_prev: Vec<f64>,
     /// The last plan (N m), the time-varying MPC's next nominal once shifted.
     plan: Vec<f64>,
+    /// The steps whose solve failed.
+    failures: SolverFailures,
 }
 
 /// The controller behind an [`MpcLaw`].
@@ -901,16 +915,24 @@ impl MpcLaw {
                 format!("expected {m} finite values"),
             ));
         }
-        Ok(Self {
+        let mut law = Self {
             engine,
             n_states: model.n_states(),
             n_lifted: model.n_lifted(),
             u_start,
-        })
+        };
+        // An input reference outside the input bounds is not an input the plant can have had:
+        // the first step's rate bound would admit no input.
+        let (u_min, u_max) = (law.problem().u_min.clone(), law.problem().u_max.clone());
+        for (j, u) in law.u_start.iter_mut().enumerate() {
+            *u = u.clamp(u_min[j], u_max[j]);
+        }
+        Ok(law)
     }
 
     /// The law of `mpc` for `model` (its predictor state must fit: Φ(x) for a lifted predictor,
-    /// x for a measured one); `u_start` is the input before a run's first step.
+    /// x for a measured one); `u_start` is the input before a run's first step (held within the
+    /// input bounds).
     ///
     /// # Errors
     /// [`Error::Value`] naming `predictor` or `u_start` if the sizes do not fit.
@@ -940,7 +962,7 @@ impl MpcLaw {
         step: usize,
         x: &[f64],
         z: &[f64],
-    ) -> Option<(DVector<f64>, Vec<usize>)> {
+    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
         let warm = self.problem().shifted(&lane.active);
         match &self.engine {
             Engine::Fixed(mpc) => {
@@ -979,8 +1001,17 @@ impl FeedbackLaw for MpcLaw {
                 active: vec![],
                 u_prev: self.u_start.clone(),
                 plan: vec![],
+                failures: SolverFailures::default(),
             })
             .collect()
+    }
+
+    fn applied(&self, memory: &mut Vec<MpcMemory>, lane: usize, u: &[f64]) {
+        memory[lane].u_prev.copy_from_slice(u);
+    }
+
+    fn failures(&self, memory: &Vec<MpcMemory>, lane: usize) -> SolverFailures {
+        memory[lane].failures
     }
 
     fn apply<const L: usize, const FMA: bool>(
@@ -999,18 +1030,25 @@ impl FeedbackLaw for MpcLaw {
             let zl: Vec<f64> = (0..self.n_lifted).map(|i| z[i][l]).collect();
             let lane = &mut memory[l];
             let input: Vec<f64> = match self.plan_lane(lane, step, &xl, &zl) {
-                Some((plan, active)) => {
+                Ok((plan, active)) => {
                     lane.active = active;
                     lane.plan = plan.as_slice().to_vec();
                     (0..m)
                         .map(|j| plan[j].clamp(problem.u_min[j], problem.u_max[j]))
                         .collect()
                 }
-                // No plan (the QP's iteration limit, a diverged nominal): hold the last input.
-                None => {
+                // No plan: counted (unless the loop's state itself diverged, which the loop
+                // reports), and the last input (u_start at a run's first step) held, within the
+                // input bounds (an applied input outside them is not repeated).
+                Err(failure) => {
+                    if xl.iter().all(|v| v.is_finite()) {
+                        lane.failures.count(failure);
+                    }
                     lane.active.clear();
                     lane.plan.clear();
-                    lane.u_prev.clone()
+                    (0..m)
+                        .map(|j| lane.u_prev[j].clamp(problem.u_min[j], problem.u_max[j]))
+                        .collect()
                 }
             };
             for j in 0..m {

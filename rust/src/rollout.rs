@@ -84,6 +84,7 @@ impl<F: FeedbackLaw> BlockKernel for ModelJob<'_, F> {
                 zu[..p].copy_from_slice(&z_next[..p]);
             }
         }
+        crate::control::record_failures(self.law, &memory, out);
     }
 }
 

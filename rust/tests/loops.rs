@@ -176,6 +176,7 @@ fn scores_count_cost_and_settling() {
         lifted: vec![],
         inputs: vec![2.0, 1.0, 0.0],
         diverged_step: vec![None],
+        solver_failures: vec![0],
         batch: 1,
         n_steps: 3,
     };

@@ -195,6 +195,9 @@ pub struct PyClosedLoopArrays {
     /// Per trajectory, the step from which it stays settled, or −1.
     #[pyo3(get)]
     settled: Py<PyArray1<i64>>,
+    /// Per trajectory, the steps whose law's solve failed (the law then held its last input).
+    #[pyo3(get)]
+    solver_failures: Py<PyArray1<u64>>,
 }
 
 /// What `score` returns.
@@ -206,6 +209,11 @@ pub struct PyScores {
     /// Per trajectory, the step from which it stays settled, or −1.
     #[pyo3(get)]
     settled: Py<PyArray1<i64>>,
+}
+
+/// The error for a law run given with a law of another kind than it was built for.
+fn wrong_run() -> PyErr {
+    InvalidInputError::new_err("run: built for another kind of law than the one given")
 }
 
 /// A learned Koopman model in the native engine; built by `koopfast.KoopmanModel`.
@@ -243,6 +251,7 @@ impl PyNativeModel {
             inputs: self.array(py, result.inputs, &[b, k, m])?,
             cost: scores.cost.into_pyarray(py).unbind(),
             settled: steps_array(py, &scores.settled_step).unbind(),
+            solver_failures: result.solver_failures.into_pyarray(py).unbind(),
         })
     }
 }
@@ -423,14 +432,56 @@ impl PyNativeModel {
                 let l = &l.get().0;
                 py.detach(|| r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads))
             }
-            _ => {
-                return Err(InvalidInputError::new_err(
-                    "run: built for another kind of law than the one given",
-                ))
-            }
+            _ => return Err(wrong_run()),
         }
         .map_err(to_py_err)?;
         into_array(py, u, &[trajectories.len(), model.n_inputs()])
+    }
+
+    /// Tells trajectory `trajectory` of `run` the input `u` actually applied after its last step.
+    #[pyo3(signature = (law, run, trajectory, u))]
+    fn law_run_applied(
+        &self,
+        law: &Bound<'_, PyAny>,
+        run: &mut PyLawRun,
+        trajectory: usize,
+        u: Vec<f64>,
+    ) -> PyResult<()> {
+        match (AnyLaw::extract(law)?, &mut run.0) {
+            (AnyLaw::Linear(l), AnyRun::Linear(r)) => r.applied(&l.get().0, trajectory, &u),
+            (AnyLaw::Mpc(l), AnyRun::Mpc(r)) => r.applied(&l.get().0, trajectory, &u),
+            _ => return Err(wrong_run()),
+        }
+        .map_err(to_py_err)
+    }
+
+    /// Per trajectory of `run`, its failed solves so far `(batch, 4)`: the iteration limit, an
+    /// infeasible QP, a Hessian that could not be factorised, a non-finite prediction.
+    #[pyo3(signature = (law, run))]
+    fn law_run_failures<'py>(
+        &self,
+        py: Python<'py>,
+        law: &Bound<'py, PyAny>,
+        run: &PyLawRun,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let failures = match (AnyLaw::extract(law)?, &run.0) {
+            (AnyLaw::Linear(l), AnyRun::Linear(r)) => r.failures(&l.get().0),
+            (AnyLaw::Mpc(l), AnyRun::Mpc(r)) => r.failures(&l.get().0),
+            _ => return Err(wrong_run()),
+        };
+        let flat: Vec<f64> = failures
+            .iter()
+            .flat_map(|f| {
+                [
+                    f.iteration_limit,
+                    f.infeasible,
+                    f.factorisation,
+                    f.non_finite,
+                ]
+            })
+            .map(|c| c as f64)
+            .collect();
+        into_array(py, flat, &[failures.len(), 4])
     }
 
     /// Cost and settling of a closed loop run elsewhere (a plant defined in Python): states
@@ -470,6 +521,7 @@ impl PyNativeModel {
             lifted: vec![],
             inputs: us.data,
             diverged_step: diverged.iter().map(|d| usize::try_from(*d).ok()).collect(),
+            solver_failures: vec![0; xs_shape[0]],
         };
         let scores = py
             .detach(|| score(&result, n, m, &scoring.0, threads))
