@@ -188,6 +188,9 @@ class _MpcSettings(TypedDict):
 class LawRun:
     """Built by `NativeModel.law_run`."""
 
+    @property
+    def failed(self) -> int: ...
+
 @final
 class Scoring:
     def __new__(

@@ -294,8 +294,9 @@ class ControllerSession:
         which = self._everyone if trajectories is None else [int(t) for t in np.ravel(trajectories)]
         u = self._native.law_run_inputs(self._law, self._run, rows, which, self.step, self._threads)
         self.step += 1
-        if self.controller.kind == "mpc":
-            self._check_failures()
+        if self._run.failed > self._failed:
+            self._failed = self._run.failed
+            report_solver_failures(self.failed_steps, self.on_failure, stacklevel=3)
         return u[0] if one else u
 
     def applied(self, u: ArrayLike, trajectories: ArrayLike | None = None) -> None:
@@ -327,12 +328,6 @@ class ControllerSession:
         """Per trajectory, the steps whose solve failed, of any kind."""
         return self._native.law_run_failures(self._law, self._run).sum(axis=1).astype(np.int64)
 
-    def _check_failures(self) -> None:
-        counts = self.failed_steps
-        total = int(counts.sum())
-        if total > self._failed:
-            self._failed = total
-            report_solver_failures(counts, self.on_failure, stacklevel=4)
 
 
 def scoring(

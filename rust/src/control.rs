@@ -10,17 +10,10 @@ use crate::checks::noise_std;
 use crate::error::{Error, Result};
 use crate::integrate::{rk4_step, PlantOptions};
 use crate::koopman::KoopmanModel;
-use crate::law::FeedbackLaw;
+use crate::law::{record_failures, FeedbackLaw};
 use crate::parallel::{stream_rng, Stream};
 use crate::rollout::{ModelJob, RolloutOptions};
 use crate::systems::System;
-
-/// Writes each real lane's count of failed solves into `out` at the end of a block's run.
-pub(crate) fn record_failures<F: FeedbackLaw>(law: &F, memory: &F::Memory, out: &mut BlockOut) {
-    for (l, count) in out.solver_failures.iter_mut().enumerate() {
-        *count = law.failures(memory, l).total();
-    }
-}
 
 /// Runs `law` in a loop on the model itself for `n_steps` from `x0` `(batch, n_states)`.
 ///

@@ -6,8 +6,8 @@
 
 use rayon::prelude::*;
 
-use crate::batch::check_states;
 pub use crate::batch::Block;
+use crate::batch::{check_states, BlockOut};
 use crate::checks::check_len;
 use crate::error::{check_finite, check_shape, Error, Result};
 use crate::koopman::KoopmanModel;
@@ -108,6 +108,13 @@ pub trait FeedbackLaw: Sync {
             ));
         }
         Ok(())
+    }
+}
+
+/// Writes each real lane's count of failed solves into `out` at the end of a block's run.
+pub(crate) fn record_failures<F: FeedbackLaw>(law: &F, memory: &F::Memory, out: &mut BlockOut) {
+    for (l, count) in out.solver_failures.iter_mut().enumerate() {
+        *count = law.failures(memory, l).total();
     }
 }
 
@@ -363,6 +370,11 @@ impl<F: FeedbackLaw> LawRun<F> {
     /// Per trajectory, its failed solves so far ([`FeedbackLaw::failures`]).
     pub fn failures(&self, law: &F) -> Vec<SolverFailures> {
         self.memory.iter().map(|m| law.failures(m, 0)).collect()
+    }
+
+    /// The failed solves so far, over every trajectory.
+    pub fn failed(&self, law: &F) -> u64 {
+        self.memory.iter().map(|m| law.failures(m, 0).total()).sum()
     }
 
     /// u `(len, n_inputs)` at step `step` for the run's trajectories `trajectories` at their

@@ -12,7 +12,7 @@ use crate::checks::{check_len, check_memory, check_x0_u, output_len};
 use crate::error::{check_finite, Result};
 use crate::fastmath::LANES;
 use crate::koopman::KoopmanModel;
-use crate::law::{FeedbackLaw, OpenLoop};
+use crate::law::{record_failures, FeedbackLaw, OpenLoop};
 use crate::parallel;
 use crate::simd::simd_dispatch;
 
@@ -84,7 +84,7 @@ impl<F: FeedbackLaw> BlockKernel for ModelJob<'_, F> {
                 zu[..p].copy_from_slice(&z_next[..p]);
             }
         }
-        crate::control::record_failures(self.law, &memory, out);
+        record_failures(self.law, &memory, out);
     }
 }
 

@@ -47,7 +47,12 @@ impl PyScoring {
 /// A law stepped one step at a time by a loop whose plant runs in Python, with each trajectory's
 /// memory kept between steps; built by `NativeModel.law_run`.
 #[pyclass(name = "LawRun", module = "koopfast._core")]
-pub struct PyLawRun(pub(crate) AnyRun);
+pub struct PyLawRun {
+    pub(crate) run: AnyRun,
+    /// The failed solves so far over every trajectory, as of the last `law_run_inputs`.
+    #[pyo3(get)]
+    pub(crate) failed: u64,
+}
 
 /// The run of one kind of law.
 pub(crate) enum AnyRun {

@@ -401,10 +401,11 @@ impl PyNativeModel {
     /// A run of `batch` trajectories of `law`, stepped by `law_run_inputs`.
     #[pyo3(signature = (law, batch))]
     fn law_run(&self, law: &Bound<'_, PyAny>, batch: usize) -> PyResult<PyLawRun> {
-        Ok(PyLawRun(match AnyLaw::extract(law)? {
+        let run = match AnyLaw::extract(law)? {
             AnyLaw::Linear(l) => AnyRun::Linear(LawRun::new(&l.get().0, batch)),
             AnyLaw::Mpc(l) => AnyRun::Mpc(LawRun::new(&l.get().0, batch)),
-        }))
+        };
+        Ok(PyLawRun { run, failed: 0 })
     }
 
     /// u `(len, n_inputs)` of `law` at step `step` for trajectories `trajectories` of `run` at
@@ -423,18 +424,35 @@ impl PyNativeModel {
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let x = owned("x", &x)?;
         let model = &self.0;
-        let u = match (AnyLaw::extract(law)?, &mut run.0) {
+        // One state is a few µs of work: releasing the GIL for it would cost more than it frees.
+        let one = x.shape.first() == Some(&1);
+        let (u, failed) = match (AnyLaw::extract(law)?, &mut run.run) {
             (AnyLaw::Linear(l), AnyRun::Linear(r)) => {
                 let l = &l.get().0;
-                py.detach(|| r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads))
+                let u = if one {
+                    r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads)
+                } else {
+                    py.detach(|| {
+                        r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads)
+                    })
+                };
+                (u, 0)
             }
             (AnyLaw::Mpc(l), AnyRun::Mpc(r)) => {
                 let l = &l.get().0;
-                py.detach(|| r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads))
+                let u = if one {
+                    r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads)
+                } else {
+                    py.detach(|| {
+                        r.inputs(l, model, &x.data, &x.shape, &trajectories, step, threads)
+                    })
+                };
+                (u, r.failed(l))
             }
             _ => return Err(wrong_run()),
-        }
-        .map_err(to_py_err)?;
+        };
+        let u = u.map_err(to_py_err)?;
+        run.failed = failed;
         into_array(py, u, &[trajectories.len(), model.n_inputs()])
     }
 
@@ -447,7 +465,7 @@ impl PyNativeModel {
         trajectory: usize,
         u: Vec<f64>,
     ) -> PyResult<()> {
-        match (AnyLaw::extract(law)?, &mut run.0) {
+        match (AnyLaw::extract(law)?, &mut run.run) {
             (AnyLaw::Linear(l), AnyRun::Linear(r)) => r.applied(&l.get().0, trajectory, &u),
             (AnyLaw::Mpc(l), AnyRun::Mpc(r)) => r.applied(&l.get().0, trajectory, &u),
             _ => return Err(wrong_run()),
@@ -464,7 +482,7 @@ impl PyNativeModel {
         law: &Bound<'py, PyAny>,
         run: &PyLawRun,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let failures = match (AnyLaw::extract(law)?, &run.0) {
+        let failures = match (AnyLaw::extract(law)?, &run.run) {
             (AnyLaw::Linear(l), AnyRun::Linear(r)) => r.failures(&l.get().0),
             (AnyLaw::Mpc(l), AnyRun::Mpc(r)) => r.failures(&l.get().0),
             _ => return Err(wrong_run()),
