@@ -329,7 +329,6 @@ class ControllerSession:
         return self._native.law_run_failures(self._law, self._run).sum(axis=1).astype(np.int64)
 
 
-
 def scoring(
     model: KoopmanModel,
     controller: Controller,
