@@ -18,12 +18,15 @@ def _code(path: Path) -> str:
 
 
 def rust_imports() -> dict[str, set[str]]:
-    """Module → the crate modules it uses (`crate::m`, and `super::m` inside the bindings folder)."""
-    modules = {p.stem for p in RUST.glob("*.rs") if p.stem != "lib"} | {"python"}
+    """Module → the crate modules it uses (`crate::m`, and `super::m` inside the bindings folder).
+    A module that is a folder (`mpc/`) is one node: the union of its files' imports."""
+    folders = {p.parent.name: sorted(p.parent.glob("*.rs")) for p in RUST.glob("*/mod.rs") if p.parent.name != "python"}
+    files = {p.stem: [p] for p in RUST.glob("*.rs") if p.stem != "lib"} | folders
+    modules = set(files) | {"python"}
     graph: dict[str, set[str]] = {}
-    for path in RUST.glob("*.rs"):
-        if path.stem != "lib":
-            graph[path.stem] = set(re.findall(r"crate::(\w+)", _code(path))) & modules - {path.stem}
+    for name, paths in files.items():
+        used = set().union(*(re.findall(r"crate::(\w+)", _code(path)) for path in paths))
+        graph[name] = used & modules - {name}
     bindings = {p.stem for p in (RUST / "python").glob("*.rs") if p.stem != "mod"}
     for path in (RUST / "python").glob("*.rs"):
         name = f"python::{path.stem}"
@@ -61,7 +64,7 @@ def test_the_cycle_finder_finds_a_circle():
 
 def test_the_rust_crate_has_no_import_circle():
     graph = rust_imports()
-    assert {"batch", "law", "rollout", "control", "layers", "koopman", "python::model"} <= set(graph)
+    assert {"batch", "law", "rollout", "control", "layers", "koopman", "mpc", "python::model"} <= set(graph)
     assert find_cycle(graph) is None, f"import circle: {' -> '.join(find_cycle(graph) or [])}"
     # The base of the loops uses nothing above it.
     assert not graph["batch"] & {"law", "rollout", "control", "scoring"}
