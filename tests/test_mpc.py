@@ -116,6 +116,21 @@ def test_the_plant_predictors_at_the_equilibrium_are_the_plants_discrete_lqr(lin
     np.testing.assert_allclose(mpc(x), lqr(x), rtol=1e-5)
 
 
+def test_the_rust_and_python_jacobians_of_a_plant_share_one_central_difference_rule(linear):
+    """The local predictor's Jacobian (Rust) and `plant_linearisation`'s (Python) take the same
+    steps on the same RK4 map: without bounds, with the Riccati terminal weight of the Python
+    linearisation, the MPC's first input is that LQR's to rounding, not to O(h²)."""
+    from koopfast.control import central_steps
+
+    np.testing.assert_array_equal(central_steps(np.array([0.0, -0.5, 3.0])), [1e-6, 1e-6, 3e-6])
+    exact = koopfast.plant_linearisation(Pendulum(), linear.dt)
+    lqr = koopfast.design_lqr(exact, Q=[10.0, 1.0], R=0.1, method="discrete", design="linearised")
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=20, predictor="local", plant=Pendulum())
+    np.testing.assert_allclose(mpc.terminal, lqr.riccati, rtol=1e-12)
+    x = np.random.default_rng(0).uniform(-1e-4, 1e-4, (4, 2))
+    np.testing.assert_allclose(mpc(x), lqr(x), rtol=1e-9, atol=1e-12)
+
+
 def test_the_corrected_predictor_is_the_time_varying_linearisation_of_the_model():
     """First input of the corrected predictor without bounds against the same LTV least squares
     written in numpy: nominal states from `model.rollout` under the feed-forward inputs, Jacobians

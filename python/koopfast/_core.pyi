@@ -7,6 +7,8 @@ import numpy.typing as npt
 
 __all__ = [
     "__version__",
+    "CENTRAL_DIFFERENCE_STEP",
+    "central_difference_steps",
     "InvalidInputError",
     "DivergenceError",
     "Pendulum",
@@ -26,6 +28,9 @@ __all__ = [
     "Scores",
 ]
 __version__: str
+CENTRAL_DIFFERENCE_STEP: float
+
+def central_difference_steps(values: list[float], base: float = ...) -> list[float]: ...
 
 _F64 = npt.NDArray[np.float64]
 _I64 = npt.NDArray[np.int64]

@@ -143,11 +143,20 @@ def linearised_map(model: KoopmanModel, x: ArrayLike) -> tuple[np.ndarray, np.nd
     return model.K[:n] @ jacobian, model.B[:n].copy()
 
 
-def step_jacobians(step, x: np.ndarray, u: np.ndarray, step_size: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """(∂F/∂x, ∂F/∂u) of a one-step map F at (x, u) by central differences, every perturbation in
-    one batch; `step` maps (batch, n), (batch, m) to (batch, n)."""
+def central_steps(values: np.ndarray, step_size: float = _core.CENTRAL_DIFFERENCE_STEP) -> np.ndarray:
+    """The step of a central difference in each of `values` (any shape): `step_size` · max(1, |v|),
+    computed by the Rust core's rule, which its plant Jacobians use too."""
+    v = np.asarray(values, dtype=np.float64)
+    return np.array(_core.central_difference_steps(v.ravel().tolist(), step_size)).reshape(v.shape)
+
+
+def step_jacobians(
+    step, x: np.ndarray, u: np.ndarray, step_size: float = _core.CENTRAL_DIFFERENCE_STEP
+) -> tuple[np.ndarray, np.ndarray]:
+    """(∂F/∂x, ∂F/∂u) of a one-step map F at (x, u) by central differences (`central_steps`),
+    every perturbation in one batch; `step` maps (batch, n), (batch, m) to (batch, n)."""
     n, m = len(x), len(u)
-    hx, hu = step_size * np.maximum(1.0, np.abs(x)), step_size * np.maximum(1.0, np.abs(u))
+    hx, hu = central_steps(x, step_size), central_steps(u, step_size)
     dx = np.concatenate([np.diag(hx), -np.diag(hx), np.zeros((2 * m, n))])
     du = np.concatenate([np.zeros((2 * n, m)), np.diag(hu), -np.diag(hu)])
     out = step(x + dx, u + du)
@@ -157,7 +166,12 @@ def step_jacobians(step, x: np.ndarray, u: np.ndarray, step_size: float = 1e-6) 
 
 
 def plant_linearisation(
-    system: System, dt: float, x: ArrayLike | None = None, u: ArrayLike | None = None, *, step_size: float = 1e-6
+    system: System,
+    dt: float,
+    x: ArrayLike | None = None,
+    u: ArrayLike | None = None,
+    *,
+    step_size: float = _core.CENTRAL_DIFFERENCE_STEP,
 ) -> KoopmanModel:
     """The plant's one-step map x⁺ = F(x, u) over `dt` (RK4, or a `PythonSystem`'s own step)
     linearised at (x, u) (default the origin and u = 0) by central differences: a linear

@@ -38,7 +38,7 @@ from . import _core
 from ._core import InvalidInputError
 from ._types import ArrayLike, System
 from ._validate import as_count, as_float_array, as_positive
-from .control import design_lqr, linearised_map, lqr_riccati, step_jacobians
+from .control import central_steps, design_lqr, linearised_map, lqr_riccati, step_jacobians
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel
@@ -224,7 +224,7 @@ class MPCController(Controller):
 def feedforward(step, reference: np.ndarray, n_inputs: int, iterations: int = 3) -> np.ndarray:
     """Per row k of `reference` (rows, n), the input u_k minimising ‖step(r_k, u_k) − r_{k+1}‖
     (the last row: ‖step(r, u) − r‖), by `iterations` Gauss–Newton steps from u = 0 with the
-    input's Jacobian by central differences; exact in one step for a map affine in u (every
+    input's Jacobian by central differences (`central_steps`); exact in one step for a map affine in u (every
     Koopman model's). `step` maps (batch, n), (batch, m) to (batch, n)."""
     here = np.asarray(reference, dtype=np.float64)
     target = np.concatenate([here[1:], here[-1:]])
@@ -233,7 +233,7 @@ def feedforward(step, reference: np.ndarray, n_inputs: int, iterations: int = 3)
         residual = step(here, u) - target
         jac = np.empty((len(here), here.shape[1], n_inputs))
         for j in range(n_inputs):
-            h = 1e-6 * np.maximum(1.0, np.abs(u[:, j]))
+            h = central_steps(u[:, j])
             du = np.zeros_like(u)
             du[:, j] = h
             jac[:, :, j] = (step(here, u + du) - step(here, u - du)) / (2 * h[:, None])

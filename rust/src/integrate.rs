@@ -25,6 +25,19 @@ use crate::parallel::{self, stream_rng, Stream};
 use crate::simd::simd_dispatch;
 use crate::systems::{System, STACK_STATES};
 
+/// The base of every central difference in koopfast (Rust and Python alike): see
+/// [`central_difference_step`].
+pub const CENTRAL_DIFFERENCE_STEP: f64 = 1e-6;
+
+/// The step h of a central difference (f(v + h) − f(v − h)) / 2h in the entry `v`:
+/// `base` · max(1, |v|), relative for large entries and absolute near zero. With `base` =
+/// [`CENTRAL_DIFFERENCE_STEP`], truncation O(h²) and rounding O(ε/h) are both about 1e-10–1e-12
+/// relative on a smooth step map.
+#[inline]
+pub fn central_difference_step(v: f64, base: f64) -> f64 {
+    base * v.abs().max(1.0)
+}
+
 /// One RK4 step of `sys` from `x` with input `u` held over `dt`; writes x(t + dt) into `out`.
 #[inline]
 pub fn rk4_step<S: System + ?Sized>(sys: &S, x: &[f64], u: &[f64], dt: f64, out: &mut [f64]) {

@@ -44,9 +44,14 @@ mod python;
 pub use control::{closed_loop_model, closed_loop_plant};
 pub use dictionary::Dictionary;
 pub use error::{Error, Result};
-pub use integrate::{rk4_step, simulate, PlantOptions, Trajectories};
+pub use integrate::{
+    central_difference_step, rk4_step, simulate, PlantOptions, Trajectories,
+    CENTRAL_DIFFERENCE_STEP,
+};
 pub use koopman::{KoopmanModel, Lifting};
-pub use law::{law_inputs, Block, FeedbackLaw, LawRun, LinearFeedback, OpenLoop};
+pub use law::{
+    law_inputs, Block, FeedbackLaw, LawRun, LinearFeedback, OpenLoop, SolverFailure, SolverFailures,
+};
 pub use layers::{Activation, Dense, Mlp};
 pub use mpc::{
     CondensedMpc, Linearisation, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference,

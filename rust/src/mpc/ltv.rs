@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::problem::{MpcSettings, Problem, Reference};
 use crate::error::{Error, Result};
-use crate::integrate::rk4_step;
+use crate::integrate::{central_difference_step, rk4_step, CENTRAL_DIFFERENCE_STEP};
 use crate::koopman::KoopmanModel;
 use crate::law::SolverFailure;
 use crate::systems::AnySystem;
@@ -107,9 +107,8 @@ impl StepModel {
                 let next = DVector::from_vec(Self::plant_step(system, *dt, x, u));
                 let mut a = DMatrix::zeros(n, n);
                 let mut b = DMatrix::zeros(n, m);
-                // Central differences: truncation O(h²), rounding O(ε/h), both ≲ 1e-9 here.
                 let column = |v: &[f64], i: usize, on_x: bool| {
-                    let h = 1e-6 * (1.0 + v[i].abs());
+                    let h = central_difference_step(v[i], CENTRAL_DIFFERENCE_STEP);
                     let (mut hi, mut lo) = (v.to_vec(), v.to_vec());
                     hi[i] += h;
                     lo[i] -= h;

@@ -31,6 +31,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<systems::PyDcMotor>()?;
     m.add_class::<systems::PyTrajectories>()?;
     m.add_function(wrap_pyfunction!(systems::simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(systems::central_difference_steps, m)?)?;
+    m.add("CENTRAL_DIFFERENCE_STEP", crate::CENTRAL_DIFFERENCE_STEP)?;
     m.add_class::<model::PyNativeModel>()?;
     m.add_class::<law::PyLinearLaw>()?;
     m.add_class::<law::PyMpcLaw>()?;

@@ -181,3 +181,14 @@ pub fn simulate(
         diverged: steps_array(py, &result.diverged_step).unbind(),
     })
 }
+
+/// The step of a central difference in each of `values`: `base` · max(1, |v|)
+/// (`crate::central_difference_step`), the one rule of the Rust and the Python Jacobians.
+#[pyfunction]
+#[pyo3(signature = (values, base=crate::CENTRAL_DIFFERENCE_STEP))]
+pub fn central_difference_steps(values: Vec<f64>, base: f64) -> Vec<f64> {
+    values
+        .iter()
+        .map(|v| crate::central_difference_step(*v, base))
+        .collect()
+}
