@@ -175,6 +175,21 @@ def test_a_non_finite_prediction_is_counted():
     assert session.failures["non_finite"].tolist() == [1] and np.all(np.isfinite(u))
 
 
+def test_a_hessian_that_cannot_be_factorised_is_counted():
+    # The local predictor at the pendulum's rest state with a step of 1000 s: the nominal states stay
+    # at rest (f(0, 0) = 0), but the Jacobians' powers over 40 steps overflow the Hessian.
+    model = koopfast.KoopmanModel(
+        "linear", 2, 1, 1000.0, np.eye(2), np.ones((2, 1)), np.zeros(2), np.zeros(2), np.ones(2)
+    )
+    mpc = koopfast.design_mpc(
+        model, R=1.0, horizon=40, predictor="local", plant=Pendulum(), terminal=np.eye(2), u_ref=0.0
+    )
+    session = mpc.session()
+    with pytest.warns(SolverWarning):
+        u = session([0.0, 0.0])
+    assert session.failures["factorisation"].tolist() == [1] and u.tolist() == [0.0]
+
+
 def test_the_delay_session_gives_the_inputs_of_the_delay_loop():
     plant = koopfast.DcMotor()
     rng = np.random.default_rng(0)
