@@ -80,6 +80,7 @@ pub enum QpFailure {
 
 /// The active set's factorisation: J = L⁻ᵀ Q and R upper triangular with J[:, ..q]ᵀ N = R, N the
 /// active constraints' normals.
+#[derive(Debug, Clone)]
 struct ActiveSet {
     j: DMatrix<f64>,
     r: DMatrix<f64>,
@@ -113,7 +114,7 @@ impl ActiveSet {
 
     /// Adds the constraint whose d = Jᵀ n is given: rotates d[q..] onto d[q] and makes it R's
     /// next column.
-    fn add(&mut self, mut d: DVector<f64>, row: usize, multiplier: f64) {
+    fn add(&mut self, d: &mut DVector<f64>, row: usize, multiplier: f64) {
         let (n, q) = (self.j.nrows(), self.q());
         for k in (q + 1..n).rev() {
             let (c, s, h) = givens(d[k - 1], d[k]);
@@ -155,18 +156,107 @@ impl ActiveSet {
         self.multipliers.remove(l);
     }
 
-    /// r = R⁻¹ d[..q] by back substitution.
-    fn dual_direction(&self, d: &DVector<f64>) -> Vec<f64> {
+    /// `out` = R⁻¹ d[..q] by back substitution.
+    fn dual_direction(&self, d: &DVector<f64>, out: &mut Vec<f64>) {
         let q = self.q();
-        let mut r = vec![0.0; q];
+        out.clear();
+        out.resize(q, 0.0);
         for i in (0..q).rev() {
             let mut v = d[i];
             for k in i + 1..q {
-                v -= self.r[(i, k)] * r[k];
+                v -= self.r[(i, k)] * out[k];
             }
-            r[i] = v / self.r[(i, i)];
+            out[i] = v / self.r[(i, i)];
         }
-        r
+    }
+}
+
+/// The buffers of [`solve_in`], kept between solves: a loop that solves one QP per step through
+/// the same workspace allocates only at its first solve (or when the problem's size changes).
+/// After a successful solve it holds the solution.
+#[derive(Debug, Clone)]
+pub struct QpWorkspace {
+    set: ActiveSet,
+    x: DVector<f64>,
+    /// Jᵀ n of the constraint being added.
+    d: DVector<f64>,
+    /// The primal direction.
+    z: DVector<f64>,
+    /// The dual direction.
+    dual: Vec<f64>,
+    /// Each row's scale in the violation test.
+    scale: Vec<f64>,
+    iterations: usize,
+}
+
+impl Default for QpWorkspace {
+    fn default() -> Self {
+        Self {
+            set: ActiveSet {
+                j: DMatrix::zeros(0, 0),
+                r: DMatrix::zeros(0, 0),
+                rows: Vec::new(),
+                multipliers: Vec::new(),
+            },
+            x: DVector::zeros(0),
+            d: DVector::zeros(0),
+            z: DVector::zeros(0),
+            dual: Vec::new(),
+            scale: Vec::new(),
+            iterations: 0,
+        }
+    }
+}
+
+/// `v` as a vector of `n` (its values unspecified), reallocated only when its size differs.
+pub(crate) fn fit_vector(v: &mut DVector<f64>, n: usize) {
+    if v.len() != n {
+        *v = DVector::zeros(n);
+    }
+}
+
+impl QpWorkspace {
+    /// Ready for a solve in `n` variables from the factor's J₀.
+    fn start(&mut self, factor: &QpFactor, n_rows: usize) {
+        let n = factor.n();
+        if self.set.j.shape() != (n, n) {
+            self.set.j = DMatrix::zeros(n, n);
+            self.set.r = DMatrix::zeros(n, n);
+        }
+        self.set.j.copy_from(&factor.j0);
+        self.set.r.fill(0.0);
+        // An active set never holds more than n rows: capacities for the worst case, once.
+        self.set.rows.clear();
+        self.set.rows.reserve(n);
+        self.set.multipliers.clear();
+        self.set.multipliers.reserve(n);
+        self.dual.reserve(n);
+        self.scale.clear();
+        self.scale.reserve(n_rows);
+        fit_vector(&mut self.x, n);
+        fit_vector(&mut self.d, n);
+        fit_vector(&mut self.z, n);
+        self.iterations = 0;
+    }
+
+    /// The minimiser of the last successful solve.
+    pub fn x(&self) -> &DVector<f64> {
+        &self.x
+    }
+
+    /// The last solve's active constraints (rows of A), in the order they were added.
+    pub fn active(&self) -> &[usize] {
+        &self.set.rows
+    }
+
+    /// Their multipliers (≥ 0), in the same order.
+    pub fn multipliers(&self) -> &[f64] {
+        &self.set.multipliers
+    }
+
+    /// Constraints added or dropped in the last solve.
+    pub fn iterations(&self) -> usize {
+        self.iterations
     }
 }
 
@@ -175,7 +265,7 @@ impl ActiveSet {
 /// `max_iterations` additions and drops.
 ///
 /// # Errors
-/// [`Error::Shape`] if `g`, `a` or `b` do not match the factor's size.
+/// [`Error::Value`] naming `qp` if `g`, `a` or `b` do not match the factor's size.
 pub fn solve(
     factor: &QpFactor,
     g: &DVector<f64>,
@@ -184,77 +274,100 @@ pub fn solve(
     warm: &[usize],
     max_iterations: usize,
 ) -> Result<std::result::Result<QpSolution, QpFailure>> {
+    let mut ws = QpWorkspace::default();
+    Ok(
+        solve_in(factor, g, &a.transpose(), b, warm, max_iterations, &mut ws)?.map(|()| {
+            QpSolution {
+                x: ws.x.clone(),
+                active: ws.set.rows.clone(),
+                multipliers: ws.set.multipliers.clone(),
+                iterations: ws.iterations,
+            }
+        }),
+    )
+}
+
+/// [`solve`] with the constraints given as columns, A ᵀ `(n, rows)` (what every pass over the
+/// constraints reads contiguously), in the buffers of `ws`, which holds the solution after.
+///
+/// # Errors
+/// As [`solve`].
+pub fn solve_in(
+    factor: &QpFactor,
+    g: &DVector<f64>,
+    a_t: &DMatrix<f64>,
+    b: &DVector<f64>,
+    warm: &[usize],
+    max_iterations: usize,
+    ws: &mut QpWorkspace,
+) -> Result<std::result::Result<(), QpFailure>> {
     let n = factor.n();
-    if g.len() != n || a.ncols() != n || a.nrows() != b.len() {
+    if g.len() != n || a_t.nrows() != n || a_t.ncols() != b.len() {
         return Err(Error::value(
             "qp",
             format!(
                 "a QP in {n} variables needs g of {n}, A of {n} columns and one b per row, got g {}, A {}×{}, b {}",
                 g.len(),
-                a.nrows(),
-                a.ncols(),
+                a_t.ncols(),
+                a_t.nrows(),
                 b.len()
             ),
         ));
     }
-    let mut set = ActiveSet {
-        j: factor.j0.clone(),
-        r: DMatrix::zeros(n, n),
-        rows: Vec::with_capacity(n),
-        multipliers: Vec::with_capacity(n),
-    };
+    let n_rows = b.len();
+    ws.start(factor, n_rows);
+    let QpWorkspace {
+        set,
+        x,
+        d,
+        z,
+        dual,
+        scale,
+        iterations,
+    } = ws;
     // x = −G⁻¹ g = −J₀ J₀ᵀ g.
-    let mut x = -(&set.j * (set.j.transpose() * g));
-    // The rows as contiguous columns: every pass over the constraints reads them.
-    let rows = a.transpose();
-    let scale: Vec<f64> = (0..a.nrows())
-        .map(|i| 1.0 + b[i].abs() + rows.column(i).amax())
-        .collect();
-    let slack = |x: &DVector<f64>, i: usize| rows.column(i).dot(x) - b[i];
+    d.gemv_tr(1.0, &set.j, g, 0.0);
+    x.gemv(-1.0, &set.j, d, 0.0);
+    scale.extend((0..n_rows).map(|i| 1.0 + b[i].abs() + a_t.column(i).amax()));
+    let slack = |x: &DVector<f64>, i: usize| a_t.column(i).dot(x) - b[i];
     let violated = |x: &DVector<f64>, i: usize| slack(x, i) < -1e-12 * scale[i];
-    let mut iterations = 0;
     loop {
         // The constraint to add: a violated one from the warm list, else the most violated.
         let inactive = |i: &usize| !set.rows.contains(i);
         let p = warm
             .iter()
             .copied()
-            .filter(|i| *i < a.nrows())
+            .filter(|i| *i < n_rows)
             .filter(inactive)
-            .find(|i| violated(&x, *i))
+            .find(|i| violated(x, *i))
             .or_else(|| {
-                (0..a.nrows())
+                (0..n_rows)
                     .filter(inactive)
-                    .filter(|i| violated(&x, *i))
+                    .filter(|i| violated(x, *i))
                     .min_by(|i, k| {
-                        (slack(&x, *i) / scale[*i]).total_cmp(&(slack(&x, *k) / scale[*k]))
+                        (slack(x, *i) / scale[*i]).total_cmp(&(slack(x, *k) / scale[*k]))
                     })
             });
         let Some(p) = p else {
-            return Ok(Ok(QpSolution {
-                x,
-                active: set.rows,
-                multipliers: set.multipliers,
-                iterations,
-            }));
+            return Ok(Ok(()));
         };
-        let normal = rows.column(p).into_owned();
+        let normal = a_t.column(p);
         let mut u_new = 0.0;
         loop {
-            iterations += 1;
-            if iterations > max_iterations {
+            *iterations += 1;
+            if *iterations > max_iterations {
                 return Ok(Err(QpFailure::IterationLimit));
             }
             let q = set.q();
-            let d = set.j.transpose() * &normal;
+            d.gemv_tr(1.0, &set.j, &normal, 0.0);
             // Primal direction z = J₂ J₂ᵀ n (the part of n free of the active set), dual r = R⁻¹ J₁ᵀ n.
-            let mut z = DVector::zeros(n);
+            z.fill(0.0);
             for k in q..n {
                 z.axpy(d[k], &set.j.column(k), 1.0);
             }
-            let r = set.dual_direction(&d);
+            set.dual_direction(d, dual);
             let (mut t1, mut drop) = (f64::INFINITY, None);
-            for (j, rj) in r.iter().enumerate() {
+            for (j, rj) in dual.iter().enumerate() {
                 if *rj > 0.0 {
                     let ratio = set.multipliers[j] / rj;
                     if ratio < t1 {
@@ -265,7 +378,7 @@ pub fn solve(
             // n in the span of the active normals (z = 0): no primal step is possible.
             let free = d.rows(q, n - q).norm();
             let t2 = if free > 1e-12 * d.norm() {
-                -slack(&x, p) / z.dot(&normal)
+                -slack(x, p) / z.dot(&normal)
             } else {
                 f64::INFINITY
             };
@@ -273,12 +386,12 @@ pub fn solve(
             if !t.is_finite() {
                 return Ok(Err(QpFailure::Infeasible));
             }
-            for (m, rj) in set.multipliers.iter_mut().zip(&r) {
+            for (m, rj) in set.multipliers.iter_mut().zip(dual.iter()) {
                 *m -= t * rj;
             }
             u_new += t;
             if t2.is_finite() {
-                x.axpy(t, &z, 1.0);
+                x.axpy(t, z, 1.0);
             }
             if t2 <= t1 {
                 set.add(d, p, u_new);

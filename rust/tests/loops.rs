@@ -1,63 +1,13 @@
 //! The crate's loops through its public API: rollouts, closed loops on the plant, scoring and
 //! feedback laws (what sits on top of every module, so it lives outside them).
 
+mod common;
+
+use common::{linear, rldk};
 use koopfast::{
-    closed_loop_plant, lift, rollout, score, simulate, Activation, Dense, Dictionary, KoopmanModel,
-    Lifting, LinearFeedback, Mlp, Pendulum, PlantOptions, Rollout, RolloutOptions, Scoring,
+    closed_loop_plant, lift, rollout, score, simulate, Dictionary, KoopmanModel, Lifting,
+    LinearFeedback, Pendulum, PlantOptions, Rollout, RolloutOptions, Scoring,
 };
-
-fn linear(k: &[f64], b: &[f64]) -> KoopmanModel {
-    KoopmanModel::new(
-        Lifting::Linear,
-        k,
-        &[2, 2],
-        b,
-        &[2, 1],
-        &[0.0; 2],
-        &[0.0; 2],
-        &[1.0; 2],
-    )
-    .unwrap()
-}
-
-fn rldk() -> KoopmanModel {
-    let w1: Vec<f64> = (0..16).map(|i| (f64::from(i) * 0.7).sin()).collect();
-    let w2: Vec<f64> = (0..24).map(|i| (f64::from(i) * 0.3).cos() * 0.3).collect();
-    let psi = Mlp::new(
-        "encoder",
-        vec![
-            Dense::new("l0", &w1, &[8, 2], &[0.1; 8]).unwrap(),
-            Dense::new("l1", &w2, &[3, 8], &[0.0; 3]).unwrap(),
-        ],
-        Activation::Tanh,
-    )
-    .unwrap();
-    let p = 5;
-    let k: Vec<f64> = (0..p * p)
-        .map(|i| {
-            if i % (p + 1) == 0 {
-                0.98
-            } else {
-                0.01 * ((i as f64).sin())
-            }
-        })
-        .collect();
-    let b: Vec<f64> = (0..p).map(|i| 0.01 * (i as f64 + 1.0)).collect();
-    KoopmanModel::new(
-        Lifting::Rldk {
-            psi: vec![psi],
-            fixed: None,
-        },
-        &k,
-        &[p, p],
-        &b,
-        &[p, 1],
-        &[0.0; 2],
-        &[0.0; 2],
-        &[1.0; 2],
-    )
-    .unwrap()
-}
 
 fn inputs(batch: usize, steps: usize) -> (Vec<f64>, Vec<f64>) {
     let x0 = (0..batch * 2).map(|i| ((i as f64) * 0.37).sin()).collect();

@@ -1,24 +1,29 @@
 //! The MPC as a [`FeedbackLaw`]: one plan per trajectory and step, each trajectory's memory (warm
 //! start, last input, last plan, failed solves) kept between steps.
 
-use nalgebra::DVector;
-
 use super::condensed::CondensedMpc;
 use super::ltv::LtvMpc;
-use super::problem::{PredictorState, Problem};
+use super::problem::{MpcWorkspace, PredictorState, Problem};
 use crate::error::{Error, Result};
 use crate::koopman::KoopmanModel;
 use crate::law::{Block, FeedbackLaw, SolverFailure, SolverFailures};
 
-/// What an [`MpcLaw`] keeps for one trajectory between steps.
+/// What an [`MpcLaw`] keeps for one trajectory between steps, and the buffers its steps reuse.
 #[derive(Debug, Clone, Default)]
 pub struct MpcMemory {
+    /// The last plan's active rows, and them shifted one step: the next warm start.
     active: Vec<usize>,
+    warm: Vec<usize>,
     u_prev: Vec<f64>,
     /// The last plan (N m), the time-varying MPC's next nominal once shifted.
     plan: Vec<f64>,
+    nominal: Vec<f64>,
     /// The steps whose solve failed.
     failures: SolverFailures,
+    /// This lane's measured state and lifting.
+    x: Vec<f64>,
+    z: Vec<f64>,
+    ws: MpcWorkspace,
 }
 
 /// The controller behind an [`MpcLaw`].
@@ -109,34 +114,44 @@ impl MpcLaw {
         }
     }
 
-    /// One lane's step: the plan from `x` (measured) and `z` (its lifting).
+    /// One lane's step: the plan from its measured state `lane.x` and lifting `lane.z`, in
+    /// `lane.ws`.
     fn plan_lane(
         &self,
-        lane: &MpcMemory,
+        lane: &mut MpcMemory,
         step: usize,
-        x: &[f64],
-        z: &[f64],
-    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
-        let warm = self.problem().shifted(&lane.active);
+    ) -> std::result::Result<(), SolverFailure> {
+        let MpcMemory {
+            active,
+            warm,
+            u_prev,
+            plan,
+            nominal,
+            x,
+            z,
+            ws,
+            ..
+        } = lane;
+        self.problem().shifted_into(active, warm);
         match &self.engine {
             Engine::Fixed(mpc) => {
                 let z0 = match mpc.predictor.state {
                     PredictorState::Lifted => z,
                     PredictorState::Measured => x,
                 };
-                mpc.plan(z0, step, &lane.u_prev, &warm)
+                mpc.plan_in(z0, step, u_prev, warm, ws)
             }
             Engine::TimeVarying(mpc) => {
                 let m = self.u_start.len();
-                let nominal = if lane.plan.is_empty() {
-                    mpc.first_nominal()
+                nominal.clear();
+                if plan.is_empty() {
+                    nominal.extend(mpc.first_nominal());
                 } else {
                     // The previous plan one step on, its last input held.
-                    let mut shifted = lane.plan[m..].to_vec();
-                    shifted.extend_from_within(shifted.len() - m..);
-                    shifted
-                };
-                mpc.plan(x, step, &lane.u_prev, &nominal, &warm)
+                    nominal.extend_from_slice(&plan[m..]);
+                    nominal.extend_from_within(nominal.len() - m..);
+                }
+                mpc.plan_in(x, step, u_prev, nominal, warm, ws)
             }
         }
     }
@@ -152,10 +167,15 @@ impl FeedbackLaw for MpcLaw {
     fn memory(&self, block: Block) -> Vec<MpcMemory> {
         (0..block.lanes)
             .map(|_| MpcMemory {
-                active: vec![],
+                // Capacities for the largest plan and active set, so no step grows them.
+                active: Vec::with_capacity(self.problem().n_vars()),
+                warm: Vec::with_capacity(self.problem().n_vars()),
+                plan: Vec::with_capacity(self.problem().n_u()),
+                nominal: Vec::with_capacity(self.problem().n_u()),
                 u_prev: self.u_start.clone(),
-                plan: vec![],
-                failures: SolverFailures::default(),
+                x: vec![0.0; self.n_states],
+                z: vec![0.0; self.n_lifted],
+                ..MpcMemory::default()
             })
             .collect()
     }
@@ -179,36 +199,44 @@ impl FeedbackLaw for MpcLaw {
     ) {
         let m = self.u_start.len();
         let problem = self.problem();
+        let n_u = problem.n_u();
         for l in 0..L.min(block.lanes) {
-            let xl: Vec<f64> = (0..self.n_states).map(|i| x[i][l]).collect();
-            let zl: Vec<f64> = (0..self.n_lifted).map(|i| z[i][l]).collect();
             let lane = &mut memory[l];
-            let input: Vec<f64> = match self.plan_lane(lane, step, &xl, &zl) {
-                Ok((plan, active)) => {
-                    lane.active = active;
-                    lane.plan = plan.as_slice().to_vec();
-                    (0..m)
-                        .map(|j| plan[j].clamp(problem.u_min[j], problem.u_max[j]))
-                        .collect()
+            for (v, row) in lane.x.iter_mut().zip(x) {
+                *v = row[l];
+            }
+            for (v, row) in lane.z.iter_mut().zip(z) {
+                *v = row[l];
+            }
+            let planned = self.plan_lane(lane, step);
+            match planned {
+                Ok(()) => {
+                    lane.active.clear();
+                    lane.active.extend_from_slice(lane.ws.qp.active());
+                    lane.plan.clear();
+                    lane.plan.extend_from_slice(lane.ws.plan(n_u));
                 }
                 // No plan: counted (unless the loop's state itself diverged, which the loop
                 // reports), and the last input (u_start at a run's first step) held, within the
                 // input bounds (an applied input outside them is not repeated).
                 Err(failure) => {
-                    if xl.iter().all(|v| v.is_finite()) {
+                    if lane.x.iter().all(|v| v.is_finite()) {
                         lane.failures.count(failure);
                     }
                     lane.active.clear();
                     lane.plan.clear();
-                    (0..m)
-                        .map(|j| lane.u_prev[j].clamp(problem.u_min[j], problem.u_max[j]))
-                        .collect()
                 }
-            };
-            for j in 0..m {
-                u[j][l] = input[j];
             }
-            lane.u_prev = input;
+            for j in 0..m {
+                let wanted = if planned.is_ok() {
+                    lane.plan[j]
+                } else {
+                    lane.u_prev[j]
+                };
+                let input = wanted.clamp(problem.u_min[j], problem.u_max[j]);
+                u[j][l] = input;
+                lane.u_prev[j] = input;
+            }
         }
         for l in block.lanes.min(L)..L {
             for j in 0..m {

@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::problem::{matrix, MpcSettings, Predictor, Problem, Qp, Reference};
+use super::problem::{matrix, MpcSettings, MpcWorkspace, Predictor, Problem, Qp, Reference};
 use crate::error::{Error, Result};
 use crate::law::SolverFailure;
 
@@ -82,6 +82,18 @@ impl CondensedMpc {
         warm: &[usize],
     ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
         self.problem.plan(&self.qp, z0, step, u_prev, warm)
+    }
+
+    /// [`CondensedMpc::plan`] in the buffers of `ws` (no allocation once they are sized).
+    pub(super) fn plan_in(
+        &self,
+        z0: &[f64],
+        step: usize,
+        u_prev: &[f64],
+        warm: &[usize],
+        ws: &mut MpcWorkspace,
+    ) -> std::result::Result<(), SolverFailure> {
+        self.problem.plan_in(&self.qp, z0, step, u_prev, warm, ws)
     }
 
     /// The predicted outputs Y `(N q)` of a plan from `z0`.

@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::problem::{MpcSettings, Problem, Reference};
+use super::problem::{MpcSettings, MpcWorkspace, Problem, Reference};
 use crate::error::{Error, Result};
 use crate::integrate::{central_difference_step, rk4_step, CENTRAL_DIFFERENCE_STEP};
 use crate::koopman::KoopmanModel;
@@ -190,7 +190,9 @@ impl LtvMpc {
 
     /// The nominal inputs of a run's first step: the input references.
     pub fn first_nominal(&self) -> Vec<f64> {
-        self.problem.input_references(0).as_slice().to_vec()
+        let mut u = DVector::zeros(0);
+        self.problem.input_references_into(0, &mut u);
+        u.as_slice().to_vec()
     }
 
     /// The plan from the measured `x0` at loop step `step` after input `u_prev`, linearised along
@@ -203,6 +205,25 @@ impl LtvMpc {
         nominal: &[f64],
         warm: &[usize],
     ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
+        let mut ws = MpcWorkspace::default();
+        self.plan_in(x0, step, u_prev, nominal, warm, &mut ws)?;
+        Ok((
+            DVector::from_column_slice(ws.plan(self.problem.n_u())),
+            ws.qp.active().to_vec(),
+        ))
+    }
+
+    /// [`LtvMpc::plan`] with the QP solved in the buffers of `ws` (the linearisation and its
+    /// condensing still allocate: they are new at every step).
+    pub(super) fn plan_in(
+        &self,
+        x0: &[f64],
+        step: usize,
+        u_prev: &[f64],
+        nominal: &[f64],
+        warm: &[usize],
+        ws: &mut MpcWorkspace,
+    ) -> std::result::Result<(), SolverFailure> {
         let (n, m) = self.model.sizes();
         let n_steps = self.problem.settings.horizon;
         let mut x_bar = DVector::zeros(n_steps * n);
@@ -248,6 +269,6 @@ impl LtvMpc {
             .problem
             .condense(DMatrix::zeros(n_steps * n, 0), theta, xi)
             .map_err(|_| SolverFailure::Factorisation)?;
-        self.problem.plan(&qp, &[], step, u_prev, warm)
+        self.problem.plan_in(&qp, &[], step, u_prev, warm, ws)
     }
 }

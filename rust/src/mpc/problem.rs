@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::error::{Error, Result};
 use crate::law::{input_bounds, SolverFailure};
-use crate::qp::{solve, QpFactor, QpFailure};
+use crate::qp::{fit_vector, solve_in, QpFactor, QpFailure, QpWorkspace};
 
 /// Where the predictor's initial state comes from at each step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -128,7 +128,30 @@ pub(super) struct Qp {
     pub(super) psi: DMatrix<f64>,
     pub(super) theta: DMatrix<f64>,
     pub(super) xi: DVector<f64>,
-    pub(super) constraints: DMatrix<f64>,
+    /// The constraint rows as columns, Aᵀ `(n_vars, rows)`: what the solver reads.
+    pub(super) constraints_t: DMatrix<f64>,
+}
+
+/// The buffers of one trajectory's steps ([`Problem::plan_in`]), kept between steps so a loop's
+/// steps allocate nothing once the first has sized them; after a plan it holds the plan.
+#[derive(Debug, Clone, Default)]
+pub struct MpcWorkspace {
+    z0: DVector<f64>,
+    /// The outputs under U = 0.
+    free: DVector<f64>,
+    /// The references R, then R − Ξ.
+    refs: DVector<f64>,
+    u_refs: DVector<f64>,
+    g: DVector<f64>,
+    b: DVector<f64>,
+    pub(super) qp: QpWorkspace,
+}
+
+impl MpcWorkspace {
+    /// The last plan's inputs U `(N m)`.
+    pub(super) fn plan(&self, n_u: usize) -> &[f64] {
+        &self.qp.x().as_slice()[..n_u]
+    }
 }
 
 pub(super) fn matrix(
@@ -345,9 +368,17 @@ impl Problem {
     }
 
     /// The stacked reference r₁ … r_N seen at loop step `step`.
+    #[cfg(test)]
     pub(super) fn references(&self, step: usize) -> DVector<f64> {
+        let mut r = DVector::zeros(0);
+        self.references_into(step, &mut r);
+        r
+    }
+
+    /// [`Problem::references`] into `r`.
+    fn references_into(&self, step: usize, r: &mut DVector<f64>) {
         let (q, n_steps) = (self.q, self.settings.horizon);
-        let mut r = DVector::zeros(n_steps * q);
+        fit_vector(r, n_steps * q);
         for k in 0..n_steps {
             let row: &[f64] = match &self.reference {
                 Reference::Fixed(v) => v,
@@ -355,13 +386,12 @@ impl Problem {
             };
             r.rows_mut(k * q, q).copy_from_slice(row);
         }
-        r
     }
 
-    /// The stacked input references u_ref,₀ … u_ref,N−1 seen at loop step `step`.
-    pub(super) fn input_references(&self, step: usize) -> DVector<f64> {
+    /// The stacked input references u_ref,₀ … u_ref,N−1 seen at loop step `step`, into `u`.
+    pub(super) fn input_references_into(&self, step: usize, u: &mut DVector<f64>) {
         let (m, n_steps) = (self.m, self.settings.horizon);
-        let mut u = DVector::zeros(n_steps * m);
+        fit_vector(u, n_steps * m);
         for k in 0..n_steps {
             let row = match &self.settings.u_path {
                 Some(path) => row_at(path, m, step + k),
@@ -369,7 +399,6 @@ impl Problem {
             };
             u.rows_mut(k * m, m).copy_from_slice(row);
         }
-        u
     }
 
     /// The QP of the prediction Ψ, Θ, Ξ.
@@ -434,30 +463,51 @@ impl Problem {
             psi,
             theta,
             xi,
-            constraints,
+            constraints_t: constraints.transpose(),
         })
     }
 
-    /// The plan of `qp` from predictor state `z0` at loop step `step` after input `u_prev`: the
-    /// inputs U `(N m)` and the QP's active rows, warm-started from `warm` (rows of the previous
-    /// step's plan), or why the QP gave none.
-    pub(super) fn plan(
+    /// The plan of `qp` from predictor state `z0` at loop step `step` after input `u_prev`,
+    /// warm-started from `warm` (rows of the previous step's plan), in `ws`: then
+    /// [`MpcWorkspace::plan`] holds the inputs U `(N m)` and its QP the active rows; or why the QP
+    /// gave none.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn plan_in(
         &self,
         qp: &Qp,
         z0: &[f64],
         step: usize,
         u_prev: &[f64],
         warm: &[usize],
-    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
+        ws: &mut MpcWorkspace,
+    ) -> std::result::Result<(), SolverFailure> {
         let (n_u, q) = (self.n_u(), self.q);
-        let z0 = DVector::from_column_slice(z0);
-        let free = &qp.psi * &z0 + &qp.xi; // outputs under U = 0
-        let mut g = DVector::zeros(self.n_vars());
-        let refs = self.references(step);
-        g.rows_mut(0, n_u).copy_from(
-            &(&qp.theta_t_q_psi * &z0 + &qp.theta_t_q * (&qp.xi - &refs)
-                - &self.r_bar * self.input_references(step)),
-        );
+        let MpcWorkspace {
+            z0: z,
+            free,
+            refs,
+            u_refs,
+            g,
+            b,
+            qp: qp_ws,
+        } = ws;
+        fit_vector(z, z0.len());
+        z.copy_from_slice(z0);
+        fit_vector(free, qp.xi.len());
+        // Outputs under U = 0: Ψ z₀ + Ξ.
+        free.copy_from(&qp.xi);
+        free.gemv(1.0, &qp.psi, z, 1.0);
+        self.references_into(step, refs);
+        self.input_references_into(step, u_refs);
+        fit_vector(g, self.n_vars());
+        {
+            // g_U = ΘᵀQ̄Ψ z₀ + ΘᵀQ̄ (Ξ − R) − R̄ U_ref.
+            let mut g_u = g.rows_mut(0, n_u);
+            g_u.gemv(1.0, &qp.theta_t_q_psi, z, 0.0);
+            *refs -= &qp.xi;
+            g_u.gemv(-1.0, &qp.theta_t_q, refs, 1.0);
+            g_u.gemv(-1.0, &self.r_bar, u_refs, 1.0);
+        }
         for s in 0..self.soft.len() {
             g[n_u + s] = 0.5 * self.settings.slack_weight; // ½ρ(s² + s), the cost's half
         }
@@ -466,9 +516,9 @@ impl Problem {
             self.settings.y_min.as_deref().unwrap_or(&[]),
             self.settings.y_max.as_deref().unwrap_or(&[]),
         );
-        let b = DVector::from_iterator(
-            self.rows.len(),
-            self.rows.iter().map(|kind| match kind.what {
+        fit_vector(b, self.rows.len());
+        for (bi, kind) in b.iter_mut().zip(&self.rows) {
+            *bi = match kind.what {
                 RowWhat::Input { j, upper } => {
                     if upper {
                         -self.u_max[j]
@@ -494,19 +544,20 @@ impl Problem {
                     }
                 }
                 RowWhat::Slack { .. } => 0.0,
-            }),
-        );
+            };
+        }
         if g.iter().any(|v| !v.is_finite()) || b.iter().any(|v| v.is_nan() || *v == f64::INFINITY) {
             // A prediction that overflowed (b's −inf rows are unbounded sides, not overflow).
             return Err(SolverFailure::NonFinite);
         }
-        let solution = solve(
+        solve_in(
             &qp.factor,
-            &g,
-            &qp.constraints,
-            &b,
+            g,
+            &qp.constraints_t,
+            b,
             warm,
             self.settings.max_iterations,
+            qp_ws,
         )
         // The problem builds g, A and b for its own factor: a size mismatch would be this code's.
         .expect("the QP's sizes are the problem's own")
@@ -514,16 +565,33 @@ impl Problem {
             QpFailure::IterationLimit => SolverFailure::IterationLimit,
             QpFailure::Infeasible => SolverFailure::Infeasible,
         })?;
-        let plan = solution.x.rows(0, n_u).into_owned();
-        if plan.iter().any(|v| !v.is_finite()) {
+        if ws.plan(n_u).iter().any(|v| !v.is_finite()) {
             return Err(SolverFailure::NonFinite);
         }
-        Ok((plan, solution.active))
+        Ok(())
+    }
+
+    /// [`Problem::plan_in`] in a workspace of its own: the plan U `(N m)` and the active rows.
+    pub(super) fn plan(
+        &self,
+        qp: &Qp,
+        z0: &[f64],
+        step: usize,
+        u_prev: &[f64],
+        warm: &[usize],
+    ) -> std::result::Result<(DVector<f64>, Vec<usize>), SolverFailure> {
+        let mut ws = MpcWorkspace::default();
+        self.plan_in(qp, z0, step, u_prev, warm, &mut ws)?;
+        Ok((
+            DVector::from_column_slice(ws.plan(self.n_u())),
+            ws.qp.active().to_vec(),
+        ))
     }
 
     /// The previous plan's active rows moved one step earlier (rows of step 0 leave; the slacks'
     /// rows stay): the warm start of the next step.
-    pub(super) fn shifted(&self, active: &[usize]) -> Vec<usize> {
-        active.iter().filter_map(|&row| self.shift[row]).collect()
+    pub(super) fn shifted_into(&self, active: &[usize], warm: &mut Vec<usize>) {
+        warm.clear();
+        warm.extend(active.iter().filter_map(|&row| self.shift[row]));
     }
 }
