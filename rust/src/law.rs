@@ -13,6 +13,7 @@ use crate::error::{check_finite, check_shape, Error, Result};
 use crate::koopman::KoopmanModel;
 use crate::layers::{dense, Activation, Dense};
 use crate::parallel;
+use crate::simd::simd_dispatch;
 
 /// Why a law's solve at one step did not reach its optimum.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -423,16 +424,7 @@ impl<F: FeedbackLaw> LawRun<F> {
             .collect();
         let mut u = vec![0.0; batch * m];
         let one = |t: usize, memory: &mut F::Memory, u_row: &mut [f64], x_row: &[f64]| {
-            let mut ws = model.workspace::<1>();
-            let mut z = vec![[0.0; 1]; model.buffer_width()];
-            let mut uu = vec![[0.0; 1]; model.buffer_width()];
-            let xl: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
-            model.lift::<1, false>(&xl, &mut z, &mut ws);
-            let block = Block { first: t, lanes: 1 };
-            law.apply::<1, false>(memory, block, step, &xl, &z, &mut uu);
-            for (o, v) in u_row.iter_mut().zip(&uu) {
-                *o = v[0];
-            }
+            law_step(law, model, memory, t, step, x_row, u_row);
         };
         if batch == 1 {
             // One state (a session's usual call): no hand-off to a thread pool.
@@ -456,3 +448,33 @@ impl<F: FeedbackLaw> LawRun<F> {
         Ok(u)
     }
 }
+
+/// One trajectory's step of `law` in the build `WIDE` asks for: u_row at x_row.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn law_step_kernel<F: FeedbackLaw, const WIDE: bool>(
+    law: &F,
+    model: &KoopmanModel,
+    memory: &mut F::Memory,
+    trajectory: usize,
+    step: usize,
+    x_row: &[f64],
+    u_row: &mut [f64],
+) {
+    let mut ws = model.workspace::<1>();
+    let mut z = vec![[0.0; 1]; model.buffer_width()];
+    let mut u = vec![[0.0; 1]; model.buffer_width()];
+    let x: Vec<[f64; 1]> = x_row.iter().map(|v| [*v]).collect();
+    model.lift::<1, WIDE>(&x, &mut z, &mut ws);
+    let block = Block {
+        first: trajectory,
+        lanes: 1,
+    };
+    law.apply::<1, WIDE>(memory, block, step, &x, &z, &mut u);
+    for (o, v) in u_row.iter_mut().zip(&u) {
+        *o = v[0];
+    }
+}
+
+// The loops' one-trajectory blocks run in the same build, so a step here gives their bits.
+simd_dispatch!(law_step, [F: FeedbackLaw], [F], (law: &F, model: &KoopmanModel, memory: &mut F::Memory, trajectory: usize, step: usize, x_row: &[f64], u_row: &mut [f64]), law_step_kernel);
