@@ -16,6 +16,7 @@ from .delays import DelayLoopResult, DelaySession, delay_closed_loop, delay_data
 from .errors import (
     BudgetWarning,
     CheckpointError,
+    ControlCheckWarning,
     ControlDesignError,
     DivergenceError,
     FileFormatError,
@@ -59,6 +60,7 @@ __all__ = [
     "PythonSystem",
     "SolverError",
     "SolverWarning",
+    "ControlCheckWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
     "VanDerPol",

@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser(
         "train",
-        help="train RLDK (default) or the autoencoder baseline on a dataset file",
+        help="train the default model (RLDK on a tuned dictionary, kept where it beats DMDc and that "
+        "dictionary), a given network, or a least-squares baseline on a dataset file",
         description="Train a model. Flags left out take the model kind's defaults "
         "(koopfast.learn.TrainConfig.for_kind).",
     )
@@ -65,17 +66,18 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="output model .npz (a .checkpoint.npz and .history.json go beside it)")
     tr.add_argument(
         "--kind",
-        choices=["rldk", "autoencoder", "dmdc", "fourier", "rbf"],
-        default="rldk",
-        help="dmdc, fourier, rbf: least-squares baselines, no training (EDMDc on random Fourier "
-        "features or Gaussian RBFs, with --n-features and --length-scale)",
+        choices=["default", "rldk", "autoencoder", "dmdc", "fourier", "rbf"],
+        default="default",
+        help="default: the best of DMDc, EDMDc on a tuned Fourier dictionary and RLDK on it, by the "
+        "validation score, among those that pass the control checks (koopfast.learn.train_default; the "
+        "network flags configure its RLDK); rldk, autoencoder: that network alone; dmdc, fourier, rbf: "
+        "least-squares baselines, no training (EDMDc on random Fourier features or Gaussian RBFs, with "
+        "--n-features and --length-scale)",
     )
-    tr.add_argument(
-        "--preset", choices=["default", "paper"], default="default", help="'paper': the authors' 2->6x8 SELU network"
-    )
+    tr.add_argument("--preset", choices=["paper"], help="'paper': the authors' 2->6x8 SELU network")
     tr.add_argument("--hidden", type=int, nargs="+", help="hidden widths (default: RLDK 64 64, autoencoder 128 128)")
-    tr.add_argument("--activation", choices=["tanh", "selu", "relu", "elu", "identity"], default="tanh")
-    tr.add_argument("--n-observables", type=int, default=16)
+    tr.add_argument("--activation", choices=["tanh", "selu", "relu", "elu", "identity"], help="default tanh")
+    tr.add_argument("--n-observables", type=int, help="learned observables (default 16; the default model's RLDK: 4)")
     tr.add_argument("--n-features", type=int, default=100, help="fourier, rbf: dictionary size")
     tr.add_argument(
         "--length-scale", type=_positive_float, default=1.0, help="fourier, rbf: length scale in standardised units"

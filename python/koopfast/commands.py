@@ -110,42 +110,57 @@ def train(args: argparse.Namespace) -> int:
         path = model.save(args.out)
         print(f"fitted {args.kind} by least squares in {time.perf_counter() - t0:.2f} s; wrote {path}")
         return 0
-    from .learn import ModelConfig, TrainConfig, to_koopman_model, train_model
+    from .learn import ModelConfig, TrainConfig, to_koopman_model, train_default, train_model
 
-    mcfg = (
-        ModelConfig.paper(n_states=data.n_states, n_inputs=data.n_inputs)
-        if args.preset == "paper"
-        else ModelConfig(
-            n_states=data.n_states,
-            n_inputs=data.n_inputs,
-            kind=args.kind,
-            hidden=args.hidden,
-            activation=args.activation,
-            n_observables=args.n_observables,
-        )
+    network_given = args.preset == "paper" or any(
+        v is not None for v in (args.hidden, args.activation, args.n_observables, args.members)
     )
-    if args.preset == "paper":
-        mcfg.kind = args.kind
+    kind = "rldk" if args.kind == "default" else args.kind
+    network = dict(
+        n_states=data.n_states,
+        n_inputs=data.n_inputs,
+        hidden=args.hidden,
+        activation=args.activation or "tanh",
+        n_observables=16 if args.n_observables is None else args.n_observables,
+    )
+    mcfg = ModelConfig.paper(**{k: network[k] for k in ("n_states", "n_inputs")}) if args.preset == "paper" else None
+    mcfg = mcfg or ModelConfig(kind=kind, **network)
+    mcfg.kind = kind
     out = Path(args.out)
     given = {key: getattr(args, name) for key, name in _TRAIN_FLAGS.items() if getattr(args, name) is not None}
     cfg = TrainConfig.for_kind(
-        mcfg.kind,
+        kind,
         **given,
         seed=args.seed,
         device=args.device,
         threads=args.threads,
         checkpoint=str(out.with_suffix(".checkpoint.npz")),
     )
-    members = args.members if args.members is not None else (DEFAULT_MEMBERS if mcfg.kind == "rldk" else 1)
+    members = args.members if args.members is not None else (DEFAULT_MEMBERS if kind == "rldk" else 1)
     architectures = None
     if args.architectures:
-        if args.members is not None or mcfg.kind != "rldk":
+        if args.members is not None or args.kind not in ("default", "rldk"):
             raise InvalidInputError("--architectures: chooses among RLDK candidates; leave out --members and --kind")
         architectures = "auto" if args.architectures == ["auto"] else args.architectures
-    net, result = train_model(mcfg, split.train, split.validation, cfg, members=members, architectures=architectures)
-    search = {"architectures": result.architectures, "architecture": result.architecture} if architectures else {}
-    info = {"train_config": cfg.to_dict(), "dataset": str(args.data), **search}
-    path = to_koopman_model(net, data.dt, info, data=data).save(out)
+    info = {"dataset": str(args.data)}
+    if args.kind == "default" and not architectures:
+        model, result = train_default(
+            split.train,
+            split.validation,
+            cfg,
+            model_config=mcfg if network_given else None,
+            members=members if network_given else 1,
+        )
+        model.info.update(info)
+        path = model.save(out)
+        summary = {"candidates": result.candidates, "kept": result.kept}
+    else:
+        net, result = train_model(
+            mcfg, split.train, split.validation, cfg, members=members, architectures=architectures
+        )
+        summary = {"architectures": result.architectures, "architecture": result.architecture} if architectures else {}
+        path = to_koopman_model(net, data.dt, {"train_config": cfg.to_dict(), **info, **summary}, data=data).save(out)
+        merged = net.config.members  # fewer than asked when the budget ran out first
     _write_json(
         out.with_suffix(".history.json"),
         {
@@ -153,7 +168,7 @@ def train(args: argparse.Namespace) -> int:
             "stop_reason": result.stop_reason,
             "wall_time_s": result.wall_time_s,
             "best_epoch": result.best_epoch,
-            **search,
+            **summary,
         },
     )
     for row in result.architectures:
@@ -161,11 +176,20 @@ def train(args: argparse.Namespace) -> int:
             f"  {row['name']}: validation score {row['validation_score']:.4g} "
             f"({row['epochs']} epochs, {row['wall_time_s']:.1f} s)"
         )
-    merged = net.config.members  # fewer than asked when the budget ran out first
+    for row in result.candidates:
+        checks = row["checks"]
+        print(
+            f"  {row['name']}: validation score {row['validation_score']:.4g} ({row['seconds']:.1f} s; control checks "
+            + ("passed" if checks["passed"] else f"failed: {checks['reason']}")
+            + ")"
+        )
+    if result.candidates:
+        print(f"kept {result.kept} of the default's candidates in {result.wall_time_s:.1f} s; wrote {path}")
+        return 0
     asked = f" ({merged} of {members} networks merged)" if members > 1 and not architectures else ""
     chosen = f" '{result.architecture}', chosen by the validation score," if architectures else ""
     print(
-        f"trained {mcfg.kind}{chosen}{asked} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, "
+        f"trained {kind}{chosen}{asked} for {result.wall_time_s:.1f} s ({len(result.history)} epochs, "
         f"{result.stop_reason}); best validation RMSE {result.best_validation_rmse:.4g}; wrote {path}"
     )
     return 0

@@ -40,6 +40,11 @@ class SolverError(RuntimeError):
     """As `SolverWarning`, raised instead under ``on_failure="raise"``."""
 
 
+class ControlCheckWarning(UserWarning):
+    """No model the default compared passed the control checks a controller relies on
+    (`koopfast.learn.default.control_checks`); the best-scoring one was kept."""
+
+
 class SpectralRadiusWarning(UserWarning):
     """The final refit did not reach its spectral-radius bound; the message says by how much."""
 
@@ -47,6 +52,7 @@ class SpectralRadiusWarning(UserWarning):
 __all__ = [
     "BudgetWarning",
     "CheckpointError",
+    "ControlCheckWarning",
     "ControlDesignError",
     "DivergenceError",
     "FileFormatError",

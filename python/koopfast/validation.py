@@ -40,10 +40,14 @@ def validation_windows(
     )
 
 
-def window_rmse(model: KoopmanModel, x: np.ndarray, u: np.ndarray, threads: int | None = None) -> float:
-    """RMSE, states scaled by the model's σ, of its corrected rollouts of windows x (b, h+1, n),
-    u (b, h, m) from their first states, over their h steps; inf if any rollout diverged."""
+def window_rmse(
+    model: KoopmanModel, x: np.ndarray, u: np.ndarray, threads: int | None = None, scale: np.ndarray | None = None
+) -> float:
+    """RMSE, states scaled by `scale` (default the model's σ), of its corrected rollouts of windows
+    x (b, h+1, n), u (b, h, m) from their first states, over their h steps; inf if any rollout
+    diverged. Models of different kinds are compared with one `scale` (e.g. the training data's σ)."""
     pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
+    scale = model.norm_std if scale is None else scale
     with np.errstate(over="ignore", invalid="ignore"):  # an overflowing rollout scores inf
-        err = ((pred[:, 1:] - x[:, 1:]) / model.norm_std) ** 2
+        err = ((pred[:, 1:] - x[:, 1:]) / scale) ** 2
     return float(np.sqrt(err.mean())) if np.all(np.isfinite(err)) else float("inf")

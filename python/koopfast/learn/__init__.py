@@ -4,6 +4,7 @@ and from the numpy `koopfast.KoopmanModel`. Importing it imports torch."""
 
 from .._defaults import DEFAULT_MEMBERS
 from .config import TrainConfig, TrainResult
+from .default import control_checks, train_default
 from .ensemble import train_ensemble, train_model
 from .lstsq import KoopmanFit, fit_koopman, fit_stable_rows
 from .networks import (
@@ -34,6 +35,7 @@ __all__ = [
     "TrainResult",
     "Trainer",
     "build_model",
+    "control_checks",
     "fit_koopman",
     "fit_stable_rows",
     "from_koopman_model",
@@ -42,6 +44,7 @@ __all__ = [
     "to_koopman_model",
     "train",
     "train_architectures",
+    "train_default",
     "train_ensemble",
     "train_model",
 ]

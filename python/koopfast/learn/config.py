@@ -142,3 +142,7 @@ class TrainResult:
     # `train_architectures`: every candidate tried (name, overrides, score, epochs, seconds) and the one kept.
     architectures: list[dict] = field(default_factory=list)
     architecture: str = ""
+    # `train_default`: every model compared (name, kind, validation score, control checks, seconds,
+    # settings) and the name of the one kept.
+    candidates: list[dict] = field(default_factory=list)
+    kept: str = ""

@@ -1,0 +1,282 @@
+"""The default model (`train_default`, `koopfast train`): RLDK on a random Fourier dictionary tuned
+to the user's data, beside the least-squares models it should contain (DMDc, and EDMDc on that
+tuned dictionary), the best of them by the training's validation score among those that pass the
+control checks a controller relies on (`control_checks`).
+
+RLDK's lifting [x; ψ(x̃); f(x̃)] contains DMDc's (x) and the EDMDc's (x and the dictionary f), so with
+its least-squares [K B] it can fit the training pairs at least as well as either; whether it
+predicts better on the user's data is measured, not assumed, and where it does not the baseline is
+kept."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..baselines import fit_dmdc, fit_edmdc_features, tune_edmdc_features
+from ..data import Dataset
+from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError
+from ..koopman_model import KoopmanModel
+from ..validation import validation_windows, window_rmse
+from . import clock
+from .config import TrainConfig, TrainResult
+from .networks import KoopmanNet, ModelConfig, to_koopman_model
+
+# The dictionary's grid (`tune_edmdc_features`), and the share of the training trajectories it is
+# tuned on (at least `TUNING_MIN_TRAJECTORIES`): on the noisy pendulum a tenth of them took the grid
+# from 31 to 4 s (docs/training.md, "The default model").
+TUNING_FEATURES = (50, 100, 200)
+TUNING_LENGTH_SCALES = (0.5, 1.0, 2.0)
+TUNING_RIDGES = (1e-8,)
+TUNING_SHARE = 0.1
+TUNING_MIN_TRAJECTORIES = 50
+# RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/training.md).
+DEFAULT_OBSERVABLES = 4
+# The default network: the dictionary is fitted as the EDMDc is (ridge 1e-8), and ρ(K) left to the
+# control checks (bounding ρ over a hundred more observable rows costs more than the budget).
+DEFAULT_TRAIN: dict[str, Any] = {"ridge": 1e-8, "spectral_radius": None}
+# A pure lifted rollout counts as bounded while every state stays within this many times the
+# data's own largest standardised excursion.
+LIFTED_BOUND = 10.0
+# Seconds of the budget kept back for scoring the candidates and their checks (about a second each
+# on the pendulum).
+SCORING_S = 3.0
+# Trajectories of the validation set the lifted rollouts of `control_checks` start from.
+CHECK_TRAJECTORIES = 50
+
+
+@dataclass
+class Candidate:
+    """One model the default compares: its name, the model, the seconds it took to make, and its
+    settings."""
+
+    name: str
+    model: KoopmanModel
+    seconds: float
+    settings: dict = field(default_factory=dict)
+
+
+def control_checks(model: KoopmanModel, data: Dataset) -> dict:
+    """What a controller designed on `model` relies on, checked on `data` (validation trajectories):
+
+    - ``"stabilisable"``: LQR on its linearisation at x_eq (`design_lqr`, ``design="linearised"``,
+      Q = I, R = I) exists, so (A, B) there is stabilisable;
+    - ``"lifted_bounded"``: its pure lifted rollouts (z⁺ = K z + B u, no re-lifting: what a lifted
+      MPC predicts with) from the first states of up to `CHECK_TRAJECTORIES` trajectories, under
+      their own inputs and for their whole length, stay within `LIFTED_BOUND` times the data's
+      largest standardised excursion.
+
+    Returns both flags, ``"passed"`` (both), and ``"reason"`` (why not, or "").
+    """
+    from ..control import design_lqr
+
+    reasons = []
+    try:
+        design_lqr(model, design="linearised", method="discrete")
+        stabilisable = True
+    except ControlDesignError as exc:
+        stabilisable = False
+        reasons.append(f"its linearisation at x_eq is not stabilisable ({exc})")
+    x, u = data.leading_windows(min(CHECK_TRAJECTORIES, len(data)))
+    mean, std = data.x_flat.mean(axis=0), data.x_flat.std(axis=0)
+    scale = np.where(std > 0, std, 1.0)
+    reach = LIFTED_BOUND * float(np.max(np.abs((data.x_flat - mean) / scale)))
+    with np.errstate(all="ignore"):
+        pred = model.rollout(x[:, 0], u, correct=False, on_diverge="ignore")
+        excursion = float(np.max(np.abs((pred - mean) / scale)))
+    lifted_bounded = bool(np.isfinite(excursion) and excursion <= reach)
+    if not lifted_bounded:
+        reasons.append(
+            f"its pure lifted rollouts leave the data's range (standardised excursion {excursion:.3g} > {reach:.3g})"
+        )
+    return {
+        "stabilisable": stabilisable,
+        "lifted_bounded": lifted_bounded,
+        "passed": stabilisable and lifted_bounded,
+        "reason": "; ".join(reasons),
+    }
+
+
+def tune_dictionary(
+    train_set: Dataset,
+    validation_set: Dataset,
+    config: TrainConfig,
+    x_eq: list[float] | None,
+) -> Candidate:
+    """The random Fourier dictionary tuned over `TUNING_FEATURES` × `TUNING_LENGTH_SCALES` ×
+    `TUNING_RIDGES` on a `TUNING_SHARE` sample of the training trajectories by the training's
+    validation score, refitted on all of them."""
+    t0 = clock.now()
+    count = min(len(train_set), max(TUNING_MIN_TRAJECTORIES, math.ceil(TUNING_SHARE * len(train_set))))
+    chosen = np.sort(np.random.default_rng(config.seed).choice(len(train_set), count, replace=False))
+    tuned, grid = tune_edmdc_features(
+        train_set.subset(chosen),
+        validation_set,
+        "fourier",
+        TUNING_FEATURES,
+        TUNING_LENGTH_SCALES,
+        TUNING_RIDGES,
+        seed=config.seed,
+        threads=config.threads,
+        steps=config.validation_horizon,
+    )
+    info = tuned.info
+    model = fit_edmdc_features(
+        train_set,
+        "fourier",
+        info["n_features"],
+        info["length_scale"],
+        info["ridge"],
+        seed=config.seed,
+        x_eq=x_eq,
+        threads=config.threads,
+    )
+    settings = {
+        "n_features": info["n_features"],
+        "length_scale": info["length_scale"],
+        "ridge": info["ridge"],
+        "seed": config.seed,
+        "tuned_on_trajectories": count,
+        "grid": grid,
+    }
+    return Candidate("EDMDc (tuned Fourier features)", model, clock.now() - t0, settings)
+
+
+def default_model_config(train_set: Dataset, dictionary: dict, x_eq: list[float] | None = None) -> ModelConfig:
+    """The default RLDK of `train_set`'s sizes on the tuned `dictionary` (`tune_dictionary`'s
+    settings): the default 64×64 tanh network with `DEFAULT_OBSERVABLES` learned observables."""
+    return ModelConfig(
+        n_states=train_set.n_states,
+        n_inputs=train_set.n_inputs,
+        n_observables=DEFAULT_OBSERVABLES,
+        x_eq=x_eq,
+        fourier_features=dictionary["n_features"],
+        fourier_length_scale=dictionary["length_scale"],
+        fourier_seed=dictionary["seed"],
+    )
+
+
+def train_default(
+    train_set: Dataset,
+    validation_set: Dataset,
+    config: TrainConfig | None = None,
+    *,
+    model_config: ModelConfig | None = None,
+    members: int = 1,
+    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+) -> tuple[KoopmanModel, TrainResult]:
+    """The default model of `train_set`: the best of DMDc, EDMDc on a tuned random Fourier
+    dictionary, and RLDK on that dictionary, by the training's validation score, among those that
+    pass `control_checks`.
+
+    Parameters
+    ----------
+    train_set, validation_set : Dataset
+        The user's training and validation trajectories (e.g. ``data.split()``).
+    config : TrainConfig, optional
+        The RLDK's training settings; default `TrainConfig()` with `DEFAULT_TRAIN`.
+        ``time_budget_s`` is the whole default's: the dictionary's tuning and the least-squares
+        fits come out of it first, the network trains on the rest.
+    model_config : ModelConfig, optional
+        The RLDK to train instead of `default_model_config` (e.g. the ensemble of
+        ``ModelConfig()`` with ``members=2``); it is trained with `config` as given.
+    members : int
+        Members of `model_config`'s ensemble (`train_model`).
+    on_epoch : callable, optional
+        Called after each of the RLDK's epochs, as `train`'s.
+
+    Returns
+    -------
+    model : KoopmanModel
+        The model kept. Its ``info["default"]`` records every candidate (name, validation score,
+        control checks, seconds, settings) and the one kept.
+    result : TrainResult
+        The RLDK's training record, with ``candidates`` and ``kept`` as in the model's info.
+
+    Raises
+    ------
+    InvalidInputError
+        A `model_config` that is not an RLDK or whose sizes differ from the data's.
+
+    Warns
+    -----
+    ControlCheckWarning
+        Where no candidate passes `control_checks`: the best-scoring one is kept all the same.
+    """
+    from .ensemble import train_model
+
+    t_start = clock.now()
+    if model_config is not None and (
+        model_config.kind != "rldk"
+        or (model_config.n_states, model_config.n_inputs) != (train_set.n_states, train_set.n_inputs)
+    ):
+        raise InvalidInputError(
+            f"model_config: expected an RLDK of {train_set.n_states} states and {train_set.n_inputs} inputs "
+            f"(the data's), got kind {model_config.kind!r} of {model_config.n_states} and {model_config.n_inputs}"
+        )
+    x_eq = None if model_config is None else model_config.x_eq
+    t0 = clock.now()
+    dmdc = Candidate("DMDc", fit_dmdc(train_set), clock.now() - t0)
+    dictionary = tune_dictionary(train_set, validation_set, config or TrainConfig(), x_eq)
+    if model_config is None:
+        net_config = default_model_config(train_set, dictionary.settings, x_eq)
+        cfg = replace(config or TrainConfig(), **DEFAULT_TRAIN)
+    else:
+        net_config, cfg = model_config, config or TrainConfig.for_kind("rldk")
+    if cfg.time_budget_s is not None:
+        spent = clock.now() - t_start
+        cfg = replace(cfg, time_budget_s=max(cfg.time_budget_s - spent - SCORING_S, 1e-9))
+    t0 = clock.now()
+    net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
+    rldk = Candidate(
+        "RLDK",
+        to_koopman_model(net, train_set.dt, data=train_set),
+        clock.now() - t0,
+        {"model_config": net_config.to_dict(), "members": members},
+    )
+    candidates = [dmdc, dictionary, rldk]
+
+    # One score for all: the same windows, each state scaled by the training data's σ (DMDc's own
+    # model has none).
+    std = train_set.x_flat.std(axis=0)
+    scale = np.where(std > 0, std, 1.0)
+    windows = validation_windows(validation_set, cfg.validation_trajectories, result.horizon, cfg.validation_horizon)
+    threads = torch.get_num_threads()
+    rows: list[dict[str, Any]] = []
+    for c in candidates:
+        score = window_rmse(c.model, *windows, threads, scale=scale)
+        checks = control_checks(c.model, validation_set)
+        rows.append(
+            {
+                "name": c.name,
+                "kind": c.model.kind,
+                "validation_score": score,
+                "checks": checks,
+                "seconds": c.seconds,
+                "settings": {k: v for k, v in c.settings.items() if k != "grid"},
+            }
+        )
+    passing = [i for i, r in enumerate(rows) if r["checks"]["passed"] and math.isfinite(r["validation_score"])]
+    if not passing:
+        warnings.warn(
+            "no candidate passes the control checks ("
+            + "; ".join(f"{r['name']}: {r['checks']['reason']}" for r in rows)
+            + "); the best-scoring one is kept",
+            ControlCheckWarning,
+            stacklevel=2,
+        )
+        passing = list(range(len(rows)))
+    best = min(passing, key=lambda i: rows[i]["validation_score"])
+    kept = candidates[best]
+    record = {"candidates": rows, "kept": kept.name, "dictionary_grid": dictionary.settings["grid"]}
+    model = kept.model
+    model.info = {**model.info, "train_config": cfg.to_dict(), "default": record}
+    result.candidates, result.kept = rows, kept.name
+    result.wall_time_s = clock.now() - t_start
+    return model, result

@@ -1,0 +1,147 @@
+"""The default model (`koopfast.learn.train_default`): DMDc, EDMDc on a tuned Fourier dictionary and
+RLDK on it, scored alike, the best that passes the control checks kept; and `control_checks`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import koopfast  # noqa: E402
+from koopfast import ControlCheckWarning, generate_dataset  # noqa: E402
+from koopfast.baselines import fit_dmdc  # noqa: E402
+from koopfast.evaluate import evaluate, fresh_trajectories  # noqa: E402
+from koopfast.learn import ModelConfig, TrainConfig, control_checks, train_default  # noqa: E402
+from koopfast.learn import default as default_module  # noqa: E402
+from koopfast.validation import validation_windows, window_rmse  # noqa: E402
+
+NAMES = ["DMDc", "EDMDc (tuned Fourier features)", "RLDK"]
+
+
+def _config(**overrides) -> TrainConfig:
+    base = dict(horizon=20, batch_size=64, batches_per_epoch=3, max_epochs=2, time_budget_s=None, progress=False)
+    return TrainConfig(**{**base, **overrides})
+
+
+@pytest.fixture(scope="module")
+def data():
+    # Little process noise: the short validation windows then see the models' own errors (on the
+    # paper's noise level and this little data they rank DMDc first, docs/training.md).
+    return generate_dataset(n_trajectories=300, n_steps=100, process_noise_var=1e-5, seed=5).split(seed=0)
+
+
+@pytest.fixture(scope="module")
+def default(data):
+    return train_default(data.train, data.validation, _config())
+
+
+def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
+    model, result = default
+    rows = result.candidates
+    assert [r["name"] for r in rows] == NAMES
+    assert model.info["default"]["kept"] == result.kept
+    # The scores are the validation windows' RMSE with the training data's σ, recomputed here.
+    cfg = _config()
+    windows = validation_windows(data.validation, cfg.validation_trajectories, result.horizon, cfg.validation_horizon)
+    scale = data.train.x_flat.std(axis=0)
+    kept = next(r for r in rows if r["name"] == result.kept)
+    assert kept["validation_score"] == pytest.approx(window_rmse(model, *windows, 1, scale=scale), rel=1e-9)
+    passing = [r for r in rows if r["checks"]["passed"]]
+    assert passing and kept["validation_score"] == min(r["validation_score"] for r in passing)
+    dmdc = next(r for r in rows if r["name"] == "DMDc")
+    assert dmdc["validation_score"] == pytest.approx(window_rmse(fit_dmdc(data.train), *windows, 1, scale=scale))
+    # The dictionary came from the tuning grid, and the RLDK was built on it.
+    edmdc = next(r for r in rows if r["name"].startswith("EDMDc"))["settings"]
+    assert edmdc["n_features"] in default_module.TUNING_FEATURES
+    assert edmdc["length_scale"] in default_module.TUNING_LENGTH_SCALES
+    rldk = next(r for r in rows if r["name"] == "RLDK")["settings"]["model_config"]
+    assert rldk["fourier_features"] == edmdc["n_features"] and rldk["n_observables"] == 4
+
+
+def test_the_default_is_not_worse_than_dmdc_on_held_out_data(data, default):
+    model, _ = default
+    test = fresh_trajectories(koopfast.Pendulum(), n_starts=40, n_steps=200, seed=9)
+    ours = evaluate(model, koopfast.Pendulum(), test, horizons_s=(2.0,))
+    base = evaluate(fit_dmdc(data.train), koopfast.Pendulum(), test, horizons_s=(2.0,))
+    for label in ("u=0", "u~U(-1,1)"):
+        a = ours["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
+        b = base["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
+        assert a < b, (label, a, b)
+
+
+def test_the_model_file_records_the_candidates(default, tmp_path):
+    model, result = default
+    again = koopfast.load(model.save(tmp_path / "default.npz"))
+    record = again.info["default"]
+    assert record["kept"] == result.kept
+    assert [r["name"] for r in record["candidates"]] == NAMES
+
+
+def test_a_candidate_failing_the_checks_is_not_kept(data, monkeypatch):
+    def checks(model, _data):
+        failed = model.kind == "rldk"  # the RLDK fails, whatever its score
+        return {"stabilisable": True, "lifted_bounded": not failed, "passed": not failed, "reason": "stubbed"}
+
+    monkeypatch.setattr(default_module, "control_checks", checks)
+    _, result = train_default(data.train, data.validation, _config(max_epochs=1))
+    assert result.kept != "RLDK"
+    rows = {r["name"]: r for r in result.candidates}
+    assert rows[result.kept]["validation_score"] == min(
+        r["validation_score"] for r in result.candidates if r["name"] != "RLDK"
+    )
+
+
+def test_where_no_candidate_passes_the_best_score_is_kept_and_warned_of(data, monkeypatch):
+    def checks(_model, _data):
+        return {"stabilisable": False, "lifted_bounded": True, "passed": False, "reason": "stubbed"}
+
+    monkeypatch.setattr(default_module, "control_checks", checks)
+    with pytest.warns(ControlCheckWarning, match="no candidate passes the control checks"):
+        _, result = train_default(data.train, data.validation, _config(max_epochs=1))
+    assert result.kept == min(result.candidates, key=lambda r: r["validation_score"])["name"]
+
+
+def test_the_network_trains_on_what_the_tuning_leaves_of_the_budget(data, monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr("koopfast.learn.clock.now", lambda: now[0])
+    real_tune = default_module.tune_dictionary
+
+    def slow_tune(*args, **kwargs):
+        now[0] += 7.0  # the tuning takes 7 s of the budget
+        return real_tune(*args, **kwargs)
+
+    seen = {}
+
+    def train_model(model_config, train_set, validation_set, cfg, members, on_epoch):
+        seen["budget"], seen["ridge"], seen["radius"] = cfg.time_budget_s, cfg.ridge, cfg.spectral_radius
+        raise KeyboardInterrupt  # enough seen
+
+    monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
+    monkeypatch.setattr("koopfast.learn.ensemble.train_model", train_model)
+    with pytest.raises(KeyboardInterrupt):
+        train_default(data.train, data.validation, _config(time_budget_s=30.0))
+    assert seen["budget"] == pytest.approx(30.0 - 7.0 - default_module.SCORING_S)
+    assert (seen["ridge"], seen["radius"]) == (1e-8, None)
+
+
+def test_control_checks_catch_a_growing_lifted_rollout_and_an_unstabilisable_model(data):
+    dmdc = fit_dmdc(data.train)
+    assert control_checks(dmdc, data.validation)["passed"]
+    growing = fit_dmdc(data.train)
+    growing.K = growing.K * 1.2  # every mode grows by 20 % a step
+    checks = control_checks(growing, data.validation)
+    assert not checks["lifted_bounded"] and "leave the data's range" in checks["reason"]
+    stuck = fit_dmdc(data.train)
+    stuck.K, stuck.B = np.diag([1.05, 0.9]), np.zeros_like(stuck.B)  # a growing mode no input reaches
+    checks = control_checks(stuck, data.validation)
+    assert not checks["stabilisable"] and not checks["passed"] and "not stabilisable" in checks["reason"]
+
+
+def test_a_given_network_is_the_rldk_candidate(data):
+    config = ModelConfig(hidden=[8], n_observables=2)
+    _, result = train_default(data.train, data.validation, _config(max_epochs=1), model_config=config)
+    rldk = next(r for r in result.candidates if r["name"] == "RLDK")
+    assert rldk["settings"]["model_config"]["hidden"] == [8]
+    with pytest.raises(koopfast.InvalidInputError, match="model_config: expected an RLDK of 2 states"):
+        train_default(data.train, data.validation, _config(), model_config=ModelConfig(n_states=3))
