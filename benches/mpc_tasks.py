@@ -1,7 +1,8 @@
 """What the MPC benches share: training the contenders on one dataset, and scoring a tracking run.
 
 The contenders of every task: RLDK (koopfast's default network unless `--architecture` names
-another of `koopfast.learn.ARCHITECTURES`, one per training seed), DMDc, and
+another of `koopfast.learn.ARCHITECTURES`, or `default` for the model `train_default` keeps; one
+per training seed), DMDc, and
 EDMDc on random Fourier features tuned on noise-free validation starts as the reproduction tunes
 them (its grid, whole-trajectory rollouts), each fitted on the same training split.
 """
@@ -16,7 +17,7 @@ import numpy as np
 
 import koopfast
 from koopfast.baselines import fit_dmdc, tune_edmdc_features
-from koopfast.learn import ARCHITECTURES, ModelConfig
+from koopfast.learn import ARCHITECTURES, Architecture, ModelConfig, TrainConfig, train_default
 from koopfast.study.settings import ReproduceConfig
 from koopfast.study.stages import train_network, validation_starts
 
@@ -37,8 +38,9 @@ def arguments(doc: str, quick_help: str) -> argparse.ArgumentParser:
     ap.add_argument("--lifted-weight", type=float, default=None, help="TrainConfig.lifted_weight of the RLDK models")
     ap.add_argument("--horizon", type=int, default=None, help="TrainConfig.horizon of the RLDK models")
     ap.add_argument(
-        "--architecture", default="ensemble", choices=sorted(ARCHITECTURES),
-        help="the RLDK network (a candidate of koopfast.learn.ARCHITECTURES; default: koopfast's default ensemble)",
+        "--architecture", default="ensemble", choices=sorted(ARCHITECTURES) + ["default"],
+        help="the RLDK network (a candidate of koopfast.learn.ARCHITECTURES; default: koopfast's default ensemble), "
+        "or 'default': the model train_default keeps (RLDK on a tuned dictionary, or a baseline it beat)",
     )  # fmt: skip
     return ap
 
@@ -54,7 +56,8 @@ def trained_rldk(split, args: argparse.Namespace, train: dict | None = None) -> 
     `args`' overrides of `TrainConfig`; with `args.cache` each is saved there and loaded instead of
     trained when its file exists."""
     n, m = split.train.n_states, split.train.n_inputs
-    arch = ARCHITECTURES[args.architecture]
+    # The default's overrides are `train` and `args`' alone (it sets its own network's).
+    arch = ARCHITECTURES.get(args.architecture, Architecture("default"))
     given = {"lifted_weight": args.lifted_weight, "horizon": args.horizon}
     given = {name: value for name, value in given.items() if value is not None}
     overrides = {**arch.train, **(train or {}), **given, **(quick_training() if args.quick else {})}
@@ -65,11 +68,17 @@ def trained_rldk(split, args: argparse.Namespace, train: dict | None = None) -> 
             models.append(koopfast.load(path))
             continue
         t0 = time.perf_counter()
-        model, _ = train_network(
-            ModelConfig(n_states=n, n_inputs=m, **arch.model), split.train, split.validation,
-            None if args.quick else args.budget, args.threads, seed, overrides, members=arch.members,
-        )  # fmt: skip
-        print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
+        budget = None if args.quick else args.budget
+        if args.architecture == "default":
+            tcfg = TrainConfig(time_budget_s=budget, threads=args.threads, seed=seed, progress=False, **overrides)
+            model, result = train_default(split.train, split.validation, tcfg)
+            print(f"default seed {seed}: kept {result.kept} in {time.perf_counter() - t0:.0f} s", flush=True)
+        else:
+            model, _ = train_network(
+                ModelConfig(n_states=n, n_inputs=m, **arch.model), split.train, split.validation,
+                budget, args.threads, seed, overrides, members=arch.members,
+            )  # fmt: skip
+            print(f"RLDK seed {seed}: trained in {time.perf_counter() - t0:.0f} s", flush=True)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             model.save(path)

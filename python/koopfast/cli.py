@@ -204,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--budget",
         type=_positive_float,
         default=None,
-        help="training seconds per network (default 60; --quick trains to epoch caps instead)",
+        help="training seconds per network (default 30, the paper's budget; --quick trains to epoch caps instead)",
     )
     rp.add_argument(
         "--skip",

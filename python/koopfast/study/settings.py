@@ -35,8 +35,9 @@ class ReproduceConfig:
     """Sizes and budgets of the reproduction (defaults: the full run; `quick()` for a smoke run)."""
 
     n_trajectories: int = 8000
-    # Training seconds per network; None trains to the epoch caps in `train` / `sweep_train` alone.
-    budget_s: float | None = 60.0
+    # Training seconds per network (the paper's own budget); None trains to the epoch caps in `train` /
+    # `sweep_train` alone.
+    budget_s: float | None = 30.0
     test_starts: int = 1000
     edmd_degree: int = 5
     lqr_seconds: float = 20.0
