@@ -18,17 +18,21 @@ Plants and scores:
   and ``gym-pendulum`` (examples/gym_pendulum.py's 2000 episodes): the held-out test split's corrected
   rollouts of `HORIZONS_S` seconds from every 5th state, RMSE scaled by the training data's σ.
 
-Rows are appended to `--out` as JSON lines; a rerun skips what is there (same budget).
+`--train JSON` gives the default's `TrainConfig` overrides (a lever; with `--no-baselines` the
+baselines are those of the run without it). One torch thread and one BLAS thread per run.
+Rows are appended to `--out` as JSON lines; a rerun skips what is there (same budget and lever).
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benches/bench_default.py [--plants pendulum cartpole ...]
-          [--seeds 0 1 2 3 4] [--budget 30]
+          [--seeds 0 1 2 3 4] [--budget 30] [--train '{"batch_size": 512}' --no-baselines]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +75,7 @@ def plant_data(plant: str, seed: int):
     return koopfast.gym.collect(gym.ENV, 2000, max_steps=40, seed=seed, reset_options={"x_init": 0.5, "y_init": 1.0})
 
 
-def contenders(split, budget: float, seed: int) -> dict:
+def contenders(split, budget: float, seed: int, train: dict, baselines: bool) -> dict:
     from koopfast.baselines import fit_dmdc, tune_edmdc_features
     from koopfast.learn import ModelConfig, TrainConfig, to_koopman_model, train_default, train_model
 
@@ -80,8 +84,11 @@ def contenders(split, budget: float, seed: int) -> dict:
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        out["default"], result = train_default(split.train, split.validation, cfg)
+        out["default"], result = train_default(split.train, split.validation, replace(cfg, **train))
     seconds["default"] = time.perf_counter() - t0
+    kept = {"kept": result.kept, "candidates": [(r["name"], r["validation_score"]) for r in result.candidates]}
+    if not baselines:
+        return {"models": out, "seconds": seconds, "default": kept}
     t0 = time.perf_counter()
     out["DMDc"] = fit_dmdc(split.train)
     seconds["DMDc"] = time.perf_counter() - t0
@@ -95,11 +102,10 @@ def contenders(split, budget: float, seed: int) -> dict:
         net, _ = train_model(ModelConfig(n_states=n, n_inputs=m), split.train, split.validation, cfg, members=2)
     out["ensemble"] = to_koopman_model(net, split.train.dt, data=split.train)
     seconds["ensemble"] = time.perf_counter() - t0
-    kept = {"kept": result.kept, "candidates": [(r["name"], r["validation_score"]) for r in result.candidates]}
     return {"models": out, "seconds": seconds, "default": kept}
 
 
-def run(plant: str, seed: int, budget: float) -> dict:
+def run(plant: str, seed: int, budget: float, train: dict, baselines: bool) -> dict:
     import torch
 
     import koopfast
@@ -110,7 +116,7 @@ def run(plant: str, seed: int, budget: float) -> dict:
     torch.set_num_threads(1)
     data = plant_data(plant, seed)
     split = data.split(seed=seed)
-    fitted = contenders(split, budget, seed)
+    fitted = contenders(split, budget, seed, train, baselines)
     scores = {}
     if plant == "pendulum":
         system = koopfast.Pendulum()
@@ -133,6 +139,7 @@ def run(plant: str, seed: int, budget: float) -> dict:
         "plant": plant,
         "seed": seed,
         "budget": budget,
+        "train": train,
         "scores": scores,
         "seconds": fitted["seconds"],
         "default": fitted["default"],
@@ -144,18 +151,29 @@ def main() -> None:
     ap.add_argument("--plants", nargs="+", choices=PLANTS, default=list(PLANTS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="the pendulum's dataset seeds")
     ap.add_argument("--budget", type=float, default=30.0, help="training seconds of the default and the ensemble")
+    ap.add_argument(
+        "--train", type=json.loads, default={}, help="TrainConfig overrides of the default, as JSON (a lever)"
+    )
+    ap.add_argument(
+        "--no-baselines", action="store_true", help="the default alone (the baselines of a run without --train)"
+    )
     ap.add_argument("--out", type=Path, default=Path("runs/bench_default.jsonl"))
     args = ap.parse_args()
-    done = {(r["plant"], r["seed"], r["budget"]): r for r in load_rows(args.out)}
+    rows_of = lambda r: (r["plant"], r["seed"], r["budget"], json.dumps(r.get("train", {})))  # noqa: E731
+    done = {rows_of(r): r for r in load_rows(args.out)}
+    base = {(r["plant"], r["seed"], r["budget"]): r for r in done.values() if not r.get("train")}
     rows = []
     for plant in args.plants:
         for seed in args.seeds if plant == "pendulum" else [0]:
-            key = (plant, seed, args.budget)
+            key = (plant, seed, args.budget, json.dumps(args.train))
             if key not in done:
-                done[key] = run(plant, seed, args.budget)
+                done[key] = run(plant, seed, args.budget, args.train, not args.no_baselines)
                 append_row(args.out, done[key])
                 print(f"{plant} seed {seed} done: kept {done[key]['default']['kept']}", flush=True)
-            rows.append(done[key])
+            row = done[key]
+            if args.no_baselines:  # the baselines of the run without a lever, on the same data
+                row = {**row, "scores": {**base[key[:3]]["scores"], "default": row["scores"]["default"]}}
+            rows.append(row)
     names = ["default", "DMDc", "tuned dictionary", "ensemble"]
     pendulum = [r for r in rows if r["plant"] == "pendulum"]
     if pendulum:

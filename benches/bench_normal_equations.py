@@ -1,4 +1,4 @@
-"""Time the normal equations of a fixed-dictionary EDMDc fit (`koopfast.baselines._normal_equations`,
+"""Time the normal equations of a fixed-dictionary EDMDc fit (`koopfast.baselines.normal_equations`,
 which every `fit_edmdc_features` and each configuration of `tune_edmdc_features` forms) against the
 plain products over the copied-out one-step pairs (`tests/reference.py`), side by side in one run
 (round-robin, medians), on the paper's pendulum data with random Fourier features. With `--tune`,
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import koopfast
-from koopfast.baselines import _dictionary_model, _normal_equations, tune_edmdc_features
+from koopfast.baselines import dictionary_model, normal_equations, tune_edmdc_features
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference import pair_normal_equations  # noqa: E402  (the plain numpy implementation)
@@ -40,11 +40,11 @@ def main() -> None:
     print("| features | koopfast (s) | plain pairs (s) | ratio | max |Δ| |")
     print("|---|---|---|---|---|")
     for n_features in args.features:
-        model = _dictionary_model(data, "fourier", n_features, 1.0, 0, None)
+        model = dictionary_model(data, "fourier", n_features, 1.0, 0, None)
         times: dict[str, list[float]] = {"koopfast": [], "plain": []}
         for _ in range(args.repeats):
             start = time.perf_counter()
-            ours = _normal_equations(model, data, args.threads)
+            ours = normal_equations(model, data, args.threads)
             times["koopfast"].append(time.perf_counter() - start)
             start = time.perf_counter()
             plain = pair_normal_equations(model, data)

@@ -122,7 +122,7 @@ def test_the_network_trains_on_what_the_tuning_leaves_of_the_budget(data, monkey
     with pytest.raises(KeyboardInterrupt):
         train_default(data.train, data.validation, _config(time_budget_s=30.0))
     assert seen["budget"] == pytest.approx(30.0 - 7.0 - default_module.SCORING_S)
-    assert (seen["ridge"], seen["radius"]) == (1e-8, None)
+    assert (seen["ridge"], seen["radius"]) == (1e-8, "auto")
 
 
 def test_control_checks_catch_a_growing_lifted_rollout_and_an_unstabilisable_model(data):
@@ -145,3 +145,36 @@ def test_a_given_network_is_the_rldk_candidate(data):
     assert rldk["settings"]["model_config"]["hidden"] == [8]
     with pytest.raises(koopfast.InvalidInputError, match="model_config: expected an RLDK of 2 states"):
         train_default(data.train, data.validation, _config(), model_config=ModelConfig(n_states=3))
+
+
+def test_the_dictionarys_bound_moves_only_its_observable_rows(data):
+    from koopfast.baselines import dictionary_model, normal_equations, regularised, solve_normal_equations
+    from koopfast.learn.default import bound_observable_rows
+
+    model = dictionary_model(data.train, "fourier", 50, 0.5, 0, None)
+    gram, cross = normal_equations(model, data.train, 1)
+    solve_normal_equations(model, gram, cross, 1e-8)
+    K, B = model.K.copy(), model.B.copy()
+    assert np.abs(np.linalg.eigvals(K)).max() > 1.0  # the plain fit grows: something to bound
+    radii = bound_observable_rows(model, regularised(gram, 1e-8), cross)
+    assert radii["bound"] == 0.999 and radii["after"] <= 0.999 + 1e-9 < radii["before"]
+    np.testing.assert_array_equal(model.K[:2], K[:2])
+    np.testing.assert_array_equal(model.B[:2], B[:2])
+    x, u = data.validation.leading_windows(20)
+    model_free = dictionary_model(data.train, "fourier", 50, 0.5, 0, None)
+    model_free.K, model_free.B = K, B
+    # Corrected rollouts read the state rows alone: the same bits.
+    np.testing.assert_array_equal(model.rollout(x[:, 0], u), model_free.rollout(x[:, 0], u))
+
+
+def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatch):
+    from koopfast.errors import TrainingDivergedError
+
+    def diverging(*args, **kwargs):
+        raise TrainingDivergedError("training gradients became non-finite at epoch 0")
+
+    monkeypatch.setattr("koopfast.learn.ensemble.train_model", diverging)
+    model, result = train_default(data.train, data.validation, _config())
+    rows = {r["name"]: r for r in result.candidates}
+    assert rows["RLDK"]["validation_score"] == np.inf and "non-finite" in rows["RLDK"]["checks"]["reason"]
+    assert result.kept in ("DMDc", "EDMDc (tuned Fourier features)") and model.kind in ("linear", "edmdc")

@@ -706,6 +706,30 @@ def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
     assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
 
 
+def test_a_non_finite_gradient_of_a_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
+    import koopfast.learn.trainer as train_module
+
+    calls = {"n": 0}
+    real_fit = train_module.fit_koopman
+
+    def fit_with_a_nan_gradient(*args, **kwargs):
+        calls["n"] += 1
+        fit = real_fit(*args, **kwargs)
+        if calls["n"] != 9:
+            return fit
+        # sqrt(0) adds nothing to K but has an infinite derivative: the gradient is NaN.
+        return fit._replace(K=fit.K + torch.sqrt(fit.K.sum() * 0.0))
+
+    monkeypatch.setattr(train_module, "fit_koopman", fit_with_a_nan_gradient)
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    cfg = TrainConfig(
+        horizon=5, batch_size=32, batches_per_epoch=5, max_epochs=10, time_budget_s=None, progress=False
+    )
+    with pytest.raises(TrainingDivergedError, match="gradients became non-finite .* at epoch 1"):
+        train(net, small_data.train, small_data.validation, cfg)
+    assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
+
+
 def test_lstsq_propagates_non_finite_data():
     z = torch.ones(10, 2, dtype=torch.float64)
     z[3, 1] = float("nan")

@@ -195,13 +195,14 @@ def fit_edmdc_features(
     ℓ = `length_scale`, drawn from `seed`. [K B] by ridge least squares over every one-step pair
     (`ridge` relative to the Gram matrix's mean diagonal), accumulated over chunks of trajectories.
     """
-    model = _dictionary_model(dataset, features, n_features, length_scale, seed, x_eq)
-    _solve(model, *_normal_equations(model, dataset, threads), ridge)
+    model = dictionary_model(dataset, features, n_features, length_scale, seed, x_eq)
+    solve_normal_equations(model, *normal_equations(model, dataset, threads), ridge)
     return model
 
 
-def _dictionary_model(dataset: Dataset, features, n_features, length_scale, seed, x_eq) -> KoopmanModel:
-    """An "edmdc" `KoopmanModel` with its dictionary drawn and K = I, B = 0 (to be solved for)."""
+def dictionary_model(dataset: Dataset, features, n_features, length_scale, seed, x_eq) -> KoopmanModel:
+    """The "edmdc" `KoopmanModel` of `fit_edmdc_features`' arguments with its dictionary drawn and
+    K = I, B = 0, to be solved for (`normal_equations`, `solve_normal_equations`)."""
     if features not in FEATURES:
         raise InvalidInputError(f"features: expected one of {FEATURES}, got {features!r}")
     if isinstance(n_features, bool) or not isinstance(n_features, (int, np.integer)) or n_features < 1:
@@ -236,7 +237,7 @@ def _dictionary_model(dataset: Dataset, features, n_features, length_scale, seed
     return model
 
 
-def _normal_equations(model: KoopmanModel, dataset: Dataset, threads: int | None) -> tuple[np.ndarray, np.ndarray]:
+def normal_equations(model: KoopmanModel, dataset: Dataset, threads: int | None) -> tuple[np.ndarray, np.ndarray]:
     """E[w wᵀ] and E[w Φ(x⁺)ᵀ] over the one-step pairs of `dataset`, w = [Φ(x); u], in chunks.
 
     Without copying the pairs: the products run over a chunk's contiguous lifted states Z, and the
@@ -264,10 +265,15 @@ def _normal_equations(model: KoopmanModel, dataset: Dataset, threads: int | None
     return gram / pairs, cross / pairs
 
 
-def _solve(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray, ridge: float) -> None:
-    """Set K, B from the normal equations with a ridge relative to the mean diagonal."""
+def regularised(gram: np.ndarray, ridge: float) -> np.ndarray:
+    """`gram` with a ridge relative to its mean diagonal."""
+    return gram + ridge * np.trace(gram) / len(gram) * np.eye(len(gram))
+
+
+def solve_normal_equations(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray, ridge: float) -> None:
+    """Set K, B from the normal equations (`normal_equations`) with `ridge` (`regularised`)."""
     p = model.n_lifted
-    theta = np.linalg.solve(gram + ridge * np.trace(gram) / len(gram) * np.eye(len(gram)), cross)
+    theta = np.linalg.solve(regularised(gram, ridge), cross)
     model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
     model.info["ridge"] = ridge
 
@@ -303,10 +309,10 @@ def tune_edmdc_features(
     rows, best = [], None
     for size in n_features:
         for scale in length_scales:
-            model = _dictionary_model(train, features, size, scale, seed, None)
-            gram, cross = _normal_equations(model, train, threads)
+            model = dictionary_model(train, features, size, scale, seed, None)
+            gram, cross = normal_equations(model, train, threads)
             for ridge in ridges:
-                _solve(model, gram, cross, ridge)
+                solve_normal_equations(model, gram, cross, ridge)
                 score = validation_error(model, validation, threads=threads, steps=steps)
                 rows.append({"n_features": size, "length_scale": scale, "ridge": ridge, "validation_rmse": score})
                 if best is None or score < best[0]:

@@ -19,28 +19,40 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..baselines import fit_dmdc, fit_edmdc_features, tune_edmdc_features
+from ..baselines import (
+    dictionary_model,
+    fit_dmdc,
+    normal_equations,
+    regularised,
+    solve_normal_equations,
+    tune_edmdc_features,
+)
 from ..data import Dataset
-from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError
+from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError, TrainingDivergedError
 from ..koopman_model import KoopmanModel
 from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
+from .lstsq import fit_stable_rows
 from .networks import KoopmanNet, ModelConfig, to_koopman_model
+from .refit import linear_growth, stable_radius
+from .trainer import data_horizon
 
-# The dictionary's grid (`tune_edmdc_features`), and the share of the training trajectories it is
-# tuned on (at least `TUNING_MIN_TRAJECTORIES`): on the noisy pendulum a tenth of them took the grid
-# from 31 to 4 s (docs/training.md, "The default model").
+# The dictionary's grid (`tune_edmdc_features`), tuned on the training trajectories, or on a sample
+# of them of about `TUNING_PAIRS` one-step pairs (at least `TUNING_MIN_TRAJECTORIES` trajectories)
+# where there are more: a sample of a tenth took the noisy pendulum's grid from 31 to 4 s, but on
+# fewer pairs the larger dictionaries overfit and lose the tuning (docs/training.md, "The default
+# model").
 TUNING_FEATURES = (50, 100, 200)
 TUNING_LENGTH_SCALES = (0.5, 1.0, 2.0)
 TUNING_RIDGES = (1e-8,)
-TUNING_SHARE = 0.1
+TUNING_PAIRS = 250_000
 TUNING_MIN_TRAJECTORIES = 50
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/training.md).
 DEFAULT_OBSERVABLES = 4
-# The default network: the dictionary is fitted as the EDMDc is (ridge 1e-8), and ρ(K) left to the
-# control checks (bounding ρ over a hundred more observable rows costs more than the budget).
-DEFAULT_TRAIN: dict[str, Any] = {"ridge": 1e-8, "spectral_radius": None}
+# The default network's fit: ridge 1e-8, as the dictionary's; ρ(K) keeps the "auto" bound, its
+# stable-rows solve limited to what the budget leaves (then projected into the bound).
+DEFAULT_TRAIN: dict[str, Any] = {"ridge": 1e-8}
 # A pure lifted rollout counts as bounded while every state stays within this many times the
 # data's own largest standardised excursion.
 LIFTED_BOUND = 10.0
@@ -57,7 +69,7 @@ class Candidate:
     settings."""
 
     name: str
-    model: KoopmanModel
+    model: KoopmanModel | None  # None: its training diverged
     seconds: float
     settings: dict = field(default_factory=dict)
 
@@ -110,10 +122,11 @@ def tune_dictionary(
     x_eq: list[float] | None,
 ) -> Candidate:
     """The random Fourier dictionary tuned over `TUNING_FEATURES` × `TUNING_LENGTH_SCALES` ×
-    `TUNING_RIDGES` on a `TUNING_SHARE` sample of the training trajectories by the training's
-    validation score, refitted on all of them."""
+    `TUNING_RIDGES` on the training trajectories (a sample of about `TUNING_PAIRS` pairs where there
+    are more) by the training's validation score, refitted on all of them."""
     t0 = clock.now()
-    count = min(len(train_set), max(TUNING_MIN_TRAJECTORIES, math.ceil(TUNING_SHARE * len(train_set))))
+    share = TUNING_PAIRS / max(int(train_set.lengths.sum()), 1)
+    count = min(len(train_set), max(TUNING_MIN_TRAJECTORIES, math.ceil(share * len(train_set))))
     chosen = np.sort(np.random.default_rng(config.seed).choice(len(train_set), count, replace=False))
     tuned, grid = tune_edmdc_features(
         train_set.subset(chosen),
@@ -127,25 +140,38 @@ def tune_dictionary(
         steps=config.validation_horizon,
     )
     info = tuned.info
-    model = fit_edmdc_features(
-        train_set,
-        "fourier",
-        info["n_features"],
-        info["length_scale"],
-        info["ridge"],
-        seed=config.seed,
-        x_eq=x_eq,
-        threads=config.threads,
-    )
+    model = dictionary_model(train_set, "fourier", info["n_features"], info["length_scale"], config.seed, x_eq)
+    gram, cross = normal_equations(model, train_set, config.threads)
+    solve_normal_equations(model, gram, cross, info["ridge"])
+    radii = bound_observable_rows(model, regularised(gram, info["ridge"]), cross)
     settings = {
         "n_features": info["n_features"],
         "length_scale": info["length_scale"],
         "ridge": info["ridge"],
         "seed": config.seed,
         "tuned_on_trajectories": count,
+        "spectral_radius": radii,
         "grid": grid,
     }
     return Candidate("EDMDc (tuned Fourier features)", model, clock.now() - t0, settings)
+
+
+def bound_observable_rows(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray) -> dict:
+    """Moves the observable rows of the dictionary `model` (fitted on the normal equations `gram`,
+    regularised, and `cross`) so that ρ(K) keeps the refit's ``"auto"`` bound (`stable_radius`: 0.999,
+    or the data's real linear growth), as RLDK's refit does: its state rows, all a corrected rollout
+    reads, are unchanged, and its pure lifted rollouts stop growing. One penalty run of
+    `fit_stable_rows`, then its projection into the bound. Returns ρ before and after and the bound."""
+    n, p = model.n_states, model.n_lifted
+    g, r = torch.from_numpy(gram), torch.from_numpy(cross)
+    bound = stable_radius("auto", linear_growth(g, r, n, p))
+    assert bound is not None  # "auto" is always a number
+    before = float(np.abs(np.linalg.eigvals(model.K)).max())
+    if before > bound:
+        state_rows = torch.from_numpy(np.concatenate([model.K[:n], model.B[:n]], axis=1).T.copy())
+        theta = fit_stable_rows(g, r, n_fixed=n, radius=bound, fixed=state_rows, time_limit_s=0.0).numpy()
+        model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
+    return {"before": before, "after": float(np.abs(np.linalg.eigvals(model.K)).max()), "bound": bound}
 
 
 def default_model_config(train_set: Dataset, dictionary: dict, x_eq: list[float] | None = None) -> ModelConfig:
@@ -233,13 +259,14 @@ def train_default(
         spent = clock.now() - t_start
         cfg = replace(cfg, time_budget_s=max(cfg.time_budget_s - spent - SCORING_S, 1e-9))
     t0 = clock.now()
-    net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
-    rldk = Candidate(
-        "RLDK",
-        to_koopman_model(net, train_set.dt, data=train_set),
-        clock.now() - t0,
-        {"model_config": net_config.to_dict(), "members": members},
-    )
+    settings = {"model_config": net_config.to_dict(), "members": members}
+    try:
+        net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
+        rldk = Candidate("RLDK", to_koopman_model(net, train_set.dt, data=train_set), clock.now() - t0, settings)
+    except TrainingDivergedError as exc:
+        # The baselines stand without it.
+        result = TrainResult(stop_reason=str(exc), horizon=data_horizon(cfg.horizon, train_set.lengths))
+        rldk = Candidate("RLDK", None, clock.now() - t0, {**settings, "diverged": str(exc)})
     candidates = [dmdc, dictionary, rldk]
 
     # One score for all: the same windows, each state scaled by the training data's σ (DMDc's own
@@ -250,12 +277,17 @@ def train_default(
     threads = torch.get_num_threads()
     rows: list[dict[str, Any]] = []
     for c in candidates:
-        score = window_rmse(c.model, *windows, threads, scale=scale)
-        checks = control_checks(c.model, validation_set)
+        if c.model is None:
+            score = math.inf
+            reason = c.settings["diverged"]
+            checks = {"stabilisable": False, "lifted_bounded": False, "passed": False, "reason": reason}
+        else:
+            score = window_rmse(c.model, *windows, threads, scale=scale)
+            checks = control_checks(c.model, validation_set)
         rows.append(
             {
                 "name": c.name,
-                "kind": c.model.kind,
+                "kind": "rldk" if c.model is None else c.model.kind,
                 "validation_score": score,
                 "checks": checks,
                 "seconds": c.seconds,
@@ -271,11 +303,12 @@ def train_default(
             ControlCheckWarning,
             stacklevel=2,
         )
-        passing = list(range(len(rows)))
+        passing = [i for i, c in enumerate(candidates) if c.model is not None]
     best = min(passing, key=lambda i: rows[i]["validation_score"])
     kept = candidates[best]
     record = {"candidates": rows, "kept": kept.name, "dictionary_grid": dictionary.settings["grid"]}
     model = kept.model
+    assert model is not None  # a candidate without a model scores inf and fails its checks
     model.info = {**model.info, "train_config": cfg.to_dict(), "default": record}
     result.candidates, result.kept = rows, kept.name
     result.wall_time_s = clock.now() - t_start

@@ -29,8 +29,8 @@ are kept instead (unless training was interrupted). After training, K and B are 
 float64; with ``spectral_radius`` (default "auto": 0.999, or a linear fit's growth above 1; see
 `stable_radius`) that refit keeps ρ(K) within it by moving only the rows corrected rollouts do not
 read (`fit_stable_rows`), so pure lifted rollouts stay bounded while corrected ones are unchanged.
-Ctrl-C stops cleanly and keeps the best model; a non-finite loss stops with `TrainingDivergedError`
-after restoring the best model.
+Ctrl-C stops cleanly and keeps the best model; a non-finite loss or gradient stops with
+`TrainingDivergedError` after restoring the best model.
 
 The network (lifting, rollouts, gradients) runs in float32 by default (``dtype``), 2.3× faster per
 step than float64 on CPU at the same accuracy per step; the least-squares fits, the validation's
@@ -447,19 +447,28 @@ class Trainer:
             t = clock.now()
             loss = self._loss(*self._windows())
             if not torch.isfinite(loss):
-                model.to(torch.float64)
-                model.load_state_dict(self.best_state)
-                raise TrainingDivergedError(
-                    f"training loss became non-finite at epoch {self.epoch}; "
-                    f"the model holds the best weights (epoch {self.result.best_epoch})"
-                )
+                raise self._diverged("loss became non-finite")
             self.optimiser.zero_grad(set_to_none=True)
             loss.backward()
+            # A finite loss can still have a non-finite gradient (an ill-conditioned least-squares
+            # fit's backward), which would make every weight NaN at this step.
+            if not all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None):
+                raise self._diverged(
+                    "gradients became non-finite (an ill-conditioned least-squares fit: a larger ridge may help)"
+                )
             self.optimiser.step()
             self.schedule.step()
             losses.append(float(loss.detach()))
             self._note_batch_time(clock.now() - t, b == 0 and self.epoch == first_epoch, b)
         return losses, False
+
+    def _diverged(self, what: str) -> TrainingDivergedError:
+        """The error of a training run whose `what`, the best weights restored."""
+        self.model.to(torch.float64)
+        self.model.load_state_dict(self.best_state)
+        return TrainingDivergedError(
+            f"training {what} at epoch {self.epoch}; the model holds the best weights (epoch {self.result.best_epoch})"
+        )
 
     def _end_epoch(self, losses: list[float], t_epoch: float, bar) -> None:
         """Validate, record, keep the best, checkpoint and report one finished epoch."""
