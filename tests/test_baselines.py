@@ -10,10 +10,10 @@ from reference import pair_normal_equations
 import koopfast
 from koopfast import InvalidInputError, generate_dataset
 from koopfast.baselines import (
-    _normal_equations,
     fit_dmdc,
     fit_edmdc,
     fit_edmdc_features,
+    normal_equations,
     pendulum_dictionary,
     tune_edmdc_features,
     validation_error,
@@ -119,7 +119,7 @@ def test_random_dictionaries_match_a_plain_numpy_edmdc(clean_pendulum, features,
 
 
 def test_normal_equations_over_ragged_trajectories_match_the_plain_pair_products(clean_pendulum):
-    # `_normal_equations` never copies the pairs; a plain numpy product over `pairs()` is the
+    # `normal_equations` never copies the pairs; a plain numpy product over `pairs()` is the
     # reference, on trajectories of 1 to 200 steps spread over several chunks.
     rng = np.random.default_rng(4)
     lengths = rng.integers(1, 201, 300)
@@ -127,7 +127,7 @@ def test_normal_equations_over_ragged_trajectories_match_the_plain_pair_products
     x = [x[: k + 1] for x, k in zip(clean_pendulum.x, lengths)]
     data = koopfast.Dataset(x, [u[:k] for u, k in zip(clean_pendulum.u, lengths)], 0.01)
     model = fit_edmdc_features(data, "fourier", n_features=20, seed=2)
-    gram, cross = _normal_equations(model, data, threads=1)
+    gram, cross = normal_equations(model, data, threads=1)
     gram_ref, cross_ref = pair_normal_equations(model, data)
     np.testing.assert_allclose(gram, gram_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(cross, cross_ref, rtol=0, atol=1e-12)

@@ -336,7 +336,7 @@ def test_stable_refit_keeps_corrected_rollouts_and_bounds_lifted_ones(small_data
     assert np.all(np.isfinite(lifted)) and np.abs(lifted).max() < 10 * np.abs(x0).max()
 
 
-def _normal_equations(z, u, z_next):
+def normal_equations(z, u, z_next):
     w = np.hstack([z, u])
     return torch.tensor(w.T @ w / len(w)), torch.tensor(w.T @ z_next / len(w))
 
@@ -353,7 +353,7 @@ def test_linear_growth_is_the_largest_real_eigenvalue_of_the_linear_fit(saddle):
     x, u = rng.normal(size=(400, 3)), rng.normal(size=(400, 1))
     x_next = x @ A.T + u @ B.T + 1e-3 * rng.normal(size=(400, 3))
     lift = lambda v: np.hstack([v, np.tanh(v[:, :1])])  # noqa: E731
-    gram, rhs = _normal_equations(lift(x), u, lift(x_next))
+    gram, rhs = normal_equations(lift(x), u, lift(x_next))
     # Reference: numpy's least squares on [x u] -> x+, its real eigenvalues.
     A_ls = np.linalg.lstsq(np.hstack([x, u]), x_next, rcond=None)[0].T[:, :3]
     eig = np.linalg.eigvals(A_ls)
@@ -722,9 +722,7 @@ def test_a_non_finite_gradient_of_a_finite_loss_stops_with_a_clear_error(small_d
 
     monkeypatch.setattr(train_module, "fit_koopman", fit_with_a_nan_gradient)
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(
-        horizon=5, batch_size=32, batches_per_epoch=5, max_epochs=10, time_budget_s=None, progress=False
-    )
+    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=5, max_epochs=10, time_budget_s=None, progress=False)
     with pytest.raises(TrainingDivergedError, match="gradients became non-finite .* at epoch 1"):
         train(net, small_data.train, small_data.validation, cfg)
     assert all(torch.all(torch.isfinite(p)) for p in net.parameters())

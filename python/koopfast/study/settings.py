@@ -71,8 +71,11 @@ class ReproduceConfig:
     dictionary_validation_starts: int = 300
     # Dataset seeds of the accuracy comparison of RLDK and the dictionaries (beside `seed`).
     dataset_seeds: tuple = (1, 2, 3, 4)
-    # Training seeds of the training-efficiency study (RLDK as one network and the autoencoder).
+    # Training seeds of the training-efficiency study (RLDK as one network and the autoencoder), and
+    # the bounded test starts its checkpoints are scored on (the first ones; scoring all 975 cost
+    # about as much as a training run).
     efficiency_seeds: tuple = (0, 1, 2)
+    efficiency_test_starts: int = 300
     stages: list = field(
         default_factory=lambda: [
             "paper",

@@ -557,12 +557,14 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
     (log-spaced in epochs) are fitted (K, B by least squares on the trainer's 800-trajectory
     refit sample; the autoencoder's trained K, B as they are) and scored by `_corrected_errors`, so
     scoring costs the runs no training time. Reports error against wall-clock time and epochs, the
-    time to reach 2 s RMSE levels, seconds per epoch and the peak memory growth while training."""
+    time to reach 2 s RMSE levels, seconds per epoch and the peak memory growth while training, on
+    the first `efficiency_test_starts` bounded test starts."""
     import torch
 
     from ..learn import ModelConfig, TrainConfig, build_model, refit, to_koopman_model, train
 
-    test, bounded = arrays["test"], arrays["bounded"]
+    test = arrays["test"]
+    bounded = arrays["bounded"] & (np.cumsum(arrays["bounded"]) <= cfg.efficiency_test_starts)
     sample = split.train.subset(np.arange(min(800, len(split.train))))
     contenders = {"RLDK (one network)": ModelConfig(), "autoencoder": ModelConfig(kind="autoencoder")}
     levels = (0.1, 0.03)
