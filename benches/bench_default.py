@@ -110,7 +110,7 @@ def run(plant: str, seed: int, budget: float, train: dict, baselines: bool) -> d
 
     import koopfast
     from koopfast.evaluate import evaluate, fresh_trajectories
-    from koopfast.study.stages import accuracy_summary
+    from koopfast.study.stages import RANDOM_U, accuracy_summary
     from koopfast.validation import validation_windows, window_rmse
 
     torch.set_num_threads(1)
@@ -178,14 +178,21 @@ def main() -> None:
     pendulum = [r for r in rows if r["plant"] == "pendulum"]
     if pendulum:
         print(f"\npendulum, {len(pendulum)} dataset seeds, {args.budget:g} s; medians (per seed: kept)")
-        print("| model | 2 s | 10 s | separatrix misses |\n|---|---|---|---|")
+        print("| model | 2 s | 10 s | 10 s, random u | separatrix misses |\n|---|---|---|---|---|")
         for name in names:
             med = lambda k: np.median([r["scores"][name][k] for r in pendulum])  # noqa: E731
-            print(f"| {name} | {med('2s'):.4f} | {med('10s'):.3f} | {med('misses'):g} |")
-        print("kept: " + ", ".join(f"seed {r['seed']}: {r['default']['kept']}" for r in pendulum))
+            print(f"| {name} | {med('2s'):.4f} | {med('10s'):.3f} | {med('10s_urand'):.3f} | {med('misses'):g} |")
+        print("\n| seed | " + " | ".join(f"{n} 2 s / 10 s / misses" for n in names) + " | kept |")
+        print("|" + "---|" * (len(names) + 2))
+        for r in pendulum:
+            cells = " | ".join(
+                f"{r['scores'][n]['2s']:.4f} / {r['scores'][n]['10s']:.3f} / {r['scores'][n]['misses']}" for n in names
+            )
+            print(f"| {r['seed']} | {cells} | {r['default']['kept']} |")
     others = [r for r in rows if r["plant"] != "pendulum"]
     if others:
-        print("\n| plant | horizon | " + " | ".join(names) + " | kept |\n|---" * (len(names) + 3) + "|")
+        print("\n| plant | horizon | " + " | ".join(names) + " | kept |")
+        print("|" + "---|" * (len(names) + 3))
         for r in others:
             cells = " | ".join(f"{r['scores'][n]['held_out']:.4g}" for n in names)
             print(f"| {r['plant']} | {HORIZONS_S[r['plant']]:g} s | {cells} | {r['default']['kept']} |")

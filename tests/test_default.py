@@ -178,3 +178,23 @@ def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatc
     rows = {r["name"]: r for r in result.candidates}
     assert rows["RLDK"]["validation_score"] == np.inf and "non-finite" in rows["RLDK"]["checks"]["reason"]
     assert result.kept in ("DMDc", "EDMDc (tuned Fourier features)") and model.kind in ("linear", "edmdc")
+
+
+def test_no_network_is_trained_where_the_budget_left_cannot_hold_its_refit(data, monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr("koopfast.learn.clock.now", lambda: now[0])
+    real_tune = default_module.tune_dictionary
+
+    def slow_tune(*args, **kwargs):
+        now[0] += 25.0  # 2 s of a 30 s budget left after the tuning and the scoring's share
+        return real_tune(*args, **kwargs)
+
+    def train_model(*args, **kwargs):
+        raise AssertionError("trained without the budget for it")
+
+    monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
+    monkeypatch.setattr("koopfast.learn.ensemble.train_model", train_model)
+    model, result = train_default(data.train, data.validation, _config(time_budget_s=30.0))
+    rldk = next(r for r in result.candidates if r["name"] == "RLDK")
+    assert rldk["validation_score"] == np.inf and rldk["checks"]["reason"].startswith("not trained: 2.0 s")
+    assert result.kept != "RLDK" and model.kind in ("linear", "edmdc")

@@ -59,6 +59,11 @@ LIFTED_BOUND = 10.0
 # Seconds of the budget kept back for scoring the candidates and their checks (about a second each
 # on the pendulum).
 SCORING_S = 3.0
+# The network is trained only where what is left of the budget covers its final refit, about
+# `REFIT_FACTOR` times the dictionary's fit on all pairs (it lifts every state through the network
+# too and bounds more rows), and `MIN_TRAINING_S` of training.
+REFIT_FACTOR = 2.0
+MIN_TRAINING_S = 5.0
 # Trajectories of the validation set the lifted rollouts of `control_checks` start from.
 CHECK_TRAJECTORIES = 50
 
@@ -69,7 +74,7 @@ class Candidate:
     settings."""
 
     name: str
-    model: KoopmanModel | None  # None: its training diverged
+    model: KoopmanModel | None  # None: not trained (no budget left) or its training diverged
     seconds: float
     settings: dict = field(default_factory=dict)
 
@@ -140,6 +145,7 @@ def tune_dictionary(
         steps=config.validation_horizon,
     )
     info = tuned.info
+    t_fit = clock.now()
     model = dictionary_model(train_set, "fourier", info["n_features"], info["length_scale"], config.seed, x_eq)
     gram, cross = normal_equations(model, train_set, config.threads)
     solve_normal_equations(model, gram, cross, info["ridge"])
@@ -151,6 +157,7 @@ def tune_dictionary(
         "seed": config.seed,
         "tuned_on_trajectories": count,
         "spectral_radius": radii,
+        "fit_s": clock.now() - t_fit,
         "grid": grid,
     }
     return Candidate("EDMDc (tuned Fourier features)", model, clock.now() - t0, settings)
@@ -260,13 +267,24 @@ def train_default(
         cfg = replace(cfg, time_budget_s=max(cfg.time_budget_s - spent - SCORING_S, 1e-9))
     t0 = clock.now()
     settings = {"model_config": net_config.to_dict(), "members": members}
-    try:
-        net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
-        rldk = Candidate("RLDK", to_koopman_model(net, train_set.dt, data=train_set), clock.now() - t0, settings)
-    except TrainingDivergedError as exc:
-        # The baselines stand without it.
-        result = TrainResult(stop_reason=str(exc), horizon=data_horizon(cfg.horizon, train_set.lengths))
-        rldk = Candidate("RLDK", None, clock.now() - t0, {**settings, "diverged": str(exc)})
+    needed = REFIT_FACTOR * dictionary.settings["fit_s"] + MIN_TRAINING_S
+    horizon = data_horizon(cfg.horizon, train_set.lengths)
+    if cfg.time_budget_s is not None and cfg.time_budget_s < needed:
+        # Trained anyway it would overrun the budget by its refit.
+        reason = (
+            f"not trained: {cfg.time_budget_s:.1f} s of the budget were left, less than the {needed:.1f} s "
+            "its final refit and a few batches need"
+        )
+        result = TrainResult(stop_reason=reason, horizon=horizon)
+        rldk = Candidate("RLDK", None, 0.0, {**settings, "not_made": reason})
+    else:
+        try:
+            net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
+            rldk = Candidate("RLDK", to_koopman_model(net, train_set.dt, data=train_set), clock.now() - t0, settings)
+        except TrainingDivergedError as exc:
+            # The baselines stand without it.
+            result = TrainResult(stop_reason=str(exc), horizon=horizon)
+            rldk = Candidate("RLDK", None, clock.now() - t0, {**settings, "not_made": str(exc)})
     candidates = [dmdc, dictionary, rldk]
 
     # One score for all: the same windows, each state scaled by the training data's σ (DMDc's own
@@ -279,7 +297,7 @@ def train_default(
     for c in candidates:
         if c.model is None:
             score = math.inf
-            reason = c.settings["diverged"]
+            reason = c.settings["not_made"]
             checks = {"stabilisable": False, "lifted_bounded": False, "passed": False, "reason": reason}
         else:
             score = window_rmse(c.model, *windows, threads, scale=scale)
