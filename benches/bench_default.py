@@ -110,7 +110,7 @@ def run(plant: str, seed: int, budget: float, train: dict, baselines: bool) -> d
 
     import koopfast
     from koopfast.evaluate import evaluate, fresh_trajectories
-    from koopfast.study.stages import RANDOM_U, accuracy_summary
+    from koopfast.study.stages import accuracy_summary
     from koopfast.validation import validation_windows, window_rmse
 
     torch.set_num_threads(1)
