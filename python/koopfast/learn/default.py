@@ -215,7 +215,9 @@ def train_default(
     config : TrainConfig, optional
         The RLDK's training settings; default `TrainConfig()` with `DEFAULT_TRAIN`.
         ``time_budget_s`` is the whole default's: the dictionary's tuning and the least-squares
-        fits come out of it first, the network trains on the rest.
+        fits come out of it first, `SCORING_S` is kept for the scoring, and the network trains on
+        the rest, where that holds its final refit and a few batches (`REFIT_FACTOR`,
+        `MIN_TRAINING_S`); otherwise it is not trained and the baselines are compared alone.
     model_config : ModelConfig, optional
         The RLDK to train instead of `default_model_config` (e.g. the ensemble of
         ``ModelConfig()`` with ``members=2``); it is trained with `config` as given.

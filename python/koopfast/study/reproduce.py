@@ -89,7 +89,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> Reproduction:
 
     res.dataset, split = stages.dataset_stage(cfg, system, out)
     timed("dataset")
-    res.training, models = stages.training_stage(cfg, system, split, out)
+    res.training, models, tracked = stages.training_stage(cfg, system, split, out)
     res.training_speed = stages.training_speed(res.training)
     timed("training")
     res.accuracy, res.error_vs_horizon_u0, arrays = stages.accuracy_stage(cfg, system, models, split.train.dt)
@@ -104,7 +104,7 @@ def run(out_dir, config: ReproduceConfig | None = None) -> Reproduction:
         res.dataset_seeds = stages.dataset_seeds_stage(cfg, system, models, arrays)
         timed("dataset_seeds")
     if "efficiency" in cfg.stages:
-        res.efficiency = stages.efficiency_stage(cfg, system, split, arrays)
+        res.efficiency = stages.efficiency_stage(cfg, system, split, {**arrays, "models": models}, tracked)
         timed("efficiency")
     if "sweep" in cfg.stages:
         res.noise_sweep = stages.noise_sweep_stage(cfg, system, models)

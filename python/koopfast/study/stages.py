@@ -73,6 +73,39 @@ def train_network(
     return to_koopman_model(net, train_set.dt, info, data=train_set), result
 
 
+# The networks of the efficiency stage, each trained alone at its kind's defaults.
+EFFICIENCY_CONTENDERS: dict[str, dict[str, Any]] = {"RLDK (one network)": {}, "autoencoder": {"kind": "autoencoder"}}
+
+
+def train_tracked(name: str, train_set, val_set, cfg: ReproduceConfig, seed: int):
+    """`train_network` of the efficiency contender `name` (one network), with every epoch's weights
+    kept and the peak memory growth measured, for the efficiency stage: the training stage's run of
+    it (seed `cfg.seed`) is also that stage's, so it trains once. Returns the model and the record."""
+    from ..learn import ModelConfig, TrainConfig, build_model, to_koopman_model, train
+
+    mcfg = ModelConfig(**EFFICIENCY_CONTENDERS[name])
+    tcfg = TrainConfig.for_kind(mcfg.kind, time_budget_s=cfg.budget_s, threads=cfg.threads, seed=seed, **cfg.train)
+    net = build_model(mcfg, seed=seed)
+    kept: list = []
+
+    def keep(model, result) -> None:
+        kept.append((result.history[-1], copy.deepcopy(model.state_dict())))
+
+    with warnings.catch_warnings(record=True) as caught, PeakMemory() as memory:
+        warnings.simplefilter("always")
+        result = train(net, train_set, val_set, tcfg, on_epoch=keep)
+    for w in caught:
+        log(f"warning: {w.message}")
+    info = {
+        "train_config": tcfg.to_dict(),
+        "members": 1,
+        "wall_time_s": result.wall_time_s,
+        "warnings": [str(w.message) for w in caught],
+    }
+    model = to_koopman_model(net, train_set.dt, info, data=train_set)
+    return model, {"result": result, "kept": kept, "memory_mib": memory.growth_mib, "config": tcfg, "model": mcfg}
+
+
 def pointwise_rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
     with np.errstate(invalid="ignore", over="ignore"):
@@ -234,7 +267,8 @@ def _file_name(name: str) -> str:
 
 def training_stage(cfg: ReproduceConfig, system, split, out: Path):
     """Every contender trained (or fitted) on the training split, each network file saved; returns
-    the per-model training summary and the models."""
+    the per-model training summary, the models, and the efficiency stage's records of the runs it
+    shares (`train_tracked`)."""
     from ..learn import ModelConfig
 
     contenders = {
@@ -245,12 +279,16 @@ def training_stage(cfg: ReproduceConfig, system, split, out: Path):
     }
     if cfg.members == 1:
         del contenders["RLDK (one network)"]
-    models, training = {}, {}
+    models, training, tracked = {}, {}, {}
     for name, (mcfg, members) in contenders.items():
         log(f"training {name} for {limit(cfg.budget_s, cfg.train)}" + (f" ({members} networks)" if members > 1 else ""))
-        model, res = train_network(
-            mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train, members
-        )
+        if name in EFFICIENCY_CONTENDERS and "efficiency" in cfg.stages and cfg.seed in cfg.efficiency_seeds:
+            model, tracked[name] = train_tracked(name, split.train, split.validation, cfg, cfg.seed)
+            res = tracked[name]["result"]
+        else:
+            model, res = train_network(
+                mcfg, split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train, members
+            )
         models[name] = model
         training[name] = {
             "wall_time_s": res.wall_time_s,
@@ -288,7 +326,7 @@ def training_stage(cfg: ReproduceConfig, system, split, out: Path):
             "grid": grids[name],
         }
         models[name].save(out / _file_name(name))
-    return training, models
+    return training, models, tracked
 
 
 def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float):
@@ -551,9 +589,10 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict
     }
 
 
-def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
+def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict, tracked: dict) -> dict:
     """Training efficiency on the clock: RLDK (one network) and the autoencoder at their own
-    defaults, for `efficiency_seeds`. Every epoch's weights are kept; afterwards up to 12 of them
+    defaults, for `efficiency_seeds` (`train_tracked`; the training stage's runs, in `tracked`, are
+    seed `cfg.seed`'s). Every epoch's weights are kept; afterwards up to 12 of them
     (log-spaced in epochs) are fitted (K, B by least squares on the trainer's 800-trajectory
     refit sample; the autoencoder's trained K, B as they are) and scored by `_corrected_errors`, so
     scoring costs the runs no training time. Reports error against wall-clock time and epochs, the
@@ -561,28 +600,21 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
     the first `efficiency_test_starts` bounded test starts."""
     import torch
 
-    from ..learn import ModelConfig, TrainConfig, build_model, refit, to_koopman_model, train
+    from ..learn import build_model, refit, to_koopman_model
 
     test = arrays["test"]
     bounded = arrays["bounded"] & (np.cumsum(arrays["bounded"]) <= cfg.efficiency_test_starts)
     sample = split.train.subset(np.arange(min(800, len(split.train))))
-    contenders = {"RLDK (one network)": ModelConfig(), "autoencoder": ModelConfig(kind="autoencoder")}
     levels = (0.1, 0.03)
-    runs: dict = {name: {} for name in contenders}
-    for name, mcfg in contenders.items():
+    runs: dict = {name: {} for name in EFFICIENCY_CONTENDERS}
+    for name in EFFICIENCY_CONTENDERS:
         for seed in cfg.efficiency_seeds:
-            log(f"efficiency: {name}, seed {seed}, {limit(cfg.budget_s, cfg.train)}")
-            tcfg = TrainConfig.for_kind(
-                mcfg.kind, time_budget_s=cfg.budget_s, threads=cfg.threads, seed=seed, **cfg.train
-            )
-            net = build_model(mcfg, seed=seed)
-            kept: list = []
-
-            def keep(model, result, kept=kept) -> None:
-                kept.append((result.history[-1], copy.deepcopy(model.state_dict())))
-
-            with PeakMemory() as memory:
-                result = train(net, split.train, split.validation, tcfg, on_epoch=keep)
+            if seed == cfg.seed and name in tracked:
+                model, record = None, tracked[name]
+            else:
+                log(f"efficiency: {name}, seed {seed}, {limit(cfg.budget_s, cfg.train)}")
+                model, record = train_tracked(name, split.train, split.validation, cfg, seed)
+            result, kept, tcfg, mcfg = record["result"], record["kept"], record["config"], record["model"]
             chosen = sorted({int(round(i)) for i in np.geomspace(1, len(kept), 12)} - {0})
             points = []
             for i in chosen:
@@ -594,7 +626,7 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
                     refit(probe, sample, ridge=tcfg.ridge)
                 errors = _corrected_errors(to_koopman_model(probe, split.train.dt), test, bounded)
                 points.append({"epoch": entry["epoch"] + 1, "time_s": entry["time_s"], **errors})
-            final = _corrected_errors(to_koopman_model(net, split.train.dt), test, bounded)
+            final = _corrected_errors(model or arrays["models"][name], test, bounded)
             points.append({"epoch": len(kept), "time_s": result.wall_time_s, "final": True, **final})
             per_epoch = np.diff([0.0] + [h["time_s"] for h in result.history])
             runs[name][str(seed)] = {
@@ -603,7 +635,7 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict) -> dict:
                 "seconds_per_epoch_median": float(np.median(per_epoch)),
                 "batches_per_epoch": tcfg.batches_per_epoch,
                 "batch_size": tcfg.batch_size,
-                "peak_memory_growth_mib": memory.growth_mib,
+                "peak_memory_growth_mib": record["memory_mib"],
                 "time_to_2s": {
                     f"{level:g}": next((p["time_s"] for p in points if p["2s"] <= level), None) for level in levels
                 },
