@@ -110,7 +110,7 @@ def run(plant: str, seed: int, budget: float, train: dict, baselines: bool) -> d
 
     import koopfast
     from koopfast.evaluate import evaluate, fresh_trajectories
-    from koopfast.study.stages import accuracy_summary
+    from koopfast.study.stages import RANDOM_U, accuracy_summary
     from koopfast.validation import validation_windows, window_rmse
 
     torch.set_num_threads(1)
@@ -122,10 +122,12 @@ def run(plant: str, seed: int, budget: float, train: dict, baselines: bool) -> d
         system = koopfast.Pendulum()
         test = fresh_trajectories(system, n_starts=1000, dt=data.dt, seed=2024)
         for name, model in fitted["models"].items():
-            s = accuracy_summary(evaluate(model, system, test, rollouts=[("u=0", "corrected")], one_step=False))
+            rollouts = [("u=0", "corrected"), (RANDOM_U, "corrected")]
+            s = accuracy_summary(evaluate(model, system, test, rollouts=rollouts, one_step=False))
             scores[name] = {
                 "2s": s["corrected_2s_u0"],
                 "10s": s["corrected_10s_u0"],
+                "10s_urand": s["corrected_10s_urand"],
                 "misses": s["separatrix_misses_u0"],
             }
     else:
