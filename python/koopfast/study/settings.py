@@ -47,10 +47,10 @@ class ReproduceConfig:
     mpc_settle_s: float = 3.0
     sweep_noise: tuple = (0.0, 1e-4, 1e-3, 1e-2)
     sweep_trajectories: int = 2000
-    sweep_budget_s: float | None = 15.0
+    sweep_budget_s: float | None = 10.0
     # TrainConfig overrides for the paper and upright stages (none: the defaults, made for 60 s budgets).
     train: dict = field(default_factory=dict)
-    # 15 s is too short for the default 2048-window batches (a dozen steps): smaller batches, more steps.
+    # 10 s is too short for the default 2048-window batches (a few steps): smaller batches, more steps.
     sweep_train: dict = field(default_factory=lambda: {"batch_size": 512, "batches_per_epoch": 20})
     upright_trajectories: int = 4000
     upright_budget_s: float | None = 30.0
