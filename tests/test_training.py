@@ -677,7 +677,9 @@ def test_every_optimisation_setting_must_match_on_resume(small_data, tmp_path):
     read_state(state, mcfg.to_dict(), {**saved, **runtime}, "cpu")
 
 
-def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
+def _train_with_the_ninth_fit_broken(small_data, monkeypatch, break_k, match: str) -> None:
+    """Trains a small network whose 9th per-batch fit (epoch 1) has its K changed by `break_k`;
+    training must stop with `TrainingDivergedError` matching `match`, the weights finite."""
     import koopfast.learn.trainer as train_module
 
     calls = {"n": 0}
@@ -686,7 +688,7 @@ def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
     def fit_that_breaks(*args, **kwargs):
         calls["n"] += 1
         fit = real_fit(*args, **kwargs)
-        return fit._replace(K=fit.K * float("nan")) if calls["n"] == 9 else fit
+        return fit._replace(K=break_k(fit.K)) if calls["n"] == 9 else fit
 
     monkeypatch.setattr(train_module, "fit_koopman", fit_that_breaks)
     net = build_model(ModelConfig(hidden=[16], n_observables=4))
@@ -699,33 +701,28 @@ def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
         progress=False,
         stability_weight=0.0,
     )
-    with pytest.raises(
-        TrainingDivergedError, match="non-finite at epoch 1; the model holds the best weights \\(epoch 0\\)"
-    ):
+    with pytest.raises(TrainingDivergedError, match=match):
         train(net, small_data.train, small_data.validation, cfg)
     assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
+
+
+def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
+    _train_with_the_ninth_fit_broken(
+        small_data,
+        monkeypatch,
+        lambda k: k * float("nan"),
+        "loss became non-finite at epoch 1; the model holds the best weights \\(epoch 0\\)",
+    )
 
 
 def test_a_non_finite_gradient_of_a_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
-    import koopfast.learn.trainer as train_module
-
-    calls = {"n": 0}
-    real_fit = train_module.fit_koopman
-
-    def fit_with_a_nan_gradient(*args, **kwargs):
-        calls["n"] += 1
-        fit = real_fit(*args, **kwargs)
-        if calls["n"] != 9:
-            return fit
-        # sqrt(0) adds nothing to K but has an infinite derivative: the gradient is NaN.
-        return fit._replace(K=fit.K + torch.sqrt(fit.K.sum() * 0.0))
-
-    monkeypatch.setattr(train_module, "fit_koopman", fit_with_a_nan_gradient)
-    net = build_model(ModelConfig(hidden=[16], n_observables=4))
-    cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=5, max_epochs=10, time_budget_s=None, progress=False)
-    with pytest.raises(TrainingDivergedError, match="gradients became non-finite .* at epoch 1"):
-        train(net, small_data.train, small_data.validation, cfg)
-    assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
+    # sqrt(0) adds nothing to K but has an infinite derivative: the gradient is NaN.
+    _train_with_the_ninth_fit_broken(
+        small_data,
+        monkeypatch,
+        lambda k: k + torch.sqrt(k.sum() * 0.0),
+        "gradients became non-finite .* at epoch 1; the model holds the best weights",
+    )
 
 
 def test_lstsq_propagates_non_finite_data():
