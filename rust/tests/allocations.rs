@@ -1,5 +1,9 @@
 //! The hot loops allocate nothing per step: a counting global allocator (this test binary's
-//! only), and closed loops of 20 and 400 steps that must make the same number of allocations.
+//! only), and closed loops of 20 and 400 steps of three trajectories that must make the same
+//! number of allocations, up to `POOL_SLACK`. Each loop runs on a pool of its own (one thread):
+//! rayon's global pool queues jobs in blocks it allocates as they fill, which would count some
+//! runs' jobs and not others'; a pool's own thread still allocates a little as it starts and
+//! exits, when the scheduler lets it. One allocation per trajectory and step would add 1140.
 
 mod common;
 
@@ -34,6 +38,14 @@ unsafe impl GlobalAlloc for Counting {
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
+
+/// Allocations a run may differ by without allocating per step (its pool thread's start and exit).
+const POOL_SLACK: usize = 8;
+
+/// Whether a loop of 400 steps made no more allocations than one of 20, up to `POOL_SLACK`.
+fn same_count(short: usize, long: usize) -> bool {
+    long.abs_diff(short) <= POOL_SLACK
+}
 
 /// The allocations `run` makes.
 fn allocations<T>(run: impl FnOnce() -> T) -> (usize, T) {
@@ -93,14 +105,20 @@ fn plant_loop<F: koopfast::FeedbackLaw>(model: &KoopmanModel, law: &F, steps: us
         &X0,
         &[3, 2],
         steps,
-        &PlantOptions::new(0.05),
+        &PlantOptions {
+            threads: Some(1),
+            ..PlantOptions::new(0.05)
+        },
     )
     .expect("a valid loop")
 }
 
 fn model_loop<F: koopfast::FeedbackLaw>(model: &KoopmanModel, law: &F, steps: usize) -> Rollout {
-    closed_loop_model(model, law, &X0, &[3, 2], steps, &RolloutOptions::default())
-        .expect("a valid loop")
+    let opts = RolloutOptions {
+        threads: Some(1),
+        ..RolloutOptions::default()
+    };
+    closed_loop_model(model, law, &X0, &[3, 2], steps, &opts).expect("a valid loop")
 }
 
 #[test]
@@ -123,7 +141,10 @@ fn closed_loops_allocate_nothing_per_step() {
 
     let (short, _) = allocations(|| plant_loop(&model, &mpc, 20));
     let (long, out) = allocations(|| plant_loop(&model, &mpc, 400));
-    assert_eq!(short, long, "the MPC's plant loop allocates per step");
+    assert!(
+        same_count(short, long),
+        "the MPC's plant loop allocates per step: {short} against {long}"
+    );
     // The bounds were reached, so the QPs did add constraints, and none failed.
     assert!(out.inputs.iter().any(|u| (u.abs() - 1.0).abs() < 1e-12));
     for inputs in out.inputs.chunks(400) {
@@ -135,9 +156,15 @@ fn closed_loops_allocate_nothing_per_step() {
 
     let (short, _) = allocations(|| model_loop(&model, &mpc, 20));
     let (long, _) = allocations(|| model_loop(&model, &mpc, 400));
-    assert_eq!(short, long, "the MPC's model loop allocates per step");
+    assert!(
+        same_count(short, long),
+        "the MPC's model loop allocates per step: {short} against {long}"
+    );
 
     let (short, _) = allocations(|| plant_loop(&model, &lqr, 20));
     let (long, _) = allocations(|| plant_loop(&model, &lqr, 400));
-    assert_eq!(short, long, "the LQR's plant loop allocates per step");
+    assert!(
+        same_count(short, long),
+        "the LQR's plant loop allocates per step: {short} against {long}"
+    );
 }
