@@ -1118,11 +1118,14 @@ def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tm
     ckpt = tmp_path / "best.npz"
     proc = subprocess.Popen([sys.executable, "-c", SIGINT_CHILD, str(ckpt)], stdout=subprocess.PIPE, text=True)
     try:
+        out = ""
         for line in proc.stdout:
-            if line.strip() == "epoch 3":
+            out += line
+            # Python drops a KeyboardInterrupt raised inside a finaliser (it reports it and goes on),
+            # so a signal is sent again three epochs later while training still runs; once one is
+            # handled no epoch follows, so no second signal can land in the interrupted run's shutdown.
+            if line.strip() in ("epoch 3", "epoch 6", "epoch 9"):
                 proc.send_signal(signal.SIGINT)
-                break
-        out = proc.stdout.read()
         assert proc.wait(timeout=60) == 0
     finally:
         proc.kill()
