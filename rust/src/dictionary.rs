@@ -112,6 +112,16 @@ impl Dictionary {
         self.layer.n_in()
     }
 
+    /// Its dense layer (in the form [`Dictionary::forward`] evaluates), the name of the map after
+    /// it (`cos`, `gaussian`, `thinplate`) and the Gaussian's 1/(2 ℓ_j²).
+    pub(crate) fn parts(&self) -> (&Dense, &'static str, Option<&[f64]>) {
+        match &self.map {
+            FeatureMap::Cos => (&self.layer, "cos", None),
+            FeatureMap::Gaussian { half_inv_sq } => (&self.layer, "gaussian", Some(half_inv_sq)),
+            FeatureMap::ThinPlate => (&self.layer, "thinplate", None),
+        }
+    }
+
     /// Number of features k.
     pub fn n_out(&self) -> usize {
         self.layer.n_out()

@@ -362,6 +362,26 @@ impl KoopmanModel {
 }
 
 impl KoopmanModel {
+    /// How it lifts and reads back states.
+    pub fn lifting(&self) -> &Lifting {
+        &self.lifting
+    }
+
+    /// The normalisation's mean μ `(n,)` (x̃ = (x − μ)/σ).
+    pub fn norm_mean(&self) -> &[f64] {
+        &self.norm_mean
+    }
+
+    /// The normalisation's σ `(n,)`.
+    pub fn norm_std(&self) -> &[f64] {
+        &self.norm_std
+    }
+
+    /// The encoder's raw output at x_eq, which the lifting subtracts.
+    pub fn encoded_eq(&self) -> &[f64] {
+        &self.encoded_eq
+    }
+
     /// The equilibrium x_eq `(n,)`.
     pub fn x_eq(&self) -> &[f64] {
         &self.x_eq

@@ -235,6 +235,18 @@ impl LinearFeedback {
     }
 }
 
+impl LinearFeedback {
+    /// The law as one dense layer: weight −G `(m, p)` and bias u_ref + G z_ref.
+    pub(crate) fn layer(&self) -> &Dense {
+        &self.law
+    }
+
+    /// The input bounds (±inf where none).
+    pub(crate) fn bounds(&self) -> (&[f64], &[f64]) {
+        (&self.u_min, &self.u_max)
+    }
+}
+
 impl FeedbackLaw for LinearFeedback {
     type Memory = ();
 

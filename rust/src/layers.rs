@@ -47,6 +47,17 @@ impl Activation {
         })
     }
 
+    /// The name model files use for it (what [`Activation::parse`] reads).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Identity => "identity",
+            Self::Tanh => "tanh",
+            Self::Relu => "relu",
+            Self::Elu => "elu",
+            Self::Selu => "selu",
+        }
+    }
+
     /// Applies the activation in place; one loop per kind so each vectorises.
     #[inline(always)]
     fn apply_all<const L: usize>(self, values: &mut [[f64; L]]) {
@@ -332,6 +343,16 @@ impl Mlp {
     /// Output width.
     pub fn n_out(&self) -> usize {
         self.layers[self.layers.len() - 1].n_out
+    }
+
+    /// Its layers, first to last.
+    pub(crate) fn layers(&self) -> &[Dense] {
+        &self.layers
+    }
+
+    /// The activation between its layers.
+    pub(crate) fn activation(&self) -> Activation {
+        self.activation
     }
 
     pub(crate) fn max_width(&self) -> usize {

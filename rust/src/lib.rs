@@ -25,6 +25,7 @@ mod checks;
 pub mod control;
 pub mod dictionary;
 pub mod error;
+pub mod export;
 pub mod fastmath;
 pub mod integrate;
 pub mod koopman;

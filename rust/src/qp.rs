@@ -50,6 +50,11 @@ impl QpFactor {
         })
     }
 
+    /// J₀ = L⁻ᵀ `(n, n)`, where every solve starts.
+    pub fn j0(&self) -> &DMatrix<f64> {
+        &self.j0
+    }
+
     /// Number of variables.
     pub fn n(&self) -> usize {
         self.j0.nrows()

@@ -28,7 +28,7 @@ pub struct MpcMemory {
 
 /// The controller behind an [`MpcLaw`].
 #[derive(Debug, Clone)]
-enum Engine {
+pub(super) enum Engine {
     Fixed(Box<CondensedMpc>),
     TimeVarying(Box<LtvMpc>),
 }
@@ -36,11 +36,11 @@ enum Engine {
 /// The MPC as a feedback law for a model with `n_states` states and `n_lifted` lifted states.
 #[derive(Debug, Clone)]
 pub struct MpcLaw {
-    engine: Engine,
+    pub(super) engine: Engine,
     n_states: usize,
     n_lifted: usize,
     /// u₋₁ of a run's first step (rate bounds).
-    u_start: Vec<f64>,
+    pub(super) u_start: Vec<f64>,
 }
 
 impl MpcLaw {

@@ -17,11 +17,12 @@
 //! By concern: `problem` (the settings, the constraint rows and the condensing of a prediction
 //! into one QP), `condensed` (the MPC of a time-invariant predictor, condensed once), `ltv` (the
 //! time-varying MPC of a one-step model: a learned corrected map, or a plant's RK4 step with its
-//! central-difference Jacobians) and `as_law` (the MPC as a feedback law, with its per-trajectory
-//! memory and failure counts).
+//! central-difference Jacobians), `as_law` (the MPC as a feedback law, with its per-trajectory
+//! memory and failure counts) and `export` (its numbers for a code generator).
 
 mod as_law;
 mod condensed;
+mod export;
 mod ltv;
 mod problem;
 #[cfg(test)]

@@ -7,8 +7,10 @@ use numpy::{
     IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use super::errors::InvalidInputError;
+use crate::export::Tables;
 
 /// A C-contiguous float64 array, owned by Rust, with its shape.
 pub struct Owned {
@@ -40,4 +42,20 @@ pub fn into_array<'py>(
     shape: &[usize],
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     data.into_pyarray(py).reshape(shape.to_vec())
+}
+
+/// `tables` as (a dict of numpy arrays, a dict of settings).
+pub fn tables_to_py<'py>(
+    py: Python<'py>,
+    tables: Tables,
+) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+    let arrays = PyDict::new(py);
+    for (name, shape, values) in tables.arrays {
+        arrays.set_item(name, into_array(py, values, &shape)?)?;
+    }
+    let settings = PyDict::new(py);
+    for (name, value) in tables.settings {
+        settings.set_item(name, value)?;
+    }
+    Ok((arrays, settings))
 }

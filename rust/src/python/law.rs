@@ -5,6 +5,11 @@
 
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use super::convert::tables_to_py;
+use super::errors::to_py_err;
+use crate::export::linear_law_tables;
 
 use crate::law::{LawRun, LinearFeedback};
 use crate::mpc::MpcLaw;
@@ -18,6 +23,24 @@ pub struct PyLinearLaw(pub(crate) LinearFeedback);
 /// A constrained MPC on a linear predictor, built for one model by `NativeModel.mpc_law`.
 #[pyclass(name = "MpcLaw", module = "koopfast._core", frozen)]
 pub struct PyMpcLaw(pub(crate) MpcLaw);
+
+#[pymethods]
+impl PyLinearLaw {
+    /// The law's numbers for a code generator (`crate::export::linear_law_tables`): (arrays,
+    /// settings).
+    fn tables<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+        tables_to_py(py, linear_law_tables(&self.0))
+    }
+}
+
+#[pymethods]
+impl PyMpcLaw {
+    /// The MPC's numbers for a code generator (`MpcLaw::tables`): (arrays, settings); an
+    /// `InvalidInputError` for a time-varying MPC.
+    fn tables<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+        tables_to_py(py, self.0.tables().map_err(to_py_err)?)
+    }
+}
 
 /// How a closed loop is rated: state and input weights (C order), references, settling tolerance.
 #[pyclass(name = "Scoring", module = "koopfast._core", frozen)]

@@ -685,6 +685,18 @@ impl PyNativeModel {
             .map_err(to_py_err)
     }
 
+    /// The lifting's numbers for a code generator (`crate::export::lifting_tables`): (arrays,
+    /// settings).
+    fn lifting_tables<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(
+        Bound<'py, pyo3::types::PyDict>,
+        Bound<'py, pyo3::types::PyDict>,
+    )> {
+        super::convert::tables_to_py(py, crate::export::lifting_tables(&self.0))
+    }
+
     /// Φ(x) `(p,)` and its Jacobian dΦ/dx `(p, n)` (`KoopmanModel::lift_jacobian`).
     fn lift_jacobian<'py>(
         &self,
