@@ -11,9 +11,12 @@ held within the input bounds.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import json
 import re
+import subprocess
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from string import Template
@@ -33,6 +36,8 @@ PRECISIONS = ("float64", "float32")
 # the core's 1e-12 in float64; in float32 the same few hundred units of rounding.
 TOLERANCE = {"float64": "1e-12", "float32": "1e-5f"}
 STATUS = ("OK", "ITERATION_LIMIT", "INFEASIBLE", "NON_FINITE")
+# How `compile_c` builds: strict C99 with every warning an error, as the generated code promises.
+CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2")
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,10 @@ class ExportedController:
         ``"float64"`` or ``"float32"``.
     model_sha256 : str
         The model's identity, also in the code (``<NAME>_MODEL_SHA256``).
+    n_states, n_inputs : int
+        The sizes of ``x`` and ``u``.
+    mpc : bool
+        Whether it is an MPC (with ``step_reference``, ``applied`` and ``iterations``).
     """
 
     header: Path
@@ -56,6 +65,9 @@ class ExportedController:
     name: str
     precision: str
     model_sha256: str
+    n_states: int
+    n_inputs: int
+    mpc: bool
 
 
 def model_sha256(model: KoopmanModel) -> str:
@@ -187,7 +199,7 @@ def export_c(
     out.mkdir(parents=True, exist_ok=True)
     h_path = atomic_write(out / f"{name}.h", lambda f: f.write(header.encode()))
     c_path = atomic_write(out / f"{name}.c", lambda f: f.write(source.encode()))
-    return ExportedController(h_path, c_path, name, precision, digest)
+    return ExportedController(h_path, c_path, name, precision, digest, model.n_states, model.n_inputs, is_mpc)
 
 
 class _Code:
@@ -276,11 +288,12 @@ class _Code:
                 "static void lift(const real *x, real *z, real *a, real *b) {\n    int i;\n    (void)a; (void)b;\n"
                 "    for (i = 0; i < N_STATES; i++) z[i] = x[i];\n}\n\n"
             ), 1
-        parts = [w.array("X_EQ", a["x_eq"]), w.array("NORM_MEAN", a["norm_mean"]), w.array("NORM_STD", a["norm_std"])]
+        lead = 0 if kind == "autoencoder" else n  # z[:n] = x − x_eq before the encoder's part
+        parts = [w.array("X_EQ", a["x_eq"])] if lead else []
+        parts += [w.array("NORM_MEAN", a["norm_mean"]), w.array("NORM_STD", a["norm_std"])]
         parts.append(w.array("ENCODED_EQ", a["encoded_eq"]))
         width = n
         body = ["    int i, offset = 0;"]
-        lead = 0 if kind == "autoencoder" else n
         if lead:
             body.append("    for (i = 0; i < N_STATES; i++) z[i] = x[i] - X_EQ[i];")
         for k in range(int(s["nets"])):
@@ -470,6 +483,8 @@ class _Code:
             f"/* The input actually applied at the last step (a saturating plant, an override), where it\n"
             " * differed from the one returned: the rate bounds and the next step start from it. */\n"
             f"void {name}_applied({name}_state *s, const {name}_real *u);\n"
+            f"/* The last step's QP iterations (constraints added and dropped; at most {u}_MAX_ITERATIONS). */\n"
+            f"int {name}_iterations(const {name}_state *s);\n"
         )
         sizes = {"HORIZON": horizon, "N_OUTPUTS": q, "N_VARS": nv, "N_ROWS": n_rows}
         sizes["MAX_ITERATIONS"] = int(s["max_iterations"])
@@ -863,5 +878,99 @@ static int step_with(${name}_state *s, const real *x, const real *one, real *u) 
 
 int ${name}_step(${name}_state *s, const real *x, real *u) { return step_with(s, x, 0, u); }
 
+int ${name}_iterations(const ${name}_state *s) { return s->iterations; }
+
 int ${name}_step_reference(${name}_state *s, const real *x, const real *r, real *u) { return step_with(s, x, r, u); }
 """
+
+
+class CompiledController:
+    """An exported controller compiled into a shared library and stepped from Python through
+    ctypes (`compile_c`): the C code itself, to check against the session before it goes to the
+    hardware.
+
+    Attributes
+    ----------
+    exported : ExportedController
+        What was compiled.
+    library : Path
+        The shared library.
+    """
+
+    def __init__(self, exported: ExportedController, library: Path) -> None:
+        self.exported, self.library = exported, library
+        self._lib = ctypes.CDLL(str(library))
+        self._real = ctypes.c_float if exported.precision == "float32" else ctypes.c_double
+        size = getattr(self._lib, f"{exported.name}_state_size")
+        size.restype = ctypes.c_ulong
+        self._state = ctypes.create_string_buffer(size())
+        self._call("init")
+
+    def _call(self, function: str, *args: Any) -> int:
+        return int(getattr(self._lib, f"{self.exported.name}_{function}")(self._state, *args))
+
+    def _vector(self, name: str, values: ArrayLike, size: int) -> Any:
+        v = np.ascontiguousarray(values, dtype=np.float64)
+        if v.shape != (size,):
+            raise InvalidInputError(f"{name}: expected shape ({size},), got {v.shape}")
+        return (self._real * size)(*v)
+
+    def reset(self) -> None:
+        """Back to the first step (``<name>_reset``)."""
+        self._call("reset")
+
+    def step(self, x: ArrayLike, reference: ArrayLike | None = None) -> tuple[np.ndarray, int]:
+        """One ``<name>_step`` at the measured state `x` (``<name>_step_reference`` with an MPC's
+        output `reference`): the input as float64 and the status (an index of `STATUS`)."""
+        e = self.exported
+        u = (self._real * e.n_inputs)()
+        xs = self._vector("x", x, e.n_states)
+        if reference is None:
+            status = self._call("step", xs, u)
+        else:
+            if not e.mpc:
+                raise InvalidInputError("reference: only an exported MPC takes a reference per step")
+            status = self._call("step_reference", xs, self._vector("reference", reference, e.n_states), u)
+        return np.array(u[:], dtype=np.float64), status
+
+    def applied(self, u: ArrayLike) -> None:
+        """``<name>_applied``: the input actually applied at the last step (an MPC only)."""
+        if not self.exported.mpc:
+            raise InvalidInputError("u: only an exported MPC remembers its last input")
+        self._call("applied", self._vector("u", u, self.exported.n_inputs))
+
+    @property
+    def iterations(self) -> int:
+        """The last step's QP iterations (an MPC; 0 for an LQR)."""
+        return self._call("iterations") if self.exported.mpc else 0
+
+
+def compile_c(exported: ExportedController, directory: PathLike | None = None, *, cc: str = "cc") -> CompiledController:
+    """Compile `exported` with ``cc -std=c99 -Wall -Wextra -Werror -O2`` into a shared library
+    (in `directory`, default a new temporary folder) and load it.
+
+    Parameters
+    ----------
+    exported : ExportedController
+        What `export_c` wrote.
+    directory : path, optional
+        Where the library goes.
+    cc : str
+        The C compiler.
+
+    Returns
+    -------
+    CompiledController
+
+    Raises
+    ------
+    RuntimeError
+        If the compiler fails (its messages included).
+    """
+    out = Path(tempfile.mkdtemp(prefix="koopfast-c-") if directory is None else directory)
+    library = out / f"lib{exported.name}.so"
+    command = [cc, *CFLAGS, "-fPIC", "-shared", str(exported.source), "-o", str(library), "-lm"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{done.stderr}")
+    return CompiledController(exported, library)
