@@ -268,3 +268,27 @@ def test_bad_arguments_are_named(tmp_path):
         c.step([1.0, 2.0, 3.0])
     with pytest.raises(InvalidInputError, match="reference"):
         c.step([1.0, 2.0], reference=[0.0, 0.0])
+
+
+def test_the_command_line_exports_the_controller_saved_with_a_model(tmp_path, capsys):
+    from koopfast.cli import main
+
+    model, mpc = PENDULUM["lifted mpc lifted soft bounds"]
+    bare, with_controller = tmp_path / "bare.npz", tmp_path / "ctl.npz"
+    model.save(bare)
+    model.save(with_controller, controller=mpc)
+    assert main(["export", str(bare), "--to", str(tmp_path / "c")]) == 2
+    assert "holds no controller" in capsys.readouterr().err
+    assert main(["export", str(with_controller), "--to", str(tmp_path / "c"), "--name", "pend"]) == 0
+    c = compile_c(koopfast.c_export.ExportedController(
+        tmp_path / "c" / "pend.h", tmp_path / "c" / "pend.c", "pend", "float64", model_sha256(model), 2, 1, True
+    ))  # fmt: skip
+    session = mpc.session()
+    for x in PENDULUM_X0:
+        np.testing.assert_allclose(c.step(x)[0], session(x), rtol=0, atol=TOLERANCE)
+    # `koopfast control --save` writes the file `koopfast export` reads.
+    designed = tmp_path / "designed.npz"
+    argv = ["control", str(bare), "--controller", "mpc", "--system", "pendulum", "--seconds", "0.5"]
+    assert main([*argv, "--save", str(designed)]) == 0
+    assert main(["export", str(designed), "--to", str(tmp_path / "c"), "--precision", "float32"]) == 0
+    assert "float32" in (tmp_path / "c" / "koopfast_controller.h").read_text()

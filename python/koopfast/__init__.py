@@ -10,6 +10,7 @@ u ``(batch, n_steps, n_inputs)``, trajectories ``(batch, n_steps + 1, n_states)`
 """
 
 from ._core import CartPole, DcMotor, Duffing, Pendulum, VanDerPol, __version__
+from .c_export import CompiledController, ExportedController, compile_c, export_c
 from .control import LQRController, design_lqr, plant_linearisation
 from .data import Dataset, DatasetSplit, load_dataset
 from .delays import DelayLoopResult, DelaySession, delay_closed_loop, delay_dataset, delay_session
@@ -40,6 +41,7 @@ __all__ = [
     "CartPole",
     "CheckpointError",
     "ClosedLoopResult",
+    "CompiledController",
     "Controller",
     "ControllerSession",
     "ControlDesignError",
@@ -50,6 +52,7 @@ __all__ = [
     "DatasetSplit",
     "DivergenceError",
     "Duffing",
+    "ExportedController",
     "FileFormatError",
     "InvalidInputError",
     "KoopmanModel",
@@ -66,12 +69,14 @@ __all__ = [
     "VanDerPol",
     "__version__",
     "closed_loop",
+    "compile_c",
     "design_lqr",
     "delay_closed_loop",
     "delay_dataset",
     "delay_session",
     "design_mpc",
     "diverged_steps",
+    "export_c",
     "generate_dataset",
     "load",
     "load_controller",

@@ -192,7 +192,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ct.add_argument("--param", action="append", metavar="NAME=VALUE", help="a parameter of --system (repeatable)")
     ct.add_argument("--out", help="write the results to this JSON file")
+    ct.add_argument("--save", metavar="FILE", help="write the model with this controller to FILE (for koopfast export)")
     ct.set_defaults(run=commands.control)
+
+    ex = sub.add_parser(
+        "export",
+        help="write the controller saved in a model file as dependency-free C99 (a header and a source file)",
+        description="The controller saved with the model (koopfast control --save, or model.save(path, "
+        "controller=...)) as <name>.h and <name>.c: only <math.h>, no allocation, a state struct the caller "
+        "owns (docs/export.md).",
+    )
+    ex.add_argument("model", help="model .npz file holding a controller")
+    ex.add_argument("--to", required=True, help="output folder")
+    ex.add_argument("--name", default="koopfast_controller", help="the C prefix and file name")
+    ex.add_argument("--precision", choices=["float64", "float32"], default="float64", help="the code's arithmetic")
+    ex.set_defaults(run=commands.export)
 
     rp = sub.add_parser("reproduce", help="the paper's study end to end: models, baselines, figures, report")
     rp.add_argument("system", choices=["pendulum"], help="which study (only the pendulum)")

@@ -290,6 +290,8 @@ def control(args: argparse.Namespace) -> int:
         f"settled: {counts['model']}/{len(starts)} on the model, "
         f"{counts[system.name]}/{len(starts)} on the {system.name}"
     )
+    if args.save:
+        print(f"wrote {model.save(args.save, controller=ctrl)} (the model and this controller)")
     if args.out:
         _write_json(
             Path(args.out),
@@ -312,6 +314,21 @@ def control(args: argparse.Namespace) -> int:
             },
         )
         print(f"wrote {args.out}")
+    return 0
+
+
+def export(args: argparse.Namespace) -> int:
+    from .c_export import export_c
+    from .koopman_model import load_controller
+
+    controller = load_controller(args.model)
+    if controller is None:
+        raise InvalidInputError(
+            f"{args.model}: holds no controller; save one with `koopfast control {args.model} --save FILE` "
+            "or `model.save(path, controller=...)`"
+        )
+    out = export_c(controller, args.to, name=args.name, precision=args.precision)
+    print(f"wrote {out.header} and {out.source} ({out.precision}; model SHA-256 {out.model_sha256[:16]}…)")
     return 0
 
 
