@@ -234,8 +234,9 @@ def test_the_object_file_allocates_nothing_and_includes_only_math_h(tmp_path):
 
 
 def test_the_code_carries_the_models_identity(tmp_path):
-    model, lqr = PENDULUM["lifted lqr lifted"]
-    model.state_names, model.system = ["theta", "omega"], {"name": "pendulum"}
+    base, _ = PENDULUM["lifted lqr lifted"]
+    model = replace(base, state_names=["theta", "omega"], system={"name": "pendulum"})
+    lqr = koopfast.design_lqr(model, Q=[10, 1], R=0.1, design="lifted", method="discrete")
     exported = export_c(lqr, tmp_path, name="identity")
     header = exported.header.read_text()
     digest = model_sha256(model)

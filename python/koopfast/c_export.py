@@ -303,7 +303,7 @@ class _Code:
             for j in range(layers):
                 wt = a[f"net{k}.{j}.weight"]
                 width = max(width, *wt.shape)
-                parts += [w.array(f"NET{k}_W{j}", wt), w.array(f"NET{k}_B{j}", a[f"net{k}.{j}.bias"])]
+                parts += [w.array(f"NET{k}_W{j}", wt.T), w.array(f"NET{k}_B{j}", a[f"net{k}.{j}.bias"])]
                 last = j == layers - 1
                 src, dst = ("a", "b") if j % 2 == 0 else ("b", "a")
                 body.append(
@@ -317,7 +317,7 @@ class _Code:
         if s["dictionary"] == "true":
             wt = a["dictionary.weight"]
             width = max(width, *wt.shape)
-            parts += [w.array("DICT_W", wt), w.array("DICT_B", a["dictionary.bias"])]
+            parts += [w.array("DICT_W", wt.T), w.array("DICT_B", a["dictionary.bias"])]
             body.append("    normalise(x, a);")
             body.append(f"    dense(DICT_W, DICT_B, {wt.shape[0]}, {wt.shape[1]}, a, b, ACT_IDENTITY);")
             mapping = s["dictionary.map"]
@@ -349,11 +349,14 @@ class _Code:
             "/* x̃ = (x − μ)/σ */\n"
             "static void normalise(const real *x, real *a) {\n    int i;\n"
             "    for (i = 0; i < N_STATES; i++) a[i] = (x[i] - NORM_MEAN[i]) / NORM_STD[i];\n}\n\n"
-            "/* out = act(W in + bias), W (n_out, n_in) row-major; the terms added in the core's order. */\n"
-            "static void dense(const real *w, const real *bias, int n_out, int n_in, const real *in, real *out,\n"
+            "/* out = act(W in + bias) with Wᵀ (n_in, n_out) row-major: out accumulates Wᵀ's rows, the\n"
+            " * terms in the core's order, and the inner loop runs over the outputs, so it vectorises. */\n"
+            "static void dense(const real *wt, const real *bias, int n_out, int n_in, const real *in, real *out,\n"
             "                  int act) {\n"
-            "    int o, i;\n    for (o = 0; o < n_out; o++) {\n        real v = bias[o];\n"
-            "        for (i = 0; i < n_in; i++) v += w[o * n_in + i] * in[i];\n"
+            "    int o, i;\n    for (o = 0; o < n_out; o++) out[o] = bias[o];\n"
+            "    for (i = 0; i < n_in; i++) {\n        const real *row = wt + i * n_out;\n        real v = in[i];\n"
+            "        for (o = 0; o < n_out; o++) out[o] += row[o] * v;\n    }\n"
+            "    for (o = 0; o < n_out; o++) {\n        real v = out[o];\n"
             "        switch (act) {\n"
             f"        case ACT_TANH: v = {fn['tanh']}(v); break;\n"
             "        case ACT_RELU: v = v < 0 ? 0 : v; break;\n"
@@ -420,7 +423,7 @@ class _Code:
         theta_t_q = a["theta_t_q"]
         parts = [lifting]
         parts.append(w.array("J0", a["j0"].T))  # columns of J₀, as the solver reads them
-        parts.append(w.array("TQP", a["theta_t_q_psi"]))
+        parts.append(w.array("TQP_T", a["theta_t_q_psi"].T))  # (p, N m): g accumulates its rows
         # g's reference term: ΘᵀQ̄ (Ξ − R). With one reference row r over the horizon it is
         # ΘᵀQ̄Ξ − (Σₖ ΘᵀQ̄ₖ) r, which needs (N m, q) numbers instead of (N m, N q).
         parts.append(w.array("TQXI", theta_t_q @ a["xi"]))
@@ -766,10 +769,11 @@ static int solve_qp(${name}_state *s) {
 static int plan(${name}_state *s, const real *one) {
     int i, k, j, c;
     real *g = s->g;
-    for (i = 0; i < N_U; i++) {
-        real v = 0;
-        for (c = 0; c < P; c++) v += TQP[i * P + c] * s->z[c];
-        g[i] = v;
+    for (i = 0; i < N_U; i++) g[i] = 0;
+    for (c = 0; c < P; c++) {
+        const real *row = TQP_T + c * N_U;
+        real zc = s->z[c];
+        for (i = 0; i < N_U; i++) g[i] += row[i] * zc;
     }
 #if TRAJECTORY
     if (!one) {
