@@ -6,12 +6,15 @@ folder. The other commands take minutes (set-up, benches, examples, the studies'
 `.venv/bin/koopfast`) and run in CI or by hand, so here each is checked as far as it can be without
 running it: a make target exists, a script or cargo bench exists, a `pip install` names extras
 pyproject.toml defines, and a `.venv/bin/koopfast` line parses with the command's own parser and
-names files that exist (a sweep's spec is read and checked). Blocks in any other language fail
-the test, so no code block goes unchecked.
+names files that exist (a sweep's spec is read and checked). Every ```c block is a C program: after
+its file's Python blocks have run (they export the controller it includes), it is compiled with
+the strict flags `compile_c` uses, with every other C source in the folder, and must run and exit
+0. Blocks in any other language fail the test, so no code block goes unchecked.
 """
 
 import re
 import shlex
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -38,7 +41,7 @@ def blocks(path: Path, language: str) -> list[str]:
 @pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
 def test_code_blocks_are_python_or_commands(path):
     languages = {lang for lang, _ in FENCE.findall(path.read_text())}
-    assert languages <= {"python", "sh"}, f"{path.name}: fences other than python and sh: {languages}"
+    assert languages <= {"python", "sh", "c"}, f"{path.name}: fences other than python, sh and c: {languages}"
 
 
 @pytest.mark.parametrize("path", with_blocks("python"), ids=lambda p: p.name)
@@ -50,6 +53,21 @@ def test_python_blocks_run(path, tmp_path, monkeypatch, capsys):
     for block in blocks(path, "python"):
         exec(compile(block, str(path), "exec"), namespace)
     assert capsys.readouterr().out, f"{path.name}: its examples print what they show"
+    _run_c_programs(path, tmp_path)
+
+
+def _run_c_programs(path: Path, folder: Path) -> None:
+    from koopfast.c_export import CFLAGS
+
+    programs = blocks(path, "c")
+    sources = [str(p) for p in folder.rglob("*.c")]  # what the Python blocks exported
+    for i, program in enumerate(programs):
+        main = folder / f"example_{i}.c"
+        main.write_text(program)
+        binary = folder / f"example_{i}"
+        subprocess.run(["cc", *CFLAGS, str(main), *sources, "-o", str(binary), "-lm"], check=True, cwd=folder)
+        done = subprocess.run([str(binary)], capture_output=True, text=True, cwd=folder)
+        assert done.returncode == 0 and done.stdout, f"{path.name}: C example {i}: {done.stdout}{done.stderr}"
 
 
 def _commands(path: Path) -> list[list[str]]:

@@ -475,7 +475,7 @@ class _Code:
             f"    {name}_real refs[{q}];\n"
             f"    {name}_real free_soft[{max(1, horizon * n_soft)}];\n"
             f"    {name}_real g[{nv}], b[{n_rows}], scale[{n_rows}];\n"
-            f"    {name}_real x[{nv}], d[{nv}], dir[{nv}], normal[{nv}], dual[{nv}], mult[{nv}];\n"
+            f"    {name}_real x[{nv}], d[{nv}], dir[{nv}], dual[{nv}], mult[{nv}];\n"
             f"    int rows[{nv}];\n"
             f"    {name}_real J[{nv * nv}], R[{nv * nv}];\n"
         )
@@ -565,48 +565,44 @@ void ${name}_applied(${name}_state *s, const real *u) {
     for (i = 0; i < M; i++) s->u_prev[i] = u[i];
 }
 
-/* Row i of the constraints A x >= b, as a dense vector (n_vars). */
-static void constraint_normal(int i, real *normal) {
-    int c, k = ROW_STEP[i], sign = ROW_UPPER[i] ? -1 : 1;
-    for (c = 0; c < N_VARS; c++) normal[c] = 0;
-    switch (ROW_KIND[i]) {
-    case KIND_INPUT: normal[k * M + ROW_INDEX[i]] = (real)sign; break;
-    case KIND_RATE:
-        normal[k * M + ROW_INDEX[i]] = (real)sign;
-        if (k > 0) normal[(k - 1) * M + ROW_INDEX[i]] = (real)-sign;
-        break;
-#if N_SOFT > 0
-    case KIND_OUTPUT: {
-        const real *theta = THETA_SOFT + (k * N_SOFT + ROW_SLACK[i]) * N_U;
-        for (c = 0; c < N_U; c++) normal[c] = sign * theta[c];
-        normal[N_U + ROW_SLACK[i]] = 1;
-        break;
-    }
-#endif
-    default: normal[N_U + ROW_SLACK[i]] = 1; break;
-    }
-}
-
-/* aᵢ · x − bᵢ */
-static real slack(const ${name}_state *s, const real *x, int i) {
+/* aᵢ · v for row i of the constraints A x ≥ b, from the row's structure (an input or rate bound
+ * touches one or two inputs, a soft output bound Θ's row and its slack). */
+static real row_dot(int i, const real *v) {
     int k = ROW_STEP[i], j = ROW_INDEX[i];
-    real sign = ROW_UPPER[i] ? -1 : 1, v;
+    real sign = ROW_UPPER[i] ? -1 : 1;
     switch (ROW_KIND[i]) {
-    case KIND_INPUT: v = sign * x[k * M + j]; break;
-    case KIND_RATE: v = sign * x[k * M + j] - (k > 0 ? sign * x[(k - 1) * M + j] : 0); break;
+    case KIND_INPUT: return sign * v[k * M + j];
+    case KIND_RATE: return sign * v[k * M + j] - (k > 0 ? sign * v[(k - 1) * M + j] : 0);
 #if N_SOFT > 0
     case KIND_OUTPUT: {
         const real *theta = THETA_SOFT + (k * N_SOFT + ROW_SLACK[i]) * N_U;
         int c;
-        v = 0;
-        for (c = 0; c < N_U; c++) v += sign * theta[c] * x[c];
-        v += x[N_U + ROW_SLACK[i]];
-        break;
+        real sum = 0;
+        for (c = 0; c < N_U; c++) sum += sign * theta[c] * v[c];
+        return sum + v[N_U + ROW_SLACK[i]];
     }
 #endif
-    default: v = x[N_U + ROW_SLACK[i]]; break;
+    default: return v[N_U + ROW_SLACK[i]];
     }
-    return v - s->b[i];
+}
+
+/* aᵢ · x − bᵢ */
+static real slack(const ${name}_state *s, const real *x, int i) { return row_dot(i, x) - s->b[i]; }
+
+/* d = Jᵀ aᵢ (J[k * N_VARS + r] = J(r, k): column k is contiguous), from row i's structure. */
+static void project_row(${name}_state *s, int i) {
+    int k, step = ROW_STEP[i], j = ROW_INDEX[i];
+    real sign = ROW_UPPER[i] ? -1 : 1;
+    for (k = 0; k < N_VARS; k++) {
+        const real *col = s->J + k * N_VARS;
+        real v;
+        switch (ROW_KIND[i]) {
+        case KIND_INPUT: v = sign * col[step * M + j]; break;
+        case KIND_RATE: v = sign * col[step * M + j] - (step > 0 ? sign * col[(step - 1) * M + j] : 0); break;
+        default: v = row_dot(i, col); break;
+        }
+        s->d[k] = v;
+    }
 }
 
 static int violated(const ${name}_state *s, const real *x, int i) { return slack(s, x, i) < -TOL * s->scale[i]; }
@@ -712,7 +708,6 @@ static int solve_qp(${name}_state *s) {
             }
         }
         if (p < 0) break;
-        constraint_normal(p, s->normal);
         for (;;) {
             real t1 = HUGE_VAL, t2, t, free_norm = 0, d_norm = 0;
             int drop = -1;
@@ -721,11 +716,7 @@ static int solve_qp(${name}_state *s) {
                 s->iterations = MAX_ITERATIONS;
                 return STATUS_ITERATION_LIMIT;
             }
-            for (k = 0; k < N_VARS; k++) {
-                real v = 0;
-                for (r = 0; r < N_VARS; r++) v += s->J[k * N_VARS + r] * s->normal[r];
-                d[k] = v;
-            }
+            project_row(s, p);
             for (r = 0; r < N_VARS; r++) z[r] = 0;
             for (k = q; k < N_VARS; k++)
                 for (r = 0; r < N_VARS; r++) z[r] += d[k] * s->J[k * N_VARS + r];
@@ -743,9 +734,7 @@ static int solve_qp(${name}_state *s) {
             for (k = q; k < N_VARS; k++) free_norm += d[k] * d[k];
             for (k = 0; k < N_VARS; k++) d_norm += d[k] * d[k];
             if (${sqrt}(free_norm) > TOL * ${sqrt}(d_norm)) {
-                real zn = 0;
-                for (r = 0; r < N_VARS; r++) zn += z[r] * s->normal[r];
-                t2 = -slack(s, x, p) / zn;
+                t2 = -slack(s, x, p) / row_dot(p, z);
             } else {
                 t2 = HUGE_VAL;
             }
