@@ -7,9 +7,10 @@ seconds on the pendulum), or `--model PATH`. The controllers: bench_session's LQ
 MPC of T1 (with |u| <= 1, so that the bound is active) at horizons 20 and 50, and the linearised MPC
 at horizon 20. Each is run once by
 `closed_loop` on the Rust pendulum from one start for `--steps` steps; the compiled C (``cc -O2``)
-is then stepped through that loop's states by a C driver that times `--rounds` passes with
+is then stepped through that loop's states by a C driver that times one pass with
 ``clock_gettime`` and records each step's QP iterations. The Rust loop's whole step (the lift,
-the law and the plant's RK4 step, one thread) is timed in the same rounds; medians are quoted.
+the law and the plant's RK4 step, one thread) is timed alternately with the driver, `--rounds`
+rounds of each; medians are quoted.
 
 - time: median per step, C and Rust loop, and their ratio;
 - size: ``size`` of the object file compiled alone with ``-O2`` (text = code and constant
@@ -24,7 +25,6 @@ the law and the plant's RK4 step, one thread) is timed in the same rounds; media
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import tempfile
@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_session import default_model, reference
+from bench_session import model_and_reference
 
 import koopfast
 from koopfast.c_export import CFLAGS
@@ -99,6 +99,7 @@ def run_driver(controller, states: np.ndarray, folder: Path, name: str, precisio
     subprocess.run(["cc", "-O2", "-std=c99", str(folder / "driver.c"), str(exported.source), "-o", str(binary), "-lm"],
                    check=True)  # fmt: skip
     out = json.loads(subprocess.run([str(binary)], capture_output=True, text=True, check=True).stdout)
+    out["binary"] = binary
     obj = folder / f"{name}.o"
     subprocess.run(["cc", *CFLAGS, "-fstack-usage", "-c", str(exported.source), "-o", str(obj)], check=True)
     text, data, bss = (int(v) for v in subprocess.run(["size", str(obj)], capture_output=True, text=True,
@@ -109,14 +110,7 @@ def run_driver(controller, states: np.ndarray, folder: Path, name: str, precisio
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default=None, help="a saved RLDK model (default: train one)")
-    ap.add_argument("--budget", type=float, default=20.0, help="training seconds when no --model")
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--rounds", type=int, default=7)
-    args = ap.parse_args()
-    model = koopfast.load(args.model) if args.model else default_model(args.budget)
-    path = reference(model.dt, args.steps)
+    args, model, path = model_and_reference(__doc__)
     # T1's MPC with |u| <= 1, which the swing of 1.2 rad needs more than: the bound is active.
     mpc = dict(Q=[10.0, 0.1], R=0.1, u_max=1.0, reference=path)
     controllers = {
@@ -137,18 +131,20 @@ def main() -> None:
     for i, (label, controller) in enumerate(controllers.items()):
         run = koopfast.closed_loop(model, controller, x0, args.steps, system=koopfast.Pendulum(), threads=1)
         states = run.states[0, :-1]
-        c64 = run_driver(controller, states, folder, f"ctl{i}", "float64", args.rounds)
+        c64 = run_driver(controller, states, folder, f"ctl{i}", "float64", 1)
         c32 = run_driver(controller, states, folder, f"ctl{i}f", "float32", 1)
         assert np.abs(np.array(c64["inputs"]) - run.inputs[0, :, 0]).max() <= 1e-9, "C must give the loop's inputs"
         targets = controller.targets(model)
         law, rating = controller.native_law(model, targets), scoring(model, controller, targets, None, 0.05)
         native, plant = model.native(), koopfast.Pendulum()
-        loop = []
-        for _ in range(args.rounds):
+        loop, c_rounds = [], []
+        for _ in range(args.rounds):  # alternating, one round of each at a time
             t0 = time.perf_counter()
             native.closed_loop_plant(plant, law, rating, x0, args.steps, model.dt, [0.0], [0.0], 0, 1)
             loop.append((time.perf_counter() - t0) / args.steps * 1e6)
-        c_us, rust_us = np.median(c64["us_per_step"]), np.median(loop)
+            timed = subprocess.run([str(c64["binary"])], capture_output=True, text=True, check=True).stdout
+            c_rounds.append(json.loads(timed)["us_per_step"][0])
+        c_us, rust_us = np.median(c_rounds), np.median(loop)
         its = np.array(c64["iterations"])
         bound = getattr(controller, "max_iterations", None)
         iterations = f"{np.median(its):.0f}, {its.max()} ({bound})" if bound else "—"

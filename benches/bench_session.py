@@ -46,15 +46,21 @@ def per_step_us(fn, states: np.ndarray) -> float:
     return (time.perf_counter() - t0) / len(states) * 1e6
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def model_and_reference(doc: str):
+    """The options of this bench and `bench_c_export` (the module docstring's), the model they
+    name, and T1's reference over `--steps`."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=None, help="a saved RLDK model (default: train one)")
     ap.add_argument("--budget", type=float, default=20.0, help="training seconds when no --model")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--rounds", type=int, default=7)
     args = ap.parse_args()
     model = koopfast.load(args.model) if args.model else default_model(args.budget)
-    path = reference(model.dt, args.steps)
+    return args, model, reference(model.dt, args.steps)
+
+
+def main() -> None:
+    args, model, path = model_and_reference(__doc__)
     controllers = {
         "LQR (linearised)": koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, u_max=5.0),
         **{
