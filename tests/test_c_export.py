@@ -244,6 +244,10 @@ def test_the_code_carries_the_models_identity(tmp_path):
     assert "['theta', 'omega']" in header and "dt = 0.01 s" in header and '"name": "pendulum"' in header
     changed = replace(model, K=model.K * 1.0001)
     assert model_sha256(changed) != digest
+    # Names are the user's text: one that would end the comment still compiles.
+    odd = replace(model, state_names=["theta */ int x;", "omega??/"])
+    lqr = koopfast.design_lqr(odd, Q=[10, 1], R=0.1, design="lifted", method="discrete")
+    compile_c(export_c(lqr, tmp_path, name="odd"), tmp_path)
 
 
 @pytest.mark.parametrize("predictor", ["corrected", "exact", "local"])
