@@ -1,5 +1,6 @@
-"""The default model (`koopfast.learn.train_default`): DMDc, EDMDc on a tuned Fourier dictionary and
-RLDK on it, scored alike, the best that passes the control checks kept; and `control_checks`."""
+"""The default model (`koopfast.learn.train_default`): DMDc, EDMDc on a tuned Fourier dictionary,
+RLDK on it and the network ensemble, scored alike, the best that passes the control checks kept;
+and `control_checks`."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from koopfast.learn import ModelConfig, TrainConfig, control_checks, train_defau
 from koopfast.learn import default as default_module  # noqa: E402
 from koopfast.validation import validation_windows, window_rmse  # noqa: E402
 
-NAMES = ["DMDc", "EDMDc (tuned Fourier features)", "RLDK"]
+NAMES = ["DMDc", "EDMDc (tuned Fourier features)", "RLDK", "RLDK ensemble"]
 
 
 def _config(**overrides) -> TrainConfig:
@@ -57,6 +58,8 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     assert edmdc["length_scale"] in default_module.TUNING_LENGTH_SCALES
     rldk = next(r for r in rows if r["name"] == "RLDK")["settings"]["model_config"]
     assert rldk["fourier_features"] == edmdc["n_features"] and rldk["n_observables"] == 4
+    ensemble = next(r for r in rows if r["name"] == "RLDK ensemble")["settings"]
+    assert ensemble["members"] == 2 and ensemble["model_config"]["fourier_features"] == 0
 
 
 def test_the_default_is_not_worse_than_dmdc_on_held_out_data(data, default):
@@ -85,10 +88,10 @@ def test_a_candidate_failing_the_checks_is_not_kept(data, monkeypatch):
 
     monkeypatch.setattr(default_module, "control_checks", checks)
     _, result = train_default(data.train, data.validation, _config(max_epochs=1))
-    assert result.kept != "RLDK"
+    assert not result.kept.startswith("RLDK")
     rows = {r["name"]: r for r in result.candidates}
     assert rows[result.kept]["validation_score"] == min(
-        r["validation_score"] for r in result.candidates if r["name"] != "RLDK"
+        r["validation_score"] for r in result.candidates if not r["name"].startswith("RLDK")
     )
 
 
@@ -102,7 +105,7 @@ def test_where_no_candidate_passes_the_best_score_is_kept_and_warned_of(data, mo
     assert result.kept == min(result.candidates, key=lambda r: r["validation_score"])["name"]
 
 
-def test_the_network_trains_on_what_the_tuning_leaves_of_the_budget(data, monkeypatch):
+def test_the_networks_share_what_the_tuning_leaves_of_the_budget(data, monkeypatch):
     now = [0.0]
     monkeypatch.setattr("koopfast.learn.clock.now", lambda: now[0])
     real_tune = default_module.tune_dictionary
@@ -111,18 +114,20 @@ def test_the_network_trains_on_what_the_tuning_leaves_of_the_budget(data, monkey
         now[0] += 7.0  # the tuning takes 7 s of the budget
         return real_tune(*args, **kwargs)
 
-    seen = {}
+    seen = []
 
     def train_model(model_config, train_set, validation_set, cfg, members, on_epoch):
-        seen["budget"], seen["ridge"], seen["radius"] = cfg.time_budget_s, cfg.ridge, cfg.spectral_radius
-        raise KeyboardInterrupt  # enough seen
+        seen.append((cfg.time_budget_s, cfg.ridge, cfg.spectral_radius, members))
+        now[0] += 8.0  # the first network takes 8 s of its share
+        raise koopfast.TrainingDivergedError("stubbed")
 
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
     monkeypatch.setattr("koopfast.learn.ensemble.train_model", train_model)
-    with pytest.raises(KeyboardInterrupt):
-        train_default(data.train, data.validation, _config(time_budget_s=30.0))
-    assert seen["budget"] == pytest.approx(30.0 - 7.0 - default_module.SCORING_S)
-    assert (seen["ridge"], seen["radius"]) == (1e-8, "auto")
+    train_default(data.train, data.validation, _config(time_budget_s=30.0))
+    left = 30.0 - 7.0 - default_module.SCORING_S
+    assert seen[0][0] == pytest.approx(left / 2) and seen[0][1:] == (1e-8, "auto", 1)
+    # The ensemble gets what the first left, with the training's own ridge.
+    assert seen[1][0] == pytest.approx(left - 8.0) and seen[1][1:] == (TrainConfig().ridge, "auto", 2)
 
 
 def test_control_checks_catch_a_growing_lifted_rollout_and_an_unstabilisable_model(data):
@@ -141,6 +146,7 @@ def test_control_checks_catch_a_growing_lifted_rollout_and_an_unstabilisable_mod
 def test_a_given_network_is_the_rldk_candidate(data):
     config = ModelConfig(hidden=[8], n_observables=2)
     _, result = train_default(data.train, data.validation, _config(max_epochs=1), model_config=config)
+    assert [r["name"] for r in result.candidates] == NAMES[:3]  # the given network alone
     rldk = next(r for r in result.candidates if r["name"] == "RLDK")
     assert rldk["settings"]["model_config"]["hidden"] == [8]
     with pytest.raises(koopfast.InvalidInputError, match="model_config: expected an RLDK of 2 states"):
@@ -176,7 +182,8 @@ def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatc
     monkeypatch.setattr("koopfast.learn.ensemble.train_model", diverging)
     model, result = train_default(data.train, data.validation, _config())
     rows = {r["name"]: r for r in result.candidates}
-    assert rows["RLDK"]["validation_score"] == np.inf and "non-finite" in rows["RLDK"]["checks"]["reason"]
+    for name in ("RLDK", "RLDK ensemble"):
+        assert rows[name]["validation_score"] == np.inf and "non-finite" in rows[name]["checks"]["reason"]
     assert result.kept in ("DMDc", "EDMDc (tuned Fourier features)") and model.kind in ("linear", "edmdc")
 
 
@@ -195,6 +202,10 @@ def test_no_network_is_trained_where_the_budget_left_cannot_hold_its_refit(data,
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
     monkeypatch.setattr("koopfast.learn.ensemble.train_model", train_model)
     model, result = train_default(data.train, data.validation, _config(time_budget_s=30.0))
-    rldk = next(r for r in result.candidates if r["name"] == "RLDK")
-    assert rldk["validation_score"] == np.inf and rldk["checks"]["reason"].startswith("not trained: 2.0 s")
-    assert result.kept != "RLDK" and model.kind in ("linear", "edmdc")
+    rows = {r["name"]: r for r in result.candidates}
+    # 2 s left: 1 s each.
+    assert rows["RLDK"]["validation_score"] == np.inf and rows["RLDK"]["checks"]["reason"].startswith(
+        "not trained: 1.0 s"
+    )
+    assert rows["RLDK ensemble"]["checks"]["reason"].startswith("not trained: 2.0 s")
+    assert not result.kept.startswith("RLDK") and model.kind in ("linear", "edmdc")

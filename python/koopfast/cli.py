@@ -68,9 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--kind",
         choices=["default", "rldk", "autoencoder", "dmdc", "fourier", "rbf"],
         default="default",
-        help="default: the best of DMDc, EDMDc on a tuned Fourier dictionary and RLDK on it, by the "
-        "validation score, among those that pass the control checks (koopfast.learn.train_default; the "
-        "network flags configure its RLDK); rldk, autoencoder: that network alone; dmdc, fourier, rbf: "
+        help="default: the best of DMDc, EDMDc on a tuned Fourier dictionary, RLDK on it and the network "
+        "ensemble, by the validation score, among those that pass the control checks "
+        "(koopfast.learn.train_default; the network flags put one network of theirs in place of both); rldk, "
+        "autoencoder: that network alone; dmdc, fourier, rbf: "
         "least-squares baselines, no training (EDMDc on random Fourier features or Gaussian RBFs, with "
         "--n-features and --length-scale)",
     )

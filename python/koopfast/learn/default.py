@@ -1,7 +1,7 @@
 """The default model (`train_default`, `koopfast train`): RLDK on a random Fourier dictionary tuned
-to the user's data, beside the least-squares models it should contain (DMDc, and EDMDc on that
-tuned dictionary), the best of them by the training's validation score among those that pass the
-control checks a controller relies on (`control_checks`).
+to the user's data and the network ensemble, beside the least-squares models RLDK should contain
+(DMDc, and EDMDc on that tuned dictionary), the best of them by the training's validation score
+among those that pass the control checks a controller relies on (`control_checks`).
 
 RLDK's lifting [x; ψ(x̃); f(x̃)] contains DMDc's (x) and the EDMDc's (x and the dictionary f), so with
 its least-squares [K B] it can fit the training pairs at least as well as either; whether it
@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .._defaults import DEFAULT_MEMBERS
 from ..baselines import (
     dictionary_model,
     fit_dmdc,
@@ -195,6 +196,45 @@ def default_model_config(train_set: Dataset, dictionary: dict, x_eq: list[float]
     )
 
 
+def _train_network(
+    name: str,
+    net_config: ModelConfig,
+    cfg: TrainConfig,
+    members: int,
+    train_set: Dataset,
+    validation_set: Dataset,
+    fit_s: float,
+    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None,
+) -> tuple[Candidate, TrainResult]:
+    """One network of the default, trained on `cfg`'s budget where that holds its final refit and
+    a few batches (about `REFIT_FACTOR` times the dictionary's fit `fit_s`, and `MIN_TRAINING_S`);
+    otherwise, or where its training diverges, a candidate without a model that says why."""
+    from .ensemble import train_model
+
+    t0 = clock.now()
+    settings = {"model_config": net_config.to_dict(), "members": members}
+    needed = REFIT_FACTOR * fit_s + MIN_TRAINING_S
+    horizon = data_horizon(cfg.horizon, train_set.lengths)
+    if cfg.time_budget_s is not None and cfg.time_budget_s < needed:
+        # Trained anyway it would overrun the budget by its refit.
+        reason = (
+            f"not trained: {cfg.time_budget_s:.1f} s of the budget were left, less than the {needed:.1f} s "
+            "its final refit and a few batches need"
+        )
+        return Candidate(name, None, 0.0, {**settings, "not_made": reason}), TrainResult(
+            stop_reason=reason, horizon=horizon
+        )
+    try:
+        net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
+    except TrainingDivergedError as exc:
+        # The baselines stand without it.
+        return Candidate(name, None, clock.now() - t0, {**settings, "not_made": str(exc)}), TrainResult(
+            stop_reason=str(exc), horizon=horizon
+        )
+    settings["train_config"] = cfg.to_dict()
+    return Candidate(name, to_koopman_model(net, train_set.dt, data=train_set), clock.now() - t0, settings), result
+
+
 def train_default(
     train_set: Dataset,
     validation_set: Dataset,
@@ -205,26 +245,27 @@ def train_default(
     on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
 ) -> tuple[KoopmanModel, TrainResult]:
     """The default model of `train_set`: the best of DMDc, EDMDc on a tuned random Fourier
-    dictionary, and RLDK on that dictionary, by the training's validation score, among those that
-    pass `control_checks`.
+    dictionary, RLDK on that dictionary and the network ensemble (``ModelConfig()``, two members),
+    by the training's validation score, among those that pass `control_checks`.
 
     Parameters
     ----------
     train_set, validation_set : Dataset
         The user's training and validation trajectories (e.g. ``data.split()``).
     config : TrainConfig, optional
-        The RLDK's training settings; default `TrainConfig()` with `DEFAULT_TRAIN`.
-        ``time_budget_s`` is the whole default's: the dictionary's tuning and the least-squares
-        fits come out of it first, `SCORING_S` is kept for the scoring, and the network trains on
-        the rest, where that holds its final refit and a few batches (`REFIT_FACTOR`,
-        `MIN_TRAINING_S`); otherwise it is not trained and the baselines are compared alone.
+        The networks' training settings (default `TrainConfig()`; the RLDK on the dictionary with
+        `DEFAULT_TRAIN` on top). ``time_budget_s`` is the whole default's: the dictionary's tuning
+        and the least-squares fits come out of it first, `SCORING_S` is kept for the scoring, and
+        the networks share the rest, each an equal share of what is left when it starts, where
+        that holds its final refit and a few batches (`REFIT_FACTOR`, `MIN_TRAINING_S`);
+        otherwise that network is not trained and the record says why.
     model_config : ModelConfig, optional
-        The RLDK to train instead of `default_model_config` (e.g. the ensemble of
-        ``ModelConfig()`` with ``members=2``); it is trained with `config` as given.
+        The one RLDK to train instead of the two networks (e.g. a network of your own); it is
+        trained with `config` as given.
     members : int
         Members of `model_config`'s ensemble (`train_model`).
     on_epoch : callable, optional
-        Called after each of the RLDK's epochs, as `train`'s.
+        Called after each of the networks' epochs, as `train`'s.
 
     Returns
     -------
@@ -232,7 +273,8 @@ def train_default(
         The model kept. Its ``info["default"]`` records every candidate (name, validation score,
         control checks, seconds, settings) and the one kept.
     result : TrainResult
-        The RLDK's training record, with ``candidates`` and ``kept`` as in the model's info.
+        The training record of the network kept (of the first network where a baseline is
+        kept), with ``candidates`` and ``kept`` as in the model's info.
 
     Raises
     ------
@@ -244,8 +286,6 @@ def train_default(
     ControlCheckWarning
         Where no candidate passes `control_checks`: the best-scoring one is kept all the same.
     """
-    from .ensemble import train_model
-
     t_start = clock.now()
     if model_config is not None and (
         model_config.kind != "rldk"
@@ -258,42 +298,39 @@ def train_default(
     x_eq = None if model_config is None else model_config.x_eq
     t0 = clock.now()
     dmdc = Candidate("DMDc", fit_dmdc(train_set), clock.now() - t0)
-    dictionary = tune_dictionary(train_set, validation_set, config or TrainConfig(), x_eq)
+    base = config or TrainConfig()
+    dictionary = tune_dictionary(train_set, validation_set, base, x_eq)
     if model_config is None:
-        net_config = default_model_config(train_set, dictionary.settings, x_eq)
-        cfg = replace(config or TrainConfig(), **DEFAULT_TRAIN)
+        # RLDK on the dictionary, and the network ensemble without one: on noise-free simulator data
+        # (InvertedPendulum-v5, the cart-pole's feedback episodes) the second predicts and controls
+        # better, on the noisy pendulum the first (docs/training.md, "The default model").
+        networks = [
+            ("RLDK", default_model_config(train_set, dictionary.settings, x_eq), replace(base, **DEFAULT_TRAIN), 1),
+            ("RLDK ensemble", ModelConfig(n_states=train_set.n_states, n_inputs=train_set.n_inputs, x_eq=x_eq),
+             base, DEFAULT_MEMBERS),
+        ]  # fmt: skip
     else:
-        net_config, cfg = model_config, config or TrainConfig.for_kind("rldk")
-    if cfg.time_budget_s is not None:
-        spent = clock.now() - t_start
-        cfg = replace(cfg, time_budget_s=max(cfg.time_budget_s - spent - SCORING_S, 1e-9))
-    t0 = clock.now()
-    settings = {"model_config": net_config.to_dict(), "members": members}
-    needed = REFIT_FACTOR * dictionary.settings["fit_s"] + MIN_TRAINING_S
-    horizon = data_horizon(cfg.horizon, train_set.lengths)
-    if cfg.time_budget_s is not None and cfg.time_budget_s < needed:
-        # Trained anyway it would overrun the budget by its refit.
-        reason = (
-            f"not trained: {cfg.time_budget_s:.1f} s of the budget were left, less than the {needed:.1f} s "
-            "its final refit and a few batches need"
+        networks = [("RLDK", model_config, config or TrainConfig.for_kind("rldk"), members)]
+    deadline = None if base.time_budget_s is None else t_start + base.time_budget_s - SCORING_S
+    results: dict[str, TrainResult] = {}
+    rldks = []
+    for i, (name, net_config, cfg, count) in enumerate(networks):
+        if deadline is not None:
+            # An equal share of what is left to each network still to train.
+            share = (deadline - clock.now()) / (len(networks) - i)
+            cfg = replace(cfg, time_budget_s=max(share, 1e-9))
+        candidate, results[name] = _train_network(
+            name, net_config, cfg, count, train_set, validation_set, dictionary.settings["fit_s"], on_epoch
         )
-        result = TrainResult(stop_reason=reason, horizon=horizon)
-        rldk = Candidate("RLDK", None, 0.0, {**settings, "not_made": reason})
-    else:
-        try:
-            net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
-            rldk = Candidate("RLDK", to_koopman_model(net, train_set.dt, data=train_set), clock.now() - t0, settings)
-        except TrainingDivergedError as exc:
-            # The baselines stand without it.
-            result = TrainResult(stop_reason=str(exc), horizon=horizon)
-            rldk = Candidate("RLDK", None, clock.now() - t0, {**settings, "not_made": str(exc)})
-    candidates = [dmdc, dictionary, rldk]
+        rldks.append(candidate)
+    candidates = [dmdc, dictionary, *rldks]
 
     # One score for all: the same windows, each state scaled by the training data's σ (DMDc's own
     # model has none).
     std = train_set.x_flat.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
-    windows = validation_windows(validation_set, cfg.validation_trajectories, result.horizon, cfg.validation_horizon)
+    first = results[networks[0][0]]
+    windows = validation_windows(validation_set, base.validation_trajectories, first.horizon, base.validation_horizon)
     threads = torch.get_num_threads()
     rows: list[dict[str, Any]] = []
     for c in candidates:
@@ -326,10 +363,12 @@ def train_default(
         passing = [i for i, c in enumerate(candidates) if c.model is not None]
     best = min(passing, key=lambda i: rows[i]["validation_score"])
     kept = candidates[best]
+    # The training record of the network kept, else of the first network.
+    result = results.get(kept.name, first)
     record = {"candidates": rows, "kept": kept.name, "dictionary_grid": dictionary.settings["grid"]}
     model = kept.model
     assert model is not None  # a candidate without a model scores inf and fails its checks
-    model.info = {**model.info, "train_config": cfg.to_dict(), "default": record}
+    model.info = {**model.info, "train_config": base.to_dict(), "default": record}
     result.candidates, result.kept = rows, kept.name
     result.wall_time_s = clock.now() - t_start
     return model, result
