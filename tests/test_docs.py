@@ -21,7 +21,7 @@ import pytest
 import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "docs" / "studies").glob("*.md"))]
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```", flags=re.S | re.M)
 
 
@@ -124,3 +124,21 @@ def _check_long_command(argv: list[str]) -> None:
         load_spec(ROOT / args.spec)
     else:
         assert argv[1] == "reproduce", f"{argv}: no check for this command"
+
+
+def _anchors(path: Path) -> set[str]:
+    """GitHub's anchors of a Markdown file's headings."""
+    titles = [line.lstrip("#").strip().lower() for line in path.read_text().splitlines() if line.startswith("#")]
+    return {re.sub(r"[^\w\- ]", "", t).replace(" ", "-") for t in titles}
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
+def test_relative_links_reach_a_file_and_a_heading(path):
+    for target, anchor in re.findall(r"\]\(([^)#\s]*)(#[^)\s]*)?\)", path.read_text()):
+        if target.startswith("http"):
+            continue
+        linked = path.parent / target if target else path
+        assert linked.exists(), f"{path.name}: link to {target} reaches no file"
+        if anchor and linked.suffix == ".md":
+            assert anchor[1:] in _anchors(linked), f"{path.name}: {target}{anchor} reaches no heading"
+

@@ -15,7 +15,7 @@ class TrainConfig:
     """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
 
     # Why these defaults, on the noisy pendulum: the multi-step loss is floored by process noise, so
-    # big batches and an annealed rate matter most (docs/training.md compares horizons and batch
+    # big batches and an annealed rate matter most (docs/studies/training.md compares horizons and batch
     # sizes); validation RMSE over noisy trajectories is nearly flat and picks early epochs, so the
     # final annealed weights are kept (keep="last"), not the validation-best.
 
@@ -32,7 +32,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     ridge: float = 1e-9
     # Windows of each batch whose one-step pairs fit [K B] (the first drawn; None: all of them). The
-    # loss still rolls out every window. Fewer make a step cheaper and less accurate (docs/training.md).
+    # loss still rolls out every window. Fewer make a step cheaper and less accurate (docs/studies/training.md).
     lstsq_windows: int | None = None
     horizon_decay: float = 1.0
     linearity_weight: float = 0.0
@@ -86,7 +86,7 @@ class TrainConfig:
     @classmethod
     def autoencoder(cls, **overrides) -> TrainConfig:
         """The autoencoder's own defaults, chosen on validation data of the noisy pendulum
-        (docs/training.md has the study)."""
+        (docs/studies/training.md has the study)."""
         return cls(**{**AUTOENCODER_DEFAULTS, **overrides})
 
     @classmethod
@@ -99,7 +99,7 @@ class TrainConfig:
 
 
 # Chosen by 60 s runs on the noisy pendulum, scored by the 2 s corrected error on 300 noise-free
-# validation starts (not the reproduction's test starts); docs/training.md has the table. Small
+# validation starts (not the reproduction's test starts); docs/studies/training.md has the table. Small
 # batches and many of them per validation matter most: with RLDK's shape (3 batches of 2048 windows
 # per epoch) the autoencoder makes too few steps in its budget.
 AUTOENCODER_DEFAULTS: dict = {

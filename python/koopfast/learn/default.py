@@ -42,14 +42,14 @@ from .trainer import data_horizon
 # The dictionary's grid (`tune_edmdc_features`), tuned on the training trajectories, or on a sample
 # of them of about `TUNING_PAIRS` one-step pairs (at least `TUNING_MIN_TRAJECTORIES` trajectories)
 # where there are more: a sample of a tenth took the noisy pendulum's grid from 31 to 4 s, but on
-# fewer pairs the larger dictionaries overfit and lose the tuning (docs/training.md, "The default
-# model").
+# fewer pairs the larger dictionaries overfit and lose the tuning (docs/results.md, "The default
+# model against its baselines").
 TUNING_FEATURES = (50, 100, 200)
 TUNING_LENGTH_SCALES = (0.5, 1.0, 2.0)
 TUNING_RIDGES = (1e-8,)
 TUNING_PAIRS = 250_000
 TUNING_MIN_TRAJECTORIES = 50
-# RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/training.md).
+# RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
 DEFAULT_OBSERVABLES = 4
 # The default network's fit: ridge 1e-8, as the dictionary's; ρ(K) keeps the "auto" bound, its
 # stable-rows solve limited to what the budget leaves (then projected into the bound).
@@ -303,7 +303,7 @@ def train_default(
     if model_config is None:
         # RLDK on the dictionary, and the network ensemble without one: on noise-free simulator data
         # (InvertedPendulum-v5, the cart-pole's feedback episodes) the second predicts and controls
-        # better, on the noisy pendulum the first (docs/training.md, "The default model").
+        # better, on the noisy pendulum the first (docs/models_default.md).
         networks = [
             ("RLDK", default_model_config(train_set, dictionary.settings, x_eq), replace(base, **DEFAULT_TRAIN), 1),
             ("RLDK ensemble", ModelConfig(n_states=train_set.n_states, n_inputs=train_set.n_inputs, x_eq=x_eq),

@@ -31,7 +31,7 @@ def stable_radius(setting: float | str | None, linear_growth: float | None = Non
     the refit moves only observable rows to keep them within the bound. A plant that diverges from
     its equilibrium (a real eigenvalue above 1: the cart-pole upright, 1.037 per step) keeps that
     growth: a bound of 0.999 there let the observables cancel the growing mode, and pure lifted
-    rollouts under-predicted the fall (docs/training.md). An oscillating pair just outside the circle
+    rollouts under-predicted the fall (docs/studies/training.md). An oscillating pair just outside the circle
     (the undamped pendulum's linear fit: 1.0003) is a fitting artefact, and the bound stays 0.999.
     A chain of integrators can also show as a real eigenvalue above 1 (the planar quadrotor of
     `examples/own_plant.py`: 1.010) and loosen the bound. `None` keeps plain least squares.
