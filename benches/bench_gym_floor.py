@@ -1,5 +1,5 @@
 """What a model of koopfast's form reaches on MuJoCo's InvertedPendulum-v5, against issue 25's
-0.48 s prediction target, measured rather than argued (as docs/results.md's noise floor is).
+0.48 s prediction target, measured rather than argued (as docs/studies/results.md's noise floor is).
 
 A corrected rollout of any Koopman model with inputs, x̂⁺ = P (K Φ(x̂) + B u), iterates a one-step
 map g(x) + B̄ u: nonlinear in the state, but with an input matrix B̄ = P B that does not depend on

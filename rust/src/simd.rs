@@ -6,7 +6,7 @@
 //!
 //! A macro rather than a generic function over a kernel trait: measured, passing the kernel as a
 //! trait object or struct through a generic wide wrapper made one-trajectory rollouts of the
-//! 64-wide model 2× slower (docs/performance.md), while plain functions with the kernel's own
+//! 64-wide model 2× slower (docs/studies/performance.md), while plain functions with the kernel's own
 //! arguments keep it inlined into the wide builds.
 
 /// `simd_dispatch!(name, [generics], [generic args], (arg: Type, ...), kernel)` defines

@@ -42,7 +42,7 @@ from .trainer import data_horizon
 # The dictionary's grid (`tune_edmdc_features`), tuned on the training trajectories, or on a sample
 # of them of about `TUNING_PAIRS` one-step pairs (at least `TUNING_MIN_TRAJECTORIES` trajectories)
 # where there are more: a sample of a tenth took the noisy pendulum's grid from 31 to 4 s, but on
-# fewer pairs the larger dictionaries overfit and lose the tuning (docs/results.md, "The default
+# fewer pairs the larger dictionaries overfit and lose the tuning (docs/studies/results.md, "The default
 # model against its baselines").
 TUNING_FEATURES = (50, 100, 200)
 TUNING_LENGTH_SCALES = (0.5, 1.0, 2.0)

@@ -54,7 +54,7 @@ def train_model(
 
 
 # Trajectories the merge's cost is measured on. On 100, the refit's fixed costs made the estimate
-# 1.7× the refit of 6400; from 400 on, its time grows in proportion (docs/performance.md).
+# 1.7× the refit of 6400; from 400 on, its time grows in proportion (docs/studies/performance.md).
 MERGE_SAMPLE = 400
 
 

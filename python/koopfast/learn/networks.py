@@ -53,7 +53,7 @@ class ModelConfig:
     fourier_features (RLDK, one member): that many fixed random Fourier features cos(w·x̃ + b) after
     ψ, w ~ N(0, I/ℓ²) with ℓ = fourier_length_scale, b ~ U[0, 2π), drawn from fourier_seed; they do
     not train. Next to learned observables they are the strongest lever measured on the noisy
-    pendulum (docs/results.md, "Levers").
+    pendulum (docs/studies/results.md, "Levers").
     """
 
     n_states: int = 2

@@ -37,7 +37,7 @@ class Architecture:
 # The candidates `architectures="auto"` tries, each a whole network (the base config gives the
 # sizes of the state and input and x_eq): koopfast's default ensemble, one network of that size,
 # the paper's network, and one network with fixed random Fourier features beside its learned
-# observables (the best lever of docs/results.md, fitted as it was measured: ridge 1e-8 and plain
+# observables (the best lever of docs/studies/results.md, fitted as it was measured: ridge 1e-8 and plain
 # least squares, since bounding ρ(K) over 100 more observable rows costs minutes).
 _DEFAULT_NET = {"hidden": [64, 64], "activation": "tanh", "n_observables": 16}
 ARCHITECTURES: dict[str, Architecture] = {

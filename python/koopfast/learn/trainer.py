@@ -76,7 +76,7 @@ from .windows import WindowSampler, masked_mean
 
 # States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
 # 32 MB block, which malloc maps from the system and page-faults on at every use; pieces this size
-# reuse the heap (docs/performance.md: about a fifth off the lift, a tenth off the backward pass).
+# reuse the heap (docs/studies/performance.md: about a fifth off the lift, a tenth off the backward pass).
 LIFT_CHUNK = 16384
 
 
@@ -274,7 +274,7 @@ class Trainer:
         and the seconds a fit on the refit sample took. Where the model has an engine form, the
         refit sample is lifted in the Rust engine (float64, as the final refit lifts every state, so
         its time predicts that refit's); the rollouts run in the engine too unless the network trains
-        in float32, where torch's are faster (docs/performance.md, "Where a training step goes")."""
+        in float32, where torch's are faster (docs/studies/performance.md, "Where a training step goes")."""
         model, t = self.model, clock.now()
         engine = self._engine_form()
         fit = self._refit_sample_fit(engine)
