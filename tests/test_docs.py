@@ -141,4 +141,3 @@ def test_relative_links_reach_a_file_and_a_heading(path):
         assert linked.exists(), f"{path.name}: link to {target} reaches no file"
         if anchor and linked.suffix == ".md":
             assert anchor[1:] in _anchors(linked), f"{path.name}: {target}{anchor} reaches no heading"
-
