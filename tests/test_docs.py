@@ -141,3 +141,15 @@ def test_relative_links_reach_a_file_and_a_heading(path):
         assert linked.exists(), f"{path.name}: link to {target} reaches no file"
         if anchor and linked.suffix == ".md":
             assert anchor[1:] in _anchors(linked), f"{path.name}: {target}{anchor} reaches no heading"
+
+
+GUIDE_LINES = 200
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
+def test_no_page_names_an_issue_and_guides_stay_short(path):
+    """The guides (docs/*.md) answer "how do I"; measured studies live in docs/studies/."""
+    text = path.read_text()
+    assert not re.search(r"\bissues? \d+|\bthe issue\b", text, flags=re.I), f"{path.name} names an issue"
+    if path.parent.name == "docs":
+        assert len(text.splitlines()) <= GUIDE_LINES, f"{path.name}: a guide of {len(text.splitlines())} lines"
