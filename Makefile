@@ -9,7 +9,7 @@ OUT ?= runs/pendulum
 REPRODUCE_FLAGS ?=
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build test test-rust test-python test-kernels check lint reproduce bench bench-rust clean
+.PHONY: all venv build test test-rust test-python test-kernels check lint docs reproduce bench bench-rust clean
 
 all: test
 
@@ -63,6 +63,11 @@ lint: build
 	$(VENV)/bin/ruff format --check python tests benches examples
 	$(PY) -m mypy
 	$(PY) -m mypy.stubtest koopfast._core
+
+# The API reference from the docstrings (Sphinx autodoc + napoleon; docs/api/conf.py), every
+# warning an error: build/docs/index.html.
+docs: build
+	$(VENV)/bin/sphinx-build -W --keep-going -q -E -b html docs/api build/docs
 
 reproduce: build
 	$(VENV)/bin/koopfast reproduce pendulum --out $(OUT) $(REPRODUCE_FLAGS)

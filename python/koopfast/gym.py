@@ -192,7 +192,7 @@ class GymPlant(PythonSystem):
 
     @property
     def u_max(self) -> np.ndarray:
-        """The largest |u| the action box allows in both directions, per input (for `design_lqr`)."""
+        """The largest input magnitude the action box allows in both directions, per input (for `design_lqr`)."""
         return np.minimum(-self.u_low, self.u_high)
 
 

@@ -274,8 +274,8 @@ def design_mpc(
     """An `MPCController` for `model` (see the module docstring).
 
     Q (state weight: a scalar, n_states diagonal entries or a matrix; default I) and R (default I)
-    as in `design_lqr`; `u_max` bounds |u| (and `u_min`, default −u_max, the lower side), `du_max`
-    |uₖ − uₖ₋₁|; `x_min`/`x_max` are soft state bounds (±inf: none); `reference` a state or a
+    as in `design_lqr`; `u_max` bounds each input's magnitude (and `u_min`, default −u_max, the lower side),
+    `du_max` each input's change per step; `x_min`/`x_max` are soft state bounds (±inf: none); `reference` a state or a
     trajectory (n_steps + 1, n_states); `terminal` an (n_states, n_states) weight on the last
     predicted state (default: the discrete linearised LQR's Riccati matrix at the reference);
     `u_ref` the input the R term is centred on, (n_inputs,) or one row per reference row (default:

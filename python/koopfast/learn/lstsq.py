@@ -99,7 +99,7 @@ def fit_stable_rows(
     on its own block); default one group, every free row on every input.
 
     The excess loss is ||V||² in whitened coordinates Θ_free = Θ*_free + L⁻ᵀV (gram = LLᵀ, per group).
-    First a penalty on the eigenvalue moduli, μ Σ relu(|λ_i(K)| − r')², r' = 0.999·radius (0.99·radius
+    First a penalty on the eigenvalue moduli, μ Σ relu(abs(λ_i(K)) − r')², r' = 0.999·radius (0.99·radius
     on a retry), minimised by L-BFGS for growing μ: tight, but it can stall where eigenvalues meet
     (their gradients are undefined there). If it does, a Lyapunov route, which ended inside the
     bound on every case tested, where the first did not: with P

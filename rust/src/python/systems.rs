@@ -112,7 +112,7 @@ py_system!(
         speed_coupling = 22.9478,
         load = 3.333333333
     ),
-    "Bilinear DC motor of Korda & Mezić (2018), scaled (x₁ = current/10, x₂ = speed/100, u = control/4, |u| <= 1): ẋ₁ = −a₁x₁ − b₁x₂u + c₁, ẋ₂ = −a₂x₂ + b₂x₁u − c₂. State [x₁, x₂]."
+    "Bilinear DC motor of Korda & Mezić (2018), scaled (x₁ = current/10, x₂ = speed/100, u = control/4, −1 <= u <= 1): ẋ₁ = −a₁x₁ − b₁x₂u + c₁, ẋ₂ = −a₂x₂ + b₂x₁u − c₂. State [x₁, x₂]."
 );
 
 pub fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
