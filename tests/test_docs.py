@@ -153,3 +153,37 @@ def test_no_page_names_an_issue_and_guides_stay_short(path):
     assert not re.search(r"\bissues? \d+|\bthe issue\b", text, flags=re.I), f"{path.name} names an issue"
     if path.parent.name == "docs":
         assert len(text.splitlines()) <= GUIDE_LINES, f"{path.name}: a guide of {len(text.splitlines())} lines"
+
+
+def _public_callables():
+    import inspect
+
+    import koopfast
+    import koopfast.gym
+    import koopfast.learn
+
+    for module in (koopfast, koopfast.learn, koopfast.gym):
+        for name in module.__all__:
+            obj = getattr(module, name)
+            if not callable(obj) or (isinstance(obj, type) and issubclass(obj, BaseException)):
+                continue
+            try:
+                parameters = [p for p in inspect.signature(obj).parameters if p != "self"]
+            except (TypeError, ValueError):
+                continue
+            if parameters:
+                yield f"{module.__name__}.{name}", obj
+
+
+def test_every_public_callable_documents_its_parameters():
+    """The API reference (`make docs`) is built from these docstrings."""
+    import inspect
+
+    undocumented = []
+    for name, obj in _public_callables():
+        doc = inspect.cleandoc(obj.__doc__ or "")
+        if isinstance(obj, type) and obj.__init__.__doc__:
+            doc += inspect.cleandoc(obj.__init__.__doc__)
+        if "Parameters\n---" not in doc:
+            undocumented.append(name)
+    assert not undocumented, f"no numpydoc Parameters section: {undocumented}"

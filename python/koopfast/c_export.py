@@ -44,7 +44,7 @@ CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2")
 class ExportedController:
     """What `export_c` wrote.
 
-    Attributes
+    Parameters
     ----------
     header, source : Path
         ``<name>.h`` and ``<name>.c``.
@@ -889,12 +889,12 @@ class CompiledController:
     ctypes (`compile_c`): the C code itself, to check against the session before it goes to the
     hardware.
 
-    Attributes
+    Parameters
     ----------
     exported : ExportedController
         What was compiled.
     library : Path
-        The shared library.
+        The shared library (loaded with ctypes; its state struct allocated here).
     """
 
     def __init__(self, exported: ExportedController, library: Path) -> None:

@@ -52,8 +52,28 @@ EULER_REACH = 0.5
 @dataclass(eq=False)
 class LQRController(Controller):
     """u = u_ref − gain · (Φ(x) − Φ(x_ref)), clipped to ±u_max (see `Controller` for the call).
+    Made by `design_lqr`.
 
-    ``closed_loop_eigenvalues``: of K − B·gain (discrete time, what the sampled loop sees).
+    Parameters
+    ----------
+    gain : ndarray
+        G (n_inputs, n_lifted); a linearised design's reads the state block only.
+    method : {"continuous", "discrete"}
+        The Riccati equation it came from.
+    Q, R : ndarray
+        The weights it was designed with.
+    dt : float
+        The model's step.
+    riccati : ndarray
+        The Riccati solution.
+    closed_loop_eigenvalues : ndarray
+        Of K − B·gain (discrete time, what the sampled loop sees).
+    model : KoopmanModel
+        The model it was designed for.
+    x_ref, u_ref, u_max : ndarray, optional
+        Its reference, input reference and input bound (None: x_eq, 0, none).
+    info : dict
+        The design's record (``"design"``: linearised or lifted).
     """
 
     kind: ClassVar[str] = "lqr"
@@ -178,7 +198,29 @@ def plant_linearisation(
     `KoopmanModel` with z = x − x_eq, K = ∂F/∂x and B = ∂F/∂u. It is the model an LQR on the
     plant's exact linearisation is designed on (``design_lqr(linear, Q, R, u_ref=u)``), the
     reference any learned linear design is measured against. (x, u) is meant to be an
-    equilibrium; ``info["drift"]``, F(x, u) − x, is what the linear model leaves out where it is not."""
+    equilibrium; ``info["drift"]``, F(x, u) − x, is what the linear model leaves out where it is not.
+
+    Parameters
+    ----------
+    system : System
+        A built-in system or a `PythonSystem`.
+    dt : float
+        The step of the map.
+    x, u : array_like, optional
+        Where to linearise (default the origin and u = 0).
+    step_size : float
+        The central differences' base step (scaled by max(1, abs(v)) per entry).
+
+    Returns
+    -------
+    KoopmanModel
+        A ``"linear"`` model with K = ∂F/∂x, B = ∂F/∂u and x_eq = x.
+
+    Raises
+    ------
+    InvalidInputError
+        For x or u of the wrong size.
+    """
     from .simulate import simulate
     from .systems import system_to_dict
 

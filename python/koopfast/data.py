@@ -331,7 +331,13 @@ class Dataset:
 
 
 class DatasetSplit(NamedTuple):
-    """Train/validation/test parts of a dataset."""
+    """Train/validation/test parts of a dataset (`Dataset.split`).
+
+    Parameters
+    ----------
+    train, validation, test : Dataset
+        The parts, by trajectory.
+    """
 
     train: Dataset
     validation: Dataset
@@ -339,5 +345,20 @@ class DatasetSplit(NamedTuple):
 
 
 def load_dataset(path: PathLike) -> Dataset:
-    """Read a dataset file; see `Dataset.load`."""
+    """Read a dataset file written by `Dataset.save`.
+
+    Parameters
+    ----------
+    path : path
+        The .npz file.
+
+    Returns
+    -------
+    Dataset
+
+    Raises
+    ------
+    FileNotFoundError, FileFormatError
+        For a missing, or a truncated, corrupt or foreign file.
+    """
     return Dataset.load(path)

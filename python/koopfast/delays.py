@@ -60,10 +60,29 @@ def delay_dataset(
 ) -> Dataset:
     """Measured outputs as a dataset of delay-embedded states ζ (see the module docstring).
 
-    y : list of arrays (T_i + 1, n_outputs), one per trajectory, or one array (n_trajectories,
-        T + 1, n_outputs); u likewise with T_i rows (u_i[k] held over [t_k, t_k+1)).
-    delays : d >= 0, the past outputs and inputs in ζ. Each trajectory loses its first d steps (ζ
-        needs d past samples); one with no step left is refused.
+    Parameters
+    ----------
+    y : list of arrays or array
+        (T_i + 1, n_outputs) per trajectory, or one array (n_trajectories, T + 1, n_outputs).
+    u : list of arrays or array
+        The inputs likewise, with T_i rows (u_i[k] held over [t_k, t_k+1)).
+    dt : float
+        The sample time.
+    delays : int
+        d >= 0, the past outputs and inputs in ζ. Each trajectory loses its first d steps (ζ needs
+        d past samples).
+    output_names, input_names : list of str, optional
+        Names of the outputs and inputs (ζ's names are made from them).
+
+    Returns
+    -------
+    Dataset
+        Trajectories of ζ under the inputs.
+
+    Raises
+    ------
+    InvalidInputError
+        Mismatched shapes, or a trajectory with no step left after the delays.
     """
     delays = as_count("delays", delays, minimum=0)
 
@@ -101,10 +120,34 @@ class DelaySession:
     the controller acts). The controller's own memory (an MPC's last input, warm start, reference
     time) is kept by the `ControllerSession` inside, `session.controller_session`.
 
+    Parameters
+    ----------
+    model : KoopmanModel
+        The model on ζ the controller was designed for.
+    controller : Controller
+        The controller.
+    n_outputs : int
+        Outputs measured per step.
+    delays : int
+        The delays of ζ (the model's).
+    u_past : array_like, optional
+        The input while ζ's past fills (default 0).
+    batch : int
+        Trajectories stepped together.
+    threads : int, optional
+        Rust threads for a batch.
+    on_failure : {"warn", "raise", "ignore"}
+        As `Controller.session`'s.
+
     Attributes
     ----------
     embedded : ndarray or None
         The ζ the controller saw at the last call (None while the past fills).
+
+    Raises
+    ------
+    InvalidInputError
+        A model whose state is not ζ of these sizes.
     """
 
     def __init__(
@@ -226,7 +269,17 @@ class DelayLoopResult:
     (batch, n_steps + 1, q), the embedded states the controller saw (batch, n_steps + 1, size),
     the inputs (batch, n_steps, m) and per trajectory the steps whose controller's solve failed;
     step 0 is the first the controller acts at (the start advanced by `delays` steps of the past
-    input)."""
+    input).
+
+    Parameters
+    ----------
+    states, outputs, embedded, inputs : ndarray
+        As above.
+    dt : float
+        The step.
+    solver_failures : ndarray of int
+        (batch,) failed solves per trajectory.
+    """
 
     states: np.ndarray
     outputs: np.ndarray
@@ -256,7 +309,41 @@ def delay_closed_loop(
     (default 0) to fill ζ's past. The controller is a `DelaySession`, so it keeps each
     trajectory's memory (warm starts, the last input, a reference trajectory's time) across the
     steps as in your own loop; the plant is stepped with `koopfast.simulate` (RK4 for a built-in
-    system or a `PythonSystem`'s own step). ``on_failure`` as in `koopfast.closed_loop`.
+    system or a `PythonSystem`'s own step).
+
+    Parameters
+    ----------
+    model : KoopmanModel
+        The model on ζ.
+    controller : Controller
+        Designed for `model`.
+    system : System
+        The plant.
+    x0 : array_like
+        The plant's start states (batch, n).
+    n_steps : int
+        Steps the controller acts.
+    output : array_like
+        The output map C (q, n): y = C x.
+    delays : int
+        ζ's delays (the model's).
+    u_past : array_like, optional
+        The input before the controller acts (default 0).
+    threads : int, optional
+        Rust threads.
+    on_failure : {"warn", "raise", "ignore"}
+        As in `koopfast.closed_loop`.
+
+    Returns
+    -------
+    DelayLoopResult
+
+    Raises
+    ------
+    InvalidInputError
+        Sizes that do not fit (the output map, the starts, the model's inputs).
+    SolverError
+        Under ``on_failure="raise"``.
     """
     check_on_failure(on_failure)
     n_steps = as_count("n_steps", n_steps, minimum=1)

@@ -218,6 +218,13 @@ class ControllerSession:
     reference trajectory, and the QP's warm start, per trajectory. Given the states a loop of
     `koopfast.closed_loop` saw, it returns the inputs that loop applied.
 
+    Parameters
+    ----------
+    controller : Controller
+        The controller stepped.
+    batch, x_ref, u_ref, u_max, threads, on_failure
+        As `Controller.session`'s.
+
     Attributes
     ----------
     step : int

@@ -37,6 +37,9 @@ CLASSIC_STATE_NAMES = {
 }
 
 
+__all__ = ["GymPlant", "collect", "plant", "reset_states"]
+
+
 def _gymnasium():
     try:
         import gymnasium
@@ -157,9 +160,27 @@ class _State:
 
 
 class GymPlant(PythonSystem):
-    """A gymnasium environment as a plant (see `plant`); `u_low`, `u_high`: the action box, which
-    the environment itself applies (it clips or clamps inputs outside it); `env`: the private
-    copy it steps."""
+    """A gymnasium environment as a plant (made by `plant`).
+
+    Parameters
+    ----------
+    env : gymnasium.Env or str
+        The environment or its id.
+
+    Attributes
+    ----------
+    u_low, u_high : ndarray
+        The action box, which the environment itself applies (it clips or clamps inputs outside it).
+    env : gymnasium.Env
+        The private copy it steps.
+    env_dt : float
+        The environment's step.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming `env`, where the actions are not a continuous box or the state cannot be set.
+    """
 
     def __init__(self, env):
         env = _make(env)
@@ -211,15 +232,51 @@ def plant(env) -> GymPlant:
     """A gymnasium environment (or its id, e.g. ``"InvertedPendulum-v5"``) as a koopfast plant:
     `simulate`, `closed_loop` (with any controller) and `koopfast.plant_linearisation` run on it as
     on any `PythonSystem`. It steps its own copy of the environment (made again from its spec), so `env`
-    itself is left alone. `InvalidInputError` (naming `env`) where the actions are not a continuous
-    box or the state cannot be set."""
+    itself is left alone.
+
+    Parameters
+    ----------
+    env : gymnasium.Env or str
+        The environment or its id.
+
+    Returns
+    -------
+    GymPlant
+
+    Raises
+    ------
+    InvalidInputError
+        Naming `env`, where the actions are not a continuous box or the state cannot be set.
+    """
     return GymPlant(env)
 
 
 def reset_states(env, n: int, seed: int = 0, reset_options: dict | None = None) -> np.ndarray:
     """`n` physical states (n, n_states) as the environment's own reset draws them
     (``env.reset(seed=seed + i, options=reset_options)``): starts from the box an episode of
-    `collect` starts in."""
+    `collect` starts in.
+
+    Parameters
+    ----------
+    env : gymnasium.Env or str
+        The environment or its id.
+    n : int
+        States drawn.
+    seed : int
+        The first reset's seed.
+    reset_options : dict, optional
+        Passed to ``env.reset``.
+
+    Returns
+    -------
+    ndarray
+        (n, n_states).
+
+    Raises
+    ------
+    InvalidInputError
+        For n < 1.
+    """
     env = _make(env)
     state = _State(env)
     if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
@@ -251,6 +308,32 @@ def collect(
     controller, say; without one, the centre of the action box) plus noise uniform in ±`noise` ×
     the box's half-width, clipped to the box. `noise` defaults to 1 without a policy (inputs uniform
     on the whole box) and 0.1 with one.
+
+    Parameters
+    ----------
+    env : gymnasium.Env or str
+        The environment or its id.
+    n_trajectories : int
+        Episodes.
+    policy : callable, optional
+        x ↦ u.
+    noise : float, optional
+        Input noise as a fraction of the box's half-width.
+    max_steps : int, optional
+        The longest episode.
+    seed : int
+        The first episode's reset seed.
+    reset_options : dict, optional
+        Passed to ``env.reset``.
+
+    Returns
+    -------
+    Dataset
+
+    Raises
+    ------
+    InvalidInputError
+        Counts that are not positive integers, an environment that cannot be a plant.
     """
     env = _make(env)
     low, high = _box(env)

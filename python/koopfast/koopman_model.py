@@ -71,7 +71,35 @@ class Prediction:
 
 @dataclass(eq=False)
 class KoopmanModel:
-    """A learned lifted linear model z⁺ = K z + B u with its lifting (see the module docstring)."""
+    """A learned lifted linear model z⁺ = K z + B u with its lifting (see the module docstring).
+
+    Parameters
+    ----------
+    kind : {"rldk", "autoencoder", "edmdc", "linear"}
+        The lifting's form.
+    n_states, n_inputs : int
+        Sizes of x and u.
+    dt : float
+        The time step of z⁺ = K z + B u.
+    K, B : ndarray
+        (n_lifted, n_lifted) and (n_lifted, n_inputs).
+    x_eq, norm_mean, norm_std : ndarray
+        The equilibrium and the normalisation x̃ = (x − μ)/σ, (n_states,) each.
+    activation : str
+        Between the encoder's layers (an EDMDc model: its dictionary's kind).
+    encoder, decoder : list of (W, b)
+        Dense layers, W of shape (out, in); the decoder only for an autoencoder.
+    info : dict
+        Free metadata (training records, the default's candidates).
+    members : int
+        Networks side by side in an RLDK's encoder.
+    system : dict, optional
+        The record of the system it was trained on.
+    state_names, input_names : list of str
+        Default x0, x1, … and u0, u1, ….
+    fixed, fixed_activation
+        An RLDK's fixed dictionary layer after its learned observables, and its kind.
+    """
 
     kind: str
     n_states: int
@@ -255,15 +283,43 @@ class KoopmanModel:
 def load(path: PathLike) -> KoopmanModel:
     """Read a model file written by `KoopmanModel.save`.
 
-    Raises FileNotFoundError for a missing file and `FileFormatError` for a truncated, corrupt,
-    foreign or wrong-version one.
+    Parameters
+    ----------
+    path : path
+        The .npz file.
+
+    Returns
+    -------
+    KoopmanModel
+
+    Raises
+    ------
+    FileNotFoundError
+        For a missing file.
+    FileFormatError
+        For a truncated, corrupt, foreign or wrong-version one.
     """
     return _read(path)[0]
 
 
 def load_controller(path: PathLike) -> Controller | None:
     """The controller saved with the model at `path` (`save(path, controller=...)`), designed for
-    that model (``controller.model``), or None if the file holds none. Raises as `load`."""
+    that model (``controller.model``), or None if the file holds none.
+
+    Parameters
+    ----------
+    path : path
+        The .npz file.
+
+    Returns
+    -------
+    Controller or None
+
+    Raises
+    ------
+    FileNotFoundError, FileFormatError
+        As `load`.
+    """
     return _read(path)[1]
 
 

@@ -24,7 +24,23 @@ class ClosedLoopResult:
     quadratic cost Σ [(x − x_ref)ᵀ W (x − x_ref) + (u − u_ref)ᵀ R (u − u_ref)]·Δt (+inf if diverged), the
     settling time (s; NaN if the state does not stay within ``settle_tol`` of x_ref until the end),
     the divergence step (−1: none) and the steps whose controller's solve failed (an MPC's QP: the
-    controller held its last input there)."""
+    controller held its last input there).
+
+    Parameters
+    ----------
+    states, inputs : ndarray
+        As above.
+    cost, settling_time : ndarray
+        (batch,) per trajectory.
+    diverged : ndarray of int
+        (batch,) the first non-finite step, −1 for none.
+    dt : float
+        The step.
+    on : str
+        What the loop closed on: ``"model"`` or the plant's name.
+    solver_failures : ndarray of int
+        (batch,) failed solves per trajectory.
+    """
 
     states: np.ndarray
     inputs: np.ndarray
@@ -76,6 +92,51 @@ def closed_loop(
     unfactorisable or non-finite) holds the last input; the counts per trajectory are in the
     result, and ``on_failure`` ("warn", "raise" or "ignore") says whether they raise a
     `SolverWarning` or a `SolverError` after the run.
+
+    Parameters
+    ----------
+    model : KoopmanModel
+        The model the controller was designed for.
+    controller : Controller
+        An `LQRController`, `MPCController` or any other kind.
+    x0 : array_like
+        Start states (batch, n_states).
+    n_steps : int
+        Steps of the model's dt.
+    system : System, optional
+        The plant (a built-in system or a `PythonSystem`); None closes the loop on the model.
+    x_ref, u_ref, u_max : array_like, optional
+        Override the controller's reference state, input reference and input bound.
+    measurement_noise_var, process_noise_var : float or array_like
+        Variances of the noise added to what the controller sees and to the plant's state.
+    seed : int
+        Seed of the noise (results identical for any thread count).
+    correct : bool
+        On the model: re-lift every step instead of pure lifted propagation.
+    settle_tol : float
+        The settling band of every state.
+    state_weight : array_like, optional
+        The cost's state weight (n, n); default I.
+    threads : int, optional
+        Rust threads (None: all cores).
+    on_diverge : {"warn", "raise", "ignore"}
+        What a diverged trajectory does.
+    on_failure : {"warn", "raise", "ignore"}
+        What steps whose solve failed do, after the run.
+    check_system : bool
+        Refuse a plant other than the one the model records.
+
+    Returns
+    -------
+    ClosedLoopResult
+        States, inputs, cost, settling times, divergence steps and solver failures per trajectory.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad shapes or settings, or (with `check_system`) a plant the model was not trained on.
+    DivergenceError, SolverError
+        Under ``on_diverge="raise"`` / ``on_failure="raise"``.
     """
     check_on_diverge(on_diverge)
     check_on_failure(on_failure)

@@ -66,7 +66,29 @@ def _bound(name: str, value, size: int) -> np.ndarray | None:
 class MPCController(Controller):
     """A constrained MPC designed for `model` (see the module docstring); used like an
     `LQRController`: ``controller(x)``, `koopfast.closed_loop`, `koopfast.montecarlo`, saved with
-    the model."""
+    the model. Made by `design_mpc`, whose parameters these are.
+
+    Parameters
+    ----------
+    predictor : str
+        What predicts over the horizon.
+    horizon : int
+        Steps looked ahead.
+    Q, R, terminal : ndarray
+        The state, input and terminal weights.
+    dt : float
+        The model's step.
+    model : KoopmanModel
+        The model it was designed for.
+    x_ref, u_ref, u_max, u_min, du_max, x_min, x_max : ndarray, optional
+        The reference, input reference and bounds (None: `design_mpc`'s defaults).
+    slack_weight : float
+        The soft bounds' penalty.
+    max_iterations : int
+        The most QP additions and drops of constraints per step.
+    plant : System, optional
+        The plant of the ``"exact"`` and ``"local"`` predictors.
+    """
 
     kind: ClassVar[str] = "mpc"
     predictor: str
@@ -282,9 +304,46 @@ def design_mpc(
     the feed-forward of the predictor's map, `feedforward`); `plant` the built-in system whose RK4
     step the ``"exact"`` and ``"local"`` predictors use (with the model's dt).
 
-    Raises `InvalidInputError` naming a bad setting (a horizon < 1, u_min > u_max, a reference of
-    the wrong shape, an unknown predictor) and `ControlDesignError` if the default terminal weight's
-    Riccati equation has no stabilising solution.
+    Parameters
+    ----------
+    model : KoopmanModel
+        The model the predictor comes from.
+    Q, R : array_like, optional
+        State weight (scalar, n_states diagonal entries or a matrix; default I) and input weight
+        (default I).
+    horizon : int
+        Steps looked ahead.
+    u_max, u_min : array_like, optional
+        Hard input bounds (default none; `u_min` defaults to −u_max).
+    du_max : array_like, optional
+        Hard bound on each input's change per step.
+    x_min, x_max : array_like, optional
+        Soft state bounds (±inf: none), held with slacks of weight `slack_weight`.
+    reference : array_like, optional
+        A state (n_states,) or a trajectory (n_steps + 1, n_states); default x_eq.
+    u_ref : array_like, optional
+        The input the R term is centred on, one or one per reference row; default the
+        feed-forward of the predictor's map.
+    terminal : array_like, optional
+        Weight on the last predicted state; default the discrete linearised LQR's Riccati matrix.
+    predictor : {"lifted", "linearised", "corrected", "exact", "local"}
+        What predicts over the horizon (docs/mpc.md).
+    plant : System, optional
+        The built-in plant of the ``"exact"`` and ``"local"`` predictors.
+    slack_weight : float
+        ρ, the soft bounds' penalty.
+
+    Returns
+    -------
+    MPCController
+
+    Raises
+    ------
+    InvalidInputError
+        A bad setting (a horizon < 1, u_min > u_max, a reference of the wrong shape, an unknown
+        predictor).
+    ControlDesignError
+        If the default terminal weight's Riccati equation has no stabilising solution.
     """
     if predictor not in PREDICTORS:
         raise InvalidInputError(f"predictor: expected one of {PREDICTORS}, got {predictor!r}")

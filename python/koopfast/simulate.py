@@ -136,7 +136,23 @@ def simulate(
 
 def diverged_steps(x: ArrayLike) -> np.ndarray:
     """Per trajectory of `x` (batch, n_steps + 1, n_states), as `simulate`, `KoopmanModel.rollout`
-    and `closed_loop` return them, the first step whose state is non-finite, or −1 if none."""
+    and `closed_loop` return them, the first step whose state is non-finite, or −1 if none.
+
+    Parameters
+    ----------
+    x : array_like
+        Trajectories (batch, n_steps + 1, n_states).
+
+    Returns
+    -------
+    ndarray of int
+        (batch,) steps, −1 where a trajectory stays finite.
+
+    Raises
+    ------
+    InvalidInputError
+        If `x` is not three-dimensional.
+    """
     bad = ~np.all(np.isfinite(as_float_array("x", x, ndim=3)), axis=2)
     return np.where(bad.any(axis=1), bad.argmax(axis=1), -1)
 

@@ -178,7 +178,21 @@ def make_system(name, parameters: dict | None = None):
     """Build a system from its name and parameter dict, or from its file record
     (`system_to_dict`): a built-in system, or a `RecordedSystem` for a custom one.
 
-    Raises `InvalidInputError` for an unknown name or parameter.
+    Parameters
+    ----------
+    name : str or dict
+        A built-in system's name (``"pendulum"``, ``"cartpole"``, …) or a file's record.
+    parameters : dict, optional
+        The system's parameters by name (default its own).
+
+    Returns
+    -------
+    System
+
+    Raises
+    ------
+    InvalidInputError
+        For an unknown name or parameter.
     """
     if isinstance(name, dict):
         record = name

@@ -12,7 +12,56 @@ DEFAULT_HORIZON = 60
 
 @dataclass
 class TrainConfig:
-    """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction)."""
+    """Hyper-parameters of `train` (defaults: the RLDK setting used for the pendulum reproduction;
+    each field's comment below says more, docs/training.md when to change it).
+
+    Parameters
+    ----------
+    horizon : int, optional
+        Steps of the multi-step loss (None: 60, or the median trajectory's length if shorter).
+    batch_size, batches_per_epoch : int
+        Windows per batch and batches per epoch.
+    max_epochs : int
+        The epoch budget.
+    time_budget_s : float, optional
+        The time budget of the whole run, its final refit included (None: epochs only).
+    lr, lr_final_fraction, weight_decay : float
+        Adam's rate, the cosine schedule's end as a fraction of it, and weight decay.
+    ridge : float
+        The least squares' ridge.
+    lstsq_windows : int, optional
+        Fit each batch's [K B] on its first that many windows only.
+    horizon_decay, linearity_weight, lifted_weight, reconstruction_weight, stability_weight : float
+        The loss's step weighting and its optional terms.
+    spectral_radius : float, "auto" or None
+        The refit's bound on ρ(K).
+    rollout_fit_iterations : int or "auto"
+        The rollout fit of the state rows (0: none).
+    rollout_fit_windows : int
+        Its training windows.
+    validation_trajectories, validation_horizon : int
+        The validation score's trajectories and window length.
+    refit_trajectories : int
+        The per-epoch refit's sample.
+    patience : int
+        Epochs without a better validation score before stopping.
+    seed : int
+        Weights and sampling.
+    device : str
+        ``"cpu"`` or ``"cuda"``.
+    threads : int, optional
+        Torch threads (None: chosen from the machine's load every epoch).
+    progress : bool
+        A progress bar.
+    checkpoint : str, optional
+        Keep the best model here and the run's state beside it.
+    keep : {"last", "best"}
+        The final weights.
+    dtype : {"float32", "float64"}
+        The network's arithmetic.
+    objective, operator, prediction_weight, infinity_weight, corrected_weight, warmup_epochs, horizon_start
+        The autoencoder's objective (`TrainConfig.autoencoder`).
+    """
 
     # Why these defaults, on the noisy pendulum: the multi-step loss is floored by process noise, so
     # big batches and an annealed rate matter most (docs/studies/training.md compares horizons and batch
@@ -125,7 +174,29 @@ AUTOENCODER_DEFAULTS: dict = {
 
 @dataclass
 class TrainResult:
-    """What `train` did: per-epoch history, the best validation RMSE and why it stopped."""
+    """What `train` did: per-epoch history, the best validation RMSE and why it stopped.
+
+    Parameters
+    ----------
+    history : list of dict
+        Per epoch: loss, validation RMSE, seconds.
+    best_epoch, best_validation_rmse
+        The best epoch by the validation score, and its score.
+    stop_reason : str
+        Why training stopped.
+    wall_time_s, refit_s : float
+        The run's and its final refit's seconds.
+    condition_number, spectral_radius : float
+        Of the final refit's Gram matrix and K.
+    horizon : int
+        The training horizon used.
+    rollout_fit : dict
+        The rollout fit's (and its probe's) record.
+    architectures, architecture
+        `train_architectures`' candidates and the one kept.
+    candidates, kept
+        `train_default`'s candidates and the one kept.
+    """
 
     history: list[dict] = field(default_factory=list)
     best_epoch: int = -1

@@ -90,7 +90,17 @@ def control_checks(model: KoopmanModel, data: Dataset) -> dict:
       their own inputs and for their whole length, stay within `LIFTED_BOUND` times the data's
       largest standardised excursion.
 
-    Returns both flags, ``"passed"`` (both), and ``"reason"`` (why not, or "").
+    Parameters
+    ----------
+    model : KoopmanModel
+        The candidate.
+    data : Dataset
+        Validation trajectories.
+
+    Returns
+    -------
+    dict
+        Both flags, ``"passed"`` (both), and ``"reason"`` (why not, or "").
     """
     from ..control import design_lqr
 

@@ -41,7 +41,30 @@ def train_model(
     ``config.seed``, default settings `TrainConfig.for_kind`), or with ``members > 1`` an RLDK of
     that many by `train_ensemble`; `on_epoch` as theirs. With `architectures` ("auto" or a list of
     candidates), `train_architectures` on `model_config` chooses by the validation score instead
-    (each candidate brings its own member count)."""
+    (each candidate brings its own member count).
+
+    Parameters
+    ----------
+    model_config : ModelConfig
+        The network (for a search: the base config of the candidates).
+    train_set, validation_set : Dataset
+        Training and validation trajectories.
+    config : TrainConfig, optional
+        Default `TrainConfig.for_kind` of the kind.
+    members : int
+        Networks of an RLDK ensemble.
+    on_epoch : callable, optional
+        Called as ``on_epoch(model, result)`` after every epoch.
+    architectures : "auto" or list, optional
+        Search over these candidates instead.
+
+    Returns
+    -------
+    net : KoopmanNet
+        The trained model.
+    result : TrainResult
+        Its training record.
+    """
     if architectures is not None:
         from .search import train_architectures
 
@@ -100,6 +123,30 @@ def train_ensemble(
     merges the members trained so far. Under ``rollout_fit_iterations="auto"`` the probe runs on
     member 0 half-way through its share (`Trainer`); where it turns the fit on, the fit's time (at
     most `AUTO_SHARE` of the budget) comes out of every member's share alike.
+
+    Parameters
+    ----------
+    model_config : ModelConfig
+        One member's RLDK network.
+    train_set, validation_set : Dataset
+        Training and validation trajectories.
+    config : TrainConfig, optional
+        Default `TrainConfig()`.
+    members : int
+        Networks trained and merged.
+    on_epoch : callable, optional
+        Called after every member's epochs.
+
+    Returns
+    -------
+    net : RLDK
+        The merged model.
+    result : TrainResult
+
+    Warns
+    -----
+    BudgetWarning
+        Where the budget trains fewer members than asked.
     """
     cfg = config or TrainConfig()
     if members < 1:

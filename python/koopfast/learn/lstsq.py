@@ -21,7 +21,15 @@ import torch
 
 
 class KoopmanFit(NamedTuple):
-    """K (p, p), B (p, m), and the condition number of the regularised Gram matrix."""
+    """What `fit_koopman` fits.
+
+    Parameters
+    ----------
+    K, B : Tensor
+        (p, p) and (p, m).
+    condition : float
+        The condition number of the regularised Gram matrix.
+    """
 
     K: torch.Tensor
     B: torch.Tensor
@@ -113,6 +121,26 @@ def fit_stable_rows(
     no weight on the free rows), and only then does ρ of the result exceed ``radius`` (`train`
     reports it as ``TrainResult.spectral_radius``). ``time_limit_s``: no new L-BFGS run is started
     after that many seconds (the first always runs), so a time budget holds.
+
+    Parameters
+    ----------
+    gram, rhs : Tensor
+        The regularised normal equations, (p+m, p+m) and (p+m, p).
+    n_fixed : int
+        The rows of K and B held (RLDK: the state rows).
+    radius : float
+        The bound on ρ(K).
+    fixed : Tensor, optional
+        The held rows' values as Θ columns (p+m, n_fixed); default their unconstrained solution.
+    groups : list of (Tensor, Tensor), optional
+        (rows, inputs) index pairs splitting the free rows.
+    time_limit_s : float, optional
+        No new L-BFGS run after that many seconds.
+
+    Returns
+    -------
+    Tensor
+        Θ = [K B]ᵀ, (p+m, p), float64.
     """
     p = rhs.shape[1]
     if not 0 <= n_fixed < p:

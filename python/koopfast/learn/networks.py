@@ -46,14 +46,32 @@ def mlp(sizes: list[int], activation: str) -> nn.Sequential:
 class ModelConfig:
     """Architecture of a Koopman model.
 
-    kind: "rldk" or "autoencoder". hidden: widths of the hidden layers (the decoder's reversed). n_observables: learned
-    observables (RLDK: Φ has n_states + n_observables entries; autoencoder: the latent size).
-    members (RLDK): ψ is that many such MLPs side by side, ψ = [ψ_1; …; ψ_M], each trained on its
-    own by `train_ensemble`; hidden and n_observables are per member.
-    fourier_features (RLDK, one member): that many fixed random Fourier features cos(w·x̃ + b) after
-    ψ, w ~ N(0, I/ℓ²) with ℓ = fourier_length_scale, b ~ U[0, 2π), drawn from fourier_seed; they do
-    not train. Next to learned observables they are the strongest lever measured on the noisy
-    pendulum (docs/studies/results.md, "Levers").
+    Parameters
+    ----------
+    n_states, n_inputs : int
+        Sizes of x and u.
+    kind : {"rldk", "autoencoder"}
+        The model's form.
+    hidden : list of int, optional
+        Widths of the hidden layers (the decoder's reversed); None: RLDK [64, 64], the
+        autoencoder [128, 128].
+    activation : str
+        Between the layers: "tanh", "relu", "elu", "selu" or "identity".
+    n_observables : int
+        Learned observables (RLDK: Φ has n_states + n_observables entries; autoencoder: the latent
+        size).
+    x_eq : list of float, optional
+        The equilibrium Φ is centred on (default the data's origin).
+    members : int
+        RLDK: ψ is that many such MLPs side by side, ψ = [ψ_1; …; ψ_M], each trained on its own by
+        `train_ensemble`; hidden and n_observables are per member.
+    fourier_features : int
+        RLDK, one member: that many fixed random Fourier features cos(w·x̃ + b) after ψ,
+        w ~ N(0, I/ℓ²), b ~ U[0, 2π); they do not train.
+    fourier_length_scale : float
+        ℓ.
+    fourier_seed : int
+        The features' draw.
     """
 
     n_states: int = 2
@@ -89,7 +107,13 @@ class ModelConfig:
 
 
 class KoopmanNet(nn.Module):
-    """Common parts: input normalisation, K and B buffers, rollouts."""
+    """Common parts of the torch models: input normalisation, K and B buffers, rollouts.
+
+    Parameters
+    ----------
+    config : ModelConfig
+        The architecture.
+    """
 
     x_eq: torch.Tensor
     norm_mean: torch.Tensor
@@ -182,7 +206,18 @@ class MemberStack(nn.Module):
 
 class RLDK(KoopmanNet):
     """Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq); f(x̃) − f(x̃_eq)], x̃ the normalised state, ψ an MLP (the
-    paper's Φ for x_eq = 0), f the fixed Fourier features if any; project(z) = z[:, :n_states] + x_eq."""
+    paper's Φ for x_eq = 0), f the fixed Fourier features if any; project(z) = z[:, :n_states] + x_eq.
+
+    Parameters
+    ----------
+    config : ModelConfig
+        An ``"rldk"`` architecture.
+
+    Raises
+    ------
+    ValueError
+        For members < 1, or fixed features on an ensemble.
+    """
 
     fourier_weight: torch.Tensor
     fourier_bias: torch.Tensor
@@ -281,6 +316,16 @@ class DeepKoopmanAE(KoopmanNet):
     """Autoencoder baseline (Lusch et al. style, with control): z = enc(x̃), x = dec(z) (de-normalised).
 
     The encoder is shifted so that enc(x_eq) = 0, like RLDK, so LQR regulates z → 0 at x_eq.
+
+    Parameters
+    ----------
+    config : ModelConfig
+        An ``"autoencoder"`` architecture.
+
+    Raises
+    ------
+    ValueError
+        For members other than 1 or fixed features.
     """
 
     def __init__(self, config: ModelConfig):
@@ -317,7 +362,22 @@ class DeepKoopmanAE(KoopmanNet):
 
 def stack_members(nets: Sequence[KoopmanNet]) -> RLDK:
     """One RLDK of ``len(nets)`` members whose ψ is the given networks' ψ side by side (copies of
-    their weights; same normalisation and x_eq). K and B are the identity and zero: `refit` them."""
+    their weights; same normalisation and x_eq). K and B are the identity and zero: `refit` them.
+
+    Parameters
+    ----------
+    nets : sequence of KoopmanNet
+        Single-member RLDK networks of one configuration and normalisation.
+
+    Returns
+    -------
+    RLDK
+
+    Raises
+    ------
+    ValueError
+        For no networks, or networks that differ.
+    """
     rldk = [n for n in nets if isinstance(n, RLDK) and n.config.members == 1]
     if not nets or len(rldk) != len(nets):
         raise ValueError("nets: expected one or more single-member RLDK networks")
@@ -356,8 +416,24 @@ def _last_layers(net: RLDK) -> list[tuple[nn.Module, nn.Linear]] | None:
 
 
 def build_model(config: ModelConfig, seed: int | None = 0) -> KoopmanNet:
-    """An RLDK or autoencoder model from its config, its weights initialised from `seed`
-    (None: from torch's global generator)."""
+    """An RLDK or autoencoder model from its config, its weights initialised from `seed`.
+
+    Parameters
+    ----------
+    config : ModelConfig
+        The architecture.
+    seed : int, optional
+        The weights' seed (None: torch's global generator).
+
+    Returns
+    -------
+    KoopmanNet
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind.
+    """
     kinds = {"rldk": RLDK, "autoencoder": DeepKoopmanAE}
     if config.kind not in kinds:
         raise ValueError(f"kind: expected 'rldk' or 'autoencoder', got {config.kind!r}")
@@ -387,8 +463,23 @@ def _layers(seq: nn.Module) -> list[tuple]:
 
 
 def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data: Dataset | None = None):
-    """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model; with
-    `data` (the training `Dataset`) it records that data's system and state and input names."""
+    """The numpy `KoopmanModel` (what files hold and the Rust core runs) of a torch model.
+
+    Parameters
+    ----------
+    net : KoopmanNet
+        A trained RLDK or autoencoder.
+    dt : float
+        The data's step.
+    info : dict, optional
+        Metadata for the model's ``info``.
+    data : Dataset, optional
+        The training data, whose system and state and input names the model records.
+
+    Returns
+    -------
+    KoopmanModel
+    """
     from ..koopman_model import KoopmanModel, describe_data
 
     cfg = net.config
@@ -423,7 +514,22 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
 
 
 def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
-    """A torch module with the weights of a numpy `KoopmanModel` (RLDK, with its members, or autoencoder)."""
+    """A torch module with the weights of a numpy `KoopmanModel`.
+
+    Parameters
+    ----------
+    model : KoopmanModel
+        An ``"rldk"`` (with its members) or ``"autoencoder"`` model.
+
+    Returns
+    -------
+    KoopmanNet
+
+    Raises
+    ------
+    ValueError
+        For a model of another kind.
+    """
     if model.kind not in ("rldk", "autoencoder"):
         raise ValueError(f"kind: only 'rldk' and 'autoencoder' models have a torch form, got {model.kind!r}")
     nets = model.member_layers()

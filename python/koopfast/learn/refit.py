@@ -35,6 +35,18 @@ def stable_radius(setting: float | str | None, linear_growth: float | None = Non
     (the undamped pendulum's linear fit: 1.0003) is a fitting artefact, and the bound stays 0.999.
     A chain of integrators can also show as a real eigenvalue above 1 (the planar quadrotor of
     `examples/own_plant.py`: 1.010) and loosen the bound. `None` keeps plain least squares.
+
+    Parameters
+    ----------
+    setting : float, "auto" or None
+        `TrainConfig.spectral_radius`.
+    linear_growth : float, optional
+        The linear fit's largest real eigenvalue (for ``"auto"``).
+
+    Returns
+    -------
+    float or None
+        The bound, or None for none.
     """
     if setting == "auto":
         return linear_growth if linear_growth is not None and linear_growth > 1.0 else AUTO_RADIUS
@@ -92,6 +104,33 @@ def refit(
     (`rollout_fit.fit_state_rows`, kept only where that lowers the validation score) and the
     observable rows fitted around them as above; where ρ(K) then misses `radius` by more than
     with the least-squares state rows, those are kept instead (``rollout.outcome["reason"]``).
+
+    Parameters
+    ----------
+    model : KoopmanNet
+        The model whose K and B are refitted in place.
+    dataset : Dataset
+        Its training trajectories.
+    ridge : float
+        The least squares' ridge.
+    chunk : int
+        Trajectories lifted at a time.
+    radius : float, "auto" or None
+        The bound on ρ(K) (None: plain least squares).
+    time_limit_s : float, optional
+        The stable-rows solve's time limit.
+    rollout : RolloutFit, optional
+        A rollout fit of the state rows to run after.
+
+    Returns
+    -------
+    float
+        The condition number of the Gram matrix.
+
+    Warns
+    -----
+    SpectralRadiusWarning
+        Where the bound cannot be met.
     """
     t_start = clock.now()
     device = model.K.device

@@ -26,7 +26,19 @@ RUNNERS = ("local", "ray")
 
 @dataclass(frozen=True)
 class Architecture:
-    """One candidate: overrides of the base `ModelConfig` and `TrainConfig`, and its member count."""
+    """One candidate of `train_architectures`.
+
+    Parameters
+    ----------
+    name : str
+        Its name in the results.
+    model : dict
+        Overrides of the base `ModelConfig`.
+    members : int
+        Its ensemble's members.
+    train : dict
+        Overrides of the `TrainConfig`.
+    """
 
     name: str
     model: dict = field(default_factory=dict)
@@ -121,6 +133,35 @@ def train_architectures(
     ``stem.NAME.suffix``. `on_epoch` runs on the local runner only; `on_candidate(name, net,
     result)` runs for every trained candidate before the choice (e.g. to keep them all). Ctrl-C
     ends the search at the current candidate, which keeps what it trained.
+
+    Parameters
+    ----------
+    model_config : ModelConfig
+        A single-member RLDK base config (the data's sizes and x_eq).
+    train_set, validation_set : Dataset
+        Training and validation trajectories.
+    config : TrainConfig, optional
+        The settings and the whole search's budget.
+    architectures : "auto" or list of str or Architecture
+        The candidates (`ARCHITECTURES` by name, or your own).
+    runner : {"local", "ray"}
+        One after another, or as Ray tasks.
+    address : str, optional
+        A Ray cluster (default a local Ray).
+    on_epoch, on_candidate : callable, optional
+        Called after every epoch, and for every trained candidate.
+
+    Returns
+    -------
+    net : KoopmanNet
+        The candidate kept.
+    result : TrainResult
+        Its record, with ``architectures`` and ``architecture``.
+
+    Raises
+    ------
+    InvalidInputError
+        A base config that is not a single RLDK, an unknown candidate or runner.
     """
     cfg = config or TrainConfig()
     if model_config.kind != "rldk" or model_config.members != 1:

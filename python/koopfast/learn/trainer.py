@@ -139,9 +139,25 @@ class Trainer:
     early-stopping on `validation_set`. Its state (`state_dict`) is the checkpoint; `save` writes
     it atomically and `resume` reads it back, so a resumed run continues the same optimisation.
 
-    ``final_refit=False`` leaves K, B as the last validation fit (for `train_ensemble`, which refits
-    the merged model); `rollout_probe`, a pending "auto" rollout fit (`RolloutFit.probe`) whose
-    probe this run makes for `train_ensemble` (its first member) without running the fit.
+    Parameters
+    ----------
+    model : KoopmanNet
+        The network, trained in place.
+    train_set, validation_set : Dataset
+        Training and validation trajectories.
+    config : TrainConfig, optional
+        Default `TrainConfig.for_kind` of the model's kind.
+    final_refit : bool
+        False leaves K, B as the last validation fit (for `train_ensemble`, which refits the
+        merged model).
+    rollout_probe : RolloutFit, optional
+        A pending "auto" rollout fit whose probe this run makes for `train_ensemble` (its first
+        member) without running the fit.
+
+    Raises
+    ------
+    InvalidInputError
+        Data or settings that do not fit the model.
     """
 
     def __init__(
@@ -614,7 +630,34 @@ def train(
     final_refit: bool = True,
 ) -> TrainResult:
     """Train `model` in place: ``Trainer(model, train_set, validation_set, config).fit(on_epoch)``,
-    continued from the state file `resume` if given (see `Trainer`)."""
+    continued from the state file `resume` if given (see `Trainer`).
+
+    Parameters
+    ----------
+    model : KoopmanNet
+        The network, trained in place.
+    train_set, validation_set : Dataset
+        Training and validation trajectories.
+    config : TrainConfig, optional
+        Default `TrainConfig.for_kind` of the model's kind.
+    on_epoch : callable, optional
+        Called as ``on_epoch(model, result)`` after every epoch.
+    resume : str, optional
+        A state file (``checkpoint + ".state"``) to continue from.
+    final_refit : bool
+        Refit K and B on every training pair at the end.
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    TrainingDivergedError
+        A non-finite loss or gradient (the best weights restored).
+    CheckpointError
+        A `resume` file that is missing, corrupt or from another run.
+    """
     trainer = Trainer(model, train_set, validation_set, config, final_refit=final_refit)
     if resume is not None:
         trainer.resume(resume)

@@ -72,21 +72,21 @@ py_system!(
     "Pendulum",
     Pendulum,
     (g = 9.81, length = 5.0, damping = 0.0),
-    "Planar pendulum, input as angular acceleration: θ̈ = −(g/L)·sin θ − c·θ̇ + u. State [θ, θ̇]."
+    "Planar pendulum, input as angular acceleration: θ̈ = −(g/L)·sin θ − c·θ̇ + u. State [θ, θ̇].\n\nParameters\n----------\ng : float\n    Gravity (finite).\nlength : float\n    L (finite, > 0).\ndamping : float\n    c (finite).\n\nRaises\n------\nInvalidInputError\n    For a parameter outside its domain, naming it."
 );
 py_system!(
     PyVanDerPol,
     "VanDerPol",
     VanDerPol,
     (mu = 1.0),
-    "Forced Van der Pol oscillator: ẍ = μ(1 − x²)ẋ − x + u. State [x, ẋ]."
+    "Forced Van der Pol oscillator: ẍ = μ(1 − x²)ẋ − x + u. State [x, ẋ].\n\nParameters\n----------\nmu : float\n    μ (finite).\n\nRaises\n------\nInvalidInputError\n    For a parameter outside its domain, naming it."
 );
 py_system!(
     PyDuffing,
     "Duffing",
     Duffing,
     (alpha = -1.0, beta = 1.0, delta = 0.3),
-    "Forced Duffing oscillator: ẍ = −δẋ − αx − βx³ + u. State [x, ẋ]."
+    "Forced Duffing oscillator: ẍ = −δẋ − αx − βx³ + u. State [x, ẋ].\n\nParameters\n----------\nalpha, beta, delta : float\n    α, β, δ (finite).\n\nRaises\n------\nInvalidInputError\n    For a parameter outside its domain, naming it."
 );
 py_system!(
     PyCartPole,
@@ -98,7 +98,7 @@ py_system!(
         pole_mass = 0.1,
         pole_length = 0.5
     ),
-    "Frictionless cart-pole, θ = 0 upright, input a force on the cart. State [p, ṗ, θ, θ̇]."
+    "Frictionless cart-pole, θ = 0 upright, input a force on the cart. State [p, ṗ, θ, θ̇].\n\nParameters\n----------\ngravity : float\n    Finite.\ncart_mass, pole_mass, pole_length : float\n    Finite and > 0.\n\nRaises\n------\nInvalidInputError\n    For a parameter outside its domain, naming it."
 );
 py_system!(
     PyDcMotor,
@@ -112,7 +112,7 @@ py_system!(
         speed_coupling = 22.9478,
         load = 3.333333333
     ),
-    "Bilinear DC motor of Korda & Mezić (2018), scaled (x₁ = current/10, x₂ = speed/100, u = control/4, −1 <= u <= 1): ẋ₁ = −a₁x₁ − b₁x₂u + c₁, ẋ₂ = −a₂x₂ + b₂x₁u − c₂. State [x₁, x₂]."
+    "Bilinear DC motor of Korda & Mezić (2018), scaled (x₁ = current/10, x₂ = speed/100, u = control/4, −1 <= u <= 1): ẋ₁ = −a₁x₁ − b₁x₂u + c₁, ẋ₂ = −a₂x₂ + b₂x₁u − c₂. State [x₁, x₂].\n\nParameters\n----------\ncurrent_decay, current_coupling, current_drive : float\n    a₁, b₁, c₁ (finite).\nspeed_decay, speed_coupling, load : float\n    a₂, b₂, c₂ (finite).\n\nRaises\n------\nInvalidInputError\n    For a parameter outside its domain, naming it."
 );
 
 pub fn any_system(obj: &Bound<'_, PyAny>) -> PyResult<AnySystem> {
