@@ -634,18 +634,12 @@ def train(
 
     Parameters
     ----------
-    model : KoopmanNet
-        The network, trained in place.
-    train_set, validation_set : Dataset
-        Training and validation trajectories.
-    config : TrainConfig, optional
-        Default `TrainConfig.for_kind` of the model's kind.
+    model, train_set, validation_set, config, final_refit
+        As `Trainer`'s.
     on_epoch : callable, optional
         Called as ``on_epoch(model, result)`` after every epoch.
     resume : str, optional
         A state file (``checkpoint + ".state"``) to continue from.
-    final_refit : bool
-        Refit K and B on every training pair at the end.
 
     Returns
     -------
