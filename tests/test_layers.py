@@ -64,10 +64,10 @@ def test_the_cycle_finder_finds_a_circle():
 
 def test_the_rust_crate_has_no_import_circle():
     graph = rust_imports()
-    assert {"batch", "law", "rollout", "control", "layers", "koopman", "mpc", "python::model"} <= set(graph)
+    assert {"batch", "law", "rollout", "loops", "layers", "koopman", "mpc", "python::model"} <= set(graph)
     assert find_cycle(graph) is None, f"import circle: {' -> '.join(find_cycle(graph) or [])}"
     # The base of the loops uses nothing above it.
-    assert not graph["batch"] & {"law", "rollout", "control", "scoring"}
+    assert not graph["batch"] & {"law", "rollout", "loops", "scoring"}
     assert "koopman" not in graph["layers"]
 
 

@@ -11,8 +11,8 @@ import itertools
 
 import numpy as np
 
+from ._arguments import as_threads
 from ._types import ArrayLike, Dictionary
-from ._validate import as_threads
 from .data import Dataset
 from .errors import InvalidInputError
 from .koopman_model import KoopmanModel, describe_data

@@ -34,9 +34,9 @@ from typing import ClassVar
 import numpy as np
 
 from . import _core
+from ._arguments import as_float_array, as_positive
 from ._core import InvalidInputError
 from ._types import ArrayLike, System
-from ._validate import as_float_array, as_positive
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
 from .koopman_model import KoopmanModel

@@ -18,9 +18,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._arguments import as_positive, as_seed
 from ._core import InvalidInputError
 from ._types import ArrayLike, PathLike, System
-from ._validate import as_positive, as_seed
 from .systems import default_names, is_builtin
 
 

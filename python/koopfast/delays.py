@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._arguments import as_count, as_float_array
 from ._core import InvalidInputError
 from ._types import ArrayLike, System
-from ._validate import as_count, as_float_array
 from .data import Dataset
 from .feedback import Controller, check_on_failure, report_solver_failures
 from .koopman_model import KoopmanModel

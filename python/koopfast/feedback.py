@@ -25,9 +25,9 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from . import _core
+from ._arguments import as_count, as_float_array, as_positive, as_threads
 from ._core import InvalidInputError
 from ._types import ArrayLike
-from ._validate import as_count, as_float_array, as_positive, as_threads
 from .errors import SolverError, SolverWarning
 
 if TYPE_CHECKING:

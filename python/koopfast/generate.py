@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._arguments import as_count, as_positive, as_seed
 from ._core import InvalidInputError, Pendulum
 from ._types import ArrayLike, System, Variance
-from ._validate import as_count, as_positive, as_seed
 from .data import Dataset
 from .simulate import simulate
 from .systems import protocol

@@ -32,10 +32,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import _core
+from ._arguments import as_float_array, as_threads
 from ._core import __version__
 from ._io import atomic_write
 from ._types import ArrayLike, PathLike, System
-from ._validate import as_float_array, as_threads
 from .errors import FileFormatError
 from .feedback import Controller, controller_from_file, controller_to_file
 from .simulate import check_on_diverge, report_divergence

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._arguments import as_count, as_float_array, as_seed, as_threads, as_variances
 from ._core import InvalidInputError
 from ._types import ArrayLike, System, Variance
-from ._validate import as_count, as_float_array, as_seed, as_threads, as_variances
 from .feedback import Controller, ControllerSession, check_on_failure, report_solver_failures, scoring
 from .koopman_model import KoopmanModel
 from .simulate import check_on_diverge, noise_std, report_divergence, step_plant

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._arguments import as_count, as_float_array, as_seed
 from ._core import InvalidInputError
 from ._ray import start_ray
 from ._types import ArrayLike, System, Variance
-from ._validate import as_count, as_float_array, as_seed
 from .feedback import Controller, check_on_failure, report_solver_failures
 from .koopman_model import KoopmanModel
 from .loops import closed_loop

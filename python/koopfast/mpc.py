@@ -35,9 +35,9 @@ from typing import ClassVar, cast
 import numpy as np
 
 from . import _core
+from ._arguments import as_count, as_float_array, as_positive
 from ._core import InvalidInputError
 from ._types import ArrayLike, System
-from ._validate import as_count, as_float_array, as_positive
 from .control import central_steps, design_lqr, linearised_map, lqr_riccati, step_jacobians
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight

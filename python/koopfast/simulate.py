@@ -9,9 +9,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import _core
+from ._arguments import as_float_array, as_seed, as_threads, as_variances
 from ._core import DivergenceError, InvalidInputError
 from ._types import ArrayLike, System, Variance
-from ._validate import as_float_array, as_seed, as_threads, as_variances
 from .errors import NonFiniteWarning
 
 if TYPE_CHECKING:

@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use crate::checks::{check_len, check_memory, output_len};
+use crate::arguments::{check_len, check_memory, output_len};
 use crate::error::{check_finite, check_shape, Result};
 use crate::fastmath::LANES;
 use crate::koopman::KoopmanModel;

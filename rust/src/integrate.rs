@@ -18,7 +18,7 @@ use std::mem::MaybeUninit;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
-use crate::checks::{check_len, check_memory, check_x0_u, noise_std, output_len};
+use crate::arguments::{check_len, check_memory, check_x0_u, noise_std, output_len};
 use crate::error::{check_finite, Error, Result};
 use crate::fastmath::{Lanes, LANES};
 use crate::parallel::{self, stream_rng, Stream};

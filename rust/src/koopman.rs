@@ -13,7 +13,7 @@
 //! The lifting and projection work on a block of `L` trajectories stored lane-wise, with the
 //! kernels of [`crate::layers`].
 
-use crate::checks::check_len;
+use crate::arguments::check_len;
 use crate::dictionary::Dictionary;
 use crate::error::{check_shape, Error, Result};
 use crate::layers::{dense_rows, Activation, Dense, Mlp, Workspace};

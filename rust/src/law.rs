@@ -6,9 +6,9 @@
 
 use rayon::prelude::*;
 
+use crate::arguments::check_len;
 pub use crate::batch::Block;
 use crate::batch::{check_states, BlockOut};
-use crate::checks::check_len;
 use crate::error::{check_finite, check_shape, Error, Result};
 use crate::koopman::KoopmanModel;
 use crate::layers::{dense, Activation, Dense};

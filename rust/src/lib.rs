@@ -20,9 +20,8 @@
 // purpose so that NaN takes the failing branch.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
+mod arguments;
 mod batch;
-mod checks;
-pub mod control;
 pub mod dictionary;
 pub mod error;
 pub mod export;
@@ -31,6 +30,7 @@ pub mod integrate;
 pub mod koopman;
 pub mod law;
 pub mod layers;
+pub mod loops;
 pub mod mpc;
 pub mod parallel;
 pub mod qp;
@@ -42,7 +42,6 @@ pub mod systems;
 #[cfg(feature = "python")]
 mod python;
 
-pub use control::{closed_loop_model, closed_loop_plant};
 pub use dictionary::Dictionary;
 pub use error::{Error, Result};
 pub use integrate::{
@@ -54,6 +53,7 @@ pub use law::{
     law_inputs, Block, FeedbackLaw, LawRun, LinearFeedback, OpenLoop, SolverFailure, SolverFailures,
 };
 pub use layers::{Activation, Dense, Mlp};
+pub use loops::{closed_loop_model, closed_loop_plant};
 pub use mpc::{
     CondensedMpc, Linearisation, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference,
     StepModel,

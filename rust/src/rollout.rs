@@ -2,13 +2,13 @@
 //! re-lifted from the predicted state every step (z ← K Φ(x̂) + B u, x̂ = P z), otherwise pure lifted
 //! propagation; and [`lift`], Φ of a batch of states. The loop itself runs any
 //! [`FeedbackLaw`]: here [`OpenLoop`] replays the given inputs; the closed loops are in
-//! [`crate::control`], the block machinery in [`crate::batch`].
+//! [`crate::loops`], the block machinery in [`crate::batch`].
 
 pub use crate::batch::Rollout;
 use rayon::prelude::*;
 
+use crate::arguments::{check_len, check_memory, check_x0_u, output_len};
 use crate::batch::{check_states, run_batch, BlockKernel, BlockOut, Layout};
-use crate::checks::{check_len, check_memory, check_x0_u, output_len};
 use crate::error::{check_finite, Result};
 use crate::fastmath::LANES;
 use crate::koopman::KoopmanModel;

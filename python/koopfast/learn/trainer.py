@@ -64,10 +64,10 @@ from ..koopman_model import KoopmanModel
 from ..validation import validation_windows, window_rmse
 from . import clock
 from .checkpoint import read_state, write_model_file, write_state
-from .checks import check_config
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
+from .preflight import check_config
 from .refit import probe_rollout_fit, refit
 from .rollout_fit import AUTO_SHARE, RolloutFit, probe_seconds
 from .rollout_fit import seconds as rollout_fit_seconds

@@ -9,12 +9,12 @@ use super::convert::{into_array, owned, steps_array};
 use super::errors::{to_py_err, InvalidInputError};
 use super::law::{with_law, AnyLaw, AnyRun, PyLawRun, PyLinearLaw, PyMpcLaw, PyScoring};
 use super::systems::any_system;
-use crate::control::{closed_loop_model, closed_loop_plant};
 use crate::dictionary::Dictionary;
 use crate::integrate::PlantOptions;
 use crate::koopman::{KoopmanModel, Lifting};
 use crate::law::{law_inputs, LawRun, LinearFeedback};
 use crate::layers::{Activation, Dense, Mlp};
+use crate::loops::{closed_loop_model, closed_loop_plant};
 use crate::mpc::{
     CondensedMpc, Linearisation, LtvMpc, MpcLaw, MpcSettings, Predictor, PredictorState, Reference,
     StepModel,

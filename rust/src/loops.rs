@@ -5,8 +5,8 @@
 
 use rand_distr::{Distribution, StandardNormal};
 
+use crate::arguments::noise_std;
 use crate::batch::{check_states, run_batch, BlockKernel, BlockOut, Layout, Rollout};
-use crate::checks::noise_std;
 use crate::error::{Error, Result};
 use crate::integrate::{rk4_step, PlantOptions};
 use crate::koopman::KoopmanModel;
