@@ -6,7 +6,6 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Any
 
 from ._core import InvalidInputError
 from ._defaults import DEFAULT_MEMBERS
@@ -232,25 +231,23 @@ def control(args: argparse.Namespace) -> int:
     from .koopman_model import load
     from .loops import closed_loop
     from .mpc import design_mpc
-    from .study.reproduce import LQR_DESIGNS, LQR_STARTS
     from .systems import protocol
 
     model = load(args.model)
     system = _plant_of(model, args)
     n = model.n_states
-    pendulum = system.name == "pendulum"
+    defaults = protocol(system).get("control", {})
     if args.start:
         starts = np.array(args.start, dtype=float)
-    elif pendulum:
-        starts = np.array(LQR_STARTS)
+    elif "starts" in defaults:
+        starts = np.array(defaults["starts"])
     else:  # six starts in the inner half of the system's start box
         box = protocol(system)
         starts = 0.5 * np.random.default_rng(0).uniform(box["x0_low"], box["x0_high"], (6, n))
     if starts.ndim != 2 or starts.shape[1] != n:
         raise InvalidInputError(f"--start: expected {n} numbers per start")
-    tuned: dict[str, Any] = LQR_DESIGNS["tuned"] if pendulum else {"Q": [1.0] * n, "u_max": None}
-    q = args.q if args.q is not None else tuned["Q"]
-    u_max = args.u_max if args.u_max is not None else tuned["u_max"]
+    q = args.q if args.q is not None else defaults.get("Q", [1.0] * n)
+    u_max = args.u_max if args.u_max is not None else defaults.get("u_max")
     if len(q) != n:
         raise InvalidInputError(f"--q: expected {n} state weights, got {len(q)}")
     try:

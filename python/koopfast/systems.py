@@ -31,9 +31,17 @@ NAMES = {
 # starts within 0.3 rad of it and half-second trajectories, which random inputs of ±10 N (about
 # the 20 N a stabilising controller may use) keep mostly within reach of that region. A
 # "separatrix" ({"state": s, "bound": b}) tells `koopfast.evaluate` to report apart the
-# trajectories that leave |x_s| <= b: the pendulum's going over the top.
+# trajectories that leave |x_s| <= b: the pendulum's going over the top. "control" holds the
+# defaults of `koopfast control` (state weight Q, input bound, starts): the pendulum's are the
+# paper's six starts and the LQR tuned to settle them within 4 s under |u| <= 5; a system without
+# them gets Q = I, no bound and six starts in the inner half of its start box.
 PROTOCOLS: dict[str, dict[str, Any]] = {
     "pendulum": {
+        "control": {
+            "Q": [40.0, 4.0],
+            "u_max": 5.0,
+            "starts": [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]],
+        },
         "x0_low": -2.0,
         "x0_high": 2.0,
         "u_low": -1.0,

@@ -6,14 +6,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .._defaults import DEFAULT_MEMBERS
+from ..systems import PROTOCOLS
 
-LQR_STARTS = [[1.4021, -1.013], [1.0, 0.0], [-1.5, 1.0], [0.5, 1.5], [2.0, 2.0], [-2.0, -0.5]]
+# The paper's six starts and the pendulum's control defaults (`koopfast.systems.PROTOCOLS`).
+_CONTROL = PROTOCOLS["pendulum"]["control"]
+LQR_STARTS = _CONTROL["starts"]
 # The paper's design (lifted, Q = diag(I, 0)), and the design koopfast uses by default, tuned for
 # settling within 4 s under |u| <= 5 (linearised); the tuned lifted design for comparison.
 LQR_DESIGNS: dict[str, dict[str, Any]] = {
     "paper": {"Q": [1.0, 1.0], "u_max": None, "design": "lifted", "design_radius": None},
-    "tuned": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "linearised", "design_radius": None},
-    "tuned, lifted": {"Q": [40.0, 4.0], "u_max": 5.0, "design": "lifted", "design_radius": 0.995},
+    "tuned": {"Q": _CONTROL["Q"], "u_max": _CONTROL["u_max"], "design": "linearised", "design_radius": None},
+    "tuned, lifted": {"Q": _CONTROL["Q"], "u_max": _CONTROL["u_max"], "design": "lifted", "design_radius": 0.995},
 }
 # T1 of the MPC study (benches/bench_mpc_tracking.py): θ_ref = a sin(ω t) under |u| <= u_max, every
 # controller with these weights on (θ − θ_ref, θ̇ − θ̇_ref) and u − u_ff, horizon 0.5 s.
