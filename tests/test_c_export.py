@@ -297,3 +297,10 @@ def test_the_command_line_exports_the_controller_saved_with_a_model(tmp_path, ca
     assert main([*argv, "--save", str(designed)]) == 0
     assert main(["export", str(designed), "--to", str(tmp_path / "c"), "--precision", "float32"]) == 0
     assert "float32" in (tmp_path / "c" / "koopfast_controller.h").read_text()
+
+
+@pytest.mark.parametrize("predictor", ["lifted", "linearised", "corrected"])
+def test_an_autoencoders_mpc_on_its_latent_is_refused_naming_why(predictor):
+    autoencoder = random_model("autoencoder", n_observables=4)
+    with pytest.raises(InvalidInputError, match="autoencoder's latent is not.*'exact' or 'local'"):
+        koopfast.design_mpc(autoencoder, predictor=predictor, u_max=1.0)

@@ -353,10 +353,10 @@ def design_mpc(
         )
     if plant is not None and not is_builtin(plant):
         raise InvalidInputError(f"plant: expected a built-in system (Pendulum, …), got {type(plant).__name__}")
-    if predictor in ("lifted", "corrected") and model.kind == "autoencoder":
+    if predictor in ("lifted", "corrected", "linearised") and model.kind == "autoencoder":
         raise InvalidInputError(
             f"predictor: {predictor!r} reads the state from z[:n], which an autoencoder's latent is not; "
-            "use predictor='linearised'"
+            "an MPC on it predicts with the plant's own step: predictor='exact' or 'local' with plant="
         )
     n, m = model.n_states, model.n_inputs
     if plant is not None and (plant.n_states, plant.n_inputs) != (n, m):
