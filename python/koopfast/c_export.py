@@ -479,7 +479,6 @@ class _Code:
             "    int iterations;            /* the last solve's additions and drops */\n"
             f"    {name}_real z[{p}];          /* the predictor's initial state */\n"
             f"    {name}_real scratch[2][{scratch}];\n"
-            f"    {name}_real refs[{q}];\n"
             f"    {name}_real free_soft[{max(1, horizon * n_soft)}];\n"
             f"    {name}_real g[{nv}], b[{n_rows}], scale[{n_rows}];\n"
             f"    {name}_real x[{nv}], d[{nv}], dir[{nv}], dual[{nv}], mult[{nv}];\n"
