@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
+from ._core import __version__
 from ._io import atomic_write
 from ._types import ArrayLike, PathLike
 from .errors import InvalidInputError
