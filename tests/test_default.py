@@ -116,13 +116,13 @@ def test_the_networks_share_what_the_tuning_leaves_of_the_budget(data, monkeypat
 
     seen = []
 
-    def train_model(model_config, train_set, validation_set, cfg, members, on_epoch):
+    def train_members(members, model_config, train_set, validation_set, cfg, on_epoch):
         seen.append((cfg.time_budget_s, cfg.ridge, cfg.spectral_radius, members))
         now[0] += 8.0  # the first network takes 8 s of its share
         raise koopfast.TrainingDivergedError("stubbed")
 
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
-    monkeypatch.setattr("koopfast.learn.ensemble.train_model", train_model)
+    monkeypatch.setattr(default_module, "train_members", train_members)
     train_default(data.train, data.validation, _config(time_budget_s=30.0))
     left = 30.0 - 7.0 - default_module.SCORING_S
     assert seen[0][0] == pytest.approx(left / 2) and seen[0][1:] == (1e-8, "auto", 1)
@@ -179,7 +179,7 @@ def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatc
     def diverging(*args, **kwargs):
         raise TrainingDivergedError("training gradients became non-finite at epoch 0")
 
-    monkeypatch.setattr("koopfast.learn.ensemble.train_model", diverging)
+    monkeypatch.setattr(default_module, "train_members", diverging)
     model, result = train_default(data.train, data.validation, _config())
     rows = {r["name"]: r for r in result.candidates}
     for name in ("RLDK", "RLDK ensemble"):
@@ -196,11 +196,11 @@ def test_no_network_is_trained_where_the_budget_left_cannot_hold_its_refit(data,
         now[0] += 25.0  # 2 s of a 30 s budget left after the tuning and the scoring's share
         return real_tune(*args, **kwargs)
 
-    def train_model(*args, **kwargs):
+    def train_members(*args, **kwargs):
         raise AssertionError("trained without the budget for it")
 
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
-    monkeypatch.setattr("koopfast.learn.ensemble.train_model", train_model)
+    monkeypatch.setattr(default_module, "train_members", train_members)
     model, result = train_default(data.train, data.validation, _config(time_budget_s=30.0))
     rows = {r["name"]: r for r in result.candidates}
     # 2 s left: 1 s each.

@@ -1,4 +1,5 @@
-"""The code's layering: the Rust crate's modules import one another without a circle, and no Python
+"""The code's layering: neither the Rust crate's modules nor the Python package's import one another
+in a circle (counting imports inside functions, not those for type checking alone), and no Python
 module imports the package's `__init__` (each imports the module that defines what it uses)."""
 
 import ast
@@ -98,3 +99,53 @@ def _package_imports(path: Path):
 def test_no_module_imports_the_package_init(path):
     found = list(_package_imports(path))
     assert not found, f"{path.relative_to(ROOT)} imports the package __init__: {found}"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def python_imports() -> dict[str, set[str]]:
+    """Module → the package's modules it imports, at module level or inside a function; imports
+    under ``if TYPE_CHECKING:`` are left out (they never run), and so is one whose line follows a
+    comment naming it an import circle on purpose (the comment says why)."""
+    paths = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    modules = set(paths) | {_module_name(p).split(".")[0] + "._core" for p in PACKAGE.glob("_core*.so")}
+    graph: dict[str, set[str]] = {}
+    for name, path in paths.items():
+        source = path.read_text()
+        lines = source.splitlines()
+        tree = ast.parse(source)
+        skipped = {
+            id(inner)
+            for node in ast.walk(tree)
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+            for inner in ast.walk(node)
+        }
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        used: set[str] = set()
+        for node in ast.walk(tree):
+            if id(node) in skipped or not isinstance(node, ast.Import | ast.ImportFrom):
+                continue
+            if "import circle" in lines[node.lineno - 2].lower() or "import circle" in lines[node.lineno - 3].lower():
+                continue
+            if isinstance(node, ast.Import):
+                used |= {alias.name for alias in node.names}
+                continue
+            base = package.split(".")[: len(package.split(".")) - node.level + 1] if node.level else []
+            source_module = ".".join([*base, *([node.module] if node.module else [])])
+            # A submodule imported by name is an import of it; any other name is its module's.
+            used |= {
+                f"{source_module}.{a.name}" if f"{source_module}.{a.name}" in modules else source_module
+                for a in node.names
+            }
+        graph[name] = used & set(paths) - {name}
+    return graph
+
+
+def test_the_python_package_has_no_import_circle():
+    graph = python_imports()
+    assert {"koopfast.data", "koopfast.learn.search", "koopfast.learn.ensemble"} <= set(graph)
+    assert "koopfast.learn" in graph["koopfast.commands"]  # imports inside functions count too
+    assert find_cycle(graph) is None, f"import circle: {' -> '.join(find_cycle(graph) or [])}"

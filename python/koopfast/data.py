@@ -21,6 +21,7 @@ import numpy as np
 from ._arguments import as_positive, as_seed
 from ._core import InvalidInputError
 from ._types import ArrayLike, PathLike, System
+from .dataset_file import read_dataset, write_dataset
 from .systems import default_names, is_builtin
 
 
@@ -291,6 +292,8 @@ class Dataset:
             raise InvalidInputError(
                 "regenerate: only a dataset made by generate_dataset for a built-in system can be regenerated"
             )
+        # An import circle on purpose: the generator makes Datasets, and a Dataset regenerates
+        # itself through it; imported here, the two modules load in either order.
         from .generate import generate_dataset
 
         return generate_dataset(self.system, **self.config).subset(self.indices)
@@ -318,16 +321,12 @@ class Dataset:
 
     def save(self, path: PathLike) -> Path:
         """Write the dataset to `path` (.npz, format in docs/data.md), atomically."""
-        from .dataset_file import write_dataset
-
         return write_dataset(self, path)
 
     @classmethod
     def load(cls, path: PathLike) -> Dataset:
         """Read a file written by `save` (format version 1 or 2); raises `FileFormatError` for anything else."""
-        from .dataset_file import read_dataset
-
-        return read_dataset(path)
+        return read_dataset(path, cls)
 
 
 class DatasetSplit(NamedTuple):

@@ -22,8 +22,9 @@ metadata}`` or null. For a generated dataset, ``config`` holds every argument of
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -35,6 +36,8 @@ from .systems import make_system, system_to_dict
 
 if TYPE_CHECKING:
     from .data import Dataset
+
+DatasetT = TypeVar("DatasetT")
 
 FORMAT = "koopfast.dataset"
 FORMAT_VERSION = 2
@@ -63,10 +66,10 @@ def write_dataset(dataset: Dataset, path: PathLike) -> Path:
     return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def read_dataset(path: PathLike):
-    """The `Dataset` in a file `write_dataset` wrote; `FileFormatError` for anything else."""
-    from .data import Dataset
-
+def read_dataset(path: PathLike, make: Callable[..., DatasetT]) -> DatasetT:
+    """The dataset in a file `write_dataset` wrote, made by `make` (the `Dataset` class, whose
+    arguments it takes: this module is the format alone, below `koopfast.data`);
+    `FileFormatError` for anything else."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"dataset file not found: {path}")
@@ -98,7 +101,7 @@ def read_dataset(path: PathLike):
         if x.dtype != np.float64 or u.dtype != np.float64 or indices.dtype != np.int64:
             raise InvalidInputError(f"dtypes {x.dtype}, {u.dtype}, {indices.dtype}; expected float64, float64, int64")
         if version == 1:
-            return Dataset(x, u, float(meta["dt"]), system, meta["config"], indices)
+            return make(x, u, float(meta["dt"]), system, meta["config"], indices)
         if (
             lengths is None
             or lengths.dtype != np.int64
@@ -111,7 +114,7 @@ def read_dataset(path: PathLike):
         ):
             raise InvalidInputError(f"x {x.shape}, u {u.shape} and lengths do not describe whole trajectories")
         cuts_x, cuts_u = np.cumsum(lengths + 1)[:-1], np.cumsum(lengths)[:-1]
-        return Dataset(
+        return make(
             np.split(x, cuts_x),
             np.split(u, cuts_u),
             float(meta["dt"]),

@@ -5,7 +5,7 @@ and from the numpy `koopfast.KoopmanModel`. Importing it imports torch."""
 from .._defaults import DEFAULT_MEMBERS
 from .config import TrainConfig, TrainResult
 from .default import control_checks, train_default
-from .ensemble import train_ensemble, train_model
+from .ensemble import train_ensemble
 from .lstsq import KoopmanFit, fit_koopman, fit_stable_rows
 from .networks import (
     RLDK,
@@ -18,7 +18,7 @@ from .networks import (
     to_koopman_model,
 )
 from .refit import refit, stable_radius
-from .search import ARCHITECTURES, Architecture, train_architectures
+from .search import ARCHITECTURES, Architecture, train_architectures, train_model
 from .trainer import Trainer, train
 
 __all__ = [

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -34,10 +33,11 @@ from ..koopman_model import KoopmanModel
 from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
+from .ensemble import train_members
 from .lstsq import fit_stable_rows
-from .networks import KoopmanNet, ModelConfig, to_koopman_model
+from .networks import ModelConfig, to_koopman_model
 from .refit import linear_growth, stable_radius
-from .trainer import data_horizon
+from .trainer import OnEpoch, data_horizon
 
 # The dictionary's grid (`tune_edmdc_features`), tuned on the training trajectories, or on a sample
 # of them of about `TUNING_PAIRS` one-step pairs (at least `TUNING_MIN_TRAJECTORIES` trajectories)
@@ -214,13 +214,11 @@ def _train_network(
     train_set: Dataset,
     validation_set: Dataset,
     fit_s: float,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None,
+    on_epoch: OnEpoch | None,
 ) -> tuple[Candidate, TrainResult]:
     """One network of the default, trained on `cfg`'s budget where that holds its final refit and
     a few batches (about `REFIT_FACTOR` times the dictionary's fit `fit_s`, and `MIN_TRAINING_S`);
     otherwise, or where its training diverges, a candidate without a model that says why."""
-    from .ensemble import train_model
-
     t0 = clock.now()
     settings = {"model_config": net_config.to_dict(), "members": members}
     needed = REFIT_FACTOR * fit_s + MIN_TRAINING_S
@@ -235,7 +233,7 @@ def _train_network(
             stop_reason=reason, horizon=horizon
         )
     try:
-        net, result = train_model(net_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
+        net, result = train_members(members, net_config, train_set, validation_set, cfg, on_epoch)
     except TrainingDivergedError as exc:
         # The baselines stand without it.
         return Candidate(name, None, clock.now() - t0, {**settings, "not_made": str(exc)}), TrainResult(
@@ -252,7 +250,7 @@ def train_default(
     *,
     model_config: ModelConfig | None = None,
     members: int = 1,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+    on_epoch: OnEpoch | None = None,
 ) -> tuple[KoopmanModel, TrainResult]:
     """The default model of `train_set`: the best of DMDc, EDMDc on a tuned random Fourier
     dictionary, RLDK on that dictionary and the network ensemble (``ModelConfig()``, two members),

@@ -1,13 +1,11 @@
 """Ensembles: several RLDK networks trained in turn on shares of one budget and merged into one
-RLDK, and `train_model`, which builds and trains a model from its config."""
+RLDK, and `train_members`, which builds and trains one network or ensemble from its config."""
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -22,58 +20,25 @@ from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members,
 from .refit import refit
 from .rollout_fit import AUTO_SHARE, RolloutFit
 from .rollout_fit import seconds as rollout_fit_seconds
-from .trainer import Trainer, data_horizon, train
-
-if TYPE_CHECKING:
-    from .search import Architecture
+from .trainer import OnEpoch, Trainer, data_horizon, train
 
 
-def train_model(
+def train_members(
+    members: int,
     model_config: ModelConfig,
     train_set: Dataset,
     validation_set: Dataset,
-    config: TrainConfig | None = None,
-    members: int = 1,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
-    architectures: str | Sequence[str | Architecture] | None = None,
+    config: TrainConfig,
+    on_epoch: OnEpoch | None,
 ) -> tuple[KoopmanNet, TrainResult]:
-    """Build and train a model from its config: one network by `train` (weights seeded with
-    ``config.seed``, default settings `TrainConfig.for_kind`), or with ``members > 1`` an RLDK of
-    that many by `train_ensemble`; `on_epoch` as theirs. With `architectures` ("auto" or a list of
-    candidates), `train_architectures` on `model_config` chooses by the validation score instead
-    (each candidate brings its own member count).
-
-    Parameters
-    ----------
-    model_config : ModelConfig
-        The network (for a search: the base config of the candidates).
-    train_set, validation_set : Dataset
-        Training and validation trajectories.
-    config : TrainConfig, optional
-        Default `TrainConfig.for_kind` of the kind.
-    members : int
-        Networks of an RLDK ensemble.
-    on_epoch : callable, optional
-        Called as ``on_epoch(model, result)`` after every epoch.
-    architectures : "auto" or list, optional
-        Search over these candidates instead.
-
-    Returns
-    -------
-    net : KoopmanNet
-        The trained model.
-    result : TrainResult
-        Its training record.
-    """
-    if architectures is not None:
-        from .search import train_architectures
-
-        return train_architectures(model_config, train_set, validation_set, config, architectures, on_epoch=on_epoch)
-    cfg = config or TrainConfig.for_kind(model_config.kind)
+    """Build and train the network of `model_config` under `config`: one by `train` (weights
+    seeded with ``config.seed``), or with ``members > 1`` an RLDK of that many by
+    `train_ensemble`; `on_epoch` (or None) as theirs. `train_model` is this with defaults and the
+    choice of an architecture search on top."""
     if members > 1:
-        return train_ensemble(model_config, train_set, validation_set, cfg, members=members, on_epoch=on_epoch)
-    net = build_model(model_config, seed=cfg.seed)
-    return net, train(net, train_set, validation_set, cfg, on_epoch=on_epoch)
+        return train_ensemble(model_config, train_set, validation_set, config, members=members, on_epoch=on_epoch)
+    net = build_model(model_config, seed=config.seed)
+    return net, train(net, train_set, validation_set, config, on_epoch=on_epoch)
 
 
 # Trajectories the merge's cost is measured on. On 100, the refit's fixed costs made the estimate
@@ -105,7 +70,7 @@ def train_ensemble(
     validation_set: Dataset,
     config: TrainConfig | None = None,
     members: int = DEFAULT_MEMBERS,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+    on_epoch: OnEpoch | None = None,
 ) -> tuple[RLDK, TrainResult]:
     """Train `members` RLDK networks independently and merge them into one RLDK.
 

@@ -1,7 +1,8 @@
 """Choosing the architecture by the validation score: `train_architectures` trains a small set of
 candidates on shares of one time budget, locally one after another or as Ray tasks side by side,
 and keeps the one whose corrected rollouts score best on the user's own validation trajectories
-(`koopfast.validation`, the score that ranks models like the held-out test at 2 s)."""
+(`koopfast.validation`, the score that ranks models like the held-out test at 2 s); and
+`train_model`, a model from its config, by a search or as given (`train_members`)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ from ..errors import InvalidInputError
 from ..validation import validation_windows, window_rmse
 from . import clock
 from .config import TrainConfig, TrainResult
+from .ensemble import train_members
 from .networks import KoopmanNet, ModelConfig, to_koopman_model
+from .trainer import OnEpoch
 
 RUNNERS = ("local", "ray")
 
@@ -96,14 +99,12 @@ def _train_one(
     train_set: Dataset,
     validation_set: Dataset,
     config: TrainConfig,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+    on_epoch: OnEpoch | None = None,
 ) -> tuple[KoopmanNet, TrainResult]:
-    """Train one candidate (`train_model` on the base config with its overrides)."""
-    from .ensemble import train_model
-
+    """Train one candidate (`train_members` on the base config with its overrides)."""
     model_config = replace(base, **architecture.model)
     cfg = replace(config, **architecture.train)
-    return train_model(model_config, train_set, validation_set, cfg, members=architecture.members, on_epoch=on_epoch)
+    return train_members(architecture.members, model_config, train_set, validation_set, cfg, on_epoch)
 
 
 def train_architectures(
@@ -115,7 +116,7 @@ def train_architectures(
     *,
     runner: str = "local",
     address: str | None = None,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+    on_epoch: OnEpoch | None = None,
     on_candidate: Callable[[str, KoopmanNet, TrainResult], None] | None = None,
 ) -> tuple[KoopmanNet, TrainResult]:
     """Train each candidate of `architectures` (see `resolve_architectures`) on `model_config` with
@@ -233,3 +234,46 @@ def train_architectures(
     result.architectures, result.architecture = tried, trained[best][0].name
     result.wall_time_s = clock.now() - t_start
     return net, result
+
+
+def train_model(
+    model_config: ModelConfig,
+    train_set: Dataset,
+    validation_set: Dataset,
+    config: TrainConfig | None = None,
+    members: int = 1,
+    on_epoch: OnEpoch | None = None,
+    architectures: str | Sequence[str | Architecture] | None = None,
+) -> tuple[KoopmanNet, TrainResult]:
+    """Build and train a model from its config: one network by `train` (weights seeded with
+    ``config.seed``, default settings `TrainConfig.for_kind`), or with ``members > 1`` an RLDK of
+    that many by `train_ensemble`; `on_epoch` as theirs. With `architectures` ("auto" or a list of
+    candidates), `train_architectures` on `model_config` chooses by the validation score instead
+    (each candidate brings its own member count).
+
+    Parameters
+    ----------
+    model_config : ModelConfig
+        The network (for a search: the base config of the candidates).
+    train_set, validation_set : Dataset
+        Training and validation trajectories.
+    config : TrainConfig, optional
+        Default `TrainConfig.for_kind` of the kind.
+    members : int
+        Networks of an RLDK ensemble.
+    on_epoch : callable, optional
+        Called as ``on_epoch(model, result)`` after every epoch.
+    architectures : "auto" or list, optional
+        Search over these candidates instead.
+
+    Returns
+    -------
+    net : KoopmanNet
+        The trained model.
+    result : TrainResult
+        Its training record.
+    """
+    if architectures is not None:
+        return train_architectures(model_config, train_set, validation_set, config, architectures, on_epoch=on_epoch)
+    cfg = config or TrainConfig.for_kind(model_config.kind)
+    return train_members(members, model_config, train_set, validation_set, cfg, on_epoch)

@@ -74,6 +74,9 @@ from .rollout_fit import seconds as rollout_fit_seconds
 from .threads import TorchThreads
 from .windows import WindowSampler, masked_mean
 
+# What `train` and its callers call after every epoch, as ``on_epoch(model, result)``.
+OnEpoch = Callable[[KoopmanNet, TrainResult], None]
+
 # States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
 # 32 MB block, which malloc maps from the system and page-faults on at every use; pieces this size
 # reuse the heap (docs/studies/performance.md: about a fifth off the lift, a tenth off the backward pass).
@@ -533,7 +536,7 @@ class Trainer:
         if cfg.checkpoint:
             self.save(cfg.checkpoint + ".state")
 
-    def fit(self, on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None) -> TrainResult:
+    def fit(self, on_epoch: OnEpoch | None = None) -> TrainResult:
         """Train to the end (epochs, patience, time budget or Ctrl-C) and refit; returns the result.
 
         The model ends with the weights `keep` asks for — the last completed epoch's
@@ -625,7 +628,7 @@ def train(
     train_set: Dataset,
     validation_set: Dataset,
     config: TrainConfig | None = None,
-    on_epoch: Callable[[KoopmanNet, TrainResult], None] | None = None,
+    on_epoch: OnEpoch | None = None,
     resume: str | None = None,
     final_refit: bool = True,
 ) -> TrainResult:
