@@ -15,6 +15,7 @@ from koopfast.baselines import fit_dmdc  # noqa: E402
 from koopfast.evaluate import evaluate, fresh_trajectories  # noqa: E402
 from koopfast.learn import ModelConfig, TrainConfig, control_checks, train_default  # noqa: E402
 from koopfast.learn import default as default_module  # noqa: E402
+from koopfast.learn.budget import SCORING_S  # noqa: E402
 from koopfast.validation import validation_windows, window_rmse  # noqa: E402
 
 NAMES = ["DMDc", "EDMDc (tuned Fourier features)", "RLDK", "RLDK ensemble"]
@@ -124,7 +125,7 @@ def test_the_networks_share_what_the_tuning_leaves_of_the_budget(data, monkeypat
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
     monkeypatch.setattr(default_module, "train_members", train_members)
     train_default(data.train, data.validation, _config(time_budget_s=30.0))
-    left = 30.0 - 7.0 - default_module.SCORING_S
+    left = 30.0 - 7.0 - SCORING_S
     assert seen[0][0] == pytest.approx(left / 2) and seen[0][1:] == (1e-8, "auto", 1)
     # The ensemble gets what the first left, with the training's own ridge.
     assert seen[1][0] == pytest.approx(left - 8.0) and seen[1][1:] == (TrainConfig().ridge, "auto", 2)

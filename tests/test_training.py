@@ -27,6 +27,7 @@ from koopfast.learn import (
     train,
     train_ensemble,
 )
+from koopfast.learn.budget import MIN_SHARE_S, Budget
 from koopfast.learn.lstsq import fit_koopman, fit_stable_rows
 from koopfast.learn.networks import KoopmanNet
 from koopfast.learn.refit import _warn_if_missed, linear_growth
@@ -865,6 +866,23 @@ class SimulatedClock:
     def __call__(self) -> float:
         self.now += self.step
         return self.now
+
+
+def test_a_budget_tells_each_stage_its_time(monkeypatch):
+    now = [100.0]
+    monkeypatch.setattr("koopfast.learn.clock.now", lambda: now[0])
+    budget = Budget(30.0)
+    now[0] += 6.0
+    assert budget.limited and budget.elapsed() == 6.0 and budget.left() == 24.0 and budget.left(keep=3.0) == 21.0
+    assert budget.share(3, keep=3.0) == 7.0 and budget.part(0.4) == 12.0
+    assert budget.holds(24.0) and not budget.holds(24.5)
+    now[0] += 40.0
+    assert budget.left() == -16.0 and budget.share(2) == MIN_SHARE_S  # however late, a run gets its first batch
+    budget.start -= 10.0  # a resumed run counts the time trained before
+    assert budget.elapsed() == 56.0
+    unlimited = Budget(None)
+    assert not unlimited.limited and unlimited.elapsed() == 0.0 and unlimited.holds(1e9)
+    assert unlimited.left() is None and unlimited.share(2) is None and unlimited.part(0.5) is None
 
 
 def test_a_time_budget_anneals_the_learning_rate(small_data, monkeypatch):

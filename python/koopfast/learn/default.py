@@ -32,6 +32,7 @@ from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError,
 from ..koopman_model import KoopmanModel
 from ..validation import validation_windows, window_rmse
 from . import clock
+from .budget import SCORING_S, Budget, refit_seconds_needed
 from .config import TrainConfig, TrainResult
 from .ensemble import train_members
 from .lstsq import fit_stable_rows
@@ -57,14 +58,6 @@ DEFAULT_TRAIN: dict[str, Any] = {"ridge": 1e-8}
 # A pure lifted rollout counts as bounded while every state stays within this many times the
 # data's own largest standardised excursion.
 LIFTED_BOUND = 10.0
-# Seconds of the budget kept back for scoring the candidates and their checks (about a second each
-# on the pendulum).
-SCORING_S = 3.0
-# The network is trained only where what is left of the budget covers its final refit, about
-# `REFIT_FACTOR` times the dictionary's fit on all pairs (it lifts every state through the network
-# too and bounds more rows), and `MIN_TRAINING_S` of training.
-REFIT_FACTOR = 2.0
-MIN_TRAINING_S = 5.0
 # Trajectories of the validation set the lifted rollouts of `control_checks` start from.
 CHECK_TRAJECTORIES = 50
 
@@ -217,11 +210,11 @@ def _train_network(
     on_epoch: OnEpoch | None,
 ) -> tuple[Candidate, TrainResult]:
     """One network of the default, trained on `cfg`'s budget where that holds its final refit and
-    a few batches (about `REFIT_FACTOR` times the dictionary's fit `fit_s`, and `MIN_TRAINING_S`);
-    otherwise, or where its training diverges, a candidate without a model that says why."""
+    a few batches (`refit_seconds_needed` from the dictionary's fit `fit_s`); otherwise, or where
+    its training diverges, a candidate without a model that says why."""
     t0 = clock.now()
     settings = {"model_config": net_config.to_dict(), "members": members}
-    needed = REFIT_FACTOR * fit_s + MIN_TRAINING_S
+    needed = refit_seconds_needed(fit_s)
     horizon = data_horizon(cfg.horizon, train_set.lengths)
     if cfg.time_budget_s is not None and cfg.time_budget_s < needed:
         # Trained anyway it would overrun the budget by its refit.
@@ -263,10 +256,11 @@ def train_default(
     config : TrainConfig, optional
         The networks' training settings (default `TrainConfig()`; the RLDK on the dictionary with
         `DEFAULT_TRAIN` on top). ``time_budget_s`` is the whole default's: the dictionary's tuning
-        and the least-squares fits come out of it first, `SCORING_S` is kept for the scoring, and
-        the networks share the rest, each an equal share of what is left when it starts, where
-        that holds its final refit and a few batches (`REFIT_FACTOR`, `MIN_TRAINING_S`);
-        otherwise that network is not trained and the record says why.
+        and the least-squares fits come out of it first, ``budget.SCORING_S`` is kept for the
+        scoring, and the networks share the rest, each an equal share of what is left when it
+        starts, where that holds its final refit and a few batches
+        (``budget.refit_seconds_needed``); otherwise that network is not trained and the record
+        says why.
     model_config : ModelConfig, optional
         The one RLDK to train instead of the two networks (e.g. a network of your own); it is
         trained with `config` as given.
@@ -294,7 +288,8 @@ def train_default(
     ControlCheckWarning
         Where no candidate passes `control_checks`: the best-scoring one is kept all the same.
     """
-    t_start = clock.now()
+    base = config or TrainConfig()
+    budget = Budget(base.time_budget_s)
     if model_config is not None and (
         model_config.kind != "rldk"
         or (model_config.n_states, model_config.n_inputs) != (train_set.n_states, train_set.n_inputs)
@@ -306,7 +301,6 @@ def train_default(
     x_eq = None if model_config is None else model_config.x_eq
     t0 = clock.now()
     dmdc = Candidate("DMDc", fit_dmdc(train_set), clock.now() - t0)
-    base = config or TrainConfig()
     dictionary = tune_dictionary(train_set, validation_set, base, x_eq)
     if model_config is None:
         # RLDK on the dictionary, and the network ensemble without one: on noise-free simulator data
@@ -319,14 +313,12 @@ def train_default(
         ]  # fmt: skip
     else:
         networks = [("RLDK", model_config, config or TrainConfig.for_kind("rldk"), members)]
-    deadline = None if base.time_budget_s is None else t_start + base.time_budget_s - SCORING_S
     results: dict[str, TrainResult] = {}
     rldks = []
     for i, (name, net_config, cfg, count) in enumerate(networks):
-        if deadline is not None:
+        if budget.limited:
             # An equal share of what is left to each network still to train.
-            share = (deadline - clock.now()) / (len(networks) - i)
-            cfg = replace(cfg, time_budget_s=max(share, 1e-9))
+            cfg = replace(cfg, time_budget_s=budget.share(len(networks) - i, keep=SCORING_S))
         candidate, results[name] = _train_network(
             name, net_config, cfg, count, train_set, validation_set, dictionary.settings["fit_s"], on_epoch
         )
@@ -378,5 +370,5 @@ def train_default(
     assert model is not None  # a candidate without a model scores inf and fails its checks
     model.info = {**model.info, "train_config": base.to_dict(), "default": record}
     result.candidates, result.kept = rows, kept.name
-    result.wall_time_s = clock.now() - t_start
+    result.wall_time_s = budget.elapsed()
     return model, result

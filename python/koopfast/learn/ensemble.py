@@ -15,10 +15,18 @@ from ..data import Dataset
 from ..errors import BudgetWarning
 from ..validation import validation_windows, window_rmse
 from . import clock
+from .budget import (
+    MAX_RESERVE,
+    ROLLOUT_FIT_SHARE,
+    VALIDATION_ROLLOUT_S,
+    Budget,
+    merge_rest_seconds,
+    merge_seconds,
+)
 from .config import TrainConfig, TrainResult
 from .networks import RLDK, KoopmanNet, ModelConfig, build_model, stack_members, to_koopman_model
 from .refit import refit
-from .rollout_fit import AUTO_SHARE, RolloutFit
+from .rollout_fit import RolloutFit
 from .rollout_fit import seconds as rollout_fit_seconds
 from .trainer import OnEpoch, Trainer, data_horizon, train
 
@@ -46,22 +54,19 @@ def train_members(
 MERGE_SAMPLE = 400
 
 
-def _merge_seconds(
+def _merge_costs(
     model_config: ModelConfig, train_set: Dataset, members: int, rollout: RolloutFit | None
 ) -> tuple[float, float]:
-    """Time to keep back for `train_ensemble`'s merge, measured on this machine: `refit` of
-    `members` untrained members (which cost what trained ones do) on `MERGE_SAMPLE` trajectories,
-    scaled to the whole training set, plus the stable-rows solve (its first L-BFGS run, about a
-    second), the merged model's validation rollout and the `rollout` fit if any (not yet where its
-    "auto" probe is to decide); with a 50 % margin. Also returns the rollout fit's expected seconds alone
-    (without the margin)."""
+    """The merge's costs, measured on this machine: `refit` of `members` untrained members (which
+    cost what trained ones do) on `MERGE_SAMPLE` trajectories, scaled to the whole training set, and
+    the `rollout` fit's expected seconds if any (0 where its "auto" probe is yet to decide)."""
     sample = train_set.subset(np.arange(min(MERGE_SAMPLE, len(train_set))))
     probe = stack_members([build_model(model_config, seed=i) for i in range(members)])
     t = clock.now()
     refit(probe, sample)
     refit_all = (clock.now() - t) * len(train_set) / len(sample)
     rollout_s = 0.0 if rollout is None or rollout.probe is not None else rollout_fit_seconds(probe, rollout)
-    return 1.5 * (refit_all + 1.0 + 0.15 * members + rollout_s), rollout_s
+    return refit_all, rollout_s
 
 
 def train_ensemble(
@@ -75,8 +80,9 @@ def train_ensemble(
     """Train `members` RLDK networks independently and merge them into one RLDK.
 
     Member i is `train` with seed ``config.seed + i`` and an equal share of the time budget (less a
-    reserve for the merge, measured on this machine before training); the merged model's ψ is the
-    members' ψ side by side and its state rows are the average of the members' least-squares fits,
+    reserve for the merge, measured on this machine before training: `budget.merge_seconds`); the
+    merged model's ψ is the members' ψ side by side and its state rows are the average of the
+    members' least-squares fits,
     so its corrected one-step map is the mean of theirs. Averaging cuts the part of the error that
     differs from run to run, which on noisy data is most of it (docs/training.md). `refit` then
     fits the observable rows on all observables, within ``config.spectral_radius``.
@@ -87,7 +93,7 @@ def train_ensemble(
     with `train`. Ctrl-C ends training at the current member, which keeps its best weights, and
     merges the members trained so far. Under ``rollout_fit_iterations="auto"`` the probe runs on
     member 0 half-way through its share (`Trainer`); where it turns the fit on, the fit's time (at
-    most `AUTO_SHARE` of the budget) comes out of every member's share alike.
+    most `ROLLOUT_FIT_SHARE` of the budget) comes out of every member's share alike.
 
     Parameters
     ----------
@@ -120,31 +126,33 @@ def train_ensemble(
         raise ValueError(
             "model_config: expected a single-member RLDK config (kind='rldk', members=1); members are set here"
         )
-    t_start = clock.now()
+    budget = Budget(cfg.time_budget_s)
     horizon = data_horizon(cfg.horizon, train_set.lengths)
     val_windows = validation_windows(validation_set, cfg.validation_trajectories, horizon, cfg.validation_horizon)
     rollout = RolloutFit.for_training(cfg, "rldk", train_set, horizon, val_windows)
     declined: dict = {}  # the probe's record where it turns the fit down
-    # At most half the budget is kept back, so that a short budget still trains members.
-    reserve = merge_s = rollout_s = 0.0
-    if cfg.time_budget_s is not None:
-        merge_s, rollout_s = _merge_seconds(model_config, train_set, members, rollout)
-        reserve = min(merge_s, 0.5 * cfg.time_budget_s)
-    merge_rest = merge_s / 1.5 - rollout_s  # the merge's expected seconds besides the rollout fit
+
+    def reserve_of(merge_s: float) -> float:
+        part = budget.part(MAX_RESERVE)
+        return 0.0 if part is None else min(merge_s, part)
+
+    merge_s = merge_rest = 0.0  # the merge's seconds kept back, and its expected seconds besides the rollout fit
+    if budget.limited:
+        refit_all, rollout_s = _merge_costs(model_config, train_set, members, rollout)
+        merge_s, merge_rest = merge_seconds(refit_all, members, rollout_s), merge_rest_seconds(refit_all, members)
+    reserve = reserve_of(merge_s)
     nets: list[KoopmanNet] = []
     results: list[TrainResult] = []
     for i in range(members):
-        budget = None
-        if cfg.time_budget_s is not None:
-            budget = (cfg.time_budget_s - (clock.now() - t_start) - reserve) / (members - i)
-            if budget <= 0 and nets:
-                break
-            budget = max(budget, 1e-9)  # the first member trains at least one batch
+        left = budget.left(keep=reserve)
+        if left is not None and left <= 0 and nets:
+            break
+        share = budget.share(members - i, keep=reserve)
         checkpoint = None
         if cfg.checkpoint:
             path = Path(cfg.checkpoint)
             checkpoint = str(path.with_name(f"{path.stem}.member{i}{path.suffix}"))
-        member_cfg = replace(cfg, seed=cfg.seed + i, time_budget_s=budget, checkpoint=checkpoint)
+        member_cfg = replace(cfg, seed=cfg.seed + i, time_budget_s=share, checkpoint=checkpoint)
         net = build_model(model_config, seed=cfg.seed + i)
         probing = rollout is not None and rollout.probe is not None
         trainer = Trainer(
@@ -156,12 +164,12 @@ def train_ensemble(
         if probing and rollout is not None:
             if rollout.declined:
                 declined, rollout = rollout.outcome, None
-            elif cfg.time_budget_s is not None:
+            elif (max_seconds := budget.part(ROLLOUT_FIT_SHARE)) is not None:
                 # Member 0 kept back its share of the fit's time; the later members keep back the rest.
-                rollout.max_seconds = AUTO_SHARE * cfg.time_budget_s
-                rollout_s = min(rollout_fit_seconds(stack_members([net] * members), rollout), rollout.max_seconds)
+                rollout.max_seconds = max_seconds
+                rollout_s = min(rollout_fit_seconds(stack_members([net] * members), rollout), max_seconds)
                 merge_s += rollout_s  # the fit's own time limit bounds it: no margin
-                reserve = min(merge_s, 0.5 * cfg.time_budget_s)
+                reserve = reserve_of(merge_s)
         if res.stop_reason.startswith("interrupted"):
             break
 
@@ -174,8 +182,8 @@ def train_ensemble(
         )
     model = stack_members(nets)
     t_refit = clock.now()
-    # What is left of the budget, less about a second for the merged model's validation rollout.
-    left = None if cfg.time_budget_s is None else cfg.time_budget_s - (clock.now() - t_start) - 1.0
+    # What is left of the budget, less the merged model's validation rollout.
+    left = budget.left(keep=VALIDATION_ROLLOUT_S)
     if rollout is not None and left is not None:
         # The rollout fit stops in time for the rest of the merge (its expected seconds).
         rollout.limit(left - merge_rest)
@@ -187,7 +195,7 @@ def train_ensemble(
     for i, res in enumerate(results):
         history += [{**h, "member": i, "time_s": h["time_s"] + offset} for h in res.history]
         offset += res.wall_time_s
-    wall = clock.now() - t_start
+    wall = budget.elapsed()
     history.append(
         {"epoch": len(history), "member": "merged", "loss": None, "validation_rmse": val, "time_s": wall, "lr": None}
     )

@@ -14,6 +14,7 @@ import torch
 from ..data import Dataset
 from ..errors import SpectralRadiusWarning
 from . import clock
+from .budget import Budget
 from .lstsq import fit_stable_rows
 from .networks import KoopmanNet, to_koopman_model
 from .rollout_fit import PROBE_GAIN, PROBE_ITERATIONS, RolloutFit, fit_state_rows
@@ -132,7 +133,7 @@ def refit(
     SpectralRadiusWarning
         Where the bound cannot be met.
     """
-    t_start = clock.now()
+    budget = Budget(time_limit_s)
     device = model.K.device
     p, m = model.n_lifted, dataset.n_inputs
     gram = torch.zeros(p + m, p + m, dtype=torch.float64, device=device)
@@ -175,7 +176,7 @@ def refit(
             if state_rows is not None:
                 theta[:, :n_fixed] = state_rows
             return theta
-        left = None if time_limit_s is None else time_limit_s - (clock.now() - t_start)
+        left = budget.left()
         if blocks is None:
             assert radius is not None
             return fit_stable_rows(gram, rhs, n_fixed=n_fixed, radius=radius, fixed=state_rows, time_limit_s=left)

@@ -13,7 +13,7 @@ rollout fit of the state rows").
 ``rollout_fit_iterations="auto"`` (the default) decides by a probe half-way through training: a
 short fit (`PROBE_ITERATIONS` on `PROBE_WINDOWS` windows of at most `PROBE_STEPS` steps) of the
 model's least-squares rows. Only where it lowers the validation score by `PROBE_GAIN` or more does
-the fit run, with `AUTO_ITERATIONS` and at most `AUTO_SHARE` of the time budget. On the noisy
+the fit run, with `AUTO_ITERATIONS` and at most `budget.ROLLOUT_FIT_SHARE` of the time budget. On the noisy
 pendulum the probe moved the score by +0.4 % (`benches/bench_rollout_fit.py`), on
 InvertedPendulum-v5 by −11 % to −13 % (`benches/bench_gym_levers.py`, the gym example).
 """
@@ -30,6 +30,7 @@ import torch
 from ..data import Dataset
 from ..validation import window_rmse
 from . import clock
+from .budget import Budget
 from .networks import KoopmanNet, to_koopman_model
 from .windows import WindowSampler, masked_mean
 
@@ -38,8 +39,6 @@ _CHUNK = 5
 # rollout_fit_iterations="auto": the probe, the gain that turns the fit on, and the fit it turns on.
 PROBE_WINDOWS, PROBE_STEPS, PROBE_ITERATIONS, PROBE_GAIN = 500, 10, 5, 0.02
 AUTO_ITERATIONS = 30
-# The most of a time budget "auto" keeps back for the fit once the probe turns it on.
-AUTO_SHARE = 0.4
 
 
 @dataclass
@@ -148,7 +147,7 @@ def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:
     """The state rows of [K B] (n, p + m) refitted from the model's on `fit`'s windows, or None
     where they do not lower the validation score; the network is not changed, and `fit.outcome`
     records the scores, the iterations run and the seconds."""
-    t_start = clock.now()
+    budget = Budget(fit.time_limit_s)
     n = model.n_read_by_correction
     engine = to_koopman_model(model, fit.dt)
     before = window_rmse(engine, *fit.validation, torch.get_num_threads())
@@ -172,9 +171,7 @@ def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:
         # An L-BFGS call of _CHUNK iterations takes about 1.2 evaluations each, and one more to start.
         call_s = (clock.now() - t) * (1.2 * _CHUNK + 1)
         done = 0
-        while done < fit.iterations and (
-            fit.time_limit_s is None or clock.now() - t_start + call_s <= fit.time_limit_s
-        ):
+        while done < fit.iterations and budget.holds(call_s):
             optimiser.step(closure)
             done += _CHUNK
     finally:
@@ -197,6 +194,6 @@ def fit_state_rows(model: KoopmanNet, fit: RolloutFit) -> torch.Tensor | None:
         "iterations": min(done, fit.iterations),
         "steps": int(fit.windows[1].shape[1]),
         "windows": int(fit.windows[0].shape[0]),
-        "seconds": clock.now() - t_start,
+        "seconds": budget.elapsed(),
     }
     return rows if kept else None

@@ -18,7 +18,7 @@ from .._ray import start_ray
 from ..data import Dataset
 from ..errors import InvalidInputError
 from ..validation import validation_windows, window_rmse
-from . import clock
+from .budget import Budget
 from .config import TrainConfig, TrainResult
 from .ensemble import train_members
 from .networks import KoopmanNet, ModelConfig, to_koopman_model
@@ -170,23 +170,21 @@ def train_architectures(
     candidates = resolve_architectures(architectures)
     if runner not in RUNNERS:
         raise InvalidInputError(f"runner: expected one of {RUNNERS}, got {runner!r}")
-    t_start = clock.now()
+    budget = Budget(cfg.time_budget_s)
 
-    def config_of(architecture: Architecture, budget: float | None) -> TrainConfig:
+    def config_of(architecture: Architecture, share: float | None) -> TrainConfig:
         checkpoint = None
         if cfg.checkpoint:
             path = Path(cfg.checkpoint)
             checkpoint = str(path.with_name(f"{path.name.split('.')[0]}.{architecture.name}{''.join(path.suffixes)}"))
-        return replace(cfg, time_budget_s=budget, checkpoint=checkpoint)
+        return replace(cfg, time_budget_s=share, checkpoint=checkpoint)
 
     trained: list[tuple[Architecture, KoopmanNet, TrainResult]] = []
     if runner == "local":
         for i, architecture in enumerate(candidates):
-            budget = None
-            if cfg.time_budget_s is not None:
-                budget = max((cfg.time_budget_s - (clock.now() - t_start)) / (len(candidates) - i), 1e-9)
+            share = budget.share(len(candidates) - i)
             net, result = _train_one(
-                architecture, model_config, train_set, validation_set, config_of(architecture, budget), on_epoch
+                architecture, model_config, train_set, validation_set, config_of(architecture, share), on_epoch
             )
             trained.append((architecture, net, result))
             if "interrupted" in result.stop_reason:
@@ -196,11 +194,11 @@ def train_architectures(
         per_task = cfg.threads or 1
         slots = max(1, int(ray.cluster_resources().get("CPU", 1)) // per_task)
         rounds = math.ceil(len(candidates) / slots)
-        budget = None if cfg.time_budget_s is None else cfg.time_budget_s / rounds
+        share = budget.part(1 / rounds)  # the tasks of a round train side by side
         task = ray.remote(num_cpus=per_task)(_train_one)
         shared = [ray.put(v) for v in (model_config, train_set, validation_set)]
         refs = [
-            task.remote(a, *shared, replace(config_of(a, budget), threads=per_task, progress=False)) for a in candidates
+            task.remote(a, *shared, replace(config_of(a, share), threads=per_task, progress=False)) for a in candidates
         ]
         for a, ref in zip(candidates, refs):
             net, result = ray.get(ref)
@@ -232,7 +230,7 @@ def train_architectures(
     best = min(range(len(trained)), key=scores.__getitem__)
     _, net, result = trained[best]
     result.architectures, result.architecture = tried, trained[best][0].name
-    result.wall_time_s = clock.now() - t_start
+    result.wall_time_s = budget.elapsed()
     return net, result
 
 

@@ -63,13 +63,14 @@ from ..errors import TrainingDivergedError
 from ..koopman_model import KoopmanModel
 from ..validation import validation_windows, window_rmse
 from . import clock
+from .budget import PROBE_AT, ROLLOUT_FIT_SHARE, Budget
 from .checkpoint import read_state, write_model_file, write_state
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
 from .preflight import check_config
 from .refit import probe_rollout_fit, refit
-from .rollout_fit import AUTO_SHARE, RolloutFit, probe_seconds
+from .rollout_fit import RolloutFit, probe_seconds
 from .rollout_fit import seconds as rollout_fit_seconds
 from .threads import TorchThreads
 from .windows import WindowSampler, masked_mean
@@ -173,8 +174,8 @@ class Trainer:
         final_refit: bool = True,
         rollout_probe: RolloutFit | None = None,
     ):
-        self.t_start = clock.now()
         cfg = config or TrainConfig.for_kind(model.config.kind)
+        self.budget = Budget(cfg.time_budget_s)
         check_config(model, cfg, train_set, validation_set)
         self.model, self.train_set, self.config, self.final_refit = model, train_set, cfg, final_refit
         torch.manual_seed(cfg.seed)
@@ -315,7 +316,7 @@ class Trainer:
     def _probe_rollout_fit(self) -> None:
         """``rollout_fit_iterations="auto"``, once: half-way through a time budget, or at the end of
         training, the probe (`probe_rollout_fit`) decides whether the rollout fit runs. Where it does
-        under a budget, its expected seconds, at most `AUTO_SHARE` of the budget, are kept back from
+        under a budget, its expected seconds, at most `ROLLOUT_FIT_SHARE` of the budget, are kept back from
         the rest of training in place of the probe's own."""
         fit = self.rollout_fit
         if fit is None or fit.probe is None:
@@ -326,9 +327,9 @@ class Trainer:
             # What was kept back for the probe stays kept back: a margin for the refit, whose
             # estimate leaves out its stable-rows solve.
             self.rollout_fit = None
-        elif self.config.time_budget_s is not None:
-            fit.max_seconds = AUTO_SHARE * self.config.time_budget_s
-            self.rollout_estimate = min(rollout_fit_seconds(self.model, fit), fit.max_seconds)
+        elif (max_seconds := self.budget.part(ROLLOUT_FIT_SHARE)) is not None:
+            fit.max_seconds = max_seconds
+            self.rollout_estimate = min(rollout_fit_seconds(self.model, fit), max_seconds)
             self.refit_estimate += self.rollout_estimate - kept_back
 
     def _horizon(self) -> int:
@@ -424,18 +425,19 @@ class Trainer:
 
     # --- the time budget ---------------------------------------------------------------------------
     def _seconds_left(self) -> float:
-        budget = self.config.time_budget_s
-        assert budget is not None  # asked only under a time budget
-        return budget - (clock.now() - self.t_start) - self.t_epoch_end - self.refit_estimate
+        """What the budget leaves for batches: less the epoch's validation and the final refit."""
+        left = self.budget.left(keep=self.t_epoch_end + self.refit_estimate)
+        assert left is not None  # asked only under a time budget
+        return left
 
     def _progress(self, i: int) -> float:
         """The share of training done after `i` batches: of the batch count, or of the time budget
         once it binds."""
         done = i / self.total_batches
         if self.time_binds:
-            assert self.config.time_budget_s is not None  # only a budget binds
-            room = self.config.time_budget_s - self.t_epoch_end - self.refit_estimate
-            done = max(done, (clock.now() - self.t_start) / max(room, 1e-9))
+            assert self.budget.seconds is not None  # only a budget binds
+            room = self.budget.seconds - self.t_epoch_end - self.refit_estimate
+            done = max(done, self.budget.elapsed() / max(room, 1e-9))
         return min(done, 1.0)
 
     def _lr_factor(self, i: int) -> float:
@@ -447,7 +449,7 @@ class Trainer:
 
     def _note_batch_time(self, seconds: float, first: bool, batch: int) -> None:
         self.t_batch = max(self.t_batch, seconds) if first else 0.8 * self.t_batch + 0.2 * seconds
-        if self.config.time_budget_s is not None and not self.time_binds:
+        if self.budget.limited and not self.time_binds:
             left = self.total_batches - self.epoch * self.config.batches_per_epoch - batch - 1
             per_batch = self.t_batch + self.t_epoch_end / self.config.batches_per_epoch
             self.time_binds = left * per_batch > self._seconds_left()
@@ -455,13 +457,13 @@ class Trainer:
     # --- the run -------------------------------------------------------------------------------------
     def _epoch(self, first_epoch: int) -> tuple[list[float], bool]:
         """Train one epoch: its batch losses, and whether the budget cut it short."""
-        cfg, model, budget = self.config, self.model, self.config.time_budget_s
+        cfg, model = self.config, self.model
         model.train()
         losses: list[float] = []
         for b in range(cfg.batches_per_epoch):
             # A batch starts only if it, the epoch's validation and the refit fit in the budget
             # (the very first batch always runs: a model needs one step to be a model at all).
-            if budget is not None and (self.epoch > first_epoch or b > 0) and self._seconds_left() < self.t_batch:
+            if self.budget.limited and (self.epoch > first_epoch or b > 0) and self._seconds_left() < self.t_batch:
                 return losses, True
             t = clock.now()
             loss = self._loss(*self._windows())
@@ -507,7 +509,7 @@ class Trainer:
                 "epoch": self.epoch,
                 "loss": float(np.mean(losses)),
                 "validation_rmse": val,
-                "time_s": clock.now() - self.t_start,
+                "time_s": self.budget.elapsed(),
                 "lr": self.optimiser.param_groups[0]["lr"],
                 "batches": len(losses),
                 "threads": torch.get_num_threads(),
@@ -553,10 +555,10 @@ class Trainer:
             threads.restore()
 
     def _fit(self, on_epoch, threads: TorchThreads) -> TrainResult:
-        cfg, model, result, budget = self.config, self.model, self.result, self.config.time_budget_s
-        self.t_start -= self.elapsed_before
+        cfg, model, result, budget = self.config, self.model, self.result, self.budget
+        budget.start -= self.elapsed_before
         first_epoch = self.epoch
-        if budget is not None:
+        if budget.limited:
             t = clock.now()
             _, _, t_fit = self._validate()
             self.t_epoch_end = clock.now() - t
@@ -566,7 +568,7 @@ class Trainer:
             elif fit is not None:  # the probe: its L-BFGS run, and a least-squares fit and a score twice over
                 self.rollout_estimate = probe_seconds(model, fit) + 2 * self.t_epoch_end
             self.refit_estimate = self._refit_seconds(t_fit) if self.refits else 0.0
-        out_of_time = f"time budget of {budget} s reached (another batch and the refit would not fit)"
+        out_of_time = f"time budget of {budget.seconds} s reached (another batch and the refit would not fit)"
         bar = None
         if cfg.progress:
             from tqdm.auto import tqdm
@@ -583,12 +585,14 @@ class Trainer:
                 self._end_epoch(losses, t_epoch, bar)
                 if on_epoch is not None:
                     on_epoch(model, result)
-                if budget is not None and result.history[-1]["time_s"] >= 0.5 * (budget - self.t_epoch_end):
+                if budget.seconds is not None and result.history[-1]["time_s"] >= PROBE_AT * (
+                    budget.seconds - self.t_epoch_end
+                ):
                     self._probe_rollout_fit()
                 if self.epoch - 1 - result.best_epoch >= cfg.patience:
                     result.stop_reason = f"early stop: no validation improvement for {cfg.patience} epochs"
                     break
-                if cut or (budget is not None and self._seconds_left() < self.t_batch):
+                if cut or (budget.limited and self._seconds_left() < self.t_batch):
                     result.stop_reason = out_of_time
                     break
                 threads.update()
@@ -604,7 +608,7 @@ class Trainer:
         self._probe_rollout_fit()
         if self.refits:
             t_refit = clock.now()
-            left = None if budget is None else budget - (clock.now() - self.t_start)
+            left = budget.left()
             if self.rollout_fit is not None and left is not None:
                 self.rollout_fit.limit(left - (self.refit_estimate - self.rollout_estimate))
             result.condition_number = refit(
@@ -619,7 +623,7 @@ class Trainer:
                 result.rollout_fit = self.rollout_fit.outcome
             result.refit_s = clock.now() - t_refit
             result.spectral_radius = float(torch.linalg.eigvals(model.K).abs().max())
-        result.wall_time_s = clock.now() - self.t_start
+        result.wall_time_s = budget.elapsed()
         return result
 
 
