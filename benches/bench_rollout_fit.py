@@ -41,11 +41,7 @@ def main() -> None:
         print(f"rollout_fit_iterations={iterations}: {result.wall_time_s:.1f} s, {result.rollout_fit}", flush=True)
         model = to_koopman_model(net, split.train.dt, data=split.train)
         ev = evaluate(model, system, test, rollouts=[("u=0", "corrected"), (RANDOM_U, "corrected")], one_step=False)
-        err = {
-            (inp, h): ev["inputs"][inp]["corrected"]["bounded"][h]["pooled"]
-            for inp in ("u=0", RANDOM_U)
-            for h in ("2s", "10s")
-        }
+        err = {(inp, f"{h:g}s"): ev.rmse(inp, horizon_s=h) for inp in ("u=0", RANDOM_U) for h in (2.0, 10.0)}
         epochs = sum(1 for h in result.history if h.get("member") != "merged")
         rows.append((iterations, epochs, result.rollout_fit.get("kept", "-"), err))
     print("| rollout fit iterations | epochs (both members) | kept | 2 s, u = 0 | 10 s, u = 0 | 10 s, random u |")

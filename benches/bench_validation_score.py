@@ -116,8 +116,8 @@ def score(name: str, split, test) -> dict:
     ev = evaluate(model, Pendulum(), test)
     row = {"model": name}
     for label, key in (("u=0", "u0"), ("u~U(-1,1)", "urand")):
-        for h in ("2s", "10s"):
-            row[f"{h}_{key}"] = ev["inputs"][label]["corrected"]["bounded"][h]["pooled"]
+        for h in (2.0, 10.0):
+            row[f"{h:g}s_{key}"] = ev.rmse(label, horizon_s=h)
     val = split.validation
     for key, (h, every, count, last) in SCORES.items():
         row[key] = window_score(model, val.x[:count], val.u[:count], h, every, last)

@@ -39,7 +39,7 @@ def test_exact_dictionary_reproduces_the_noise_free_pendulum(clean_pendulum):
     test = fresh_trajectories(system, n_starts=20, n_steps=1000, seed=5)
     result = evaluate(model, system, test)
     for label in ("u=0", "u~U(-1,1)"):
-        assert result["inputs"][label]["corrected"]["bounded"]["10s"]["pooled"] < 1e-3
+        assert result.rmse(label) < 1e-3
 
 
 def test_dictionary_observables_vanish_at_the_equilibrium(clean_pendulum):

@@ -69,8 +69,7 @@ def test_the_default_is_not_worse_than_dmdc_on_held_out_data(data, default):
     ours = evaluate(model, koopfast.Pendulum(), test, horizons_s=(2.0,))
     base = evaluate(fit_dmdc(data.train), koopfast.Pendulum(), test, horizons_s=(2.0,))
     for label in ("u=0", "u~U(-1,1)"):
-        a = ours["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
-        b = base["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
+        a, b = ours.rmse(label, horizon_s=2.0), base.rmse(label, horizon_s=2.0)
         assert a < b, (label, a, b)
 
 

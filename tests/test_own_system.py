@@ -201,7 +201,7 @@ def test_models_know_their_system_and_refuse_another(tmp_path):
     with pytest.raises(InvalidInputError, match=r"trained on van_der_pol with \{'mu': 0.5\}, not \{'mu': 2.0\}"):
         evaluate(model, koopfast.VanDerPol(mu=2.0))
     report = evaluate(model, koopfast.VanDerPol(mu=0.5))
-    assert set(report["inputs"]["u=0"]["corrected"]["all"]["10s"]) == {"pooled", "x", "x_dot"}
+    assert set(report.inputs["u=0"].mode("corrected").all["10s"].states) == {"x", "x_dot"}
 
 
 def test_protocols_come_from_the_system():
@@ -458,8 +458,9 @@ def test_a_protocol_separatrix_is_counted_for_any_plant(pendulum_model):
     marked = koopfast.PythonSystem(rhs, 2, 1, name="my_pendulum", protocol={**box, "separatrix": separatrix})
     test = fresh_trajectories(marked, n_starts=30, n_steps=200, seed=3)
     model = dataclasses.replace(pendulum_model, system=None)  # a model that records no plant
-    with_it = evaluate(model, marked, test, horizons_s=(2.0,))["inputs"]["u=0"]
-    without = evaluate(model, plain, test, horizons_s=(2.0,))["inputs"]["u=0"]
+    with_it = evaluate(model, marked, test, horizons_s=(2.0,)).inputs["u=0"]
+    without = evaluate(model, plain, test, horizons_s=(2.0,)).inputs["u=0"]
     over = np.any(np.abs(test["truth"]["u=0"][..., 0]) > np.pi, axis=1)
-    assert with_it["n_over_the_top"] == over.sum() > 0 and without["n_over_the_top"] == 0
-    assert "separatrix_misses" in with_it["corrected"] and "separatrix_misses" not in without["corrected"]
+    assert with_it.n_over_the_top == over.sum() > 0 and without.n_over_the_top == 0
+    assert with_it.mode("corrected").separatrix_misses is not None
+    assert without.mode("corrected").separatrix_misses is None and "rest" not in without.to_dict()["corrected"]

@@ -147,10 +147,9 @@ def test_training_beats_dmdc_on_held_out_data(small_data, trained):
         evaluate(dmdc, koopfast.Pendulum(), test, horizons_s=(2.0,)),
     )
     for label in ("u=0", "u~U(-1,1)"):
-        a = ours["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
-        b = base["inputs"][label]["corrected"]["bounded"]["2s"]["pooled"]
+        a, b = ours.rmse(label, horizon_s=2.0), base.rmse(label, horizon_s=2.0)
         assert a < 0.5 * b, (label, a, b)
-    assert ours["one_step"]["theta_dot"] < base["one_step"]["theta_dot"]
+    assert ours.one_step.states["theta_dot"] < base.one_step.states["theta_dot"]
 
 
 def test_training_is_reproducible(small_data):
@@ -1077,18 +1076,27 @@ def test_bad_model_files_are_refused_clearly(tmp_path, small_data):
 def test_evaluation_report_has_every_number(small_data):
     dmdc = fit_dmdc(small_data.train)
     test = fresh_trajectories(koopfast.Pendulum(), n_starts=30, n_steps=300, seed=1)
-    res = evaluate(dmdc, koopfast.Pendulum(), test, horizons_s=(1.0, 3.0))
+    ev = evaluate(dmdc, koopfast.Pendulum(), test, horizons_s=(1.0, 3.0))
+    res = json.loads(json.dumps(ev.to_dict()))  # the form the result files hold
     for label in ("u=0", "u~U(-1,1)"):
         entry = res["inputs"][label]
         assert entry["n_bounded"] + entry["n_over_the_top"] == 30
+        assert (ev.inputs[label].n_bounded, ev.inputs[label].n_over_the_top) == (
+            entry["n_bounded"],
+            entry["n_over_the_top"],
+        )
         for mode in ("corrected", "lifted"):
             assert set(entry[mode]) == {"bounded", "over_the_top", "all", "separatrix_misses", "rest"}
             assert set(entry[mode]["bounded"]["3s"]) == {"pooled", "theta", "theta_dot"}
             assert entry[mode]["bounded"]["1s"]["pooled"] <= entry[mode]["bounded"]["3s"]["pooled"] + 1e-12
+            assert ev.rmse(label, mode, 3.0) == entry[mode]["bounded"]["3s"]["pooled"]
+            assert ev.inputs[label].mode(mode).separatrix_misses == entry[mode]["separatrix_misses"]
     # For DMDc (Φ = x) correction changes nothing.
-    e = res["inputs"]["u=0"]
-    assert e["corrected"]["all"]["3s"] == e["lifted"]["all"]["3s"]
-    assert 1e-6 < res["one_step"]["theta_dot"] < 0.05
+    e = ev.inputs["u=0"]
+    assert e.mode("corrected").all["3s"] == e.mode("lifted").all["3s"]
+    assert 1e-6 < ev.one_step.states["theta_dot"] < 0.05
+    with pytest.raises(KeyError, match="2s"):
+        ev.rmse("u=0", horizon_s=2.0)
 
 
 def test_evaluation_of_chosen_rollouts_and_given_predictions_is_that_of_the_full_report(small_data):
@@ -1099,16 +1107,18 @@ def test_evaluation_of_chosen_rollouts_and_given_predictions_is_that_of_the_full
     full = evaluate(model, system, test, horizons_s=(1.0, 3.0))
     chosen = [("u~U(-1,1)", "corrected"), ("u=0", "lifted")]
     part = evaluate(model, system, test, horizons_s=(1.0, 3.0), rollouts=chosen, one_step=False)
-    assert "one_step" not in part and set(part["inputs"]) == {"u=0", "u~U(-1,1)"}
+    assert part.one_step is None and set(part.inputs) == {"u=0", "u~U(-1,1)"}
     for label, mode in chosen:
-        assert set(part["inputs"][label]) == {"n_bounded", "n_over_the_top", mode}
-        same = (json.dumps(d["inputs"][label][mode], sort_keys=True) for d in (part, full))
+        assert set(part.to_dict()["inputs"][label]) == {"n_bounded", "n_over_the_top", mode}
+        with pytest.raises(KeyError, match="not scored"):
+            part.inputs[label].mode("lifted" if mode == "corrected" else "corrected")
+        same = (json.dumps(d.to_dict()["inputs"][label][mode], sort_keys=True) for d in (part, full))
         assert next(same) == next(same)  # NaN (no over-the-top starts) compares equal as text
     # Predictions handed in are scored as they are: the truth itself scores zero.
     truth = {("u=0", "corrected"): test["truth"]["u=0"]}
     given = evaluate(model, system, test, horizons_s=(3.0,), rollouts=list(truth), one_step=False, predictions=truth)
-    assert given["inputs"]["u=0"]["corrected"]["all"]["3s"]["pooled"] == 0.0
-    assert full["inputs"]["u=0"]["corrected"]["all"]["3s"]["pooled"] > 0.01
+    assert given.rmse("u=0", horizon_s=3.0, subset="all") == 0.0
+    assert full.rmse("u=0", horizon_s=3.0, subset="all") > 0.01
     for bad in ([("u=1", "corrected")], [("u=0", "pure")], ["u=0"]):
         with pytest.raises(koopfast.InvalidInputError, match="rollouts: expected"):
             evaluate(model, system, test, rollouts=bad)
@@ -1168,8 +1178,8 @@ def test_separatrix_misses_and_the_rest_match_the_rollout(small_data):
         bounded = np.abs(truth[..., 0]).max(axis=1) <= np.pi
         missed = bounded & (np.abs(pred[..., 0]).max(axis=1) > np.pi)
         assert 0 < missed.sum() < bounded.sum()
-        entry = res["inputs"][label]["corrected"]
-        assert entry["separatrix_misses"] == missed.sum()
+        entry = res.inputs[label].mode("corrected")
+        assert entry.separatrix_misses == missed.sum()
         kept = bounded & ~missed
         rest = np.sqrt(np.mean((pred[kept, 1:] - truth[kept, 1:]) ** 2))
-        assert entry["rest"]["pooled"] == pytest.approx(rest, rel=1e-12)
+        assert entry.rest.pooled == pytest.approx(rest, rel=1e-12)

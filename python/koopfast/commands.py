@@ -207,15 +207,16 @@ def evaluate(args: argparse.Namespace) -> int:
         )
         horizons = tuple(h for h in (1.0, 2.0, 5.0, 10.0) if h <= args.seconds) or (args.seconds,)
         ev = evaluate(model, system, test, horizons_s=horizons)
-        rows[path] = ev
+        rows[path] = ev.to_dict()
         print(f"{path} ({system.name}, {args.n_starts} fresh starts, corrected rollout RMSE):")
-        for label, entry in ev["inputs"].items():
+        for label, entry in ev.inputs.items():
             cells = []
-            for h, err in entry["corrected"]["all"].items():
-                per_state = ", ".join(f"{name} {err[name]:.4g}" for name in model.state_names)
-                cells.append(f"{h} {err['pooled']:.4g} ({per_state})")
+            for h, err in entry.mode("corrected").all.items():
+                per_state = ", ".join(f"{name} {err.states[name]:.4g}" for name in model.state_names)
+                cells.append(f"{h} {err.pooled:.4g} ({per_state})")
             print(f"  {label}: " + "; ".join(cells))
-        print("  one step: " + ", ".join(f"{k} {v:.3g}" for k, v in ev["one_step"].items()))
+        assert ev.one_step is not None  # asked for by default
+        print("  one step: " + ", ".join(f"{k} {v:.3g}" for k, v in ev.one_step.to_dict().items()))
     if args.out:
         _write_json(Path(args.out), rows)
         print(f"wrote {args.out}")

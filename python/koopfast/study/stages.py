@@ -18,7 +18,7 @@ from ..baselines import fit_baseline, pendulum_dictionary, tune_edmdc_features
 from ..control import design_lqr
 from ..data import Dataset
 from ..errors import ControlDesignError
-from ..evaluate import capped, evaluate, fresh_trajectories
+from ..evaluate import Evaluation, capped, evaluate, fresh_trajectories
 from ..generate import generate_dataset
 from ..loops import closed_loop
 from ..mpc import design_mpc
@@ -174,32 +174,32 @@ def training_speed(training: dict) -> dict:
 
 
 RANDOM_U = "u~U(-1,1)"  # the name of the pendulum's random-input test trajectories
-# The headline numbers: name -> (input, mode, horizon) of a bounded pooled RMSE.
+# The headline numbers: name -> (input, mode, horizon in s) of a bounded pooled RMSE.
 SUMMARY_RMSE = {
-    "corrected_10s_u0": ("u=0", "corrected", "10s"),
-    "corrected_10s_urand": (RANDOM_U, "corrected", "10s"),
-    "lifted_10s_u0": ("u=0", "lifted", "10s"),
-    "lifted_10s_urand": (RANDOM_U, "lifted", "10s"),
-    "corrected_2s_u0": ("u=0", "corrected", "2s"),
+    "corrected_10s_u0": ("u=0", "corrected", 10.0),
+    "corrected_10s_urand": (RANDOM_U, "corrected", 10.0),
+    "lifted_10s_u0": ("u=0", "lifted", 10.0),
+    "lifted_10s_urand": (RANDOM_U, "lifted", 10.0),
+    "corrected_2s_u0": ("u=0", "corrected", 2.0),
 }
 
 
-def accuracy_summary(ev: dict) -> dict:
+def accuracy_summary(ev: Evaluation) -> dict:
     """The headline numbers of `evaluate` (bounded trajectories, pooled RMSE), those of the
     rollouts it scored."""
-    scored = lambda inp, mode: mode in ev["inputs"].get(inp, {})  # noqa: E731
-    out = {
-        key: ev["inputs"][inp][mode]["bounded"][h]["pooled"]
-        for key, (inp, mode, h) in SUMMARY_RMSE.items()
-        if scored(inp, mode) and h in ev["inputs"][inp][mode]["bounded"]
-    }
-    if "one_step" in ev:
-        out.update(one_step_theta=ev["one_step"]["theta"], one_step_theta_dot=ev["one_step"]["theta_dot"])
-    if scored("u=0", "corrected"):
+    out: dict[str, float | int | None] = {}
+    for key, (inp, mode, h) in SUMMARY_RMSE.items():
+        try:
+            out[key] = ev.rmse(inp, mode, h)
+        except KeyError:  # not scored
+            continue
+    if ev.one_step is not None:
+        out.update(one_step_theta=ev.one_step.states["theta"], one_step_theta_dot=ev.one_step.states["theta_dot"])
+    corrected = ev.inputs["u=0"].corrected if "u=0" in ev.inputs else None
+    if corrected is not None and corrected.rest is not None:
         # Bounded test starts the corrected rollout sends over the top (u = 0), and the 10 s RMSE of the rest.
-        corrected = ev["inputs"]["u=0"]["corrected"]
-        out["separatrix_misses_u0"] = corrected["separatrix_misses"]
-        out["corrected_10s_u0_rest"] = corrected["rest"]["pooled"]
+        out["separatrix_misses_u0"] = corrected.separatrix_misses
+        out["corrected_10s_u0_rest"] = corrected.rest.pooled
     return out
 
 
@@ -348,7 +348,7 @@ def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float):
         ev = evaluate(model, system, test, predictions=u0)
         accuracy[name] = {
             "summary": accuracy_summary(ev),
-            "full": ev,
+            "full": ev.to_dict(),
             "max_abs_eig_K": float(np.abs(np.linalg.eigvals(model.K)).max()),
         }
     horizon = {"t_s": (np.arange(1001) * dt).tolist(), "rmse": curves}

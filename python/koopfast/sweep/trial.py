@@ -83,14 +83,15 @@ def score(model, system, evaluate: dict, threads: int | None = None) -> dict:
     )  # fmt: skip
     res = accuracy(model, system, test, horizons_s=horizons)
     out: dict = {}
-    for label, entry in res["inputs"].items():
+    for label, entry in res.inputs.items():
         key = "u0" if label == "u=0" else "urand"
         for mode in ("corrected", "lifted"):
             for h in horizons:
-                out[f"{mode}_{h:g}s_{key}"] = entry[mode]["bounded"][f"{h:g}s"]["pooled"]
-        if "separatrix_misses" in entry["corrected"]:
-            out[f"separatrix_misses_{key}"] = entry["corrected"]["separatrix_misses"]
-    out["one_step"] = res["one_step"]["pooled"]
+                out[f"{mode}_{h:g}s_{key}"] = res.rmse(label, mode, h)
+        if (misses := entry.mode("corrected").separatrix_misses) is not None:
+            out[f"separatrix_misses_{key}"] = misses
+    assert res.one_step is not None  # asked for by default
+    out["one_step"] = res.one_step.pooled
     out["spectral_radius"] = float(np.abs(np.linalg.eigvals(model.K)).max())
     if evaluate["lqr_starts"]:
         design = dict(evaluate["lqr"])
