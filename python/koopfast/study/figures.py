@@ -1,5 +1,5 @@
 """PNG figures of the reproduction (matplotlib, headless), one function per figure. Each takes
-the results and the stages' arrays and returns a figure, or None when its stage did not run;
+the results and the stages' runs (`FigureData`) and returns a figure, or None when its stage did not run;
 `write_figures` saves each atomically."""
 
 from __future__ import annotations
@@ -7,10 +7,15 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._io import atomic_write
+
+if TYPE_CHECKING:
+    from ..loops import ClosedLoopResult
+    from .stages import FigureData
 
 OURS, AE = "RLDK", "autoencoder"
 STATE_LABELS = ("θ (rad)", "θ̇ (rad/s)")
@@ -25,11 +30,11 @@ class _Shown:
     starts: np.ndarray
 
     @classmethod
-    def of(cls, art: dict) -> _Shown:
-        truth0 = art["test"]["truth"]["u=0"]
-        bounded = np.flatnonzero(art["bounded"])
+    def of(cls, art: FigureData) -> _Shown:
+        truth0 = art.rollouts.test["truth"]["u=0"]
+        bounded = np.flatnonzero(art.rollouts.bounded)
         starts = bounded[:3] if len(bounded) else np.arange(min(3, len(truth0)))
-        return cls(np.arange(truth0.shape[1]) * art["models"][OURS].dt, truth0, starts)
+        return cls(np.arange(truth0.shape[1]) * art.models[OURS].dt, truth0, starts)
 
 
 def _state_panels(plt, title: str):
@@ -46,10 +51,11 @@ def _label_states(axes, legend: bool = True) -> None:
     axes[-1].set_xlabel("t (s)")
 
 
-def one_step_prediction(plt, results: dict, art: dict, shown: _Shown):
-    truth_u, u = art["test"]["truth"]["u~U(-1,1)"], art["test"]["u"]["u~U(-1,1)"]
+def one_step_prediction(plt, results: dict, art: FigureData, shown: _Shown):
+    test = art.rollouts.test
+    truth_u, u = test["truth"]["u~U(-1,1)"], test["u"]["u~U(-1,1)"]
     i, t = shown.starts[0], shown.t
-    one = art["models"][OURS].rollout(truth_u[i, :-1], u[i][:, None, :], correct=True, on_diverge="ignore")[:, 1]
+    one = art.models[OURS].rollout(truth_u[i, :-1], u[i][:, None, :], correct=True, on_diverge="ignore")[:, 1]
     fig, axes = _state_panels(plt, "One-step prediction from the true state, u ~ U(−1, 1)")
     for s, ax in enumerate(axes):
         ax.plot(t[1:], truth_u[i, 1:, s], "k", lw=2, label="truth")
@@ -58,8 +64,8 @@ def one_step_prediction(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def prediction_10s(plt, results: dict, art: dict, shown: _Shown):
-    pred = art["predictions"][(OURS, "corrected")]
+def prediction_10s(plt, results: dict, art: FigureData, shown: _Shown):
+    pred = art.rollouts.predictions[(OURS, "corrected")]
     fig, axes = _state_panels(plt, "10 s prediction vs truth, u = 0, fresh starts")
     for j, i in enumerate(shown.starts):
         for s, ax in enumerate(axes):
@@ -70,28 +76,34 @@ def prediction_10s(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def lqr_response(plt, results: dict, art: dict, shown: _Shown):
-    lqr = art["lqr"].get(OURS, {})
-    if "_plant" not in lqr:
+def _tuned_lqr(art: FigureData) -> tuple[ClosedLoopResult, ClosedLoopResult | None] | None:
+    """RLDK's tuned LQR loops on the plant and on the model, None where its design failed."""
+    study = art.lqr.get(OURS)
+    return None if study is None or study.plant is None else (study.plant, study.on_model)
+
+
+def lqr_response(plt, results: dict, art: FigureData, shown: _Shown):
+    loops = _tuned_lqr(art)
+    if loops is None:
         return None
-    plant = lqr["_plant"]
+    plant, on_model = loops
     fig, axes = _state_panels(plt, "LQR on RLDK: true pendulum (solid) and the model itself (dotted), six starts")
     for j in range(len(plant.states)):
         for s, ax in enumerate(axes):
             ax.plot(plant.t, plant.states[j, :, s], color=f"C{j}", lw=1.4)
-            if "_model" in lqr:
-                ax.plot(plant.t, lqr["_model"].states[j, :, s], ":", color=f"C{j}", lw=1)
+            if on_model is not None:
+                ax.plot(plant.t, on_model.states[j, :, s], ":", color=f"C{j}", lw=1)
     for ax in axes:
         ax.axhspan(-0.05, 0.05, color="0.9")
     _label_states(axes, legend=False)
     return fig
 
 
-def lqr_inputs(plt, results: dict, art: dict, shown: _Shown):
-    lqr = art["lqr"].get(OURS, {})
-    if "_plant" not in lqr:
+def lqr_inputs(plt, results: dict, art: FigureData, shown: _Shown):
+    loops = _tuned_lqr(art)
+    if loops is None:
         return None
-    plant = lqr["_plant"]
+    plant = loops[0]
     fig, ax = plt.subplots(figsize=(8, 3))
     for j in range(len(plant.inputs)):
         ax.plot(plant.t[:-1], plant.inputs[j, :, 0], color=f"C{j}", lw=1.2)
@@ -101,8 +113,8 @@ def lqr_inputs(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def training_trajectories(plt, results: dict, art: dict, shown: _Shown):
-    tr = art["train_set"]
+def training_trajectories(plt, results: dict, art: FigureData, shown: _Shown):
+    tr = art.train_set
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for j in range(min(5, len(tr))):
         x = tr.trajectory(j)[0]
@@ -116,7 +128,7 @@ def training_trajectories(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def training_loss(plt, results: dict, art: dict, shown: _Shown):
+def training_loss(plt, results: dict, art: FigureData, shown: _Shown):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for name in [n for n in (OURS, "RLDK (one network)", "RLDK (paper size)", AE) if n in results["training"]]:
         hist = results["training"][name]["history"]
@@ -133,8 +145,8 @@ def training_loss(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def ours_vs_autoencoder(plt, results: dict, art: dict, shown: _Shown):
-    i, preds = shown.starts[0], art["predictions"]
+def ours_vs_autoencoder(plt, results: dict, art: FigureData, shown: _Shown):
+    i, preds = shown.starts[0], art.rollouts.predictions
     fig, axes = _state_panels(plt, "RLDK vs the autoencoder baseline vs truth (u = 0)")
     for s, ax in enumerate(axes):
         ax.plot(shown.t, shown.truth0[i, :, s], "k", lw=2, label="truth")
@@ -144,8 +156,8 @@ def ours_vs_autoencoder(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def absolute_error(plt, results: dict, art: dict, shown: _Shown):
-    i, preds = shown.starts[0], art["predictions"]
+def absolute_error(plt, results: dict, art: FigureData, shown: _Shown):
+    i, preds = shown.starts[0], art.rollouts.predictions
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for name, style in ((OURS, "C1-"), (AE, "C2-")):
         err = np.linalg.norm(preds[(name, "corrected")][i] - shown.truth0[i], axis=-1)
@@ -157,7 +169,7 @@ def absolute_error(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def error_vs_horizon(plt, results: dict, art: dict, shown: _Shown):
+def error_vs_horizon(plt, results: dict, art: FigureData, shown: _Shown):
     t = shown.t
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for j, (name, modes) in enumerate(results["error_vs_horizon_u0"]["rmse"].items()):
@@ -170,7 +182,7 @@ def error_vs_horizon(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def noise_sweep(plt, results: dict, art: dict, shown: _Shown):
+def noise_sweep(plt, results: dict, art: FigureData, shown: _Shown):
     if "noise_sweep" not in results:
         return None
     sw = results["noise_sweep"]
@@ -187,7 +199,7 @@ def noise_sweep(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def training_efficiency(plt, results: dict, art: dict, shown: _Shown):
+def training_efficiency(plt, results: dict, art: FigureData, shown: _Shown):
     if "efficiency" not in results:
         return None
     ef = results["efficiency"]
@@ -210,11 +222,10 @@ def training_efficiency(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def upright_stabilisation(plt, results: dict, art: dict, shown: _Shown):
-    up = art.get("upright", {})
-    if "_plant" not in up:
+def upright_stabilisation(plt, results: dict, art: FigureData, shown: _Shown):
+    if art.upright is None or art.upright.plant is None:
         return None
-    plant = up["_plant"]
+    plant = art.upright.plant
     fig, axes = _state_panels(plt, "Upright stabilisation on the true pendulum (RLDK trained around θ = π)")
     for j in range(len(plant.states)):
         axes[0].plot(plant.t, plant.states[j, :, 0] - np.pi, color=f"C{j % 10}", lw=1.2)
@@ -225,11 +236,10 @@ def upright_stabilisation(plt, results: dict, art: dict, shown: _Shown):
     return fig
 
 
-def mpc_tracking(plt, results: dict, art: dict, shown: _Shown):
-    stage = art.get("mpc_tracking")
-    if not stage:
+def mpc_tracking(plt, results: dict, art: FigureData, shown: _Shown):
+    if art.tracking is None:
         return None
-    runs, reference = stage["runs"], stage["reference"]
+    runs, reference = art.tracking.runs, art.tracking.reference
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     fig.suptitle("MPC tracking θ_ref = 1.2 sin 0.5t, |u| <= 2.5, true pendulum, start (1, 0)")
     start = 1  # LQR_STARTS[1] = (1.0, 0.0)
@@ -263,7 +273,7 @@ FIGURES = {
 }
 
 
-def write_figures(out: Path, results: dict, art: dict) -> list[str]:
+def write_figures(out: Path, results: dict, art: FigureData) -> list[str]:
     """Write every figure whose stage ran into `out`; returns the file names."""
     import matplotlib
 

@@ -92,32 +92,32 @@ def run(out_dir, config: ReproduceConfig | None = None) -> Reproduction:
     res.training, models, tracked = stages.training_stage(cfg, system, split, out)
     res.training_speed = stages.training_speed(res.training)
     timed("training")
-    res.accuracy, res.error_vs_horizon_u0, arrays = stages.accuracy_stage(cfg, system, models, split.train.dt)
+    res.accuracy, res.error_vs_horizon_u0, rollouts = stages.accuracy_stage(cfg, system, models, split.train.dt)
     timed("evaluation")
     res.lqr, tuned_loops = stages.lqr_stage(cfg, system, models)
     timed("lqr")
-    arrays.update(train_set=split.train, models=models, lqr=tuned_loops)
+    drawn = stages.FigureData(rollouts, split.train, models, tuned_loops)
     if "control_seeds" in cfg.stages:
         res.control_seeds = stages.control_seeds_stage(cfg, system, split, models)
         timed("control_seeds")
     if "dataset_seeds" in cfg.stages:
-        res.dataset_seeds = stages.dataset_seeds_stage(cfg, system, models, arrays)
+        res.dataset_seeds = stages.dataset_seeds_stage(cfg, system, models, rollouts.test)
         timed("dataset_seeds")
     if "efficiency" in cfg.stages:
-        res.efficiency = stages.efficiency_stage(cfg, system, split, {**arrays, "models": models}, tracked)
+        res.efficiency = stages.efficiency_stage(cfg, system, split, models, rollouts, tracked)
         timed("efficiency")
     if "sweep" in cfg.stages:
         res.noise_sweep = stages.noise_sweep_stage(cfg, system, models)
         timed("noise_sweep")
     if "upright" in cfg.stages:
-        res.upright, arrays["upright"] = stages.upright_stage(cfg, system)
+        res.upright, drawn.upright = stages.upright_stage(cfg, system)
         timed("upright")
     if "mpc_tracking" in cfg.stages:
-        res.mpc_tracking, arrays["mpc_tracking"] = stages.mpc_tracking_stage(cfg, system, models)
+        res.mpc_tracking, drawn.tracking = stages.mpc_tracking_stage(cfg, system, models)
         timed("mpc_tracking")
 
     stages.log("figures and report")
-    res.figures = write_figures(out, res.to_dict(), arrays)
+    res.figures = write_figures(out, res.to_dict(), drawn)
     res.timings_s["total"] = time.perf_counter() - t_all
     payload = json.dumps(jsonable(res.to_dict()), indent=1, allow_nan=False)
     atomic_write(out / "results.json", lambda f: f.write(payload.encode()))

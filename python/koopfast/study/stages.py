@@ -1,6 +1,7 @@
 """The stages of the reproduction (`reproduce.run` calls them in order) and their helpers. Each
 stage takes the configuration and what earlier stages made, and returns its part of the results
-(plain values, as written to ``results.json``) and, where figures need them, arrays."""
+(plain values, as written to ``results.json``) and, where later stages or the figures need them,
+the runs themselves as typed records (`TestRollouts`, `LQRStudy`, `TrackingRuns`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import copy
 import platform
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +22,7 @@ from ..data import Dataset
 from ..errors import ControlDesignError
 from ..evaluate import Evaluation, capped, evaluate, fresh_trajectories
 from ..generate import generate_dataset
-from ..loops import closed_loop
+from ..loops import ClosedLoopResult, closed_loop
 from ..mpc import design_mpc
 from .memory import PeakMemory
 from .settings import LQR_DESIGNS, LQR_STARTS, MPC_CONTENDERS, MPC_TRACKING, ReproduceConfig
@@ -113,6 +115,47 @@ def pointwise_rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> np.
     return np.sqrt(np.mean(err**2, axis=(0, 2)))
 
 
+@dataclass
+class TestRollouts:
+    """The evaluation's fresh test trajectories (`fresh_trajectories`' dict), which of their u = 0
+    truths stay below the separatrix, and each model's u = 0 rollouts by (model name, mode)."""
+
+    test: dict
+    bounded: np.ndarray
+    predictions: dict[tuple[str, str], np.ndarray]
+
+
+@dataclass
+class LQRStudy:
+    """One `lqr_study`: its numbers as ``results.json`` holds them (``{"error": …}`` where the
+    design failed), and the closed loops on the true plant and on the model itself (None where not
+    run)."""
+
+    summary: dict
+    plant: ClosedLoopResult | None = None
+    on_model: ClosedLoopResult | None = None
+
+
+@dataclass
+class TrackingRuns:
+    """The MPC tracking stage's closed loops by contender, and the reference they tracked."""
+
+    runs: dict[str, ClosedLoopResult]
+    reference: np.ndarray
+
+
+@dataclass
+class FigureData:
+    """What the figures draw beside ``results.json``: the stages' runs (None: stage not run)."""
+
+    rollouts: TestRollouts
+    train_set: Dataset
+    models: dict
+    lqr: dict[str, LQRStudy]  # the tuned design's, by model name
+    upright: LQRStudy | None = None
+    tracking: TrackingRuns | None = None
+
+
 def lqr_study(
     model,
     system,
@@ -124,7 +167,7 @@ def lqr_study(
     design_radius=None,
     starts=LQR_STARTS,
     on_model=True,
-) -> dict:
+) -> LQRStudy:
     """LQR on `model` (Q on the state), run on the true plant (and on the model) from `starts`."""
     n_steps = int(round(seconds / model.dt))
     try:
@@ -133,7 +176,7 @@ def lqr_study(
             model, Q=Q, x_ref=x_ref, u_max=u_max, design=design, design_radius=design_radius, method="continuous"
         )
     except ControlDesignError as exc:
-        return {"error": str(exc)}
+        return LQRStudy({"error": str(exc)})
     x0 = np.asarray(starts, dtype=float)
     plant = closed_loop(model, ctrl, x0, n_steps, system=system, on_diverge="ignore")
     ref = np.zeros(model.n_states) if x_ref is None else np.asarray(x_ref, float)
@@ -144,13 +187,12 @@ def lqr_study(
         "diverged": [bool(d >= 0) for d in plant.diverged],
         "cost": [float(c) for c in plant.cost],
         "closed_loop_max_abs_eig": float(np.abs(ctrl.closed_loop_eigenvalues).max()),
-        "_plant": plant,
     }
-    if on_model:
-        on_the_model = closed_loop(model, ctrl, x0, n_steps, x_ref=x_ref, u_max=u_max, on_diverge="ignore")
-        out["_model"] = on_the_model
-        out["on_model_settling_time_s"] = [None if not np.isfinite(t) else float(t) for t in on_the_model.settling_time]
-    return out
+    if not on_model:
+        return LQRStudy(out, plant)
+    on_the_model = closed_loop(model, ctrl, x0, n_steps, x_ref=x_ref, u_max=u_max, on_diverge="ignore")
+    out["on_model_settling_time_s"] = [None if not np.isfinite(t) else float(t) for t in on_the_model.settling_time]
+    return LQRStudy(out, plant, on_the_model)
 
 
 def training_speed(training: dict) -> dict:
@@ -329,7 +371,7 @@ def training_stage(cfg: ReproduceConfig, system, split, out: Path):
     return training, models, tracked
 
 
-def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float):
+def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float) -> tuple[dict, dict, TestRollouts]:
     """Every model on fresh noise-free test starts; returns the accuracy table, the error against
     horizon, and the test set and u = 0 predictions (for the figures)."""
     log(f"evaluating on {cfg.test_starts} fresh test starts (10 s, noise-free truth)")
@@ -352,10 +394,10 @@ def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float):
             "max_abs_eig_K": float(np.abs(np.linalg.eigvals(model.K)).max()),
         }
     horizon = {"t_s": (np.arange(1001) * dt).tolist(), "rmse": curves}
-    return accuracy, horizon, {"test": test, "bounded": bounded, "predictions": predictions}
+    return accuracy, horizon, TestRollouts(test, bounded, predictions)
 
 
-def lqr_stage(cfg: ReproduceConfig, system, models: dict):
+def lqr_stage(cfg: ReproduceConfig, system, models: dict) -> tuple[dict, dict[str, LQRStudy]]:
     """Every design of `LQR_DESIGNS` on RLDK, the paper-size RLDK and DMDc from the six starts;
     returns the table and the tuned design's closed loops (for the figures)."""
     log("LQR on the true pendulum from the six starts")
@@ -375,7 +417,7 @@ def lqr_stage(cfg: ReproduceConfig, system, models: dict):
         "designs": {
             d: {
                 "spec": LQR_DESIGNS[d],
-                "models": {k: {kk: vv for kk, vv in v.items() if not kk.startswith("_")} for k, v in lqr[d].items()},
+                "models": {name: study.summary for name, study in lqr[d].items()},
             }
             for d in lqr
         },
@@ -481,7 +523,7 @@ def noise_sweep_stage(cfg: ReproduceConfig, system, models: dict) -> dict:
     }
 
 
-def upright_stage(cfg: ReproduceConfig, system):
+def upright_stage(cfg: ReproduceConfig, system) -> tuple[dict, LQRStudy]:
     from ..learn import ModelConfig
 
     log(
@@ -506,13 +548,13 @@ def upright_stage(cfg: ReproduceConfig, system):
     starts = [[np.pi + d, 0.0] for d in offsets]
     spec = {**LQR_DESIGNS["tuned"], "u_max": cfg.upright_u_max}
     study = lqr_study(model, system, cfg.lqr_seconds, x_ref=x_up, starts=starts, on_model=False, **spec)
-    summary = {k: v for k, v in study.items() if not k.startswith("_")}
-    summary.update(
-        offsets_rad=offsets,
-        u_max=cfg.upright_u_max,
-        training_wall_time_s=res.wall_time_s,
-        held=[t is not None for t in study.get("settling_time_s", [None] * len(offsets))],
-    )
+    summary = {
+        **study.summary,
+        "offsets_rad": offsets,
+        "u_max": cfg.upright_u_max,
+        "training_wall_time_s": res.wall_time_s,
+        "held": [t is not None for t in study.summary.get("settling_time_s", [None] * len(offsets))],
+    }
     return summary, study
 
 
@@ -537,13 +579,13 @@ SEED_EVALUATION: dict[str, Any] = {
 }
 
 
-def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict) -> dict:
+def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, test: dict) -> dict:
     """RLDK against the tuned dictionaries at equal data over dataset seeds: a fresh dataset per
     seed (the paper's protocol), RLDK trained on it and each dictionary refitted on it with the
     hyper-parameters chosen in the paper stage, all scored on the paper stage's test starts."""
     from ..learn import ModelConfig
 
-    test, names = arrays["test"], ["RLDK", *DICTIONARIES, "DMDc"]
+    names = ["RLDK", *DICTIONARIES, "DMDc"]
     rows: dict = {name: {} for name in names}
     for seed in (cfg.seed, *cfg.dataset_seeds):
         if seed == cfg.seed:
@@ -589,7 +631,7 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, arrays: dict
     }
 
 
-def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict, tracked: dict) -> dict:
+def efficiency_stage(cfg: ReproduceConfig, system, split, models: dict, rollouts: TestRollouts, tracked: dict) -> dict:
     """Training efficiency on the clock: RLDK (one network) and the autoencoder at their own
     defaults, for `efficiency_seeds` (`train_tracked`; the training stage's runs, in `tracked`, are
     seed `cfg.seed`'s). Every epoch's weights are kept; afterwards up to 12 of them
@@ -597,13 +639,13 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict, tracked:
     refit sample; the autoencoder's trained K, B as they are) and scored by `_corrected_errors`, so
     scoring costs the runs no training time. Reports error against wall-clock time and epochs, the
     time to reach 2 s RMSE levels, seconds per epoch and the peak memory growth while training, on
-    the first `efficiency_test_starts` bounded test starts."""
+    the first `efficiency_test_starts` bounded test starts of `rollouts`."""
     import torch
 
     from ..learn import build_model, refit, to_koopman_model
 
-    test = arrays["test"]
-    bounded = arrays["bounded"] & (np.cumsum(arrays["bounded"]) <= cfg.efficiency_test_starts)
+    test = rollouts.test
+    bounded = rollouts.bounded & (np.cumsum(rollouts.bounded) <= cfg.efficiency_test_starts)
     sample = split.train.subset(np.arange(min(800, len(split.train))))
     levels = (0.1, 0.03)
     runs: dict = {name: {} for name in EFFICIENCY_CONTENDERS}
@@ -626,7 +668,7 @@ def efficiency_stage(cfg: ReproduceConfig, system, split, arrays: dict, tracked:
                     refit(probe, sample, ridge=tcfg.ridge)
                 errors = _corrected_errors(to_koopman_model(probe, split.train.dt), test, bounded)
                 points.append({"epoch": entry["epoch"] + 1, "time_s": entry["time_s"], **errors})
-            final = _corrected_errors(model or arrays["models"][name], test, bounded)
+            final = _corrected_errors(model or models[name], test, bounded)
             points.append({"epoch": len(kept), "time_s": result.wall_time_s, "final": True, **final})
             per_epoch = np.diff([0.0] + [h["time_s"] for h in result.history])
             runs[name][str(seed)] = {
@@ -674,7 +716,7 @@ def mpc_track(model, system, x0, reference, n_steps: int, settle_steps: int, u_m
     }, run
 
 
-def mpc_tracking_stage(cfg: ReproduceConfig, system, models: dict) -> tuple[dict, dict]:
+def mpc_tracking_stage(cfg: ReproduceConfig, system, models: dict) -> tuple[dict, TrackingRuns]:
     """T1 of the MPC study on the reproduction's models from the six starts: θ_ref = 1.2 sin 0.5t
     under |u| <= 2.5 (`MPC_TRACKING`) for each of `MPC_CONTENDERS`; returns the table and the runs."""
     spec = MPC_TRACKING
@@ -691,4 +733,4 @@ def mpc_tracking_stage(cfg: ReproduceConfig, system, models: dict) -> tuple[dict
             models[name], system, np.asarray(LQR_STARTS), reference, n_steps, settle, spec["u_max"], **design
         )
     table = {**spec, "seconds": cfg.mpc_seconds, "settle_s": cfg.mpc_settle_s, "starts": LQR_STARTS, "rows": rows}
-    return table, {"runs": runs, "reference": reference}
+    return table, TrackingRuns(runs, reference)
