@@ -136,6 +136,20 @@ def test_bad_weights_are_named(kwargs, match):
         koopfast.design_lqr(controllable_model(), **kwargs)
 
 
+def test_a_numpy_edmdc_model_is_refused_by_name_where_a_controller_needs_the_engine():
+    from koopfast.baselines import fit_edmdc
+
+    data = koopfast.generate_dataset(Pendulum(), n_trajectories=20, n_steps=50, seed=0, threads=1)
+    edmdc = fit_edmdc(data, degree=2)
+    assert edmdc.rollout(data.x[:2, 0], data.u[:2]).shape == data.x[:2].shape  # it predicts
+    for design in (koopfast.design_lqr, koopfast.design_mpc):
+        with pytest.raises(InvalidInputError, match=f"model: {design.__name__} needs a KoopmanModel.*EDMDcModel"):
+            design(edmdc)
+    lqr = koopfast.design_lqr(controllable_model())
+    with pytest.raises(InvalidInputError, match="model: closed_loop needs a KoopmanModel"):
+        koopfast.closed_loop(edmdc, lqr, data.x[:2, 0], 10)
+
+
 @pytest.mark.parametrize("kind, activation", [("rldk", "tanh"), ("autoencoder", "selu"), ("linear", "identity")])
 def test_plant_loop_matches_numpy(kind, activation):
     model = controllable_model(kind, activation)

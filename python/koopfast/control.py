@@ -39,7 +39,7 @@ from ._core import InvalidInputError
 from ._types import ArrayLike, System
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
-from .koopman_model import KoopmanModel
+from .koopman_model import KoopmanModel, require_koopman_model
 
 METHODS = ("auto", "continuous", "discrete")
 # method="auto" keeps the continuous design where every mode of its sampled loop has |λ − 1| <= this,
@@ -302,10 +302,13 @@ def design_lqr(
 
     Raises
     ------
+    InvalidInputError
+        A model that is not a `KoopmanModel`, or an unknown method or design.
     ControlDesignError
         An uncontrollable mode is unstable or marginal, Q/R are not semidefinite/definite, the
         Riccati solve fails, or the sampled closed loop is not stable.
     """
+    require_koopman_model(model, "design_lqr")
     if method not in METHODS:
         raise InvalidInputError(f"method: expected one of {METHODS}, got {method!r}")
     if design is None:

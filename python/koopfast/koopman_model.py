@@ -280,6 +280,16 @@ class KoopmanModel:
         return atomic_write(path, lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
 
 
+def require_koopman_model(model, purpose: str) -> None:
+    """Refuse, naming the argument, a `model` that is not a `KoopmanModel`: a numpy `EDMDcModel`
+    (EDMDc on monomials or a Python dictionary) predicts, but has no Rust engine for `purpose`."""
+    if not isinstance(model, KoopmanModel):
+        raise _core.InvalidInputError(
+            f"model: {purpose} needs a KoopmanModel (a trained model, or fit_baseline's 'dmdc', 'fourier' or "
+            f"'rbf'), got {type(model).__name__}, which predicts in numpy only"
+        )
+
+
 def load(path: PathLike) -> KoopmanModel:
     """Read a model file written by `KoopmanModel.save`.
 

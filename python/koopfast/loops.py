@@ -14,7 +14,7 @@ from ._arguments import as_count, as_float_array, as_seed, as_threads, as_varian
 from ._core import InvalidInputError
 from ._types import ArrayLike, System, Variance
 from .feedback import Controller, ControllerSession, check_on_failure, report_solver_failures, scoring
-from .koopman_model import KoopmanModel
+from .koopman_model import KoopmanModel, require_koopman_model
 from .simulate import check_on_diverge, noise_std, report_divergence, step_plant
 
 
@@ -134,12 +134,14 @@ def closed_loop(
     Raises
     ------
     InvalidInputError
-        Bad shapes or settings, or (with `check_system`) a plant the model was not trained on.
+        Bad shapes or settings, a model that is not a `KoopmanModel`, or (with `check_system`) a
+        plant the model was not trained on.
     DivergenceError, SolverError
         Under ``on_diverge="raise"`` / ``on_failure="raise"``.
     """
     check_on_diverge(on_diverge)
     check_on_failure(on_failure)
+    require_koopman_model(model, "closed_loop")
     n_steps = as_count("n_steps", n_steps)
     targets = controller.targets(model, x_ref, u_ref, u_max)
     rating = scoring(model, controller, targets, state_weight, settle_tol)

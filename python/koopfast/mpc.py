@@ -41,7 +41,7 @@ from ._types import ArrayLike, System
 from .control import central_steps, design_lqr, linearised_map, lqr_riccati, step_jacobians
 from .errors import ControlDesignError
 from .feedback import Controller, Targets, input_bound, register, vector, weight
-from .koopman_model import KoopmanModel
+from .koopman_model import KoopmanModel, require_koopman_model
 from .simulate import simulate
 from .systems import is_builtin, make_system, system_to_dict
 
@@ -340,11 +340,12 @@ def design_mpc(
     Raises
     ------
     InvalidInputError
-        A bad setting (a horizon < 1, u_min > u_max, a reference of the wrong shape, an unknown
-        predictor).
+        A model that is not a `KoopmanModel`, or a bad setting (a horizon < 1, u_min > u_max, a
+        reference of the wrong shape, an unknown predictor).
     ControlDesignError
         If the default terminal weight's Riccati equation has no stabilising solution.
     """
+    require_koopman_model(model, "design_mpc")
     if predictor not in PREDICTORS:
         raise InvalidInputError(f"predictor: expected one of {PREDICTORS}, got {predictor!r}")
     if (predictor in ON_PLANT) != (plant is not None):
