@@ -3,7 +3,7 @@ batches of 2048 windows of 60 steps on the paper's pendulum protocol (8000 traje
 
 Each step is split into the parts the trainer runs, timed one after the other:
 - drawing the windows (`Trainer._windows`);
-- lifting the true states of the least squares' windows (`_pairs`);
+- lifting the true states of the least squares' windows (`objectives.lifted_pairs`);
 - the per-batch least squares (`fit_koopman`);
 - the corrected rollout, 60 steps, each of which re-lifts its prediction;
 - the loss's backward pass;
@@ -47,11 +47,11 @@ import numpy as np
 import torch
 
 import koopfast
-from koopfast.learn import ARCHITECTURES, ModelConfig, TrainConfig, build_model
-from koopfast.learn import trainer as trainer_module
+from koopfast.learn import ARCHITECTURES, ModelConfig, TrainConfig, build_model, objectives
 from koopfast.learn.lstsq import fit_koopman
 from koopfast.learn.networks import RLDK, KoopmanNet, to_koopman_model
-from koopfast.learn.trainer import Trainer, _pairs
+from koopfast.learn.objectives import fit_windows, lifted_pairs, stability_penalty
+from koopfast.learn.trainer import Trainer
 
 PARTS = [
     "windows",
@@ -76,13 +76,13 @@ def time_step(trainer: Trainer) -> dict[str, float]:
     t = time.perf_counter()
     xw, uw, valid = trainer._windows()
     t = lap("windows", t)
-    z, uu, z_next, _ = _pairs(model, *trainer._fit_windows(xw, uw, valid))
+    z, uu, z_next, _ = lifted_pairs(model, *fit_windows(cfg, xw, uw, valid))
     t = lap("lift the least squares' windows", t)
     fit = fit_koopman(z, uu, z_next, ridge=cfg.ridge)
     K, B = fit.K.to(trainer.dtype), fit.B.to(trainer.dtype)
     t = lap("least squares", t)
     pred = model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:]
-    loss = (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean() + trainer._stability(fit.K)
+    loss = (((pred - xw[:, 1:]) / model.norm_std) ** 2).mean() + stability_penalty(cfg, fit.K)
     t = lap("corrected rollout", t)
     trainer.optimiser.zero_grad(set_to_none=True)
     loss.backward()
@@ -165,7 +165,7 @@ def trainer_for(split, settings: dict, previous: set[str], threads: int, archite
         trainer._engine_form = lambda: to_koopman_model(net, split.train.dt)  # type: ignore[method-assign]
     if "engine rollouts" in previous and "torch validation" not in previous and config.dtype == "float32":
         with_engine_rollouts(trainer)
-    return trainer, 10**9 if "one tensor" in previous else trainer_module.LIFT_CHUNK
+    return trainer, 10**9 if "one tensor" in previous else objectives.LIFT_CHUNK
 
 
 def main() -> None:
@@ -185,7 +185,7 @@ def main() -> None:
     laps: dict[str, list] = {name: [] for name in SETTINGS}
     for step in range(args.steps + 2):
         for name, (trainer, chunk) in trainers.items():
-            trainer_module.LIFT_CHUNK = chunk
+            objectives.LIFT_CHUNK = chunk
             lap = time_step(trainer)
             if step >= 2:
                 laps[name].append(lap)

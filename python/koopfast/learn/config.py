@@ -117,7 +117,7 @@ class TrainConfig:
     dtype: str = "float32"
     # The loss: "corrected" (RLDK's recursive multi-step loss with re-lifting) or "lusch" (the
     # deep-Koopman terms of Lusch et al. 2018: reconstruction, multi-step prediction and latent
-    # linearity of the pure lifted rollout, an L∞ term; see `koopfast.learn.trainer`).
+    # linearity of the pure lifted rollout, an L∞ term; see `koopfast.learn.objectives`).
     objective: str = "corrected"
     # [K B]: "lstsq", fitted per batch by differentiable least squares, or "trained", parameters
     # optimised with the network (initialised by least squares on the first batch, no final refit).

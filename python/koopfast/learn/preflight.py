@@ -8,6 +8,7 @@ from .._core import InvalidInputError
 from ..data import Dataset
 from .config import TrainConfig
 from .networks import KoopmanNet, ModelConfig
+from .objectives import OBJECTIVES
 
 
 def check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
@@ -31,7 +32,7 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
     if cfg.keep not in ("best", "last"):
         raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
     for name, value, allowed in (
-        ("objective", cfg.objective, ("corrected", "lusch")),
+        ("objective", cfg.objective, tuple(OBJECTIVES)),
         ("operator", cfg.operator, ("lstsq", "trained")),
     ):
         if value not in allowed:

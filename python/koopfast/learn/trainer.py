@@ -1,26 +1,12 @@
 """Training loop for RLDK and the autoencoder baseline.
 
 Each batch: sample `batch_size` windows (x_k … x_{k+H}, u_k … u_{k+H−1}) from the training
-trajectories; lift every state; fit [K B] on the window's one-step pairs by differentiable least
-squares (`fit_koopman`); roll the model out H steps from x_k with per-step correction using the true
-input at every step; the loss is the weighted mean squared state error against x_{k+1..k+H}
-(normalised per state), plus optional terms:
-
-- ``linearity_weight``: one-step lifted error ||K Φ(x_k) + B u_k − Φ(x_{k+1})||²;
-- ``reconstruction_weight`` (autoencoder): ||dec(enc(x)) − x||²;
-- ``lifted_weight``: the same H-step state error for the pure lifted rollout (no re-lifting), which
-  makes the lifted dynamics themselves consistent;
-- ``stability_weight``: Σ relu(|λ_i(K)| − 1)², keeping pure lifted rollouts bounded.
-
-With ``objective="lusch"`` (the autoencoder's default, `TrainConfig.autoencoder`) the loss is
-instead the deep-Koopman objective of Lusch et al. (2018) with control entering as z⁺ = K z + B u:
-the weighted sum of the reconstruction error ||dec(enc(x)) − x||² over the window, the H-step
-prediction error of the pure lifted rollout ||dec(z_h) − x_{k+h}||², its latent linearity error
-||z_h − enc(x_{k+h})||² and an L∞ term (the largest reconstruction and one-step errors of the
-batch), and with ``corrected_weight`` RLDK's corrected H-step error as well. ``warmup_epochs``
-train the reconstruction alone; ``horizon_start`` grows the horizon from that many steps to H over
-the first half of training. ``operator="trained"`` makes K and B
-parameters optimised with the networks (Lusch's choice) instead of the per-batch least squares.
+trajectories and take one Adam step on the loss of ``TrainConfig.objective``
+(`koopfast.learn.objectives`: RLDK's recursive multi-step loss with per-step correction, the
+default, or the deep-Koopman objective of Lusch et al. for the autoencoder), with [K B] fitted on
+the batch's one-step pairs by differentiable least squares (`fit_koopman`) or, with
+``operator="trained"``, parameters optimised with the networks (Lusch's choice).
+``horizon_start`` grows the horizon from that many steps to H over the first half of training.
 
 Validation after every epoch: K, B refitted (no gradient) on a fixed sample of training pairs, then
 the validation score (`koopfast.validation`: corrected rollouts of ``validation_horizon`` steps); it
@@ -68,65 +54,22 @@ from .checkpoint import read_state, write_model_file, write_state
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
+from .objectives import OBJECTIVES, Batch, lift_states
 from .preflight import check_config
 from .refit import probe_rollout_fit, refit
 from .rollout_fit import RolloutFit, probe_seconds
 from .rollout_fit import seconds as rollout_fit_seconds
 from .threads import TorchThreads
-from .windows import WindowSampler, masked_mean
+from .windows import WindowSampler
 
 # What `train` and its callers call after every epoch, as ``on_epoch(model, result)``.
 OnEpoch = Callable[[KoopmanNet, TrainResult], None]
-
-# States lifted at a time. A batch's 125,000 states as one tensor make each layer's output a fresh
-# 32 MB block, which malloc maps from the system and page-faults on at every use; pieces this size
-# reuse the heap (docs/studies/performance.md: about a fifth off the lift, a tenth off the backward pass).
-LIFT_CHUNK = 16384
-
-
-def lift_states(model: KoopmanNet, x: torch.Tensor) -> torch.Tensor:
-    """Φ of states x (..., n), lifted `LIFT_CHUNK` states at a time; returns (..., p)."""
-    flat = x.reshape(-1, x.shape[-1])
-    return torch.cat([model.lift(part) for part in flat.split(LIFT_CHUNK)]).reshape(*x.shape[:-1], -1)
-
-
-def _pairs(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, valid: torch.Tensor | None = None):
-    """Lifted one-step pairs of windows x (b, T+1, n), u (b, T, m); with `valid` (b, T), only the
-    pairs it marks. Also returns the lifted windows (b, T+1, p)."""
-    z = lift_states(model, x)
-    return (*_flat_pairs(z, u, valid), z)
-
-
-def _flat_pairs(z: torch.Tensor, u: torch.Tensor, valid: torch.Tensor | None):
-    """The one-step pairs (z_k, u_k, z_{k+1}) of lifted windows z (b, T+1, p), u (b, T, m), each
-    (N, ·); with `valid` (b, T), only the pairs it marks."""
-    p, m = z.shape[-1], u.shape[-1]
-    z_k, u_k, z_next = z[:, :-1].reshape(-1, p), u.reshape(-1, m), z[:, 1:].reshape(-1, p)
-    if valid is not None:
-        keep = valid.reshape(-1)
-        z_k, u_k, z_next = z_k[keep], u_k[keep], z_next[keep]
-    return z_k, u_k, z_next
 
 
 def data_horizon(horizon: int | None, lengths: np.ndarray) -> int:
     """The training horizon on trajectories of these lengths: `horizon` if given, else
     `DEFAULT_HORIZON` or the median length where that is shorter, so most windows are whole."""
     return horizon if horizon is not None else int(max(1, min(DEFAULT_HORIZON, np.median(lengths))))
-
-
-def step_means(sq: torch.Tensor, valid: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Per-step means of squared errors `sq` (b, h, n) over the windows `valid` (b, h) marks, and
-    which steps any window reaches (None: every window has every step)."""
-    if valid is None:
-        return sq.mean(dim=(0, 2)), None
-    counts = valid.sum(dim=0)
-    sums = torch.where(valid[..., None], sq, torch.zeros((), dtype=sq.dtype, device=sq.device)).sum(dim=(0, 2))
-    return sums / (counts.clamp(min=1) * sq.shape[-1]), counts > 0
-
-
-def _window_states(valid: torch.Tensor | None) -> torch.Tensor | None:
-    """Which of a window's H + 1 states are data, from which of its H steps are (b, H)."""
-    return None if valid is None else torch.cat([torch.ones_like(valid[:, :1]), valid], dim=1)
 
 
 def validation_rmse(model: KoopmanNet, x: torch.Tensor, u: torch.Tensor, K, B) -> float:
@@ -346,13 +289,6 @@ class Trainer:
         data (b, H), None where every window is whole."""
         return self.sampler.sample(self.config.batch_size, self.rng)
 
-    def _fit_windows(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None):
-        """The batch's first `lstsq_windows` windows (all if None) of states (or lifted states) xw,
-        inputs uw and mask `valid`: the ones the least squares fits [K B] on. Windows are drawn
-        independently, so the first ones are a random sample."""
-        n = self.config.lstsq_windows
-        return xw[:n], uw[:n], None if valid is None else valid[:n]
-
     def _operator(self, z, uu, z_next) -> tuple[torch.Tensor, torch.Tensor, KoopmanFit | None]:
         """K, B for a batch: the trained parameters, or the least-squares fit on its pairs."""
         if self.operator is not None:
@@ -360,68 +296,12 @@ class Trainer:
         fit = fit_koopman(z, uu, z_next, ridge=self.config.ridge)
         return fit.K.to(self.dtype), fit.B.to(self.dtype), fit
 
-    def _stability(self, K: torch.Tensor) -> torch.Tensor:
-        return self.config.stability_weight * (torch.relu(torch.linalg.eigvals(K).abs() - 1.0) ** 2).sum()
-
     def _loss(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
-        """The loss of one batch (see the module docstring); `valid` (b, H) marks the steps of
-        short windows that are data."""
+        """The loss of one batch by the config's objective (`koopfast.learn.objectives`), over the
+        horizon the batch is at; `valid` (b, H) marks the steps of short windows that are data."""
         h = self._horizon()
-        xw, uw = xw[:, : h + 1], uw[:, :h]
-        valid = None if valid is None else valid[:, :h]
-        if self.config.objective == "lusch":
-            return self._lusch_loss(xw, uw, valid)
-        cfg, model = self.config, self.model
-
-        def weighted(pred: torch.Tensor) -> torch.Tensor:
-            """The step-weighted mean of the normalised squared state error of a rollout."""
-            means, reached = step_means(((pred - xw[:, 1:]) / model.norm_std) ** 2, valid)
-            w = self.step_weights[:h] if reached is None else self.step_weights[:h] * reached
-            return (w / w.sum() * means).sum()
-
-        # Only the fit's windows are lifted for the least squares (and the one-step terms).
-        fw, fu, fv = self._fit_windows(xw, uw, valid)
-        z, uu, z_next, z_all = _pairs(model, fw, fu, fv)
-        K, B, fit = self._operator(z, uu, z_next)
-        loss = weighted(model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:])
-        if cfg.lifted_weight:
-            loss = loss + cfg.lifted_weight * weighted(model.rollout(xw[:, 0], uw, correct=False, K=K, B=B)[:, 1:])
-        if cfg.linearity_weight:
-            loss = loss + cfg.linearity_weight * ((model.step(z, uu, K, B) - z_next) ** 2).mean()
-        if hasattr(model, "decoder") and cfg.reconstruction_weight:
-            states = _window_states(fv)
-            recon = model.project(z_all)
-            loss = loss + cfg.reconstruction_weight * masked_mean(((recon - fw) / model.norm_std) ** 2, states)
-        if cfg.stability_weight:
-            loss = loss + self._stability(K if fit is None else fit.K)
-        return loss
-
-    def _lusch_loss(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
-        """The deep-Koopman loss of Lusch et al. with control (see the module docstring)."""
-        cfg, model = self.config, self.model
-        scaled = lambda pred, target: (pred - target) / model.norm_std  # noqa: E731
-        z_all = lift_states(model, xw)
-        recon = scaled(model.project(z_all), xw)
-        loss = cfg.reconstruction_weight * masked_mean(recon**2, _window_states(valid))
-        if self.epoch < cfg.warmup_epochs:
-            return loss
-        K, B, fit = self._operator(*_flat_pairs(*self._fit_windows(z_all, uw, valid)))
-        zs, zk = [], z_all[:, 0]
-        for k in range(uw.shape[1]):
-            zk = model.step(zk, uw[:, k], K, B)
-            zs.append(zk)
-        lifted = torch.stack(zs, dim=1)
-        prediction = scaled(model.project(lifted), xw[:, 1:])
-        loss = loss + cfg.prediction_weight * masked_mean(prediction**2, valid)
-        loss = loss + cfg.linearity_weight * masked_mean((lifted - z_all[:, 1:]) ** 2, valid)
-        if cfg.infinity_weight:
-            loss = loss + cfg.infinity_weight * (recon[:, 0].abs().max() + prediction[:, 0].abs().max())
-        if cfg.corrected_weight:
-            corrected = model.rollout(xw[:, 0], uw, correct=True, K=K, B=B)[:, 1:]
-            loss = loss + cfg.corrected_weight * masked_mean(scaled(corrected, xw[:, 1:]) ** 2, valid)
-        if cfg.stability_weight:
-            loss = loss + self._stability(K if fit is None else fit.K)
-        return loss
+        batch = Batch(xw[:, : h + 1], uw[:, :h], None if valid is None else valid[:, :h], self.step_weights, self.epoch)
+        return OBJECTIVES[self.config.objective](self.model, self.config, batch, self._operator)
 
     # --- the time budget ---------------------------------------------------------------------------
     def _seconds_left(self) -> float:
