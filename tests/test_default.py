@@ -166,7 +166,7 @@ def test_the_dictionarys_bound_moves_only_its_observable_rows(data):
     assert radii["bound"] == 0.999 and radii["after"] <= 0.999 + 1e-9 < radii["before"]
     np.testing.assert_array_equal(model.K[:2], K[:2])
     np.testing.assert_array_equal(model.B[:2], B[:2])
-    x, u = data.validation.leading_windows(20)
+    x, u = data.validation.spread_windows(20)
     model_free = dictionary_model(data.train, "fourier", 50, 0.5, 0, None)
     model_free.K, model_free.B = K, B
     # Corrected rollouts read the state rows alone: the same bits.

@@ -401,7 +401,7 @@ def test_the_auto_bound_keeps_an_unstable_plants_growth(cartpole_net):
     # DMDc of these data grows by 1.037 per step; the auto bound sits at the linear fit's growth.
     assert rho(bounded) <= 0.999 < 1.02 < rho(auto) < 1.05
     # The corrected map is the same; the pure lifted rollout of the auto bound predicts the fall better.
-    x, u = data.validation.leading_windows(len(data.validation))
+    x, u = data.validation.spread_windows(len(data.validation))
     err = {}
     for name, n in (("bounded", bounded), ("auto", auto)):
         model = to_koopman_model(n, data.train.dt)
@@ -828,7 +828,7 @@ def test_the_validation_score_is_the_rmse_of_short_rollouts_from_every_fifth_sta
     fit, score, _ = trainer._validate()
     model = to_koopman_model(net, small_data.train.dt)
     model.K, model.B = fit.K.numpy(), fit.B.numpy()
-    x, u = small_data.validation.leading_windows(6)
+    x, u = small_data.validation.spread_windows(6)
     errors = []
     for k in range(0, u.shape[1] - 7 + 1, 5):  # 7-step rollouts from states 0, 5, …, 90
         pred = model.rollout(x[:, k], u[:, k : k + 7])

@@ -22,7 +22,23 @@ def test_windows_start_at_every_fifth_state_of_each_trajectory():
         np.testing.assert_array_equal(u[i], data.u[traj, start : start + 10])
     for steps in (None, 20, 50):  # whole trajectories
         whole = validation_windows(data, count=2, steps=steps)
-        np.testing.assert_array_equal(whole[0], data.x[:2])
+        np.testing.assert_array_equal(whole[0], data.x[[0, 2]])  # the first and the last: spread
+
+
+def test_windows_sample_every_run_of_data_joined_in_order():
+    # 30 trajectories of a first run (random forcing, say), then 10 of a second: the score's 8
+    # trajectories come from both, evenly spaced through the set, not the first 8.
+    rng = np.random.default_rng(0)
+    x = [np.full((21, 1), 0.0)] * 30 + [np.full((41, 1), 1.0)] * 10
+    u = [rng.normal(size=(20, 1)) for _ in range(30)] + [rng.normal(size=(40, 1)) for _ in range(10)]
+    data = Dataset.from_trajectories(x, u, 0.1)
+    chosen = np.unique(np.linspace(0, 39, 8).round().astype(int))
+    wx, wu = validation_windows(data, count=8, steps=None)
+    assert wx.shape == (8, 21, 1)  # cut to the shortest chosen
+    np.testing.assert_array_equal(wx[:, 0, 0], (chosen >= 30).astype(float))
+    np.testing.assert_array_equal(wu, np.stack([u[i][:20] for i in chosen]))
+    # Every trajectory where the set holds no more than asked.
+    assert validation_windows(data, count=40, steps=None)[0].shape == (40, 21, 1)
 
 
 def test_the_score_is_the_rmse_of_the_rollouts_after_their_first_state():

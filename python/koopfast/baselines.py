@@ -286,7 +286,7 @@ def validation_error(
     steps: int | None = VALIDATION_STEPS,
 ) -> float:
     """The validation score RLDK's training uses (`koopfast.validation`): the RMSE of corrected
-    rollouts of `steps` steps from every 5th state of the first `count` trajectories of `validation`
+    rollouts of `steps` steps from every 5th state of `count` trajectories spread through `validation`
     (cut to the shortest; None: whole trajectories from their first states), each state scaled by
     the model's σ; inf if a rollout diverged."""
     return window_rmse(model, *validation_windows(validation, count, steps=steps), threads)

@@ -223,10 +223,15 @@ class Dataset:
             self._u_start[i] : self._u_start[i + 1]
         ]
 
-    def leading_windows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
-        """The first `count` trajectories as states (b, T + 1, n) and inputs (b, T, m), each cut to the
-        shortest of them (whole trajectories when all have the same length): validation windows."""
-        part = self.subset(np.arange(min(count, len(self))))
+    def spread_windows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """`count` trajectories spread evenly through the set (all of them where it holds no more) as
+        states (b, T + 1, n) and inputs (b, T, m), each cut to the shortest of them (whole
+        trajectories when all have the same length): validation windows. Spread, not the first
+        `count`, so that data joined from several runs in order (random forcing, then closed-loop
+        episodes) is scored on every run."""
+        n = len(self)
+        chosen = np.arange(n) if count >= n else np.unique(np.linspace(0, n - 1, max(count, 1)).round().astype(np.int64))
+        part = self.subset(chosen)
         steps = int(part.lengths.min())
         xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
         us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])

@@ -24,13 +24,14 @@ def validation_windows(
     dataset: Dataset, count: int, horizon: int = 1, steps: int | None = VALIDATION_STEPS
 ) -> tuple[np.ndarray, np.ndarray]:
     """Windows of `steps` steps from every `VALIDATION_STRIDE`-th state (None: one window per
-    trajectory, from its first state to its end) of the first `count` trajectories of `dataset` with
-    at least `horizon` steps (all of them where none has), those cut to the shortest of them.
+    trajectory, from its first state to its end) of `count` trajectories of `dataset` spread evenly
+    through those with at least `horizon` steps (through all of them where none has;
+    `Dataset.spread_windows`), those cut to the shortest of them.
     Arrays (b, h+1, n) and (b, h, m); h is at most that shortest length."""
     long_enough = np.flatnonzero(dataset.lengths >= horizon)
     if 0 < len(long_enough) < len(dataset):
         dataset = dataset.subset(long_enough)
-    x, u = dataset.leading_windows(count)
+    x, u = dataset.spread_windows(count)
     T = u.shape[1]
     if steps is None or steps >= T:
         return x, u

@@ -79,9 +79,9 @@ def control_checks(model: KoopmanModel, data: Dataset) -> dict:
     - ``"stabilisable"``: LQR on its linearisation at x_eq (`design_lqr`, ``design="linearised"``,
       Q = I, R = I) exists, so (A, B) there is stabilisable;
     - ``"lifted_bounded"``: its pure lifted rollouts (z⁺ = K z + B u, no re-lifting: what a lifted
-      MPC predicts with) from the first states of up to `CHECK_TRAJECTORIES` trajectories, under
-      their own inputs and for their whole length, stay within `LIFTED_BOUND` times the data's
-      largest standardised excursion.
+      MPC predicts with) from the first states of up to `CHECK_TRAJECTORIES` trajectories spread
+      through `data`, under their own inputs and for their whole length, stay within
+      `LIFTED_BOUND` times the data's largest standardised excursion.
 
     Parameters
     ----------
@@ -104,7 +104,7 @@ def control_checks(model: KoopmanModel, data: Dataset) -> dict:
     except ControlDesignError as exc:
         stabilisable = False
         reasons.append(f"its linearisation at x_eq is not stabilisable ({exc})")
-    x, u = data.leading_windows(min(CHECK_TRAJECTORIES, len(data)))
+    x, u = data.spread_windows(min(CHECK_TRAJECTORIES, len(data)))
     mean, std = data.x_flat.mean(axis=0), data.x_flat.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
     reach = LIFTED_BOUND * float(np.max(np.abs((data.x_flat - mean) / scale)))
