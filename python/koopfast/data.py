@@ -230,8 +230,8 @@ class Dataset:
         `count`, so that data joined from several runs in order (random forcing, then closed-loop
         episodes) is scored on every run."""
         n = len(self)
-        chosen = np.arange(n) if count >= n else np.unique(np.linspace(0, n - 1, max(count, 1)).round().astype(np.int64))
-        part = self.subset(chosen)
+        spread = np.linspace(0, n - 1, max(count, 1)).round().astype(np.int64)
+        part = self.subset(np.arange(n) if count >= n else np.unique(spread))
         steps = int(part.lengths.min())
         xs = np.stack([part.trajectory(i)[0][: steps + 1] for i in range(len(part))])
         us = np.stack([part.trajectory(i)[1][:steps] for i in range(len(part))])
