@@ -4,6 +4,8 @@ and `control_checks`."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -49,8 +51,14 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     scale = data.train.x_flat.std(axis=0)
     kept = next(r for r in rows if r["name"] == result.kept)
     assert kept["validation_score"] == pytest.approx(window_rmse(model, *windows, 1, scale=scale), rel=1e-9)
-    passing = [r for r in rows if r["checks"]["passed"]]
-    assert passing and kept["validation_score"] == min(r["validation_score"] for r in passing)
+    # The lifted score: pure lifted rollouts over the training horizon, windows one after another.
+    h = result.horizon
+    lifted_windows = validation_windows(data.validation, cfg.validation_trajectories, h, h, stride=h)
+    assert lifted_windows[1].shape[1] == h
+    lifted = window_rmse(model, *lifted_windows, 1, scale=scale, correct=False)
+    assert kept["lifted_score"] == pytest.approx(lifted, rel=1e-9)
+    passing = [i for i, r in enumerate(rows) if r["checks"]["passed"]]
+    assert passing and rows[default_module.choose(rows, passing)] is kept
     dmdc = next(r for r in rows if r["name"] == "DMDc")
     assert dmdc["validation_score"] == pytest.approx(window_rmse(fit_dmdc(data.train), *windows, 1, scale=scale))
     # The dictionary came from the tuning grid, and the RLDK was built on it.
@@ -61,6 +69,26 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     assert rldk["fourier_features"] == edmdc["n_features"] and rldk["n_observables"] == 4
     ensemble = next(r for r in rows if r["name"] == "RLDK ensemble")["settings"]
     assert ensemble["members"] == 2 and ensemble["model_config"]["fourier_features"] == 0
+
+
+def _rows(*scores):
+    return [{"validation_score": v, "lifted_score": lifted} for v, lifted in scores]
+
+
+def test_a_tie_on_the_validation_score_goes_to_a_clearly_better_lifted_score():
+    tie = default_module.SCORE_TIE
+    # The lowest validation score wins where the lifted scores differ by less than the tie.
+    assert default_module.choose(_rows((1.0, 1.0), (1.0 + tie / 2, 1.0 - tie / 4)), [0, 1]) == 0
+    # Within the tie of the best score, a lifted score lower by more than the tie wins, the
+    # lowest such one of several.
+    rows = _rows((1.0, 1.0), (1.01, 0.8), (1.015, 0.7), (1.03, 0.1))
+    assert default_module.choose(rows, [0, 1, 2, 3]) == 2
+    assert default_module.choose(rows, [0, 1]) == 1
+    # Outside the tie a validation score is worse however good its lifted score.
+    assert default_module.choose(rows, [0, 3]) == 0
+    # A diverging lifted rollout never wins a tie.
+    assert default_module.choose(_rows((1.0, math.inf), (1.01, 1.0)), [0, 1]) == 1
+    assert default_module.choose(_rows((1.0, 1.0), (1.01, math.inf)), [0, 1]) == 0
 
 
 def test_the_default_is_not_worse_than_dmdc_on_held_out_data(data, default):

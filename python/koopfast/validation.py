@@ -21,9 +21,13 @@ VALIDATION_STEPS = 10
 
 
 def validation_windows(
-    dataset: Dataset, count: int, horizon: int = 1, steps: int | None = VALIDATION_STEPS
+    dataset: Dataset,
+    count: int,
+    horizon: int = 1,
+    steps: int | None = VALIDATION_STEPS,
+    stride: int = VALIDATION_STRIDE,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Windows of `steps` steps from every `VALIDATION_STRIDE`-th state (None: one window per
+    """Windows of `steps` steps from every `stride`-th state (None: one window per
     trajectory, from its first state to its end) of `count` trajectories of `dataset` spread evenly
     through those with at least `horizon` steps (through all of them where none has;
     `Dataset.spread_windows`), those cut to the shortest of them.
@@ -35,19 +39,25 @@ def validation_windows(
     T = u.shape[1]
     if steps is None or steps >= T:
         return x, u
-    starts = range(0, T - steps + 1, VALIDATION_STRIDE)
+    starts = range(0, T - steps + 1, stride)
     return np.concatenate([x[:, k : k + steps + 1] for k in starts]), np.concatenate(
         [u[:, k : k + steps] for k in starts]
     )
 
 
 def window_rmse(
-    model: KoopmanModel, x: np.ndarray, u: np.ndarray, threads: int | None = None, scale: np.ndarray | None = None
+    model: KoopmanModel,
+    x: np.ndarray,
+    u: np.ndarray,
+    threads: int | None = None,
+    scale: np.ndarray | None = None,
+    correct: bool = True,
 ) -> float:
-    """RMSE, states scaled by `scale` (default the model's σ), of its corrected rollouts of windows
-    x (b, h+1, n), u (b, h, m) from their first states, over their h steps; inf if any rollout
-    diverged. Models of different kinds are compared with one `scale` (e.g. the training data's σ)."""
-    pred = model.rollout(x[:, 0], u, threads=threads, on_diverge="ignore")
+    """RMSE, states scaled by `scale` (default the model's σ), of its corrected rollouts (`correct`
+    False: pure lifted ones) of windows x (b, h+1, n), u (b, h, m) from their first states, over
+    their h steps; inf if any rollout diverged. Models of different kinds are compared with one
+    `scale` (e.g. the training data's σ)."""
+    pred = model.rollout(x[:, 0], u, correct=correct, threads=threads, on_diverge="ignore")
     scale = model.norm_std if scale is None else scale
     with np.errstate(over="ignore", invalid="ignore"):  # an overflowing rollout scores inf
         err = ((pred[:, 1:] - x[:, 1:]) / scale) ** 2

@@ -1,7 +1,8 @@
 """The default model (`train_default`, `koopfast train`): RLDK on a random Fourier dictionary tuned
 to the user's data and the network ensemble, beside the least-squares models RLDK should contain
 (DMDc, and EDMDc on that tuned dictionary), the best of them by the training's validation score
-among those that pass the control checks a controller relies on (`control_checks`).
+(where that is a tie, by its pure lifted prediction: `SCORE_TIE`) among those that pass the control
+checks a controller relies on (`control_checks`).
 
 RLDK's lifting [x; ψ(x̃); f(x̃)] contains DMDc's (x) and the EDMDc's (x and the dictionary f), so with
 its least-squares [K B] it can fit the training pairs at least as well as either; whether it
@@ -60,6 +61,13 @@ DEFAULT_TRAIN: dict[str, Any] = {"ridge": 1e-8}
 LIFTED_BOUND = 10.0
 # Trajectories of the validation set the lifted rollouts of `control_checks` start from.
 CHECK_TRAJECTORIES = 50
+# Scores within this fraction of each other are ties (the rollout fit's probe acts on no less:
+# rollout_fit.PROBE_GAIN). A candidate tied with the best validation score is kept instead where its
+# lifted score (pure lifted rollouts over the training horizon: what a lifted MPC predicts with) is
+# lower by more than this: on the DC motor's delay data (T3) the ensemble's corrected score was
+# 0.6–0.7 % better and its lifted one 22–27 % worse, and its MPC broke the output bound the dictionary's
+# held (docs/studies/results.md, "The default model against its baselines").
+SCORE_TIE = 0.02
 
 
 @dataclass
@@ -185,6 +193,33 @@ def bound_observable_rows(model: KoopmanModel, gram: np.ndarray, cross: np.ndarr
     return {"before": before, "after": float(np.abs(np.linalg.eigvals(model.K)).max()), "bound": bound}
 
 
+def choose(rows: list[dict], among: list[int]) -> int:
+    """The candidate to keep: of `among` (indices into `rows`, each with ``"validation_score"`` and
+    ``"lifted_score"``), the lowest validation score, unless some within `SCORE_TIE` of it have a
+    lifted score lower than its own by more than `SCORE_TIE`; then the lowest lifted score of those.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The candidates' records.
+    among : list of int
+        The ones that may be kept (non-empty).
+
+    Returns
+    -------
+    int
+        The index of the one kept.
+    """
+    best = min(among, key=lambda i: rows[i]["validation_score"])
+    tied = [
+        i
+        for i in among
+        if rows[i]["validation_score"] <= (1 + SCORE_TIE) * rows[best]["validation_score"]
+        and rows[i]["lifted_score"] * (1 + SCORE_TIE) < rows[best]["lifted_score"]
+    ]
+    return min(tied, key=lambda i: rows[i]["lifted_score"]) if tied else best
+
+
 def default_model_config(train_set: Dataset, dictionary: dict, x_eq: list[float] | None = None) -> ModelConfig:
     """The default RLDK of `train_set`'s sizes on the tuned `dictionary` (`tune_dictionary`'s
     settings): the default 64×64 tanh network with `DEFAULT_OBSERVABLES` learned observables."""
@@ -247,7 +282,10 @@ def train_default(
 ) -> tuple[KoopmanModel, TrainResult]:
     """The default model of `train_set`: the best of DMDc, EDMDc on a tuned random Fourier
     dictionary, RLDK on that dictionary and the network ensemble (``ModelConfig()``, two members),
-    by the training's validation score, among those that pass `control_checks`.
+    by the training's validation score, among those that pass `control_checks`. A candidate within
+    `SCORE_TIE` (2 %) of the best score is kept instead where its lifted score, the RMSE of pure
+    lifted rollouts over the training horizon (what a lifted MPC predicts with), is lower by more
+    than that.
 
     Parameters
     ----------
@@ -272,8 +310,8 @@ def train_default(
     Returns
     -------
     model : KoopmanModel
-        The model kept. Its ``info["default"]`` records every candidate (name, validation score,
-        control checks, seconds, settings) and the one kept.
+        The model kept. Its ``info["default"]`` records every candidate (name, validation and
+        lifted scores, control checks, seconds, settings) and the one kept.
     result : TrainResult
         The training record of the network kept (of the first network where a baseline is
         kept), with ``candidates`` and ``kept`` as in the model's info.
@@ -331,21 +369,27 @@ def train_default(
     scale = np.where(std > 0, std, 1.0)
     first = results[networks[0][0]]
     windows = validation_windows(validation_set, base.validation_trajectories, first.horizon, base.validation_horizon)
+    # The lifted score's windows: the training horizon, one after another.
+    lifted_windows = validation_windows(
+        validation_set, base.validation_trajectories, first.horizon, first.horizon, stride=first.horizon
+    )
     threads = torch.get_num_threads()
     rows: list[dict[str, Any]] = []
     for c in candidates:
         if c.model is None:
-            score = math.inf
+            score = lifted = math.inf
             reason = c.settings["not_made"]
             checks = {"stabilisable": False, "lifted_bounded": False, "passed": False, "reason": reason}
         else:
             score = window_rmse(c.model, *windows, threads, scale=scale)
+            lifted = window_rmse(c.model, *lifted_windows, threads, scale=scale, correct=False)
             checks = control_checks(c.model, validation_set)
         rows.append(
             {
                 "name": c.name,
                 "kind": "rldk" if c.model is None else c.model.kind,
                 "validation_score": score,
+                "lifted_score": lifted,
                 "checks": checks,
                 "seconds": c.seconds,
                 "settings": {k: v for k, v in c.settings.items() if k != "grid"},
@@ -361,7 +405,7 @@ def train_default(
             stacklevel=2,
         )
         passing = [i for i, c in enumerate(candidates) if c.model is not None]
-    best = min(passing, key=lambda i: rows[i]["validation_score"])
+    best = choose(rows, passing)
     kept = candidates[best]
     # The training record of the network kept, else of the first network.
     result = results.get(kept.name, first)
