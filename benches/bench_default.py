@@ -16,13 +16,15 @@ Plants and scores:
   (`generate_dataset(DcMotor())`, 1000 trajectories of 10 s), ``quadrotor`` (examples/own_plant.py's 1000 ragged noisy
   trajectories), ``inverted-pendulum`` (examples/gym_inverted_pendulum.py's 2000 MuJoCo episodes)
   and ``gym-pendulum`` (examples/gym_pendulum.py's 2000 episodes): the held-out test split's corrected
-  rollouts of `HORIZONS_S` seconds from every 5th state, RMSE scaled by the training data's σ.
+  rollouts of `HORIZONS_S` seconds from every 5th state, RMSE scaled by the training data's σ, one
+  dataset per `--plant-seeds`, and the default's paired difference from the tuned dictionary over
+  the test trajectories in standard errors (z).
 
 `--train JSON` gives the default's `TrainConfig` overrides (a lever; with `--no-baselines` the
 baselines are those of the run without it). One torch thread and one BLAS thread per run.
 Rows are appended to `--out` as JSON lines; a rerun skips what is there (same budget and lever).
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benches/bench_default.py [--plants pendulum cartpole ...]
-          [--seeds 0 1 2 3 4] [--budget 30] [--train '{"batch_size": 512}' --no-baselines]
+          [--seeds 0 1 2 3 4] [--plant-seeds 0 1 2] [--budget 30] [--train '{"batch_size": 512}' --no-baselines]
 """
 
 from __future__ import annotations
@@ -132,11 +134,24 @@ def run(plant: str, seed: int, budget: float, train: dict, baselines: bool) -> d
             }
     else:
         steps = int(round(HORIZONS_S[plant] / data.dt))
-        windows = validation_windows(split.test, len(split.test), steps, steps)
+        x, u = validation_windows(split.test, len(split.test), steps, steps)
         std = split.train.x_flat.std(axis=0)
         scale = np.where(std > 0, std, 1.0)
+        # The windows run start by start over the test trajectories long enough to hold one (all of
+        # them where none is): the squared error per trajectory, for a paired comparison.
+        long_enough = int((split.test.lengths >= steps).sum()) or len(split.test)
+        per_trajectory = {}
         for name, model in fitted["models"].items():
-            scores[name] = {"held_out": window_rmse(model, *windows, 1, scale=scale)}
+            scores[name] = {"held_out": window_rmse(model, x, u, 1, scale=scale)}
+            pred = model.rollout(x[:, 0], u, correct=True, threads=1, on_diverge="ignore")
+            err = (((pred[:, 1:] - x[:, 1:]) / scale) ** 2).mean(axis=(1, 2))
+            per_trajectory[name] = err.reshape(-1, long_enough).mean(axis=0)
+        if "tuned dictionary" in per_trajectory:
+            # The default's mean squared error less the tuned dictionary's, in standard errors of
+            # that paired difference over the test trajectories: |z| < 2 is a tie the test cannot split.
+            diff = per_trajectory["default"] - per_trajectory["tuned dictionary"]
+            spread = diff.std(ddof=1) / np.sqrt(len(diff))
+            scores["default"]["z_vs_dictionary"] = float(diff.mean() / spread) if spread > 0 else 0.0
     return {
         "plant": plant,
         "seed": seed,
@@ -152,6 +167,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--plants", nargs="+", choices=PLANTS, default=list(PLANTS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="the pendulum's dataset seeds")
+    ap.add_argument("--plant-seeds", type=int, nargs="+", default=[0], help="the other plants' dataset seeds")
     ap.add_argument("--budget", type=float, default=30.0, help="training seconds of the default and the ensemble")
     ap.add_argument(
         "--train", type=json.loads, default={}, help="TrainConfig overrides of the default, as JSON (a lever)"
@@ -166,7 +182,7 @@ def main() -> None:
     base = {(r["plant"], r["seed"], r["budget"]): r for r in done.values() if not r.get("train")}
     rows = []
     for plant in args.plants:
-        for seed in args.seeds if plant == "pendulum" else [0]:
+        for seed in args.seeds if plant == "pendulum" else args.plant_seeds:
             key = (plant, seed, args.budget, json.dumps(args.train))
             if key not in done:
                 done[key] = run(plant, seed, args.budget, args.train, not args.no_baselines)
@@ -193,11 +209,14 @@ def main() -> None:
             print(f"| {r['seed']} | {cells} | {r['default']['kept']} |")
     others = [r for r in rows if r["plant"] != "pendulum"]
     if others:
-        print("\n| plant | horizon | " + " | ".join(names) + " | kept |")
-        print("|" + "---|" * (len(names) + 3))
+        print("\n| plant | seed | horizon | " + " | ".join(names) + " | default − dictionary (z) | kept |")
+        print("|" + "---|" * (len(names) + 5))
         for r in others:
             cells = " | ".join(f"{r['scores'][n]['held_out']:.4g}" for n in names)
-            print(f"| {r['plant']} | {HORIZONS_S[r['plant']]:g} s | {cells} | {r['default']['kept']} |")
+            z = r["scores"]["default"].get("z_vs_dictionary")
+            z_cell = "" if z is None else f"{z:+.2f}"
+            plant = r["plant"]
+            print(f"| {plant} | {r['seed']} | {HORIZONS_S[plant]:g} s | {cells} | {z_cell} | {r['default']['kept']} |")
 
 
 if __name__ == "__main__":

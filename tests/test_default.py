@@ -4,6 +4,7 @@ and `control_checks`."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -61,10 +62,17 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     assert passing and rows[default_module.choose(rows, passing)] is kept
     dmdc = next(r for r in rows if r["name"] == "DMDc")
     assert dmdc["validation_score"] == pytest.approx(window_rmse(fit_dmdc(data.train), *windows, 1, scale=scale))
-    # The dictionary came from the tuning grid, and the RLDK was built on it.
+    # The dictionary is the best of the whole tuning grid (every size, length scale and ridge), and
+    # the RLDK was built on it.
     edmdc = next(r for r in rows if r["name"].startswith("EDMDc"))["settings"]
-    assert edmdc["n_features"] in default_module.TUNING_FEATURES
-    assert edmdc["length_scale"] in default_module.TUNING_LENGTH_SCALES
+    grid = model.info["default"]["dictionary_grid"]
+    settings = lambda r: (r["n_features"], r["length_scale"], r["ridge"])  # noqa: E731
+    assert sorted(map(settings, grid)) == sorted(
+        itertools.product(
+            default_module.TUNING_FEATURES, default_module.TUNING_LENGTH_SCALES, default_module.TUNING_RIDGES
+        )
+    )
+    assert settings(edmdc) == settings(min(grid, key=lambda r: r["validation_rmse"]))
     rldk = next(r for r in rows if r["name"] == "RLDK")["settings"]["model_config"]
     assert rldk["fourier_features"] == edmdc["n_features"] and rldk["n_observables"] == 4
     ensemble = next(r for r in rows if r["name"] == "RLDK ensemble")["settings"]

@@ -41,14 +41,15 @@ from .networks import ModelConfig, to_koopman_model
 from .refit import linear_growth, stable_radius
 from .trainer import OnEpoch, data_horizon
 
-# The dictionary's grid (`tune_edmdc_features`), tuned on the training trajectories, or on a sample
-# of them of about `TUNING_PAIRS` one-step pairs (at least `TUNING_MIN_TRAJECTORIES` trajectories)
-# where there are more: a sample of a tenth took the noisy pendulum's grid from 31 to 4 s, but on
-# fewer pairs the larger dictionaries overfit and lose the tuning (docs/studies/results.md, "The default
-# model against its baselines").
+# The dictionary's grid (`tune_edmdc_features`'s own), tuned on the training trajectories, or on a
+# sample of them of about `TUNING_PAIRS` one-step pairs (at least `TUNING_MIN_TRAJECTORIES`
+# trajectories) where there are more: a sample of a tenth took the noisy pendulum's grid from 31 to
+# 4 s, but on fewer pairs the larger dictionaries overfit and lose the tuning. A second ridge costs
+# a solve and a score per setting, not a fit (under 1 s on the DC motor; docs/studies/results.md,
+# "The default model against its baselines").
 TUNING_FEATURES = (50, 100, 200)
 TUNING_LENGTH_SCALES = (0.5, 1.0, 2.0)
-TUNING_RIDGES = (1e-8,)
+TUNING_RIDGES = (1e-8, 1e-5)
 TUNING_PAIRS = 250_000
 TUNING_MIN_TRAJECTORIES = 50
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
