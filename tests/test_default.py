@@ -62,7 +62,7 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     assert passing and rows[default_module.choose(rows, passing)] is kept
     dmdc = next(r for r in rows if r["name"] == "DMDc")
     assert dmdc["validation_score"] == pytest.approx(window_rmse(fit_dmdc(data.train), *windows, 1, scale=scale))
-    # The dictionary is the best of the whole tuning grid (every size, length scale and ridge), and
+    # The dictionary is the pick of the whole tuning grid (every size, length scale and ridge), and
     # the RLDK was built on it.
     edmdc = next(r for r in rows if r["name"].startswith("EDMDc"))["settings"]
     grid = model.info["default"]["dictionary_grid"]
@@ -72,7 +72,7 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
             default_module.TUNING_FEATURES, default_module.TUNING_LENGTH_SCALES, default_module.TUNING_RIDGES
         )
     )
-    assert settings(edmdc) == settings(min(grid, key=lambda r: r["validation_rmse"]))
+    assert settings(edmdc) == settings(default_module.simplest_of_tie(grid))
     rldk = next(r for r in rows if r["name"] == "RLDK")["settings"]["model_config"]
     assert rldk["fourier_features"] == edmdc["n_features"] and rldk["n_observables"] == 4
     ensemble = next(r for r in rows if r["name"] == "RLDK ensemble")["settings"]
@@ -207,6 +207,57 @@ def test_the_dictionarys_bound_moves_only_its_observable_rows(data):
     model_free.K, model_free.B = K, B
     # Corrected rollouts read the state rows alone: the same bits.
     np.testing.assert_array_equal(model.rollout(x[:, 0], u), model_free.rollout(x[:, 0], u))
+
+
+def test_a_dictionary_tuned_on_a_sample_is_picked_again_among_finalists_fitted_on_every_pair(data, monkeypatch):
+    from koopfast.baselines import fit_edmdc_features, validation_error
+    from koopfast.learn.default import simplest_of_tie, tune_dictionary
+
+    # A sample of 60 of the 240 training trajectories, and a grid small enough to test quickly,
+    # on which the finalists reorder the sample's ranking.
+    monkeypatch.setattr(default_module, "TUNING_PAIRS", 6000)
+    monkeypatch.setattr(default_module, "TUNING_FEATURES", (20, 40))
+    monkeypatch.setattr(default_module, "TUNING_LENGTH_SCALES", (0.5, 1.0))
+    cfg = _config()
+    settings = tune_dictionary(data.train, data.validation, cfg, None).settings
+    assert settings["tuned_on_trajectories"] == 60 < len(data.train)
+    # The finalists: the sample's pick and the next best size and length scale, each with every ridge.
+    key = lambda r: (r["n_features"], r["length_scale"], r["ridge"])  # noqa: E731
+    sample_pick = simplest_of_tie(settings["grid"])
+    sizes = [(sample_pick["n_features"], sample_pick["length_scale"])]
+    for row in sorted(settings["grid"], key=lambda r: r["validation_rmse"]):
+        if (row["n_features"], row["length_scale"]) not in sizes:
+            sizes.append((row["n_features"], row["length_scale"]))
+    finalists = settings["finalists"]
+    assert sorted(map(key, finalists)) == sorted(
+        (*size, ridge) for size in sizes[: default_module.FINALISTS] for ridge in default_module.TUNING_RIDGES
+    )
+    # Each scored as fitted on every training pair (refitted here), and picked again among them.
+    for row in finalists:
+        refit = fit_edmdc_features(data.train, "fourier", row["n_features"], row["length_scale"], row["ridge"], 0)
+        score = validation_error(refit, data.validation, steps=cfg.validation_horizon)
+        assert row["validation_rmse"] == pytest.approx(score, rel=1e-9)
+    assert key(settings) == key(simplest_of_tie(finalists)) != key(sample_pick)
+
+
+def test_of_a_tie_of_dictionary_scores_the_simplest_setting_is_kept():
+    from koopfast.learn.default import simplest_of_tie
+
+    tie = default_module.TUNING_TIE
+
+    def row(n_features, length_scale, ridge, score):
+        return {"n_features": n_features, "length_scale": length_scale, "ridge": ridge, "validation_rmse": score}
+
+    best = row(200, 0.5, 1e-8, 1.0)
+    # Outside the tie the lowest score is kept, however complex.
+    assert simplest_of_tie([best, row(50, 2.0, 1e-5, 1 + 2 * tie)]) is best
+    # Inside it: fewest features, then the longest length scale, then the larger ridge.
+    fewer = row(100, 0.5, 1e-8, 1 + tie / 2)
+    assert simplest_of_tie([best, fewer]) is fewer
+    smoother = row(100, 1.0, 1e-8, 1 + tie / 2)
+    assert simplest_of_tie([best, fewer, smoother]) is smoother
+    damped = row(100, 1.0, 1e-5, 1 + tie)
+    assert simplest_of_tie([best, fewer, smoother, damped]) is damped
 
 
 def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatch):

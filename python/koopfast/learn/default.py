@@ -27,6 +27,7 @@ from ..baselines import (
     regularised,
     solve_normal_equations,
     tune_edmdc_features,
+    validation_error,
 )
 from ..data import Dataset
 from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError, TrainingDivergedError
@@ -52,6 +53,17 @@ TUNING_LENGTH_SCALES = (0.5, 1.0, 2.0)
 TUNING_RIDGES = (1e-8, 1e-5)
 TUNING_PAIRS = 250_000
 TUNING_MIN_TRAJECTORIES = 50
+# Sizes and length scales the tuning fits again on every pair (each ridge) where it tuned on a
+# sample, and scores again: the sample's pick and the next best. On the DC motor the sample ranked
+# the pick of the grid over every pair second.
+FINALISTS = 2
+# Settings whose validation scores are within this fraction of the best are a tie, and the simplest
+# of them is kept (`simplest_of_tie`): fewest features, then the smoothest (longest length scale),
+# then the larger ridge. On the noisy pendulum the grid's best scores differ by less than 0.03 %
+# and the lowest moved with the noise (RLDK on it 0.0126 at 2 s with 7 separatrix misses in one
+# seed, against 0.0099 and 2 on the simpler one); on the noise-free DC motor the settings that
+# predicted better held out scored 0.086–0.32 % lower.
+TUNING_TIE = 5e-4
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
 DEFAULT_OBSERVABLES = 4
 # The default network's fit: ridge 1e-8, as the dictionary's; ρ(K) keeps the "auto" bound, its
@@ -140,13 +152,15 @@ def tune_dictionary(
     x_eq: list[float] | None,
 ) -> Candidate:
     """The random Fourier dictionary tuned over `TUNING_FEATURES` × `TUNING_LENGTH_SCALES` ×
-    `TUNING_RIDGES` on the training trajectories (a sample of about `TUNING_PAIRS` pairs where there
-    are more) by the training's validation score, refitted on all of them."""
+    `TUNING_RIDGES` on the training trajectories by the training's validation score: on a sample of
+    about `TUNING_PAIRS` pairs where there are more, whose pick and next best sizes and length
+    scales (`FINALISTS` in all) are then fitted on every pair with each ridge and scored again; of a
+    tie of scores the simplest (`simplest_of_tie`). The pick, fitted on every pair."""
     t0 = clock.now()
     share = TUNING_PAIRS / max(int(train_set.lengths.sum()), 1)
     count = min(len(train_set), max(TUNING_MIN_TRAJECTORIES, math.ceil(share * len(train_set))))
     chosen = np.sort(np.random.default_rng(config.seed).choice(len(train_set), count, replace=False))
-    tuned, grid = tune_edmdc_features(
+    _, grid = tune_edmdc_features(
         train_set.subset(chosen),
         validation_set,
         "fourier",
@@ -157,23 +171,62 @@ def tune_dictionary(
         threads=config.threads,
         steps=config.validation_horizon,
     )
-    info = tuned.info
+    sampled = count < len(train_set)
+    pick = simplest_of_tie(grid)
+    # The finalists: the sample's pick and the next best sizes and length scales.
+    sizes = [(pick["n_features"], pick["length_scale"])]
+    for row in sorted(grid, key=lambda r: r["validation_rmse"]):
+        if len(sizes) < (FINALISTS if sampled else 1) and (row["n_features"], row["length_scale"]) not in sizes:
+            sizes.append((row["n_features"], row["length_scale"]))
+    fits, finalists = {}, []
+    for size, scale in sizes:
+        t_fit = clock.now()
+        model = dictionary_model(train_set, "fourier", size, scale, config.seed, x_eq)
+        gram, cross = normal_equations(model, train_set, config.threads)
+        fits[size, scale] = (model, gram, cross, clock.now() - t_fit)
+        for ridge in TUNING_RIDGES if sampled else ():
+            solve_normal_equations(model, gram, cross, ridge)
+            score = validation_error(model, validation_set, threads=config.threads, steps=config.validation_horizon)
+            finalists.append({"n_features": size, "length_scale": scale, "ridge": ridge, "validation_rmse": score})
+    if finalists:
+        pick = simplest_of_tie(finalists)
+    model, gram, cross, gram_s = fits[pick["n_features"], pick["length_scale"]]
+    ridge = pick["ridge"]
     t_fit = clock.now()
-    model = dictionary_model(train_set, "fourier", info["n_features"], info["length_scale"], config.seed, x_eq)
-    gram, cross = normal_equations(model, train_set, config.threads)
-    solve_normal_equations(model, gram, cross, info["ridge"])
-    radii = bound_observable_rows(model, regularised(gram, info["ridge"]), cross)
+    solve_normal_equations(model, gram, cross, ridge)
+    radii = bound_observable_rows(model, regularised(gram, ridge), cross)
     settings = {
-        "n_features": info["n_features"],
-        "length_scale": info["length_scale"],
-        "ridge": info["ridge"],
+        "n_features": model.info["n_features"],
+        "length_scale": model.info["length_scale"],
+        "ridge": ridge,
         "seed": config.seed,
         "tuned_on_trajectories": count,
         "spectral_radius": radii,
-        "fit_s": clock.now() - t_fit,
+        "fit_s": gram_s + clock.now() - t_fit,
         "grid": grid,
+        "finalists": finalists,
     }
     return Candidate("EDMDc (tuned Fourier features)", model, clock.now() - t0, settings)
+
+
+def simplest_of_tie(rows: list[dict]) -> dict:
+    """Of the dictionary settings `rows` (each with ``"n_features"``, ``"length_scale"``,
+    ``"ridge"`` and ``"validation_rmse"``), the simplest of those within `TUNING_TIE` of the
+    lowest score: fewest features, then the longest length scale, then the larger ridge.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Tuning rows (`tune_edmdc_features`' grid), non-empty.
+
+    Returns
+    -------
+    dict
+        The row kept.
+    """
+    lowest = min(r["validation_rmse"] for r in rows)
+    tied = [r for r in rows if r["validation_rmse"] <= (1 + TUNING_TIE) * lowest]
+    return min(tied, key=lambda r: (r["n_features"], -r["length_scale"], -r["ridge"]))
 
 
 def bound_observable_rows(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray) -> dict:
