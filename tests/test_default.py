@@ -251,13 +251,15 @@ def test_of_a_tie_of_dictionary_scores_the_simplest_setting_is_kept():
     best = row(200, 0.5, 1e-8, 1.0)
     # Outside the tie the lowest score is kept, however complex.
     assert simplest_of_tie([best, row(50, 2.0, 1e-5, 1 + 2 * tie)]) is best
-    # Inside it: fewest features, then the longest length scale, then the larger ridge.
+    # Inside it: fewest features, then the longest length scale, then the smaller ridge.
     fewer = row(100, 0.5, 1e-8, 1 + tie / 2)
     assert simplest_of_tie([best, fewer]) is fewer
     smoother = row(100, 1.0, 1e-8, 1 + tie / 2)
     assert simplest_of_tie([best, fewer, smoother]) is smoother
     damped = row(100, 1.0, 1e-5, 1 + tie)
-    assert simplest_of_tie([best, fewer, smoother, damped]) is damped
+    assert simplest_of_tie([best, fewer, damped]) is damped
+    assert simplest_of_tie([best, fewer, smoother, damped]) is smoother
+    assert simplest_of_tie([best, fewer, damped, smoother]) is smoother
 
 
 def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatch):

@@ -59,10 +59,11 @@ TUNING_MIN_TRAJECTORIES = 50
 FINALISTS = 2
 # Settings whose validation scores are within this fraction of the best are a tie, and the simplest
 # of them is kept (`simplest_of_tie`): fewest features, then the smoothest (longest length scale),
-# then the larger ridge. On the noisy pendulum the grid's best scores differ by less than 0.03 %
+# then the smaller ridge. On the noisy pendulum the grid's best scores differ by less than 0.03 %
 # and the lowest moved with the noise (RLDK on it 0.0126 at 2 s with 7 separatrix misses in one
-# seed, against 0.0099 and 2 on the simpler one); on the noise-free DC motor the settings that
-# predicted better held out scored 0.086–0.32 % lower.
+# seed, against 0.0099 and 2 on the smoother one), and of two ridges tied there the larger
+# predicted 2 s ahead twice as badly (0.0244 against 0.0119); on the noise-free DC motor the
+# settings that predicted better held out scored 0.086–0.32 % lower.
 TUNING_TIE = 5e-4
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
 DEFAULT_OBSERVABLES = 4
@@ -212,7 +213,7 @@ def tune_dictionary(
 def simplest_of_tie(rows: list[dict]) -> dict:
     """Of the dictionary settings `rows` (each with ``"n_features"``, ``"length_scale"``,
     ``"ridge"`` and ``"validation_rmse"``), the simplest of those within `TUNING_TIE` of the
-    lowest score: fewest features, then the longest length scale, then the larger ridge.
+    lowest score: fewest features, then the longest length scale, then the smaller ridge.
 
     Parameters
     ----------
@@ -226,7 +227,7 @@ def simplest_of_tie(rows: list[dict]) -> dict:
     """
     lowest = min(r["validation_rmse"] for r in rows)
     tied = [r for r in rows if r["validation_rmse"] <= (1 + TUNING_TIE) * lowest]
-    return min(tied, key=lambda r: (r["n_features"], -r["length_scale"], -r["ridge"]))
+    return min(tied, key=lambda r: (r["n_features"], -r["length_scale"], r["ridge"]))
 
 
 def bound_observable_rows(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray) -> dict:
