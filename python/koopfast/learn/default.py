@@ -67,7 +67,7 @@ FINALISTS = 2
 TUNING_TIE = 5e-4
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
 DEFAULT_OBSERVABLES = 4
-# The default network's fit: ridge 1e-8, as the dictionary's; ρ(K) keeps the "auto" bound, its
+# The default network's fit: ridge 1e-8, the tuning grid's smaller; ρ(K) keeps the "auto" bound, its
 # stable-rows solve limited to what the budget leaves (then projected into the bound).
 DEFAULT_TRAIN: dict[str, Any] = {"ridge": 1e-8}
 # A pure lifted rollout counts as bounded while every state stays within this many times the
