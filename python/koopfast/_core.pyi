@@ -261,6 +261,7 @@ class NativeModel:
         decoder: _Layers,
         fixed_activation: str = "cos",
         fixed: _Layers | None = None,
+        c: list[float] | None = None,
     ) -> NativeModel: ...
     @property
     def n_lifted(self) -> int: ...

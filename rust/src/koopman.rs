@@ -218,7 +218,24 @@ impl KoopmanModel {
         self.width
     }
 
-    /// K `(p, p)` and B `(p, m)`, C order: the lifted dynamics z⁺ = K z + B u.
+    /// The same model with the constant term `c` `(p)` of its lifted dynamics z⁺ = K z + B u + c
+    /// (zero from [`KoopmanModel::new`]): a model fitted in standardised coordinates has one.
+    ///
+    /// # Errors
+    /// [`Error::Shape`] naming `c` unless it has `n_lifted` entries, [`Error::NonFinite`] for NaN/inf.
+    pub fn with_offset(mut self, c: &[f64]) -> Result<Self> {
+        check_shape("c", &[c.len()], &[Some(self.n_lifted)], &["n_lifted"])?;
+        crate::error::check_finite("c", c, &[self.n_lifted])?;
+        self.step.bias = c.to_vec();
+        Ok(self)
+    }
+
+    /// The constant term c `(p)` of the lifted dynamics z⁺ = K z + B u + c.
+    pub fn offset(&self) -> &[f64] {
+        &self.step.bias
+    }
+
+    /// K `(p, p)` and B `(p, m)`, C order: the lifted dynamics z⁺ = K z + B u + c.
     pub fn dynamics(&self) -> (Vec<f64>, Vec<f64>) {
         let (p, m) = (self.n_lifted, self.n_inputs);
         let w = &self.step.weight; // [K B], (p, p + m)
@@ -335,7 +352,7 @@ impl KoopmanModel {
         }
     }
 
-    /// z_next[..rows] = the first `rows` rows of K zu[..p] + B zu[p..p + m] (all p for the whole
+    /// z_next[..rows] = the first `rows` rows of K zu[..p] + B zu[p..p + m] + c (all p for the whole
     /// lifted state; n where only the state is read back from it).
     #[inline(always)]
     pub(crate) fn advance<const L: usize, const FMA: bool>(
@@ -793,5 +810,64 @@ mod tests {
             .concat();
             assert_eq!(both.lift_one(&x).unwrap(), want);
         }
+    }
+
+    /// z⁺ = K z + B u + c: an offset model's rollouts add c each step, in both rollout kinds,
+    /// and a bad c is refused by name.
+    #[test]
+    fn the_offset_enters_every_step() {
+        let (k, b, c) = ([0.9, 0.1, -0.2, 0.8], [0.5, -1.0], [0.3, -0.7]);
+        let model = KoopmanModel::new(
+            Lifting::Linear,
+            &k,
+            &[2, 2],
+            &b,
+            &[2, 1],
+            &[0.0; 2],
+            &[0.0; 2],
+            &[1.0; 2],
+        )
+        .unwrap()
+        .with_offset(&c)
+        .unwrap();
+        assert_eq!(model.offset(), &c);
+        let (x0, u) = ([1.0, -2.0], [0.4, -0.1, 0.25]);
+        for correct in [true, false] {
+            let opts = crate::rollout::RolloutOptions {
+                correct,
+                return_lifted: false,
+                threads: Some(1),
+            };
+            let out = crate::rollout::rollout(&model, &x0, &[1, 2], &u, &[1, 3, 1], &opts).unwrap();
+            let mut x = x0;
+            for (step, uk) in u.iter().enumerate() {
+                x = [
+                    k[0] * x[0] + k[1] * x[1] + b[0] * uk + c[0],
+                    k[2] * x[0] + k[3] * x[1] + b[1] * uk + c[1],
+                ];
+                for (i, want) in x.iter().enumerate() {
+                    let got = out.states[(step + 1) * 2 + i];
+                    assert!((got - want).abs() < 1e-14, "{got} vs {want}");
+                }
+            }
+        }
+        let bad = |c: &[f64]| {
+            KoopmanModel::new(
+                Lifting::Linear,
+                &k,
+                &[2, 2],
+                &b,
+                &[2, 1],
+                &[0.0; 2],
+                &[0.0; 2],
+                &[1.0; 2],
+            )
+            .unwrap()
+            .with_offset(c)
+            .unwrap_err()
+            .to_string()
+        };
+        assert!(bad(&[1.0]).contains("c"));
+        assert!(bad(&[1.0, f64::NAN]).contains("c"));
     }
 }

@@ -22,6 +22,8 @@ pub enum StepModel {
         k_state: DMatrix<f64>,
         /// See `k_state`.
         b_state: DMatrix<f64>,
+        /// The state rows of c `(n)` plus x_eq: x⁺ = K_x Φ(x) + B_x u + `shift`.
+        shift: DVector<f64>,
     },
     /// One RK4 step of length `dt` of a built-in plant (the exact model), with Jacobians by
     /// central differences.
@@ -51,6 +53,8 @@ impl StepModel {
             model: Box::new(model.clone()),
             k_state: DMatrix::from_row_slice(n, p, &k[..n * p]),
             b_state: DMatrix::from_row_slice(n, m, &b[..n * m]),
+            shift: DVector::from_column_slice(&model.offset()[..n])
+                + DVector::from_column_slice(model.x_eq()),
         })
     }
 
@@ -92,13 +96,14 @@ impl StepModel {
                 model,
                 k_state,
                 b_state,
+                shift,
             } => {
                 let n = x.len();
                 // x has n_states entries by construction: the loops check the law's sizes.
                 let (z, jac) = model.lift_jacobian(x).expect("state of the model's size");
                 let next = k_state * DVector::from_column_slice(&z)
                     + b_state * DVector::from_column_slice(u)
-                    + DVector::from_column_slice(model.x_eq());
+                    + shift;
                 let a = k_state * DMatrix::from_row_slice(z.len(), n, &jac);
                 (next, a, b_state.clone())
             }

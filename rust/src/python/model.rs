@@ -259,7 +259,7 @@ impl PyNativeModel {
 #[pymethods]
 impl PyNativeModel {
     #[new]
-    #[pyo3(signature = (kind, k, b, x_eq, norm_mean, norm_std, activation, encoder, decoder, fixed_activation="cos", fixed=None))]
+    #[pyo3(signature = (kind, k, b, x_eq, norm_mean, norm_std, activation, encoder, decoder, fixed_activation="cos", fixed=None, c=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         kind: &str,
@@ -273,6 +273,7 @@ impl PyNativeModel {
         decoder: Layers<'_>,
         fixed_activation: &str,
         fixed: Option<Layers<'_>>,
+        c: Option<Vec<f64>>,
     ) -> PyResult<Self> {
         let mut lifting = if kind == "edmdc" {
             Lifting::Edmdc {
@@ -293,6 +294,10 @@ impl PyNativeModel {
         KoopmanModel::new(
             lifting, &k.data, &k.shape, &b.data, &b.shape, &x_eq, &norm_mean, &norm_std,
         )
+        .and_then(|model| match c {
+            Some(c) => model.with_offset(&c),
+            None => Ok(model),
+        })
         .map(Self)
         .map_err(to_py_err)
     }
