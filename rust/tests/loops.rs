@@ -49,6 +49,39 @@ fn a_linear_model_iterates_k_and_b() {
     }
 }
 
+/// z⁺ = K z + B u + c: an offset model's rollouts add c every step, in both rollout kinds, and a
+/// bad c is refused by name.
+#[test]
+fn the_offset_enters_every_step() {
+    let (k, b, c) = ([0.9, 0.1, -0.2, 0.8], [0.5, -1.0], [0.3, -0.7]);
+    let model = linear(&k, &b).with_offset(&c).unwrap();
+    assert_eq!(model.offset(), &c);
+    let (x0, u) = ([1.0, -2.0], [0.4, -0.1, 0.25]);
+    for correct in [false, true] {
+        let opts = RolloutOptions {
+            correct,
+            ..Default::default()
+        };
+        let out = rollout(&model, &x0, &[1, 2], &u, &[1, 3, 1], &opts).unwrap();
+        let mut x = x0;
+        for (step, uk) in u.iter().enumerate() {
+            x = [
+                k[0] * x[0] + k[1] * x[1] + b[0] * uk + c[0],
+                k[2] * x[0] + k[3] * x[1] + b[1] * uk + c[1],
+            ];
+            let got = &out.states[(step + 1) * 2..][..2];
+            assert!((got[0] - x[0]).abs() < 1e-14 && (got[1] - x[1]).abs() < 1e-14);
+        }
+    }
+    for bad in [&[1.0][..], &[1.0, f64::NAN][..]] {
+        let err = linear(&k, &b).with_offset(bad).unwrap_err().to_string();
+        assert!(
+            err.starts_with("c: expected shape") || err.starts_with("c holds a non-finite"),
+            "{err}"
+        );
+    }
+}
+
 #[test]
 fn results_do_not_depend_on_threads_or_blocks() {
     let model = rldk();
