@@ -122,7 +122,7 @@ def koopman_rollout(model, x0, u, correct=True):
     z = lift(model, x0)
     zs.append(z)
     for k in range(u.shape[1]):
-        z = z @ model.K.T + u[:, k] @ model.B.T
+        z = z @ model.K.T + u[:, k] @ model.B.T + model.c
         zs.append(z)
         xs.append(project(model, z))
         if correct:
@@ -146,7 +146,7 @@ def closed_loop(model, gain, x0, n_steps, f=None, dt=None, x_ref=None, u_ref=Non
         if f is not None:
             x = rk4(f, x, u[:, None, :], dt)[:, 1]
         else:
-            z = z @ model.K.T + u @ model.B.T
+            z = z @ model.K.T + u @ model.B.T + model.c
             x = project(model, z)
             if correct:
                 z = lift(model, x)
@@ -155,7 +155,10 @@ def closed_loop(model, gain, x0, n_steps, f=None, dt=None, x_ref=None, u_ref=Non
 
 
 def pair_normal_equations(model, dataset):
-    """E[w wᵀ] and E[w Φ(x⁺)ᵀ], w = [Φ(x); u], from the one-step pairs copied out (`Dataset.pairs`)."""
+    """The centred E[w wᵀ] and E[w Φ(x⁺)ᵀ] and the means of w = [Φ(x); u] and Φ(x⁺), from the
+    one-step pairs copied out (`Dataset.pairs`)."""
     xs, us, xn = dataset.pairs()
-    w = np.concatenate([model.lift(xs), us], axis=1)
-    return w.T @ w / len(w), w.T @ model.lift(xn) / len(w)
+    w, target = np.concatenate([model.lift(xs), us], axis=1), model.lift(xn)
+    w_mean, next_mean = w.mean(axis=0), target.mean(axis=0)
+    w, target = w - w_mean, target - next_mean
+    return w.T @ w / len(w), w.T @ target / len(w), w_mean, next_mean

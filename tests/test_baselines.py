@@ -50,24 +50,31 @@ def test_dictionary_observables_vanish_at_the_equilibrium(clean_pendulum):
 
 
 def test_polynomial_edmdc_matches_a_plain_numpy_fit(clean_pendulum):
-    # Independent reference: hand-built monomials of the scaled state, np.linalg.lstsq.
+    # Independent reference: hand-built monomials of the standardised state (zero at x_eq = 0), a
+    # column of ones for the intercept, np.linalg.lstsq.
     degree, data = 3, clean_pendulum
     model = fit_edmdc(data, degree=degree, ridge=0.0)
-    scale = data.x.reshape(-1, 2).std(axis=0)
+    flat = data.x.reshape(-1, 2)
+    mean, scale = flat.mean(axis=0), flat.std(axis=0)
     powers = [p for p in itertools.product(range(degree + 1), repeat=2) if 2 <= sum(p) <= degree]
 
+    def monomials(x):
+        xt = (x - mean) / scale
+        return np.concatenate([(xt[..., :1] ** a) * (xt[..., 1:] ** b) for a, b in powers], axis=-1)
+
     def lift(x):
-        xt = x / scale
-        return np.concatenate([x] + [(xt[..., :1] ** a) * (xt[..., 1:] ** b) for a, b in powers], axis=-1)
+        return np.concatenate([x, monomials(x) - monomials(np.zeros(2))], axis=-1)
 
     states = data.x[:, :-1].reshape(-1, 2)
-    np.testing.assert_allclose(model.lift(states), lift(states), rtol=1e-14, atol=0)  # products against pow
-    w = np.concatenate([lift(states), data.u.reshape(-1, 1)], axis=1)
+    np.testing.assert_allclose(model.lift(states), lift(states), rtol=1e-12, atol=1e-12)  # products against pow
+    ones = np.ones((len(states), 1))
+    w = np.concatenate([lift(states), data.u.reshape(-1, 1), ones], axis=1)
     theta = np.linalg.lstsq(w, lift(data.x[:, 1:].reshape(-1, 2)), rcond=None)[0]
     x0, u = data.x[:5, 0], data.u[:5, :50]
     expected = [x0]
     for k in range(u.shape[1]):
-        expected.append((np.concatenate([lift(expected[-1]), u[:, k]], axis=1) @ theta)[:, :2])
+        regressors = np.concatenate([lift(expected[-1]), u[:, k], np.ones((5, 1))], axis=1)
+        expected.append((regressors @ theta)[:, :2])
     np.testing.assert_allclose(model.rollout(x0, u), np.stack(expected, axis=1), atol=1e-8)
 
 
@@ -108,10 +115,13 @@ def test_random_dictionaries_match_a_plain_numpy_edmdc(clean_pendulum, features,
     # Without a ridge, [K B] is the least-squares solution: np.linalg.lstsq on the lifted pairs
     # (the condition number of [Φ(x) u] is ~1e5–2e6 here, so 1e-7 is ample).
     plain = fit_edmdc_features(clean_pendulum, features, n_features=30, length_scale=1.3, seed=5, ridge=0.0)
+    # The intercept c is the coefficient of a column of ones.
     xs, us, xn = clean_pendulum.pairs()
-    theta = np.linalg.lstsq(np.concatenate([plain.lift(xs), us], axis=1), plain.lift(xn), rcond=None)[0]
-    one_step = lambda th: np.concatenate([plain.lift(x), u[:, 0]], axis=1) @ th  # noqa: E731
-    np.testing.assert_allclose(one_step(np.vstack([plain.K.T, plain.B.T]))[:, :2], one_step(theta)[:, :2], atol=1e-7)
+    ones = np.ones((len(xs), 1))
+    theta = np.linalg.lstsq(np.concatenate([plain.lift(xs), us, ones], axis=1), plain.lift(xn), rcond=None)[0]
+    one_step = lambda th: np.concatenate([plain.lift(x), u[:, 0], np.ones((len(x), 1))], axis=1) @ th  # noqa: E731
+    fitted = np.vstack([plain.K.T, plain.B.T, plain.c[None]])
+    np.testing.assert_allclose(one_step(fitted)[:, :2], one_step(theta)[:, :2], atol=1e-7)
     # Files keep the dictionary; the reloaded model predicts the same, bit for bit.
     again = load(model.save(tmp_path / "m.npz"))
     assert again.kind == "edmdc" and again.activation == model.activation
@@ -127,10 +137,9 @@ def test_normal_equations_over_ragged_trajectories_match_the_plain_pair_products
     x = [x[: k + 1] for x, k in zip(clean_pendulum.x, lengths)]
     data = koopfast.Dataset(x, [u[:k] for u, k in zip(clean_pendulum.u, lengths)], 0.01)
     model = fit_edmdc_features(data, "fourier", n_features=20, seed=2)
-    gram, cross = normal_equations(model, data, threads=1)
-    gram_ref, cross_ref = pair_normal_equations(model, data)
-    np.testing.assert_allclose(gram, gram_ref, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(cross, cross_ref, rtol=0, atol=1e-12)
+    moments = normal_equations(model, data, threads=1)
+    for ours, plain in zip(moments, pair_normal_equations(model, data), strict=True):
+        np.testing.assert_allclose(ours, plain, rtol=0, atol=1e-12)
 
 
 def test_a_tuned_dictionary_is_the_best_of_its_grid_and_controls_the_pendulum(clean_pendulum):
@@ -140,7 +149,9 @@ def test_a_tuned_dictionary_is_the_best_of_its_grid_and_controls_the_pendulum(cl
     )
     assert len(rows) == 8
     best = min(rows, key=lambda r: r["validation_rmse"])
-    assert model.info["validation_rmse"] == best["validation_rmse"] == validation_error(model, split.validation)
+    assert model.info["validation_rmse"] == best["validation_rmse"]
+    # Scored in the training data's standardised frame; in the user's units the same to rounding.
+    assert validation_error(model, split.validation) == pytest.approx(best["validation_rmse"], rel=1e-9)
     assert (model.info["n_features"], model.info["length_scale"]) == (best["n_features"], best["length_scale"])
     # Much better than DMDc on the validation data, and its linearised LQR settles the true pendulum.
     assert best["validation_rmse"] < 0.3 * validation_error(fit_dmdc(split.train), split.validation)

@@ -54,7 +54,7 @@ def _cartpole_models():
         K = 0.97 * np.eye(p) + 0.01 * rng.normal(size=(p, p))
         B = 0.05 * rng.normal(size=(p, 1))
         models[f"rldk {activation} + fourier"] = replace(
-            base, K=K, B=B, x_eq=np.zeros(4), fixed=[(w, b)], fixed_activation="cos", dt=data.dt
+            base, K=K, B=B, c=None, x_eq=np.zeros(4), fixed=[(w, b)], fixed_activation="cos", dt=data.dt
         )
     models["autoencoder"] = replace(random_model("autoencoder", n=4, n_observables=6, seed=2), dt=data.dt)
     return models

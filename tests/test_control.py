@@ -158,7 +158,11 @@ def test_plant_loop_matches_numpy(kind, activation):
     for batch in (6, 40):
         x0 = np.resize(STARTS, (batch, 2)) * 0.5
         got = koopfast.closed_loop(model, c, x0, 300, system=Pendulum(), u_max=2.0, x_ref=x_ref, on_diverge="ignore")
-        xs, us = numpy_closed_loop(model, c.gain, x0, 300, f=pendulum_f, dt=model.dt, x_ref=x_ref, u_max=2.0)
+        # u_ref defaults to the input that holds x_ref on the model (`KoopmanModel.steady_input`).
+        u_ref = model.steady_input(x_ref)
+        xs, us = numpy_closed_loop(
+            model, c.gain, x0, 300, f=pendulum_f, dt=model.dt, x_ref=x_ref, u_ref=u_ref, u_max=2.0
+        )
         np.testing.assert_allclose(got.states, xs, rtol=0, atol=1e-10)
         np.testing.assert_allclose(got.inputs, us, rtol=0, atol=1e-10)
         assert np.abs(got.inputs).max() <= 2.0

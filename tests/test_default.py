@@ -159,7 +159,8 @@ def test_the_networks_share_what_the_tuning_leaves_of_the_budget(data, monkeypat
 
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
     monkeypatch.setattr(default_module, "train_members", train_members)
-    train_default(data.train, data.validation, _config(time_budget_s=30.0))
+    with pytest.warns(koopfast.TrainingWarning, match="was given up"):
+        train_default(data.train, data.validation, _config(time_budget_s=30.0))
     left = 30.0 - 7.0 - SCORING_S
     assert seen[0][0] == pytest.approx(left / 2) and seen[0][1:] == (1e-8, "auto", 1)
     # The ensemble gets what the first left, with the training's own ridge.
@@ -190,21 +191,22 @@ def test_a_given_network_is_the_rldk_candidate(data):
 
 
 def test_the_dictionarys_bound_moves_only_its_observable_rows(data):
-    from koopfast.baselines import dictionary_model, normal_equations, regularised, solve_normal_equations
+    from koopfast.baselines import dictionary_model, normal_equations, solve_normal_equations
     from koopfast.learn.default import bound_observable_rows
 
     model = dictionary_model(data.train, "fourier", 50, 0.5, 0, None)
-    gram, cross = normal_equations(model, data.train, 1)
-    solve_normal_equations(model, gram, cross, 1e-8)
-    K, B = model.K.copy(), model.B.copy()
+    moments = normal_equations(model, data.train, 1)
+    solve_normal_equations(model, moments, 1e-8)
+    K, B, c = model.K.copy(), model.B.copy(), model.c.copy()
     assert np.abs(np.linalg.eigvals(K)).max() > 1.0  # the plain fit grows: something to bound
-    radii = bound_observable_rows(model, regularised(gram, 1e-8), cross)
+    radii = bound_observable_rows(model, moments, 1e-8)
     assert radii["bound"] == 0.999 and radii["after"] <= 0.999 + 1e-9 < radii["before"]
     np.testing.assert_array_equal(model.K[:2], K[:2])
     np.testing.assert_array_equal(model.B[:2], B[:2])
+    np.testing.assert_array_equal(model.c[:2], c[:2])
     x, u = data.validation.spread_windows(20)
     model_free = dictionary_model(data.train, "fourier", 50, 0.5, 0, None)
-    model_free.K, model_free.B = K, B
+    model_free.K, model_free.B, model_free.c = K, B, c
     # Corrected rollouts read the state rows alone: the same bits.
     np.testing.assert_array_equal(model.rollout(x[:, 0], u), model_free.rollout(x[:, 0], u))
 
@@ -269,7 +271,8 @@ def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatc
         raise TrainingDivergedError("training gradients became non-finite at epoch 0")
 
     monkeypatch.setattr(default_module, "train_members", diverging)
-    model, result = train_default(data.train, data.validation, _config())
+    with pytest.warns(koopfast.TrainingWarning, match="was given up, the other candidates stand: training gradients"):
+        model, result = train_default(data.train, data.validation, _config())
     rows = {r["name"]: r for r in result.candidates}
     for name in ("RLDK", "RLDK ensemble"):
         assert rows[name]["validation_score"] == np.inf and "non-finite" in rows[name]["checks"]["reason"]

@@ -167,7 +167,9 @@ def test_the_controller_is_a_callable_and_is_saved_with_its_model(pendulum_model
     model = pendulum_model
     lqr = koopfast.design_lqr(model, Q=[40.0, 4.0], R=1.0, u_max=2.0, x_ref=[0.1, 0.0])
     x = np.array([[0.5, -0.2], [1.5, 1.0], [-0.3, 0.0]])
-    want = np.clip(-(model.lift(x) - model.lift(np.array([[0.1, 0.0]]))) @ lqr.gain.T, -2.0, 2.0)
+    # u_ref defaults to the input that holds x_ref (`KoopmanModel.steady_input`).
+    u_ref = model.steady_input([0.1, 0.0])
+    want = np.clip(u_ref - (model.lift(x) - model.lift(np.array([[0.1, 0.0]]))) @ lqr.gain.T, -2.0, 2.0)
     np.testing.assert_allclose(lqr(x), want, rtol=0, atol=1e-12)
     assert lqr(x[0]).shape == (1,) and np.allclose(lqr(x[0]), want[0])
     with pytest.raises(InvalidInputError, match="x: expected one state"):
@@ -186,7 +188,8 @@ def test_a_model_exports_to_python_control(pendulum_model):
     assert isinstance(ss, control.StateSpace) and ss.dt == model.dt
     u = np.random.default_rng(0).uniform(-1, 1, (1, 100, 1))
     x0 = np.array([[0.7, -0.1]])
-    response = control.forced_response(ss, U=u[0, :, 0], X0=x0[0])
+    assert ss.ninputs == 2 and ss.input_labels[-1] == "1"  # the constant term's input, held at 1
+    response = control.forced_response(ss, U=np.stack([u[0, :, 0], np.ones(100)]), X0=x0[0])
     np.testing.assert_allclose(response.outputs.T, model.rollout(x0, u, correct=False)[0, :100], rtol=0, atol=1e-12)
 
 

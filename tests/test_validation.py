@@ -46,8 +46,8 @@ def test_the_score_is_the_rmse_of_the_rollouts_after_their_first_state():
     model = fit_dmdc(data)
     x, u = validation_windows(data, count=3, steps=4)
     pred = [x[:, 0]]
-    for k in range(4):  # DMDc: x⁺ = K x + B u
-        pred.append(pred[-1] @ model.K.T + u[:, k] @ model.B.T)
+    for k in range(4):  # DMDc: x⁺ = K x + B u + c
+        pred.append(pred[-1] @ model.K.T + u[:, k] @ model.B.T + model.c)
     err = (np.stack(pred[1:], axis=1) - x[:, 1:]) / model.norm_std
     assert window_rmse(model, x, u) == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-12)
     assert validation_error(model, data, count=3, steps=4) == window_rmse(model, x, u)

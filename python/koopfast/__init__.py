@@ -27,6 +27,7 @@ from .errors import (
     SolverWarning,
     SpectralRadiusWarning,
     TrainingDivergedError,
+    TrainingWarning,
 )
 from .feedback import Controller, ControllerSession
 from .generate import generate_dataset
@@ -66,6 +67,7 @@ __all__ = [
     "ControlCheckWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
+    "TrainingWarning",
     "VanDerPol",
     "__version__",
     "closed_loop",

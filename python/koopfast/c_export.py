@@ -79,7 +79,7 @@ def model_sha256(model: KoopmanModel) -> str:
             [model.kind, model.activation, model.fixed_activation, model.members, float(model.dt)], sort_keys=True
         ).encode()
     )
-    arrays = [model.K, model.B, model.x_eq, model.norm_mean, model.norm_std]
+    arrays = [model.K, model.B, model.c, model.x_eq, model.norm_mean, model.norm_std]
     arrays += [a for part in (model.encoder, model.decoder, model.fixed) for layer in part for a in layer]
     for a in arrays:
         a = np.ascontiguousarray(a, dtype=np.float64)

@@ -49,6 +49,12 @@ class SpectralRadiusWarning(UserWarning):
     """The final refit did not reach its spectral-radius bound; the message says by how much."""
 
 
+class TrainingWarning(UserWarning):
+    """A training step went non-finite and the training recovered from it (the message says which
+    tensor, which batch, and what was changed), or a network was given up and its candidate left
+    out (`train_default`)."""
+
+
 __all__ = [
     "BudgetWarning",
     "CheckpointError",
@@ -62,4 +68,5 @@ __all__ = [
     "SolverWarning",
     "SpectralRadiusWarning",
     "TrainingDivergedError",
+    "TrainingWarning",
 ]

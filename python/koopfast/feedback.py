@@ -115,14 +115,15 @@ class Controller(abc.ABC):
     def targets(
         self, model: KoopmanModel, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None, u_max=None
     ) -> Targets:
-        """The references and bound as given, else the controller's, else x_eq, 0 and none."""
+        """The references and bound as given, else the controller's, else x_eq, the model's
+        steady input at x_ref (`KoopmanModel.steady_input`) and none."""
         n, m = model.n_states, model.n_inputs
         pick = lambda given, own: own if given is None else given  # noqa: E731
-        x = pick(x_ref, self.x_ref)
+        x = vector("x_ref", pick(x_ref, self.x_ref if self.x_ref is not None else model.x_eq), n)
         u = pick(u_ref, self.u_ref)
         return Targets(
-            vector("x_ref", model.x_eq if x is None else x, n),
-            vector("u_ref", np.zeros(m) if u is None else u, m),
+            x,
+            vector("u_ref", model.steady_input(x) if u is None else u, m),
             input_bound("u_max", pick(u_max, self.u_max), m),
         )
 

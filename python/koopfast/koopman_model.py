@@ -13,7 +13,9 @@ A model is fully described by:
 - x̃ = (x − μ)/σ with μ = ``norm_mean``, σ = ``norm_std``;
 - dense layers in torch ``nn.Linear`` convention, y = W x + b with W of shape (out, in), the
   ``activation`` between layers and none after the last;
-- the discrete lifted dynamics z⁺ = K z + B u with time step ``dt``;
+- the discrete lifted dynamics z⁺ = K z + B u + c with time step ``dt`` (c, the constant term, is
+  zero for a model anchored where the data's mean input holds it; a model fitted in standardised
+  coordinates, `koopfast.standardise`, generally has one);
 - ``fixed`` (RLDK, optional): one dictionary layer f of the EDMDc kinds (``fixed_activation``, e.g. "cos":
   random Fourier features) after the learned observables, Φ(x) = [x − x_eq; ψ(x̃) − ψ(x̃_eq);
   f(x̃) − f(x̃_eq)]; its weights stay as drawn while ψ trains;
@@ -99,6 +101,8 @@ class KoopmanModel:
         Default x0, x1, … and u0, u1, ….
     fixed, fixed_activation
         An RLDK's fixed dictionary layer after its learned observables, and its kind.
+    c : ndarray, optional
+        (n_lifted,): the constant term of z⁺ = K z + B u + c (default zero).
     """
 
     kind: str
@@ -123,8 +127,11 @@ class KoopmanModel:
     # RLDK: fixed features after the learned ones, [] or one (W, b) layer of a dictionary kind.
     fixed: list = field(default_factory=list)
     fixed_activation: str = "cos"
+    c: np.ndarray = None  # type: ignore[assignment]  # None: zero, set by __post_init__
 
     def __post_init__(self) -> None:
+        if self.c is None:
+            self.c = np.zeros(np.shape(self.K)[0])
         self.state_names = list(self.state_names or [f"x{i}" for i in range(self.n_states)])
         self.input_names = list(self.input_names or [f"u{i}" for i in range(self.n_inputs)])
 
@@ -148,17 +155,51 @@ class KoopmanModel:
 
     def to_statespace(self):
         """The lifted model as a discrete python-control `StateSpace` (dt = the model's step):
-        z⁺ = K z + B u with output y = x − x_eq = C z (RLDK and DMDc: the leading states of z). An
+        z⁺ = K z + [B c] [u; 1], the constant term c as the column of one more input, named "1"
+        and held at 1, with output y = x − x_eq = C z (RLDK and DMDc: the leading states of z). An
         autoencoder's decoder is not linear, so its output is all of z (C = I)."""
         import control
 
         p = self.n_lifted
         C = np.eye(p) if self.kind == "autoencoder" else np.eye(self.n_states, p)
-        return control.ss(self.K, self.B, C, np.zeros((C.shape[0], self.n_inputs)), self.dt)
+        return control.ss(
+            self.K,
+            np.concatenate([self.B, self.c[:, None]], axis=1),
+            C,
+            np.zeros((C.shape[0], self.n_inputs + 1)),
+            self.dt,
+            inputs=[*self.input_names, "1"],
+        )
 
     @property
     def n_lifted(self) -> int:
         return self.K.shape[0]
+
+    def steady_input(self, x: ArrayLike) -> np.ndarray:
+        """The input that holds the state `x` (n_states,) under the model's corrected one-step map
+        (least squares where no input holds it exactly; for an autoencoder, in the lifted space):
+        zero at x_eq for a model without a constant term, the input reference controllers default to.
+
+        Parameters
+        ----------
+        x : array_like
+            A state (n_states,).
+
+        Returns
+        -------
+        ndarray
+            (n_inputs,).
+        """
+        x = as_float_array("x", x, ndim=1)
+        z = self.lift(x[None])[0]
+        if self.kind == "autoencoder":
+            residual, B = z - self.K @ z - self.c, self.B
+        else:
+            n = self.n_states
+            residual, B = x - self.x_eq - self.K[:n] @ z - self.c[:n], self.B[:n]
+        if not np.any(residual):
+            return np.zeros(self.n_inputs)
+        return np.linalg.lstsq(B, residual, rcond=None)[0]
 
     def member_layers(self) -> list[list[tuple[np.ndarray, np.ndarray]]]:
         """The encoder as a list of member networks (one unless an RLDK has several members)."""
@@ -172,7 +213,7 @@ class KoopmanModel:
     def _fingerprint(self) -> tuple:
         """Identity, address, shape and sum of every array the engine copies: cheap next to a
         rebuild, and it changes with any assignment or in-place edit of them."""
-        arrays = [self.K, self.B, self.x_eq, self.norm_mean, self.norm_std]
+        arrays = [self.K, self.B, self.c, self.x_eq, self.norm_mean, self.norm_std]
         arrays += [a for part in (self.encoder, self.decoder, self.fixed) for layer in part for a in layer]
         return (self.kind, self.activation, self.members, self.fixed_activation) + tuple(
             (id(a), np.asarray(a).__array_interface__["data"][0], np.shape(a), float(np.sum(a))) for a in arrays
@@ -202,6 +243,7 @@ class KoopmanModel:
             layers(self.decoder),
             self.fixed_activation,
             layers(self.fixed),
+            np.ravel(self.c).tolist(),
         )
         self.__dict__["_native"] = (key, native)
         return native
@@ -243,7 +285,14 @@ class KoopmanModel:
         """Write the model (.npz + JSON metadata, no pickle) atomically; the format is in docs/models.md.
         With `controller` (designed for this model: an `LQRController` or any other kind), it is
         saved too and `load_controller` reads it back."""
-        arrays = {"K": self.K, "B": self.B, "x_eq": self.x_eq, "norm_mean": self.norm_mean, "norm_std": self.norm_std}
+        arrays = {
+            "K": self.K,
+            "B": self.B,
+            "c": self.c,
+            "x_eq": self.x_eq,
+            "norm_mean": self.norm_mean,
+            "norm_std": self.norm_std,
+        }
         controller_meta = None
         if controller is not None:
             controller_arrays, controller_meta = controller_to_file(controller)
@@ -400,6 +449,8 @@ def _read(path: PathLike) -> tuple[KoopmanModel, Controller | None]:
             meta.get("input_names") or [],
             parts["fixed"],
             meta.get("fixed_activation", "cos"),
+            # Absent from the files of models without a constant term.
+            arrays["c"] if "c" in arrays else np.zeros(len(arrays["K"])),
         )
         _check_shapes(model, meta)
         split_blocks(model.encoder, model.members)
@@ -448,7 +499,7 @@ def split_blocks(layers: list, members: int) -> list[list[tuple[np.ndarray, np.n
 
 def _check_shapes(model: KoopmanModel, meta: dict) -> None:
     n, m, p = model.n_states, model.n_inputs, int(meta["n_lifted"])
-    expect = {"K": (p, p), "B": (p, m), "x_eq": (n,), "norm_mean": (n,), "norm_std": (n,)}
+    expect = {"K": (p, p), "B": (p, m), "c": (p,), "x_eq": (n,), "norm_mean": (n,), "norm_std": (n,)}
     for name, shape in expect.items():
         arr = getattr(model, name)
         if arr.shape != shape or arr.dtype != np.float64 or not np.all(np.isfinite(arr)):

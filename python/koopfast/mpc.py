@@ -191,7 +191,7 @@ class MPCController(Controller):
             plant = cast("_core.Pendulum | None", self.plant)  # design_mpc admits built-in plants only
             return model.native().ltv_mpc_law(plant, float(model.dt), self.predictor == "local", settings)
         if self.predictor == "lifted":
-            A, B, c = model.K, model.B, np.zeros(model.n_lifted)
+            A, B, c = model.K, model.B, model.c
             C, y0 = np.eye(n, model.n_lifted), model.x_eq
         else:
             x_lin = reference[-1]

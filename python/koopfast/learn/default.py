@@ -12,6 +12,7 @@ kept."""
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -21,8 +22,10 @@ import torch
 
 from .._defaults import DEFAULT_MEMBERS
 from ..baselines import (
+    Moments,
     dictionary_model,
     fit_dmdc,
+    intercept,
     normal_equations,
     regularised,
     solve_normal_equations,
@@ -30,8 +33,9 @@ from ..baselines import (
     validation_error,
 )
 from ..data import Dataset
-from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError, TrainingDivergedError
+from ..errors import ControlCheckWarning, ControlDesignError, InvalidInputError, TrainingDivergedError, TrainingWarning
 from ..koopman_model import KoopmanModel
+from ..standardise import Standardisation
 from ..validation import validation_windows, window_rmse
 from . import clock
 from .budget import SCORING_S, Budget, refit_seconds_needed
@@ -158,6 +162,9 @@ def tune_dictionary(
     scales (`FINALISTS` in all) are then fitted on every pair with each ridge and scored again; of a
     tie of scores the simplest (`simplest_of_tie`). The pick, fitted on every pair."""
     t0 = clock.now()
+    # The whole search runs in the training data's standardised frame (`koopfast.standardise`).
+    frame = Standardisation.of(train_set, x_eq)
+    user_train, train_set, validation_set = train_set, frame.dataset(train_set), frame.dataset(validation_set)
     share = TUNING_PAIRS / max(int(train_set.lengths.sum()), 1)
     count = min(len(train_set), max(TUNING_MIN_TRAJECTORIES, math.ceil(share * len(train_set))))
     chosen = np.sort(np.random.default_rng(config.seed).choice(len(train_set), count, replace=False))
@@ -182,20 +189,21 @@ def tune_dictionary(
     fits, finalists = {}, []
     for size, scale in sizes:
         t_fit = clock.now()
-        model = dictionary_model(train_set, "fourier", size, scale, config.seed, x_eq)
-        gram, cross = normal_equations(model, train_set, config.threads)
-        fits[size, scale] = (model, gram, cross, clock.now() - t_fit)
+        model = dictionary_model(train_set, "fourier", size, scale, config.seed, frame.x_eq)
+        moments = normal_equations(model, train_set, config.threads)
+        fits[size, scale] = (model, moments, clock.now() - t_fit)
         for ridge in TUNING_RIDGES if sampled else ():
-            solve_normal_equations(model, gram, cross, ridge)
+            solve_normal_equations(model, moments, ridge)
             score = validation_error(model, validation_set, threads=config.threads, steps=config.validation_horizon)
             finalists.append({"n_features": size, "length_scale": scale, "ridge": ridge, "validation_rmse": score})
     if finalists:
         pick = simplest_of_tie(finalists)
-    model, gram, cross, gram_s = fits[pick["n_features"], pick["length_scale"]]
+    model, moments, gram_s = fits[pick["n_features"], pick["length_scale"]]
     ridge = pick["ridge"]
     t_fit = clock.now()
-    solve_normal_equations(model, gram, cross, ridge)
-    radii = bound_observable_rows(model, regularised(gram, ridge), cross)
+    solve_normal_equations(model, moments, ridge)
+    radii = bound_observable_rows(model, moments, ridge)
+    model = frame.to_user(model, data=user_train)
     settings = {
         "n_features": model.info["n_features"],
         "length_scale": model.info["length_scale"],
@@ -208,6 +216,15 @@ def tune_dictionary(
         "finalists": finalists,
     }
     return Candidate("EDMDc (tuned Fourier features)", model, clock.now() - t0, settings)
+
+
+def _report(config: TrainConfig, line: str) -> None:
+    """One line of `train_default`'s progress (which candidate it is on, what it kept), where
+    ``config.progress`` asks for progress; beside the training's bars, not through them."""
+    if config.progress:
+        from tqdm.auto import tqdm
+
+        tqdm.write(f"train_default: {line}", file=sys.stderr)
 
 
 def simplest_of_tie(rows: list[dict]) -> dict:
@@ -230,14 +247,15 @@ def simplest_of_tie(rows: list[dict]) -> dict:
     return min(tied, key=lambda r: (r["n_features"], -r["length_scale"], r["ridge"]))
 
 
-def bound_observable_rows(model: KoopmanModel, gram: np.ndarray, cross: np.ndarray) -> dict:
-    """Moves the observable rows of the dictionary `model` (fitted on the normal equations `gram`,
-    regularised, and `cross`) so that ρ(K) keeps the refit's ``"auto"`` bound (`stable_radius`: 0.999,
-    or the data's real linear growth), as RLDK's refit does: its state rows, all a corrected rollout
-    reads, are unchanged, and its pure lifted rollouts stop growing. One penalty run of
+def bound_observable_rows(model: KoopmanModel, moments: Moments, ridge: float) -> dict:
+    """Moves the observable rows of the dictionary `model` (fitted on the normal equations'
+    `moments` with `ridge`, `solve_normal_equations`) so that ρ(K) keeps the refit's ``"auto"``
+    bound (`stable_radius`: 0.999, or the data's real linear growth), as RLDK's refit does: its
+    state rows, all a corrected rollout reads, are unchanged, and its pure lifted rollouts stop
+    growing. One penalty run of
     `fit_stable_rows`, then its projection into the bound. Returns ρ before and after and the bound."""
     n, p = model.n_states, model.n_lifted
-    g, r = torch.from_numpy(gram), torch.from_numpy(cross)
+    g, r = torch.from_numpy(regularised(moments.gram, ridge)), torch.from_numpy(moments.cross)
     bound = stable_radius("auto", linear_growth(g, r, n, p))
     assert bound is not None  # "auto" is always a number
     before = float(np.abs(np.linalg.eigvals(model.K)).max())
@@ -245,6 +263,7 @@ def bound_observable_rows(model: KoopmanModel, gram: np.ndarray, cross: np.ndarr
         state_rows = torch.from_numpy(np.concatenate([model.K[:n], model.B[:n]], axis=1).T.copy())
         theta = fit_stable_rows(g, r, n_fixed=n, radius=bound, fixed=state_rows, time_limit_s=0.0).numpy()
         model.K, model.B = theta.T[:, :p].copy(), theta.T[:, p:].copy()
+        model.c[n:] = intercept(model, moments)[n:]
     return {"before": before, "after": float(np.abs(np.linalg.eigvals(model.K)).max()), "bound": bound}
 
 
@@ -318,7 +337,8 @@ def _train_network(
     try:
         net, result = train_members(members, net_config, train_set, validation_set, cfg, on_epoch)
     except TrainingDivergedError as exc:
-        # The baselines stand without it.
+        # The baselines stand without it; the user hears why.
+        warnings.warn(f"train_default: {name} was given up, the other candidates stand: {exc}", TrainingWarning, 3)
         return Candidate(name, None, clock.now() - t0, {**settings, "not_made": str(exc)}), TrainResult(
             stop_reason=str(exc), horizon=horizon
         )
@@ -394,7 +414,14 @@ def train_default(
     x_eq = None if model_config is None else model_config.x_eq
     t0 = clock.now()
     dmdc = Candidate("DMDc", fit_dmdc(train_set), clock.now() - t0)
+    _report(base, f"DMDc fitted ({dmdc.seconds:.1f} s); tuning the Fourier dictionary")
     dictionary = tune_dictionary(train_set, validation_set, base, x_eq)
+    picked = dictionary.settings
+    _report(
+        base,
+        f"dictionary tuned ({dictionary.seconds:.1f} s): {picked['n_features']} features, "
+        f"length scale {picked['length_scale']:g}, ridge {picked['ridge']:g}",
+    )
     if model_config is None:
         # RLDK on the dictionary, and the network ensemble without one: on noise-free simulator data
         # (InvertedPendulum-v5, the cart-pole's feedback episodes) the second predicts and controls
@@ -412,6 +439,8 @@ def train_default(
         if budget.limited:
             # An equal share of what is left to each network still to train.
             cfg = replace(cfg, time_budget_s=budget.share(len(networks) - i, keep=SCORING_S))
+        share = "" if cfg.time_budget_s is None else f" ({cfg.time_budget_s:.1f} s)"
+        _report(base, f"training {name}{share}, candidate {i + 3} of {len(networks) + 2}")
         candidate, results[name] = _train_network(
             name, net_config, cfg, count, train_set, validation_set, dictionary.settings["fit_s"], on_epoch
         )
@@ -462,6 +491,8 @@ def train_default(
         passing = [i for i, c in enumerate(candidates) if c.model is not None]
     best = choose(rows, passing)
     kept = candidates[best]
+    scores = ", ".join(f"{r['name']} {r['validation_score']:.4g}" for r in rows)
+    _report(base, f"kept {kept.name} (validation scores: {scores})")
     # The training record of the network kept, else of the first network.
     result = results.get(kept.name, first)
     record = {"candidates": rows, "kept": kept.name, "dictionary_grid": dictionary.settings["grid"]}

@@ -13,6 +13,7 @@ import torch
 from .._defaults import DEFAULT_MEMBERS
 from ..data import Dataset
 from ..errors import BudgetWarning
+from ..standardise import Standardisation
 from ..validation import validation_windows, window_rmse
 from . import clock
 from .budget import (
@@ -42,11 +43,22 @@ def train_members(
     """Build and train the network of `model_config` under `config`: one by `train` (weights
     seeded with ``config.seed``), or with ``members > 1`` an RLDK of that many by
     `train_ensemble`; `on_epoch` (or None) as theirs. `train_model` is this with defaults and the
-    choice of an architecture search on top."""
+    choice of an architecture search on top.
+
+    The network trains in the standardised frame of `train_set` (`koopfast.standardise`), anchored
+    at the config's x_eq where given, else at `koopfast.standardise.default_anchor`; it keeps the
+    frame (``net.frame``), and `to_koopman_model` gives its model in the user's units."""
+    frame = Standardisation.of(train_set, model_config.x_eq)
+    framed = replace(model_config, x_eq=frame.x_eq.tolist())
+    train_frame, validation_frame = frame.dataset(train_set), frame.dataset(validation_set)
+    net: KoopmanNet
     if members > 1:
-        return train_ensemble(model_config, train_set, validation_set, config, members=members, on_epoch=on_epoch)
-    net = build_model(model_config, seed=config.seed)
-    return net, train(net, train_set, validation_set, config, on_epoch=on_epoch)
+        net, result = train_ensemble(framed, train_frame, validation_frame, config, members=members, on_epoch=on_epoch)
+    else:
+        net = build_model(framed, seed=config.seed)
+        result = train(net, train_frame, validation_frame, config, on_epoch=on_epoch)
+    net.frame = frame
+    return net, result
 
 
 # Trajectories the merge's cost is measured on. On 100, the refit's fixed costs made the estimate

@@ -22,6 +22,7 @@ from torch import nn
 
 from .._types import ArrayLike
 from ..baselines import fourier_layer
+from ..standardise import Standardisation
 
 if TYPE_CHECKING:
     from ..data import Dataset
@@ -120,6 +121,7 @@ class KoopmanNet(nn.Module):
     norm_std: torch.Tensor
     K: torch.Tensor
     B: torch.Tensor
+    c: torch.Tensor
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -136,6 +138,11 @@ class KoopmanNet(nn.Module):
         p = self.n_lifted
         self.register_buffer("K", torch.eye(p, dtype=torch.float64))
         self.register_buffer("B", torch.zeros(p, config.n_inputs, dtype=torch.float64))
+        # The constant term of z⁺ = K z + B u + c: zero while training (the fits work in standardised
+        # coordinates, `koopfast.standardise`); a model in the user's units has one.
+        self.register_buffer("c", torch.zeros(p, dtype=torch.float64), persistent=False)
+        # The standardised frame the network was trained in (`train_members`).
+        self.frame: Standardisation | None = None
 
     @property
     def n_lifted(self) -> int:
@@ -175,7 +182,7 @@ class KoopmanNet(nn.Module):
     def step(self, z: torch.Tensor, u: torch.Tensor, K=None, B=None) -> torch.Tensor:
         K = self.K if K is None else K
         B = self.B if B is None else B
-        return z @ K.T + u @ B.T
+        return z @ K.T + u @ B.T + self.c[: K.shape[0]]
 
     def rollout(self, x0: torch.Tensor, u: torch.Tensor, correct: bool = True, K=None, B=None) -> torch.Tensor:
         """States (batch, n_steps + 1, n_states): per-step correction (re-lift) or pure lifted."""
@@ -291,7 +298,7 @@ class RLDK(KoopmanNet):
         B = (self.B if B is None else B)[:n]
         k_x, k_obs = K[:, :n], K[:, n:]
         # Everything that does not depend on x: the equilibrium, the offset, the last layers' biases.
-        constant = self.x_eq - self.x_eq @ k_x.T - self.lift_offset()[0] @ k_obs.T
+        constant = self.x_eq + self.c[:n] - self.x_eq @ k_x.T - self.lift_offset()[0] @ k_obs.T
         heads, start = [], 0
         for body, last in layers:
             width = last.out_features
@@ -493,7 +500,7 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
             fixed = [(as_np(net.fourier_weight).astype(np.float64), as_np(net.fourier_bias).astype(np.float64))]
     else:
         raise TypeError(f"net: expected an RLDK or DeepKoopmanAE, got {type(net).__name__}")
-    return KoopmanModel(
+    model = KoopmanModel(
         kind=kind,
         n_states=cfg.n_states,
         n_inputs=cfg.n_inputs,
@@ -509,8 +516,15 @@ def to_koopman_model(net: KoopmanNet, dt: float, info: dict | None = None, data:
         info={"model_config": cfg.to_dict(), **(info or {})},
         members=cfg.members,
         fixed=fixed,
+        c=as_np(net.c),
         **(describe_data(data) if data is not None else {}),
     )
+    if net.frame is None:
+        return model
+    # Trained in the training data's standardised frame: back to the user's units, at the frame's anchor.
+    user = net.frame.to_user(model)
+    user.info["model_config"] = {**cfg.to_dict(), "x_eq": user.x_eq.tolist()}
+    return user
 
 
 def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
@@ -559,7 +573,7 @@ def from_koopman_model(model: KoopmanModel) -> KoopmanNet:
             for lin, (w, b) in zip(linear, layers):
                 lin.weight.copy_(torch.from_numpy(w))
                 lin.bias.copy_(torch.from_numpy(b))
-        for name in ("K", "B", "norm_mean", "norm_std"):
+        for name in ("K", "B", "c", "norm_mean", "norm_std"):
             getattr(net, name).copy_(torch.from_numpy(getattr(model, name)))
         if model.fixed:
             assert isinstance(net, RLDK)
