@@ -34,11 +34,11 @@ test-python: build
 test: test-rust test-python
 
 # The tests whose outcome rests on float32 training (the docs' examples, training, the rollout fit,
-# the search, the own-plant and gym examples, the quick reproduction, the default model) again
-# under each of torch's other CPU kernels (ATEN_CPU_CAPABILITY: avx2, default; the one this CPU takes anyway is skipped),
+# the search, the own-plant and gym examples, the quick reproduction, the default model, training in
+# any units) again under each of torch's other CPU kernels (ATEN_CPU_CAPABILITY: avx2, default; the one this CPU takes anyway is skipped),
 # so a result that holds only on one CPU's arithmetic fails here, not on a user's machine.
 KERNEL_TESTS := tests/test_docs.py tests/test_training.py tests/test_rollout_fit.py tests/test_search.py \
-	tests/test_own_system.py tests/test_gym.py tests/test_cli.py tests/test_default.py
+	tests/test_own_system.py tests/test_gym.py tests/test_cli.py tests/test_default.py tests/test_standardise.py
 test-kernels: build
 	@native=$$($(PY) -c 'import torch; print(torch.backends.cpu.get_cpu_capability().lower())'); \
 	$(PY) -c 'import torch; print("torch", torch.__version__, "- this CPU takes its", torch.backends.cpu.get_cpu_capability(), "kernels")'; \

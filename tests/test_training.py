@@ -677,9 +677,9 @@ def test_every_optimisation_setting_must_match_on_resume(small_data, tmp_path):
     read_state(state, mcfg.to_dict(), {**saved, **runtime}, "cpu")
 
 
-def _train_with_the_ninth_fit_broken(small_data, monkeypatch, break_k, match: str) -> None:
-    """Trains a small network whose 9th per-batch fit (epoch 1) has its K changed by `break_k`;
-    training must stop with `TrainingDivergedError` matching `match`, the weights finite."""
+def _train_with_broken_fits(small_data, monkeypatch, net, break_k, broken):
+    """Trains `net` with the per-batch fits numbered n with `broken(n)` (the 9th: epoch 1) having
+    their K changed by `break_k`; returns the result."""
     import koopfast.learn.trainer as train_module
 
     calls = {"n": 0}
@@ -688,10 +688,9 @@ def _train_with_the_ninth_fit_broken(small_data, monkeypatch, break_k, match: st
     def fit_that_breaks(*args, **kwargs):
         calls["n"] += 1
         fit = real_fit(*args, **kwargs)
-        return fit._replace(K=break_k(fit.K)) if calls["n"] == 9 else fit
+        return fit._replace(K=break_k(fit.K)) if broken(calls["n"]) else fit
 
     monkeypatch.setattr(train_module, "fit_koopman", fit_that_breaks)
-    net = build_model(ModelConfig(hidden=[16], n_observables=4))
     cfg = TrainConfig(
         horizon=5,
         batch_size=32,
@@ -701,28 +700,48 @@ def _train_with_the_ninth_fit_broken(small_data, monkeypatch, break_k, match: st
         progress=False,
         stability_weight=0.0,
     )
-    with pytest.raises(TrainingDivergedError, match=match):
-        train(net, small_data.train, small_data.validation, cfg)
+    return train(net, small_data.train, small_data.validation, cfg)
+
+
+def _nan(k):
+    return k * float("nan")
+
+
+def _nan_gradient(k):
+    # sqrt(0) adds nothing to K but has an infinite derivative: the gradient is NaN.
+    return k + torch.sqrt(k.sum() * 0.0)
+
+
+@pytest.mark.parametrize(
+    "break_k, match",
+    [
+        (_nan, "the loss of batch \\d became non-finite"),
+        (_nan_gradient, "the gradient of batch \\d .* in psi.0.weight"),
+    ],
+    ids=["loss", "gradient"],
+)
+def test_a_non_finite_batch_is_recovered_from(small_data, monkeypatch, break_k, match):
+    # One broken batch: back to the best weights with a larger ridge and a smaller step, warned.
+    with pytest.warns(koopfast.TrainingWarning, match=match + ".* at epoch 1; recovered from the best weights"):
+        net = build_model(ModelConfig(hidden=[16], n_observables=4))
+        result = _train_with_broken_fits(small_data, monkeypatch, net, break_k, lambda n: n == 9)
+    assert [r["epoch"] for r in result.recoveries] == [1]
+    assert result.recoveries[0]["ridge"] == 1e-6 and result.recoveries[0]["lr_scale"] == 0.1
+    assert len(result.history) == 10 and all(np.isfinite(h["loss"]) for h in result.history)
     assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
 
 
-def test_non_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
-    _train_with_the_ninth_fit_broken(
-        small_data,
-        monkeypatch,
-        lambda k: k * float("nan"),
-        "loss became non-finite at epoch 1; the model holds the best weights \\(epoch 0\\)",
-    )
-
-
-def test_a_non_finite_gradient_of_a_finite_loss_stops_with_a_clear_error(small_data, monkeypatch):
-    # sqrt(0) adds nothing to K but has an infinite derivative: the gradient is NaN.
-    _train_with_the_ninth_fit_broken(
-        small_data,
-        monkeypatch,
-        lambda k: k + torch.sqrt(k.sum() * 0.0),
-        "gradients became non-finite .* at epoch 1; the model holds the best weights",
-    )
+@pytest.mark.parametrize("break_k", [_nan, _nan_gradient], ids=["loss", "gradient"])
+def test_a_training_that_stays_non_finite_stops_with_a_clear_error(small_data, monkeypatch, break_k):
+    net = build_model(ModelConfig(hidden=[16], n_observables=4))
+    with pytest.warns(koopfast.TrainingWarning) as caught:
+        with pytest.raises(
+            TrainingDivergedError,
+            match="went non-finite 4 times .*; the model holds the best weights \\(epoch 0\\)",
+        ):
+            _train_with_broken_fits(small_data, monkeypatch, net, break_k, lambda n: n >= 9)
+    assert len(caught) == 3
+    assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
 
 
 def test_lstsq_propagates_non_finite_data():

@@ -217,3 +217,6 @@ class TrainResult:
     # settings) and the name of the one kept.
     candidates: list[dict] = field(default_factory=list)
     kept: str = ""
+    # Recoveries from a non-finite loss or gradient (`trainer.RECOVERIES`): epoch, batch, what went
+    # non-finite, and the ridge and learning-rate factor trained with after it.
+    recoveries: list[dict] = field(default_factory=list)

@@ -91,7 +91,10 @@ def fit_windows(cfg: TrainConfig, x: torch.Tensor, u: torch.Tensor, valid: torch
 
 
 def stability_penalty(cfg: TrainConfig, K: torch.Tensor) -> torch.Tensor:
-    """``stability_weight`` · Σ relu(|λ_i(K)| − 1)²."""
+    """``stability_weight`` · Σ relu(|λ_i(K)| − 1)²; NaN for a non-finite K (LAPACK's eigenvalue
+    routine can crash the process on one), which the training recovers from (`Trainer._recover`)."""
+    if not bool(torch.isfinite(K).all()):
+        return K.new_tensor(float("nan"))
     return cfg.stability_weight * (torch.relu(torch.linalg.eigvals(K).abs() - 1.0) ** 2).sum()
 
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict
 
@@ -45,7 +46,7 @@ import torch
 from torch import nn
 
 from ..data import Dataset
-from ..errors import TrainingDivergedError
+from ..errors import TrainingDivergedError, TrainingWarning
 from ..koopman_model import KoopmanModel
 from ..validation import validation_windows, window_rmse
 from . import clock
@@ -54,7 +55,7 @@ from .checkpoint import read_state, write_model_file, write_state
 from .config import DEFAULT_HORIZON, TrainConfig, TrainResult
 from .lstsq import KoopmanFit, fit_koopman
 from .networks import RLDK, DeepKoopmanAE, KoopmanNet, to_koopman_model
-from .objectives import OBJECTIVES, Batch, lift_states
+from .objectives import OBJECTIVES, Batch, fit_windows, lift_states, lifted_pairs
 from .preflight import check_config
 from .refit import probe_rollout_fit, refit
 from .rollout_fit import RolloutFit, probe_seconds
@@ -64,6 +65,15 @@ from .windows import WindowSampler
 
 # What `train` and its callers call after every epoch, as ``on_epoch(model, result)``.
 OnEpoch = Callable[[KoopmanNet, TrainResult], None]
+
+
+# Non-finite batches a training recovers from before it gives up (`Trainer._recover`): each goes
+# back to the best weights, raises the least-squares ridge ×RECOVERY_RIDGE (to at least
+# RECOVERY_MIN_RIDGE) and lowers the learning rate ×RECOVERY_LR.
+RECOVERIES = 3
+RECOVERY_RIDGE = 100.0
+RECOVERY_MIN_RIDGE = 1e-6
+RECOVERY_LR = 0.1
 
 
 def data_horizon(horizon: int | None, lengths: np.ndarray) -> int:
@@ -129,6 +139,8 @@ class Trainer:
         # Trajectories shorter than the horizon give one window each, its missing steps masked.
         self.horizon = data_horizon(cfg.horizon, train_set.lengths)
         self.result = TrainResult(horizon=self.horizon)
+        # The ridge and the learning rate's factor, raised and lowered by each recovery (`_recover`).
+        self.ridge, self.lr_scale = cfg.ridge, 1.0
         self._prepare_data(validation_set)
         H = self.horizon
         weights = torch.tensor([cfg.horizon_decay**h for h in range(H)], dtype=self.dtype, device=self.device)
@@ -201,6 +213,9 @@ class Trainer:
         self.schedule.load_state_dict(state["schedule"])
         self.rng.bit_generator.state = json.loads(state["rng"])
         self.result = TrainResult(**json.loads(state["result"]))
+        if self.result.recoveries:
+            last = self.result.recoveries[-1]
+            self.ridge, self.lr_scale = last["ridge"], last["lr_scale"]
         self.epoch = state["epoch"] + 1
         self.elapsed_before = self.result.history[-1]["time_s"] if self.result.history else 0.0
 
@@ -230,7 +245,7 @@ class Trainer:
             else:
                 z_all = torch.from_numpy(engine.lift(part.x_flat, threads=torch.get_num_threads()))
                 u = torch.from_numpy(part.u_flat)
-            return fit_koopman(z_all[self.s_idx], u[self.k_idx], z_all[self.s_idx + 1], ridge=self.config.ridge)
+            return fit_koopman(z_all[self.s_idx], u[self.k_idx], z_all[self.s_idx + 1], ridge=self.ridge)
 
     def _validate(self):
         """K, B (fitted on the refit sample, or the trained ones), the validation RMSE with them,
@@ -293,7 +308,7 @@ class Trainer:
         """K, B for a batch: the trained parameters, or the least-squares fit on its pairs."""
         if self.operator is not None:
             return self.operator[0], self.operator[1], None
-        fit = fit_koopman(z, uu, z_next, ridge=self.config.ridge)
+        fit = fit_koopman(z, uu, z_next, ridge=self.ridge)
         return fit.K.to(self.dtype), fit.B.to(self.dtype), fit
 
     def _loss(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
@@ -346,22 +361,65 @@ class Trainer:
             if self.budget.limited and (self.epoch > first_epoch or b > 0) and self._seconds_left() < self.t_batch:
                 return losses, True
             t = clock.now()
-            loss = self._loss(*self._windows())
+            windows = self._windows()
+            loss = self._loss(*windows)
             if not torch.isfinite(loss):
-                raise self._diverged("loss became non-finite")
+                self._recover(f"the loss of batch {b} became non-finite: {self._diagnose(*windows)}", b)
+                continue
             self.optimiser.zero_grad(set_to_none=True)
             loss.backward()
             # A finite loss can still have a non-finite gradient (an ill-conditioned least-squares
             # fit's backward), which would make every weight NaN at this step.
-            if not all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None):
-                raise self._diverged(
-                    "gradients became non-finite (an ill-conditioned least-squares fit: a larger ridge may help)"
-                )
+            bad = [
+                name for name, p in model.named_parameters() if p.grad is not None and not bool(p.grad.isfinite().all())
+            ]
+            if bad:
+                self._recover(f"the gradient of batch {b} became non-finite in {', '.join(bad[:3])}", b)
+                continue
             self.optimiser.step()
             self.schedule.step()
             losses.append(float(loss.detach()))
             self._note_batch_time(clock.now() - t, b == 0 and self.epoch == first_epoch, b)
         return losses, False
+
+    def _diagnose(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None) -> str:
+        """Which tensor of a batch whose loss is non-finite is the first to be: the weights, the
+        lifted states, the least-squares [K B], or the rollout."""
+        model = self.model
+        with torch.no_grad():
+            bad = [name for name, p in model.named_parameters() if not bool(p.isfinite().all())]
+            if bad:
+                return f"the weights {', '.join(bad[:3])} are non-finite"
+            z, uu, z_next, _ = lifted_pairs(model, *fit_windows(self.config, xw, uw, valid))
+            if not bool(z.isfinite().all()):
+                return "the lifted states Φ(x) are non-finite"
+            K, B, _ = self._operator(z, uu, z_next)
+            if not bool(K.isfinite().all() and B.isfinite().all()):
+                return f"the least-squares [K B] is non-finite (ridge {self.ridge:g})"
+            return "the rollout of the fitted [K B] overflows"
+
+    def _recover(self, what: str, batch: int) -> None:
+        """Recover from a non-finite batch `what`: back to the best weights, the optimiser's moments
+        reset, the ridge ×`RECOVERY_RIDGE` and the learning rate ×`RECOVERY_LR`; after
+        `RECOVERIES` of them, give up (`TrainingDivergedError`)."""
+        if len(self.result.recoveries) >= RECOVERIES:
+            raise self._diverged(f"went non-finite {RECOVERIES + 1} times (last: {what})")
+        self.model.load_state_dict(self.best_state)
+        self.optimiser.state.clear()
+        self.ridge = max(self.ridge * RECOVERY_RIDGE, RECOVERY_MIN_RIDGE)
+        self.lr_scale *= RECOVERY_LR
+        self.schedule.base_lrs = [lr * RECOVERY_LR for lr in self.schedule.base_lrs]
+        for group, lr in zip(self.optimiser.param_groups, self.schedule.base_lrs):
+            group["lr"] = lr * self._lr_factor(self.schedule.last_epoch)
+        self.result.recoveries.append(
+            {"epoch": self.epoch, "batch": batch, "reason": what, "ridge": self.ridge, "lr_scale": self.lr_scale}
+        )
+        warnings.warn(
+            f"training: {what} at epoch {self.epoch}; recovered from the best weights with ridge {self.ridge:g} "
+            f"and the learning rate ×{self.lr_scale:g}",
+            TrainingWarning,
+            stacklevel=4,
+        )
 
     def _diverged(self, what: str) -> TrainingDivergedError:
         """The error of a training run whose `what`, the best weights restored."""
@@ -371,7 +429,7 @@ class Trainer:
             f"training {what} at epoch {self.epoch}; the model holds the best weights (epoch {self.result.best_epoch})"
         )
 
-    def _end_epoch(self, losses: list[float], t_epoch: float, bar) -> None:
+    def _end_epoch(self, losses: list[float], bar) -> None:
         """Validate, record, keep the best, checkpoint and report one finished epoch."""
         cfg, model, result = self.config, self.model, self.result
         model.eval()
@@ -406,13 +464,13 @@ class Trainer:
                 }
                 write_model_file(model, fit, self.train_set.dt, cfg.checkpoint, info)
         if bar is not None:
-            if self.time_binds:  # the bar counts to the epoch the budget is projected to end at
-                epoch_s = clock.now() - t_epoch
-                ahead = max(int(self._seconds_left() / max(epoch_s, 1e-9)), 0)
-                bar.total = min(cfg.max_epochs, self.epoch + 1 + ahead)
-            bar.update(1)
+            # Under a time budget the bar counts its seconds (a total that does not move), else epochs.
+            bar.update(min(self.budget.elapsed(), bar.total) - bar.n if self.budget.limited else 1)
             bar.set_postfix(
-                loss=f"{np.mean(losses):.3e}", val_rmse=f"{val:.3e}", best=f"{result.best_validation_rmse:.3e}"
+                epoch=f"{self.epoch + 1}/{cfg.max_epochs}",
+                loss=f"{np.mean(losses):.3e}",
+                val_rmse=f"{val:.3e}",
+                best=f"{result.best_validation_rmse:.3e}",
             )
         self.epoch += 1
         if cfg.checkpoint:
@@ -453,16 +511,28 @@ class Trainer:
         if cfg.progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=cfg.max_epochs, desc=f"train {type(model).__name__}", unit="epoch", leave=False)
-            bar.update(first_epoch)
+            desc = f"train {type(model).__name__}"
+            if budget.limited:
+                bar = tqdm(
+                    total=budget.seconds,
+                    desc=desc,
+                    unit="s",
+                    leave=False,
+                    bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}{postfix}]",
+                )
+                bar.update(min(budget.elapsed(), bar.total))
+            else:
+                bar = tqdm(total=cfg.max_epochs, desc=desc, unit="epoch", leave=False)
+                bar.update(first_epoch)
         try:
             while self.epoch < cfg.max_epochs:
-                t_epoch = clock.now()
                 losses, cut = self._epoch(first_epoch)
+                if not losses and not cut:
+                    continue  # every batch was recovered from (`_recover`, which gives up in time)
                 if not losses:
                     result.stop_reason = out_of_time
                     break
-                self._end_epoch(losses, t_epoch, bar)
+                self._end_epoch(losses, bar)
                 if on_epoch is not None:
                     on_epoch(model, result)
                 if budget.seconds is not None and result.history[-1]["time_s"] >= PROBE_AT * (
@@ -494,7 +564,7 @@ class Trainer:
             result.condition_number = refit(
                 model,
                 self.train_set,
-                ridge=cfg.ridge,
+                ridge=self.ridge,
                 radius=cfg.spectral_radius,
                 time_limit_s=left,
                 rollout=self.rollout_fit,
