@@ -62,21 +62,84 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     assert passing and rows[default_module.choose(rows, passing)] is kept
     dmdc = next(r for r in rows if r["name"] == "DMDc")
     assert dmdc["validation_score"] == pytest.approx(window_rmse(fit_dmdc(data.train), *windows, 1, scale=scale))
-    # The dictionary is the pick of the whole tuning grid (every size, length scale and ridge), and
+    # The dictionary is the pick of the whole tuning grid (every size, length scale and ridge, and
+    # the settings its widening tried past the grid's edge, one size and length scale a step), and
     # the RLDK was built on it.
     edmdc = next(r for r in rows if r["name"].startswith("EDMDc"))["settings"]
     grid = model.info["default"]["dictionary_grid"]
     settings = lambda r: (r["n_features"], r["length_scale"], r["ridge"])  # noqa: E731
-    assert sorted(map(settings, grid)) == sorted(
+    product = set(
         itertools.product(
             default_module.TUNING_FEATURES, default_module.TUNING_LENGTH_SCALES, default_module.TUNING_RIDGES
         )
     )
+    assert product <= set(map(settings, grid))
+    widened = [r for r in grid if settings(r) not in product]
+    path = edmdc["search_path"]
+    assert len(path) <= default_module.WIDENINGS
+    assert {(p["widened"], p["to"]) for p in path} == {
+        (k, r[k])
+        for r in widened
+        for k in ("n_features", "length_scale", "ridge")
+        if r[k] not in {s[k] for s in _grid_rows()}
+    }
     assert settings(edmdc) == settings(default_module.simplest_of_tie(grid))
     rldk = next(r for r in rows if r["name"] == "RLDK")["settings"]["model_config"]
     assert rldk["fourier_features"] == edmdc["n_features"] and rldk["n_observables"] == 4
     ensemble = next(r for r in rows if r["name"] == "RLDK ensemble")["settings"]
     assert ensemble["members"] == 2 and ensemble["model_config"]["fourier_features"] == 0
+
+
+def _grid_rows() -> list[dict]:
+    """The tuning grid's settings, as rows."""
+    grid = itertools.product(
+        default_module.TUNING_FEATURES, default_module.TUNING_LENGTH_SCALES, default_module.TUNING_RIDGES
+    )
+    return [{"n_features": f, "length_scale": ell, "ridge": r} for f, ell, r in grid]
+
+
+def _synthetic_evaluate(best_scale: float, best_ridge: float, seen: list):
+    """A tuning's `evaluate` whose score is lowest at `best_scale` and `best_ridge` and falls with
+    the features; each call is recorded in `seen`."""
+
+    def score(size, scale, ridge):
+        return np.log2(scale / best_scale) ** 2 + 100.0 / size + (0.0 if ridge == best_ridge else 0.01)
+
+    def evaluate(size, scale, ridges):
+        seen.append((size, scale, tuple(ridges)))
+        return [
+            {"n_features": size, "length_scale": scale, "ridge": r, "validation_rmse": score(size, scale, r)}
+            for r in ridges
+        ]
+
+    return evaluate, score
+
+
+def test_the_dictionary_search_widens_past_its_grids_edge():
+    seen: list = []
+    evaluate, score = _synthetic_evaluate(0.125, 1e-5, seen)
+    grid = [{**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"])} for r in _grid_rows()]
+    path = default_module.widen_search(grid, evaluate, max_features=400)
+    # The pick (200 features, ℓ 0.5, ridge 1e-5) sits on three edges: each is stepped past, then ℓ
+    # alone, where the fourth step ends the search with the best ℓ (0.125) found.
+    assert [(p["widened"], p["to"]) for p in path] == [
+        ("length_scale", 0.25),
+        ("n_features", 400),
+        ("ridge", 1e-2),
+        ("length_scale", 0.125),
+    ]
+    assert seen[1:3] == [(400, 0.5, (1e-8, 1e-5)), (200, 0.5, (1e-2,))] and len(seen) == default_module.WIDENINGS
+    pick = default_module.simplest_of_tie(grid)
+    assert (pick["n_features"], pick["length_scale"], pick["ridge"]) == (200, 0.125, 1e-5)
+    # A pick inside the grid, or the data's feature cap, stops it.
+    seen.clear()
+    evaluate, score = _synthetic_evaluate(1.0, 1e-8, seen)
+    interior = [{**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"]) + 10 * (r["n_features"] > 50)}
+                for r in _grid_rows()]  # fmt: skip
+    assert default_module.widen_search(interior, evaluate, max_features=400) == [] and seen == []
+    evaluate, score = _synthetic_evaluate(1.0, 1e-8, seen)
+    capped = [{**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"])} for r in _grid_rows()]
+    assert default_module.widen_search(capped, evaluate, max_features=300) == [] and seen == []
 
 
 def _rows(*scores):

@@ -69,6 +69,16 @@ FINALISTS = 2
 # predicted 2 s ahead twice as badly (0.0244 against 0.0119); on the noise-free DC motor the
 # settings that predicted better held out scored 0.086–0.32 % lower.
 TUNING_TIE = 5e-4
+# Where the tuning's pick lies on its grid's edge, the search steps past it (`widen_search`): a
+# length scale halved or doubled (within WIDEST_LENGTH_SCALES), twice the features (up to
+# MAX_FEATURES, and no more than the sample's pairs over PAIRS_PER_FEATURE), a ridge ×1000 (up to
+# MAX_RIDGE); at most WIDENINGS steps, each fitting one size and length scale, so that its cost is
+# counted, not timed.
+WIDENINGS = 4
+WIDEST_LENGTH_SCALES = (0.0625, 16.0)
+MAX_FEATURES = 800
+PAIRS_PER_FEATURE = 50
+MAX_RIDGE = 1e-2
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
 DEFAULT_OBSERVABLES = 4
 # The default network's fit: ridge 1e-8, the tuning grid's smaller; ρ(K) keeps the "auto" bound, its
@@ -160,7 +170,9 @@ def tune_dictionary(
     `TUNING_RIDGES` on the training trajectories by the training's validation score: on a sample of
     about `TUNING_PAIRS` pairs where there are more, whose pick and next best sizes and length
     scales (`FINALISTS` in all) are then fitted on every pair with each ridge and scored again; of a
-    tie of scores the simplest (`simplest_of_tie`). The pick, fitted on every pair."""
+    tie of scores the simplest (`simplest_of_tie`). Where the sample's pick lies on the grid's edge
+    the search steps past it first (`widen_search`; ``settings["search_path"]``). The pick, fitted
+    on every pair."""
     t0 = clock.now()
     # The whole search runs in the training data's standardised frame (`koopfast.standardise`).
     frame = Standardisation.of(train_set, x_eq)
@@ -179,6 +191,15 @@ def tune_dictionary(
         threads=config.threads,
         steps=config.validation_horizon,
     )
+    sample = train_set.subset(chosen)
+
+    def evaluate(size: int, scale: float, ridges: tuple[float, ...]) -> list[dict]:
+        return tune_edmdc_features(
+            sample, validation_set, "fourier", (size,), (scale,), ridges,
+            seed=config.seed, threads=config.threads, steps=config.validation_horizon,
+        )[1]  # fmt: skip
+
+    path = widen_search(grid, evaluate, min(MAX_FEATURES, int(sample.lengths.sum()) // PAIRS_PER_FEATURE))
     sampled = count < len(train_set)
     pick = simplest_of_tie(grid)
     # The finalists: the sample's pick and the next best sizes and length scales.
@@ -213,6 +234,7 @@ def tune_dictionary(
         "spectral_radius": radii,
         "fit_s": gram_s + clock.now() - t_fit,
         "grid": grid,
+        "search_path": path,
         "finalists": finalists,
     }
     return Candidate("EDMDc (tuned Fourier features)", model, clock.now() - t0, settings)
@@ -225,6 +247,48 @@ def _report(config: TrainConfig, line: str) -> None:
         from tqdm.auto import tqdm
 
         tqdm.write(f"train_default: {line}", file=sys.stderr)
+
+
+def widen_search(grid: list[dict], evaluate, max_features: int) -> list[dict]:
+    """Steps the dictionary search past its grid's edge while its pick lies there (`WIDENINGS`).
+
+    Parameters
+    ----------
+    grid : list of dict
+        The tuning rows so far (`tune_edmdc_features`' grid); the new rows are appended.
+    evaluate : callable
+        ``evaluate(n_features, length_scale, ridges)`` gives the rows of one size and length scale
+        with each of `ridges`.
+    max_features : int
+        The most features the data support.
+
+    Returns
+    -------
+    list of dict
+        The path taken: per step, which setting was widened, to what, and the best score there.
+    """
+    path: list[dict] = []
+    low, high = WIDEST_LENGTH_SCALES
+    while len(path) < WIDENINGS:
+        pick = simplest_of_tie(grid)
+        sizes, scales, ridges = (sorted({r[k] for r in grid}) for k in ("n_features", "length_scale", "ridge"))
+        steps = []
+        if pick["length_scale"] == scales[0] and scales[0] / 2 >= low:
+            steps.append(("length_scale", scales[0] / 2))
+        if pick["length_scale"] == scales[-1] and scales[-1] * 2 <= high:
+            steps.append(("length_scale", scales[-1] * 2))
+        if pick["n_features"] == sizes[-1] and sizes[-1] * 2 <= max_features:
+            steps.append(("n_features", sizes[-1] * 2))
+        if pick["ridge"] == ridges[-1] and ridges[-1] * 1e3 <= MAX_RIDGE:
+            steps.append(("ridge", ridges[-1] * 1e3))
+        if not steps:
+            break
+        for name, value in steps[: WIDENINGS - len(path)]:
+            at = {**pick, name: value}
+            rows = evaluate(at["n_features"], at["length_scale"], (value,) if name == "ridge" else tuple(ridges))
+            grid.extend(rows)
+            path.append({"widened": name, "to": value, "best_there": min(r["validation_rmse"] for r in rows)})
+    return path
 
 
 def simplest_of_tie(rows: list[dict]) -> dict:
