@@ -134,8 +134,10 @@ def test_the_dictionary_search_widens_past_its_grids_edge():
     # A pick inside the grid, or the data's feature cap, stops it.
     seen.clear()
     evaluate, score = _synthetic_evaluate(1.0, 1e-8, seen)
-    interior = [{**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"]) + 10 * (r["n_features"] > 50)}
-                for r in _grid_rows()]  # fmt: skip
+    interior = [
+        {**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"]) + 10.0 * (r["n_features"] > 50)}
+        for r in _grid_rows()
+    ]  # the fewest features win
     assert default_module.widen_search(interior, evaluate, max_features=400) == [] and seen == []
     evaluate, score = _synthetic_evaluate(1.0, 1e-8, seen)
     capped = [{**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"])} for r in _grid_rows()]
@@ -241,6 +243,40 @@ def test_control_checks_catch_a_growing_lifted_rollout_and_an_unstabilisable_mod
     stuck.K, stuck.B = np.diag([1.05, 0.9]), np.zeros_like(stuck.B)  # a growing mode no input reaches
     checks = control_checks(stuck, data.validation)
     assert not checks["stabilisable"] and not checks["passed"] and "not stabilisable" in checks["reason"]
+
+
+def _inverted_pendulum(x, u):
+    """θ̈ = 4 sin θ + u, upright at θ = 0: open-loop unstable."""
+    return np.stack([x[:, 1], 4.0 * np.sin(x[:, 0]) + u[:, 0]], axis=1)
+
+
+def test_control_checks_close_the_loop_on_a_model_of_an_unstable_plant():
+    # Episodes under a stabilising feedback u = −8θ − 3θ̇ plus held noise: every good model of the
+    # plant grows under the replayed inputs, so the check closes its rollouts by its own LQR.
+    plant = koopfast.PythonSystem(_inverted_pendulum, 2, 1, name="inverted")
+    rng = np.random.default_rng(0)
+    xs, us = [rng.uniform(-0.3, 0.3, (300, 2))], []
+    noise = np.repeat(rng.normal(0.0, 1.0, (300, 50, 1)), 5, axis=1)
+    for k in range(250):
+        uk = noise[:, k] - xs[-1] @ np.array([[8.0, 3.0]]).T
+        us.append(uk)
+        xs.append(koopfast.simulate(plant, xs[-1], uk[:, None], 0.02)[:, 1])
+    measured = np.stack(xs, 1) + rng.normal(0.0, 1e-3, (300, 251, 2))
+    data = koopfast.Dataset(measured, np.stack(us, 1), 0.02).split(seed=0)
+    assert default_module.open_loop_growth(data.validation) > 1.02
+    model = fit_dmdc(data.train)
+    x, u = data.validation.spread_windows(50)
+    replayed = model.rollout(x[:, 0], u, correct=False, on_diverge="ignore")
+    assert np.nanmax(np.abs(replayed)) > 10 * np.abs(data.validation.x_flat).max()  # what the open-loop check saw
+    checks = control_checks(model, data.validation)
+    assert checks["passed"] and checks["lifted_check"].startswith("under its LQR")
+    # A model whose closed loop still leaves the data's range fails: B scaled down 100-fold, its
+    # LQR (designed on it, R = I) barely acts on the true growth it keeps.
+    weak = fit_dmdc(data.train)
+    weak.B = weak.B * 1e-2
+    weak.K = weak.K @ np.diag([1.3, 1.0])
+    checks = control_checks(weak, data.validation)
+    assert not checks["lifted_bounded"] and "under its LQR" in checks["reason"]
 
 
 def test_a_given_network_is_the_rldk_candidate(data):

@@ -114,10 +114,14 @@ def control_checks(model: KoopmanModel, data: Dataset) -> dict:
 
     - ``"stabilisable"``: LQR on its linearisation at x_eq (`design_lqr`, ``design="linearised"``,
       Q = I, R = I) exists, so (A, B) there is stabilisable;
-    - ``"lifted_bounded"``: its pure lifted rollouts (z⁺ = K z + B u, no re-lifting: what a lifted
-      MPC predicts with) from the first states of up to `CHECK_TRAJECTORIES` trajectories spread
-      through `data`, under their own inputs and for their whole length, stay within
-      `LIFTED_BOUND` times the data's largest standardised excursion.
+    - ``"lifted_bounded"``: its pure lifted rollouts (z⁺ = K z + B u + c, no re-lifting: what a
+      lifted MPC predicts with) from the first states of up to `CHECK_TRAJECTORIES` trajectories
+      spread through `data`, under their own inputs and for their whole length, stay within
+      `LIFTED_BOUND` times the data's largest standardised excursion. Where the data show an
+      open-loop unstable plant (DMDc's largest real eigenvalue above 1: the cart-pole upright,
+      data under a stabilising feedback), whose every good model must grow under replayed inputs,
+      the rollouts are closed instead by that LQR and must stay
+      within the bound so; ``"lifted_check"`` says which.
 
     Parameters
     ----------
@@ -132,32 +136,57 @@ def control_checks(model: KoopmanModel, data: Dataset) -> dict:
         Both flags, ``"passed"`` (both), and ``"reason"`` (why not, or "").
     """
     from ..control import design_lqr
+    from ..loops import closed_loop
 
     reasons = []
     try:
-        design_lqr(model, design="linearised", method="discrete")
+        lqr = design_lqr(model, design="linearised", method="discrete")
         stabilisable = True
     except ControlDesignError as exc:
-        stabilisable = False
+        lqr, stabilisable = None, False
         reasons.append(f"its linearisation at x_eq is not stabilisable ({exc})")
     x, u = data.spread_windows(min(CHECK_TRAJECTORIES, len(data)))
     mean, std = data.x_flat.mean(axis=0), data.x_flat.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
     reach = LIFTED_BOUND * float(np.max(np.abs((data.x_flat - mean) / scale)))
-    with np.errstate(all="ignore"):
-        pred = model.rollout(x[:, 0], u, correct=False, on_diverge="ignore")
-        excursion = float(np.max(np.abs((pred - mean) / scale)))
+
+    def excursion_of(states: np.ndarray) -> float:
+        with np.errstate(all="ignore"):
+            return float(np.max(np.abs((states - mean) / scale)))
+
+    excursion = excursion_of(model.rollout(x[:, 0], u, correct=False, on_diverge="ignore"))
+    lifted_check = "open loop"
+    growth = open_loop_growth(data)
+    if not excursion <= reach and growth > 1.0 and lqr is not None:
+        # An unstable plant's model must grow under replayed inputs: what a controller needs is
+        # that its prediction stays bounded under the feedback designed on it.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a diverged rollout is the check's finding, not a warning
+            run = closed_loop(model, lqr, x[:, 0], u.shape[1], on_diverge="ignore")
+        excursion = excursion_of(run.states)
+        lifted_check = f"under its LQR (an open-loop unstable plant: DMDc's real eigenvalue {growth:.4g})"
     lifted_bounded = bool(np.isfinite(excursion) and excursion <= reach)
     if not lifted_bounded:
         reasons.append(
-            f"its pure lifted rollouts leave the data's range (standardised excursion {excursion:.3g} > {reach:.3g})"
+            f"its pure lifted rollouts ({lifted_check}) leave the data's range (standardised excursion "
+            f"{excursion:.3g} > {reach:.3g})"
         )
     return {
         "stabilisable": stabilisable,
         "lifted_bounded": lifted_bounded,
+        "lifted_check": lifted_check,
         "passed": stabilisable and lifted_bounded,
         "reason": "; ".join(reasons),
     }
+
+
+def open_loop_growth(data: Dataset) -> float:
+    """The largest real eigenvalue of DMDc's A on `data` (0 if none is positive): above 1, the data
+    show a plant that diverges from where it is open loop (as `refit.linear_growth` measures it; an
+    oscillating pair just outside the circle is a fitting artefact and does not count)."""
+    eig = np.linalg.eigvals(fit_dmdc(data).K)
+    real = eig.real[eig.imag == 0]
+    return float(max(real.max(), 0.0)) if len(real) else 0.0
 
 
 def tune_dictionary(
