@@ -721,12 +721,13 @@ def _nan_gradient(k):
     ids=["loss", "gradient"],
 )
 def test_a_non_finite_batch_is_recovered_from(small_data, monkeypatch, break_k, match):
-    # One broken batch: back to the best weights with a larger ridge and a smaller step, warned.
+    # One broken batch (its fit's K): back to the best weights with a larger ridge, warned; the
+    # weights were fine, so the step stays.
     with pytest.warns(koopfast.TrainingWarning, match=match + ".* at epoch 1; recovered from the best weights"):
         net = build_model(ModelConfig(hidden=[16], n_observables=4))
         result = _train_with_broken_fits(small_data, monkeypatch, net, break_k, lambda n: n == 9)
     assert [r["epoch"] for r in result.recoveries] == [1]
-    assert result.recoveries[0]["ridge"] == 1e-6 and result.recoveries[0]["lr_scale"] == 0.1
+    assert result.recoveries[0]["ridge"] == 1e-6 and result.recoveries[0]["lr_scale"] == 1.0
     assert len(result.history) == 10 and all(np.isfinite(h["loss"]) for h in result.history)
     assert all(torch.all(torch.isfinite(p)) for p in net.parameters())
 

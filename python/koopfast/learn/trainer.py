@@ -68,8 +68,9 @@ OnEpoch = Callable[[KoopmanNet, TrainResult], None]
 
 
 # Non-finite batches a training recovers from before it gives up (`Trainer._recover`): each goes
-# back to the best weights, raises the least-squares ridge ×RECOVERY_RIDGE (to at least
-# RECOVERY_MIN_RIDGE) and lowers the learning rate ×RECOVERY_LR.
+# back to the best weights and raises the least-squares ridge ×RECOVERY_RIDGE (to at least
+# RECOVERY_MIN_RIDGE); where the weights or the lifted states themselves went non-finite (a step
+# too large, not an ill-conditioned fit), it also lowers the learning rate ×RECOVERY_LR.
 RECOVERIES = 3
 RECOVERY_RIDGE = 100.0
 RECOVERY_MIN_RIDGE = 1e-6
@@ -364,7 +365,8 @@ class Trainer:
             windows = self._windows()
             loss = self._loss(*windows)
             if not torch.isfinite(loss):
-                self._recover(f"the loss of batch {b} became non-finite: {self._diagnose(*windows)}", b)
+                what, step_too_large = self._diagnose(*windows)
+                self._recover(f"the loss of batch {b} became non-finite: {what}", b, step_too_large)
                 continue
             self.optimiser.zero_grad(set_to_none=True)
             loss.backward()
@@ -374,7 +376,7 @@ class Trainer:
                 name for name, p in model.named_parameters() if p.grad is not None and not bool(p.grad.isfinite().all())
             ]
             if bad:
-                self._recover(f"the gradient of batch {b} became non-finite in {', '.join(bad[:3])}", b)
+                self._recover(f"the gradient of batch {b} became non-finite in {', '.join(bad[:3])}", b, False)
                 continue
             self.optimiser.step()
             self.schedule.step()
@@ -382,33 +384,35 @@ class Trainer:
             self._note_batch_time(clock.now() - t, b == 0 and self.epoch == first_epoch, b)
         return losses, False
 
-    def _diagnose(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None) -> str:
-        """Which tensor of a batch whose loss is non-finite is the first to be: the weights, the
-        lifted states, the least-squares [K B], or the rollout."""
+    def _diagnose(self, xw: torch.Tensor, uw: torch.Tensor, valid: torch.Tensor | None) -> tuple[str, bool]:
+        """Which tensor of a batch whose loss is non-finite is the first to be (the weights, the
+        lifted states, the least-squares [K B], or the rollout), and whether that says the last
+        step was too large (the weights or the lifted states)."""
         model = self.model
         with torch.no_grad():
             bad = [name for name, p in model.named_parameters() if not bool(p.isfinite().all())]
             if bad:
-                return f"the weights {', '.join(bad[:3])} are non-finite"
+                return f"the weights {', '.join(bad[:3])} are non-finite", True
             z, uu, z_next, _ = lifted_pairs(model, *fit_windows(self.config, xw, uw, valid))
             if not bool(z.isfinite().all()):
-                return "the lifted states Φ(x) are non-finite"
+                return "the lifted states Φ(x) are non-finite", True
             K, B, _ = self._operator(z, uu, z_next)
             if not bool(K.isfinite().all() and B.isfinite().all()):
-                return f"the least-squares [K B] is non-finite (ridge {self.ridge:g})"
-            return "the rollout of the fitted [K B] overflows"
+                return f"the least-squares [K B] is non-finite (ridge {self.ridge:g})", False
+            return f"the rollout of the fitted [K B] overflows (ridge {self.ridge:g})", False
 
-    def _recover(self, what: str, batch: int) -> None:
+    def _recover(self, what: str, batch: int, step_too_large: bool) -> None:
         """Recover from a non-finite batch `what`: back to the best weights, the optimiser's moments
-        reset, the ridge ×`RECOVERY_RIDGE` and the learning rate ×`RECOVERY_LR`; after
-        `RECOVERIES` of them, give up (`TrainingDivergedError`)."""
+        reset, the ridge ×`RECOVERY_RIDGE`, and where `step_too_large` the learning rate
+        ×`RECOVERY_LR`; after `RECOVERIES` of them, give up (`TrainingDivergedError`)."""
         if len(self.result.recoveries) >= RECOVERIES:
             raise self._diverged(f"went non-finite {RECOVERIES + 1} times (last: {what})")
         self.model.load_state_dict(self.best_state)
         self.optimiser.state.clear()
         self.ridge = max(self.ridge * RECOVERY_RIDGE, RECOVERY_MIN_RIDGE)
-        self.lr_scale *= RECOVERY_LR
-        self.schedule.base_lrs = [lr * RECOVERY_LR for lr in self.schedule.base_lrs]
+        factor = RECOVERY_LR if step_too_large else 1.0
+        self.lr_scale *= factor
+        self.schedule.base_lrs = [lr * factor for lr in self.schedule.base_lrs]
         for group, lr in zip(self.optimiser.param_groups, self.schedule.base_lrs):
             group["lr"] = lr * self._lr_factor(self.schedule.last_epoch)
         self.result.recoveries.append(
