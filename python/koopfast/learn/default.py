@@ -73,10 +73,13 @@ TUNING_TIE = 5e-4
 # length scale halved or doubled (within WIDEST_LENGTH_SCALES), twice the features (up to
 # MAX_FEATURES, and no more than the sample's pairs over PAIRS_PER_FEATURE), a ridge ×1000 (up to
 # MAX_RIDGE); at most WIDENINGS steps, each fitting one size and length scale, so that its cost is
-# counted, not timed.
+# counted, and under a time budget none once the tuning has used WIDENING_SHARE of it. 800
+# features took the 8-state chain of benches/bench_default_plants.py to 122 s of a 60 s budget
+# (the observable rows' bound on 800 × 800), so one doubling of the grid's largest is the most.
 WIDENINGS = 4
+WIDENING_SHARE = 0.25
 WIDEST_LENGTH_SCALES = (0.0625, 16.0)
-MAX_FEATURES = 800
+MAX_FEATURES = 400
 PAIRS_PER_FEATURE = 50
 MAX_RIDGE = 1e-2
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
@@ -228,7 +231,13 @@ def tune_dictionary(
             seed=config.seed, threads=config.threads, steps=config.validation_horizon,
         )[1]  # fmt: skip
 
-    path = widen_search(grid, evaluate, min(MAX_FEATURES, int(sample.lengths.sum()) // PAIRS_PER_FEATURE))
+    budget = config.time_budget_s
+    path = widen_search(
+        grid,
+        evaluate,
+        min(MAX_FEATURES, int(sample.lengths.sum()) // PAIRS_PER_FEATURE),
+        lambda: budget is None or clock.now() - t0 < WIDENING_SHARE * budget,
+    )
     sampled = count < len(train_set)
     pick = simplest_of_tie(grid)
     # The finalists: the sample's pick and the next best sizes and length scales.
@@ -278,7 +287,7 @@ def _report(config: TrainConfig, line: str) -> None:
         tqdm.write(f"train_default: {line}", file=sys.stderr)
 
 
-def widen_search(grid: list[dict], evaluate, max_features: int) -> list[dict]:
+def widen_search(grid: list[dict], evaluate, max_features: int, may_widen=lambda: True) -> list[dict]:
     """Steps the dictionary search past its grid's edge while its pick lies there (`WIDENINGS`).
 
     Parameters
@@ -290,6 +299,8 @@ def widen_search(grid: list[dict], evaluate, max_features: int) -> list[dict]:
         with each of `ridges`.
     max_features : int
         The most features the data support.
+    may_widen : callable, optional
+        Asked before each step: False ends the search (the budget's share is spent).
 
     Returns
     -------
@@ -298,7 +309,7 @@ def widen_search(grid: list[dict], evaluate, max_features: int) -> list[dict]:
     """
     path: list[dict] = []
     low, high = WIDEST_LENGTH_SCALES
-    while len(path) < WIDENINGS:
+    while len(path) < WIDENINGS and may_widen():
         pick = simplest_of_tie(grid)
         sizes, scales, ridges = (sorted({r[k] for r in grid}) for k in ("n_features", "length_scale", "ridge"))
         steps = []
@@ -313,6 +324,8 @@ def widen_search(grid: list[dict], evaluate, max_features: int) -> list[dict]:
         if not steps:
             break
         for name, value in steps[: WIDENINGS - len(path)]:
+            if path and not may_widen():
+                break
             at = {**pick, name: value}
             rows = evaluate(at["n_features"], at["length_scale"], (value,) if name == "ridge" else tuple(ridges))
             grid.extend(rows)
