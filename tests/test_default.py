@@ -378,6 +378,14 @@ def test_a_network_whose_training_diverges_leaves_the_baselines(data, monkeypatc
     assert result.kept in ("DMDc", "EDMDc (tuned Fourier features)") and model.kind in ("linear", "edmdc")
 
 
+def test_a_networks_refit_is_costed_by_its_own_lifted_size():
+    dictionary = {"fit_s": 8.0, "n_features": 198}
+    ensemble = ModelConfig(n_states=2, n_inputs=1, n_observables=16)
+    assert default_module.network_fit_seconds(dictionary, ensemble, 2) == pytest.approx(8.0 * (34 / 200) ** 2)
+    on_it = ModelConfig(n_states=2, n_inputs=1, n_observables=4, fourier_features=198)
+    assert default_module.network_fit_seconds(dictionary, on_it, 1) == pytest.approx(8.0 * (204 / 200) ** 2)
+
+
 def test_no_network_is_trained_where_the_budget_left_cannot_hold_its_refit(data, monkeypatch):
     now = [0.0]
     monkeypatch.setattr("koopfast.learn.clock.now", lambda: now[0])

@@ -414,6 +414,30 @@ def default_model_config(train_set: Dataset, dictionary: dict, x_eq: list[float]
     )
 
 
+def network_fit_seconds(dictionary: dict, net_config: ModelConfig, members: int) -> float:
+    """The seconds of a least-squares fit on every pair of a network's lifting, from the tuned
+    dictionary's (``dictionary["fit_s"]`` of ``dictionary["n_features"]`` features): the normal
+    equations cost the square of the lifted size, and the network ensemble has no dictionary (a
+    400-feature one had kept it untrained on the 8-state chain of benches/bench_default_plants.py).
+
+    Parameters
+    ----------
+    dictionary : dict
+        `tune_dictionary`'s settings.
+    net_config : ModelConfig
+        The network.
+    members : int
+        Its members.
+
+    Returns
+    -------
+    float
+    """
+    n = net_config.n_states
+    lifted = n + members * net_config.n_observables + net_config.fourier_features
+    return dictionary["fit_s"] * (lifted / (n + dictionary["n_features"])) ** 2
+
+
 def _train_network(
     name: str,
     net_config: ModelConfig,
@@ -547,8 +571,9 @@ def train_default(
             cfg = replace(cfg, time_budget_s=budget.share(len(networks) - i, keep=SCORING_S))
         share = "" if cfg.time_budget_s is None else f" ({cfg.time_budget_s:.1f} s)"
         _report(base, f"training {name}{share}, candidate {i + 3} of {len(networks) + 2}")
+        fit_s = network_fit_seconds(dictionary.settings, net_config, count)
         candidate, results[name] = _train_network(
-            name, net_config, cfg, count, train_set, validation_set, dictionary.settings["fit_s"], on_epoch
+            name, net_config, cfg, count, train_set, validation_set, fit_s, on_epoch
         )
         rldks.append(candidate)
     candidates = [dmdc, dictionary, *rldks]
