@@ -53,3 +53,61 @@ def test_the_score_is_the_rmse_of_the_rollouts_after_their_first_state():
     assert validation_error(model, data, count=3, steps=4) == window_rmse(model, x, u)
     model.K = model.K * 1e200  # a rollout that overflows never wins
     assert window_rmse(model, x, u) == np.inf
+
+
+def _regimes(n_long=3, n_short=60, seed=0):
+    """Long episodes (40 steps) of x⁺ = 0.9 x + u and short ones (15) of x⁺ = 0.5 x + u, joined in order."""
+    rng = np.random.default_rng(seed)
+    xs, us = [], []
+    for a, count, steps in ((0.9, n_long, 40), (0.5, n_short, 15)):
+        for _ in range(count):
+            u = rng.normal(size=(steps, 1))
+            x = [rng.normal(size=1)]
+            for k in range(steps):
+                x.append(a * x[-1] + u[k])
+            xs.append(np.array(x))
+            us.append(u)
+    return Dataset.from_trajectories(xs, us, 0.1)
+
+
+def test_ragged_episodes_give_windows_within_their_own_lengths():
+    data = _regimes(n_long=1, n_short=2)
+    x, u = validation_windows(data, count=10, horizon=30, steps=5)
+    # Starts 0..35 of the 40-step episode (8), 0, 5 and 10 of each 15-step one (3 each): by start.
+    assert x.shape == (14, 6, 1) and u.shape == (14, 5, 1)
+    expected = sorted((k, i) for i, n in enumerate(data.lengths) for k in range(0, int(n) - 5 + 1, 5))
+    for w, (k, i) in enumerate(expected):
+        np.testing.assert_array_equal(x[w], data.trajectory(i)[0][k : k + 6])
+        np.testing.assert_array_equal(u[w], data.trajectory(i)[1][k : k + 5])
+    # Episodes shorter than a window are not scored; a window never outgrows the longest episode.
+    short = Dataset.from_trajectories([np.zeros((4, 1)), np.zeros((9, 1))], [np.zeros((3, 1)), np.zeros((8, 1))], 0.1)
+    assert validation_windows(short, count=5, steps=5)[0].shape == (1, 6, 1)
+    assert validation_windows(short, count=5, steps=50)[0].shape == (1, 9, 1)
+
+
+def test_the_score_ranks_models_as_every_held_out_window_does():
+    # Many short episodes of one regime beside a few long ones of another: a model of the long
+    # ones only must not win the score, as it loses on the held-out states.
+    data = _regimes()
+    models = {}
+    for a in (0.9, 0.5):
+        model = fit_dmdc(data)
+        model.K, model.B, model.c = np.array([[a]]), np.array([[1.0]]), np.zeros(1)
+        models[a] = model
+    scale = np.ones(1)
+
+    def every_window(model) -> float:  # plain numpy: every 10-step window of every episode
+        errors = []
+        for i in range(len(data)):
+            x, u = data.trajectory(i)
+            for k in range(0, len(u) - 10 + 1, 5):
+                z = x[k]
+                for j in range(10):
+                    z = model.K @ z + model.B @ u[k + j] + model.c
+                    errors.append(z - x[k + j + 1])
+        return float(np.sqrt(np.mean(np.square(errors))))
+
+    windows = validation_windows(data, count=400, horizon=20, steps=10)
+    for model in models.values():
+        assert window_rmse(model, *windows, scale=scale) == pytest.approx(every_window(model), rel=1e-12)
+    assert window_rmse(models[0.5], *windows, scale=scale) < window_rmse(models[0.9], *windows, scale=scale)

@@ -27,22 +27,27 @@ def validation_windows(
     steps: int | None = VALIDATION_STEPS,
     stride: int = VALIDATION_STRIDE,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Windows of `steps` steps from every `stride`-th state (None: one window per
-    trajectory, from its first state to its end) of `count` trajectories of `dataset` spread evenly
-    through those with at least `horizon` steps (through all of them where none has;
-    `Dataset.spread_windows`), those cut to the shortest of them.
-    Arrays (b, h+1, n) and (b, h, m); h is at most that shortest length."""
-    long_enough = np.flatnonzero(dataset.lengths >= horizon)
-    if 0 < len(long_enough) < len(dataset):
-        dataset = dataset.subset(long_enough)
-    x, u = dataset.spread_windows(count)
-    T = u.shape[1]
-    if steps is None or steps >= T:
-        return x, u
-    starts = range(0, T - steps + 1, stride)
-    return np.concatenate([x[:, k : k + steps + 1] for k in starts]), np.concatenate(
-        [u[:, k : k + steps] for k in starts]
-    )
+    """Windows of `steps` steps from every `stride`-th state of `count` trajectories of `dataset`
+    spread evenly through those that hold a window (`Dataset.spread_windows`' spread), each cut
+    within its own length, so that short, ragged episodes are scored where they hold a window, as
+    held-out data scores them; `steps` is at most the longest trajectory's length. With `steps`
+    None: one window per trajectory, from its first state to its end, of those with at least
+    `horizon` steps (of all of them where none has), cut to the shortest of them.
+    Arrays (b, h+1, n) and (b, h, m)."""
+    if steps is None:
+        long_enough = np.flatnonzero(dataset.lengths >= horizon)
+        if 0 < len(long_enough) < len(dataset):
+            dataset = dataset.subset(long_enough)
+        return dataset.spread_windows(count)
+    steps = min(steps, int(dataset.lengths.max()))
+    held = dataset.subset(np.flatnonzero(dataset.lengths >= steps))
+    spread = np.unique(np.linspace(0, len(held) - 1, max(count, 1)).round().astype(np.int64))
+    chosen = range(len(held)) if count >= len(held) else spread
+    # Ordered by start, then trajectory.
+    windows = sorted((k, int(i)) for i in chosen for k in range(0, int(held.lengths[i]) - steps + 1, stride))
+    x = np.stack([held.trajectory(i)[0][k : k + steps + 1] for k, i in windows])
+    u = np.stack([held.trajectory(i)[1][k : k + steps] for k, i in windows])
+    return x, u
 
 
 def window_rmse(
