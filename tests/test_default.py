@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from koopfast.baselines import fit_dmdc  # noqa: E402
 from koopfast.evaluate import evaluate, fresh_trajectories  # noqa: E402
 from koopfast.learn import ModelConfig, TrainConfig, control_checks, train_default  # noqa: E402
 from koopfast.learn import default as default_module  # noqa: E402
-from koopfast.learn.budget import SCORING_S  # noqa: E402
+from koopfast.learn.budget import SCORING_S, TUNING_SHARE  # noqa: E402
 from koopfast.validation import validation_windows, window_rmse  # noqa: E402
 
 NAMES = ["DMDc", "EDMDc (tuned Fourier features)", "RLDK", "RLDK ensemble"]
@@ -206,30 +207,64 @@ def test_where_no_candidate_passes_the_best_score_is_kept_and_warned_of(data, mo
     assert result.kept == min(result.candidates, key=lambda r: r["validation_score"])["name"]
 
 
-def test_the_networks_share_what_the_tuning_leaves_of_the_budget(data, monkeypatch):
+def _stub_stages(monkeypatch, tune_s: float, first_network_s: float) -> list:
+    """A simulated clock on which the tuning takes `tune_s` and the first network `first_network_s`
+    (then gives up); returns what each network was given."""
     now = [0.0]
     monkeypatch.setattr("koopfast.learn.clock.now", lambda: now[0])
     real_tune = default_module.tune_dictionary
 
     def slow_tune(*args, **kwargs):
-        now[0] += 7.0  # the tuning takes 7 s of the budget
+        now[0] += tune_s
         return real_tune(*args, **kwargs)
 
     seen = []
 
     def train_members(members, model_config, train_set, validation_set, cfg, on_epoch):
         seen.append((cfg.time_budget_s, cfg.ridge, cfg.spectral_radius, members))
-        now[0] += 8.0  # the first network takes 8 s of its share
+        now[0] += first_network_s if len(seen) == 1 else 0.0
         raise koopfast.TrainingDivergedError("stubbed")
 
     monkeypatch.setattr(default_module, "tune_dictionary", slow_tune)
     monkeypatch.setattr(default_module, "train_members", train_members)
+    return seen
+
+
+def test_the_networks_shares_are_set_by_the_budget_not_by_what_the_tuning_leaves(data, monkeypatch):
+    given = {}
+    # A CPU twice as slow: the tuning takes 7 s instead of 3.5 s; the first network uses 8 s of its share.
+    for tune_s in (3.5, 7.0):
+        seen = _stub_stages(monkeypatch, tune_s, 8.0)
+        with pytest.warns(koopfast.TrainingWarning, match="was given up"):
+            train_default(data.train, data.validation, _config(time_budget_s=30.0))
+        given[tune_s] = seen
+    share = ((1 - TUNING_SHARE) * 30.0 - SCORING_S) / 2
+    for seen in given.values():
+        assert seen[0][0] == pytest.approx(share) and seen[0][1:] == (1e-8, "auto", 1)
+        # The ensemble gets its own share, not what the first left, with the training's own ridge.
+        assert seen[1][0] == pytest.approx(share) and seen[1][1:] == (TrainConfig().ridge, "auto", 2)
+    # A tuning that overran its share leaves the first network half of what is left (30 − 15 − 3 s);
+    # the second, with more left than its share, gets its share.
+    seen = _stub_stages(monkeypatch, 15.0, 0.0)
     with pytest.warns(koopfast.TrainingWarning, match="was given up"):
         train_default(data.train, data.validation, _config(time_budget_s=30.0))
-    left = 30.0 - 7.0 - SCORING_S
-    assert seen[0][0] == pytest.approx(left / 2) and seen[0][1:] == (1e-8, "auto", 1)
-    # The ensemble gets what the first left, with the training's own ridge.
-    assert seen[1][0] == pytest.approx(left - 8.0) and seen[1][1:] == (TrainConfig().ridge, "auto", 2)
+    assert seen[0][0] == pytest.approx(6.0) and seen[1][0] == pytest.approx(share)
+
+
+def test_on_a_clock_at_half_speed_the_default_keeps_its_shares_and_its_kind(data, monkeypatch):
+    # Every stage seems to take twice as long; the budget is long enough that no stage is cut, so
+    # what may differ is only what the shares depend on.
+    runs = {}
+    for speed in (1.0, 0.5):
+        start = time.perf_counter()
+        monkeypatch.setattr("koopfast.learn.clock.now", lambda s=speed, t0=start: t0 + (time.perf_counter() - t0) / s)
+        model, result = train_default(data.train, data.validation, _config(time_budget_s=600.0))
+        rows = {r["name"]: r for r in result.candidates}
+        shares = [rows[name]["settings"]["train_config"]["time_budget_s"] for name in ("RLDK", "RLDK ensemble")]
+        picked = rows["EDMDc (tuned Fourier features)"]["settings"]
+        runs[speed] = (shares, model.kind, result.kept, picked["n_features"], picked["length_scale"], picked["ridge"])
+    assert runs[0.5] == runs[1.0]
+    assert runs[1.0][0] == [pytest.approx(((1 - TUNING_SHARE) * 600.0 - SCORING_S) / 2)] * 2
 
 
 def test_control_checks_catch_a_growing_lifted_rollout_and_an_unstabilisable_model(data):

@@ -7,8 +7,11 @@ the stage keeps back), `Budget.share` (an equal part of what is left, for the ne
 in turn) and `Budget.part` (a fraction of the whole). A stage hands a share on as the next stage's
 ``time_budget_s``:
 
-- `train_default` keeps `SCORING_S` for the scoring and gives each network an equal share of the
-  rest, training one only where its share holds its final refit (`refit_seconds_needed`);
+- `train_default` gives the dictionary search `TUNING_SHARE` of the budget and each network an equal
+  part of the rest less `SCORING_S` (kept for the scoring), both set at the start by the budget
+  alone, so that a slower CPU does not move time from the networks to the tuning (`network_share`);
+  a network gets less only where the stages before it overran theirs, and trains only where its
+  share holds its final refit (`refit_seconds_needed`);
 - `train_architectures` gives each candidate an equal share of what is left (on Ray, each round of
   tasks an equal part of the whole);
 - `train_ensemble` keeps back its merge (`merge_seconds`, at most `MAX_RESERVE` of the budget) and
@@ -32,6 +35,11 @@ MIN_SHARE_S = 1e-9
 # `train_default`: seconds kept back for scoring the candidates and their checks (about a second
 # each on the pendulum).
 SCORING_S = 3.0
+# `train_default`: the dictionary search's share of the budget; its work is counted (a fixed grid, at
+# most `default.WIDENINGS` widening steps), and a widening step is skipped only once this is spent.
+# The tuning took 1.2–6.3 s of the 60 s on InvertedPendulum-v5 and up to 15 s on the 8-state chain of
+# benches/bench_default_plants.py.
+TUNING_SHARE = 0.25
 # `train_default`: a network's final refit takes about `REFIT_FACTOR` times the dictionary's fit on
 # all pairs (it lifts every state through the network too and bounds more rows); a network is
 # trained only where its share holds that and `MIN_TRAINING_S` of training.
@@ -102,6 +110,15 @@ class Budget:
     def part(self, fraction: float) -> float | None:
         """`fraction` of the whole budget; None without a limit."""
         return None if self.seconds is None else fraction * self.seconds
+
+
+def network_share(budget: Budget, networks: int) -> float | None:
+    """Each of `train_default`'s `networks` networks' share of `budget`, set at its start by the
+    budget alone: an equal part of what the tuning's `TUNING_SHARE` and the scoring's `SCORING_S`
+    leave (None without a limit)."""
+    if budget.seconds is None:
+        return None
+    return max(((1 - TUNING_SHARE) * budget.seconds - SCORING_S) / networks, MIN_SHARE_S)
 
 
 def refit_seconds_needed(fit_s: float) -> float:

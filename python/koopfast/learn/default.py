@@ -38,7 +38,7 @@ from ..koopman_model import KoopmanModel
 from ..standardise import Standardisation
 from ..validation import validation_windows, window_rmse
 from . import clock
-from .budget import SCORING_S, Budget, refit_seconds_needed
+from .budget import SCORING_S, TUNING_SHARE, Budget, network_share, refit_seconds_needed
 from .config import TrainConfig, TrainResult
 from .ensemble import train_members
 from .lstsq import fit_stable_rows
@@ -73,11 +73,10 @@ TUNING_TIE = 5e-4
 # length scale halved or doubled (within WIDEST_LENGTH_SCALES), twice the features (up to
 # MAX_FEATURES, and no more than the sample's pairs over PAIRS_PER_FEATURE), a ridge ×1000 (up to
 # MAX_RIDGE); at most WIDENINGS steps, each fitting one size and length scale, so that its cost is
-# counted, and under a time budget none once the tuning has used WIDENING_SHARE of it. 800
+# counted, and under a time budget none once the tuning has used its share (`budget.TUNING_SHARE`). 800
 # features took the 8-state chain of benches/bench_default_plants.py to 122 s of a 60 s budget
 # (the observable rows' bound on 800 × 800), so one doubling of the grid's largest is the most.
 WIDENINGS = 4
-WIDENING_SHARE = 0.25
 WIDEST_LENGTH_SCALES = (0.0625, 16.0)
 MAX_FEATURES = 400
 PAIRS_PER_FEATURE = 50
@@ -236,7 +235,7 @@ def tune_dictionary(
         grid,
         evaluate,
         min(MAX_FEATURES, int(sample.lengths.sum()) // PAIRS_PER_FEATURE),
-        lambda: budget is None or clock.now() - t0 < WIDENING_SHARE * budget,
+        lambda: budget is None or clock.now() - t0 < TUNING_SHARE * budget,
     )
     sampled = count < len(train_set)
     pick = simplest_of_tie(grid)
@@ -498,12 +497,13 @@ def train_default(
         The user's training and validation trajectories (e.g. ``data.split()``).
     config : TrainConfig, optional
         The networks' training settings (default `TrainConfig()`; the RLDK on the dictionary with
-        `DEFAULT_TRAIN` on top). ``time_budget_s`` is the whole default's: the dictionary's tuning
-        and the least-squares fits come out of it first, ``budget.SCORING_S`` is kept for the
-        scoring, and the networks share the rest, each an equal share of what is left when it
-        starts, where that holds its final refit and a few batches
-        (``budget.refit_seconds_needed``); otherwise that network is not trained and the record
-        says why.
+        `DEFAULT_TRAIN` on top). ``time_budget_s`` is the whole default's, its shares set at the
+        start (`budget.network_share`): the dictionary's tuning and the least-squares fits have
+        ``budget.TUNING_SHARE`` of it, ``budget.SCORING_S`` is kept for the scoring, and the
+        networks share the rest equally, each less only where the stages before it overran theirs,
+        so that on a slower CPU the networks keep their time. A network is trained where its share
+        holds its final refit and a few batches (``budget.refit_seconds_needed``); otherwise it is
+        not, and the record says why.
     model_config : ModelConfig, optional
         The one RLDK to train instead of the two networks (e.g. a network of your own); it is
         trained with `config` as given.
@@ -565,12 +565,15 @@ def train_default(
         networks = [("RLDK", model_config, config or TrainConfig.for_kind("rldk"), members)]
     results: dict[str, TrainResult] = {}
     rldks = []
+    fixed_share = network_share(budget, len(networks))
     for i, (name, net_config, cfg, count) in enumerate(networks):
-        if budget.limited:
-            # An equal share of what is left to each network still to train.
-            cfg = replace(cfg, time_budget_s=budget.share(len(networks) - i, keep=SCORING_S))
-        share = "" if cfg.time_budget_s is None else f" ({cfg.time_budget_s:.1f} s)"
-        _report(base, f"training {name}{share}, candidate {i + 3} of {len(networks) + 2}")
+        if fixed_share is not None:
+            # Its share set at the start, or less where the stages before overran theirs.
+            left = budget.share(len(networks) - i, keep=SCORING_S)
+            assert left is not None  # a limited budget
+            cfg = replace(cfg, time_budget_s=min(fixed_share, left))
+        seconds = "" if cfg.time_budget_s is None else f" ({cfg.time_budget_s:.1f} s)"
+        _report(base, f"training {name}{seconds}, candidate {i + 3} of {len(networks) + 2}")
         fit_s = network_fit_seconds(dictionary.settings, net_config, count)
         candidate, results[name] = _train_network(
             name, net_config, cfg, count, train_set, validation_set, fit_s, on_epoch
