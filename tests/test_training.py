@@ -1153,7 +1153,7 @@ split = generate_dataset(n_trajectories=200, n_steps=60, seed=4).split(seed=0)
 cfg = TrainConfig(horizon=5, batch_size=32, batches_per_epoch=3, max_epochs=100000, time_budget_s=None, progress=False,
                   seed=5, threads=1, checkpoint=sys.argv[1])
 result = train(build_model(ModelConfig(hidden=[16], n_observables=4)), split.train, split.validation, cfg,
-               on_epoch=lambda m, r: print("epoch", len(r.history), flush=True))
+               on_epoch=lambda m, r: (print("epoch", len(r.history), flush=True), sys.stdin.readline()))
 print("stopped:", result.stop_reason, flush=True)
 """
 
@@ -1164,7 +1164,9 @@ def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tm
     import sys
 
     ckpt = tmp_path / "best.npz"
-    proc = subprocess.Popen([sys.executable, "-c", SIGINT_CHILD, str(ckpt)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SIGINT_CHILD, str(ckpt)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
     try:
         out = ""
         for line in proc.stdout:
@@ -1174,10 +1176,16 @@ def test_a_real_sigint_keeps_the_best_model_and_a_resumable_state(small_data, tm
             # handled no epoch follows, so no second signal can land in the interrupted run's shutdown.
             if line.strip() in ("epoch 3", "epoch 6", "epoch 9"):
                 proc.send_signal(signal.SIGINT)
+            if line.startswith("epoch"):
+                # The child waits after each epoch until it is read, so that a slow reader (a busy
+                # machine) still signals it while it trains.
+                proc.stdin.write("\n")
+                proc.stdin.flush()
         assert proc.wait(timeout=60) == 0
     finally:
         proc.kill()
         proc.stdout.close()
+        proc.stdin.close()
     assert "stopped: interrupted (Ctrl-C)" in out
     saved = load(ckpt)
     state = torch.load(str(ckpt) + ".state", weights_only=True)
