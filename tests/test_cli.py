@@ -36,6 +36,7 @@ MODELS = [
     "RLDK (one network)",
     "RLDK (paper size)",
     "autoencoder",
+    "train_default",
     "DMDc",
     "EDMDc (degree 3)",
     "exact dictionary (noise floor)",
@@ -61,6 +62,7 @@ def test_quick_reproduction_writes_every_file(quick_run):
         "model_rldk_one_network.npz",
         "model_rldk_paper_size.npz",
         "model_autoencoder.npz",
+        "model_train_default.npz",
         "model_edmdc_fourier_features.npz",
         "model_edmdc_rbf.npz",
         *FIGURES,
@@ -70,6 +72,8 @@ def test_quick_reproduction_writes_every_file(quick_run):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(results["figures"]) == sorted(FIGURES)
     assert not list(out.glob(".*.tmp")), "no temporary files left behind"
+    default = koopfast.load(out / "model_train_default.npz")
+    assert default.info["default"]["kept"] == results["training"]["train_default"]["kept"]
     report = (out / "report.md").read_text()
     for heading in (
         "## Training speed",
@@ -77,7 +81,7 @@ def test_quick_reproduction_writes_every_file(quick_run):
         "## LQR on the true pendulum, paper design",
         "## LQR on the true pendulum, tuned design",
         "## LQR over training seeds",
-        "## RLDK against the tuned dictionaries over dataset seeds",
+        "## RLDK and train_default against the tuned dictionaries over dataset seeds",
         "## Training efficiency on the clock",
         "## Noise sweep",
         "## Upright",
@@ -168,8 +172,20 @@ def test_results_have_the_documented_keys_and_sane_numbers(quick_run):
             chosen["n_features"] == 20
             and chosen["validation_rmse"] == results["training"][name]["grid"][0]["validation_rmse"]
         )
+    # The default: one of its four candidates kept, and its record.
+    default = results["training"]["train_default"]
+    names = [c["name"] for c in default["candidates"]]
+    assert default["kept"] in names and len(names) == 4 and default["wall_time_s"] > 0
+    assert "train_default" in tuned and "train_default" in results["lqr"]["designs"]["paper"]["models"]
     ds = results["dataset_seeds"]
-    assert ds["seeds"] == [0, 1] and set(ds["per_seed"]) == {"RLDK", "EDMDc (Fourier features)", "EDMDc (RBF)", "DMDc"}
+    assert ds["seeds"] == [0, 1] and set(ds["per_seed"]) == {
+        "RLDK",
+        "train_default",
+        "EDMDc (Fourier features)",
+        "EDMDc (RBF)",
+        "DMDc",
+    }
+    assert ds["default_kept"]["0"] == default["kept"] and set(ds["default_kept"]) == {"0", "1"}
     for name, per_seed in ds["per_seed"].items():
         values = [r["corrected_10s_u0"] for r in per_seed.values()]
         assert ds["spread"][name]["corrected_10s_u0"]["median"] == pytest.approx(float(np.median(values)))

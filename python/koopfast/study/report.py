@@ -35,7 +35,8 @@ def _accuracy(results: dict) -> list[str]:
     rows = []
     for name, acc in results["accuracy"].items():
         s, tr = acc["summary"], results["training"][name]
-        rows.append([name, f"{tr['wall_time_s']:.1f} s", tr["epochs"], _fmt(s["corrected_10s_u0"]),
+        label = f"{name} (kept {tr['kept']})" if "kept" in tr else name
+        rows.append([label, f"{tr['wall_time_s']:.1f} s", tr["epochs"], _fmt(s["corrected_10s_u0"]),
                      _fmt(s["corrected_10s_urand"]), _fmt(s["lifted_10s_u0"]), _fmt(s["corrected_2s_u0"]),
                      _fmt(s["one_step_theta_dot"]), f"{acc['max_abs_eig_K']:.4f}", s["separatrix_misses_u0"],
                      _fmt(s["corrected_10s_u0_rest"])])  # fmt: skip
@@ -98,9 +99,15 @@ def _control_seeds(cs: dict) -> list[str]:
 
 def _dataset_seeds(ds: dict) -> list[str]:
     title = (
-        f"\n## RLDK against the tuned dictionaries over dataset seeds ({', '.join(map(str, ds['seeds']))}; "
-        f"{ds['test_starts']} test starts, bounded ones scored; RLDK {ds['budget']}; median [min, max] over seeds)\n"
+        "\n## RLDK and train_default against the tuned dictionaries over dataset seeds "
+        f"({', '.join(map(str, ds['seeds']))}; {ds['test_starts']} test starts, bounded ones scored; RLDK and "
+        f"train_default {ds['budget']}; median [min, max] over seeds)\n"
     )
+    seeds_of: dict[str, list[str]] = {}
+    for seed, name in ds["default_kept"].items():
+        seeds_of.setdefault(name, []).append(seed)
+    kept = "; ".join(f"{name} on seed(s) {', '.join(seeds)}" for name, seeds in seeds_of.items())
+    title += f"\ntrain_default kept {kept}.\n"
     keys = ("corrected_10s_u0", "corrected_10s_urand", "lifted_10s_u0", "separatrix_misses_u0", "corrected_10s_u0_rest")
     rows = [
         [name, *(f"{_fmt(sp[k]['median'])} [{_fmt(sp[k]['min'])}, {_fmt(sp[k]['max'])}]" for k in keys)]

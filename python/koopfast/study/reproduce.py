@@ -7,13 +7,16 @@ Stages (each timed, written into ``results.json``):
    the deep-Koopman autoencoder, each trained for the same wall-clock budget; DMDc, EDMDc
    (polynomial dictionary), EDMDc on random Fourier features and on Gaussian RBFs (hyper-parameters
    chosen on noise-free validation starts) and EDMDc on the pendulum's exact model structure
-   (`pendulum_dictionary`: the noise floor of the data) fitted by least squares;
+   (`pendulum_dictionary`: the noise floor of the data) fitted by least squares; and the model a
+   user gets by default (`train_default`, the same budget for its tuning, fits and networks);
 3. accuracy on fresh noise-free test starts: corrected and pure lifted rollouts, u = 0 and random
    u, one-step error, RMSE against horizon;
-4. LQR on the true pendulum from the six starts: the paper's lifted design (Q = diag(I, 0), R = 1,
+4. LQR on the true pendulum from the six starts (RLDK, the paper-size RLDK, `train_default`'s
+   model, the tuned dictionaries and DMDc): the paper's lifted design (Q = diag(I, 0), R = 1,
    continuous time) and koopfast's default, the linearised design, tuned for |u| <= 5;
 5. the tuned designs over training seeds of the main RLDK;
-6. RLDK against the tuned dictionaries over dataset seeds (equal data, the same test starts);
+6. RLDK and `train_default` against the tuned dictionaries over dataset seeds (equal data, the
+   same test starts);
 7. training efficiency on the clock: test error against wall-clock time and epochs for RLDK and
    the autoencoder at their own defaults, over training seeds, with time per epoch and peak memory;
 8. a process-noise sweep, and upright stabilisation (a model trained around θ = π, LQR with

@@ -75,6 +75,26 @@ def train_network(
     return to_koopman_model(net, train_set.dt, info, data=train_set), result
 
 
+# The model a user gets by default (`train_default`), in the accuracy, LQR and dataset-seed tables.
+DEFAULT = "train_default"
+
+
+def train_default_model(train_set, val_set, budget_s: float | None, threads, seed: int, overrides: dict):
+    """`train_default` under the networks' budget (the whole default's: its tuning, fits and networks),
+    warnings logged and kept as `train_network`'s; returns the model and its `TrainResult`."""
+    from ..learn import TrainConfig, train_default
+
+    cfg = TrainConfig(time_budget_s=budget_s, threads=threads, seed=seed, **overrides)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model, result = train_default(train_set, val_set, cfg)
+    for w in caught:
+        log(f"warning: {w.message}")
+    log(f"{DEFAULT} kept {result.kept}")
+    model.info = {**model.info, "warnings": [str(w.message) for w in caught]}
+    return model, result
+
+
 # The networks of the efficiency stage, each trained alone at its kind's defaults.
 EFFICIENCY_CONTENDERS: dict[str, dict[str, Any]] = {"RLDK (one network)": {}, "autoencoder": {"kind": "autoencoder"}}
 
@@ -343,6 +363,19 @@ def training_stage(cfg: ReproduceConfig, system, split, out: Path):
             "warnings": model.info["warnings"],
         }
         model.save(out / _file_name(name))
+    log(f"training {DEFAULT} for {limit(cfg.budget_s, cfg.train)} (its tuning, fits and networks)")
+    models[DEFAULT], res = train_default_model(
+        split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train
+    )
+    training[DEFAULT] = {
+        "wall_time_s": res.wall_time_s,
+        "epochs": sum(h["loss"] is not None for h in res.history) if models[DEFAULT].kind == "rldk" else 0,
+        "stop_reason": f"kept {res.kept}",
+        "kept": res.kept,
+        "candidates": res.candidates,
+        "warnings": models[DEFAULT].info["warnings"],
+    }
+    models[DEFAULT].save(out / _file_name(DEFAULT))
     least_squares = {
         "DMDc": lambda: fit_baseline("dmdc", split.train),
         f"EDMDc (degree {cfg.edmd_degree})": lambda: fit_baseline("edmdc", split.train, degree=cfg.edmd_degree),
@@ -398,13 +431,14 @@ def accuracy_stage(cfg: ReproduceConfig, system, models: dict, dt: float) -> tup
 
 
 def lqr_stage(cfg: ReproduceConfig, system, models: dict) -> tuple[dict, dict[str, LQRStudy]]:
-    """Every design of `LQR_DESIGNS` on RLDK, the paper-size RLDK and DMDc from the six starts;
-    returns the table and the tuned design's closed loops (for the figures)."""
+    """Every design of `LQR_DESIGNS` on RLDK, the paper-size RLDK, `train_default`'s model, the tuned
+    dictionaries and DMDc from the six starts; returns the table and the tuned design's closed loops
+    (for the figures)."""
     log("LQR on the true pendulum from the six starts")
     lqr = {
         design: {
             name: lqr_study(models[name], system, cfg.lqr_seconds, **spec)
-            for name in ("RLDK", "RLDK (paper size)", *DICTIONARIES, "DMDc")
+            for name in ("RLDK", "RLDK (paper size)", DEFAULT, *DICTIONARIES, "DMDc")
         }
         for design, spec in LQR_DESIGNS.items()
     }
@@ -580,18 +614,21 @@ SEED_EVALUATION: dict[str, Any] = {
 
 
 def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, test: dict) -> dict:
-    """RLDK against the tuned dictionaries at equal data over dataset seeds: a fresh dataset per
-    seed (the paper's protocol), RLDK trained on it and each dictionary refitted on it with the
-    hyper-parameters chosen in the paper stage, all scored on the paper stage's test starts."""
+    """RLDK and `train_default` against the tuned dictionaries at equal data over dataset seeds: a
+    fresh dataset per seed (the paper's protocol), RLDK and the default trained on it and each
+    dictionary refitted on it with the hyper-parameters chosen in the paper stage, all scored on the
+    paper stage's test starts."""
     from ..learn import ModelConfig
 
-    names = ["RLDK", *DICTIONARIES, "DMDc"]
+    names = ["RLDK", DEFAULT, *DICTIONARIES, "DMDc"]
     rows: dict = {name: {} for name in names}
+    kept: dict = {}  # the candidate train_default kept, per seed
     for seed in (cfg.seed, *cfg.dataset_seeds):
         if seed == cfg.seed:
             fitted = {name: models[name] for name in names}
         else:
-            log(f"dataset seeds: dataset {seed}, RLDK for {limit(cfg.budget_s, cfg.train)} and the dictionaries")
+            budget = limit(cfg.budget_s, cfg.train)
+            log(f"dataset seeds: dataset {seed}, RLDK and {DEFAULT} for {budget}, the dictionaries")
             data = generate_dataset(system, n_trajectories=cfg.n_trajectories, seed=seed, threads=cfg.threads)
             split = data.split(seed=seed)
             fitted = {
@@ -605,9 +642,13 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, test: dict) 
                     cfg.train,
                     cfg.members,
                 )[0],  # fmt: skip
+                DEFAULT: train_default_model(
+                    split.train, split.validation, cfg.budget_s, cfg.threads, cfg.seed, cfg.train
+                )[0],  # fmt: skip
                 **{name: refit_dictionary(models[name], split.train, cfg.seed) for name in DICTIONARIES},
                 "DMDc": fit_baseline("dmdc", split.train),
             }
+        kept[str(seed)] = fitted[DEFAULT].info["default"]["kept"]
         for name, model in fitted.items():
             summary = accuracy_summary(evaluate(model, system, test, **SEED_EVALUATION))
             rows[name][str(seed)] = {key: summary[key] for key in SEED_KEYS}
@@ -628,6 +669,7 @@ def dataset_seeds_stage(cfg: ReproduceConfig, system, models: dict, test: dict) 
         "budget": limit(cfg.budget_s, cfg.train),
         "per_seed": rows,
         "spread": spread,
+        "default_kept": kept,
     }
 
 
