@@ -145,6 +145,31 @@ def test_the_dictionary_search_widens_past_its_grids_edge():
     assert default_module.widen_search(capped, evaluate, max_features=300) == [] and seen == []
 
 
+def test_a_widening_step_the_budget_cannot_hold_is_skipped_not_the_search():
+    seen: list = []
+    asked: list = []
+    evaluate, score = _synthetic_evaluate(0.125, 1e-5, seen)
+    grid = [{**r, "validation_rmse": score(r["n_features"], r["length_scale"], r["ridge"])} for r in _grid_rows()]
+
+    def may_widen(at):  # as if the bound of 400 features would not fit the tuning's share
+        asked.append(at["n_features"])
+        return at["n_features"] <= 200
+
+    path = default_module.widen_search(grid, evaluate, max_features=400, may_widen=may_widen)
+    # The features' step is asked for and skipped each time; the length scale and ridge steps go on.
+    assert [(p["widened"], p["to"]) for p in path] == [
+        ("length_scale", 0.25),
+        ("ridge", 1e-2),
+        ("length_scale", 0.125),
+        ("length_scale", 0.0625),
+    ]
+    assert {size for size, _, _ in seen} == {200} and 400 in asked
+    # Where no step is allowed, nothing is fitted and the search ends.
+    seen.clear()
+    assert default_module.widen_search(grid, evaluate, max_features=400, may_widen=lambda at: False) == []
+    assert seen == []
+
+
 def _rows(*scores):
     return [{"validation_score": v, "lifted_score": lifted} for v, lifted in scores]
 
@@ -249,6 +274,18 @@ def test_the_networks_shares_are_set_by_the_budget_not_by_what_the_tuning_leaves
     with pytest.warns(koopfast.TrainingWarning, match="was given up"):
         train_default(data.train, data.validation, _config(time_budget_s=30.0))
     assert seen[0][0] == pytest.approx(6.0) and seen[1][0] == pytest.approx(share)
+
+
+def test_a_network_too_short_for_its_refit_hands_its_share_to_the_next(data, monkeypatch):
+    seen = _stub_stages(monkeypatch, 3.5, 0.0)
+    # RLDK on the dictionary needs more than its share for its refit; the ensemble needs nothing.
+    monkeypatch.setattr(default_module, "network_fit_seconds", lambda _d, _c, members: 100.0 if members == 1 else 0.0)
+    with pytest.warns(koopfast.TrainingWarning, match="was given up"):
+        _, result = train_default(data.train, data.validation, _config(time_budget_s=30.0))
+    share = ((1 - TUNING_SHARE) * 30.0 - SCORING_S) / 2
+    assert len(seen) == 1 and seen[0][0] == pytest.approx(2 * share) and seen[0][3] == 2
+    rldk = next(r for r in result.candidates if r["name"] == "RLDK")
+    assert rldk["settings"]["not_made"].startswith(f"not trained: {share:.1f} s")
 
 
 def test_on_a_clock_at_half_speed_the_default_keeps_its_shares_and_its_kind(data, monkeypatch):

@@ -11,7 +11,7 @@ in turn) and `Budget.part` (a fraction of the whole). A stage hands a share on a
   part of the rest less `SCORING_S` (kept for the scoring), both set at the start by the budget
   alone, so that a slower CPU does not move time from the networks to the tuning (`network_share`);
   a network gets less only where the stages before it overran theirs, and trains only where its
-  share holds its final refit (`refit_seconds_needed`);
+  share holds its final refit (`holds_refit`), else hands its share to the next;
 - `train_architectures` gives each candidate an equal share of what is left (on Ray, each round of
   tasks an equal part of the whole);
 - `train_ensemble` keeps back its merge (`merge_seconds`, at most `MAX_RESERVE` of the budget) and
@@ -36,7 +36,8 @@ MIN_SHARE_S = 1e-9
 # each on the pendulum).
 SCORING_S = 3.0
 # `train_default`: the dictionary search's share of the budget; its work is counted (a fixed grid, at
-# most `default.WIDENINGS` widening steps), and a widening step is skipped only once this is spent.
+# most `default.WIDENINGS` widening steps), and a widening step is skipped where this would not hold
+# it with its dictionary's bound (`default.bound_seconds`).
 # The tuning took 1.2–6.3 s of the 60 s on InvertedPendulum-v5 and up to 15 s on the 8-state chain of
 # benches/bench_default_plants.py.
 TUNING_SHARE = 0.25
@@ -125,6 +126,12 @@ def refit_seconds_needed(fit_s: float) -> float:
     """The share a `train_default` network needs to be trained at all: its final refit (from
     `fit_s`, the dictionary's fit on all pairs) and a few batches."""
     return REFIT_FACTOR * fit_s + MIN_TRAINING_S
+
+
+def holds_refit(budget_s: float | None, fit_s: float) -> bool:
+    """Whether a `train_default` network's share `budget_s` (None: no limit) holds its final refit
+    and a few batches (`refit_seconds_needed`)."""
+    return budget_s is None or budget_s >= refit_seconds_needed(fit_s)
 
 
 def merge_seconds(refit_s: float, members: int, rollout_s: float) -> float:

@@ -38,7 +38,7 @@ from ..koopman_model import KoopmanModel
 from ..standardise import Standardisation
 from ..validation import validation_windows, window_rmse
 from . import clock
-from .budget import SCORING_S, TUNING_SHARE, Budget, network_share, refit_seconds_needed
+from .budget import SCORING_S, TUNING_SHARE, Budget, holds_refit, network_share, refit_seconds_needed
 from .config import TrainConfig, TrainResult
 from .ensemble import train_members
 from .lstsq import fit_stable_rows
@@ -73,14 +73,19 @@ TUNING_TIE = 5e-4
 # length scale halved or doubled (within WIDEST_LENGTH_SCALES), twice the features (up to
 # MAX_FEATURES, and no more than the sample's pairs over PAIRS_PER_FEATURE), a ridge ×1000 (up to
 # MAX_RIDGE); at most WIDENINGS steps, each fitting one size and length scale, so that its cost is
-# counted, and under a time budget none once the tuning has used its share (`budget.TUNING_SHARE`). 800
-# features took the 8-state chain of benches/bench_default_plants.py to 122 s of a 60 s budget
-# (the observable rows' bound on 800 × 800), so one doubling of the grid's largest is the most.
+# counted, and under a time budget none whose size's observable-row bound (`bound_seconds`) would
+# end the tuning past its share (`budget.TUNING_SHARE`). 800 features took the 8-state chain of
+# benches/bench_default_plants.py to 122 s of a 60 s budget (the observable rows' bound on
+# 800 × 800), so one doubling of the grid's largest is the most.
 WIDENINGS = 4
 WIDEST_LENGTH_SCALES = (0.0625, 16.0)
 MAX_FEATURES = 400
 PAIRS_PER_FEATURE = 50
 MAX_RIDGE = 1e-2
+# The observable rows' bound (`bound_observable_rows`) of a dictionary costs about this many dense
+# eigenvalue solves of its K: 33.5 s against 0.094 s for one solve at 400 features on
+# InvertedPendulum-v5's data (2-core EPYC without AVX-512), 30 times that dictionary's fit.
+BOUND_EIGVALS = 360
 # RLDK's learned observables beside the dictionary: 4 beat 16 there (docs/studies/training.md).
 DEFAULT_OBSERVABLES = 4
 # The default network's fit: ridge 1e-8, the tuning grid's smaller; ρ(K) keeps the "auto" bound, its
@@ -231,12 +236,16 @@ def tune_dictionary(
         )[1]  # fmt: skip
 
     budget = config.time_budget_s
-    path = widen_search(
-        grid,
-        evaluate,
-        min(MAX_FEATURES, int(sample.lengths.sum()) // PAIRS_PER_FEATURE),
-        lambda: budget is None or clock.now() - t0 < TUNING_SHARE * budget,
-    )
+    bounds: dict[int, float] = {}  # bound_seconds by lifted size, each measured once
+
+    def may_widen(at: dict) -> bool:
+        if budget is None:
+            return True
+        size = at["n_features"] + train_set.n_states
+        bounds.setdefault(size, bound_seconds(size))
+        return clock.now() - t0 + bounds[size] < TUNING_SHARE * budget
+
+    path = widen_search(grid, evaluate, min(MAX_FEATURES, int(sample.lengths.sum()) // PAIRS_PER_FEATURE), may_widen)
     sampled = count < len(train_set)
     pick = simplest_of_tie(grid)
     # The finalists: the sample's pick and the next best sizes and length scales.
@@ -286,7 +295,16 @@ def _report(config: TrainConfig, line: str) -> None:
         tqdm.write(f"train_default: {line}", file=sys.stderr)
 
 
-def widen_search(grid: list[dict], evaluate, max_features: int, may_widen=lambda: True) -> list[dict]:
+def bound_seconds(size: int) -> float:
+    """The expected seconds of `bound_observable_rows` on a dictionary whose K is `size` square:
+    `BOUND_EIGVALS` times one eigenvalue solve of that size, timed on the training clock."""
+    k = torch.randn(size, size, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    t0 = clock.now()
+    torch.linalg.eigvals(k)
+    return BOUND_EIGVALS * (clock.now() - t0)
+
+
+def widen_search(grid: list[dict], evaluate, max_features: int, may_widen=lambda at: True) -> list[dict]:
     """Steps the dictionary search past its grid's edge while its pick lies there (`WIDENINGS`).
 
     Parameters
@@ -299,7 +317,8 @@ def widen_search(grid: list[dict], evaluate, max_features: int, may_widen=lambda
     max_features : int
         The most features the data support.
     may_widen : callable, optional
-        Asked before each step: False ends the search (the budget's share is spent).
+        ``may_widen(at)``, asked before each step with its setting (``n_features``,
+        ``length_scale``, ``ridge``): False skips that step (the budget's share would not hold it).
 
     Returns
     -------
@@ -308,7 +327,7 @@ def widen_search(grid: list[dict], evaluate, max_features: int, may_widen=lambda
     """
     path: list[dict] = []
     low, high = WIDEST_LENGTH_SCALES
-    while len(path) < WIDENINGS and may_widen():
+    while len(path) < WIDENINGS:
         pick = simplest_of_tie(grid)
         sizes, scales, ridges = (sorted({r[k] for r in grid}) for k in ("n_features", "length_scale", "ridge"))
         steps = []
@@ -322,13 +341,16 @@ def widen_search(grid: list[dict], evaluate, max_features: int, may_widen=lambda
             steps.append(("ridge", ridges[-1] * 1e3))
         if not steps:
             break
+        taken = len(path)
         for name, value in steps[: WIDENINGS - len(path)]:
-            if path and not may_widen():
-                break
             at = {**pick, name: value}
+            if not may_widen(at):
+                continue
             rows = evaluate(at["n_features"], at["length_scale"], (value,) if name == "ridge" else tuple(ridges))
             grid.extend(rows)
             path.append({"widened": name, "to": value, "best_there": min(r["validation_rmse"] for r in rows)})
+        if len(path) == taken:
+            break
     return path
 
 
@@ -454,7 +476,7 @@ def _train_network(
     settings = {"model_config": net_config.to_dict(), "members": members}
     needed = refit_seconds_needed(fit_s)
     horizon = data_horizon(cfg.horizon, train_set.lengths)
-    if cfg.time_budget_s is not None and cfg.time_budget_s < needed:
+    if not holds_refit(cfg.time_budget_s, fit_s):
         # Trained anyway it would overrun the budget by its refit.
         reason = (
             f"not trained: {cfg.time_budget_s:.1f} s of the budget were left, less than the {needed:.1f} s "
@@ -503,7 +525,7 @@ def train_default(
         networks share the rest equally, each less only where the stages before it overran theirs,
         so that on a slower CPU the networks keep their time. A network is trained where its share
         holds its final refit and a few batches (``budget.refit_seconds_needed``); otherwise it is
-        not, and the record says why.
+        not, the record says why, and its share goes to the next network.
     model_config : ModelConfig, optional
         The one RLDK to train instead of the two networks (e.g. a network of your own); it is
         trained with `config` as given.
@@ -566,18 +588,20 @@ def train_default(
     results: dict[str, TrainResult] = {}
     rldks = []
     fixed_share = network_share(budget, len(networks))
+    handed_on = 0.0  # the share of a network too short for its refit, for the next one
     for i, (name, net_config, cfg, count) in enumerate(networks):
         if fixed_share is not None:
             # Its share set at the start, or less where the stages before overran theirs.
             left = budget.share(len(networks) - i, keep=SCORING_S)
             assert left is not None  # a limited budget
-            cfg = replace(cfg, time_budget_s=min(fixed_share, left))
+            cfg = replace(cfg, time_budget_s=min(fixed_share + handed_on, left))
         seconds = "" if cfg.time_budget_s is None else f" ({cfg.time_budget_s:.1f} s)"
         _report(base, f"training {name}{seconds}, candidate {i + 3} of {len(networks) + 2}")
         fit_s = network_fit_seconds(dictionary.settings, net_config, count)
         candidate, results[name] = _train_network(
             name, net_config, cfg, count, train_set, validation_set, fit_s, on_epoch
         )
+        handed_on = 0.0 if holds_refit(cfg.time_budget_s, fit_s) else cfg.time_budget_s or 0.0
         rldks.append(candidate)
     candidates = [dmdc, dictionary, *rldks]
 
