@@ -22,8 +22,11 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
+# The extension builds in its own target directory: the crate with the `python` feature and the
+# crate without it (`cargo test`) would otherwise overwrite each other's artefacts in target/, so
+# each `make check` on an unchanged tree compiled the crate twice (1m12 + 1m58 on a 2-core CPU).
 build: venv
-	$(VENV)/bin/maturin develop --release
+	$(VENV)/bin/maturin develop --release --target-dir target/python
 
 test-rust:
 	cargo test --release
