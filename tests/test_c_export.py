@@ -38,6 +38,14 @@ def _pendulum_cases():
         "lifted mpc lifted soft bounds": (lifted, koopfast.design_mpc(lifted, horizon=20, **soft)),
         "lifted mpc linearised": (lifted, koopfast.design_mpc(lifted, horizon=10, predictor="linearised", **bounds)),
         "linear mpc lifted": (linear, koopfast.design_mpc(linear, horizon=15, **bounds)),
+        "linear mpc lifted one-sided range": (
+            linear,
+            koopfast.design_mpc(linear, horizon=15, Q=[10.0, 1.0], R=0.1, u_min=-0.3),
+        ),
+        "lifted mpc lifted range excluding zero": (
+            lifted,
+            koopfast.design_mpc(lifted, horizon=10, Q=[10.0, 1.0], R=0.1, u_min=0.1, u_max=0.6),
+        ),
     }
 
 

@@ -70,8 +70,9 @@ def test_the_controller_round_trips_through_the_model_file_and_threads(linear, t
     ("kwargs", "message"),
     [
         ({"horizon": 0}, "horizon"),
-        ({"u_max": 1.0, "u_min": 2.0}, "u_min: must not exceed u_max"),
-        ({"u_min": -1.0}, "u_min: give u_max too"),
+        ({"u_max": 1.0, "u_min": 2.0}, r"u_min: u_min\[0\] = 2 exceeds u_max\[0\] = 1"),
+        ({"u_max": -1.0}, "u_max: expected values >= 0"),
+        ({"u_min": np.nan}, "u_min: expected a scalar or 1 values"),
         ({"reference": np.zeros((5, 3))}, "reference: expected a state"),
         ({"predictor": "nonlinear"}, "predictor: expected one of"),
         ({"x_min": [1.0, 0.0], "x_max": [0.0, 1.0]}, "x_min: must not exceed x_max"),
@@ -86,6 +87,24 @@ def test_the_controller_round_trips_through_the_model_file_and_threads(linear, t
 def test_bad_settings_are_named(linear, kwargs, message):
     with pytest.raises(InvalidInputError, match=message):
         design_mpc(linear, **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("u_min", "u_max", "low", "high"),
+    [(-2.0, -1.0, -2.0, -1.0), (0.1, 0.5, 0.1, 0.5), (0.0, None, 0.0, np.inf), (None, 0.3, -0.3, 0.3)],
+)
+def test_any_input_range_clips_a_one_step_mpc_as_its_scalar_qp_does(linear, u_min, u_max, low, high, tmp_path):
+    # Horizon 1 and one input: the QP is a convex quadratic in u alone, so its solution is the
+    # unconstrained one (the discrete LQR input, test_without_bounds_…) clipped to the range,
+    # here one that excludes zero, a one-sided one and a magnitude bound; so after a file round trip.
+    lqr = koopfast.design_lqr(linear, Q=[10.0, 1.0], R=0.1, method="discrete", design="linearised")
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=1, u_min=u_min, u_max=u_max)
+    x = np.random.default_rng(2).uniform(-0.5, 0.5, (40, 2))
+    expected = np.clip(lqr(x), low, high)
+    assert np.any(expected != lqr(x))  # the range binds at some states
+    np.testing.assert_allclose(mpc(x), expected, rtol=1e-8, atol=1e-10)
+    back = koopfast.load_controller(linear.save(tmp_path / "m.npz", controller=mpc))
+    np.testing.assert_allclose(back(x), expected, rtol=1e-8, atol=1e-10)
 
 
 def test_on_a_python_plant_it_runs_as_on_the_rust_plant(linear):

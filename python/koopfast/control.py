@@ -91,13 +91,12 @@ class LQRController(Controller):
     info: dict = field(default_factory=dict)
 
     def native_law(self, model: KoopmanModel, targets: Targets) -> _core.LinearLaw:
-        u_max = targets.u_max
         return model.native().linear_law(
             as_float_array("gain", self.gain),
             targets.x_ref.tolist(),
             targets.u_ref.tolist(),
-            None if u_max is None else (-u_max).tolist(),
-            None if u_max is None else u_max.tolist(),
+            None if targets.u_min is None else targets.u_min.tolist(),
+            None if targets.u_max is None else targets.u_max.tolist(),
         )
 
     def to_file(self) -> tuple[dict[str, np.ndarray], dict]:

@@ -73,14 +73,15 @@ def input_bound(name: str, value: Any, size: int) -> np.ndarray | None:
 
 @dataclass(frozen=True)
 class Targets:
-    """What one run regulates to: the reference state and input, and the input bound (None: none).
-    A controller that looks ahead also gets the reference as a trajectory (`path`, rows of states
-    over the loop's time; x_ref is then its last row)."""
+    """What one run regulates to: the reference state and input, and the input range (u_min,
+    u_max; None: unbounded on that side). A controller that looks ahead also gets the reference as
+    a trajectory (`path`, rows of states over the loop's time; x_ref is then its last row)."""
 
     x_ref: np.ndarray
     u_ref: np.ndarray
     u_max: np.ndarray | None
     path: np.ndarray | None = None
+    u_min: np.ndarray | None = None
 
 
 class Controller(abc.ABC):
@@ -116,15 +117,18 @@ class Controller(abc.ABC):
         self, model: KoopmanModel, x_ref: ArrayLike | None = None, u_ref: ArrayLike | None = None, u_max=None
     ) -> Targets:
         """The references and bound as given, else the controller's, else x_eq, the model's
-        steady input at x_ref (`KoopmanModel.steady_input`) and none."""
+        steady input at x_ref (`KoopmanModel.steady_input`) and none; the bound u_max is on each
+        input's magnitude (the range −u_max … u_max)."""
         n, m = model.n_states, model.n_inputs
         pick = lambda given, own: own if given is None else given  # noqa: E731
         x = vector("x_ref", pick(x_ref, self.x_ref if self.x_ref is not None else model.x_eq), n)
         u = pick(u_ref, self.u_ref)
+        bound = input_bound("u_max", pick(u_max, self.u_max), m)
         return Targets(
             x,
             vector("u_ref", model.steady_input(x) if u is None else u, m),
-            input_bound("u_max", pick(u_max, self.u_max), m),
+            bound,
+            u_min=None if bound is None else -bound,
         )
 
     def __getstate__(self) -> dict:

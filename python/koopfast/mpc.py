@@ -116,12 +116,18 @@ class MPCController(Controller):
         fixed = reference[-1]
         u = self.u_ref if u_ref is None else u_ref
         u_last = self.feedforward(model, fixed[None])[-1] if u is None else np.atleast_2d(u)[-1]
-        return Targets(
-            fixed,
-            vector("u_ref", u_last, model.n_inputs),
-            input_bound("u_max", self.u_max if u_max is None else u_max, model.n_inputs),
-            reference,
-        )
+        if u_max is None:
+            lower, upper = self.input_range()
+        else:  # a loop's bound, on each input's magnitude as for every controller
+            upper = input_bound("u_max", u_max, model.n_inputs)
+            lower = None if upper is None else -upper
+        return Targets(fixed, vector("u_ref", u_last, model.n_inputs), upper, reference, lower)
+
+    def input_range(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The designed input range (u_min, u_max): u_min defaults to −u_max; None: unbounded on
+        that side."""
+        lower = self.u_min if self.u_min is not None else (None if self.u_max is None else -self.u_max)
+        return lower, self.u_max
 
     def reference(self, model: KoopmanModel, x_ref=None) -> np.ndarray:
         """The reference as rows (1, n) for a fixed one or (steps, n) for a trajectory."""
@@ -165,8 +171,7 @@ class MPCController(Controller):
     def native_law(self, model: KoopmanModel, targets: Targets) -> _core.MpcLaw:
         n, m = model.n_states, model.n_inputs
         reference = self.reference(model) if targets.path is None else targets.path
-        u_max = targets.u_max
-        u_min = self.u_min if self.u_min is not None else (None if u_max is None else -u_max)
+        u_min, u_max = targets.u_min, targets.u_max
         fixed = len(reference) == 1
         u_rows = targets.u_ref[None] if fixed else self.input_references(model, reference, self.u_ref)
         settings: _core._MpcSettings = {
@@ -296,13 +301,14 @@ def design_mpc(
     """An `MPCController` for `model` (see the module docstring).
 
     Q (state weight: a scalar, n_states diagonal entries or a matrix; default I) and R (default I)
-    as in `design_lqr`; `u_max` bounds each input's magnitude (and `u_min`, default −u_max, the lower side),
-    `du_max` each input's change per step; `x_min`/`x_max` are soft state bounds (±inf: none); `reference` a state or a
-    trajectory (n_steps + 1, n_states); `terminal` an (n_states, n_states) weight on the last
-    predicted state (default: the discrete linearised LQR's Riccati matrix at the reference);
-    `u_ref` the input the R term is centred on, (n_inputs,) or one row per reference row (default:
-    the feed-forward of the predictor's map, `feedforward`); `plant` the built-in system whose RK4
-    step the ``"exact"`` and ``"local"`` predictors use (with the model's dt).
+    as in `design_lqr`; `u_min` … `u_max` is each input's range (any range, e.g. −2 … −1; u_max alone
+    bounds its magnitude, u_min alone leaves it unbounded above), `du_max` each input's change per
+    step; `x_min`/`x_max` are soft state bounds (±inf: none); `reference` a state or a trajectory
+    (n_steps + 1, n_states); `terminal` an (n_states, n_states) weight on the last predicted state
+    (default: the discrete linearised LQR's Riccati matrix at the reference); `u_ref` the input the
+    R term is centred on, (n_inputs,) or one row per reference row (default: the feed-forward of the
+    predictor's map, `feedforward`); `plant` the built-in system whose RK4 step the ``"exact"`` and
+    ``"local"`` predictors use (with the model's dt).
 
     Parameters
     ----------
@@ -314,7 +320,8 @@ def design_mpc(
     horizon : int
         Steps looked ahead.
     u_max, u_min : array_like, optional
-        Hard input bounds (default none; `u_min` defaults to −u_max).
+        Hard input bounds, a scalar for every input or one per input (±inf: none on that side;
+        default none; `u_min` defaults to −u_max where u_max is given).
     du_max : array_like, optional
         Hard bound on each input's change per step.
     x_min, x_max : array_like, optional
@@ -367,12 +374,9 @@ def design_mpc(
     horizon = as_count("horizon", horizon, minimum=1)
     Qm = weight("Q", Q, n, np.eye(n))
     Rm = weight("R", R, m, np.eye(m))
-    upper = _bound("u_max", u_max, m)
-    lower = _bound("u_min", u_min, m)
-    if lower is not None and upper is None:
-        raise InvalidInputError("u_min: give u_max too (u_min alone leaves the inputs unbounded above)")
-    if upper is not None and lower is not None and np.any(lower > upper):
-        raise InvalidInputError(f"u_min: must not exceed u_max, got {lower} and {upper}")
+    lower = _bound("u_min", u_min, m)  # u_min <= u_max: checked by the core with the law below
+    # u_max alone bounds each input's magnitude, as for every controller.
+    upper = input_bound("u_max", u_max, m) if lower is None else _bound("u_max", u_max, m)
     rate = _bound("du_max", du_max, m)
     if rate is not None and np.any(rate < 0):
         raise InvalidInputError(f"du_max: expected values >= 0, got {rate}")
