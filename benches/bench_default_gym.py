@@ -3,6 +3,9 @@ network: `train_default` with `--budget` seconds per training seed, its 0.48 s c
 RMSE on the test episodes against DMDc's, and its LQR (the example's Q, R, |u| <= 3, 5 s on MuJoCo)
 from 40 reset starts and 40 starts in the example's wide box; with the validation scores of the
 tuned dictionary and the ensemble, and the seconds the dictionary's tuning took of the budget.
+A second table scores every candidate (`TrainResult.candidate_models`) two ways against DMDc: as
+the example does, the first 0.48 s of each test episode (from its reset), and over every 0.48 s
+window of the test episodes (from every 5th state, as the validation score cuts its windows).
 
 Run:  .venv/bin/python benches/bench_default_gym.py [--seeds 0 1 2] [--budget 60]
 """
@@ -22,6 +25,7 @@ from gym_inverted_pendulum import ENV, LOOP_S, PREDICTION_S, START_BOX, Q, R, co
 import koopfast
 import koopfast.gym
 from koopfast.baselines import fit_dmdc
+from koopfast.validation import validation_windows, window_rmse
 
 
 def main() -> None:
@@ -46,6 +50,9 @@ def main() -> None:
         "| validation scores: dictionary, ensemble | tuning (s) | wall (s) |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
+    windows = validation_windows(split.test, len(split.test), steps, steps)
+    dmdc_windows = window_rmse(fit_dmdc(split.train), *windows, scale=np.ones(4))
+    candidates = []
     for seed in args.seeds:
         t = time.perf_counter()
         cfg = TrainConfig(progress=False, time_budget_s=args.budget, seed=seed)
@@ -65,6 +72,16 @@ def main() -> None:
             f"| {dictionary['seconds']:.1f} | {wall:.0f} |",
             flush=True,
         )
+        for name, candidate in result.candidate_models.items():
+            from_starts = prediction_rmse(candidate, split.test, steps) / dmdc_error
+            every = window_rmse(candidate, *windows, scale=np.ones(4)) / dmdc_windows
+            score = rows[name]["validation_score"]
+            candidates.append(f"| {seed} | {name} | {score:.4g} | {from_starts:.3f} | {every:.3f} |")
+    print(
+        "\n| seed | candidate | validation score | / DMDc's: 0.48 s from each episode's start | every 0.48 s window |"
+    )
+    print("|---|---|---|---|---|")
+    print("\n".join(candidates))
 
 
 if __name__ == "__main__":

@@ -63,6 +63,14 @@ def test_every_candidate_is_scored_alike_and_the_best_is_kept(data, default):
     assert passing and rows[default_module.choose(rows, passing)] is kept
     dmdc = next(r for r in rows if r["name"] == "DMDc")
     assert dmdc["validation_score"] == pytest.approx(window_rmse(fit_dmdc(data.train), *windows, 1, scale=scale))
+    # Every candidate made comes back with its model, the kept one being the model returned.
+    models = result.candidate_models
+    assert result.candidate_models[result.kept] is model
+    assert set(models) == {r["name"] for r in rows if np.isfinite(r["validation_score"])}
+    for r in rows:
+        if r["name"] in models:
+            score = window_rmse(models[r["name"]], *windows, 1, scale=scale)
+            assert r["validation_score"] == pytest.approx(score, rel=1e-9)
     # The dictionary is the pick of the whole tuning grid (every size, length scale and ridge, and
     # the settings its widening tried past the grid's edge, one size and length scale a step), and
     # the RLDK was built on it.

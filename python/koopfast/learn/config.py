@@ -196,6 +196,9 @@ class TrainResult:
         `train_architectures`' candidates and the one kept.
     candidates, kept
         `train_default`'s candidates and the one kept.
+    candidate_models : dict
+        `train_default`'s candidates' models by name, each that was made (the kept one is the model
+        it returns): to compare them on data of your own or to use another.
     """
 
     history: list[dict] = field(default_factory=list)
@@ -217,6 +220,7 @@ class TrainResult:
     # settings) and the name of the one kept.
     candidates: list[dict] = field(default_factory=list)
     kept: str = ""
+    candidate_models: dict = field(default_factory=dict, repr=False)
     # Recoveries from a non-finite loss or gradient (`trainer.RECOVERIES`): epoch, batch, what went
     # non-finite, and the ridge and learning-rate factor trained with after it.
     recoveries: list[dict] = field(default_factory=list)

@@ -658,5 +658,6 @@ def train_default(
     assert model is not None  # a candidate without a model scores inf and fails its checks
     model.info = {**model.info, "train_config": base.to_dict(), "default": record}
     result.candidates, result.kept = rows, kept.name
+    result.candidate_models = {c.name: c.model for c in candidates if c.model is not None}
     result.wall_time_s = budget.elapsed()
     return model, result
