@@ -234,6 +234,10 @@ def test_stable_rows_stop_at_their_time_limit_and_still_meet_the_bound(monkeypat
     cut = fit_stable_rows(*args, n_fixed=2, radius=0.95, time_limit_s=0.0)
     assert rho(full) <= 0.95 and rho(cut) <= 0.95
     np.testing.assert_array_equal(cut[:, :2].numpy(), full[:, :2].numpy())
+    # The limit is read on training's clock: where it runs 1000 s a reading, 10 s end after the first run too.
+    assert not torch.equal(full, cut)
+    monkeypatch.setattr("koopfast.learn.clock.now", SimulatedClock(1000.0))
+    assert torch.equal(fit_stable_rows(*args, n_fixed=2, radius=0.95, time_limit_s=10.0), cut)
     monkeypatch.setattr(lstsq, "_into_the_bound", lambda *_: None)
     assert 0.95 < rho(fit_stable_rows(*args, n_fixed=2, radius=0.95, time_limit_s=0.0)) < rho(torch.tensor(theta_ls))
 

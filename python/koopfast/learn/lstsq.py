@@ -13,11 +13,12 @@ pseudo-inverse of the authors' code lost 1–21% of K and B (cond(G) reaches 1e5
 from __future__ import annotations
 
 import functools
-import time
 from typing import NamedTuple
 
 import numpy as np
 import torch
+
+from . import clock
 
 
 class KoopmanFit(NamedTuple):
@@ -135,7 +136,7 @@ def fit_stable_rows(
     groups : list of (Tensor, Tensor), optional
         (rows, inputs) index pairs splitting the free rows.
     time_limit_s : float, optional
-        No new L-BFGS run after that many seconds.
+        No new L-BFGS run after that many seconds on training's clock (`koopfast.learn.clock`).
 
     Returns
     -------
@@ -215,12 +216,12 @@ def fit_stable_rows(
         result = constrained().detach()
         return result if bool(torch.isfinite(result).all()) else None
 
-    deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
+    deadline = None if time_limit_s is None else clock.now() + time_limit_s
     tried: list[torch.Tensor] = []
     candidates: list[torch.Tensor] = []
 
     def out_of_time() -> bool:
-        return bool(tried) and deadline is not None and time.perf_counter() > deadline
+        return bool(tried) and deadline is not None and clock.now() > deadline
 
     def grow_penalty(penalty) -> bool:
         """Minimise penalty(k, mu) for growing mu until a result is inside the bound (kept in
