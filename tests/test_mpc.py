@@ -214,3 +214,27 @@ def test_the_feed_forward_moves_the_map_along_the_reference(linear):
     np.testing.assert_allclose(
         u[-1], np.linalg.lstsq(B, reference[-1] - linear.K @ reference[-1], rcond=None)[0], atol=1e-9
     )
+
+
+def test_the_law_is_built_once_per_design_and_again_when_a_setting_changes(linear, tmp_path, monkeypatch):
+    # design_mpc's check builds the law; calls, a session, a loop on the model and the C export of
+    # the same design and targets reuse it; a changed setting or other targets build it again.
+    from koopfast.mpc import MPCController
+
+    builds = []
+    build = MPCController.native_law
+    monkeypatch.setattr(MPCController, "native_law", lambda self, *a: builds.append(1) or build(self, *a))
+    mpc = design_mpc(linear, Q=[10.0, 1.0], R=0.1, horizon=10, u_max=0.5)
+    x = np.array([[0.3, 0.0], [-0.2, 0.1]])
+    first = mpc(x)
+    mpc(x)
+    mpc.session(2)(x)
+    koopfast.closed_loop(linear, mpc, x, 5)
+    koopfast.export_c(mpc, tmp_path / "c")
+    assert len(builds) == 1
+    koopfast.closed_loop(linear, mpc, x, 5, x_ref=[0.1, 0.0])
+    assert len(builds) == 2
+    mpc.u_max = np.array([0.1])
+    tighter = mpc(x)
+    assert len(builds) == 3
+    assert np.abs(first).max() > 0.1 and np.abs(tighter).max() <= 0.1 + 1e-12  # the new bound, not the kept law's

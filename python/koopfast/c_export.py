@@ -185,7 +185,7 @@ def export_c(
             "which needs the model (or the plant) at run time; export an MPC with the 'lifted' or 'linearised' "
             "predictor, or an LQR"
         )
-    law = controller.native_law(model, controller.targets(model, x_ref, u_ref, u_max))
+    law = controller.law(model, controller.targets(model, x_ref, u_ref, u_max))
     law_arrays, law_settings = law.tables()
     lift_arrays, lift_settings = model.native().lifting_tables()
     digest = model_sha256(model)

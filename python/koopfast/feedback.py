@@ -71,6 +71,12 @@ def input_bound(name: str, value: Any, size: int) -> np.ndarray | None:
     return v
 
 
+def _targets_key(targets: Targets) -> tuple:
+    """`targets` as a comparable value: each array's shape and bytes (None where unset)."""
+    arrays = (targets.x_ref, targets.u_ref, targets.u_min, targets.u_max, targets.path)
+    return tuple(None if a is None else (a.shape, a.tobytes()) for a in arrays)
+
+
 @dataclass(frozen=True)
 class Targets:
     """What one run regulates to: the reference state and input, and the input range (u_min,
@@ -131,8 +137,32 @@ class Controller(abc.ABC):
             u_min=None if bound is None else -bound,
         )
 
+    def law(self, model: KoopmanModel, targets: Targets | None = None) -> Any:
+        """The law in the Rust core for `model` regulating to `targets` (default the controller's
+        own, `targets`), built once and kept while the model, the targets and the controller's
+        settings stay the same: every loop, session, call and export of one design shares it."""
+        return self._native_and_law(model, targets)[1]
+
+    def _native_and_law(self, model: KoopmanModel, targets: Targets | None = None) -> tuple[Any, Any]:
+        """`model.native()` (its fingerprint read once) and `law`."""
+        native = model.native()
+        kept = self.__dict__.get("_cached_law")
+        key = None if targets is None else _targets_key(targets)
+        if kept is not None and kept[0] is native and (kept[1] if key is None else kept[2] == key):
+            return native, kept[3]
+        own = targets is None
+        targets = self.targets(model) if targets is None else targets
+        law = self.native_law(model, targets)
+        self.__dict__["_cached_law"] = (native, own, _targets_key(targets) if key is None else key, law)
+        return native, law
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # A changed setting: the kept law is built again on next use.
+        self.__dict__.pop("_cached_law", None)
+        super().__setattr__(name, value)
+
     def __getstate__(self) -> dict:
-        # The cached law holds the Rust engine's objects, which do not pickle; it is rebuilt on use.
+        # The kept law holds the Rust engine's objects, which do not pickle; it is rebuilt on use.
         return {k: v for k, v in self.__dict__.items() if k != "_cached_law"}
 
     def session(
@@ -178,12 +208,8 @@ class Controller(abc.ABC):
             raise InvalidInputError(
                 f"x: expected one state ({model.n_states},) or a batch (batch, {model.n_states}), got shape {x.shape}"
             )
-        native = model.native()
-        cached = self.__dict__.get("_cached_law")
-        if cached is None or cached[0] is not native:  # built once: a real-time loop calls this every step
-            cached = (native, self.native_law(model, self.targets(model)))
-            self.__dict__["_cached_law"] = cached
-        u = native.law_inputs(cached[1], np.atleast_2d(x), as_threads(threads))
+        native, law = self._native_and_law(model)
+        u = native.law_inputs(law, np.atleast_2d(x), as_threads(threads))
         return u[0] if x.ndim == 1 else u
 
 
@@ -259,7 +285,8 @@ class ControllerSession:
         self.batch = as_count("batch", batch, minimum=1)
         self.on_failure = on_failure
         self._native = model.native()
-        self._law = controller.native_law(model, controller.targets(model, x_ref, u_ref, u_max))
+        given = any(v is not None for v in (x_ref, u_ref, u_max))
+        self._law = controller.law(model, controller.targets(model, x_ref, u_ref, u_max) if given else None)
         self._threads = as_threads(threads)
         self._shape = (model.n_states,)
         self._m = model.n_inputs

@@ -296,7 +296,7 @@ class KoopmanModel:
         controller_meta = None
         if controller is not None:
             controller_arrays, controller_meta = controller_to_file(controller)
-            controller.native_law(self, controller.targets(self))  # refuses one designed for another model
+            controller.law(self)  # refuses one designed for another model
             arrays.update(controller_arrays)
         layers: dict[str, list[dict]] = {}
         for part in ("encoder", "decoder", "fixed"):

@@ -166,7 +166,7 @@ def closed_loop(
         cost, settled, on = scores.cost, scores.settled, system.name
         failures = session.failed_steps
     else:
-        law = controller.native_law(model, targets)
+        law = controller.law(model, targets)
         if system is None:
             out = native.closed_loop_model(law, rating, x0, n_steps, bool(correct), False, as_threads(threads))
         else:

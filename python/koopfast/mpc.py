@@ -398,5 +398,5 @@ def design_mpc(
         draft.terminal = design_lqr(model, Qm, Rm, method="discrete", design="linearised", x_ref=fixed).riccati
     else:
         draft.terminal = weight("terminal", terminal, n, np.zeros((n, n)))
-    draft.native_law(model, draft.targets(model))  # every setting checked by the core now, not in a loop
+    draft.law(model)  # every setting checked by the core now, not in a loop; the law is kept
     return draft
