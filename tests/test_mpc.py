@@ -76,7 +76,7 @@ def test_the_controller_round_trips_through_the_model_file_and_threads(linear, t
         ({"reference": np.zeros((5, 3))}, "reference: expected a state"),
         ({"predictor": "nonlinear"}, "predictor: expected one of"),
         ({"x_min": [1.0, 0.0], "x_max": [0.0, 1.0]}, "x_min: must not exceed x_max"),
-        ({"du_max": -1.0}, "du_max: expected values >= 0"),
+        ({"du_max": -1.0}, r"du_max: expected 1 values >= 0, got \[-1.0\]"),
         ({"predictor": "exact"}, "plant: the .* predictors need plant="),
         ({"predictor": "local"}, "plant: the .* predictors need plant="),
         ({"plant": Pendulum()}, "plant: the .* predictors need plant="),

@@ -377,9 +377,7 @@ def design_mpc(
     lower = _bound("u_min", u_min, m)  # u_min <= u_max: checked by the core with the law below
     # u_max alone bounds each input's magnitude, as for every controller.
     upper = input_bound("u_max", u_max, m) if lower is None else _bound("u_max", u_max, m)
-    rate = _bound("du_max", du_max, m)
-    if rate is not None and np.any(rate < 0):
-        raise InvalidInputError(f"du_max: expected values >= 0, got {rate}")
+    rate = _bound("du_max", du_max, m)  # >= 0: checked by the core with the law below
     lo, hi = _bound("x_min", x_min, n), _bound("x_max", x_max, n)
     if lo is not None and hi is not None and np.any(lo > hi):
         raise InvalidInputError(f"x_min: must not exceed x_max, got {lo} and {hi}")

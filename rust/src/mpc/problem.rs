@@ -237,7 +237,10 @@ impl Problem {
         let (u_min, u_max) = input_bounds(m, settings.u_min.as_deref(), settings.u_max.as_deref())?;
         if let Some(du) = &settings.du_max {
             if du.len() != m || du.iter().any(|v| v.is_nan() || *v < 0.0) {
-                return Err(Error::value("du_max", format!("expected {m} values >= 0")));
+                return Err(Error::value(
+                    "du_max",
+                    format!("expected {m} values >= 0, got {du:?}"),
+                ));
             }
         }
         let (y_min, y_max) = match (&settings.y_min, &settings.y_max) {
