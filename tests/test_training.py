@@ -769,6 +769,32 @@ def test_bad_training_arguments(small_data):
         train(net, small_data.train, small_data.validation, TrainConfig(dtype="float16", progress=False))
 
 
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"lr": 0.0}, r"lr: expected a finite number > 0, got 0.0"),
+        ({"lr": float("nan")}, r"lr: expected a finite number > 0"),
+        ({"batch_size": 0}, r"batch_size: expected an integer >= 1, got 0"),
+        ({"batch_size": 64.5}, r"batch_size: expected an integer >= 1, got 64.5"),
+        ({"patience": -1}, r"patience: expected an integer >= 1, got -1"),
+        ({"max_epochs": True}, r"max_epochs: expected an integer >= 1, got True"),
+        ({"ridge": -1e-9}, r"ridge: expected a finite number >= 0"),
+        ({"stability_weight": float("inf")}, r"stability_weight: expected a finite number >= 0"),
+        ({"lr_final_fraction": 1.5}, r"lr_final_fraction: expected a number in \(0, 1\]"),
+        ({"horizon_decay": 0.0}, r"horizon_decay: expected a finite number > 0"),
+    ],
+)
+def test_every_numeric_setting_is_checked_before_training(small_data, settings, message):
+    net = build_model(ModelConfig(hidden=[8], n_observables=2))
+    with pytest.raises(koopfast.InvalidInputError, match=message):
+        train(net, small_data.train, small_data.validation, TrainConfig(progress=False, **settings))
+    # A numpy integer is an integer.
+    quick = TrainConfig(
+        progress=False, batch_size=np.int64(64), batches_per_epoch=1, max_epochs=1, time_budget_s=None, threads=1
+    )
+    assert len(train(net, small_data.train, small_data.validation, quick).history) == 1
+
+
 def test_bad_autoencoder_settings_name_themselves(small_data):
     net = build_model(ModelConfig(kind="autoencoder", hidden=[8], n_observables=2))
     for settings, name in (

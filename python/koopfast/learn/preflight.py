@@ -1,6 +1,10 @@
-"""Checks of a training run's model, data and settings, before anything trains."""
+"""Checks of a training run's model, data and settings, before anything trains: each a clear
+`InvalidInputError` (a `ValueError`) naming the setting."""
 
 from __future__ import annotations
+
+import math
+import numbers
 
 import torch
 
@@ -24,25 +28,48 @@ def check_data(config: ModelConfig, dataset: Dataset, what: str) -> None:
         )
 
 
+# Settings that count something (an integer >= 1), and weights and factors (finite, >= 0).
+COUNTS = ("batch_size", "batches_per_epoch", "max_epochs", "patience", "validation_trajectories", "refit_trajectories")
+WEIGHTS = (
+    "weight_decay", "ridge", "linearity_weight", "lifted_weight", "reconstruction_weight", "stability_weight",
+    "prediction_weight", "infinity_weight", "corrected_weight",
+)  # fmt: skip
+
+
 def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, validation_set: Dataset) -> None:
+    for name in COUNTS:
+        value = getattr(cfg, name)
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise InvalidInputError(f"{name}: expected an integer >= 1, got {value!r}")
+    for name in WEIGHTS:
+        if not _real(getattr(cfg, name)) or not getattr(cfg, name) >= 0:
+            raise InvalidInputError(f"{name}: expected a finite number >= 0, got {getattr(cfg, name)!r}")
+    if not _real(cfg.lr) or not cfg.lr > 0:
+        raise InvalidInputError(f"lr: expected a finite number > 0, got {cfg.lr!r}")
+    if not _real(cfg.lr_final_fraction) or not 0 < cfg.lr_final_fraction <= 1:
+        raise InvalidInputError(f"lr_final_fraction: expected a number in (0, 1], got {cfg.lr_final_fraction!r}")
+    if not _real(cfg.horizon_decay) or not cfg.horizon_decay > 0:
+        raise InvalidInputError(f"horizon_decay: expected a finite number > 0, got {cfg.horizon_decay!r}")
     if model.config.members != 1:
-        raise ValueError(
+        raise InvalidInputError(
             f"members: a model of {model.config.members} members is trained by train_ensemble, one member at a time"
         )
     if cfg.keep not in ("best", "last"):
-        raise ValueError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
+        raise InvalidInputError(f"keep: expected 'best' or 'last', got {cfg.keep!r}")
     for name, value, allowed in (
         ("objective", cfg.objective, tuple(OBJECTIVES)),
         ("operator", cfg.operator, ("lstsq", "trained")),
     ):
         if value not in allowed:
-            raise ValueError(f"{name}: expected one of {allowed}, got {value!r}")
+            raise InvalidInputError(f"{name}: expected one of {allowed}, got {value!r}")
     if cfg.horizon_start is not None and not 1 <= cfg.horizon_start <= (cfg.horizon or cfg.horizon_start):
-        raise ValueError(f"horizon_start: expected None or 1 <= horizon_start <= horizon, got {cfg.horizon_start}")
+        raise InvalidInputError(
+            f"horizon_start: expected None or 1 <= horizon_start <= horizon, got {cfg.horizon_start}"
+        )
     if cfg.warmup_epochs < 0:
-        raise ValueError(f"warmup_epochs: expected >= 0, got {cfg.warmup_epochs}")
+        raise InvalidInputError(f"warmup_epochs: expected >= 0, got {cfg.warmup_epochs}")
     if cfg.dtype not in ("float64", "float32"):
-        raise ValueError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
+        raise InvalidInputError(f"dtype: expected 'float64' or 'float32', got {cfg.dtype!r}")
     check_data(model.config, train_set, "train_set")
     check_data(model.config, validation_set, "validation_set")
     _check_optional_count("horizon", cfg.horizon, "from the data")
@@ -50,7 +77,7 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
     _check_optional_count("validation_horizon", cfg.validation_horizon, "whole trajectories")
     _check_rollout_fit(model, cfg)
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("device: CUDA was asked for but is not available")
+        raise InvalidInputError("device: CUDA was asked for but is not available")
     _check_optional_count("threads", cfg.threads, "chosen from the machine's load")
 
 
@@ -59,24 +86,29 @@ def _check_rollout_fit(model: KoopmanNet, cfg: TrainConfig) -> None:
     if iterations == "auto":  # where the fit applies; the checks below are for a fit asked for by count
         iterations = 0
     elif isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-        raise ValueError(
+        raise InvalidInputError(
             f"rollout_fit_iterations: expected 'auto' or an integer >= 0 (0: no rollout fit), got {iterations!r}"
         )
     if isinstance(windows, bool) or not isinstance(windows, int) or windows < 1:
-        raise ValueError(f"rollout_fit_windows: expected an integer >= 1, got {windows!r}")
+        raise InvalidInputError(f"rollout_fit_windows: expected an integer >= 1, got {windows!r}")
     if iterations and model.config.kind != "rldk":
-        raise ValueError(
+        raise InvalidInputError(
             "rollout_fit_iterations: the rollout fit refits the state rows an RLDK's corrected rollout reads; "
             f"a model of kind {model.config.kind!r} has none (use 0)"
         )
     if iterations and cfg.operator != "lstsq":
-        raise ValueError(
+        raise InvalidInputError(
             f"rollout_fit_iterations: the rollout fit follows the least-squares refit, which operator={cfg.operator!r} "
             "does not make (use 0)"
         )
 
 
+def _real(value) -> bool:
+    """`value` is a finite int or float (not a bool)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _check_optional_count(name: str, value, none_means: str) -> None:
     """`value` must be None or an integer >= 1 (not a bool)."""
     if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-        raise ValueError(f"{name}: expected None ({none_means}) or an integer >= 1, got {value!r}")
+        raise InvalidInputError(f"{name}: expected None ({none_means}) or an integer >= 1, got {value!r}")
