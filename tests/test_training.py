@@ -1175,7 +1175,10 @@ def test_evaluation_of_chosen_rollouts_and_given_predictions_is_that_of_the_full
 
 
 SIGINT_CHILD = """
+import signal
 import sys
+# A shell's background job starts with SIGINT ignored, and Python then keeps it so: Ctrl-C's handler back.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from koopfast import generate_dataset
 from koopfast.learn import ModelConfig, build_model
 from koopfast.learn import TrainConfig, train
