@@ -37,10 +37,9 @@ WEIGHTS = (
 
 
 def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, validation_set: Dataset) -> None:
-    for name in COUNTS:
-        value = getattr(cfg, name)
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-            raise InvalidInputError(f"{name}: expected an integer >= 1, got {value!r}")
+    for name in (*COUNTS, "rollout_fit_windows"):
+        if not _is_count(getattr(cfg, name)):
+            raise InvalidInputError(f"{name}: expected an integer >= 1, got {getattr(cfg, name)!r}")
     for name in WEIGHTS:
         if not _real(getattr(cfg, name)) or not getattr(cfg, name) >= 0:
             raise InvalidInputError(f"{name}: expected a finite number >= 0, got {getattr(cfg, name)!r}")
@@ -82,15 +81,13 @@ def check_config(model: KoopmanNet, cfg: TrainConfig, train_set: Dataset, valida
 
 
 def _check_rollout_fit(model: KoopmanNet, cfg: TrainConfig) -> None:
-    iterations, windows = cfg.rollout_fit_iterations, cfg.rollout_fit_windows
+    iterations = cfg.rollout_fit_iterations
     if iterations == "auto":  # where the fit applies; the checks below are for a fit asked for by count
         iterations = 0
     elif isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
         raise InvalidInputError(
             f"rollout_fit_iterations: expected 'auto' or an integer >= 0 (0: no rollout fit), got {iterations!r}"
         )
-    if isinstance(windows, bool) or not isinstance(windows, int) or windows < 1:
-        raise InvalidInputError(f"rollout_fit_windows: expected an integer >= 1, got {windows!r}")
     if iterations and model.config.kind != "rldk":
         raise InvalidInputError(
             "rollout_fit_iterations: the rollout fit refits the state rows an RLDK's corrected rollout reads; "
@@ -103,6 +100,11 @@ def _check_rollout_fit(model: KoopmanNet, cfg: TrainConfig) -> None:
         )
 
 
+def _is_count(value) -> bool:
+    """`value` is an integer >= 1 (numpy's too; not a bool)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and int(value) >= 1
+
+
 def _real(value) -> bool:
     """`value` is a finite int or float (not a bool)."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
@@ -110,5 +112,5 @@ def _real(value) -> bool:
 
 def _check_optional_count(name: str, value, none_means: str) -> None:
     """`value` must be None or an integer >= 1 (not a bool)."""
-    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+    if value is not None and not _is_count(value):
         raise InvalidInputError(f"{name}: expected None ({none_means}) or an integer >= 1, got {value!r}")
